@@ -1,0 +1,134 @@
+# SPDX-License-Identifier: MIT
+"""Saving and loading fitted models as ``.npz`` (arrays) + a JSON header; never pickle.
+
+On load the model is re-conditioned from the stored data and hyperparameters, which is
+deterministic: the loaded model's predictions equal the saved model's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+FORMAT = "lagrangian_gp.model"
+VERSION = 1
+
+__all__ = ["save_model", "load", "robot_to_arrays", "robot_from_arrays"]
+
+
+def _robot_classes() -> dict:
+    from .robots.analytic import Pendulum, TwoLinkArm
+    from .robots.rigid_body import RigidBodyChain
+
+    return {c.__name__: c for c in (Pendulum, TwoLinkArm, RigidBodyChain)}
+
+
+def robot_to_arrays(robot, prefix: str):
+    """A robot model -> (JSON-able spec, dict of arrays) by its dataclass fields."""
+    cls = type(robot).__name__
+    if cls not in _robot_classes():
+        raise ValueError(
+            f"cannot save a prior of type {cls}: only {sorted(_robot_classes())} are "
+            "serialisable. Use one of them (e.g. a RigidBodyChain from a URDF) as the prior."
+        )
+    spec, arrays = {"class": cls, "fields": {}, "array_fields": []}, {}
+    for f in dataclasses.fields(robot):
+        v = getattr(robot, f.name)
+        if isinstance(v, (int, float, bool, str)):
+            spec["fields"][f.name] = v
+        elif isinstance(v, tuple) and all(isinstance(x, (int, float)) for x in v):
+            spec["fields"][f.name] = list(v)
+            spec.setdefault("tuple_fields", []).append(f.name)
+        else:
+            arrays[f"{prefix}{f.name}"] = np.asarray(v)
+            spec["array_fields"].append(f.name)
+    return spec, arrays
+
+
+def robot_from_arrays(spec: dict, arrays, prefix: str):
+    cls = _robot_classes()[spec["class"]]
+    kw = dict(spec["fields"])
+    for name in spec.get("tuple_fields", []):
+        kw[name] = tuple(kw[name])
+    for name in spec["array_fields"]:
+        kw[name] = jnp.asarray(arrays[f"{prefix}{name}"])
+    return cls(**kw)
+
+
+def save_model(model, path, *, overwrite: bool = False) -> None:
+    """Write ``model`` to ``path`` (``.npz``). Refuses to overwrite unless ``overwrite=True``."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise ValueError(f"model files end in .npz, got {str(path)!r}.")
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it.")
+    header = {
+        "format": FORMAT,
+        "version": VERSION,
+        "kind": type(model).__name__,
+        "kernel": model.cfg.to_dict(),
+        "jitter": model.jitter,
+        "hyperparameters": sorted(model.hyperparameters),
+        "meta": model.info,
+        "prior": None,
+    }
+    arrays = {
+        "q": model.q,
+        "dq": model.dq,
+        "ddq": model.ddq,
+        "tau": model.tau,
+        "noise_tau": model.noise_tau,
+        "noise_ddq": model.noise_ddq,
+    }
+    arrays = {k: np.asarray(v) for k, v in arrays.items()}
+    for k, v in model.hyperparameters.items():
+        arrays[f"hp_{k}"] = np.asarray(v)
+    if model.prior is not None:
+        spec, parr = robot_to_arrays(model.prior, "prior_")
+        header["prior"] = spec
+        arrays.update(parr)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, header=np.array(json.dumps(header)), **arrays)
+    os.replace(tmp, path)
+
+
+def load(path):
+    """Load a model written by ``model.save(path)``."""
+    from ._model import condition
+    from .kernels import KernelConfig
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no model file at {path}.")
+    try:
+        z = np.load(path, allow_pickle=False)
+        header = json.loads(str(z["header"]))
+    except Exception as exc:  # noqa: BLE001 - any failure means "not our file"
+        raise ValueError(f"{path} is not a lagrangian_gp model file ({exc}).") from None
+    if header.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a lagrangian_gp model file (format {header.get('format')!r}).")
+    if header["version"] > VERSION:
+        raise ValueError(
+            f"{path} was written by a newer lagrangian_gp (file version {header['version']}, "
+            f"this one reads <= {VERSION}); upgrade the package."
+        )
+    cfg = KernelConfig.from_dict(header["kernel"])
+    hp = {k: jnp.asarray(z[f"hp_{k}"]) for k in header["hyperparameters"]}
+    prior = None if header["prior"] is None else robot_from_arrays(header["prior"], z, "prior_")
+    X = tuple(jnp.asarray(z[k]) for k in ("q", "dq", "ddq"))
+    return condition(
+        hp,
+        cfg,
+        X,
+        jnp.asarray(z["tau"]),
+        prior=prior,
+        noise_tau=jnp.asarray(z["noise_tau"]),
+        noise_ddq=jnp.asarray(z["noise_ddq"]),
+        jitter=header["jitter"],
+        meta=header["meta"],
+    )

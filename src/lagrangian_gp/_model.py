@@ -1,0 +1,444 @@
+# SPDX-License-Identifier: MIT
+r"""The conditioned L-GP: prior structure + data -> posterior over the robot's dynamics.
+
+Observation model (paper eqs. 4, 10): for each training sample d,
+
+.. math:: \tau_d = m_\tau(x_d) + \mathcal L_{x_d} T + \nabla V(q_d) + \tau_f(\dot q_d) + e(q_d,\dot q_d)
+          + \epsilon_d
+
+with :math:`m_\tau` the parametric prior mean (a robot model or zero). The L-GP's latent GPs
+model the *residual* about that prior. The torque vector is stacked sample-major,
+``y[d * n_dof + j] = tau[d, j]``, followed by the ``1 + n_dof`` noise-free virtual observations
+G(0) = 0, ∇G(0) = 0 of the residual potential (when enabled).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import kernels as K
+from . import mechanics
+from ._validate import as_state_array
+from .kernels import KernelConfig
+from .robots.base import AbstractRobot
+
+__all__ = ["Gaussian", "LagrangianGP", "condition", "cross_gram", "gram_matrix", "noise_blocks"]
+
+
+class Gaussian(NamedTuple):
+    """A Gaussian marginal: ``mean`` (..., m) and ``cov`` (..., m, m); batched per sample."""
+
+    mean: jax.Array
+    """Posterior mean."""
+    cov: jax.Array
+    """Posterior covariance (per sample for batched queries)."""
+
+
+def _torque_f(x):
+    return K.torque_functional(*x)
+
+
+def _cross_torque_data(hp, cfg, F: K.Functional, X):
+    """cov(F, τ(x_d)) for all training samples, shape (F.size, D * n_dof), sample-major."""
+    blocks = jax.vmap(lambda xd: K.cross_covariance(hp, cfg, F, _torque_f(xd)))(X)  # (D, m, n)
+    D, m, n = blocks.shape
+    return jnp.transpose(blocks, (1, 0, 2)).reshape(m, D * n)
+
+
+def cross_gram(hp, cfg: KernelConfig, Xa, Xb):
+    """Torque cross-covariance K(Xa, Xb), shape (Da·n, Db·n), ordering ``row = d*n + j``."""
+
+    def block(xa, xb):
+        return K.cross_covariance(hp, cfg, _torque_f(xa), _torque_f(xb))
+
+    blocks = jax.vmap(lambda xa: jax.vmap(lambda xb: block(xa, xb))(Xb))(Xa)  # (Da, Db, n, n)
+    Da, Db, n, _ = blocks.shape
+    return jnp.transpose(blocks, (0, 2, 1, 3)).reshape(Da * n, Db * n)
+
+
+def gram_matrix(hp, cfg: KernelConfig, X):
+    """Noise-free torque Gram matrix K(X, X), shape (D·n, D·n), ordering ``row = d*n + j``."""
+    G = cross_gram(hp, cfg, X, X)
+    return 0.5 * (G + G.T)
+
+
+def cross_observations(hp, cfg: KernelConfig, Xq, X):
+    """cov(τ(Xq), all observations): torque samples at X then the virtual ones, (Dq·n, N)."""
+    C = cross_gram(hp, cfg, Xq, X)
+    if cfg.gravity_constraints:
+        vf = K.virtual_functional(cfg.n_dof, X[0].dtype)
+        Cv = jax.vmap(lambda x: K.cross_covariance(hp, cfg, _torque_f(x), vf))(Xq)
+        C = jnp.concatenate([C, Cv.reshape(-1, cfg.n_virtual)], axis=1)
+    return C
+
+
+def noise_blocks(hp, cfg: KernelConfig, prior, q, noise_tau, noise_ddq):
+    r"""Per-sample torque-noise covariance (REFERENCES §1.6), shape (D, n, n).
+
+    With measured :math:`\ddot q_m = \ddot q + \zeta`, :math:`\zeta\sim\mathcal N(0, Z)`, the
+    torque residual gains :math:`-M(q)\zeta`. Its covariance is approximated by the *prior*
+    second moment
+
+    .. math:: \Sigma_n(x_d) = \Sigma_\tau + M_0 Z M_0^\top + \mathbb E[M_{gp} Z M_{gp}^\top],
+              \quad \mathbb E[M_{gp}ZM_{gp}^\top]_{ik} = \sum_{jl}\mathrm{cov}(M_{ij},M_{kl})Z_{jl}
+
+    computed exactly from the kinetic kernel by autodiff. Approximations: the posterior is
+    neglected (the prior moment is used), the product :math:`M\zeta` is treated as Gaussian
+    and independent of the latent functions, and only diagonal blocks are affected (the
+    acceleration noise is white in time).
+    """
+    n = cfg.n_dof
+
+    def one(qd):
+        mf = K.mass_functional(qd)
+        c4 = K.cross_covariance(hp, cfg, mf, mf).reshape(n, n, n, n)
+        s = jnp.einsum("ijkl,jl->ik", c4, noise_ddq)
+        if prior is not None:
+            M0 = prior.mass_matrix(qd)
+            s = s + M0 @ noise_ddq @ M0.T
+        return noise_tau + 0.5 * (s + s.T)
+
+    return jax.vmap(one)(q)
+
+
+def _prior_torque(prior, q, dq, ddq):
+    if prior is None:
+        return jnp.zeros_like(q)
+    return prior.torque(q, dq, ddq)
+
+
+def build_system(hp, cfg: KernelConfig, prior, X, tau, noise_tau, noise_ddq, jitter):
+    """The full covariance A of all observations (torques + virtual) and the residual targets."""
+    q, dq, ddq = X
+    D, n = q.shape
+    G = gram_matrix(hp, cfg, X)
+    Nb = noise_blocks(hp, cfg, prior, q, noise_tau, noise_ddq)
+    idx = jnp.arange(D)
+    G = G.reshape(D, n, D, n).at[idx, :, idx, :].add(Nb).reshape(D * n, D * n)
+    resid = tau - jax.vmap(lambda a, b, c: _prior_torque(prior, a, b, c))(q, dq, ddq)
+    y = resid.reshape(D * n)
+    if cfg.gravity_constraints:
+        vf = K.virtual_functional(n, q.dtype)
+        Kv = _cross_torque_data(hp, cfg, vf, X).T  # (D n, 1 + n)
+        Kvv = K.cross_covariance(hp, cfg, vf, vf)
+        A = jnp.block([[G, Kv], [Kv.T, Kvv]])
+        y = jnp.concatenate([y, jnp.zeros((cfg.n_virtual,), dtype=y.dtype)])
+    else:
+        A = G
+    A = A + jitter * jnp.eye(A.shape[0], dtype=A.dtype)
+    return A, y
+
+
+class LagrangianGP(eqx.Module):
+    r"""A fitted (conditioned) Lagrangian-GP: the posterior of paper eq. (13).
+
+    .. math:: \hat\tau(x) = \hat M(q)\ddot q + \hat C(q,\dot q)\dot q + \hat g(q)
+              + \hat\tau_f(\dot q) + \hat e(q, \dot q)
+
+    Every quantity is a linear functional of the latent energies, so its posterior mean is
+    ``cov(F, y) α`` with ``α = A⁻¹ (y − m)`` and its covariance
+    ``cov(F, F) − cov(F, y) A⁻¹ cov(y, F)`` (GPML Alg. 2.1 with ``A = L Lᵀ``). :math:`\hat M` is
+    the Hessian in ``dq`` of the posterior kinetic energy, hence symmetric; :math:`\hat C` is
+    built from the same energy in Christoffel form, so :math:`\dot{\hat M} - 2\hat C` is skew.
+    ``e`` is the sum of the additive transmission GPs (zero unless configured).
+
+    Every public method takes one sample, shape ``(n_dof,)``, or a batch ``(B, n_dof)``;
+    batched covariances are per sample, ``(B, m, m)``. Units: SI.
+
+    Construct with :func:`lagrangian_gp.fit` or :func:`lagrangian_gp.condition`; do not call
+    the constructor directly.
+    """
+
+    cfg: KernelConfig = eqx.field(static=True)
+    hyperparameters: dict
+    prior: AbstractRobot | None
+    q: jax.Array
+    dq: jax.Array
+    ddq: jax.Array
+    tau: jax.Array
+    noise_tau: jax.Array
+    noise_ddq: jax.Array
+    jitter: float
+    alpha: jax.Array
+    chol_inv: jax.Array
+    meta: str = eqx.field(static=True, default="{}")
+
+    @property
+    def n_dof(self) -> int:
+        return self.cfg.n_dof
+
+    @property
+    def n_data(self) -> int:
+        return self.q.shape[0]
+
+    @property
+    def info(self) -> dict:
+        """Fit metadata (method, objective values, preprocessing) as a dict."""
+        return json.loads(self.meta)
+
+    # ------------------------------------------------------------------ single-sample core
+    def _cross(self, F: K.Functional):
+        hp, cfg = self.hyperparameters, self.cfg
+        C = _cross_torque_data(hp, cfg, F, (self.q, self.dq, self.ddq))
+        if cfg.gravity_constraints:
+            vf = K.virtual_functional(cfg.n_dof, self.q.dtype)
+            C = jnp.concatenate([C, K.cross_covariance(hp, cfg, F, vf)], axis=1)
+        return C
+
+    def _mean(self, F: K.Functional):
+        return self._cross(F) @ self.alpha
+
+    def _gaussian(self, F: K.Functional):
+        C = self._cross(F)
+        B = C @ self.chol_inv.T  # C A^{-1} C^T = (C L^{-T})(C L^{-T})^T
+        prior_cov = K.cross_covariance(self.hyperparameters, self.cfg, F, F)
+        cov = prior_cov - B @ B.T
+        return C @ self.alpha, 0.5 * (cov + cov.T)
+
+    def _kinetic_gp(self, q, dq):
+        F = K.Functional(T=lambda f: f(q, dq)[..., None], V=None, F=None, E=None, size=1)
+        return self._mean(F)[0]
+
+    def _potential_gp(self, q):
+        F = K.Functional(T=None, V=lambda f: f(q)[..., None], F=None, E=None, size=1)
+        return self._mean(F)[0]
+
+    def _torque1(self, q, dq, ddq):
+        m, c = self._gaussian(K.torque_functional(q, dq, ddq))
+        return m + _prior_torque(self.prior, q, dq, ddq), c
+
+    def _mass1(self, q):
+        n = self.n_dof
+        m = self._mean(K.mass_functional(q)).reshape(n, n)
+        m = 0.5 * (m + m.T)
+        return m if self.prior is None else m + self.prior.mass_matrix(q)
+
+    def _mass_cov1(self, q):
+        n = self.n_dof
+        m, c = self._gaussian(K.mass_functional(q))
+        m = m.reshape(n, n)
+        if self.prior is not None:
+            m = m + self.prior.mass_matrix(q)
+        return 0.5 * (m + m.T), c
+
+    def _coriolis1(self, q, dq):
+        C = mechanics.coriolis_matrix(self._kinetic_gp)(q, dq)
+        return C if self.prior is None else C + self.prior.coriolis_matrix(q, dq)
+
+    def _gravity_cov1(self, q):
+        m, c = self._gaussian(K.gravity_functional(q))
+        return (m if self.prior is None else m + self.prior.gravity(q)), c
+
+    def _gravity1(self, q):
+        m = self._mean(K.gravity_functional(q))
+        return m if self.prior is None else m + self.prior.gravity(q)
+
+    def _friction_cov1(self, dq):
+        m, c = self._gaussian(K.friction_functional(dq))
+        return (m if self.prior is None else m + self.prior.friction(dq)), c
+
+    def _friction1(self, dq):
+        return self._friction_cov1(dq)[0]
+
+    def _additive_cov1(self, q, dq):
+        return self._gaussian(K.additive_functional(q, dq))
+
+    def _kinetic1(self, q, dq):
+        t = self._kinetic_gp(q, dq)
+        return t if self.prior is None else t + self.prior.kinetic_energy(q, dq)
+
+    def _potential1(self, q):
+        v = self._potential_gp(q)
+        return v if self.prior is None else v + self.prior.potential_energy(q)
+
+    def _nonlinear1(self, q, dq):
+        """Ĉ dq + ĝ + τ̂_f + ê (the torque at zero acceleration)."""
+        z = jnp.zeros_like(q)
+        m = self._mean(K.torque_functional(q, dq, z))
+        return m + _prior_torque(self.prior, q, dq, z)
+
+    def _forward1(self, q, dq, tau):
+        return mechanics.forward_dynamics(self._mass1(q), self._nonlinear1(q, dq), tau)
+
+    # ------------------------------------------------------------------ public, batched API
+    def _call(self, name, core, *args):
+        names = ("q", "dq", "ddq", "tau")
+        arrs = [as_state_array(f"{name}: {nm}", a, self.n_dof) for nm, a in zip(names, args)]
+        if len({a.shape for a in arrs}) != 1:
+            raise ValueError(
+                f"{name}: inputs must have equal shapes, got "
+                + ", ".join(f"{nm}.shape={a.shape}" for nm, a in zip(names, arrs))
+            )
+        batched = arrs[0].ndim == 2
+        return _dispatch(core, self, batched, *[jnp.asarray(a) for a in arrs])
+
+    def torque(self, q, dq, ddq) -> Gaussian:
+        """Posterior of the latent joint torque τ(q, dq, ddq) (noise excluded) [Nm].
+
+        Returns:
+            ``Gaussian(mean (…, n), cov (…, n, n))``: mean ``M̂ ddq + Ĉ dq + ĝ + τ̂_f + ê`` and
+            the full torque covariance Σ_τ(x) used by the adaptive observers.
+        """
+        return Gaussian(*self._call("torque", _torque_core, q, dq, ddq))
+
+    def mass_matrix(self, q):
+        """Posterior mean M̂(q) [kg m²], (…, n, n); symmetric by construction."""
+        return self._call("mass_matrix", _mass_core, q)
+
+    def mass_matrix_distribution(self, q) -> Gaussian:
+        """Posterior of M̂(q): mean (…, n, n) and covariance of vec(M) (row-major), (…, n², n²)."""
+        return Gaussian(*self._call("mass_matrix_distribution", _mass_cov_core, q))
+
+    def coriolis_matrix(self, q, dq):
+        """Posterior-mean Coriolis matrix Ĉ(q, dq) in Christoffel form, (…, n, n)."""
+        return self._call("coriolis_matrix", _coriolis_core, q, dq)
+
+    def gravity(self, q):
+        """Posterior-mean potential torque ĝ(q) = ∂(Ĝ + Û)/∂q [Nm], (…, n)."""
+        return self._call("gravity", _gravity_core, q)
+
+    def gravity_distribution(self, q) -> Gaussian:
+        """Posterior of g(q): mean (…, n), covariance (…, n, n)."""
+        return Gaussian(*self._call("gravity_distribution", _gravity_cov_core, q))
+
+    def friction(self, dq):
+        """Posterior-mean friction torque τ̂_f(dq) [Nm], (…, n)."""
+        return self._call("friction", _friction_core, dq)
+
+    def friction_distribution(self, dq) -> Gaussian:
+        """Posterior of τ_f(dq): mean (…, n), covariance (…, n, n)."""
+        return Gaussian(*self._call("friction_distribution", _friction_cov_core, dq))
+
+    def additive_distribution(self, q, dq) -> Gaussian:
+        """Posterior of the additive (transmission) GPs ê(q, dq): mean (…, n), cov (…, n, n)."""
+        return Gaussian(*self._call("additive_distribution", _additive_cov_core, q, dq))
+
+    def kinetic_energy(self, q, dq):
+        """Posterior-mean kinetic energy T̂(q, dq) [J], exactly quadratic in dq, shape (…)."""
+        return self._call("kinetic_energy", _kinetic_core, q, dq)
+
+    def potential_energy(self, q):
+        """Posterior-mean potential energy Ĝ(q) + Û(q) [J], shape (…)."""
+        return self._call("potential_energy", _potential_core, q)
+
+    def forward_dynamics(self, q, dq, tau):
+        """Learned forward dynamics ddq = M̂⁻¹(τ − Ĉ dq − ĝ − τ̂_f − ê) [rad/s²], (…, n)."""
+        return self._call("forward_dynamics", _forward_core, q, dq, tau)
+
+    def simulate(self, q0, dq0, *, dt: float, n_steps: int | None = None, tau=None):
+        """Simulate the learned dynamics with RK4 (:func:`lagrangian_gp.mechanics.rk4_rollout`).
+
+        Args:
+            q0, dq0: initial state (n_dof,).
+            dt: step [s].
+            n_steps: number of steps (unforced, tau = 0) when ``tau`` is not given.
+            tau: applied torques (n_steps, n_dof), held over each step.
+
+        Returns:
+            ``(q, dq)``, each (n_steps + 1, n_dof).
+        """
+        q0 = as_state_array("simulate: q0", q0, self.n_dof, allow_batch=False)
+        dq0 = as_state_array("simulate: dq0", dq0, self.n_dof, allow_batch=False)
+        if tau is None:
+            if n_steps is None or int(n_steps) < 1:
+                raise ValueError("simulate: give n_steps >= 1 or a torque sequence tau.")
+            tau = np.zeros((int(n_steps), self.n_dof))
+        tau = np.asarray(tau, dtype=np.float64)
+        if tau.ndim != 2 or tau.shape[1] != self.n_dof:
+            raise ValueError(f"simulate: tau must have shape (n_steps, {self.n_dof}), got {tau.shape}.")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"simulate: dt must be a positive number of seconds, got {dt!r}.")
+        return _simulate(self, jnp.asarray(q0), jnp.asarray(dq0), float(dt), jnp.asarray(tau))
+
+    def save(self, path, *, overwrite: bool = False) -> None:
+        """Save to a ``.npz`` file (arrays + JSON metadata, no pickle); see :func:`load`."""
+        from ._io import save_model
+
+        save_model(self, path, overwrite=overwrite)
+
+
+def _mk(fn):
+    single = eqx.filter_jit(fn)
+    batched = eqx.filter_jit(jax.vmap(fn, in_axes=(None,) + (0,) * (fn.__code__.co_argcount - 1)))
+    return single, batched
+
+
+_torque_core = _mk(lambda m, q, dq, ddq: m._torque1(q, dq, ddq))
+_mass_core = _mk(lambda m, q: m._mass1(q))
+_mass_cov_core = _mk(lambda m, q: m._mass_cov1(q))
+_coriolis_core = _mk(lambda m, q, dq: m._coriolis1(q, dq))
+_gravity_core = _mk(lambda m, q: m._gravity1(q))
+_gravity_cov_core = _mk(lambda m, q: m._gravity_cov1(q))
+_friction_core = _mk(lambda m, dq: m._friction1(dq))
+_friction_cov_core = _mk(lambda m, dq: m._friction_cov1(dq))
+_additive_cov_core = _mk(lambda m, q, dq: m._additive_cov1(q, dq))
+_kinetic_core = _mk(lambda m, q, dq: m._kinetic1(q, dq))
+_potential_core = _mk(lambda m, q: m._potential1(q))
+_forward_core = _mk(lambda m, q, dq, tau: m._forward1(q, dq, tau))
+
+
+@eqx.filter_jit
+def _simulate(model, q0, dq0, dt, taus):
+    return mechanics.rk4_rollout(model._forward1, q0, dq0, dt, taus)
+
+
+def _dispatch(core, model, batched, *args):
+    single, batch = core
+    return batch(model, *args) if batched else single(model, *args)
+
+
+def condition(
+    hyperparameters: dict,
+    cfg: KernelConfig,
+    X,
+    tau,
+    *,
+    prior=None,
+    noise_tau,
+    noise_ddq,
+    jitter: float,
+    meta: dict | None = None,
+) -> LagrangianGP:
+    """Condition the L-GP prior on data (no hyperparameter fitting).
+
+    Raises:
+        ValueError: if the Cholesky factorisation of the Gram matrix fails.
+    """
+    hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
+    A, y = _build_jit(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
+    L = jnp.linalg.cholesky(A)
+    if not bool(jnp.all(jnp.isfinite(L))):
+        ev = float(np.linalg.eigvalsh(np.asarray(A)).min())
+        raise ValueError(
+            f"Cholesky factorisation of the {A.shape[0]}x{A.shape[0]} Gram matrix failed "
+            f"(smallest eigenvalue {ev:.3g}, jitter={jitter:g}). Increase `jitter` (e.g. x100), "
+            "increase the torque noise, or remove duplicate samples."
+        )
+    eye = jnp.eye(A.shape[0], dtype=A.dtype)
+    L_inv = jax.scipy.linalg.solve_triangular(L, eye, lower=True)
+    alpha = jax.scipy.linalg.cho_solve((L, True), y)
+    q, dq, ddq = X
+    return LagrangianGP(
+        cfg=cfg,
+        hyperparameters=hp,
+        prior=prior,
+        q=q,
+        dq=dq,
+        ddq=ddq,
+        tau=tau,
+        noise_tau=noise_tau,
+        noise_ddq=noise_ddq,
+        jitter=float(jitter),
+        alpha=alpha,
+        chol_inv=L_inv,
+        meta=json.dumps(meta or {}, sort_keys=True),
+    )
+
+
+_build_jit = eqx.filter_jit(build_system)

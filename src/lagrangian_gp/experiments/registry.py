@@ -1,0 +1,70 @@
+# SPDX-License-Identifier: MIT
+"""The single list of reproducible experiments and the writer of their result files.
+
+Result convention (all reproductions): ``DIR/NAME.json`` nested by subject (fixed names:
+models ``lgp``, ``pcls``, ``ls``, ``segp``, ``vendor``, ``true``; observers ``nominal_mo``,
+``param_mo``, ``lgp_mo_static``, ``lgp_mo_adaptive``, ``lgp_pdmo_static``,
+``lgp_pdmo_adaptive``), then keys ``<quantity>_<statistic>_<split>_<unit>``; PNG figures
+``DIR/NAME_*.png``; arrays in ``DIR/NAME.npz``. A run replaces its own earlier files.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import two_link
+
+REGISTRY = {
+    "fig4": ("two-link arm: eigenvalues of the L-GP mass matrix vs the true M", two_link.run_fig4),
+    "fig5": ("two-link arm: gravity estimate and passive unforced learned dynamics", two_link.run_fig5),
+}
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        return x if math.isfinite(x) else str(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    return x
+
+
+def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
+    """Run one experiment and write its files; returns the metrics dict."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if name not in REGISTRY:
+        raise ValueError(f"unknown experiment {name!r}; available: {', '.join(sorted(REGISTRY))}.")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for old in list(out.glob(f"{name}.json")) + list(out.glob(f"{name}.npz")) + list(out.glob(f"{name}_*.png")):
+        old.unlink()
+    t0 = time.perf_counter()
+    cfg = two_link.TwoLinkConfig(seed=seed, small=small)
+    metrics, figures, arrays = REGISTRY[name][1](cfg)
+    metrics.setdefault("setup", {})["runtime_s"] = round(time.perf_counter() - t0, 2)
+    metrics["setup"]["small"] = small
+    files = []
+    for fname, fig in figures.items():
+        p = out / f"{name}_{fname.removeprefix(name + '_')}.png"
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        files.append(p.name)
+    if arrays:
+        np.savez(out / f"{name}.npz", **{k: np.asarray(v) for k, v in arrays.items()})
+        files.append(f"{name}.npz")
+    metrics["setup"]["files"] = files + [f"{name}.json"]
+    (out / f"{name}.json").write_text(json.dumps(_jsonable(metrics), indent=2, sort_keys=True))
+    return metrics

@@ -1,0 +1,257 @@
+# SPDX-License-Identifier: MIT
+r"""Fitting an L-GP: data checks, hyperparameter optimisation, conditioning.
+
+Two objectives on the same unconstrained parametrisation (:class:`~lagrangian_gp.kernels.ParamSpec`):
+
+* ``"lsq"`` (the paper's method, Sec. V-B): mean squared error of the posterior-mean torque on
+  held-out samples ``validation=(q, dq, ddq, tau)``.
+* ``"mll"``: negative log marginal likelihood of the training torques (GPML eq. 2.30),
+  including the noise-free virtual observations.
+
+Optimisation is L-BFGS (SciPy) with exact JAX gradients; box bounds hold by construction.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.optimize
+
+from . import _model
+from ._validate import as_data, as_noise
+from .kernels import KernelConfig, ParamSpec, param_specs
+
+__all__ = ["fit", "objective_function", "pack", "unpack"]
+
+
+def unpack(u, specs: list[ParamSpec]) -> dict:
+    """Unconstrained flat vector -> dict of constrained hyperparameters."""
+    out, i = {}, 0
+    for s in specs:
+        k = int(np.prod(s.shape))
+        out[s.name] = s.to_constrained(u[i : i + k].reshape(s.shape))
+        i += k
+    return out
+
+
+def pack(hp: dict, specs: list[ParamSpec]):
+    """Dict of constrained hyperparameters -> unconstrained flat vector."""
+    return jnp.concatenate([jnp.ravel(s.to_unconstrained(hp[s.name])) for s in specs])
+
+
+def objective_function(cfg, specs, prior, X, tau, noise_tau, noise_ddq, jitter, method, validation):
+    """The scalar objective of the unconstrained vector ``u`` (pure, differentiable)."""
+
+    def nll(u):
+        hp = unpack(u, specs)
+        A, y = _model.build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
+        L = jnp.linalg.cholesky(A)
+        a = jax.scipy.linalg.cho_solve((L, True), y)
+        n_obs = y.shape[0]
+        # GPML eq. (2.30), divided by the number of observations for a well-scaled optimum
+        val = 0.5 * y @ a + jnp.sum(jnp.log(jnp.diag(L))) + 0.5 * n_obs * jnp.log(2 * jnp.pi)
+        return val / n_obs
+
+    def lsq(u):
+        hp = unpack(u, specs)
+        A, y = _model.build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
+        L = jnp.linalg.cholesky(A)
+        a = jax.scipy.linalg.cho_solve((L, True), y)
+        vq, vdq, vddq, vtau = validation
+        C = _model.cross_observations(hp, cfg, (vq, vdq, vddq), X)
+        pred = (C @ a).reshape(vtau.shape)
+        pred = pred + jax.vmap(lambda a_, b_, c_: _model._prior_torque(prior, a_, b_, c_))(
+            vq, vdq, vddq
+        )
+        return jnp.mean((pred - vtau) ** 2)
+
+    return nll if method == "mll" else lsq
+
+
+def fit(
+    q,
+    dq,
+    ddq,
+    tau,
+    *,
+    prior=None,
+    noise_tau=0.1,
+    noise_ddq=0.1,
+    kernel: KernelConfig | None = None,
+    friction: str = "diagonal",
+    coulomb: bool = False,
+    gravity: bool = True,
+    gravity_constraints: bool = True,
+    elastic: bool = False,
+    periodic_joints: tuple[int, ...] = (),
+    kinetic_ard: bool = False,
+    method: str = "auto",
+    validation=None,
+    hyperparameters: dict | None = None,
+    optimize: bool = True,
+    max_iter: int = 200,
+    restarts: int = 0,
+    seed: int = 0,
+    jitter: float = 1e-8,
+    progress: bool = False,
+):
+    r"""Fit a physically consistent Lagrangian-GP to joint torque data.
+
+    Args:
+        q, dq, ddq, tau: training data, each of shape (D, n_dof), SI units
+            (rad, rad/s, rad/s², Nm).
+        prior: parametric prior-mean robot (any :class:`~lagrangian_gp.robots.AbstractRobot`,
+            e.g. a rigid-body model), or ``None`` for a zero mean. The GP models the residual.
+        noise_tau: torque-noise covariance Σ_τ [Nm²]: a variance, a (n,) diagonal or (n, n).
+            Default 0.1 I (the paper's iiwa value; 0.1 is the *variance*).
+        noise_ddq: acceleration-noise covariance Σ_q̈ [rad²/s⁴], same forms; default 0.1 I.
+            Propagated into per-sample torque noise, see :func:`lagrangian_gp._model.noise_blocks`.
+        kernel: a full :class:`~lagrangian_gp.kernels.KernelConfig`; when given, the keyword
+            kernel options below are ignored.
+        friction, coulomb, gravity, gravity_constraints, elastic, periodic_joints, kinetic_ard:
+            the kernel parts, see :class:`~lagrangian_gp.kernels.KernelConfig`. Defaults suit a
+            typical arm: kinetic + gravity GP with G(0)=0, ∇G(0)=0, diagonal viscous friction.
+        method: ``"lsq"`` (held-out torque least squares, the paper's method; needs
+            ``validation``), ``"mll"`` (marginal likelihood), or ``"auto"`` (default):
+            ``"lsq"`` when ``validation`` is given, else ``"mll"``.
+        validation: ``(q, dq, ddq, tau)`` held-out samples for ``"lsq"``.
+        hyperparameters: initial values (constrained, physical units) overriding the defaults,
+            ``{name: array}``; names from :func:`~lagrangian_gp.kernels.param_specs`.
+        optimize: ``False`` conditions on the initial hyperparameters without fitting.
+        max_iter: L-BFGS iterations per start.
+        restarts: extra random starts (initial values perturbed, drawn from ``seed``); the best
+            objective wins. With ``restarts=0`` the fit is deterministic.
+        seed: seed of the restarts' random perturbations.
+        jitter: added to the Gram diagonal [Nm²].
+        progress: print optimiser progress to stderr.
+
+    Returns:
+        The conditioned :class:`~lagrangian_gp.LagrangianGP`; ``model.info`` records the method,
+        objective and iterations.
+
+    Raises:
+        ValueError: on malformed data (shapes, NaN/inf, empty), negative or malformed noise,
+            an unknown option, or a Cholesky failure (with what to change).
+    """
+    q, dq, ddq, tau = as_data(q, dq, ddq, tau)
+    n = q.shape[1]
+    cfg = kernel or KernelConfig(
+        n_dof=n,
+        kinetic_ard=kinetic_ard,
+        gravity=gravity,
+        gravity_constraints=gravity_constraints,
+        elastic=elastic,
+        friction=friction,
+        coulomb=coulomb,
+        periodic_joints=tuple(periodic_joints),
+    )
+    if cfg.n_dof != n:
+        raise ValueError(f"kernel.n_dof={cfg.n_dof} but the data have {n} joints.")
+    if prior is not None and getattr(prior, "n_dof", n) != n:
+        raise ValueError(f"prior has n_dof={prior.n_dof} but the data have {n} joints.")
+    Sig_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
+    Sig_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
+    if not (np.isfinite(jitter) and jitter >= 0):
+        raise ValueError(f"jitter must be a finite number >= 0, got {jitter!r}.")
+    if method == "auto":
+        method = "lsq" if validation is not None else "mll"
+    if method not in ("lsq", "mll"):
+        raise ValueError(f"method must be 'auto', 'lsq' or 'mll', got {method!r}.")
+    if method == "lsq":
+        if validation is None:
+            raise ValueError("method='lsq' needs validation=(q, dq, ddq, tau) held-out samples.")
+        val = tuple(jnp.asarray(a) for a in as_data(*validation, what="validation data"))
+        if val[0].shape[1] != n:
+            raise ValueError(f"validation data have {val[0].shape[1]} joints, training data {n}.")
+    else:
+        val = None
+
+    specs = param_specs(cfg)
+    init = {s.name: np.full(s.shape, s.init, dtype=np.float64) for s in specs}
+    for name, v in (hyperparameters or {}).items():
+        spec = next((s for s in specs if s.name == name), None)
+        if spec is None:
+            raise ValueError(
+                f"unknown hyperparameter {name!r}; this kernel has {[s.name for s in specs]}."
+            )
+        v = np.broadcast_to(np.asarray(v, dtype=np.float64), spec.shape).copy()
+        if np.any(v < spec.lo) or np.any(v > spec.hi):
+            raise ValueError(
+                f"hyperparameter {name!r}={v.tolist()} is outside its bounds "
+                f"[{spec.lo}, {spec.hi}]."
+            )
+        init[name] = v
+
+    X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
+    tau_j = jnp.asarray(tau)
+    meta = {"method": method if optimize else "none", "n_data": int(q.shape[0]), "seed": seed}
+    hp = init
+    if optimize:
+        obj = objective_function(cfg, specs, prior, X, tau_j, Sig_tau, Sig_ddq, jitter, method, val)
+        vg = jax.jit(jax.value_and_grad(obj))
+        u0 = np.asarray(pack(init, specs))
+        rng = np.random.default_rng(seed)
+        starts = [u0] + [u0 + rng.normal(0.0, 1.0, u0.shape) for _ in range(restarts)]
+        best = None
+        t0 = time.perf_counter()
+        for k, us in enumerate(starts):
+            res = _lbfgs(vg, us, max_iter, progress, label=f"start {k + 1}/{len(starts)}")
+            if best is None or res.fun < best.fun:
+                best = res
+        hp = unpack(jnp.asarray(best.x), specs)
+        meta.update(
+            objective=float(best.fun),
+            n_iter=int(best.nit),
+            converged=bool(best.success),
+            fit_seconds=round(time.perf_counter() - t0, 3),
+            restarts=restarts,
+        )
+    return _model.condition(
+        hp,
+        cfg,
+        X,
+        tau_j,
+        prior=prior,
+        noise_tau=Sig_tau,
+        noise_ddq=Sig_ddq,
+        jitter=jitter,
+        meta=meta,
+    )
+
+
+def _lbfgs(vg, u0, max_iter, progress, label):
+    state = {"last_grad": np.zeros_like(u0), "it": 0, "best": np.inf}
+
+    def fun(u):
+        v, g = vg(jnp.asarray(u))
+        v, g = float(v), np.asarray(g, dtype=np.float64)
+        if not (np.isfinite(v) and np.all(np.isfinite(g))):
+            # Cholesky failed for this trial point: reject it so the line search backtracks.
+            return 1e25, state["last_grad"]
+        state["last_grad"] = g
+        state["best"] = min(state["best"], v)
+        return v, g
+
+    def cb(_):
+        state["it"] += 1
+        if progress and (state["it"] % 10 == 0 or state["it"] == 1):
+            print(
+                f"  [lgp fit {label}] iter {state['it']:4d}/{max_iter}  objective "
+                f"{state['best']:.6g}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    res = scipy.optimize.minimize(
+        fun, u0, jac=True, method="L-BFGS-B", callback=cb, options={"maxiter": max_iter}
+    )
+    if not np.isfinite(res.fun) or res.fun >= 1e25:
+        raise ValueError(
+            "hyperparameter optimisation found no point where the Gram matrix is positive "
+            "definite; increase `jitter` or the noise, or give other initial hyperparameters."
+        )
+    return res

@@ -1,0 +1,405 @@
+# SPDX-License-Identifier: MIT
+r"""Latent energy kernels of the L-GP and the linear functionals that observe them.
+
+The L-GP places independent GP priors on
+
+* the kinetic energy :math:`T(q,\dot q)` with the quadratic-form kernel (paper eq. 12),
+* the potential energy :math:`V(q) = G(q) + U(q)`: gravitational (squared exponential) plus an
+  optional elastic part that is a quadratic form in ``q``,
+* the friction torque :math:`\tau_f(\dot q)` (paper eqs. 9-11), a vector-valued GP,
+* optional additive scalar GPs on chosen joints' torques (e.g. periodic transmission ripple).
+
+Everything the model observes or predicts is a *linear functional* of these latents: a torque
+sample is :math:`\mathcal L T + \nabla V + \tau_f + e`, the mass matrix is
+:math:`\partial^2 T/\partial\dot q^2`, the gravity torque is :math:`\nabla V` and so on. A
+:class:`Functional` says which operator acts on each latent; :func:`cross_covariance` applies
+two functionals to the two arguments of each latent kernel by autodiff, so no kernel block is
+ever derived by hand. The Euler-Lagrange operator is :func:`lagrangian_gp.mechanics.euler_lagrange`.
+
+Hyperparameters are a flat ``dict[str, Array]`` of *constrained* (physical) values; their
+bounds, initial values and the unconstrained parametrisation live in :class:`ParamSpec`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import mechanics
+
+__all__ = [
+    "KernelConfig",
+    "ParamSpec",
+    "param_specs",
+    "Functional",
+    "cross_covariance",
+    "torque_functional",
+    "tril_from_vector",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelConfig:
+    """Which latent GPs make up the L-GP prior (static structure, not hyperparameters).
+
+    Attributes:
+        n_dof: number of joints N.
+        kinetic_ard: one SE length scale per joint in Θ(q, q') instead of one shared.
+        gravity: include the gravitational-potential GP G(q).
+        gravity_constraints: condition on the noise-free virtual observations G(0) = 0 and
+            ∇G(0) = 0 (REFERENCES §1.4). They pin the arbitrary constant of the potential and
+            say that q = 0 is an equilibrium of the GP residual; switch off when it is not.
+        elastic: include the elastic-potential GP U(q) = ½ qᵀ K(q) q (quadratic form in q).
+        friction: ``"none"``, ``"diagonal"`` (N independent GPs for the damping coefficients)
+            or ``"full"`` (a coupled friction matrix) - paper eq. (11).
+        coulomb: add the Coulomb/dry part diag(h) K_d diag(h'), h = arctan(d_s dq).
+        coulomb_sharpness: d_s in h(dq) = arctan(d_s dq) [s/rad].
+        periodic_joints: 0-based joints that get an additive transmission GP on their torque,
+            periodic in q_j with a velocity-dependent amplitude (SE in dq_j).
+    """
+
+    n_dof: int
+    kinetic_ard: bool = False
+    gravity: bool = True
+    gravity_constraints: bool = True
+    elastic: bool = False
+    friction: str = "diagonal"
+    coulomb: bool = False
+    coulomb_sharpness: float = 100.0
+    periodic_joints: tuple[int, ...] = ()
+
+    def __post_init__(self):
+        if not isinstance(self.n_dof, int) or self.n_dof < 1:
+            raise ValueError(f"n_dof must be a positive integer, got {self.n_dof!r}.")
+        if self.friction not in ("none", "diagonal", "full"):
+            raise ValueError(
+                f"friction must be 'none', 'diagonal' or 'full', got {self.friction!r}."
+            )
+        if self.coulomb and self.friction == "none":
+            raise ValueError("coulomb=True needs friction='diagonal' or 'full'.")
+        bad = [j for j in self.periodic_joints if not 0 <= j < self.n_dof]
+        if bad:
+            raise ValueError(
+                f"periodic_joints must be 0-based joint indices in [0, {self.n_dof - 1}], "
+                f"got {bad}."
+            )
+        if self.coulomb_sharpness <= 0:
+            raise ValueError(f"coulomb_sharpness must be > 0, got {self.coulomb_sharpness}.")
+        if self.gravity_constraints and not (self.gravity or self.elastic):
+            object.__setattr__(self, "gravity_constraints", False)
+
+    @property
+    def n_virtual(self) -> int:
+        """Number of noise-free virtual observations (G(0) and ∇G(0))."""
+        return 1 + self.n_dof if self.gravity_constraints else 0
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["periodic_joints"] = list(self.periodic_joints)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "KernelConfig":
+        d = dict(d)
+        d["periodic_joints"] = tuple(d.get("periodic_joints", ()))
+        return cls(**d)
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamSpec:
+    r"""One hyperparameter block: shape, initial value and box bounds.
+
+    The optimiser works on an unconstrained ``u``; the physical value is
+    ``lo + (hi - lo) * sigmoid(u)`` (``log=False``) or ``exp`` of that in log space
+    (``log=True``), so every bound holds by construction.
+    """
+
+    name: str
+    shape: tuple[int, ...]
+    init: float
+    lo: float
+    hi: float
+    log: bool = True
+
+    def to_unconstrained(self, value):
+        value = jnp.asarray(value)
+        if self.log:
+            a, b, v = np.log(self.lo), np.log(self.hi), jnp.log(value)
+        else:
+            a, b, v = self.lo, self.hi, value
+        t = jnp.clip((v - a) / (b - a), 1e-9, 1 - 1e-9)
+        return jnp.log(t) - jnp.log1p(-t)
+
+    def to_constrained(self, u):
+        t = jax.nn.sigmoid(u)
+        if self.log:
+            return jnp.exp(np.log(self.lo) + (np.log(self.hi) - np.log(self.lo)) * t)
+        return self.lo + (self.hi - self.lo) * t
+
+
+def param_specs(cfg: KernelConfig) -> list[ParamSpec]:
+    """The hyperparameter blocks of a kernel configuration, with defaults for a typical arm.
+
+    Initial values follow the paper (hypervariances 1, shared kinetic length scale ≈ π) and the
+    bounds follow the authors' two-link set-up (REFERENCES §1.7), widened for heavier arms.
+    """
+    n = cfg.n_dof
+    ntri = n * (n + 1) // 2
+    specs = [
+        # Θ(q,q') = k_SE(q,q') S, S = L Lᵀ, L lower-triangular, entries ≥ 0 (eq. 12, App. E)
+        ParamSpec("kin_chol", (ntri,), 1.0, 0.0, 10.0, log=False),
+        ParamSpec("kin_ls", (n if cfg.kinetic_ard else 1,), np.pi, 0.05, 1e3),
+    ]
+    if cfg.gravity:
+        specs += [
+            ParamSpec("grav_std", (1,), 10.0, 1e-2, 1e3),
+            ParamSpec("grav_ls", (n,), 1.0, 0.05, 20.0),
+        ]
+    if cfg.elastic:
+        specs += [
+            ParamSpec("elast_chol", (ntri,), 1.0, 0.0, 10.0, log=False),
+            ParamSpec("elast_ls", (1,), np.pi, 0.05, 1e3),
+        ]
+    if cfg.friction == "diagonal":
+        specs += [
+            ParamSpec("visc_std", (n,), 1.0, 1e-3, 1e2),
+            ParamSpec("visc_ls", (n,), 1.0, 1e-2, 1e3),
+        ]
+    elif cfg.friction == "full":
+        specs += [
+            ParamSpec("visc_chol", (ntri,), 1.0, 0.0, 10.0, log=False),
+            ParamSpec("visc_ls", (n,), 1.0, 1e-2, 1e3),
+        ]
+    if cfg.coulomb:
+        if cfg.friction == "diagonal":
+            specs.append(ParamSpec("coul_std", (n,), 1.0, 1e-3, 1e2))
+        else:
+            specs.append(ParamSpec("coul_chol", (ntri,), 1.0, 0.0, 10.0, log=False))
+        specs.append(ParamSpec("coul_ls", (n,), 1.0, 1e-2, 1e3))
+    if cfg.periodic_joints:
+        k = len(cfg.periodic_joints)
+        specs += [
+            ParamSpec("per_std", (k,), 1.0, 1e-3, 1e2),
+            ParamSpec("per_period", (k,), 2 * np.pi, 1e-2, 20.0),
+            ParamSpec("per_ls", (k,), 1.0, 1e-2, 1e2),
+            ParamSpec("per_vel_ls", (k,), 1.0, 1e-2, 1e3),
+        ]
+    return specs
+
+
+def tril_from_vector(v, n: int):
+    """Lower-triangular (n, n) matrix from its n(n+1)/2 row-major entries."""
+    rows, cols = np.tril_indices(n)
+    return jnp.zeros((n, n), dtype=v.dtype).at[rows, cols].set(v)
+
+
+def _se(x, x2, ls):
+    r = (x - x2) / ls
+    return jnp.exp(-0.5 * jnp.sum(r * r))
+
+
+# ----------------------------------------------------------------------------- latent kernels
+def kinetic_kernel(hp, cfg: KernelConfig) -> Callable:
+    r"""Eq. (12), consistent form: :math:`k_T = \tfrac14 (\dot q\circ\dot q')^\top\Theta(q,q')(\dot q\circ\dot q')`.
+
+    ``Θ(q,q') = k_SE(q,q')·S`` with ``S = L Lᵀ`` element-wise non-negative, so T is exactly
+    quadratic in ``dq`` and ``M = ∂²T/∂dq²`` is a matrix-valued GP in ``q`` alone.
+    (The printed eq. (12) ends in ``diag(dq) dq`` - a typo, REFERENCES §10.)
+    """
+    n = cfg.n_dof
+    L = tril_from_vector(hp["kin_chol"], n)
+    S = L @ L.T
+    ls = hp["kin_ls"]
+
+    def k(q, dq, q2, dq2):
+        u = dq * dq2
+        return 0.25 * _se(q, q2, ls) * (u @ S @ u)
+
+    return k
+
+
+def potential_kernel(hp, cfg: KernelConfig) -> Callable:
+    r"""Kernel of V = G + U: :math:`\rho_g^2 k_{SE}(q,q';P_g)` plus the elastic quadratic form
+    :math:`\tfrac14 (q\circ q')^\top\Theta_U(q,q')(q\circ q')`."""
+    n = cfg.n_dof
+    parts = []
+    if cfg.gravity:
+        var = hp["grav_std"][0] ** 2
+        gls = hp["grav_ls"]
+        parts.append(lambda q, q2: var * _se(q, q2, gls))
+    if cfg.elastic:
+        Le = tril_from_vector(hp["elast_chol"], n)
+        Se = Le @ Le.T
+        els = hp["elast_ls"]
+
+        def ku(q, q2):
+            u = q * q2
+            return 0.25 * _se(q, q2, els) * (u @ Se @ u)
+
+        parts.append(ku)
+
+    def k(q, q2):
+        return sum(p(q, q2) for p in parts)
+
+    return k
+
+
+def _matrix_gp(hp, cfg, std_name, chol_name, ls_name, feature):
+    """diag(φ(dq)) [S ∘ k_SE(dq, dq')] diag(φ(dq')) with S diagonal or full (eq. 11)."""
+    n = cfg.n_dof
+    ls = hp[ls_name]
+    if cfg.friction == "diagonal":
+        var = hp[std_name] ** 2
+
+        def K(dq, dq2):
+            r = (dq - dq2) / ls
+            kv = var * jnp.exp(-0.5 * r * r)  # one SE per joint
+            return jnp.diag(feature(dq) * kv * feature(dq2))
+
+    else:
+        L = tril_from_vector(hp[chol_name], n)
+        S = L @ L.T
+
+        def K(dq, dq2):
+            f1, f2 = feature(dq), feature(dq2)
+            return jnp.outer(f1, f2) * S * _se(dq, dq2, ls)
+
+    return K
+
+
+def friction_kernel(hp, cfg: KernelConfig) -> Callable | None:
+    r"""Dissipative covariance (eq. 11): viscous :math:`\mathrm{diag}(\dot q)K_v\mathrm{diag}(\dot q')`
+    plus Coulomb :math:`\mathrm{diag}(h)K_d\mathrm{diag}(h')`, :math:`h=\arctan(d_s\dot q)`."""
+    if cfg.friction == "none":
+        return None
+    parts = [_matrix_gp(hp, cfg, "visc_std", "visc_chol", "visc_ls", lambda dq: dq)]
+    if cfg.coulomb:
+        ds = cfg.coulomb_sharpness
+        parts.append(
+            _matrix_gp(hp, cfg, "coul_std", "coul_chol", "coul_ls", lambda dq: jnp.arctan(ds * dq))
+        )
+
+    def K(dq, dq2):
+        return sum(p(dq, dq2) for p in parts)
+
+    return K
+
+
+def additive_kernel(hp, cfg: KernelConfig) -> Callable | None:
+    r"""Additive per-joint transmission GPs: for joint j,
+    :math:`\sigma^2\exp(-2\sin^2(\pi(q_j-q_j')/p)/\ell^2)\,k_{SE}(\dot q_j,\dot q_j';\ell_v)`."""
+    if not cfg.periodic_joints:
+        return None
+    idx = np.asarray(cfg.periodic_joints)
+    n = cfg.n_dof
+
+    def K(q, dq, q2, dq2):
+        s = jnp.sin(jnp.pi * (q[idx] - q2[idx]) / hp["per_period"])
+        kp = jnp.exp(-2.0 * s * s / hp["per_ls"] ** 2)
+        rv = (dq[idx] - dq2[idx]) / hp["per_vel_ls"]
+        kv = jnp.exp(-0.5 * rv * rv)
+        d = jnp.zeros((n,), dtype=q.dtype).at[idx].set(hp["per_std"] ** 2 * kp * kv)
+        return jnp.diag(d)
+
+    return K
+
+
+# ----------------------------------------------------------------------------- functionals
+class Functional(NamedTuple):
+    r"""A linear functional of the latent GPs, evaluated at one point.
+
+    Attributes:
+        T: operator on functions ``f(q, dq)`` of the kinetic latent, or ``None``. An operator
+            maps a function returning shape ``S`` to an array of shape ``S + (m,)``.
+        V: operator on functions ``f(q)`` of the potential latent, or ``None``.
+        F: velocity at which the friction latent enters (identity selection), or ``None``.
+        E: ``(q, dq)`` at which the additive latents enter, or ``None``.
+        size: output dimension m.
+    """
+
+    T: Callable | None
+    V: Callable | None
+    F: jax.Array | None
+    E: tuple | None
+    size: int
+
+
+def torque_functional(q, dq, ddq) -> Functional:
+    r"""Joint torque at x = (q, dq, ddq): :math:`\mathcal L T + \nabla V + \tau_f + e` (eq. 10)."""
+    n = q.shape[-1]
+    return Functional(
+        T=lambda f: mechanics.euler_lagrange(f)(q, dq, ddq),
+        V=lambda f: jax.jacfwd(f)(q),  # 𝓛(−V) = +∂V/∂q
+        F=dq,
+        E=(q, dq),
+        size=n,
+    )
+
+
+def mass_functional(q) -> Functional:
+    """vec(M(q)) = vec(∂²T/∂dq²), row-major, size N²."""
+    n = q.shape[-1]
+
+    def op(f):
+        h = jax.hessian(f, argnums=1)(q, jnp.zeros_like(q))  # S + (n, n)
+        return h.reshape(h.shape[:-2] + (n * n,))
+
+    return Functional(T=op, V=None, F=None, E=None, size=n * n)
+
+
+def gravity_functional(q) -> Functional:
+    """g(q) = ∂V/∂q."""
+    return Functional(T=None, V=lambda f: jax.jacfwd(f)(q), F=None, E=None, size=q.shape[-1])
+
+
+def friction_functional(dq) -> Functional:
+    """τ_f(dq)."""
+    return Functional(T=None, V=None, F=dq, E=None, size=dq.shape[-1])
+
+
+def additive_functional(q, dq) -> Functional:
+    """Sum of the additive (transmission) GPs at (q, dq)."""
+    return Functional(T=None, V=None, F=None, E=(q, dq), size=q.shape[-1])
+
+
+def virtual_functional(n: int, dtype) -> Functional:
+    """The virtual observations [G(0), ∇G(0)] of the potential latent, size 1 + N."""
+    zero = jnp.zeros((n,), dtype=dtype)
+
+    def op(f):
+        return jnp.concatenate([f(zero)[..., None], jax.jacfwd(f)(zero)], axis=-1)
+
+    return Functional(T=None, V=op, F=None, E=None, size=1 + n)
+
+
+def cross_covariance(hp, cfg: KernelConfig, A: Functional, B: Functional):
+    r"""cov(A[f], B[f]) of two functionals of the latent GPs, shape ``(A.size, B.size)``.
+
+    For a scalar latent with kernel k(u, v): ``B`` acts on ``v`` first, giving a function of
+    ``u`` with shape ``(B.size,)``; ``A`` then acts on ``u``, giving ``(B.size, A.size)``,
+    which is transposed. This is eq. (5), :math:`\mathcal T_x K \mathcal T_{x'}^\top`, by autodiff.
+    """
+    dtype = hp["kin_chol"].dtype
+    out = jnp.zeros((A.size, B.size), dtype=dtype)
+    if A.T is not None and B.T is not None:
+        kT = kinetic_kernel(hp, cfg)
+        inner = lambda q, dq: B.T(lambda q2, dq2: kT(q, dq, q2, dq2))  # noqa: E731
+        out = out + jnp.swapaxes(A.T(inner), -1, -2)
+    if A.V is not None and B.V is not None and (cfg.gravity or cfg.elastic):
+        kV = potential_kernel(hp, cfg)
+        inner = lambda q: B.V(lambda q2: kV(q, q2))  # noqa: E731
+        out = out + jnp.swapaxes(A.V(inner), -1, -2)
+    if A.F is not None and B.F is not None:
+        Kf = friction_kernel(hp, cfg)
+        if Kf is not None:
+            out = out + Kf(A.F, B.F)
+    if A.E is not None and B.E is not None:
+        Ke = additive_kernel(hp, cfg)
+        if Ke is not None:
+            out = out + Ke(*A.E, *B.E)
+    return out

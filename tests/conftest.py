@@ -1,0 +1,69 @@
+# SPDX-License-Identifier: MIT
+"""Strict JAX settings and shared (session-scoped) fitted models: JAX compiles are the hidden
+cost of this suite, so every test that needs a fitted L-GP reuses one of these."""
+
+import os
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_rank_promotion", "raise")
+jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import lagrangian_gp as lgp  # noqa: E402
+from lagrangian_gp.robots import TwoLinkArm  # noqa: E402
+
+N_BATCH = 16  # the one batch size used for batched queries (one compile per method)
+
+
+def two_link_data(rng, D, *, sigma_tau=0.0, sigma_ddq=0.0, qlim=1.0):
+    robot = TwoLinkArm()
+    q = rng.uniform(-qlim, qlim, (D, 2))
+    dq = rng.uniform(-1.5, 1.5, (D, 2))
+    ddq = rng.uniform(-4, 4, (D, 2))
+    tau = np.asarray(jax.vmap(robot.torque)(jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq)))
+    tau = tau + sigma_tau * rng.standard_normal(tau.shape)
+    ddq_m = ddq + sigma_ddq * rng.standard_normal(ddq.shape)
+    return q, dq, ddq_m, tau
+
+
+# Hyperparameters close to a fitted optimum for the two-link arm (avoids a long fit per test run).
+TWO_LINK_HP = {
+    "kin_chol": [4.0, 0.5, 0.05],
+    "kin_ls": [3.5],
+    "grav_std": [20.0],
+    "grav_ls": [2.0, 2.5],
+    "visc_std": [1.0, 1.0],
+    "visc_ls": [5.0, 5.0],
+}
+
+
+@pytest.fixture(scope="session")
+def robot():
+    return TwoLinkArm()
+
+
+@pytest.fixture(scope="session")
+def two_link_model():
+    """An L-GP conditioned on 40 noisy two-link samples (zero prior mean)."""
+    rng = np.random.default_rng(0)
+    data = two_link_data(rng, 40, sigma_tau=0.05, sigma_ddq=0.01)
+    model = lgp.fit(
+        *data, noise_tau=0.05**2, noise_ddq=0.01**2, hyperparameters=TWO_LINK_HP, optimize=False
+    )
+    return model, data
+
+
+@pytest.fixture(scope="session")
+def query_states():
+    rng = np.random.default_rng(123)
+    q = rng.uniform(-1, 1, (N_BATCH, 2))
+    dq = rng.uniform(-1.5, 1.5, (N_BATCH, 2))
+    ddq = rng.uniform(-4, 4, (N_BATCH, 2))
+    return q, dq, ddq
