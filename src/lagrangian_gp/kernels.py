@@ -37,6 +37,7 @@ __all__ = [
     "ParamSpec",
     "param_specs",
     "Functional",
+    "apply_operators",
     "cross_covariance",
     "torque_functional",
     "tril_from_vector",
@@ -377,23 +378,32 @@ def virtual_functional(n: int, dtype) -> Functional:
     return Functional(T=None, V=op, F=None, E=None, size=1 + n)
 
 
+def apply_operators(A_op: Callable, B_op: Callable, k: Callable):
+    r"""``A_u B_v k(u, v)`` for a scalar kernel ``k(*u, *v)``: shape ``(A.size, B.size)``.
+
+    ``B`` acts on the second argument first, giving a function of ``u`` with shape
+    ``(B.size,)``; ``A`` then acts on ``u`` and appends its axis, giving ``(B.size, A.size)``,
+    which is transposed. This is eq. (5), :math:`\mathcal T_x K \mathcal T_{x'}^\top`.
+    """
+
+    def inner(*u):
+        return B_op(lambda *v: k(*u, *v))
+
+    return jnp.swapaxes(A_op(inner), -1, -2)
+
+
 def cross_covariance(hp, cfg: KernelConfig, A: Functional, B: Functional):
     r"""cov(A[f], B[f]) of two functionals of the latent GPs, shape ``(A.size, B.size)``.
 
-    For a scalar latent with kernel k(u, v): ``B`` acts on ``v`` first, giving a function of
-    ``u`` with shape ``(B.size,)``; ``A`` then acts on ``u``, giving ``(B.size, A.size)``,
-    which is transposed. This is eq. (5), :math:`\mathcal T_x K \mathcal T_{x'}^\top`, by autodiff.
+    Sum over the independent latents of :func:`apply_operators` (scalar latents T and V) and
+    of the matrix kernels of the vector latents (friction, additive GPs).
     """
     dtype = hp["kin_chol"].dtype
     out = jnp.zeros((A.size, B.size), dtype=dtype)
     if A.T is not None and B.T is not None:
-        kT = kinetic_kernel(hp, cfg)
-        inner = lambda q, dq: B.T(lambda q2, dq2: kT(q, dq, q2, dq2))  # noqa: E731
-        out = out + jnp.swapaxes(A.T(inner), -1, -2)
+        out = out + apply_operators(A.T, B.T, kinetic_kernel(hp, cfg))
     if A.V is not None and B.V is not None and (cfg.gravity or cfg.elastic):
-        kV = potential_kernel(hp, cfg)
-        inner = lambda q: B.V(lambda q2: kV(q, q2))  # noqa: E731
-        out = out + jnp.swapaxes(A.V(inner), -1, -2)
+        out = out + apply_operators(A.V, B.V, potential_kernel(hp, cfg))
     if A.F is not None and B.F is not None:
         Kf = friction_kernel(hp, cfg)
         if Kf is not None:

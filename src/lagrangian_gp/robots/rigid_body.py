@@ -1,0 +1,465 @@
+# SPDX-License-Identifier: MIT
+r"""Serial rigid-body chains: a JAX model defined by its energies, and a pinocchio reference.
+
+:class:`RigidBodyChain` is a fixed-base serial chain of revolute joints written in JAX. It only
+implements forward kinematics and the two energies,
+
+.. math:: T(q,\dot q) = \sum_i \tfrac12 m_i \lVert v_{c,i}\rVert^2
+                        + \tfrac12 \omega_{b,i}^\top I_{c,i}\,\omega_{b,i}, \qquad
+          V(q) = -\sum_i m_i\, g^\top p_{c,i}(q),
+
+with the COM velocity :math:`v_{c,i}` and the body-frame angular velocity
+:math:`\omega_{b,i} = \mathrm{vee}(R_i^\top \dot R_i)` obtained by one ``jax.jvp`` of the link
+poses along :math:`\dot q`. ``M``, ``C`` (Christoffel form), ``g`` and the inverse dynamics come
+from :class:`~lagrangian_gp.robots.base.AbstractRobot` by autodiff: nothing is hand-derived.
+
+:class:`PinocchioRobot` wraps a pinocchio model (NumPy, not jittable) and serves as the
+independent reference (RNEA, CRBA, ABA, Coriolis matrix, joint-torque regressor) and as a fast
+simulator. Both use the same friction law
+
+.. math:: \tau_f(\dot q) = d_v \dot q + d_c \tfrac{2}{\pi}\arctan(d_s \dot q).
+
+Shipped descriptions (:func:`urdf_path`): ``"iiwa14"`` (KUKA LBR iiwa 14 R820 with Drake's public
+parameters, REFERENCES §7.1) and ``"two_link"`` (equal to :class:`~.analytic.TwoLinkArm` defaults
+when gravity is ``(0, 0, -10)``).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import os
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .base import AbstractRobot
+
+__all__ = [
+    "RigidBodyChain",
+    "chain_from_pinocchio",
+    "chain_from_urdf",
+    "PinocchioRobot",
+    "urdf_path",
+    "SHIPPED_URDFS",
+]
+
+SHIPPED_URDFS = ("iiwa14", "two_link")
+
+_REVOLUTE_AXES = {
+    "JointModelRX": (1.0, 0.0, 0.0),
+    "JointModelRY": (0.0, 1.0, 0.0),
+    "JointModelRZ": (0.0, 0.0, 1.0),
+}
+_REVOLUTE_TYPES = (*_REVOLUTE_AXES, "JointModelRevoluteUnaligned")
+
+
+def _float_array(x):
+    """``x`` as a JAX array of the default float type (float64 under x64)."""
+    return jnp.asarray(x, dtype=jnp.result_type(float))
+
+
+# Levi-Civita symbol: skew(a)[i, k] = sum_j eps_ijk a_j, so (a x b)_i = sum_jk eps_ijk a_j b_k.
+_EPS = np.zeros((3, 3, 3))
+_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
+_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
+
+
+def _skew(a):
+    """Cross-product matrix of the last axis of ``a``: ``skew(a) @ b = a × b``."""
+    return jnp.einsum("ijk,...j->...ik", _EPS, a)
+
+
+def _vee(W):
+    """Inverse of :func:`_skew` applied to the skew part of ``W`` (last two axes)."""
+    return 0.25 * jnp.einsum("ijk,...ik->...j", _EPS, W - W.swapaxes(-1, -2))
+
+
+def _friction_law(dq, viscous, coulomb, sharpness):
+    return viscous * dq + coulomb * (2.0 / np.pi) * jnp.arctan(sharpness * dq)
+
+
+class RigidBodyChain(AbstractRobot):
+    r"""Fixed-base serial chain of ``n`` revolute joints, single sample (vmap to batch).
+
+    Link ``i`` (0-based, ``i = 0..n-1``) is the body moved by joint ``i``; its frame is the joint
+    frame. With the base frame fixed at the world origin,
+
+    .. math:: {}^0T_i = {}^0T_{i-1}\;\big(R^{\mathrm{pl}}_i,\, t^{\mathrm{pl}}_i\big)\;
+              \mathrm{Rot}(a_i, q_i).
+
+    Fields (SI units):
+        rotation: ``(n, 3, 3)`` rotation of joint frame ``i`` in the frame of link ``i-1`` (or
+            of the base), at ``q_i = 0``.
+        translation: ``(n, 3)`` origin of joint frame ``i`` in the frame of link ``i-1`` [m].
+        axis: ``(n, 3)`` unit joint axis in joint frame ``i``.
+        mass: ``(n,)`` link masses [kg].
+        com: ``(n, 3)`` centre of mass in the link frame [m].
+        inertia: ``(n, 3, 3)`` rotational inertia about the COM, in the link frame [kg m^2].
+        gravity_vector: ``(3,)`` gravitational acceleration in the world frame [m/s^2].
+        viscous: ``(n,)`` viscous friction [Nm s/rad].
+        coulomb: ``(n,)`` Coulomb friction [Nm].
+        coulomb_sharpness: ``d_s`` of the smooth sign ``(2/π) arctan(d_s q̇)`` [s/rad].
+        n_dof: number of joints (static).
+
+    The gravity vector is a field named ``gravity_vector`` because :meth:`gravity` is the
+    generalized gravity torque ``g(q)`` of :class:`AbstractRobot`.
+    """
+
+    rotation: jax.Array
+    translation: jax.Array
+    axis: jax.Array
+    mass: jax.Array
+    com: jax.Array
+    inertia: jax.Array
+    gravity_vector: jax.Array
+    viscous: jax.Array
+    coulomb: jax.Array
+    coulomb_sharpness: float
+    n_dof: int = eqx.field(static=True)
+
+    def __init__(
+        self,
+        rotation,
+        translation,
+        axis,
+        mass,
+        com,
+        inertia,
+        gravity_vector=(0.0, 0.0, -9.81),
+        viscous=None,
+        coulomb=None,
+        coulomb_sharpness: float = 100.0,
+    ):
+        mass = _float_array(mass)
+        if mass.ndim != 1:
+            raise ValueError(f"mass must have shape (n,), got {mass.shape}")
+        n = mass.shape[0]
+        self.n_dof = int(n)
+        self.rotation = _float_array(rotation)
+        self.translation = _float_array(translation)
+        axis = _float_array(axis)
+        self.axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+        self.mass = mass
+        self.com = _float_array(com)
+        self.inertia = _float_array(inertia)
+        self.gravity_vector = _float_array(gravity_vector)
+        self.viscous = _per_joint(viscous, n, "viscous")
+        self.coulomb = _per_joint(coulomb, n, "coulomb")
+        self.coulomb_sharpness = coulomb_sharpness
+        expected = {
+            "rotation": (n, 3, 3),
+            "translation": (n, 3),
+            "axis": (n, 3),
+            "com": (n, 3),
+            "inertia": (n, 3, 3),
+            "gravity_vector": (3,),
+        }
+        for name, shape in expected.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
+
+    # --- kinematics ---
+    def link_poses(self, q):
+        """World rotation ``(n, 3, 3)`` and origin ``(n, 3)`` [m] of every link frame."""
+        K = _skew(self.axis)  # (n, 3, 3)
+        KK = K @ K
+
+        def step(carry, x):
+            R_parent, p_parent = carry
+            R_pl, t_pl, K_i, KK_i, q_i = x
+            # Rodrigues: Rot(a, q) = I + sin q K + (1 - cos q) K^2 for a unit axis a.
+            R_joint = jnp.eye(3, dtype=K_i.dtype) + jnp.sin(q_i) * K_i + (1.0 - jnp.cos(q_i)) * KK_i
+            R = R_parent @ R_pl @ R_joint
+            p = p_parent + R_parent @ t_pl
+            return (R, p), (R, p)
+
+        init = (jnp.eye(3, dtype=self.rotation.dtype), jnp.zeros(3, dtype=self.translation.dtype))
+        _, (R, p) = jax.lax.scan(step, init, (self.rotation, self.translation, K, KK, q))
+        return R, p
+
+    def com_positions(self, q):
+        """World positions of the link centres of mass, ``(n, 3)`` [m]."""
+        return self._rotations_and_coms(q)[1]
+
+    def _rotations_and_coms(self, q):
+        R, p = self.link_poses(q)
+        return R, p + jnp.einsum("nij,nj->ni", R, self.com)
+
+    # --- energies and friction ---
+    def kinetic_energy(self, q, dq):
+        (R, _), (dR, v_c) = jax.jvp(self._rotations_and_coms, (q,), (dq,))
+        omega = _vee(jnp.einsum("nji,njk->nik", R, dR))  # R^T Rdot = skew(omega_body)
+        translational = 0.5 * jnp.sum(self.mass * jnp.sum(v_c**2, axis=-1))
+        rotational = 0.5 * jnp.einsum("ni,nij,nj->", omega, self.inertia, omega)
+        return translational + rotational
+
+    def potential_energy(self, q):
+        c = self.com_positions(q)
+        return -jnp.sum(self.mass * (c @ self.gravity_vector))
+
+    def friction(self, dq):
+        return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
+
+
+def _per_joint(x, n, name):
+    if x is None:
+        return jnp.zeros(n, dtype=jnp.result_type(float))
+    x = _float_array(x)
+    if x.ndim == 0:
+        x = jnp.full((n,), x)
+    if x.shape != (n,):
+        raise ValueError(f"{name} friction must be a scalar or have shape ({n},), got {x.shape}")
+    return x
+
+
+def _np_per_joint(x, n, name):
+    if x is None:
+        return np.zeros(n)
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 0:
+        x = np.full(n, float(x))
+    if x.shape != (n,):
+        raise ValueError(f"{name} friction must be a scalar or have shape ({n},), got {x.shape}")
+    return np.array(x)
+
+
+# --- construction from pinocchio / URDF ---
+def _check_serial_revolute(model):
+    """Raise a ValueError unless ``model`` is a fixed-base serial chain of revolute joints."""
+    names = list(model.names)
+    joints = [model.joints[i] for i in range(1, model.njoints)]  # joint 0 is the universe
+    if model.nq != model.nv:
+        offending = [
+            f"'{names[i + 1]}' ({j.shortname()}: nq={j.nq}, nv={j.nv})"
+            for i, j in enumerate(joints)
+            if j.nq != j.nv
+        ]
+        raise ValueError(
+            f"model '{model.name}' has nq={model.nq} != nv={model.nv}; joints with nq != nv: "
+            f"{', '.join(offending) or 'none found'}. RigidBodyChain needs a fixed-base chain of "
+            "1-DoF revolute joints: load the URDF without a root (floating) joint and give "
+            "'continuous' joints type 'revolute' with limits."
+        )
+    for i, j in enumerate(joints):
+        if j.shortname() not in _REVOLUTE_TYPES:
+            raise ValueError(
+                f"joint '{names[i + 1]}' is of type {j.shortname()} (nq={j.nq}, nv={j.nv}); "
+                "RigidBodyChain supports only revolute joints "
+                f"({', '.join(_REVOLUTE_TYPES)}). Prismatic, planar, spherical, floating and mimic "
+                "joints are not supported: make the joint 'revolute' or 'fixed' in the URDF, or "
+                "lock it with pinocchio.buildReducedModel."
+            )
+    for i in range(1, model.njoints):
+        parent = model.parents[i]
+        if parent != i - 1:
+            children = {}
+            for k in range(1, model.njoints):
+                children.setdefault(model.parents[k], []).append(names[k])
+            branching = {names[p]: c for p, c in children.items() if len(c) > 1}
+            raise ValueError(
+                f"model '{model.name}' is not a serial chain: joint '{names[i]}' (index {i}) has "
+                f"parent '{names[parent]}' (index {parent}), expected '{names[i - 1]}' "
+                f"(index {i - 1}). Branches (parent: children): {branching}. RigidBodyChain "
+                "supports only serial chains: remove the extra branches from the URDF, make "
+                "them 'fixed', or lock them with pinocchio.buildReducedModel."
+            )
+    if np.any(np.asarray(model.armature) != 0.0):
+        raise ValueError(
+            f"model '{model.name}' has nonzero armature {np.asarray(model.armature)}; "
+            "rotor inertia is not modelled by RigidBodyChain: set model.armature to zero."
+        )
+
+
+def chain_from_pinocchio(
+    model, *, viscous=None, coulomb=None, gravity=None, coulomb_sharpness: float = 100.0
+) -> RigidBodyChain:
+    """A :class:`RigidBodyChain` with the kinematics and inertias of a pinocchio ``model``.
+
+    Args:
+        model: ``pinocchio.Model`` of a fixed-base serial chain of revolute joints (the inertia
+            of bodies attached by fixed joints is already merged into their parent joint's body
+            by pinocchio; bodies fixed to the universe do not enter the dynamics).
+        viscous, coulomb: friction coefficients, scalar or ``(n,)``; default zero.
+        gravity: ``(3,)`` world gravity [m/s^2]; default ``model.gravity.linear``.
+        coulomb_sharpness: ``d_s`` of the smooth Coulomb law.
+
+    Raises:
+        ValueError: if the model is not a fixed-base serial chain of revolute joints.
+    """
+    _check_serial_revolute(model)
+    n = model.nv
+    rot, trans, axes, mass, com, inertia = [], [], [], [], [], []
+    for i in range(1, model.njoints):
+        joint = model.joints[i]
+        kind = joint.shortname()
+        axis = _REVOLUTE_AXES[kind] if kind in _REVOLUTE_AXES else np.asarray(joint.extract().axis)
+        placement = model.jointPlacements[i]
+        body = model.inertias[i]
+        rot.append(np.asarray(placement.rotation))
+        trans.append(np.asarray(placement.translation))
+        axes.append(np.asarray(axis, dtype=np.float64))
+        mass.append(float(body.mass))
+        com.append(np.asarray(body.lever))
+        inertia.append(np.asarray(body.inertia))
+    if gravity is None:
+        gravity = np.asarray(model.gravity.linear)
+    return RigidBodyChain(
+        rotation=np.stack(rot),
+        translation=np.stack(trans),
+        axis=np.stack(axes),
+        mass=np.asarray(mass),
+        com=np.stack(com),
+        inertia=np.stack(inertia),
+        gravity_vector=np.asarray(gravity, dtype=np.float64),
+        viscous=_np_per_joint(viscous, n, "viscous"),
+        coulomb=_np_per_joint(coulomb, n, "coulomb"),
+        coulomb_sharpness=coulomb_sharpness,
+    )
+
+
+def _load_pinocchio_model(path_or_xml):
+    import pinocchio as pin
+
+    if isinstance(path_or_xml, str) and path_or_xml.lstrip().startswith("<"):
+        return pin.buildModelFromXML(path_or_xml)
+    path = Path(os.fspath(path_or_xml))
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"URDF file not found: {path} (pass a path, a URDF XML string, or urdf_path(name) "
+            f"with name in {SHIPPED_URDFS})"
+        )
+    return pin.buildModelFromUrdf(str(path))
+
+
+def chain_from_urdf(
+    path_or_xml_string, *, viscous=None, coulomb=None, gravity=None,
+    coulomb_sharpness: float = 100.0,
+) -> RigidBodyChain:
+    """A :class:`RigidBodyChain` from a URDF file path or XML string (parsed by pinocchio).
+
+    ``gravity`` defaults to pinocchio's ``(0, 0, -9.81)`` m/s^2 (URDF has no gravity); the
+    shipped ``"two_link"`` arm needs ``gravity=(0, 0, -10)`` to equal ``TwoLinkArm()``.
+    """
+    model = _load_pinocchio_model(path_or_xml_string)
+    return chain_from_pinocchio(
+        model, viscous=viscous, coulomb=coulomb, gravity=gravity,
+        coulomb_sharpness=coulomb_sharpness,
+    )
+
+
+def urdf_path(name: str) -> str:
+    """Path of a URDF shipped with the package: ``"iiwa14"`` or ``"two_link"``."""
+    if name not in SHIPPED_URDFS:
+        raise ValueError(
+            f"unknown robot description {name!r}; available: {', '.join(SHIPPED_URDFS)}"
+        )
+    resource = importlib.resources.files(__package__) / "urdf" / f"{name}.urdf"
+    path = Path(str(resource))
+    if not path.is_file():  # pragma: no cover - broken installation
+        raise FileNotFoundError(f"shipped URDF {name!r} missing at {path}")
+    return str(path)
+
+
+# --- pinocchio reference ---
+def _batched_np(fn, *args):
+    """Apply a single-sample NumPy function to ``(n,)`` or ``(B, n)`` inputs."""
+    args = [np.asarray(a, dtype=np.float64) for a in args]
+    if args[0].ndim == 1:
+        return fn(*args)
+    if any(a.ndim != 2 or a.shape[0] != args[0].shape[0] for a in args):
+        raise ValueError(f"inputs must all be (n,) or (B, n), got {[a.shape for a in args]}")
+    return np.stack([fn(*row) for row in zip(*args)])
+
+
+class PinocchioRobot:
+    r"""NumPy wrapper of a pinocchio model/data pair (not jittable), single sample or batch.
+
+    Every method takes ``(n,)`` arrays (one sample) or ``(B, n)`` arrays (a batch, looped in
+    Python) and returns NumPy arrays. Friction follows the same law as :class:`RigidBodyChain`,
+    ``viscous * dq + coulomb * (2/π) arctan(coulomb_sharpness * dq)``; it enters :meth:`torque`
+    and :meth:`forward_dynamics` only (not :meth:`regressor`).
+    """
+
+    def __init__(self, model, *, viscous=None, coulomb=None, coulomb_sharpness: float = 100.0,
+                 gravity=None):
+        import pinocchio as pin
+
+        self._pin = pin
+        self.model = pin.Model(model)  # a copy: setting gravity must not touch the caller's model
+        if gravity is not None:
+            self.model.gravity.linear = np.asarray(gravity, dtype=np.float64)
+        self.data = self.model.createData()
+        self.viscous = _np_per_joint(viscous, self.model.nv, "viscous")
+        self.coulomb = _np_per_joint(coulomb, self.model.nv, "coulomb")
+        self.coulomb_sharpness = float(coulomb_sharpness)
+
+    @classmethod
+    def from_urdf(cls, path_or_xml, **kwargs) -> PinocchioRobot:
+        """Load a fixed-base model from a URDF path or XML string; ``kwargs`` as ``__init__``."""
+        return cls(_load_pinocchio_model(path_or_xml), **kwargs)
+
+    @property
+    def n_dof(self) -> int:
+        return int(self.model.nv)
+
+    def friction(self, dq):
+        dq = np.asarray(dq, dtype=np.float64)
+        smooth_sign = (2.0 / np.pi) * np.arctan(self.coulomb_sharpness * dq)
+        return self.viscous * dq + self.coulomb * smooth_sign
+
+    def mass_matrix(self, q):
+        def f(q):
+            M = self._pin.crba(self.model, self.data, q)
+            U = np.triu(M)
+            return U + np.triu(M, 1).T
+
+        return _batched_np(f, q)
+
+    def coriolis_matrix(self, q, dq):
+        return _batched_np(
+            lambda q, dq: np.array(self._pin.computeCoriolisMatrix(self.model, self.data, q, dq)),
+            q, dq,
+        )
+
+    def gravity(self, q):
+        return _batched_np(
+            lambda q: np.array(self._pin.computeGeneralizedGravity(self.model, self.data, q)), q
+        )
+
+    def torque(self, q, dq, ddq):
+        return _batched_np(
+            lambda q, dq, ddq: np.array(self._pin.rnea(self.model, self.data, q, dq, ddq))
+            + self.friction(dq),
+            q, dq, ddq,
+        )
+
+    def forward_dynamics(self, q, dq, tau):
+        return _batched_np(
+            lambda q, dq, tau: np.array(
+                self._pin.aba(self.model, self.data, q, dq, tau - self.friction(dq))
+            ),
+            q, dq, tau,
+        )
+
+    def regressor(self, q, dq, ddq):
+        """Joint-torque regressor ``Y``, ``(n, 10 n)`` (or ``(B, n, 10 n)``): ``Y π = rnea``."""
+        return _batched_np(
+            lambda q, dq, ddq: np.array(
+                self._pin.computeJointTorqueRegressor(self.model, self.data, q, dq, ddq)
+            ),
+            q, dq, ddq,
+        )
+
+    def dynamic_parameters(self):
+        """Stacked inertial parameters ``π`` ``(10 n,)`` in pinocchio's order
+        ``(m, m c, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz)`` per body, inertia about the joint frame
+        origin, matching :meth:`regressor`."""
+        return np.concatenate(
+            [
+                np.asarray(self.model.inertias[i].toDynamicParameters())
+                for i in range(1, self.model.njoints)
+            ]
+        )
