@@ -8,6 +8,7 @@ deterministic: the loaded model's predictions equal the saved model's.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import os
 from pathlib import Path
@@ -57,6 +58,10 @@ def robot_from_arrays(spec: dict, arrays, prefix: str):
         kw[name] = tuple(kw[name])
     for name in spec["array_fields"]:
         kw[name] = jnp.asarray(arrays[f"{prefix}{name}"])
+    # classes with their own __init__ derive some fields (e.g. n_dof from the mass vector)
+    accepted = inspect.signature(cls.__init__).parameters
+    if not any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
+        kw = {k: v for k, v in kw.items() if k in accepted}
     return cls(**kw)
 
 

@@ -413,12 +413,16 @@ def condition(
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
     A, y = _build_jit(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
     L = jnp.linalg.cholesky(A)
-    if not bool(jnp.all(jnp.isfinite(L))):
+    # A pivot ratio below ~1e-14 means A is singular to working precision (e.g. duplicate
+    # noise-free samples): the factor "succeeds" but alpha would be meaningless.
+    pivots = jnp.diag(L) ** 2
+    ratio = float(jnp.min(pivots) / jnp.max(jnp.diag(A))) if bool(jnp.all(jnp.isfinite(L))) else 0.0
+    if not ratio > 1e-14:
         ev = float(np.linalg.eigvalsh(np.asarray(A)).min())
         raise ValueError(
-            f"Cholesky factorisation of the {A.shape[0]}x{A.shape[0]} Gram matrix failed "
-            f"(smallest eigenvalue {ev:.3g}, jitter={jitter:g}). Increase `jitter` (e.g. x100), "
-            "increase the torque noise, or remove duplicate samples."
+            f"Cholesky factorisation of the {A.shape[0]}x{A.shape[0]} Gram matrix failed or is "
+            f"singular to working precision (smallest eigenvalue {ev:.3g}, jitter={jitter:g}). "
+            "Increase `jitter` (e.g. x100), increase the torque noise, or remove duplicate samples."
         )
     eye = jnp.eye(A.shape[0], dtype=A.dtype)
     L_inv = jax.scipy.linalg.solve_triangular(L, eye, lower=True)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import sys
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,7 +26,7 @@ from . import _model
 from ._validate import as_data, as_noise
 from .kernels import KernelConfig, ParamSpec, param_specs
 
-__all__ = ["fit", "objective_function", "pack", "unpack"]
+__all__ = ["fit", "objective", "pack", "unpack"]
 
 
 def unpack(u, specs: list[ParamSpec]) -> dict:
@@ -43,33 +44,31 @@ def pack(hp: dict, specs: list[ParamSpec]):
     return jnp.concatenate([jnp.ravel(s.to_unconstrained(hp[s.name])) for s in specs])
 
 
-def objective_function(cfg, specs, prior, X, tau, noise_tau, noise_ddq, jitter, method, validation):
-    """The scalar objective of the unconstrained vector ``u`` (pure, differentiable)."""
+def objective(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation):
+    """The scalar objective of the unconstrained vector ``u`` (pure, differentiable).
 
-    def nll(u):
-        hp = unpack(u, specs)
-        A, y = _model.build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
-        L = jnp.linalg.cholesky(A)
-        a = jax.scipy.linalg.cho_solve((L, True), y)
+    ``method="mll"``: negative log marginal likelihood per observation; ``"lsq"``: mean squared
+    posterior-mean torque error on ``validation = (q, dq, ddq, tau)``.
+    """
+    hp = unpack(u, specs)
+    A, y = _model.build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
+    L = jnp.linalg.cholesky(A)
+    a = jax.scipy.linalg.cho_solve((L, True), y)
+    if method == "mll":
         n_obs = y.shape[0]
         # GPML eq. (2.30), divided by the number of observations for a well-scaled optimum
         val = 0.5 * y @ a + jnp.sum(jnp.log(jnp.diag(L))) + 0.5 * n_obs * jnp.log(2 * jnp.pi)
         return val / n_obs
+    vq, vdq, vddq, vtau = validation
+    C = _model.cross_observations(hp, cfg, (vq, vdq, vddq), X)
+    pred = (C @ a).reshape(vtau.shape)
+    pred = pred + jax.vmap(lambda a_, b_, c_: _model._prior_torque(prior, a_, b_, c_))(vq, vdq, vddq)
+    return jnp.mean((pred - vtau) ** 2)
 
-    def lsq(u):
-        hp = unpack(u, specs)
-        A, y = _model.build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
-        L = jnp.linalg.cholesky(A)
-        a = jax.scipy.linalg.cho_solve((L, True), y)
-        vq, vdq, vddq, vtau = validation
-        C = _model.cross_observations(hp, cfg, (vq, vdq, vddq), X)
-        pred = (C @ a).reshape(vtau.shape)
-        pred = pred + jax.vmap(lambda a_, b_, c_: _model._prior_torque(prior, a_, b_, c_))(
-            vq, vdq, vddq
-        )
-        return jnp.mean((pred - vtau) ** 2)
 
-    return nll if method == "mll" else lsq
+# One compiled value-and-gradient per (kernel structure, method, data shapes): repeated fits,
+# restarts and CLI calls on data of the same size reuse it.
+_value_and_grad = eqx.filter_jit(jax.value_and_grad(objective))
 
 
 def fit(
@@ -170,7 +169,7 @@ def fit(
     else:
         val = None
 
-    specs = param_specs(cfg)
+    specs = tuple(param_specs(cfg))
     init = {s.name: np.full(s.shape, s.init, dtype=np.float64) for s in specs}
     for name, v in (hyperparameters or {}).items():
         spec = next((s for s in specs if s.name == name), None)
@@ -191,8 +190,11 @@ def fit(
     meta = {"method": method if optimize else "none", "n_data": int(q.shape[0]), "seed": seed}
     hp = init
     if optimize:
-        obj = objective_function(cfg, specs, prior, X, tau_j, Sig_tau, Sig_ddq, jitter, method, val)
-        vg = jax.jit(jax.value_and_grad(obj))
+        args = (cfg, specs, method, prior, X, tau_j, Sig_tau, Sig_ddq, jnp.asarray(jitter), val)
+
+        def vg(u):
+            return _value_and_grad(u, *args)
+
         u0 = np.asarray(pack(init, specs))
         rng = np.random.default_rng(seed)
         starts = [u0] + [u0 + rng.normal(0.0, 1.0, u0.shape) for _ in range(restarts)]

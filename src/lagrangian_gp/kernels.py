@@ -143,7 +143,7 @@ class ParamSpec:
         return self.lo + (self.hi - self.lo) * t
 
 
-def param_specs(cfg: KernelConfig) -> list[ParamSpec]:
+def param_specs(cfg: KernelConfig) -> tuple[ParamSpec, ...]:
     """The hyperparameter blocks of a kernel configuration, with defaults for a typical arm.
 
     Initial values follow the paper (hypervariances 1, shared kinetic length scale ≈ π) and the
@@ -190,7 +190,7 @@ def param_specs(cfg: KernelConfig) -> list[ParamSpec]:
             ParamSpec("per_ls", (k,), 1.0, 1e-2, 1e2),
             ParamSpec("per_vel_ls", (k,), 1.0, 1e-2, 1e3),
         ]
-    return specs
+    return tuple(specs)
 
 
 def tril_from_vector(v, n: int):

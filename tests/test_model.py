@@ -1,0 +1,245 @@
+# SPDX-License-Identifier: MIT
+"""The conditioned L-GP: physical structure, identities, recovery, I/O and bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import N_BATCH, TWO_LINK_HP, two_link_data
+
+import lagrangian_gp as lgp
+from lagrangian_gp.robots import TwoLinkArm
+
+
+def _grid(lim):
+    g = np.linspace(-lim, lim, int(np.sqrt(N_BATCH)))
+    return np.array([(a, b) for a in g for b in g])
+
+
+@pytest.mark.parametrize("lim", [1.0, np.pi / 2])
+def test_mass_matrix_symmetric_positive_definite_on_grid(two_link_model, lim):
+    model, _ = two_link_model
+    M = np.asarray(model.mass_matrix(_grid(lim)))
+    assert M.shape == (N_BATCH, 2, 2)
+    np.testing.assert_array_equal(M, np.swapaxes(M, 1, 2))
+    assert np.linalg.eigvalsh(M).min() > 0.05
+
+
+def test_mdot_minus_2c_is_skew(two_link_model, query_states):
+    model, _ = two_link_model
+    q, dq, _ = query_states
+    h = 1e-5
+    dM = (np.asarray(model.mass_matrix(q + h * dq)) - np.asarray(model.mass_matrix(q - h * dq))) / (2 * h)
+    N = dM - 2 * np.asarray(model.coriolis_matrix(q, dq))
+    assert np.max(np.abs(N + np.swapaxes(N, 1, 2))) < 1e-6 * max(1.0, np.max(np.abs(N)))
+
+
+def test_pinocchio_style_identities(two_link_model, query_states):
+    model, _ = two_link_model
+    q, dq, ddq = query_states
+    z = np.zeros_like(q)
+    g = np.asarray(model.gravity(q))
+    np.testing.assert_allclose(g, model.torque(q, z, z).mean, atol=1e-9)
+    Cdq = np.einsum("bij,bj->bi", np.asarray(model.coriolis_matrix(q, dq)), dq)
+    f = np.asarray(model.friction(dq))
+    np.testing.assert_allclose(Cdq, np.asarray(model.torque(q, dq, z).mean) - g - f, atol=1e-8)
+    # eq. (13): the torque posterior splits exactly into its physical components
+    M = np.asarray(model.mass_matrix(q))
+    tau = np.asarray(model.torque(q, dq, ddq).mean)
+    np.testing.assert_allclose(tau, np.einsum("bij,bj->bi", M, ddq) + Cdq + g + f, atol=1e-8)
+
+
+def test_energy_structure(two_link_model, query_states):
+    model, _ = two_link_model
+    q, dq, _ = query_states
+    T = np.asarray(model.kinetic_energy(q, dq))
+    M = np.asarray(model.mass_matrix(q))
+    np.testing.assert_allclose(T, 0.5 * np.einsum("bi,bij,bj->b", dq, M, dq), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(model.kinetic_energy(q, 3.0 * dq)), 9.0 * T, rtol=1e-9)
+    # virtual observations G(0) = 0, ∇G(0) = 0 hold (noise-free)
+    assert abs(float(model.potential_energy(np.zeros(2)))) < 1e-6
+    np.testing.assert_allclose(model.gravity(np.zeros(2)), 0.0, atol=1e-6)
+
+
+def test_forward_dynamics_inverts_the_posterior_mean(two_link_model, query_states):
+    model, _ = two_link_model
+    q, dq, ddq = query_states
+    tau = np.asarray(model.torque(q, dq, ddq).mean)
+    np.testing.assert_allclose(model.forward_dynamics(q, dq, tau), ddq, atol=1e-8)
+
+
+def test_recovers_true_mass_gravity_friction(two_link_model, robot, query_states):
+    """40 noisy samples (σ_τ = 0.05 Nm) of the two-link arm, zero prior: stated tolerances."""
+    model, _ = two_link_model
+    q, dq, ddq = query_states
+    M_err = np.abs(np.asarray(model.mass_matrix(q)) - np.asarray(jax.vmap(robot.mass_matrix)(q)))
+    g_err = np.abs(np.asarray(model.gravity(q)) - np.asarray(jax.vmap(robot.gravity)(q)))
+    f_err = np.abs(np.asarray(model.friction(dq)) - np.asarray(jax.vmap(robot.friction)(dq)))
+    tau_err = np.asarray(model.torque(q, dq, ddq).mean) - np.asarray(jax.vmap(robot.torque)(q, dq, ddq))
+    assert M_err.max() < 0.15, M_err.max()  # kg m² (M_11 ranges 2.1-4.2)
+    assert g_err.max() < 0.5, g_err.max()  # Nm (|g| up to 17)
+    assert f_err.max() < 0.3, f_err.max()  # Nm (|τ_f| up to 1.5)
+    assert np.sqrt(np.mean(tau_err**2)) < 0.2  # Nm
+
+
+def test_posterior_covariance_is_psd_and_shrinks_at_data(two_link_model, query_states):
+    model, data = two_link_model
+    q, dq, ddq = query_states
+    cov = np.asarray(model.torque(q, dq, ddq).cov)
+    assert cov.shape == (N_BATCH, 2, 2)
+    np.testing.assert_allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-12)
+    assert np.linalg.eigvalsh(cov).min() > -1e-9
+    far = model.torque(np.array([6.0, -6.0]), np.array([2.0, 2.0]), np.array([4.0, 4.0])).cov
+    near = model.torque(data[0][0], data[1][0], data[2][0]).cov
+    assert np.trace(near) < 0.05 * np.trace(far)
+    Md = model.mass_matrix_distribution(q[:1].reshape(1, 2))
+    assert Md.cov.shape == (1, 4, 4) and Md.mean.shape == (1, 2, 2)
+    for dist in (model.gravity_distribution(q[0]), model.friction_distribution(dq[0])):
+        assert dist.mean.shape == (2,) and dist.cov.shape == (2, 2)
+        assert np.linalg.eigvalsh(np.asarray(dist.cov)).min() > -1e-9
+
+
+def test_batch_equals_single(two_link_model, query_states):
+    model, _ = two_link_model
+    q, dq, ddq = query_states
+    batched = model.torque(q, dq, ddq)
+    for i in (0, 5):
+        one = model.torque(q[i], dq[i], ddq[i])
+        np.testing.assert_allclose(one.mean, batched.mean[i], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(one.cov, batched.cov[i], rtol=1e-10, atol=1e-12)
+
+
+def test_noise_free_interpolation_at_the_data():
+    rng = np.random.default_rng(5)
+    data = two_link_data(rng, 6)
+    model = lgp.fit(*data, noise_tau=0.0, noise_ddq=0.0, jitter=1e-10, hyperparameters=TWO_LINK_HP, optimize=False)
+    pred = model.torque(*data[:3])
+    np.testing.assert_allclose(pred.mean, data[3], atol=1e-5)
+    assert np.max(np.abs(np.asarray(pred.cov))) < 1e-5
+
+
+def test_prior_mean_dominates_far_from_data():
+    """With a misspecified rigid-body prior, M̂ → M0 where there are no data (SE decay in q)."""
+    rng = np.random.default_rng(6)
+    data = two_link_data(rng, 6, sigma_tau=0.05)
+    prior = TwoLinkArm(m2=1.5, damping=(0.5, 1.5))
+    model = lgp.fit(*data, prior=prior, noise_tau=0.05**2, noise_ddq=1e-4, hyperparameters=TWO_LINK_HP, optimize=False)
+    q_far = np.array([40.0, -40.0])
+    np.testing.assert_allclose(model.mass_matrix(q_far), prior.mass_matrix(jnp.asarray(q_far)), atol=1e-9)
+    near = np.asarray(model.torque(*(d[0] for d in data[:3])).mean)
+    assert np.max(np.abs(near - data[3][0])) < np.max(np.abs(np.asarray(prior.torque(*(jnp.asarray(d[0]) for d in data[:3]))) - data[3][0]))
+
+
+def test_save_load_roundtrip(two_link_model, query_states, tmp_path):
+    model, _ = two_link_model
+    q, dq, ddq = query_states
+    path = tmp_path / "model.npz"
+    model.save(path)
+    loaded = lgp.load(path)
+    a, b = model.torque(q, dq, ddq), loaded.torque(q, dq, ddq)
+    np.testing.assert_array_equal(np.asarray(a.mean), np.asarray(b.mean))
+    np.testing.assert_array_equal(np.asarray(a.cov), np.asarray(b.cov))
+    assert loaded.info == model.info and loaded.cfg == model.cfg
+    with pytest.raises(FileExistsError, match="overwrite"):
+        model.save(path)
+    model.save(path, overwrite=True)
+    bad = tmp_path / "other.npz"
+    np.savez(bad, x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a lagrangian_gp model"):
+        lgp.load(bad)
+    with pytest.raises(FileNotFoundError):
+        lgp.load(tmp_path / "missing.npz")
+    with pytest.raises(ValueError, match=".npz"):
+        model.save(tmp_path / "model.pkl")
+
+
+def test_save_load_with_rigid_body_prior(tmp_path):
+    from lagrangian_gp.robots import chain_from_urdf, urdf_path
+
+    chain = chain_from_urdf(urdf_path("two_link"), gravity=(0.0, 0.0, -10.0), viscous=[0.8, 0.8])
+    rng = np.random.default_rng(8)
+    data = two_link_data(rng, 5, sigma_tau=0.05)
+    model = lgp.fit(*data, prior=chain, noise_tau=0.01, noise_ddq=1e-4, hyperparameters=TWO_LINK_HP, optimize=False)
+    model.save(tmp_path / "m.npz")
+    loaded = lgp.load(tmp_path / "m.npz")
+    x = tuple(d[:2] for d in data[:3])
+    np.testing.assert_array_equal(np.asarray(model.torque(*x).mean), np.asarray(loaded.torque(*x).mean))
+
+
+def test_fit_optimises_reproducibly():
+    rng = np.random.default_rng(9)
+    tr = two_link_data(rng, 8, sigma_tau=0.05, sigma_ddq=0.01)
+    va = two_link_data(rng, 8, sigma_tau=0.05, sigma_ddq=0.01)
+    kw = dict(noise_tau=0.05**2, noise_ddq=1e-4, max_iter=4, hyperparameters=TWO_LINK_HP)
+    m1 = lgp.fit(*tr, method="mll", restarts=1, seed=3, **kw)
+    m2 = lgp.fit(*tr, method="mll", restarts=1, seed=3, **kw)
+    assert m1.info["method"] == "mll" and np.isfinite(m1.info["objective"])
+    for k in m1.hyperparameters:
+        np.testing.assert_array_equal(np.asarray(m1.hyperparameters[k]), np.asarray(m2.hyperparameters[k]))
+    m0 = lgp.fit(*tr, optimize=False, **kw)
+    from lagrangian_gp.fit import _value_and_grad, pack
+    from lagrangian_gp.kernels import param_specs
+
+    specs = param_specs(m0.cfg)
+    X = (m0.q, m0.dq, m0.ddq)
+    args = (m0.cfg, specs, "lsq", None, X, m0.tau, m0.noise_tau, m0.noise_ddq, jnp.asarray(1e-8))
+    vl = tuple(jnp.asarray(a) for a in va)
+    f0, _ = _value_and_grad(pack(m0.hyperparameters, specs), *args, vl)
+    m3 = lgp.fit(*tr, method="auto", validation=va, **kw)
+    assert m3.info["method"] == "lsq" and m3.info["objective"] <= float(f0) + 1e-12
+    for s in specs:
+        v = np.asarray(m3.hyperparameters[s.name])
+        assert np.all(v >= s.lo) and np.all(v <= s.hi)
+
+
+class TestBadInput:
+    def test_mismatched_shapes(self):
+        q = np.zeros((5, 2))
+        with pytest.raises(ValueError, match=r"dq.shape=\(4, 2\)"):
+            lgp.fit(q, np.zeros((4, 2)), q, q)
+
+    def test_joint_count_mismatch_at_query(self, two_link_model):
+        model, _ = two_link_model
+        with pytest.raises(ValueError, match="3 joints.*n_dof=2"):
+            model.torque(np.zeros(3), np.zeros(3), np.zeros(3))
+        with pytest.raises(ValueError, match="equal shapes"):
+            model.torque(np.zeros((2, 2)), np.zeros((3, 2)), np.zeros((2, 2)))
+
+    def test_nan_and_inf(self, two_link_model):
+        q = np.zeros((5, 2))
+        tau = q.copy()
+        tau[2, 1] = np.nan
+        with pytest.raises(ValueError, match=r"tau contains NaN or inf \(first at index \(2, 1\)\)"):
+            lgp.fit(q, q, q, tau)
+        with pytest.raises(ValueError, match="NaN or inf"):
+            two_link_model[0].mass_matrix(np.array([0.0, np.inf]))
+
+    def test_negative_noise(self):
+        q = np.random.default_rng(0).normal(size=(5, 2))
+        with pytest.raises(ValueError, match="positive semi-definite"):
+            lgp.fit(q, q, q, q, noise_tau=-0.1)
+        with pytest.raises(ValueError, match="noise_ddq"):
+            lgp.fit(q, q, q, q, noise_ddq=[0.1, 0.1, 0.1])
+
+    def test_empty_data(self):
+        e = np.zeros((0, 2))
+        with pytest.raises(ValueError, match="empty"):
+            lgp.fit(e, e, e, e)
+
+    def test_bad_options(self):
+        q = np.random.default_rng(0).normal(size=(5, 2))
+        with pytest.raises(ValueError, match="validation"):
+            lgp.fit(q, q, q, q, method="lsq")
+        with pytest.raises(ValueError, match="method"):
+            lgp.fit(q, q, q, q, method="adam")
+        with pytest.raises(ValueError, match="unknown hyperparameter"):
+            lgp.fit(q, q, q, q, hyperparameters={"lengthscale": 1.0})
+        with pytest.raises(ValueError, match="outside its bounds"):
+            lgp.fit(q, q, q, q, hyperparameters={"kin_ls": -1.0})
+
+    def test_cholesky_failure_names_the_fix(self):
+        rng = np.random.default_rng(1)
+        d = two_link_data(rng, 3)
+        dup = tuple(np.vstack([a, a]) for a in d)
+        with pytest.raises(ValueError, match="Cholesky.*jitter"):
+            lgp.fit(*dup, noise_tau=0.0, noise_ddq=0.0, jitter=0.0, hyperparameters=TWO_LINK_HP, optimize=False)
