@@ -24,7 +24,7 @@ __all__ = ["StandardGP", "fit_standard_gp"]
 
 
 def _se_gram(Xa, Xb, std, ls):
-    r = (Xa[:, None, :] - Xb[None, :, :]) / ls
+    r = (Xa[:, None, :] - Xb[None, :, :]) / ls[None, None, :]
     return std**2 * jnp.exp(-0.5 * jnp.sum(r * r, axis=-1))
 
 

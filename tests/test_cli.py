@@ -1,0 +1,48 @@
+# SPDX-License-Identifier: MIT
+"""End-to-end: `lgp reproduce fig4 fig5 --small` writes its files with the JSON convention."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from lagrangian_gp.cli import main
+
+
+def test_reproduce_two_link_small(tmp_path, capsys):
+    out = tmp_path / "res"
+    assert main(["reproduce", "fig4", "fig5", "--small", "--out", str(out)]) == 0
+    for name in ("fig4", "fig5"):
+        data = json.loads((out / f"{name}.json").read_text())
+        assert set(data) >= {"lgp", "true", "setup"}
+        for f in data["setup"]["files"]:
+            assert (out / f).exists(), f
+        assert list(out.glob(f"{name}_*.png"))
+        assert (out / f"{name}.npz").exists()
+    f4 = json.loads((out / "fig4.json").read_text())
+    assert f4["lgp"]["mass_asym_max_grid_kgm2"] == 0.0
+    assert f4["lgp"]["skew_residual_max_random_kgm2ps"] < 1e-5
+    assert f4["lgp"]["torque_rms_test_Nm"] > 0 and f4["segp"]["torque_rms_test_Nm"] > 0
+    f5 = json.loads((out / "fig5.json").read_text())
+    # passivity of the learned, damped, unforced dynamics: the energy never rises
+    assert f5["lgp"]["energy_increase_max_sim_J"] < 1e-6
+    arr = np.load(out / "fig4.npz")
+    assert arr["eig_lgp"].shape == arr["eig_true"].shape
+    # a rerun replaces its own files, nothing else
+    (out / "keep.txt").write_text("user file")
+    assert main(["reproduce", "fig5", "--small", "--out", str(out)]) == 0
+    assert (out / "keep.txt").read_text() == "user file"
+
+
+def test_cli_errors_are_one_line(capsys):
+    assert main(["reproduce", "fig99"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown experiment" in err and len(err.strip().splitlines()) == 1
+    assert main(["reproduce", "--list"]) == 0
+    assert "fig4" in capsys.readouterr().out
+
+
+def test_entry_point_help():
+    r = subprocess.run([sys.executable, "-m", "lagrangian_gp", "reproduce", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "lgp reproduce fig4" in r.stdout
