@@ -276,7 +276,7 @@ class LagrangianGP(eqx.Module):
                 + ", ".join(f"{nm}.shape={a.shape}" for nm, a in zip(names, arrs))
             )
         batched = arrs[0].ndim == 2
-        return _dispatch(core, self, batched, *[jnp.asarray(a) for a in arrs])
+        return _dispatch(core, self, batched, *arrs)
 
     def torque(self, q, dq, ddq) -> Gaussian:
         """Posterior of the latent joint torque τ(q, dq, ddq) (noise excluded) [Nm].
@@ -364,8 +364,10 @@ class LagrangianGP(eqx.Module):
 
 
 def _mk(fn):
-    single = eqx.filter_jit(fn)
-    batched = eqx.filter_jit(jax.vmap(fn, in_axes=(None,) + (0,) * (fn.__code__.co_argcount - 1)))
+    # plain jax.jit: every leaf of a LagrangianGP is an array or a Python number (the kernel
+    # structure is a static field), and jax.jit dispatches faster than eqx.filter_jit
+    single = jax.jit(fn)
+    batched = jax.jit(jax.vmap(fn, in_axes=(None,) + (0,) * (fn.__code__.co_argcount - 1)))
     return single, batched
 
 

@@ -219,7 +219,8 @@ def kinetic_kernel(hp, cfg: KernelConfig) -> Callable:
 
     def k(q, dq, q2, dq2):
         u = dq * dq2
-        return 0.25 * _se(q, q2, ls) * (u @ S @ u)
+        w = L.T @ u  # uᵀ S u = ‖Lᵀu‖²: one matvec in the 4th-order derivative graphs
+        return 0.25 * _se(q, q2, ls) * jnp.sum(w * w)
 
     return k
 

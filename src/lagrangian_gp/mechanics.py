@@ -55,6 +55,11 @@ def euler_lagrange(f: Callable) -> Callable:
     """
 
     def op(q, dq, ddq):
+        if jax.eval_shape(f, q, dq).shape == ():
+            # scalar f: one forward-over-reverse pass gives ∂f/∂q (primal) and d/dt ∂f/∂q̇
+            # (tangent of ∂f/∂q̇ along (q̇, q̈)); cheaper than n forward passes
+            (df_dq, _), (_, ddt_df_ddq) = jax.jvp(jax.grad(f, argnums=(0, 1)), (q, dq), (dq, ddq))
+            return ddt_df_ddq - df_dq
         df_ddq = jax.jacfwd(f, argnums=1)  # (q, dq) -> S + (n,)
         _, ddt_df_ddq = jax.jvp(df_ddq, (q, dq), (dq, ddq))
         df_dq = jax.jacfwd(f, argnums=0)(q, dq)
