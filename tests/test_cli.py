@@ -12,10 +12,11 @@ from lagrangian_gp.cli import main
 
 def test_reproduce_two_link_small(tmp_path, capsys):
     out = tmp_path / "res"
-    assert main(["reproduce", "fig4", "fig5", "--small", "--out", str(out)]) == 0
-    for name in ("fig4", "fig5"):
+    names = ["fig4", "fig5", "fig1", "bounds-two-link", "coverage"]
+    assert main(["reproduce", *names, "--small", "--out", str(out)]) == 0
+    for name in names:
         data = json.loads((out / f"{name}.json").read_text())
-        assert set(data) >= {"lgp", "true", "setup"}
+        assert "setup" in data and len(data) >= 2
         for f in data["setup"]["files"]:
             assert (out / f).exists(), f
         assert list(out.glob(f"{name}_*.png"))
@@ -27,6 +28,15 @@ def test_reproduce_two_link_small(tmp_path, capsys):
     f5 = json.loads((out / "fig5.json").read_text())
     # passivity of the learned, damped, unforced dynamics: the energy never rises
     assert f5["lgp"]["energy_increase_max_sim_J"] < 1e-6
+    f1 = json.loads((out / "fig1.json").read_text())
+    assert 38 < f1["ratio"]["printed_max_d1e-15_1"] < 41 and 0.95 < f1["ratio"]["sqrt_max_d1e-15_1"] < 1.05
+    assert abs(f1["beta"]["beta_value_tableII_log10M335_1"] - 40.2476) < 1e-4
+    bt = json.loads((out / "bounds-two-link.json").read_text())
+    assert bt["lgp"]["violation_frac_test_1"] == 0.0 and bt["lgp"]["bound_max_test_Nm"] > bt["lgp"]["error_max_test_Nm"]
+    cv = json.loads((out / "coverage.json").read_text())
+    p, se = cv["ellipsoid"]["violation_frac_S1_delta0.3_1"], cv["ellipsoid"]["violation_se_S1_delta0.3_1"]
+    assert abs(p - 0.3) < 4 * se
+    assert cv["lambda_max"]["violation_frac_S10_delta0.05_1"] <= 0.05
     arr = np.load(out / "fig4.npz")
     assert arr["eig_lgp"].shape == arr["eig_true"].shape
     # a rerun replaces its own files, nothing else

@@ -17,11 +17,20 @@ from pathlib import Path
 
 import numpy as np
 
-from . import two_link
+from . import bounds_study, two_link
 
+
+def _two_link(fn):
+    return lambda small, seed: fn(two_link.TwoLinkConfig(seed=seed, small=small))
+
+
+# name -> (description, run(small, seed) -> (metrics, figures, arrays))
 REGISTRY = {
-    "fig4": ("two-link arm: eigenvalues of the L-GP mass matrix vs the true M", two_link.run_fig4),
-    "fig5": ("two-link arm: gravity estimate and passive unforced learned dynamics", two_link.run_fig5),
+    "fig1": ("error-bound scale beta(delta, d) of eq. (16) vs Lederer et al. [38]", bounds_study.run_fig1),
+    "fig4": ("two-link arm: eigenvalues of the L-GP mass matrix vs the true M", _two_link(two_link.run_fig4)),
+    "fig5": ("two-link arm: gravity estimate and passive unforced learned dynamics", _two_link(two_link.run_fig5)),
+    "bounds-two-link": ("Lemma 2 constants (Table II style) and bounds for the two-link L-GP", bounds_study.run_bounds_two_link),
+    "coverage": ("empirical violation frequency of each bound form on posterior draws", bounds_study.run_coverage),
 }
 
 
@@ -52,8 +61,7 @@ def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
     for old in list(out.glob(f"{name}.json")) + list(out.glob(f"{name}.npz")) + list(out.glob(f"{name}_*.png")):
         old.unlink()
     t0 = time.perf_counter()
-    cfg = two_link.TwoLinkConfig(seed=seed, small=small)
-    metrics, figures, arrays = REGISTRY[name][1](cfg)
+    metrics, figures, arrays = REGISTRY[name][1](small, seed)
     metrics.setdefault("setup", {})["runtime_s"] = round(time.perf_counter() - t0, 2)
     metrics["setup"]["small"] = small
     files = []
