@@ -377,9 +377,13 @@ def torque_lipschitz(torque_fn, X_domain, n_dof: int, *, chunk: int = 256) -> fl
     r"""L_τ of App. D, eq. (55): max over domain samples of ‖∂τ/∂x‖_F, x = (q, dq, ddq).
 
     Args:
-        torque_fn: single-sample ``tau(q, dq, ddq)`` in JAX (a robot's ``torque`` or a model mean).
+        torque_fn: single-sample ``tau(q, dq, ddq)`` in JAX (e.g. a robot's ``torque``), or a
+            fitted :class:`~lagrangian_gp.LagrangianGP`, whose posterior-mean torque is used.
         X_domain: (S, 3 n_dof) samples of the domain.
     """
+    if hasattr(torque_fn, "_torque1"):
+        model = torque_fn
+        torque_fn = lambda q, dq, ddq: model._torque1(q, dq, ddq)[0]  # noqa: E731
 
     def jn(x):
         J = jax.jacfwd(lambda z: torque_fn(*_x_split(z, n_dof)))(x)
