@@ -243,3 +243,16 @@ class TestBadInput:
         dup = tuple(np.vstack([a, a]) for a in d)
         with pytest.raises(ValueError, match="Cholesky.*jitter"):
             lgp.fit(*dup, noise_tau=0.0, noise_ddq=0.0, jitter=0.0, hyperparameters=TWO_LINK_HP, optimize=False)
+
+
+def test_large_batches_are_chunked_consistently(two_link_model, query_states):
+    from lagrangian_gp._model import BATCH_CHUNK
+
+    model, _ = two_link_model
+    q, dq, ddq = (np.tile(a, (BATCH_CHUNK // N_BATCH + 2, 1)) for a in query_states)  # 288 rows
+    assert q.shape[0] > BATCH_CHUNK and q.shape[0] % BATCH_CHUNK
+    big = model.torque(q, dq, ddq)
+    assert big.mean.shape == (q.shape[0], 2) and big.cov.shape == (q.shape[0], 2, 2)
+    small = model.torque(*query_states)
+    np.testing.assert_allclose(big.mean[-N_BATCH:], small.mean, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(big.cov[:N_BATCH], small.cov, rtol=1e-10, atol=1e-12)

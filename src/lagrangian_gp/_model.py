@@ -390,9 +390,23 @@ def _simulate(model, q0, dq0, dt, taus):
     return mechanics.rk4_rollout(model._forward1, q0, dq0, dt, taus)
 
 
+# Large batches are evaluated in chunks of this many samples (the last one padded, so one
+# compile serves every batch size above it): the per-pair kernel intermediates then stay in
+# cache; measured 2x faster per sample than one 1024-sample call on 2 cores.
+BATCH_CHUNK = 256
+
+
 def _dispatch(core, model, batched, *args):
     single, batch = core
-    return batch(model, *args) if batched else single(model, *args)
+    if not batched:
+        return single(model, *args)
+    B = args[0].shape[0]
+    if B <= BATCH_CHUNK:
+        return batch(model, *args)
+    pad = (-B) % BATCH_CHUNK
+    padded = [np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a for a in args]
+    outs = [batch(model, *(a[i : i + BATCH_CHUNK] for a in padded)) for i in range(0, B + pad, BATCH_CHUNK)]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:B], *outs)
 
 
 def condition(

@@ -428,7 +428,7 @@ def model_bound_constants(
     )
 
 
-def trajectory_bound(model, q, dq, ddq, constants: BoundConstants, *, form: BoundForm = "lambda_max", chunk: int = 2048):
+def trajectory_bound(model, q, dq, ddq, constants: BoundConstants, *, form: BoundForm = "lambda_max", chunk: int = 8192):
     r"""Δ(x(t)) of Lemma 2 along a trajectory, and the posterior mean and covariance used.
 
     Returns:
