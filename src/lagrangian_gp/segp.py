@@ -18,6 +18,7 @@ import scipy.optimize
 
 from ._model import Gaussian
 from ._validate import as_data, as_state_array
+from .fit import pack, unpack
 from .kernels import ParamSpec
 
 __all__ = ["StandardGP", "fit_standard_gp"]
@@ -93,17 +94,8 @@ def fit_standard_gp(q, dq, ddq, tau, *, prior=None, max_iter: int = 300, jitter:
         "ls": jnp.asarray(np.tile(xscale, (n, 1))),
         "noise_std": jnp.asarray(0.1 * yscale),
     }
-    sizes = [int(np.prod(s.shape)) for s in specs]
-
-    def unpack(u):
-        out, i = {}, 0
-        for s, k in zip(specs, sizes):
-            out[s.name] = s.to_constrained(u[i : i + k].reshape(s.shape))
-            i += k
-        return out
-
     def nll(u):
-        hp = unpack(u)
+        hp = unpack(u, specs)
 
         def one(y, s, ls, sn):
             A = _se_gram(X, X, s, ls) + (sn**2 + jitter) * jnp.eye(D)
@@ -114,7 +106,7 @@ def fit_standard_gp(q, dq, ddq, tau, *, prior=None, max_iter: int = 300, jitter:
         return jnp.sum(jax.vmap(one)(Y, hp["signal_std"], hp["ls"], hp["noise_std"])) / (n * D)
 
     vg = jax.jit(jax.value_and_grad(nll))
-    u0 = np.concatenate([np.ravel(s.to_unconstrained(init[s.name])) for s in specs])
+    u0 = np.asarray(pack(init, specs))
 
     def fun(u):
         v, g = vg(jnp.asarray(u))
@@ -124,7 +116,7 @@ def fit_standard_gp(q, dq, ddq, tau, *, prior=None, max_iter: int = 300, jitter:
         return v, np.asarray(g, dtype=np.float64)
 
     res = scipy.optimize.minimize(fun, u0, jac=True, method="L-BFGS-B", options={"maxiter": max_iter})
-    hp = unpack(jnp.asarray(res.x))
+    hp = unpack(jnp.asarray(res.x), specs)
 
     def cond(y, s, ls, sn):
         A = _se_gram(X, X, s, ls) + (sn**2 + jitter) * jnp.eye(D)
