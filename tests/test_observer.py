@@ -1,0 +1,116 @@
+# SPDX-License-Identifier: MIT
+"""Observer core: exact discrete error dynamics, Remark 4, PD recursion, gain bounds, bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lagrangian_gp.observer import MomentumObserver, adaptive_gain
+from lagrangian_gp.robots import TwoLinkArm
+
+TS = 1e-3
+
+
+@pytest.fixture(scope="module")
+def log():
+    """A smooth two-link motion; τ_m chosen so that p_k − p_{k−1} = Ts(τ_m,k + τ_ext − η_k) exactly."""
+    r = TwoLinkArm()
+    t = np.arange(1500) * TS
+    q = np.stack([0.5 * np.sin(2 * t), 0.3 * np.cos(3 * t)], axis=1)
+    dq = np.stack([1.0 * np.cos(2 * t), -0.9 * np.sin(3 * t)], axis=1)
+    M = np.asarray(jax.vmap(r.mass_matrix)(q))
+    C = np.asarray(jax.vmap(r.coriolis_matrix)(q, dq))
+    rest = np.asarray(jax.vmap(r.gravity)(q)) + np.asarray(jax.vmap(r.friction)(dq))
+    p = np.einsum("tij,tj->ti", M, dq)
+    eta = rest - np.einsum("tji,tj->ti", C, dq)
+    tau_ext = np.array([1.5, -0.7])
+    tau_m = np.zeros_like(q)
+    tau_m[1:] = (p[1:] - p[:-1]) / TS + eta[1:] - tau_ext
+    return r, q, dq, tau_m, tau_ext
+
+
+def test_mo_error_follows_the_discrete_prediction(log):
+    r, q, dq, tau_m, tau_ext = log
+    K = np.diag([40.0, 25.0])
+    out = MomentumObserver.create(r, dt=TS, K=K).run(q, dq, tau_m)
+    e = np.asarray(out.r) - tau_ext
+    A = np.eye(2) - TS * K
+    pred = np.stack([np.linalg.matrix_power(A, k) @ (-tau_ext) for k in range(len(q))])
+    np.testing.assert_allclose(e, pred, atol=1e-9)
+    # the decay rate (log-linear slope over 100 ms) matches the continuous exp(−K t) within 3 %
+    t = np.arange(100) * TS
+    for j in range(2):
+        rate = -np.polyfit(t, np.log(np.abs(e[:100, j])), 1)[0]
+        assert abs(rate / K[j, j] - 1) < 0.03, rate
+
+
+def test_remark4_pd_with_zero_kp_is_the_mo(log):
+    r, q, dq, tau_m, _ = log
+    mo = MomentumObserver.create(r, dt=TS, K=30.0).run(q, dq, tau_m)
+    pd = MomentumObserver.create(r, dt=TS, observer="pd-mo", K=1e-300, K_D=30.0).run(q, dq, tau_m)
+    np.testing.assert_allclose(pd.r, mo.r, atol=1e-12)
+
+
+def test_pd_error_follows_its_second_order_recursion(log):
+    r, q, dq, tau_m, tau_ext = log
+    KP, KD = 40.0, 20.0
+    out = MomentumObserver.create(r, dt=TS, observer="pd-mo", K=KP, K_D=KD).run(q, dq, tau_m)
+    e = np.asarray(out.r) - tau_ext
+    # Δe_k = −Ts e_{k−1}: s_k = s_{k−1} − Ts KP e_{k−1}, e_k = e_{k−1} + Ts s_k − Ts KD e_{k−1}
+    ek, sk = -tau_ext, np.zeros(2)
+    for k in range(1, 200):
+        sk = sk - TS * KP * ek
+        ek = ek + TS * sk - TS * KD * ek
+        np.testing.assert_allclose(e[k], ek, atol=1e-9)
+    # slowest pole of ë + K_D ė + K_P e = 0: −2.25 s⁻¹ (REFERENCES §10)
+    slow = (-KD + np.sqrt(KD**2 - 4 * KP)) / 2
+    assert abs(slow + 2.254) < 1e-3
+
+
+def test_exact_model_without_external_torque_gives_zero_residual(log):
+    r, q, dq, tau_m, tau_ext = log
+    tau_free = tau_m + tau_ext
+    tau_free[0] = 0.0
+    out = MomentumObserver.create(r, dt=TS).run(q, dq, tau_free)
+    assert np.max(np.abs(np.asarray(out.r[1:]))) < 1e-9
+
+
+def test_adaptive_gain_stays_inside_lemma3_bounds():
+    rng = np.random.default_rng(0)
+    K1, K2, K3 = 20 * jnp.eye(3), 20 * jnp.eye(3), 20 * jnp.eye(3)
+    for _ in range(50):
+        A = rng.normal(size=(3, 3)) * rng.uniform(0, 30)
+        ev = np.linalg.eigvalsh(np.asarray(adaptive_gain(jnp.asarray(A @ A.T), K1, K2, K3)))
+        assert ev.min() > 20 - 1e-9 and ev.max() <= 40 + 1e-9
+
+
+def test_bad_input(log):
+    r, q, dq, tau_m, _ = log
+    with pytest.raises(ValueError, match="positive definite"):
+        MomentumObserver.create(r, dt=TS, K=np.diag([1.0, -1.0]))
+    with pytest.raises(ValueError, match="symmetric"):
+        MomentumObserver.create(r, dt=TS, K=np.array([[1.0, 0.5], [0.0, 1.0]]))
+    with pytest.raises(ValueError, match="adaptive gain needs"):
+        MomentumObserver.create(r, dt=TS, gain="adaptive")
+    with pytest.raises(ValueError, match="dt"):
+        MomentumObserver.create(r, dt=0.0)
+    obs = MomentumObserver.create(r, dt=TS)
+    with pytest.raises(ValueError, match="shape"):
+        obs.run(q, dq[:-1], tau_m)
+    bad = q.copy()
+    bad[10, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        obs.run(bad, dq, tau_m)
+
+
+def test_adaptive_lgp_observer_runs_with_gain_inside_bounds(two_link_model, log):
+    model, _ = two_link_model
+    r, q, dq, tau_m, tau_ext = log
+    obs = MomentumObserver.create(model, dt=TS, observer="pd-mo", gain="adaptive")
+    out = obs.run(q[:200], dq[:200], tau_m[:200])
+    ev = np.linalg.eigvalsh(np.asarray(out.gain))
+    assert ev.min() > 20 - 1e-9 and ev.max() < 40 + 1e-9
+    # the learned model is close to the true one: the residual approaches τ_ext
+    assert np.all(np.isfinite(np.asarray(out.r)))
+    assert np.linalg.norm(np.asarray(out.r[-1]) - tau_ext) < 0.5 * np.linalg.norm(tau_ext)
