@@ -12,6 +12,10 @@ from lagrangian_gp.robots import TwoLinkArm
 TS = 1e-3
 
 
+def T(q):
+    return np.arange(len(q)) * TS
+
+
 @pytest.fixture(scope="module")
 def log():
     """A smooth two-link motion; τ_m chosen so that p_k − p_{k−1} = Ts(τ_m,k + τ_ext − η_k) exactly."""
@@ -33,7 +37,7 @@ def log():
 def test_mo_error_follows_the_discrete_prediction(log):
     r, q, dq, tau_m, tau_ext = log
     K = np.diag([40.0, 25.0])
-    out = MomentumObserver.create(r, dt=TS, K=K).run(q, dq, tau_m)
+    out = MomentumObserver.create(r, K=K).run(T(q), q, dq, tau_m)
     e = np.asarray(out.r) - tau_ext
     A = np.eye(2) - TS * K
     pred = np.stack([np.linalg.matrix_power(A, k) @ (-tau_ext) for k in range(len(q))])
@@ -47,15 +51,15 @@ def test_mo_error_follows_the_discrete_prediction(log):
 
 def test_remark4_pd_with_zero_kp_is_the_mo(log):
     r, q, dq, tau_m, _ = log
-    mo = MomentumObserver.create(r, dt=TS, K=30.0).run(q, dq, tau_m)
-    pd = MomentumObserver.create(r, dt=TS, observer="pd-mo", K=1e-300, K_D=30.0).run(q, dq, tau_m)
+    mo = MomentumObserver.create(r, K=30.0).run(T(q), q, dq, tau_m)
+    pd = MomentumObserver.create(r, observer="pd-mo", K=1e-300, K_D=30.0).run(T(q), q, dq, tau_m)
     np.testing.assert_allclose(pd.r, mo.r, atol=1e-12)
 
 
 def test_pd_error_follows_its_second_order_recursion(log):
     r, q, dq, tau_m, tau_ext = log
     KP, KD = 40.0, 20.0
-    out = MomentumObserver.create(r, dt=TS, observer="pd-mo", K=KP, K_D=KD).run(q, dq, tau_m)
+    out = MomentumObserver.create(r, observer="pd-mo", K=KP, K_D=KD).run(T(q), q, dq, tau_m)
     e = np.asarray(out.r) - tau_ext
     # Δe_k = −Ts e_{k−1}: s_k = s_{k−1} − Ts KP e_{k−1}, e_k = e_{k−1} + Ts s_k − Ts KD e_{k−1}
     ek, sk = -tau_ext, np.zeros(2)
@@ -72,7 +76,7 @@ def test_exact_model_without_external_torque_gives_zero_residual(log):
     r, q, dq, tau_m, tau_ext = log
     tau_free = tau_m + tau_ext
     tau_free[0] = 0.0
-    out = MomentumObserver.create(r, dt=TS).run(q, dq, tau_free)
+    out = MomentumObserver.create(r).run(T(q), q, dq, tau_free)
     assert np.max(np.abs(np.asarray(out.r[1:]))) < 1e-9
 
 
@@ -88,27 +92,69 @@ def test_adaptive_gain_stays_inside_lemma3_bounds():
 def test_bad_input(log):
     r, q, dq, tau_m, _ = log
     with pytest.raises(ValueError, match="positive definite"):
-        MomentumObserver.create(r, dt=TS, K=np.diag([1.0, -1.0]))
+        MomentumObserver.create(r, K=np.diag([1.0, -1.0]))
     with pytest.raises(ValueError, match="symmetric"):
-        MomentumObserver.create(r, dt=TS, K=np.array([[1.0, 0.5], [0.0, 1.0]]))
+        MomentumObserver.create(r, K=np.array([[1.0, 0.5], [0.0, 1.0]]))
     with pytest.raises(ValueError, match="adaptive gain needs"):
-        MomentumObserver.create(r, dt=TS, gain="adaptive")
-    with pytest.raises(ValueError, match="dt"):
-        MomentumObserver.create(r, dt=0.0)
-    obs = MomentumObserver.create(r, dt=TS)
+        MomentumObserver.create(r, gain="adaptive")
+    with pytest.raises(ValueError, match="acceleration"):
+        MomentumObserver.create(r, acceleration="filtered")
+    obs = MomentumObserver.create(r)
     with pytest.raises(ValueError, match="shape"):
-        obs.run(q, dq[:-1], tau_m)
+        obs.run(T(q), q, dq[:-1], tau_m)
     bad = q.copy()
     bad[10, 0] = np.nan
-    with pytest.raises(ValueError, match="NaN"):
-        obs.run(bad, dq, tau_m)
+    with pytest.raises(ValueError, match="NaN or inf .first at row 10"):
+        obs.run(T(q), bad, dq, tau_m)
+    t = T(q)
+    t[5] = t[4]
+    with pytest.raises(ValueError, match="strictly increase"):
+        obs.run(t, q, dq, tau_m)
+
+
+def test_streaming_hold_and_flag(log):
+    """A NaN sample or a repeated time stamp in streaming use: state held, output flagged."""
+    r, q, dq, tau_m, _ = log
+    obs = MomentumObserver.create(r, K=40.0)
+    step = jax.jit(lambda *a: obs.step(*a))
+    st = obs.init(0.0, q[0], dq[0])
+    outs = []
+    for k in range(1, 30):
+        qk = q[k].copy()
+        tk = k * TS
+        if k == 10:
+            qk[0] = np.nan
+        if k == 20:
+            tk = 19 * TS  # does not increase
+        st, o = step(st, tk, qk, dq[k], tau_m[k])
+        outs.append(o)
+    flags = [bool(o.valid) for o in outs]
+    assert flags.count(False) == 2 and not flags[9] and not flags[19]
+    np.testing.assert_array_equal(np.asarray(outs[9].r), np.asarray(outs[8].r))
+    assert all(np.all(np.isfinite(np.asarray(o.r))) for o in outs)
+
+
+def test_float32_matches_float64(log):
+    import equinox as eqx
+
+    r, q, dq, tau_m, _ = log
+    obs = MomentumObserver.create(r)
+    r64 = np.asarray(obs.run(T(q), q, dq, tau_m).r)
+    f32 = lambda a: a.astype(jnp.float32) if eqx.is_array(a) and a.dtype == jnp.float64 else a  # noqa: E731
+    obs32 = jax.tree.map(f32, obs)
+    xs = tuple(jnp.asarray(a[1:], jnp.float32) for a in (T(q), q, dq, tau_m))
+    st = jax.tree.map(f32, obs32.init(jnp.float32(0.0), xs[1][0] * 0 + jnp.asarray(q[0], jnp.float32), jnp.asarray(dq[0], jnp.float32)))
+    _, out = jax.jit(lambda st, xs: jax.lax.scan(lambda s_, x: obs32.step(s_, *x), st, xs))(st, xs)
+    assert out.r.dtype == jnp.float32
+    # stated tolerance: 5e-3 Nm (float32 momentum increments at 1 kHz keep ~4 significant digits)
+    np.testing.assert_allclose(np.asarray(out.r), r64[1:], atol=5e-3)
 
 
 def test_adaptive_lgp_observer_runs_with_gain_inside_bounds(two_link_model, log):
     model, _ = two_link_model
     r, q, dq, tau_m, tau_ext = log
-    obs = MomentumObserver.create(model, dt=TS, observer="pd-mo", gain="adaptive")
-    out = obs.run(q[:200], dq[:200], tau_m[:200])
+    obs = MomentumObserver.create(model, observer="pd-mo", gain="adaptive")
+    out = obs.run(T(q[:200]), q[:200], dq[:200], tau_m[:200])
     ev = np.linalg.eigvalsh(np.asarray(out.gain))
     assert ev.min() > 20 - 1e-9 and ev.max() < 40 + 1e-9
     # the learned model is close to the true one: the residual approaches τ_ext

@@ -38,8 +38,10 @@ __all__ = ["ObserverState", "ObserverOutput", "MomentumObserver", "adaptive_gain
 
 
 class ObserverState(NamedTuple):
+    t_prev: jax.Array
+    """Time stamp of the previous accepted sample [s]."""
     p_prev: jax.Array
-    """Generalized momentum p = M̂(q) dq at the previous sample."""
+    """Generalized momentum p = M̂(q) dq at the previous accepted sample."""
     r: jax.Array
     """Residual (external-torque estimate) r_{k-1}."""
     s: jax.Array
@@ -53,6 +55,9 @@ class ObserverOutput(NamedTuple):
     """Acceleration estimate M̂⁻¹(τ_m + r_k − n̂) [rad/s²]."""
     gain: jax.Array
     """The (proportional) gain used at this step, (n, n)."""
+    valid: jax.Array
+    """False when the sample was rejected (NaN/inf, or a time stamp that does not increase):
+    the state is then held and ``r`` repeats the last estimate (hold-and-flag)."""
 
 
 def check_gain(name: str, K, n: int) -> np.ndarray:
@@ -92,30 +97,36 @@ class MomentumObserver(eqx.Module):
     """
 
     model: object
-    dt: float
     K: jax.Array
     K1: jax.Array
     K2: jax.Array
     K3: jax.Array
     K_D: jax.Array | None
     adaptive: bool = eqx.field(static=True)
+    measured_acceleration: bool = eqx.field(static=True, default=False)
 
     @classmethod
-    def create(cls, model, *, dt: float, observer: str = "mo", gain: str = "static", K=40.0,
-               K1=20.0, K2=20.0, K3=20.0, K_D=20.0):
-        """Build an observer; defaults are the paper's Table II gains (static 40 I, K_{1,2,3} = K_D = 20 I)."""
+    def create(cls, model, *, observer: str = "mo", gain: str = "static", K=40.0,
+               K1=20.0, K2=20.0, K3=20.0, K_D=20.0, acceleration: str = "estimate"):
+        """Build an observer; defaults are the paper's Table II gains (static 40 I, K_{1,2,3} = K_D = 20 I).
+
+        ``acceleration`` feeds Σ_τ(q, dq, ddq) of the adaptive gain: ``"estimate"`` (default,
+        online) uses the observer's own estimate M̂⁻¹(τ_m + r − n̂); ``"measured"`` uses the
+        filtered measured acceleration passed to :meth:`step`/:meth:`run` (offline logs; the
+        gains of a whole log are then computed in one batch).
+        """
         n = model.n_dof
+        if acceleration not in ("estimate", "measured"):
+            raise ValueError(f"acceleration must be 'estimate' or 'measured', got {acceleration!r}.")
         if observer not in ("mo", "pd-mo"):
             raise ValueError(f"observer must be 'mo' or 'pd-mo', got {observer!r}.")
         if gain not in ("static", "adaptive"):
             raise ValueError(f"gain must be 'static' or 'adaptive', got {gain!r}.")
         if gain == "adaptive" and not hasattr(model, "_torque1"):
             raise ValueError("the adaptive gain needs a posterior covariance: use a fitted L-GP model.")
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a positive sample time in seconds, got {dt!r}.")
         mats = {k: jnp.asarray(check_gain(k, v, n)) for k, v in dict(K=K, K1=K1, K2=K2, K3=K3).items()}
         KD = jnp.asarray(check_gain("K_D", K_D, n)) if observer == "pd-mo" else None
-        return cls(model=model, dt=float(dt), K_D=KD, adaptive=gain == "adaptive", **mats)
+        return cls(model=model, K_D=KD, adaptive=gain == "adaptive", measured_acceleration=acceleration == "measured", **mats)
 
     # --- the model's terms, single sample ---
     def _terms(self, q, dq):
@@ -128,63 +139,108 @@ class MomentumObserver(eqx.Module):
             e = jnp.zeros_like(q)
         return M, C, g + f + e
 
-    def _gain(self, q, dq, tau_m, r, M, n_hat):
+    def _gain(self, q, dq, tau_m, r, M, n_hat, ddq_meas):
         if not self.adaptive:
             return self.K
-        ddq_hat = jnp.linalg.solve(M, tau_m + r - n_hat)  # remark after eq. (33)
+        if self.measured_acceleration:
+            ddq_hat = ddq_meas
+        else:
+            ddq_hat = jnp.linalg.solve(M, tau_m + r - n_hat)  # remark after eq. (33)
         Sigma = self.model._torque1(q, dq, ddq_hat)[1]
         return adaptive_gain(Sigma, self.K1, self.K2, self.K3)
 
-    def first_output(self, q0, dq0, tau_m0) -> ObserverOutput:
-        """The output at the first sample (r = 0), for logs processed from their start."""
-        M, C, rest = self._terms(q0, dq0)
-        n_hat = C @ dq0 + rest
-        z = jnp.zeros_like(q0)
-        K = self._gain(q0, dq0, tau_m0, z, M, n_hat)
-        return ObserverOutput(r=z, ddq=jnp.linalg.solve(M, tau_m0 - n_hat), gain=K)
-
-    def init(self, q0, dq0) -> ObserverState:
+    def init(self, t0, q0, dq0) -> ObserverState:
         """Observer state at the first sample (r = 0, p̂ = p)."""
         M, _, _ = self._terms(q0, dq0)
         z = jnp.zeros_like(q0)
-        return ObserverState(p_prev=M @ dq0, r=z, s=z)
+        return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=M @ dq0, r=z, s=z)
 
-    def step(self, state: ObserverState, q, dq, tau_m):
-        """One sample: ``(state, q_k, dq_k, tau_m_k) -> (state, output)``."""
-        M, C, rest = self._terms(q, dq)
-        p = M @ dq
-        eta = rest - C.T @ dq  # η̂ = ĝ − Ĉᵀdq + τ̂_f (+ ê), eq. (22) corrected
-        de = (p - state.p_prev) - self.dt * (tau_m - eta + state.r)
-        n_hat = C @ dq + rest
-        K = self._gain(q, dq, tau_m, state.r, M, n_hat)
+    def step(self, state: ObserverState, t, q, dq, tau_m, ddq=None, gain=None):
+        """One sample: ``(state, t_k, q_k, dq_k, tau_m_k) -> (state, output)``, pure and jittable.
+
+        ``ddq``: measured acceleration (only with ``acceleration="measured"``). ``gain``: a
+        precomputed gain for this sample (used by :meth:`run`). A sample with NaN/inf or with
+        ``t_k <= t_{k-1}`` is rejected: the state is held and ``output.valid`` is False.
+        """
+        dt = t - state.t_prev
+        ok = jnp.isfinite(dt) & (dt > 0) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq)) & jnp.all(jnp.isfinite(tau_m))
+        if ddq is not None:
+            ok = ok & jnp.all(jnp.isfinite(ddq))
+        # evaluate on a safe sample, then select: keeps NaN out of the state
+        q_, dq_, tau_ = (jnp.where(ok, a, jnp.zeros_like(a)) for a in (q, dq, tau_m))
+        ddq_ = None if ddq is None else jnp.where(ok, ddq, jnp.zeros_like(ddq))
+        dt_ = jnp.where(ok, dt, 1.0)
+        M, C, rest = self._terms(q_, dq_)
+        p = M @ dq_
+        eta = rest - C.T @ dq_  # η̂ = ĝ − Ĉᵀdq + τ̂_f (+ ê), eq. (22) corrected
+        de = (p - state.p_prev) - dt_ * (tau_ - eta + state.r)
+        n_hat = C @ dq_ + rest
+        K = self._gain(q_, dq_, tau_, state.r, M, n_hat, ddq_) if gain is None else gain
         if self.K_D is None:
             s = state.s
             r = state.r + K @ de
         else:
             s = state.s + K @ de
-            r = state.r + self.dt * s + self.K_D @ de
-        ddq = jnp.linalg.solve(M, tau_m + r - n_hat)
-        return ObserverState(p_prev=p, r=r, s=s), ObserverOutput(r=r, ddq=ddq, gain=K)
+            r = state.r + dt_ * s + self.K_D @ de
+        ddq_hat = jnp.linalg.solve(M, tau_ + r - n_hat)
+        new = ObserverState(t_prev=jnp.where(ok, t, state.t_prev), p_prev=p, r=r, s=s)
+        new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, state)
+        out = ObserverOutput(r=new.r, ddq=jnp.where(ok, ddq_hat, jnp.nan), gain=K, valid=ok)
+        return new, out
 
-    def run(self, q, dq, tau_m) -> ObserverOutput:
-        """Process a whole log (T, n) with ``lax.scan``; outputs (T, …), r_0 = 0 at the first sample."""
-        q, dq, tau_m = (jnp.asarray(np.asarray(a, dtype=np.float64)) for a in (q, dq, tau_m))
-        if not (q.shape == dq.shape == tau_m.shape and q.ndim == 2 and q.shape[1] == self.model.n_dof):
-            raise ValueError(
-                f"q, dq, tau_m must all have shape (T, {self.model.n_dof}); got {q.shape}, {dq.shape}, {tau_m.shape}."
-            )
-        if not bool(jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq)) & jnp.all(jnp.isfinite(tau_m))):
-            raise ValueError("the log contains NaN or inf samples; remove or interpolate them before observing.")
-        return _run(self, q, dq, tau_m)
+    def gains(self, q, dq, ddq):
+        """Adaptive gains of a whole log from the measured accelerations, (T, n, n), batched."""
+        cov = self.model.torque(q, dq, ddq).cov
+        return jax.vmap(lambda S: adaptive_gain(S, self.K1, self.K2, self.K3))(jnp.asarray(cov))
+
+    def run(self, t, q, dq, tau_m, ddq=None) -> ObserverOutput:
+        """Process a whole log with ``lax.scan``: outputs (T, …); r = 0 at the first sample.
+
+        Raises:
+            ValueError: on shape mismatches, NaN/inf samples or time stamps that do not
+                strictly increase (offline data are checked up front; use :meth:`step` for the
+                streaming hold-and-flag behaviour).
+        """
+        n = self.model.n_dof
+        arrs = {"q": q, "dq": dq, "tau_m": tau_m}
+        if self.measured_acceleration:
+            if ddq is None:
+                raise ValueError("acceleration='measured' needs the measured ddq of the log.")
+            arrs["ddq"] = ddq
+        arrs = {k: np.asarray(v, dtype=np.float64) for k, v in arrs.items()}
+        t = np.asarray(t, dtype=np.float64)
+        T = len(t)
+        for k, v in arrs.items():
+            if v.shape != (T, n):
+                raise ValueError(f"{k} must have shape (T, n) = ({T}, {n}) to match t; got {v.shape}.")
+            if not np.all(np.isfinite(v)):
+                row = int(np.argwhere(~np.isfinite(v))[0, 0])
+                raise ValueError(f"{k} contains NaN or inf (first at row {row}); remove or interpolate it first.")
+        if t.ndim != 1 or T < 2:
+            raise ValueError(f"t must be a 1-D array of at least 2 time stamps, got shape {t.shape}.")
+        bad = np.flatnonzero(np.diff(t) <= 0)
+        if bad.size:
+            raise ValueError(f"time stamps must strictly increase; t[{bad[0] + 1}] = {t[bad[0] + 1]} <= t[{bad[0]}] = {t[bad[0]]}.")
+        if self.adaptive and self.measured_acceleration:
+            K_all = self.gains(arrs["q"], arrs["dq"], arrs["ddq"])
+        else:
+            K_all = None
+        return _run(self, jnp.asarray(t), *(jnp.asarray(arrs[k]) for k in ("q", "dq", "tau_m")), K_all)
 
 
 @eqx.filter_jit
-def _run(obs, q, dq, tau_m):
-    state = obs.init(q[0], dq[0])
+def _run(obs, t, q, dq, tau_m, K_all):
+    state = obs.init(t[0], q[0], dq[0])
 
     def body(st, x):
-        return obs.step(st, *x)
+        # x = (t, q, dq, tau_m) or (t, q, dq, tau_m, precomputed gain)
+        return obs.step(st, *x[:4], gain=x[4] if len(x) == 5 else None)
 
-    _, out = jax.lax.scan(body, state, (q[1:], dq[1:], tau_m[1:]))
-    first = obs.first_output(q[0], dq[0], tau_m[0])
+    xs = (t[1:], q[1:], dq[1:], tau_m[1:]) + (() if K_all is None else (K_all[1:],))
+    _, out = jax.lax.scan(body, state, xs)
+    n = q.shape[1]
+    M, C, rest = obs._terms(q[0], dq[0])
+    n_hat = C @ dq[0] + rest
+    K0 = obs._gain(q[0], dq[0], tau_m[0], jnp.zeros(n), M, n_hat, None) if K_all is None else K_all[0]
+    first = ObserverOutput(r=jnp.zeros(n), ddq=jnp.linalg.solve(M, tau_m[0] - n_hat), gain=K0, valid=jnp.array(True))
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)
