@@ -160,3 +160,38 @@ def test_adaptive_lgp_observer_runs_with_gain_inside_bounds(two_link_model, log)
     # the learned model is close to the true one: the residual approaches τ_ext
     assert np.all(np.isfinite(np.asarray(out.r)))
     assert np.linalg.norm(np.asarray(out.r[-1]) - tau_ext) < 0.5 * np.linalg.norm(tau_ext)
+
+
+def test_model_error_residual_stays_inside_theorem1_radius(log):
+    """Misspecified model, τ_ext = 0: ‖r(t)‖ ≤ ρ = Δ k̄/k̲ with Δ = max ‖τ − τ̂‖ along the log."""
+    from lagrangian_gp.observer_theory import theorem1
+
+    r, q, dq, tau_m, tau_ext = log
+    wrong = TwoLinkArm(m2=1.3, damping=(0.7, 1.4))
+    tau_true = tau_m + tau_ext
+    tau_true[0] = 0.0
+    # the model error along the motion (finite-difference accelerations of the log)
+    ddq = np.gradient(dq, TS, axis=0)
+    err = np.asarray(jax.vmap(r.torque)(q, dq, ddq)) - np.asarray(jax.vmap(wrong.torque)(q, dq, ddq))
+    Delta = float(np.max(np.linalg.norm(err[2:-2], axis=1)))
+    out = MomentumObserver.create(wrong, K=40.0).run(T(q), q, dq, tau_true)
+    rho = theorem1(Delta, 40.0, 40.0)["rho"]
+    assert np.max(np.linalg.norm(np.asarray(out.r[1:]), axis=1)) <= rho * 1.01
+    assert np.max(np.linalg.norm(np.asarray(out.r[1:]), axis=1)) > 0.1 * rho  # not trivially inside
+
+
+def test_theory_helpers_and_the_pd_correction():
+    from lagrangian_gp import observer_theory as th
+
+    assert th.lemma3_bounds(20.0, 20.0, 20.0) == (20.0, 40.0)
+    t1 = th.theorem1(21.86, 20.0, 40.0)
+    assert abs(t1["rho"] - 43.72) < 1e-9 and t1["alpha"] == 10.0  # Table II
+    # exact PD rates: slowest poles −2.25 (K_P = 40) and −1.06 (K_P = 20) for K_D = 20
+    assert abs(th.pd_rate_constant(40.0, 20.0) - 2.254) < 1e-3
+    assert abs(th.pd_rate_constant(20.0, 20.0) - 1.056) < 1e-3
+    cert = th.pd_certificate(20.0, 40.0, 20.0, Delta=1.0, Delta_dot=0.1)
+    assert cert["certified"] and 1.0 < cert["alpha"] <= 1.0558
+    printed = th.pd_rate_printed(40.0, 20.0)
+    assert printed["alpha"] > 4 * cert["alpha"]  # the printed (35b) claims a rate no solution has
+    with pytest.raises(ValueError, match="positive definite"):
+        th.lemma3_bounds(-1.0, 20.0, 20.0)
