@@ -12,7 +12,7 @@ from lagrangian_gp.cli import main
 
 def test_reproduce_two_link_small(tmp_path, capsys):
     out = tmp_path / "res"
-    names = ["fig4", "fig5", "fig1", "bounds-two-link", "coverage"]
+    names = ["fig4", "fig5", "fig1", "bounds-two-link", "coverage", "observer-two-link"]
     assert main(["reproduce", *names, "--small", "--out", str(out)]) == 0
     for name in names:
         data = json.loads((out / f"{name}.json").read_text())
@@ -37,6 +37,11 @@ def test_reproduce_two_link_small(tmp_path, capsys):
     p, se = cv["ellipsoid"]["violation_frac_S1_delta0.3_1"], cv["ellipsoid"]["violation_se_S1_delta0.3_1"]
     assert abs(p - 0.3) < 4 * se
     assert cv["lambda_max"]["violation_frac_S10_delta0.05_1"] <= 0.05
+    ob = json.loads((out / "observer-two-link.json").read_text())
+    for name in ("true", "nominal_mo", "lgp_mo_static", "lgp_mo_adaptive", "lgp_pdmo_static", "lgp_pdmo_adaptive"):
+        assert set(ob[name]) >= {f"{s}_{sc}_Nm" for s in ("rms", "std") for sc in ("free", "step", "sine")}
+    assert ob["true"]["rms_step_Nm"] < ob["nominal_mo"]["rms_step_Nm"]
+    assert 20 <= ob["lgp_pdmo_adaptive"]["gain_min_sine_1"] and ob["lgp_pdmo_adaptive"]["gain_max_sine_1"] <= 40
     arr = np.load(out / "fig4.npz")
     assert arr["eig_lgp"].shape == arr["eig_true"].shape
     # a rerun replaces its own files, nothing else

@@ -155,27 +155,36 @@ class MomentumObserver(eqx.Module):
         z = jnp.zeros_like(q0)
         return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=M @ dq0, r=z, s=z)
 
+    def _terms_full(self, q, dq):
+        """Everything the update needs from the model at one sample: p, η̂, n̂ and M̂."""
+        M, C, rest = self._terms(q, dq)
+        return M @ dq, rest - C.T @ dq, C @ dq + rest, M  # η̂ = ĝ − Ĉᵀdq + τ̂_f (+ ê), eq. (22) corrected
+
     def step(self, state: ObserverState, t, q, dq, tau_m, ddq=None, gain=None):
         """One sample: ``(state, t_k, q_k, dq_k, tau_m_k) -> (state, output)``, pure and jittable.
 
         ``ddq``: measured acceleration (only with ``acceleration="measured"``). ``gain``: a
         precomputed gain for this sample (used by :meth:`run`). A sample with NaN/inf or with
         ``t_k <= t_{k-1}`` is rejected: the state is held and ``output.valid`` is False.
+        For online use, jit it once: ``step = jax.jit(lambda *a: observer.step(*a))``.
         """
-        dt = t - state.t_prev
-        ok = jnp.isfinite(dt) & (dt > 0) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq)) & jnp.all(jnp.isfinite(tau_m))
+        ok = jnp.isfinite(t) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
         if ddq is not None:
             ok = ok & jnp.all(jnp.isfinite(ddq))
-        # evaluate on a safe sample, then select: keeps NaN out of the state
-        q_, dq_, tau_ = (jnp.where(ok, a, jnp.zeros_like(a)) for a in (q, dq, tau_m))
+        # evaluate the model on a safe sample, then select: keeps NaN out of the state
+        q_, dq_ = (jnp.where(ok, a, jnp.zeros_like(a)) for a in (q, dq))
         ddq_ = None if ddq is None else jnp.where(ok, ddq, jnp.zeros_like(ddq))
+        p, eta, n_hat, M = self._terms_full(q_, dq_)
+        return self._update(state, t, tau_m, p, eta, n_hat, M, ok, q_, dq_, ddq_, gain)
+
+    def _update(self, state, t, tau_m, p, eta, n_hat, M, ok, q, dq, ddq, gain):
+        """The observer recursion given the model terms of the sample (cheap algebra)."""
+        dt = t - state.t_prev
+        ok = ok & jnp.isfinite(dt) & (dt > 0) & jnp.all(jnp.isfinite(tau_m))
+        tau_ = jnp.where(ok, tau_m, jnp.zeros_like(tau_m))
         dt_ = jnp.where(ok, dt, 1.0)
-        M, C, rest = self._terms(q_, dq_)
-        p = M @ dq_
-        eta = rest - C.T @ dq_  # η̂ = ĝ − Ĉᵀdq + τ̂_f (+ ê), eq. (22) corrected
-        de = (p - state.p_prev) - dt_ * (tau_ - eta + state.r)
-        n_hat = C @ dq_ + rest
-        K = self._gain(q_, dq_, tau_, state.r, M, n_hat, ddq_) if gain is None else gain
+        de = (p - state.p_prev) - dt_ * (tau_ - eta + state.r)  # increment of p − p̂
+        K = self._gain(q, dq, tau_, state.r, M, n_hat, ddq) if gain is None else gain
         if self.K_D is None:
             s = state.s
             r = state.r + K @ de
@@ -225,22 +234,39 @@ class MomentumObserver(eqx.Module):
             K_all = self.gains(arrs["q"], arrs["dq"], arrs["ddq"])
         else:
             K_all = None
-        return _run(self, jnp.asarray(t), *(jnp.asarray(arrs[k]) for k in ("q", "dq", "tau_m")), K_all)
+        q_, dq_, tau_ = (jnp.asarray(arrs[k]) for k in ("q", "dq", "tau_m"))
+        terms = _batch_terms(self, q_, dq_)  # state-independent model terms, batched
+        return _scan(self, jnp.asarray(t), q_, dq_, tau_, K_all, *terms)
+
+
+def _batch_terms(obs, q, dq, chunk: int = 256):
+    """p, η̂, n̂, M̂ of a whole log in padded chunks (they do not depend on the observer state)."""
+    T = q.shape[0]
+    pad = (-T) % chunk
+    qp = jnp.concatenate([q, jnp.repeat(q[-1:], pad, axis=0)]) if pad else q
+    dqp = jnp.concatenate([dq, jnp.repeat(dq[-1:], pad, axis=0)]) if pad else dq
+    outs = [_terms_batched(obs, qp[i : i + chunk], dqp[i : i + chunk]) for i in range(0, T + pad, chunk)]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:T], *outs)
 
 
 @eqx.filter_jit
-def _run(obs, t, q, dq, tau_m, K_all):
-    state = obs.init(t[0], q[0], dq[0])
+def _terms_batched(obs, q, dq):
+    return jax.vmap(obs._terms_full)(q, dq)
+
+
+@eqx.filter_jit
+def _scan(obs, t, q, dq, tau_m, K_all, p, eta, n_hat, M):
+    n = q.shape[1]
+    state = ObserverState(t_prev=t[0], p_prev=p[0], r=jnp.zeros(n), s=jnp.zeros(n))
+    ok = jnp.array(True)
 
     def body(st, x):
-        # x = (t, q, dq, tau_m) or (t, q, dq, tau_m, precomputed gain)
-        return obs.step(st, *x[:4], gain=x[4] if len(x) == 5 else None)
+        tk, qk, dqk, tmk, pk, ek, nk, Mk = x[:8]
+        Kk = x[8] if len(x) == 9 else None
+        return obs._update(st, tk, tmk, pk, ek, nk, Mk, ok, qk, dqk, None, Kk)
 
-    xs = (t[1:], q[1:], dq[1:], tau_m[1:]) + (() if K_all is None else (K_all[1:],))
+    xs = (t[1:], q[1:], dq[1:], tau_m[1:], p[1:], eta[1:], n_hat[1:], M[1:]) + (() if K_all is None else (K_all[1:],))
     _, out = jax.lax.scan(body, state, xs)
-    n = q.shape[1]
-    M, C, rest = obs._terms(q[0], dq[0])
-    n_hat = C @ dq[0] + rest
-    K0 = obs._gain(q[0], dq[0], tau_m[0], jnp.zeros(n), M, n_hat, None) if K_all is None else K_all[0]
-    first = ObserverOutput(r=jnp.zeros(n), ddq=jnp.linalg.solve(M, tau_m[0] - n_hat), gain=K0, valid=jnp.array(True))
+    K0 = obs._gain(q[0], dq[0], tau_m[0], jnp.zeros(n), M[0], n_hat[0], None) if K_all is None else K_all[0]
+    first = ObserverOutput(r=jnp.zeros(n), ddq=jnp.linalg.solve(M[0], tau_m[0] - n_hat[0]), gain=K0, valid=jnp.array(True))
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)

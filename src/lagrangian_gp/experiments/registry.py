@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bounds_study, two_link
+from . import bounds_study, observer_two_link, two_link
 
 
 def _two_link(fn):
@@ -31,6 +31,7 @@ REGISTRY = {
     "fig5": ("two-link arm: gravity estimate and passive unforced learned dynamics", _two_link(two_link.run_fig5)),
     "bounds-two-link": ("Lemma 2 constants (Table II style) and bounds for the two-link L-GP", bounds_study.run_bounds_two_link),
     "coverage": ("empirical violation frequency of each bound form on posterior draws", bounds_study.run_coverage),
+    "observer-two-link": ("momentum observers on the two-link arm: STD/RMS under free, step, sine", observer_two_link.run_observer_two_link),
 }
 
 

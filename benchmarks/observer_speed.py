@@ -1,0 +1,84 @@
+# SPDX-License-Identifier: MIT
+"""Speed of one Σ-adaptive L-GP-PD-MO step (7 joints, D = 100) and of a whole log offline.
+
+* streaming: the jitted ``observer.step`` with the posterior covariance at the observer's own
+  acceleration estimate, median and 99th percentile over ``--steps`` calls (target: median
+  ≤ 600 µs, p99 ≤ 1 ms for real time at 1 kHz); the static-gain step as the baseline;
+* offline: ``observer.run`` over a ``--seconds`` log at 1 kHz with ``acceleration="measured"``
+  (gains of the whole log in one batch), wall time (target ≤ 30 s for 50 s).
+
+Usage: python benchmarks/observer_speed.py [--steps 1000] [--seconds 50]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--seconds", type=float, default=50.0)
+    ap.add_argument("--out", default="benchmarks/results/observer_speed.json")
+    args = ap.parse_args()
+
+    import jax
+
+    import lagrangian_gp as lgp
+    from lagrangian_gp.observer import MomentumObserver
+    from lagrangian_gp.robots import chain_from_urdf, urdf_path
+
+    chain = chain_from_urdf(urdf_path("iiwa14"), viscous=[0.5] * 7)
+    rng = np.random.default_rng(0)
+    D, n = 100, 7
+    q = rng.uniform(-1.5, 1.5, (D, n))
+    dq = rng.uniform(-1, 1, (D, n))
+    ddq = rng.uniform(-2, 2, (D, n))
+    tau = np.asarray(jax.vmap(chain.torque)(q, dq, ddq)) + 0.05 * rng.standard_normal((D, n))
+    model = lgp.fit(q, dq, ddq, tau, prior=chain, optimize=False)
+    T = int(args.seconds * 1000)
+    t = np.arange(T) * 1e-3
+    w = 2 * np.pi * rng.uniform(0.05, 0.3, n)
+    qt = np.sin(w[None] * t[:, None])
+    dqt = w[None] * np.cos(w[None] * t[:, None])
+    ddqt = -(w[None] ** 2) * np.sin(w[None] * t[:, None])
+    taut = np.asarray(model.torque(qt[:4096], dqt[:4096], ddqt[:4096]).mean)
+    res = {"n_dof": n, "n_data": D, "devices": [str(d) for d in jax.devices()]}
+    for label, obs in (
+        ("adaptive_pdmo", MomentumObserver.create(model, observer="pd-mo", gain="adaptive")),
+        ("static_pdmo", MomentumObserver.create(model, observer="pd-mo")),
+    ):
+        step = jax.jit(lambda s, *a, _o=obs: _o.step(s, *a))
+        st = obs.init(0.0, qt[0], dqt[0])
+        jax.block_until_ready(step(st, 1e-3, qt[1], dqt[1], taut[1]))
+        ts = []
+        for k in range(1, args.steps + 1):
+            i = k % 4095 + 1
+            t0 = time.perf_counter()
+            st, o = step(st, k * 1e-3, qt[i], dqt[i], taut[i])
+            jax.block_until_ready(o.r)
+            ts.append(time.perf_counter() - t0)
+        res[f"{label}_step_median_us"] = float(np.median(ts) * 1e6)
+        res[f"{label}_step_p99_us"] = float(np.percentile(ts, 99) * 1e6)
+        print(f"{label}: step median {res[f'{label}_step_median_us']:.0f} us, p99 {res[f'{label}_step_p99_us']:.0f} us")
+    obs = MomentumObserver.create(model, observer="pd-mo", gain="adaptive", acceleration="measured")
+    tau_log = np.tile(taut, (T // 4096 + 1, 1))[:T]
+    obs.run(t[:2048], qt[:2048], dqt[:2048], tau_log[:2048], ddq=ddqt[:2048])  # compile
+    t0 = time.perf_counter()
+    obs.run(t, qt, dqt, tau_log, ddq=ddqt)
+    res["offline_run_s"] = time.perf_counter() - t0
+    res["offline_samples"] = T
+    print(f"offline adaptive PD-MO over {args.seconds:g} s at 1 kHz: {res['offline_run_s']:.1f} s (target <= 30 s)")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
