@@ -129,15 +129,27 @@ class MomentumObserver(eqx.Module):
         return cls(model=model, K_D=KD, adaptive=gain == "adaptive", measured_acceleration=acceleration == "measured", **mats)
 
     # --- the model's terms, single sample ---
-    def _terms(self, q, dq):
+    def _terms_full(self, q, dq):
+        r"""What the update needs from the model at one sample: p, η̂, n̂ and M̂.
+
+        Uses :math:`\hat C^\top\dot q = \nabla_q\hat T` (Christoffel form, T quadratic in
+        :math:`\dot q`), so :math:`\hat\eta = \hat g - \nabla_q\hat T + \hat\tau_f` and
+        :math:`p = \nabla_{\dot q}\hat T` need only first derivatives of the kinetic energy,
+        not the Coriolis matrix; :math:`\hat n = \hat\tau(q, \dot q, 0)`.
+        """
         m = self.model
-        if hasattr(m, "_mass1"):
-            M, C, g, f = m._mass1(q), m._coriolis1(q, dq), m._gravity1(q), m._friction1(dq)
-            e = m._additive_cov1(q, dq)[0] if m.cfg.periodic_joints else jnp.zeros_like(q)
-        else:
-            M, C, g, f = m.mass_matrix(q), m.coriolis_matrix(q, dq), m.gravity(q), m.friction(dq)
-            e = jnp.zeros_like(q)
-        return M, C, g + f + e
+        if hasattr(m, "_mass1"):  # a fitted L-GP: posterior means
+            kinetic, M = m._kinetic1, m._mass1(q)
+            rest = m._gravity1(q) + m._friction1(dq)
+            if m.cfg.periodic_joints:
+                rest = rest + m._additive_cov1(q, dq)[0]
+            n_hat = m._nonlinear1(q, dq)
+        else:  # an AbstractRobot
+            kinetic, M = m.kinetic_energy, m.mass_matrix(q)
+            rest = m.gravity(q) + m.friction(dq)
+            n_hat = m.torque(q, dq, jnp.zeros_like(q))
+        dT_dq, p = jax.grad(kinetic, argnums=(0, 1))(q, dq)
+        return p, rest - dT_dq, n_hat, M  # η̂ = ĝ − Ĉᵀdq + τ̂_f (+ ê), eq. (22) corrected
 
     def _gain(self, q, dq, tau_m, r, M, n_hat, ddq_meas):
         if not self.adaptive:
@@ -151,14 +163,9 @@ class MomentumObserver(eqx.Module):
 
     def init(self, t0, q0, dq0) -> ObserverState:
         """Observer state at the first sample (r = 0, p̂ = p)."""
-        M, _, _ = self._terms(q0, dq0)
+        p = self._terms_full(q0, dq0)[0]
         z = jnp.zeros_like(q0)
-        return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=M @ dq0, r=z, s=z)
-
-    def _terms_full(self, q, dq):
-        """Everything the update needs from the model at one sample: p, η̂, n̂ and M̂."""
-        M, C, rest = self._terms(q, dq)
-        return M @ dq, rest - C.T @ dq, C @ dq + rest, M  # η̂ = ĝ − Ĉᵀdq + τ̂_f (+ ê), eq. (22) corrected
+        return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=p, r=z, s=z)
 
     def step(self, state: ObserverState, t, q, dq, tau_m, ddq=None, gain=None):
         """One sample: ``(state, t_k, q_k, dq_k, tau_m_k) -> (state, output)``, pure and jittable.
