@@ -67,9 +67,12 @@ def test_pd_error_follows_its_second_order_recursion(log):
         sk = sk - TS * KP * ek
         ek = ek + TS * sk - TS * KD * ek
         np.testing.assert_allclose(e[k], ek, atol=1e-9)
-    # slowest pole of ë + K_D ė + K_P e = 0: −2.25 s⁻¹ (REFERENCES §10)
-    slow = (-KD + np.sqrt(KD**2 - 4 * KP)) / 2
-    assert abs(slow + 2.254) < 1e-3
+    # the error decays at the rate of the slowest pole of ë + K_D ė + K_P e = 0: 2.25 s⁻¹
+    slow = (KD - np.sqrt(KD**2 - 4 * KP)) / 2
+    assert abs(slow - 2.254) < 1e-3
+    tt = np.arange(500, 1500) * TS
+    rate = -np.polyfit(tt, np.log(np.abs(e[500:1500, 0])), 1)[0]
+    assert abs(rate / slow - 1) < 0.03, rate
 
 
 def test_exact_model_without_external_torque_gives_zero_residual(log):

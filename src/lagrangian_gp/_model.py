@@ -214,8 +214,9 @@ class LagrangianGP(eqx.Module):
         return m + _prior_torque(self.prior, q, dq, ddq), c
 
     def _mass1(self, q):
-        n = self.n_dof
-        m = self._mean(K.mass_functional(q)).reshape(n, n)
+        # M̂ = ∂²T̂/∂dq² of the posterior kinetic energy: contracting with α first and then
+        # differentiating the scalar T̂ is ~6x cheaper than the vec-M functional (same numbers)
+        m = jax.hessian(self._kinetic_gp, argnums=1)(q, jnp.zeros_like(q))
         m = 0.5 * (m + m.T)
         return m if self.prior is None else m + self.prior.mass_matrix(q)
 
@@ -236,15 +237,21 @@ class LagrangianGP(eqx.Module):
         return (m if self.prior is None else m + self.prior.gravity(q)), c
 
     def _gravity1(self, q):
-        m = self._mean(K.gravity_functional(q))
+        m = jax.grad(self._potential_gp)(q) if (self.cfg.gravity or self.cfg.elastic) else jnp.zeros_like(q)
         return m if self.prior is None else m + self.prior.gravity(q)
 
     def _friction_cov1(self, dq):
         m, c = self._gaussian(K.friction_functional(dq))
         return (m if self.prior is None else m + self.prior.friction(dq)), c
 
+    def _friction_gp(self, dq):
+        if self.cfg.friction == "none":
+            return jnp.zeros_like(dq)
+        return self._mean(K.friction_functional(dq))
+
     def _friction1(self, dq):
-        return self._friction_cov1(dq)[0]
+        m = self._friction_gp(dq)
+        return m if self.prior is None else m + self.prior.friction(dq)
 
     def _additive_cov1(self, q, dq):
         return self._gaussian(K.additive_functional(q, dq))
@@ -258,10 +265,14 @@ class LagrangianGP(eqx.Module):
         return v if self.prior is None else v + self.prior.potential_energy(q)
 
     def _nonlinear1(self, q, dq):
-        """Ĉ dq + ĝ + τ̂_f + ê (the torque at zero acceleration)."""
+        """Ĉ dq + ĝ + τ̂_f + ê (the torque at zero acceleration), from the posterior energies."""
         z = jnp.zeros_like(q)
-        m = self._mean(K.torque_functional(q, dq, z))
-        return m + _prior_torque(self.prior, q, dq, z)
+        m = mechanics.euler_lagrange(self._kinetic_gp)(q, dq, z) + self._friction_gp(dq)
+        if self.cfg.gravity or self.cfg.elastic:
+            m = m + jax.grad(self._potential_gp)(q)
+        if self.cfg.periodic_joints:
+            m = m + self._mean(K.additive_functional(q, dq))
+        return m if self.prior is None else m + _prior_torque(self.prior, q, dq, z)
 
     def _forward1(self, q, dq, tau):
         return mechanics.forward_dynamics(self._mass1(q), self._nonlinear1(q, dq), tau)

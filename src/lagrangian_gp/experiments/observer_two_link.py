@@ -117,6 +117,21 @@ def run_observer_two_link(small: bool = False, seed: int = 0):
                 metrics[name][f"gain_min_{sc}_1"] = float(ev.min())
                 metrics[name][f"gain_max_{sc}_1"] = float(ev.max())
             res[(sc, name)] = r
+    from .. import observer_theory as th
+
+    k_low, k_high = th.lemma3_bounds(20.0, 20.0, 20.0)
+    printed = th.pd_rate_printed(40.0, 20.0)
+    cert = th.pd_certificate(20.0, 40.0, 20.0)
+    metrics["theory"] = {
+        # Theorem 1: printed α = k̲/2 (valid, conservative) vs the exact rate k̲ of ė = −K e
+        "alpha_printed_mo_1ps": th.theorem1(1.0, k_low, k_high)["alpha"],
+        "alpha_exact_mo_1ps": k_low,
+        # Theorem 2: (35b) as printed (NOT valid) vs the slowest poles and the LMI certificate
+        "alpha_printed_pdmo_1ps": printed["alpha"],
+        "alpha_poles_pdmo_static40_1ps": th.pd_rate_constant(40.0, 20.0),
+        "alpha_poles_pdmo_kp20_1ps": th.pd_rate_constant(20.0, 20.0),
+        "alpha_lmi_pdmo_adaptive_1ps": cert["alpha"],
+    }
     metrics["setup"] = {
         "duration_s": T,
         "dt_s": 1e-3,
