@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import iiwa_lgp, sinusoid_log
 
 
 def _median_us(fn, n):
@@ -40,9 +41,7 @@ def main():
     import jax
     import scipy.special as sp
 
-    import lagrangian_gp as lgp
     from lagrangian_gp import bounds as B
-    from lagrangian_gp.robots import chain_from_urdf, urdf_path
 
     res = {"environment": {"jax": jax.__version__, "devices": [str(d) for d in jax.devices()], "cpu_count": os.cpu_count(), "dtype": "float64"}}
     lm_deep = 335 * math.log(10)
@@ -51,20 +50,10 @@ def main():
     res["scipy_gammainccinv_us"] = _median_us(lambda: sp.gammainccinv(3.5, 0.05 / 100), 2000)
     print(f"beta: ordinary {res['beta_ordinary_us']:.1f} us, deep tail {res['beta_deep_tail_us']:.1f} us (scipy gammainccinv {res['scipy_gammainccinv_us']:.1f} us)")
 
-    chain = chain_from_urdf(urdf_path("iiwa14"), viscous=[0.5] * 7)
-    rng = np.random.default_rng(0)
-    D, n = 100, 7
-    q = rng.uniform(-1.5, 1.5, (D, n))
-    dq = rng.uniform(-1, 1, (D, n))
-    ddq = rng.uniform(-2, 2, (D, n))
-    tau = np.asarray(jax.vmap(chain.torque)(q, dq, ddq)) + 0.05 * rng.standard_normal((D, n))
-    model = lgp.fit(q, dq, ddq, tau, prior=chain, optimize=False)
-    T = int(args.seconds * 1000)
-    t = np.arange(T) * 1e-3
-    w = 2 * np.pi * rng.uniform(0.05, 0.3, n)
-    qt = np.sin(w[None] * t[:, None])
-    dqt = w[None] * np.cos(w[None] * t[:, None])
-    ddqt = -(w[None] ** 2) * np.sin(w[None] * t[:, None])
+    model, rng = iiwa_lgp(100)
+    D, n = model.n_data, model.n_dof
+    t, qt, dqt, ddqt = sinusoid_log(args.seconds, rng, n)
+    T = len(t)
     consts = B.BoundConstants(delta=1e-10, d=1e-15, log_M=lm_deep, beta=B.beta(1e-10, lm_deep, 7), L_K=1.0, L_mu=1.0, L_f=1.0,
                               Ky_inv_fro=1.0, K_max_fro=1.0, s_d=0.0, n_data=D, domain="benchmark (constants fixed: timing only)")
     B.trajectory_bound(model, qt[:2048], dqt[:2048], ddqt[:2048], consts)  # compile

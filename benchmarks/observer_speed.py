@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import iiwa_lgp, sinusoid_log
 
 
 def main():
@@ -29,24 +30,12 @@ def main():
 
     import jax
 
-    import lagrangian_gp as lgp
     from lagrangian_gp.observer import MomentumObserver
-    from lagrangian_gp.robots import chain_from_urdf, urdf_path
 
-    chain = chain_from_urdf(urdf_path("iiwa14"), viscous=[0.5] * 7)
-    rng = np.random.default_rng(0)
-    D, n = 100, 7
-    q = rng.uniform(-1.5, 1.5, (D, n))
-    dq = rng.uniform(-1, 1, (D, n))
-    ddq = rng.uniform(-2, 2, (D, n))
-    tau = np.asarray(jax.vmap(chain.torque)(q, dq, ddq)) + 0.05 * rng.standard_normal((D, n))
-    model = lgp.fit(q, dq, ddq, tau, prior=chain, optimize=False)
-    T = int(args.seconds * 1000)
-    t = np.arange(T) * 1e-3
-    w = 2 * np.pi * rng.uniform(0.05, 0.3, n)
-    qt = np.sin(w[None] * t[:, None])
-    dqt = w[None] * np.cos(w[None] * t[:, None])
-    ddqt = -(w[None] ** 2) * np.sin(w[None] * t[:, None])
+    model, rng = iiwa_lgp(100)
+    D, n = model.n_data, model.n_dof
+    t, qt, dqt, ddqt = sinusoid_log(args.seconds, rng, n)
+    T = len(t)
     taut = np.asarray(model.torque(qt[:4096], dqt[:4096], ddqt[:4096]).mean)
     res = {"n_dof": n, "n_data": D, "devices": [str(d) for d in jax.devices()]}
     for label, obs in (

@@ -213,8 +213,7 @@ def kinetic_kernel(hp, cfg: KernelConfig) -> Callable:
     (The printed eq. (12) ends in ``diag(dq) dq`` - a typo, REFERENCES §10.)
     """
     n = cfg.n_dof
-    L = tril_from_vector(hp["kin_chol"], n)
-    S = L @ L.T
+    L = tril_from_vector(hp["kin_chol"], n)  # S = L Lᵀ
     ls = hp["kin_ls"]
 
     def k(q, dq, q2, dq2):

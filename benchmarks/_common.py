@@ -1,0 +1,32 @@
+# SPDX-License-Identifier: MIT
+"""Shared set-up of the benchmarks: a 7-joint iiwa14 L-GP and a long sinusoidal trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def iiwa_lgp(D: int = 100, seed: int = 0):
+    """An L-GP conditioned (default hyperparameters) on D noisy iiwa14 samples, rigid-body prior."""
+    import jax
+
+    import lagrangian_gp as lgp
+    from lagrangian_gp.robots import chain_from_urdf, urdf_path
+
+    chain = chain_from_urdf(urdf_path("iiwa14"), viscous=[0.5] * 7)
+    rng = np.random.default_rng(seed)
+    n = 7
+    q = rng.uniform(-1.5, 1.5, (D, n))
+    dq = rng.uniform(-1, 1, (D, n))
+    ddq = rng.uniform(-2, 2, (D, n))
+    tau = np.asarray(jax.vmap(chain.torque)(q, dq, ddq)) + 0.05 * rng.standard_normal((D, n))
+    return lgp.fit(q, dq, ddq, tau, prior=chain, optimize=False), rng
+
+
+def sinusoid_log(seconds: float, rng, n: int = 7, rate_hz: float = 1000.0):
+    """t, q, dq, ddq of independent joint sinusoids (0.05-0.3 Hz) sampled at ``rate_hz``."""
+    T = int(seconds * rate_hz)
+    t = np.arange(T) / rate_hz
+    w = 2 * np.pi * rng.uniform(0.05, 0.3, n)
+    q = np.sin(w[None] * t[:, None])
+    return t, q, w[None] * np.cos(w[None] * t[:, None]), -(w[None] ** 2) * q
