@@ -3,7 +3,18 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
+
+
+def write_json(result: dict, path) -> None:
+    """Write a benchmark's result dict as JSON (creating the folder) and say where."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    print(f"wrote {out}")
 
 
 def iiwa_lgp(D: int = 100, seed: int = 0):

@@ -13,14 +13,12 @@ Usage: python benchmarks/bounds_speed.py [--seconds 50] [--out benchmarks/result
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import time
-from pathlib import Path
 
 import numpy as np
-from _common import iiwa_lgp, sinusoid_log
+from _common import iiwa_lgp, sinusoid_log, write_json
 
 
 def _median_us(fn, n):
@@ -71,10 +69,7 @@ def main():
     res["ratio_trajectory_over_gemm"] = res["trajectory_bound_s"] / res["gemm_floor_s"]
     print(f"Delta along {args.seconds:g} s at 1 kHz ({T} samples, D = {D}): {res['trajectory_bound_s']:.1f} s "
           f"(dense covariance GEMM floor {res['gemm_floor_s']:.1f} s, ratio {res['ratio_trajectory_over_gemm']:.2f}); target <= 30 s")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2))
-    print(f"wrote {out}")
+    write_json(res, args.out)
 
 
 if __name__ == "__main__":

@@ -13,12 +13,10 @@ Usage: python benchmarks/observer_speed.py [--steps 1000] [--seconds 50]
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from pathlib import Path
 
 import numpy as np
-from _common import iiwa_lgp, sinusoid_log
+from _common import iiwa_lgp, sinusoid_log, write_json
 
 
 def main():
@@ -63,10 +61,7 @@ def main():
     res["offline_run_s"] = time.perf_counter() - t0
     res["offline_samples"] = T
     print(f"offline adaptive PD-MO over {args.seconds:g} s at 1 kHz: {res['offline_run_s']:.1f} s (target <= 30 s)")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(res, indent=2))
-    print(f"wrote {out}")
+    write_json(res, args.out)
 
 
 if __name__ == "__main__":

@@ -324,7 +324,6 @@ def run(args):
     import equinox as eqx
     import jax
     import jax.numpy as jnp
-    import scipy.linalg
 
     import lagrangian_gp as lgp
     from lagrangian_gp import _model

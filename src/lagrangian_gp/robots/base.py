@@ -6,7 +6,6 @@ from __future__ import annotations
 import abc
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 
 from .. import mechanics
@@ -65,9 +64,3 @@ class AbstractRobot(eqx.Module):
         """T + V [J]."""
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
 
-
-def _batched(fn, *args):
-    """Apply a single-sample function to (n,) or (B, n) inputs."""
-    if args[0].ndim == 1:
-        return fn(*args)
-    return jax.vmap(fn)(*args)
