@@ -48,10 +48,15 @@ def test_pinocchio_style_identities_and_skew():
         _, dM = jax.jvp(r.mass_matrix, (q,), (dq,))
         c = r.torque(q, dq, z) - r.torque(q, z, z) - r.friction(dq)
         C = r.coriolis_matrix(q, dq)
-        return r.gravity(q), r.torque(q, z, z), C, c, dM - 2 * C, C2(q, dq)
+        p, dT_dq, Cdq = mechanics.momentum_terms(r.kinetic_energy)(q, dq)
+        return r.gravity(q), r.torque(q, z, z), C, c, dM - 2 * C, C2(q, dq), (p, dT_dq, Cdq)
 
     for q, dq, _ in STATES:
-        g, tau0, C, c, N, C_from_M = quantities(q, dq)
+        g, tau0, C, c, N, C_from_M, (p, dT_dq, Cdq) = quantities(q, dq)
+        # the observer's one-pass terms: p = M dq, Cᵀdq = ∇_q T, C dq
+        np.testing.assert_allclose(p, r.mass_matrix(q) @ dq, atol=1e-12)
+        np.testing.assert_allclose(dT_dq, C.T @ dq, atol=1e-12)
+        np.testing.assert_allclose(Cdq, C @ dq, atol=1e-12)
         np.testing.assert_allclose(g, tau0, atol=1e-12)
         np.testing.assert_allclose(C @ dq, c, atol=1e-12)
         np.testing.assert_allclose(N, -N.T, atol=1e-12)

@@ -209,70 +209,64 @@ class LagrangianGP(eqx.Module):
         F = K.Functional(T=None, V=lambda f: f(q)[..., None], F=None, E=None, size=1)
         return self._mean(F)[0]
 
+    def _with_prior(self, value, name, *args):
+        """value + prior.<name>(*args) (the GP models the residual about the prior)."""
+        return value if self.prior is None else value + getattr(self.prior, name)(*args)
+
     def _torque1(self, q, dq, ddq):
         m, c = self._gaussian(K.torque_functional(q, dq, ddq))
-        return m + _prior_torque(self.prior, q, dq, ddq), c
+        return self._with_prior(m, "torque", q, dq, ddq), c
 
     def _mass1(self, q):
         # M̂ = ∂²T̂/∂dq² of the posterior kinetic energy: contracting with α first and then
         # differentiating the scalar T̂ is ~6x cheaper than the vec-M functional (same numbers)
         m = jax.hessian(self._kinetic_gp, argnums=1)(q, jnp.zeros_like(q))
-        m = 0.5 * (m + m.T)
-        return m if self.prior is None else m + self.prior.mass_matrix(q)
+        return self._with_prior(0.5 * (m + m.T), "mass_matrix", q)
 
     def _mass_cov1(self, q):
         n = self.n_dof
         m, c = self._gaussian(K.mass_functional(q))
-        m = m.reshape(n, n)
-        if self.prior is not None:
-            m = m + self.prior.mass_matrix(q)
+        m = self._with_prior(m.reshape(n, n), "mass_matrix", q)
         return 0.5 * (m + m.T), c
 
     def _coriolis1(self, q, dq):
-        C = mechanics.coriolis_matrix(self._kinetic_gp)(q, dq)
-        return C if self.prior is None else C + self.prior.coriolis_matrix(q, dq)
+        return self._with_prior(mechanics.coriolis_matrix(self._kinetic_gp)(q, dq), "coriolis_matrix", q, dq)
 
     def _gravity_cov1(self, q):
         m, c = self._gaussian(K.gravity_functional(q))
-        return (m if self.prior is None else m + self.prior.gravity(q)), c
+        return self._with_prior(m, "gravity", q), c
 
     def _gravity1(self, q):
-        m = jax.grad(self._potential_gp)(q) if (self.cfg.gravity or self.cfg.elastic) else jnp.zeros_like(q)
-        return m if self.prior is None else m + self.prior.gravity(q)
+        # zero (and cheap) when the kernel has no potential latent
+        return self._with_prior(jax.grad(self._potential_gp)(q), "gravity", q)
 
     def _friction_cov1(self, dq):
         m, c = self._gaussian(K.friction_functional(dq))
-        return (m if self.prior is None else m + self.prior.friction(dq)), c
-
-    def _friction_gp(self, dq):
-        if self.cfg.friction == "none":
-            return jnp.zeros_like(dq)
-        return self._mean(K.friction_functional(dq))
+        return self._with_prior(m, "friction", dq), c
 
     def _friction1(self, dq):
-        m = self._friction_gp(dq)
-        return m if self.prior is None else m + self.prior.friction(dq)
+        return self._with_prior(self._mean(K.friction_functional(dq)), "friction", dq)
 
     def _additive_cov1(self, q, dq):
         return self._gaussian(K.additive_functional(q, dq))
 
     def _kinetic1(self, q, dq):
-        t = self._kinetic_gp(q, dq)
-        return t if self.prior is None else t + self.prior.kinetic_energy(q, dq)
+        return self._with_prior(self._kinetic_gp(q, dq), "kinetic_energy", q, dq)
 
     def _potential1(self, q):
-        v = self._potential_gp(q)
-        return v if self.prior is None else v + self.prior.potential_energy(q)
+        return self._with_prior(self._potential_gp(q), "potential_energy", q)
+
+    def _rest1(self, q, dq):
+        """ĝ + τ̂_f + ê: every non-inertial torque but the Coriolis one (prior included)."""
+        return self._gravity1(q) + self._friction1(dq) + self._mean(K.additive_functional(q, dq))
+
+    def observer_terms(self, q, dq):
+        """(M̂, p, η̂, n̂) of a momentum-observer update from the posterior means (single sample)."""
+        return mechanics.observer_terms(self._kinetic1, self._mass1(q), self._rest1(q, dq))(q, dq)
 
     def _nonlinear1(self, q, dq):
         """Ĉ dq + ĝ + τ̂_f + ê (the torque at zero acceleration), from the posterior energies."""
-        z = jnp.zeros_like(q)
-        m = mechanics.euler_lagrange(self._kinetic_gp)(q, dq, z) + self._friction_gp(dq)
-        if self.cfg.gravity or self.cfg.elastic:
-            m = m + jax.grad(self._potential_gp)(q)
-        if self.cfg.periodic_joints:
-            m = m + self._mean(K.additive_functional(q, dq))
-        return m if self.prior is None else m + _prior_torque(self.prior, q, dq, z)
+        return mechanics.momentum_terms(self._kinetic1)(q, dq)[2] + self._rest1(q, dq)
 
     def _forward1(self, q, dq, tau):
         return mechanics.forward_dynamics(self._mass1(q), self._nonlinear1(q, dq), tau)

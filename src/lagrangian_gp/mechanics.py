@@ -28,6 +28,8 @@ __all__ = [
     "mass_matrix",
     "coriolis_matrix",
     "coriolis_from_mass",
+    "momentum_terms",
+    "observer_terms",
     "potential_force",
     "lagrangian_torque",
     "forward_dynamics",
@@ -128,6 +130,41 @@ def coriolis_from_mass(M: Callable) -> Callable:
         return 0.5 * (dM + A - A.T)
 
     return C
+
+
+def momentum_terms(kinetic: Callable) -> Callable:
+    r"""``(q, dq) -> (p, ∇_q T, C dq)`` of a kinetic energy quadratic in ``dq``, in one pass.
+
+    One forward-over-reverse JVP of :math:`\nabla T` along :math:`(\dot q, 0)` gives the primal
+    :math:`(\nabla_q T, p = \nabla_{\dot q}T)` and the tangent :math:`\dot M\dot q`, so
+    :math:`C\dot q = \dot M\dot q - \nabla_q T` (Christoffel form) and
+    :math:`C^\top\dot q = \nabla_q T` without forming C. This is what a momentum observer needs.
+    """
+
+    def terms(q, dq):
+        (dT_dq, p), (_, dp) = jax.jvp(jax.grad(kinetic, argnums=(0, 1)), (q, dq), (dq, jnp.zeros_like(dq)))
+        return p, dT_dq, dp - dT_dq
+
+    return terms
+
+
+def observer_terms(kinetic: Callable, mass, rest):
+    r"""The model terms of a momentum-observer update at one sample.
+
+    Args:
+        kinetic: ``T(q, dq)``; mass: ``M(q)`` at this sample, (n, n); rest: the potential,
+            friction and other non-inertial torques ``g + τ_f (+ e)`` at this sample, (n,).
+
+    Returns:
+        ``(M, p, η, n)`` with :math:`p = M\dot q`, :math:`\eta = g - C^\top\dot q + \tau_f`
+        (paper eq. 22, corrected) and :math:`n = C\dot q + g + \tau_f`.
+    """
+
+    def terms(q, dq):
+        p, dT_dq, c = momentum_terms(kinetic)(q, dq)
+        return mass, p, rest - dT_dq, c + rest
+
+    return terms
 
 
 def potential_force(potential: Callable) -> Callable:

@@ -34,6 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._model import LagrangianGP
+
 __all__ = ["ObserverState", "ObserverOutput", "MomentumObserver", "adaptive_gain", "check_gain"]
 
 
@@ -122,34 +124,11 @@ class MomentumObserver(eqx.Module):
             raise ValueError(f"observer must be 'mo' or 'pd-mo', got {observer!r}.")
         if gain not in ("static", "adaptive"):
             raise ValueError(f"gain must be 'static' or 'adaptive', got {gain!r}.")
-        if gain == "adaptive" and not hasattr(model, "_torque1"):
+        if gain == "adaptive" and not isinstance(model, LagrangianGP):
             raise ValueError("the adaptive gain needs a posterior covariance: use a fitted L-GP model.")
         mats = {k: jnp.asarray(check_gain(k, v, n)) for k, v in dict(K=K, K1=K1, K2=K2, K3=K3).items()}
         KD = jnp.asarray(check_gain("K_D", K_D, n)) if observer == "pd-mo" else None
         return cls(model=model, K_D=KD, adaptive=gain == "adaptive", measured_acceleration=acceleration == "measured", **mats)
-
-    # --- the model's terms, single sample ---
-    def _terms_full(self, q, dq):
-        r"""What the update needs from the model at one sample: p, η̂, n̂ and M̂.
-
-        Uses :math:`\hat C^\top\dot q = \nabla_q\hat T` (Christoffel form, T quadratic in
-        :math:`\dot q`), so :math:`\hat\eta = \hat g - \nabla_q\hat T + \hat\tau_f` and
-        :math:`p = \nabla_{\dot q}\hat T` need only first derivatives of the kinetic energy,
-        not the Coriolis matrix; :math:`\hat n = \hat\tau(q, \dot q, 0)`.
-        """
-        m = self.model
-        if hasattr(m, "_mass1"):  # a fitted L-GP: posterior means
-            kinetic, M = m._kinetic1, m._mass1(q)
-            rest = m._gravity1(q) + m._friction1(dq)
-            if m.cfg.periodic_joints:
-                rest = rest + m._additive_cov1(q, dq)[0]
-            n_hat = m._nonlinear1(q, dq)
-        else:  # an AbstractRobot
-            kinetic, M = m.kinetic_energy, m.mass_matrix(q)
-            rest = m.gravity(q) + m.friction(dq)
-            n_hat = m.torque(q, dq, jnp.zeros_like(q))
-        dT_dq, p = jax.grad(kinetic, argnums=(0, 1))(q, dq)
-        return p, rest - dT_dq, n_hat, M  # η̂ = ĝ − Ĉᵀdq + τ̂_f (+ ê), eq. (22) corrected
 
     def _gain(self, q, dq, tau_m, r, M, n_hat, ddq_meas):
         if not self.adaptive:
@@ -163,7 +142,7 @@ class MomentumObserver(eqx.Module):
 
     def init(self, t0, q0, dq0) -> ObserverState:
         """Observer state at the first sample (r = 0, p̂ = p)."""
-        p = self._terms_full(q0, dq0)[0]
+        p = self.model.observer_terms(q0, dq0)[1]
         z = jnp.zeros_like(q0)
         return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=p, r=z, s=z)
 
@@ -181,10 +160,11 @@ class MomentumObserver(eqx.Module):
         # evaluate the model on a safe sample, then select: keeps NaN out of the state
         q_, dq_ = (jnp.where(ok, a, jnp.zeros_like(a)) for a in (q, dq))
         ddq_ = None if ddq is None else jnp.where(ok, ddq, jnp.zeros_like(ddq))
-        p, eta, n_hat, M = self._terms_full(q_, dq_)
-        return self._update(state, t, tau_m, p, eta, n_hat, M, ok, q_, dq_, ddq_, gain)
+        # the model terms (M̂, p, η̂, n̂); robots and L-GPs share mechanics.observer_terms
+        M, p, eta, n_hat = self.model.observer_terms(q_, dq_)
+        return self._update(state, t, tau_m, M, p, eta, n_hat, ok, q_, dq_, ddq_, gain)
 
-    def _update(self, state, t, tau_m, p, eta, n_hat, M, ok, q, dq, ddq, gain):
+    def _update(self, state, t, tau_m, M, p, eta, n_hat, ok, q, dq, ddq, gain):
         """The observer recursion given the model terms of the sample (cheap algebra)."""
         dt = t - state.t_prev
         ok = ok & jnp.isfinite(dt) & (dt > 0) & jnp.all(jnp.isfinite(tau_m))
@@ -247,7 +227,7 @@ class MomentumObserver(eqx.Module):
 
 
 def _batch_terms(obs, q, dq, chunk: int = 256):
-    """p, η̂, n̂, M̂ of a whole log in padded chunks (they do not depend on the observer state)."""
+    """M̂, p, η̂, n̂ of a whole log in padded chunks (they do not depend on the observer state)."""
     T = q.shape[0]
     pad = (-T) % chunk
     qp = jnp.concatenate([q, jnp.repeat(q[-1:], pad, axis=0)]) if pad else q
@@ -258,21 +238,21 @@ def _batch_terms(obs, q, dq, chunk: int = 256):
 
 @eqx.filter_jit
 def _terms_batched(obs, q, dq):
-    return jax.vmap(obs._terms_full)(q, dq)
+    return jax.vmap(obs.model.observer_terms)(q, dq)
 
 
 @eqx.filter_jit
-def _scan(obs, t, q, dq, tau_m, K_all, p, eta, n_hat, M):
+def _scan(obs, t, q, dq, tau_m, K_all, M, p, eta, n_hat):
     n = q.shape[1]
     state = ObserverState(t_prev=t[0], p_prev=p[0], r=jnp.zeros(n), s=jnp.zeros(n))
     ok = jnp.array(True)
 
     def body(st, x):
-        tk, qk, dqk, tmk, pk, ek, nk, Mk = x[:8]
+        tk, qk, dqk, tmk, Mk, pk, ek, nk = x[:8]
         Kk = x[8] if len(x) == 9 else None
-        return obs._update(st, tk, tmk, pk, ek, nk, Mk, ok, qk, dqk, None, Kk)
+        return obs._update(st, tk, tmk, Mk, pk, ek, nk, ok, qk, dqk, None, Kk)
 
-    xs = (t[1:], q[1:], dq[1:], tau_m[1:], p[1:], eta[1:], n_hat[1:], M[1:]) + (() if K_all is None else (K_all[1:],))
+    xs = (t[1:], q[1:], dq[1:], tau_m[1:], M[1:], p[1:], eta[1:], n_hat[1:]) + (() if K_all is None else (K_all[1:],))
     _, out = jax.lax.scan(body, state, xs)
     K0 = obs._gain(q[0], dq[0], tau_m[0], jnp.zeros(n), M[0], n_hat[0], None) if K_all is None else K_all[0]
     first = ObserverOutput(r=jnp.zeros(n), ddq=jnp.linalg.solve(M[0], tau_m[0] - n_hat[0]), gain=K0, valid=jnp.array(True))

@@ -14,11 +14,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.optimize
 
 from ._model import Gaussian
 from ._validate import as_data, as_state_array
-from .fit import pack, unpack
+from .fit import _lbfgs, pack, unpack
 from .kernels import ParamSpec
 
 __all__ = ["StandardGP", "fit_standard_gp"]
@@ -106,16 +105,7 @@ def fit_standard_gp(q, dq, ddq, tau, *, prior=None, max_iter: int = 300, jitter:
         return jnp.sum(jax.vmap(one)(Y, hp["signal_std"], hp["ls"], hp["noise_std"])) / (n * D)
 
     vg = jax.jit(jax.value_and_grad(nll))
-    u0 = np.asarray(pack(init, specs))
-
-    def fun(u):
-        v, g = vg(jnp.asarray(u))
-        v = float(v)
-        if not np.isfinite(v):
-            return 1e25, np.zeros_like(u)
-        return v, np.asarray(g, dtype=np.float64)
-
-    res = scipy.optimize.minimize(fun, u0, jac=True, method="L-BFGS-B", options={"maxiter": max_iter})
+    res = _lbfgs(vg, np.asarray(pack(init, specs)), max_iter, False, label="segp")
     hp = unpack(jnp.asarray(res.x), specs)
 
     def cond(y, s, ls, sn):

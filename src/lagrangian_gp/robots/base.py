@@ -60,6 +60,11 @@ class AbstractRobot(eqx.Module):
         c = self.torque(q, dq, jnp.zeros_like(q))
         return mechanics.forward_dynamics(self.mass_matrix(q), c, tau)
 
+    def observer_terms(self, q, dq):
+        """(M, p, η, n) of a momentum-observer update, see :func:`lagrangian_gp.mechanics.observer_terms`."""
+        rest = self.gravity(q) + self.friction(dq)
+        return mechanics.observer_terms(self.kinetic_energy, self.mass_matrix(q), rest)(q, dq)
+
     def total_energy(self, q, dq):
         """T + V [J]."""
         return self.kinetic_energy(q, dq) + self.potential_energy(q)
