@@ -42,6 +42,13 @@ def test_reproduce_two_link_small(tmp_path, capsys):
         assert set(ob[name]) >= {f"{s}_{sc}_Nm" for s in ("rms", "std") for sc in ("free", "step", "sine")}
     assert ob["true"]["rms_step_Nm"] < ob["nominal_mo"]["rms_step_Nm"]
     assert 20 <= ob["lgp_pdmo_adaptive"]["gain_min_sine_1"] and ob["lgp_pdmo_adaptive"]["gain_max_sine_1"] <= 40
+    for sc in ("free", "step", "sine"):
+        b = ob["bounds"][sc]
+        # Δ and Δ̃ from the bounds module cover the true model errors, and Theorem 1's ρ the residual
+        assert b["Delta_Nm"] > b["error_max_Nm"] > 0 and b["Delta_dot_Nmps"] > b["error_dot_max_Nmps"] > 0
+        assert b["within_rho_lgp_mo_static_1"] and b["within_rho_lgp_mo_adaptive_1"]
+        assert b["rho_mo_adaptive_Nm"] == 2 * b["rho_mo_static_Nm"]  # k̄/k̲ = 40/20 for K1=K2=K3=20 I
+        assert b["rho_pdmo_adaptive_1"] > b["rho_pdmo_static_1"] > 0
     arr = np.load(out / "fig4.npz")
     assert arr["eig_lgp"].shape == arr["eig_true"].shape
     # a rerun replaces its own files, nothing else

@@ -86,21 +86,33 @@ def _two_link_domain(rng, n_samples):
     return np.concatenate([q, dq, ddq], axis=1)
 
 
+TWO_LINK_SIDES = (2.0, 2.0, 3.0, 3.0, 8.0, 8.0)  # q ∈ [−1,1]², dq ∈ [−1.5,1.5]², ddq ∈ [−4,4]²
+
+
+def two_link_bound_constants(robot, model, *, small: bool = False, seed: int = 0, delta: float = 1e-10, d: float = 1e-15):
+    """Lemma 2 constants of the two-link L-GP on the box ``TWO_LINK_SIDES`` (grid cover).
+
+    Shared by ``bounds-two-link`` and ``observer-two-link`` (Δ of Theorems 1-2). Returns
+    ``(BoundConstants, domain samples (S, 6))``.
+    """
+    rng = np.random.default_rng(seed + 7)
+    Xd = _two_link_domain(rng, 64 if small else 512)
+    sides = list(TWO_LINK_SIDES)
+    L_tau = B.torque_lipschitz(robot.torque, Xd, 2)
+    consts = B.model_bound_constants(
+        model, Xd, delta=delta, d=d, log_M=B.log_covering_box(sides, d), L_f=L_tau, domain=f"box {sides} in R^6 (grid cover)"
+    )
+    return consts, Xd
+
+
 def run_bounds_two_link(small: bool = False, seed: int = 0):
     """Table II constants and the Lemma 2 bound Δ(x) for the fitted two-link L-GP."""
     import matplotlib.pyplot as plt
 
     cfg = TwoLinkConfig(seed=seed, small=small)
     robot, model, segp, train, val, test = fitted_models(cfg)
-    rng = np.random.default_rng(seed + 7)
-    Xd = _two_link_domain(rng, 64 if small else 512)
-    delta, d = 1e-10, 1e-15
-    sides = [2.0, 2.0, 3.0, 3.0, 8.0, 8.0]  # q ∈ [−1,1]², dq ∈ [−1.5,1.5]², ddq ∈ [−4,4]²
-    log_M_box = B.log_covering_box(sides, d)
-    L_tau = B.torque_lipschitz(robot.torque, Xd, 2)
-    consts = B.model_bound_constants(
-        model, Xd, delta=delta, d=d, log_M=log_M_box, L_f=L_tau, domain=f"box {sides} in R^6 (grid cover)"
-    )
+    consts, Xd = two_link_bound_constants(robot, model, small=small, seed=seed)
+    delta, d, log_M_box = consts.delta, consts.d, consts.log_M
     q, dq, ddq, tau_true = test
     Delta, mean, cov = B.trajectory_bound(model, q, dq, ddq, consts)
     Delta_printed, _, _ = B.trajectory_bound(model, q, dq, ddq, consts, form="printed")

@@ -30,7 +30,7 @@ from ..observer import MomentumObserver
 from ..robots.analytic import TwoLinkArm
 from .two_link import TwoLinkConfig, fitted_models
 
-__all__ = ["simulate_two_link_log", "run_observer_two_link"]
+__all__ = ["simulate_two_link_log", "run_observer_two_link", "model_error_bounds"]
 
 SCENARIOS = ("free", "step", "sine")
 
@@ -44,7 +44,11 @@ def _tau_ext(name, t):
 
 
 def simulate_two_link_log(T: float, scenario: str, seed: int = 0, dt: float = 1e-3):
-    """Closed-loop computed-torque tracking of the true arm; returns a dict of logged arrays."""
+    """Closed-loop computed-torque tracking of the true arm; returns a dict of logged arrays.
+
+    ``q``, ``dq`` (with noise) and ``tau_m`` (with noise) are what an observer sees; ``dq_true``
+    and ``ddq_true`` (the simulator's own) are kept for the model-error bounds Δ and Δ̃.
+    """
     robot = TwoLinkArm()
     n_steps = int(round(T / dt))
     t = np.arange(n_steps + 1) * dt
@@ -71,10 +75,10 @@ def simulate_two_link_log(T: float, scenario: str, seed: int = 0, dt: float = 1e
         k4 = f(q + dt * k3[0], dq + dt * k3[1])
         qn = q + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
         dqn = dq + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        return (qn, dqn), (q, dq, tau_m)
+        return (qn, dqn), (q, dq, tau_m, robot.forward_dynamics(q, dq, tau_m + te))
 
     q0, dq0, _ = ref(0.0)
-    _, (q, dq, tau_m) = jax.jit(lambda xs: jax.lax.scan(step, (q0, dq0), xs))((jnp.asarray(t), jnp.asarray(tau_ext)))
+    _, (q, dq, tau_m, ddq) = jax.jit(lambda xs: jax.lax.scan(step, (q0, dq0), xs))((jnp.asarray(t), jnp.asarray(tau_ext)))
     rng = np.random.default_rng(seed)
     return {
         "t": t,
@@ -82,6 +86,43 @@ def simulate_two_link_log(T: float, scenario: str, seed: int = 0, dt: float = 1e
         "dq": np.asarray(dq) + 1e-3 * rng.standard_normal((len(t), 2)),
         "tau_m": np.asarray(tau_m) + 0.05 * rng.standard_normal((len(t), 2)),
         "tau_ext": tau_ext,
+        "dq_true": np.asarray(dq),
+        "ddq_true": np.asarray(ddq),
+    }
+
+
+def model_error_bounds(robot, model, log, consts, *, every: int = 20) -> dict:
+    r"""Δ and Δ̃ of Theorems 1-2 for one log, from the bounds module.
+
+    * Δ = max_t Δ(x(t)) of Lemma 2 (λ_max form, the domain's covering constants ``consts``) at
+      the simulator's true states x = (q, dq, ddq);
+    * Δ̃ = max_t ϱ(x(t))·‖ẋ(t)‖ of the derivative bound (App. C), on the finite set of every
+      ``every``-th sample (β for the finite set, output dimension n·3n), ẋ = (dq, ddq, d³q) with
+      d³q by central differences of the true ddq.
+
+    Also returns the true model errors ‖τ̃‖ and ‖dτ̃/dt‖ (max over the log) for comparison.
+    """
+    from .. import bounds as B
+
+    q, dq, ddq = log["q"], log["dq_true"], log["ddq_true"]
+    Delta_t, mean, _ = B.trajectory_bound(model, q, dq, ddq, consts)
+    tau_true = np.asarray(jax.vmap(robot.torque)(q, dq, ddq))
+    err = tau_true - mean
+    dt = float(log["t"][1] - log["t"][0])
+    dddq = np.gradient(ddq, dt, axis=0)
+    idx = np.arange(0, len(q), every)
+    n = q.shape[1]
+    beta_d = B.beta_finite(consts.delta, len(idx), n * 3 * n)
+    rates = [
+        B.derivative_bound(model, q[i], dq[i], ddq[i], np.concatenate([dq[i], ddq[i], dddq[i]]), beta_d)
+        for i in idx
+    ]
+    derr = np.gradient(err, dt, axis=0)
+    return {
+        "Delta_Nm": float(Delta_t.max()),
+        "Delta_dot_Nmps": float(max(rates)),
+        "error_max_Nm": float(np.linalg.norm(err, axis=1).max()),
+        "error_dot_max_Nmps": float(np.linalg.norm(derr, axis=1)[1:-1].max()),
     }
 
 
@@ -89,7 +130,7 @@ def run_observer_two_link(small: bool = False, seed: int = 0):
     import matplotlib.pyplot as plt
 
     cfg = TwoLinkConfig(seed=seed, small=small)
-    _, model, *_ = fitted_models(cfg)
+    robot, model, *_ = fitted_models(cfg)
     T = 2.0 if small else 6.0
     nominal = TwoLinkArm(m1=1.5, m2=0.5, l1=1.5, l2=0.5, lc1=0.75, lc2=0.25, I1=1.5 * 1.5**2 / 3, I2=0.5 * 0.5**2 / 3, damping=(0.5, 1.5))
     observers = {
@@ -118,8 +159,28 @@ def run_observer_two_link(small: bool = False, seed: int = 0):
                 metrics[name][f"gain_max_{sc}_1"] = float(ev.max())
             res[(sc, name)] = r
     from .. import observer_theory as th
+    from .bounds_study import two_link_bound_constants
 
+    consts, _ = two_link_bound_constants(robot, model, small=small, seed=seed)
     k_low, k_high = th.lemma3_bounds(20.0, 20.0, 20.0)
+    radii = {}
+    for sc in SCENARIOS:
+        eb = model_error_bounds(robot, model, logs[sc], consts, every=50 if small else 20)
+        D, Dd = eb["Delta_Nm"], eb["Delta_dot_Nmps"]
+        eb["rho_mo_static_Nm"] = th.theorem1(D, 40.0, 40.0)["rho"]
+        eb["rho_mo_adaptive_Nm"] = th.theorem1(D, k_low, k_high)["rho"]
+        eb["rho_pdmo_static_1"] = th.pd_certificate(40.0, 40.0, 20.0, Delta=D, Delta_dot=Dd)["rho"]
+        eb["rho_pdmo_adaptive_1"] = th.pd_certificate(20.0, 40.0, 20.0, Delta=D, Delta_dot=Dd)["rho"]
+        tt = logs[sc]["t"]
+        # the ultimate bound ρ holds after the transient: skip 0.2 s after the start and the step
+        keep = (tt >= 0.2) & ~((sc == "step") & (tt >= 1.0) & (tt < 1.2))
+        for name in ("lgp_mo_static", "lgp_mo_adaptive"):
+            e = np.linalg.norm((res[(sc, name)] - logs[sc]["tau_ext"])[keep], axis=1)
+            eb[f"residual_error_max_{name}_Nm"] = float(e.max())
+            rho = eb["rho_mo_static_Nm" if name.endswith("static") else "rho_mo_adaptive_Nm"]
+            eb[f"within_rho_{name}_1"] = bool(e.max() <= rho)
+        radii[sc] = eb
+    metrics["bounds"] = radii
     printed = th.pd_rate_printed(40.0, 20.0)
     cert = th.pd_certificate(20.0, 40.0, 20.0)
     metrics["theory"] = {
@@ -139,6 +200,11 @@ def run_observer_two_link(small: bool = False, seed: int = 0):
         "gains": "static 40 I; K_D = 20 I; K1 = K2 = K3 = 20 I",
         "adaptive_acceleration": "observer estimate (online)",
         "scenarios": list(SCENARIOS),
+        "bounds": "Delta: Lemma 2 (lambda_max, delta=%g, d=%g, box cover) at the true states; "
+        "Delta_dot: App. C derivative bound on every 20th (small: 50th) sample; rho_mo: Theorem 1 "
+        "(static: kbar/klow = 1); rho_pdmo: the LMI certificate's radius for the stacked (e, de/dt) "
+        "per joint (observer_theory.pd_certificate); residual errors include the 0.05 Nm torque and "
+        "1e-3 rad/s velocity noise, which Delta does not cover" % (consts.delta, consts.d),
     }
     fig, axes = plt.subplots(len(SCENARIOS), 2, figsize=(12, 8), sharex=True)
     for i, sc in enumerate(SCENARIOS):
