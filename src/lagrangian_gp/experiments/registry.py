@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bounds_study, observer_two_link, two_link
+from . import bounds_study, iiwa_identification, observer_two_link, two_link
 
 
 def _two_link(fn):
@@ -32,6 +32,9 @@ REGISTRY = {
     "bounds-two-link": ("Lemma 2 constants (Table II style) and bounds for the two-link L-GP", bounds_study.run_bounds_two_link),
     "coverage": ("empirical violation frequency of each bound form on posterior draws", bounds_study.run_coverage),
     "observer-two-link": ("momentum observers on the two-link arm: STD/RMS under free, step, sine", observer_two_link.run_observer_two_link),
+    "fig9": ("simulated iiwa: regression errors of vendor, LS, PC-LS, SE-GP, L-GP and the error bounds", iiwa_identification.run_fig9),
+    "fig10": ("simulated iiwa: the L-GP's inertial, Coriolis, gravity, friction, transmission torques vs truth", iiwa_identification.run_fig10),
+    "table2": ("simulated iiwa: Table II bound constants and observer radii/rates, printed vs valid", iiwa_identification.run_table2),
 }
 
 

@@ -102,6 +102,9 @@ class RigidBodyChain(AbstractRobot):
         viscous: ``(n,)`` viscous friction [Nm s/rad].
         coulomb: ``(n,)`` Coulomb friction [Nm].
         coulomb_sharpness: ``d_s`` of the smooth sign ``(2/π) arctan(d_s q̇)`` [s/rad].
+        torque_offset: ``(n,)`` constant joint torque [Nm] (e.g. a torque-sensor offset found by
+            identification), modelled as the linear potential ``offsetᵀq`` so that it enters
+            ``g(q)`` and the model stays Lagrangian; default zero.
         n_dof: number of joints (static).
 
     The gravity vector is a field named ``gravity_vector`` because :meth:`gravity` is the
@@ -118,6 +121,7 @@ class RigidBodyChain(AbstractRobot):
     viscous: jax.Array
     coulomb: jax.Array
     coulomb_sharpness: float
+    torque_offset: jax.Array
     n_dof: int = eqx.field(static=True)
 
     def __init__(
@@ -132,6 +136,7 @@ class RigidBodyChain(AbstractRobot):
         viscous=None,
         coulomb=None,
         coulomb_sharpness: float = 100.0,
+        torque_offset=None,
     ):
         mass = _float_array(mass)
         if mass.ndim != 1:
@@ -149,6 +154,7 @@ class RigidBodyChain(AbstractRobot):
         self.viscous = _per_joint(viscous, n, "viscous")
         self.coulomb = _per_joint(coulomb, n, "coulomb")
         self.coulomb_sharpness = coulomb_sharpness
+        self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
         expected = {
             "rotation": (n, 3, 3),
             "translation": (n, 3),
@@ -198,7 +204,7 @@ class RigidBodyChain(AbstractRobot):
 
     def potential_energy(self, q):
         c = self.com_positions(q)
-        return -jnp.sum(self.mass * (c @ self.gravity_vector))
+        return -jnp.sum(self.mass * (c @ self.gravity_vector)) + self.torque_offset @ q
 
     def friction(self, dq):
         return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
@@ -211,7 +217,7 @@ def _per_joint(x, n, name):
     if x.ndim == 0:
         x = jnp.full((n,), x)
     if x.shape != (n,):
-        raise ValueError(f"{name} friction must be a scalar or have shape ({n},), got {x.shape}")
+        raise ValueError(f"{name} must be a scalar or have shape ({n},), got {x.shape}")
     return x
 
 
@@ -222,7 +228,7 @@ def _np_per_joint(x, n, name):
     if x.ndim == 0:
         x = np.full(n, float(x))
     if x.shape != (n,):
-        raise ValueError(f"{name} friction must be a scalar or have shape ({n},), got {x.shape}")
+        raise ValueError(f"{name} must be a scalar or have shape ({n},), got {x.shape}")
     return np.array(x)
 
 

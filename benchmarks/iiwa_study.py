@@ -1,0 +1,83 @@
+# SPDX-License-Identifier: MIT
+"""Wall time of the simulated-iiwa identification study (issue: ≤ 5 min on 2 cores).
+
+* the simulator alone: 50 s at 1 kHz (computed-torque tracking + implicit friction + logging),
+  median of ``--repeats`` runs; the baseline in the same run is a plain loop of the same number
+  of pinocchio ``aba`` calls (the cheapest possible forward-dynamics simulation of the arm);
+* the whole study as ``lgp reproduce fig9 fig10 table2`` runs it: simulation of both
+  trajectories, LS, PC-LS, SE-GP and L-GP fits, evaluation at 100 Hz over 50 s, the bounds
+  (constants, Δ along both segments, Δ̃), and the figures, with the time of each stage.
+
+Usage: python benchmarks/iiwa_study.py [--repeats 3] [--out benchmarks/results/iiwa_study.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+import numpy as np
+from _common import write_json
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default="benchmarks/results/iiwa_study.json")
+    args = ap.parse_args()
+
+    import pinocchio as pin
+
+    from lagrangian_gp.data import design_excitation
+    from lagrangian_gp.experiments import registry
+    from lagrangian_gp.robots.iiwa import SimulatedIiwa
+
+    sim = SimulatedIiwa()
+    traj, _ = design_excitation(sim.vendor(), period=20.0, position_limit=sim.position_limit,
+                                velocity_limit=sim.velocity_limit, effort_limit=sim.effort_limit)
+    t = np.arange(50_000) * 1e-3
+    ref = traj.evaluate(t)
+    sim_times, aba_times = [], []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        sim.simulate(t, *ref)
+        sim_times.append(time.perf_counter() - t0)
+        q, v, tau = ref[0][0].copy(), ref[1][0].copy(), np.zeros(7)
+        t0 = time.perf_counter()
+        for _k in range(len(t)):
+            a = pin.aba(sim.model, sim.data, q, v, tau)
+            v = v + 1e-3 * a
+            q = q + 1e-3 * v
+        aba_times.append(time.perf_counter() - t0)
+    print(f"simulate 50 s: median {np.median(sim_times):.2f} s (baseline plain aba loop {np.median(aba_times):.2f} s)")
+
+    stages = {}
+    with tempfile.TemporaryDirectory() as out:
+        t_all = time.perf_counter()
+        for name in ("fig9", "fig10", "table2"):
+            t0 = time.perf_counter()
+            registry.run(name, out)
+            stages[name] = time.perf_counter() - t0
+            print(f"{name}: {stages[name]:.1f} s")
+        total = time.perf_counter() - t_all
+    print(f"full study (fig9 + fig10 + table2): {total:.1f} s")
+    write_json(
+        {
+            "cpu_count": os.cpu_count(),
+            "simulate_50s_median_s": float(np.median(sim_times)),
+            "simulate_50s_all_s": sim_times,
+            "baseline_aba_loop_50s_median_s": float(np.median(aba_times)),
+            "ratio_simulate_vs_aba_loop": float(np.median(sim_times) / np.median(aba_times)),
+            "study_total_s": total,
+            "study_stages_s": stages,
+            "note": "fig9 includes the shared study (simulation, identification, fits, evaluation); fig10 and "
+            "table2 reuse it and add the component evaluation and the bound constants / derivative bound",
+        },
+        args.out,
+    )
+
+
+if __name__ == "__main__":
+    main()

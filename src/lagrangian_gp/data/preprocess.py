@@ -1,0 +1,65 @@
+# SPDX-License-Identifier: MIT
+"""Velocities and accelerations from sampled joint positions, as on a real robot."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["differentiate", "lowpass"]
+
+
+def _check_uniform(t):
+    t = np.asarray(t, dtype=np.float64)
+    if t.ndim != 1 or len(t) < 16:
+        raise ValueError(f"t must be a 1-D array of at least 16 time stamps, got shape {t.shape}")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        k = int(np.argmax(dt <= 0))
+        raise ValueError(f"time stamps must increase strictly: t[{k + 1}] = {t[k + 1]} after t[{k}] = {t[k]}")
+    Ts = float(np.median(dt))
+    if np.max(np.abs(dt - Ts)) > 0.05 * Ts:
+        raise ValueError(
+            f"time stamps are not uniformly spaced (median step {Ts:g} s, range {dt.min():g}-{dt.max():g} s): "
+            "resample the log to a fixed rate first"
+        )
+    return t, Ts
+
+
+def lowpass(x, Ts: float, cutoff_hz: float, order: int = 4):
+    """Zero-phase Butterworth low-pass (``scipy.signal.sosfiltfilt``) along axis 0."""
+    from scipy.signal import butter, sosfiltfilt
+
+    nyq = 0.5 / Ts
+    if not 0 < cutoff_hz < nyq:
+        raise ValueError(f"cutoff_hz must lie in (0, {nyq:g}) Hz (the Nyquist rate), got {cutoff_hz}")
+    sos = butter(order, cutoff_hz / nyq, output="sos")
+    return sosfiltfilt(sos, np.asarray(x, dtype=np.float64), axis=0)
+
+
+def differentiate(t, q, *, cutoff_hz: float = 20.0, order: int = 4):
+    r"""(q̇, q̈) from sampled positions: zero-phase Butterworth filter, then central differences.
+
+    The positions are filtered once (order ``order``, cut-off ``cutoff_hz``), differentiated by
+    second-order central differences (``numpy.gradient``), and the velocity is filtered and
+    differentiated again for q̈. Zero-phase filtering (forward-backward) is an offline operation:
+    it needs the whole log, as identification does. Cut-off 20 Hz keeps an excitation of a few Hz
+    undistorted and suppresses encoder quantisation noise.
+
+    Args:
+        t: (T,) strictly increasing, uniformly spaced time stamps [s].
+        q: (T, n) joint positions [rad].
+
+    Returns:
+        ``(dq, ddq)``, each (T, n).
+    """
+    t, Ts = _check_uniform(t)
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim != 2 or q.shape[0] != len(t):
+        raise ValueError(f"q must have shape ({len(t)}, n) to match t, got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        bad = np.argwhere(~np.isfinite(q))[0]
+        raise ValueError(f"q contains NaN/inf (first at sample {bad[0]}, joint {bad[1]}): remove or interpolate those samples")
+    qf = lowpass(q, Ts, cutoff_hz, order)
+    dq = np.gradient(qf, Ts, axis=0)
+    ddq = np.gradient(lowpass(dq, Ts, cutoff_hz, order), Ts, axis=0)
+    return dq, ddq
