@@ -196,3 +196,20 @@ def test_effects_are_documented_values():
     d = fx.to_dict()
     assert d["ripple_joints"] == [1, 2, 3] and len(d["viscous"]) == 7
     assert all(s >= c for s, c in zip(fx.stribeck, fx.coulomb))
+
+
+def test_parametric_chain_equals_pinocchio_and_ls_models(study, sim):
+    from lagrangian_gp.robots import ParametricChain, chain_from_pinocchio
+
+    rng = np.random.default_rng(5)
+    rb = sim.true_rigid_body()
+    kin = chain_from_pinocchio(sim.model)
+    pc = ParametricChain(kin.rotation, kin.translation, kin.axis, rb.dynamic_parameters().reshape(7, 10), kin.gravity_vector)
+    q, dq, ddq = _states(rng, 4)
+    np.testing.assert_allclose(np.asarray(jax.vmap(pc.torque)(q, dq, ddq)), rb.torque(q, dq, ddq), atol=1e-10)
+    # any identified model (here the non-physical LS one) becomes a robot with M, C, g
+    ls = study["ls"]
+    robot = ls.to_robot()
+    np.testing.assert_allclose(np.asarray(jax.vmap(robot.torque)(q, dq, ddq)), ls.torque(q, dq, ddq), atol=1e-8)
+    M = np.asarray(robot.mass_matrix(jnp.asarray(q[0])))
+    np.testing.assert_allclose(M, M.T, atol=1e-12)

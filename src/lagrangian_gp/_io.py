@@ -24,9 +24,9 @@ __all__ = ["save_model", "load", "robot_to_arrays", "robot_from_arrays"]
 
 def _robot_classes() -> dict:
     from .robots.analytic import Pendulum, TwoLinkArm
-    from .robots.rigid_body import RigidBodyChain
+    from .robots.rigid_body import ParametricChain, RigidBodyChain
 
-    return {c.__name__: c for c in (Pendulum, TwoLinkArm, RigidBodyChain)}
+    return {c.__name__: c for c in (Pendulum, TwoLinkArm, RigidBodyChain, ParametricChain)}
 
 
 def robot_to_arrays(robot, prefix: str):

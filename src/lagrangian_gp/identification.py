@@ -134,6 +134,19 @@ class IdentifiedModel:
     def physically_consistent(self) -> bool:
         return bool(np.all(self.lmi_min_eig > 0))
 
+    def to_robot(self):
+        """The model as a jittable :class:`~lagrangian_gp.robots.ParametricChain` (energies linear
+        in π): works for any π, so an unconstrained LS model also gives M, C, g for an
+        observer; its M(q) is positive definite only if π is physically consistent."""
+        from .robots.rigid_body import ParametricChain, chain_from_pinocchio
+
+        kin = chain_from_pinocchio(self.robot.model)
+        return ParametricChain(
+            rotation=kin.rotation, translation=kin.translation, axis=kin.axis, pi=self.pi.reshape(self.n_dof, 10),
+            gravity_vector=kin.gravity_vector, viscous=self.viscous, coulomb=self.coulomb,
+            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset,
+        )
+
     def to_chain(self):
         """The model as a jittable :class:`RigidBodyChain` (same kinematics, friction law and
         offset). Needs a physically consistent π (m > 0, I_c ⪰ 0)."""

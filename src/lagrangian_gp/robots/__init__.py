@@ -5,6 +5,7 @@ chain built from a URDF, and a pinocchio wrapper (NumPy ground truth)."""
 from .analytic import Pendulum as Pendulum
 from .analytic import TwoLinkArm as TwoLinkArm
 from .base import AbstractRobot as AbstractRobot
+from .rigid_body import ParametricChain as ParametricChain
 from .rigid_body import PinocchioRobot as PinocchioRobot
 from .rigid_body import RigidBodyChain as RigidBodyChain
 from .rigid_body import chain_from_pinocchio as chain_from_pinocchio
@@ -13,6 +14,7 @@ from .rigid_body import urdf_path as urdf_path
 
 __all__ = [
     "AbstractRobot",
+    "ParametricChain",
     "Pendulum",
     "PinocchioRobot",
     "RigidBodyChain",

@@ -39,6 +39,7 @@ from .base import AbstractRobot
 
 __all__ = [
     "RigidBodyChain",
+    "ParametricChain",
     "chain_from_pinocchio",
     "chain_from_urdf",
     "PinocchioRobot",
@@ -75,6 +76,25 @@ def _skew(a):
 def _vee(W):
     """Inverse of :func:`_skew` applied to the skew part of ``W`` (last two axes)."""
     return 0.25 * jnp.einsum("ijk,...ik->...j", _EPS, W - W.swapaxes(-1, -2))
+
+
+def _link_poses(rotation, translation, axis, q):
+    """World rotation ``(n, 3, 3)`` and origin ``(n, 3)`` of every link frame of a serial chain."""
+    K = _skew(axis)  # (n, 3, 3)
+    KK = K @ K
+
+    def step(carry, x):
+        R_parent, p_parent = carry
+        R_pl, t_pl, K_i, KK_i, q_i = x
+        # Rodrigues: Rot(a, q) = I + sin q K + (1 - cos q) K^2 for a unit axis a.
+        R_joint = jnp.eye(3, dtype=K_i.dtype) + jnp.sin(q_i) * K_i + (1.0 - jnp.cos(q_i)) * KK_i
+        R = R_parent @ R_pl @ R_joint
+        p = p_parent + R_parent @ t_pl
+        return (R, p), (R, p)
+
+    init = (jnp.eye(3, dtype=rotation.dtype), jnp.zeros(3, dtype=translation.dtype))
+    _, (R, p) = jax.lax.scan(step, init, (rotation, translation, K, KK, q))
+    return R, p
 
 
 def _friction_law(dq, viscous, coulomb, sharpness):
@@ -170,21 +190,7 @@ class RigidBodyChain(AbstractRobot):
     # --- kinematics ---
     def link_poses(self, q):
         """World rotation ``(n, 3, 3)`` and origin ``(n, 3)`` [m] of every link frame."""
-        K = _skew(self.axis)  # (n, 3, 3)
-        KK = K @ K
-
-        def step(carry, x):
-            R_parent, p_parent = carry
-            R_pl, t_pl, K_i, KK_i, q_i = x
-            # Rodrigues: Rot(a, q) = I + sin q K + (1 - cos q) K^2 for a unit axis a.
-            R_joint = jnp.eye(3, dtype=K_i.dtype) + jnp.sin(q_i) * K_i + (1.0 - jnp.cos(q_i)) * KK_i
-            R = R_parent @ R_pl @ R_joint
-            p = p_parent + R_parent @ t_pl
-            return (R, p), (R, p)
-
-        init = (jnp.eye(3, dtype=self.rotation.dtype), jnp.zeros(3, dtype=self.translation.dtype))
-        _, (R, p) = jax.lax.scan(step, init, (self.rotation, self.translation, K, KK, q))
-        return R, p
+        return _link_poses(self.rotation, self.translation, self.axis, q)
 
     def com_positions(self, q):
         """World positions of the link centres of mass, ``(n, 3)`` [m]."""
@@ -205,6 +211,82 @@ class RigidBodyChain(AbstractRobot):
     def potential_energy(self, q):
         c = self.com_positions(q)
         return -jnp.sum(self.mass * (c @ self.gravity_vector)) + self.torque_offset @ q
+
+    def friction(self, dq):
+        return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
+
+
+class ParametricChain(AbstractRobot):
+    r"""A serial revolute chain whose energies are *linear* in the inertial parameters.
+
+    Per link, π_i = (m, h_x, h_y, h_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz) in pinocchio's order
+    (h = m c, I about the link-frame origin, link frame), with the frame origin's body-frame
+    velocity v and angular velocity ω:
+
+    .. math:: T_i = \tfrac12 m\lVert v\rVert^2 + v^\top(\omega\times h) + \tfrac12\omega^\top I\omega,
+              \qquad V_i = -g^\top(m\,p_i + R_i h).
+
+    Unlike :class:`RigidBodyChain` (COM form, needs m > 0) it takes *any* π, e.g. the base
+    parameters of an unconstrained least-squares fit, so every identified parametric model
+    gives M(q), C(q, q̇), g(q) for a momentum observer. M(q) is positive definite only for a
+    physically consistent π. Fields: ``rotation``, ``translation``, ``axis`` (kinematics as in
+    :class:`RigidBodyChain`), ``pi`` (n, 10), ``gravity_vector``, ``viscous``, ``coulomb``,
+    ``coulomb_sharpness``, ``torque_offset``.
+    """
+
+    rotation: jax.Array
+    translation: jax.Array
+    axis: jax.Array
+    pi: jax.Array
+    gravity_vector: jax.Array
+    viscous: jax.Array
+    coulomb: jax.Array
+    coulomb_sharpness: float
+    torque_offset: jax.Array
+    n_dof: int = eqx.field(static=True)
+
+    def __init__(self, rotation, translation, axis, pi, gravity_vector=(0.0, 0.0, -9.81), viscous=None,
+                 coulomb=None, coulomb_sharpness: float = 100.0, torque_offset=None):
+        pi = _float_array(pi)
+        if pi.ndim != 2 or pi.shape[1] != 10:
+            raise ValueError(f"pi must have shape (n, 10) (pinocchio's per-link order), got {pi.shape}")
+        n = pi.shape[0]
+        self.n_dof = int(n)
+        self.rotation = _float_array(rotation)
+        self.translation = _float_array(translation)
+        axis = _float_array(axis)
+        self.axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+        self.pi = pi
+        self.gravity_vector = _float_array(gravity_vector)
+        self.viscous = _per_joint(viscous, n, "viscous")
+        self.coulomb = _per_joint(coulomb, n, "coulomb")
+        self.coulomb_sharpness = coulomb_sharpness
+        self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
+        for name, shape in {"rotation": (n, 3, 3), "translation": (n, 3), "axis": (n, 3), "gravity_vector": (3,)}.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
+
+    def _inertia_about_origin(self):
+        ixx, ixy, iyy, ixz, iyz, izz = (self.pi[:, k] for k in range(4, 10))
+        return jnp.stack(
+            [jnp.stack([ixx, ixy, ixz], -1), jnp.stack([ixy, iyy, iyz], -1), jnp.stack([ixz, iyz, izz], -1)], -2
+        )
+
+    def kinetic_energy(self, q, dq):
+        (R, _), (dR, dp) = jax.jvp(lambda x: _link_poses(self.rotation, self.translation, self.axis, x), (q,), (dq,))
+        omega = _vee(jnp.einsum("nji,njk->nik", R, dR))
+        v = jnp.einsum("nji,nj->ni", R, dp)  # origin velocity in the link frame
+        m, h = self.pi[:, 0], self.pi[:, 1:4]
+        I = self._inertia_about_origin()
+        return jnp.sum(
+            0.5 * m * jnp.sum(v * v, -1) + jnp.sum(v * jnp.cross(omega, h), -1) + 0.5 * jnp.einsum("ni,nij,nj->n", omega, I, omega)
+        )
+
+    def potential_energy(self, q):
+        R, p = _link_poses(self.rotation, self.translation, self.axis, q)
+        m, h = self.pi[:, 0], self.pi[:, 1:4]
+        pos = m[:, None] * p + jnp.einsum("nij,nj->ni", R, h)  # m × COM position
+        return -jnp.sum(pos @ self.gravity_vector) + self.torque_offset @ q
 
     def friction(self, dq):
         return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
