@@ -19,7 +19,7 @@ import numpy as np
 FORMAT = "lagrangian_gp.model"
 VERSION = 1
 
-__all__ = ["save_model", "load", "robot_to_arrays", "robot_from_arrays"]
+__all__ = ["save_model", "save_standard_gp", "save_identified", "load", "read_header", "robot_to_arrays", "robot_from_arrays"]
 
 
 def _robot_classes() -> dict:
@@ -65,13 +65,54 @@ def robot_from_arrays(spec: dict, arrays, prefix: str):
     return cls(**kw)
 
 
-def save_model(model, path, *, overwrite: bool = False) -> None:
-    """Write ``model`` to ``path`` (``.npz``). Refuses to overwrite unless ``overwrite=True``."""
+def _check_target(path, overwrite):
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"model files end in .npz, got {str(path)!r}.")
     if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it.")
+        raise FileExistsError(f"{path} exists; pass overwrite=True (CLI: --overwrite) to replace it.")
+    return path
+
+
+def _write(path, header, arrays):
+    """Write atomically (temporary file + rename): an interrupted save never destroys a file."""
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, header=np.array(json.dumps(header)), **{k: np.asarray(v) for k, v in arrays.items()})
+    os.replace(tmp, path)
+
+
+def save_standard_gp(model, path, *, overwrite: bool = False, extra: dict | None = None) -> None:
+    """Write a fitted :class:`~lagrangian_gp.segp.StandardGP` (all its arrays) to ``path``."""
+    path = _check_target(path, overwrite)
+    header = {"format": FORMAT, "version": VERSION, "kind": "StandardGP", "prior": None, "extra": extra or {}}
+    arrays = {k: getattr(model, k) for k in ("X", "alpha", "chol_inv", "signal_std", "length_scales", "noise_std")}
+    if model.prior is not None:
+        spec, parr = robot_to_arrays(model.prior, "prior_")
+        header["prior"] = spec
+        arrays.update(parr)
+    _write(path, header, arrays)
+
+
+def save_identified(model, path, *, overwrite: bool = False, extra: dict | None = None) -> None:
+    """Write an :class:`~lagrangian_gp.identification.IdentifiedModel` (parameters + its URDF)."""
+    path = _check_target(path, overwrite)
+    if not model.urdf:
+        raise ValueError("this identified model has no URDF text (IdentifiedModel.urdf); identify it from a URDF to save it.")
+    header = {
+        "format": FORMAT, "version": VERSION, "kind": "IdentifiedModel", "method": model.method,
+        "n_base": model.n_base, "rms_fit": model.rms_fit, "urdf": model.urdf, "extra": extra or {},
+    }
+    arrays = {k: getattr(model, k) for k in ("pi", "viscous", "coulomb", "offset", "lmi_min_eig")}
+    _write(path, header, arrays)
+
+
+def save_model(model, path, *, overwrite: bool = False, extra: dict | None = None) -> None:
+    """Write ``model`` to ``path`` (``.npz``). Refuses to overwrite unless ``overwrite=True``.
+
+    ``extra``: a JSON-able dict stored with the model (the CLI keeps the model kind and the
+    preprocessing of the training logs there); :func:`read_header` returns it.
+    """
+    path = _check_target(path, overwrite)
     header = {
         "format": FORMAT,
         "version": VERSION,
@@ -81,6 +122,7 @@ def save_model(model, path, *, overwrite: bool = False) -> None:
         "hyperparameters": sorted(model.hyperparameters),
         "meta": model.info,
         "prior": None,
+        "extra": extra or {},
     }
     arrays = {
         "q": model.q,
@@ -97,16 +139,11 @@ def save_model(model, path, *, overwrite: bool = False) -> None:
         spec, parr = robot_to_arrays(model.prior, "prior_")
         header["prior"] = spec
         arrays.update(parr)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, header=np.array(json.dumps(header)), **arrays)
-    os.replace(tmp, path)
+    _write(path, header, arrays)
 
 
-def load(path):
-    """Load a model written by ``model.save(path)``."""
-    from ._model import condition
-    from .kernels import KernelConfig
-
+def read_header(path) -> dict:
+    """The JSON header of a model file (``kind``, ``extra``, …), checked."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no model file at {path}.")
@@ -121,6 +158,31 @@ def load(path):
         raise ValueError(
             f"{path} was written by a newer lagrangian_gp (file version {header['version']}, "
             f"this one reads <= {VERSION}); upgrade the package."
+        )
+    return header
+
+
+def load(path):
+    """Load a model written by ``model.save(path)``: a :class:`~lagrangian_gp.LagrangianGP`, a
+    :class:`~lagrangian_gp.segp.StandardGP` or an :class:`~lagrangian_gp.identification.IdentifiedModel`."""
+    from ._model import condition
+    from .kernels import KernelConfig
+
+    header = read_header(path)
+    z = np.load(path, allow_pickle=False)
+    kind = header.get("kind", "LagrangianGP")
+    if kind == "StandardGP":
+        from .segp import StandardGP
+
+        prior = None if header["prior"] is None else robot_from_arrays(header["prior"], z, "prior_")
+        return StandardGP(**{k: jnp.asarray(z[k]) for k in ("X", "alpha", "chol_inv", "signal_std", "length_scales", "noise_std")}, prior=prior)
+    if kind == "IdentifiedModel":
+        from .identification import IdentifiedModel
+        from .robots.rigid_body import PinocchioRobot
+
+        return IdentifiedModel(
+            robot=PinocchioRobot.from_urdf(header["urdf"]), **{k: np.asarray(z[k]) for k in ("pi", "viscous", "coulomb", "offset", "lmi_min_eig")},
+            method=header["method"], n_base=int(header["n_base"]), rms_fit=float(header["rms_fit"]), urdf=header["urdf"],
         )
     cfg = KernelConfig.from_dict(header["kernel"])
     hp = {k: jnp.asarray(z[f"hp_{k}"]) for k in header["hyperparameters"]}

@@ -361,11 +361,12 @@ class LagrangianGP(eqx.Module):
             raise ValueError(f"simulate: dt must be a positive number of seconds, got {dt!r}.")
         return _simulate(self, jnp.asarray(q0), jnp.asarray(dq0), float(dt), jnp.asarray(tau))
 
-    def save(self, path, *, overwrite: bool = False) -> None:
-        """Save to a ``.npz`` file (arrays + JSON metadata, no pickle); see :func:`load`."""
+    def save(self, path, *, overwrite: bool = False, extra: dict | None = None) -> None:
+        """Save to a ``.npz`` file (arrays + JSON metadata, no pickle); see :func:`load`.
+        ``extra``: a JSON-able dict stored with it (:func:`lagrangian_gp._io.read_header`)."""
         from ._io import save_model
 
-        save_model(self, path, overwrite=overwrite)
+        save_model(self, path, overwrite=overwrite, extra=extra)
 
 
 def _mk(fn):

@@ -33,6 +33,135 @@ def _reproduce(args) -> int:
     return 0
 
 
+EPILOG_FIT = """examples:
+  lgp fit log.csv --model lgp --urdf robot.urdf --out arm.npz     # PC-LS prior + L-GP
+  lgp fit run1.csv run2.npz --model lgp --samples 60 --out arm.npz  # data-driven L-GP
+  lgp fit log.csv --model pcls --urdf robot.urdf --out pcls.npz     # LMI-constrained LS
+  lgp fit log.csv --model gp --out gp.npz                           # standard SE-ARD GP
+
+log files: CSV with header t, q1..qN, [dq1..dqN], [ddq1..ddqN], tau1..tauN, [tau_ext1..tau_extN]
+(SI units), or NPZ with arrays t, q, [dq], [ddq], tau, [tau_ext]. Missing dq/ddq are computed
+by zero-phase low-pass filtering (--cutoff-hz) and differentiation.
+"""
+
+EPILOG_PREDICT = """example:
+  lgp predict arm.npz val.csv --out pred.csv   # columns t, tau_hat1..N, tau_std1..N (GP models)
+"""
+
+EPILOG_EVALUATE = """example:
+  lgp evaluate arm.npz val.csv --json eval.json   # RMS and SMSE per joint and overall
+"""
+
+EPILOG_OBSERVE = """examples:
+  lgp observe arm.npz contact.csv --observer pd-mo --gain adaptive --out r.csv --json r.json
+  lgp observe pcls.npz contact.csv --observer mo --gain static --k-static 40
+
+output columns: t, r1..rN (external-torque estimate, Nm), bound (Theorem 1 radius with the local
+L-GP model-error bound; nan for parametric models). Default gains: the paper's Table II
+(static 40 I; K1 = K2 = K3 = K_D = 20 I); the sample time comes from the data.
+"""
+
+
+def _out_path(path, overwrite):
+    from pathlib import Path
+
+    p = Path(path)
+    if p.exists() and not overwrite:
+        raise FileExistsError(f"{p} exists; pass --overwrite to replace it")
+    return p
+
+
+def _write_json(path, obj, overwrite):
+    from pathlib import Path
+
+    p = _out_path(path, overwrite)
+    tmp = Path(str(p) + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    tmp.replace(p)
+
+
+def _write_csv(path, names, cols, overwrite):
+    import numpy as np
+
+    p = _out_path(path, overwrite)
+    tmp = p.with_name(p.name + ".tmp")
+    np.savetxt(tmp, np.column_stack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    tmp.replace(p)
+
+
+def _fit(args) -> int:
+    from . import workflow as W
+
+    _out_path(args.out, args.overwrite)  # fail before the (long) fit, not after
+    per = tuple(int(x) for x in args.periodic_joints.split(",") if x.strip()) if args.periodic_joints else ()
+    model, extra = W.fit_logs(
+        args.data, args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
+        periodic_joints=per, coulomb=not args.no_coulomb, noise_tau=args.noise_tau, noise_ddq=args.noise_ddq,
+        max_iter=args.max_iter, method=args.method, progress=True,
+    )
+    W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
+    print(f"[lgp] fitted a {args.model} model on {', '.join(args.data)}; wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _predict(args) -> int:
+    import numpy as np
+
+    from . import workflow as W
+
+    _out_path(args.out, args.overwrite)
+    kind, model, extra = W.load_model(args.model)
+    log = W._load_for(extra, args.data, model.n_dof)
+    mean, std = W.predict_log(kind, model, log)
+    n = log.n_dof
+    names = ["t"] + [f"tau_hat{j + 1}" for j in range(n)]
+    cols = [log.t, mean]
+    if std is not None:
+        names += [f"tau_std{j + 1}" for j in range(n)]
+        cols.append(std)
+    _write_csv(args.out, names, [np.atleast_2d(c.T).T if c.ndim == 1 else c for c in cols], args.overwrite)
+    print(f"[lgp] predicted {len(log)} samples with a {kind} model; wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _evaluate(args) -> int:
+    from . import workflow as W
+
+    if args.json:
+        _out_path(args.json, args.overwrite)
+    kind, model, extra = W.load_model(args.model)
+    log = W._load_for(extra, args.data, model.n_dof)
+    res = {"model": kind, "model_file": args.model, "data": args.data, **W.evaluate_log(kind, model, log)}
+    print(json.dumps(res, indent=2))
+    if args.json:
+        _write_json(args.json, res, args.overwrite)
+    return 0
+
+
+def _observe(args) -> int:
+    import numpy as np
+
+    from . import workflow as W
+
+    for p in (args.out, args.json):
+        if p:
+            _out_path(p, args.overwrite)
+    kind, model, extra = W.load_model(args.model)
+    log = W._load_for(extra, args.data, model.n_dof)
+    r, bound, metrics = W.observe_log(
+        kind, model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
+        K3=args.k3, K_D=args.kd, delta=args.delta,
+    )
+    n = log.n_dof
+    _write_csv(args.out, ["t"] + [f"r{j + 1}" for j in range(n)] + ["bound"], [log.t[:, None], r, np.asarray(bound)[:, None]], args.overwrite)
+    res = {"model_file": args.model, "data": args.data, **metrics}
+    print(json.dumps(res, indent=2))
+    if args.json:
+        _write_json(args.json, res, args.overwrite)
+    print(f"[lgp] observed {len(log)} samples; wrote {args.out}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="lgp",
@@ -51,6 +180,53 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     r.add_argument("--list", action="store_true", help="list the experiments")
     r.set_defaults(func=_reproduce)
+
+    raw = argparse.RawDescriptionHelpFormatter
+    f = sub.add_parser("fit", help="fit a model to logged robot data", epilog=EPILOG_FIT, formatter_class=raw)
+    f.add_argument("data", nargs="+", help="log files (.csv or .npz)")
+    f.add_argument("--model", required=True, choices=("lgp", "gp", "ls", "pcls"), help="model kind")
+    f.add_argument("--urdf", help="robot description: needed for ls/pcls; gives lgp its PC-LS prior mean")
+    f.add_argument("--samples", type=int, default=100, help="training samples D for lgp/gp, equidistant (default 100)")
+    f.add_argument("--out", default="model.npz", help="model file to write (default model.npz)")
+    f.add_argument("--cutoff-hz", type=float, default=20.0, help="low-pass cut-off for derived dq/ddq (default 20)")
+    f.add_argument("--periodic-joints", default="", help="lgp: 1-based joints with a transmission GP, e.g. 2,3,4")
+    f.add_argument("--no-coulomb", action="store_true", help="lgp: no Coulomb-friction GP")
+    f.add_argument("--noise-tau", type=float, default=0.1, help="torque-noise variance [Nm^2] (default 0.1)")
+    f.add_argument("--noise-ddq", type=float, default=0.1, help="acceleration-noise variance (default 0.1)")
+    f.add_argument("--method", choices=("lsq", "mll"), default="lsq", help="lgp hyperparameters (default lsq)")
+    f.add_argument("--max-iter", type=int, default=50, help="L-BFGS iterations (default 50)")
+    f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
+    f.set_defaults(func=_fit)
+
+    pr = sub.add_parser("predict", help="predict joint torques on a log", epilog=EPILOG_PREDICT, formatter_class=raw)
+    pr.add_argument("model", help="model file from lgp fit")
+    pr.add_argument("data", help="log file (.csv or .npz)")
+    pr.add_argument("--out", default="predict.csv", help="CSV to write (default predict.csv)")
+    pr.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    pr.set_defaults(func=_predict)
+
+    ev = sub.add_parser("evaluate", help="RMS and SMSE of a model on a log", epilog=EPILOG_EVALUATE, formatter_class=raw)
+    ev.add_argument("model", help="model file from lgp fit")
+    ev.add_argument("data", help="log file (.csv or .npz)")
+    ev.add_argument("--json", help="also write the result to this JSON file")
+    ev.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    ev.set_defaults(func=_evaluate)
+
+    ob = sub.add_parser("observe", help="estimate external torques with a momentum observer", epilog=EPILOG_OBSERVE, formatter_class=raw)
+    ob.add_argument("model", help="model file from lgp fit (lgp, ls or pcls)")
+    ob.add_argument("data", help="log file (.csv or .npz)")
+    ob.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="classical/L-GP MO or PD-MO (default mo)")
+    ob.add_argument("--gain", choices=("static", "adaptive"), default="static", help="static or covariance-adaptive (lgp)")
+    ob.add_argument("--k-static", type=float, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
+    ob.add_argument("--k1", type=float, default=20.0, help="adaptive gain K1 (default 20)")
+    ob.add_argument("--k2", type=float, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
+    ob.add_argument("--k3", type=float, default=20.0, help="adaptive gain K3 (default 20)")
+    ob.add_argument("--kd", type=float, default=20.0, help="PD-MO derivative gain K_D (default 20)")
+    ob.add_argument("--delta", type=float, default=0.01, help="violation probability of the bound column (default 0.01)")
+    ob.add_argument("--out", default="observe.csv", help="CSV to write (default observe.csv)")
+    ob.add_argument("--json", help="also write the metrics to this JSON file")
+    ob.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    ob.set_defaults(func=_observe)
     return p
 
 
@@ -58,8 +234,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileExistsError, FileNotFoundError) as exc:
-        print(f"lgp {args.command}: error: {exc}", file=sys.stderr)
+    except (ValueError, TypeError, FileExistsError, FileNotFoundError, RuntimeError) as exc:
+        msg = " ".join(str(exc).split())  # one line
+        print(f"lgp {args.command}: error: {msg}", file=sys.stderr)
         return 1
 
 

@@ -105,6 +105,7 @@ class IdentifiedModel:
         n_base: number of identifiable inertial (base) parameters, rank of Y.
         lmi_min_eig: (n,) smallest eigenvalue of each link's J(π_i) (physically consistent iff > 0).
         rms_fit: RMS torque residual on the identification data [Nm].
+        urdf: the URDF text of the kinematics (kept so that :meth:`save` files are self-contained).
     """
 
     robot: object
@@ -116,10 +117,17 @@ class IdentifiedModel:
     n_base: int
     lmi_min_eig: np.ndarray
     rms_fit: float
+    urdf: str | None = None
 
     @property
     def n_dof(self) -> int:
         return len(self.viscous)
+
+    def save(self, path, *, overwrite: bool = False, extra: dict | None = None) -> None:
+        """Save to ``.npz`` (parameters + URDF text, no pickle); :func:`lagrangian_gp.load` reads it."""
+        from ._io import save_identified
+
+        save_identified(self, path, overwrite=overwrite, extra=extra)
 
     def theta(self):
         return np.concatenate([self.pi, self.viscous, self.coulomb, self.offset])
@@ -250,7 +258,7 @@ def least_squares(robot, q, dq, ddq, tau, *, tol: float = 1e-8) -> IdentifiedMod
         robot=robot, pi=pi, viscous=theta[p_in : p_in + n], coulomb=theta[p_in + n : p_in + 2 * n],
         offset=theta[p_in + 2 * n :], method="ls", n_base=n_base,
         lmi_min_eig=np.array([np.linalg.eigvalsh(pseudo_inertia(pi[10 * i : 10 * i + 10])).min() for i in range(n)]),
-        rms_fit=float(np.sqrt(np.mean((A @ theta - b) ** 2))),
+        rms_fit=float(np.sqrt(np.mean((A @ theta - b) ** 2))), urdf=getattr(robot, "urdf", None),
     )
 
 
@@ -314,5 +322,5 @@ def physically_consistent_least_squares(
     return IdentifiedModel(
         robot=robot, pi=pi_v, viscous=th[p_in : p_in + n], coulomb=th[p_in + n : p_in + 2 * n],
         offset=th[p_in + 2 * n :], method="pc-ls", n_base=n_base, lmi_min_eig=lmi,
-        rms_fit=float(np.sqrt((np.sum((R @ th - z) ** 2) + rss0) / len(b))),
+        rms_fit=float(np.sqrt((np.sum((R @ th - z) ** 2) + rss0) / len(b))), urdf=getattr(robot, "urdf", None),
     )

@@ -43,6 +43,12 @@ class StandardGP(eqx.Module):
     def n_dof(self) -> int:
         return self.alpha.shape[0]
 
+    def save(self, path, *, overwrite: bool = False, extra: dict | None = None) -> None:
+        """Save to ``.npz`` (arrays + JSON header, no pickle); :func:`lagrangian_gp.load` reads it."""
+        from ._io import save_standard_gp
+
+        save_standard_gp(self, path, overwrite=overwrite, extra=extra)
+
     def _torque1(self, q, dq, ddq):
         x = jnp.concatenate([q, dq, ddq])[None, :]
 

@@ -483,11 +483,18 @@ class PinocchioRobot:
         self.viscous = _np_per_joint(viscous, self.model.nv, "viscous")
         self.coulomb = _np_per_joint(coulomb, self.model.nv, "coulomb")
         self.coulomb_sharpness = float(coulomb_sharpness)
+        self.urdf = None  # the URDF text, when built by from_urdf
 
     @classmethod
     def from_urdf(cls, path_or_xml, **kwargs) -> PinocchioRobot:
-        """Load a fixed-base model from a URDF path or XML string; ``kwargs`` as ``__init__``."""
-        return cls(_load_pinocchio_model(path_or_xml), **kwargs)
+        """Load a fixed-base model from a URDF path or XML string; ``kwargs`` as ``__init__``.
+        The URDF text is kept as :attr:`urdf` (so identified models can be saved)."""
+        robot = cls(_load_pinocchio_model(path_or_xml), **kwargs)
+        if isinstance(path_or_xml, str) and path_or_xml.lstrip().startswith("<"):
+            robot.urdf = path_or_xml
+        else:
+            robot.urdf = Path(os.fspath(path_or_xml)).read_text()
+        return robot
 
     @property
     def n_dof(self) -> int:

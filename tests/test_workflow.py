@@ -1,0 +1,213 @@
+# SPDX-License-Identifier: MIT
+"""Users' logs through every command (`lgp fit / predict / evaluate / observe`) and the same
+numbers from the Python API; malformed files get messages naming the file, column and row."""
+
+import json
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from lagrangian_gp import workflow as W
+from lagrangian_gp.cli import main
+from lagrangian_gp.data.logs import load_log, read_log, write_log
+from lagrangian_gp.robots import chain_from_urdf, urdf_path
+
+RATE = 200.0
+URDF = urdf_path("two_link")
+
+
+def _make_log(T, seed, ext):
+    """A simulated two-link arm (the shipped URDF, viscous friction): the motor torque that
+    produces a sinusoidal motion while an external torque step acts, plus sensor noise."""
+    robot = chain_from_urdf(URDF, viscous=[0.5, 0.3])
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(T * RATE)) / RATE
+    # a multi-sine per joint (3 frequencies, random phases): q, dq, ddq not collinear
+    w = 2 * np.pi * np.array([[0.2, 0.55, 1.1], [0.3, 0.7, 1.3]])
+    a = np.array([[0.5, 0.25, 0.1], [0.5, 0.25, 0.1]])
+    ph = rng.uniform(0, 2 * np.pi, w.shape)
+    arg = w[None] * t[:, None, None] + ph[None]
+    q = np.sum(a * np.sin(arg), -1)
+    dq = np.sum(a * w * np.cos(arg), -1)
+    ddq = -np.sum(a * w**2 * np.sin(arg), -1)
+    tau_true = np.asarray(jax.vmap(robot.torque)(q, dq, ddq))
+    tau_ext = np.where(t[:, None] > T / 2, np.array([1.0, -0.5]), 0.0) if ext else np.zeros_like(q)
+    return t, q, tau_true - tau_ext + 0.05 * rng.standard_normal(q.shape), tau_ext
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("logs")
+    t, q, tau, _ = _make_log(8, 0, False)
+    write_log(d / "train.csv", t, q, tau)
+    t, q, tau, te = _make_log(4, 1, True)
+    write_log(d / "contact.npz", t, q, tau, tau_ext=te)
+    return d
+
+
+@pytest.fixture(scope="module")
+def fitted(logs):
+    """One model file of every kind, fitted through the CLI."""
+    out = {}
+    for kind, extra in (("lgp", ["--urdf", URDF, "--samples", "30", "--max-iter", "4"]), ("pcls", ["--urdf", URDF]),
+                        ("ls", ["--urdf", URDF]), ("gp", ["--samples", "30"])):
+        path = logs / f"{kind}.npz"
+        assert main(["fit", str(logs / "train.csv"), "--model", kind, *extra, "--out", str(path)]) == 0
+        out[kind] = path
+    return out
+
+
+def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
+    data = logs / "contact.npz"
+    for kind, path in fitted.items():
+        k, model, extra = W.load_model(path)
+        assert k == kind and extra["n_dof"] == 2 and extra["preprocessing"][0]["dq"].startswith("low-pass")
+        log = load_log(data, cutoff_hz=extra["cutoff_hz"])
+        # evaluate
+        js = logs / f"eval_{kind}.json"
+        assert main(["evaluate", str(path), str(data), "--json", str(js)]) == 0
+        got = json.loads(js.read_text())
+        ref = W.evaluate_log(kind, model, log)
+        np.testing.assert_allclose(got["rms_Nm"], ref["rms_Nm"], rtol=1e-12)
+        assert len(got["smse"]) == 2 and got["rms_overall_Nm"] > 0
+        # predict
+        csv = logs / f"pred_{kind}.csv"
+        assert main(["predict", str(path), str(data), "--out", str(csv)]) == 0
+        header = csv.read_text().splitlines()[0].split(",")
+        P = np.loadtxt(csv, delimiter=",", skiprows=1)
+        mean, std = W.predict_log(kind, model, log)
+        np.testing.assert_allclose(P[:, 1:3], mean, rtol=1e-8, atol=1e-8)
+        if kind in ("lgp", "gp"):
+            assert header == ["t", "tau_hat1", "tau_hat2", "tau_std1", "tau_std2"]
+            np.testing.assert_allclose(P[:, 3:5], std, rtol=1e-8, atol=1e-8)
+        else:
+            assert header == ["t", "tau_hat1", "tau_hat2"]
+    capsys.readouterr()
+    # observe: against tau_ext, the adaptive L-GP PD-MO and a static classical MO on PC-LS
+    for kind, extra in (("lgp", ["--observer", "pd-mo", "--gain", "adaptive"]), ("pcls", ["--observer", "mo"])):
+        out, js = logs / f"obs_{kind}.csv", logs / f"obs_{kind}.json"
+        assert main(["observe", str(fitted[kind]), str(data), *extra, "--out", str(out), "--json", str(js)]) == 0
+        R = np.loadtxt(out, delimiter=",", skiprows=1)
+        assert out.read_text().splitlines()[0] == "t,r1,r2,bound"
+        k, model, ex = W.load_model(fitted[kind])
+        log = load_log(data, cutoff_hz=ex["cutoff_hz"])
+        obs = ["pd-mo", "adaptive"] if kind == "lgp" else ["mo", "static"]
+        r, bound, metrics = W.observe_log(k, model, log, observer=obs[0], gain=obs[1])
+        np.testing.assert_allclose(R[:, 1:3], r, atol=1e-8)
+        m = json.loads(js.read_text())
+        assert m["reference"] == "tau_ext" and abs(m["rms_Nm"] - metrics["rms_Nm"]) < 1e-12
+        # the observer finds the external step: late residual near (1, -0.5) Nm
+        late = log.t > log.t[-1] - 0.5
+        np.testing.assert_allclose(r[late].mean(axis=0), [1.0, -0.5], atol=0.35)
+        if kind == "lgp":
+            assert np.all(np.isfinite(bound)) and m["within_bound_frac"] > 0.9
+        else:
+            assert np.all(np.isnan(bound))
+    capsys.readouterr()
+    # a gp model has no mass matrix; the adaptive gain needs an L-GP: one-line refusals
+    assert main(["observe", str(fitted["gp"]), str(data), "--out", str(logs / "x.csv")]) == 1
+    assert main(["observe", str(fitted["pcls"]), str(data), "--gain", "adaptive", "--out", str(logs / "x.csv")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "no mass matrix" in err[0] and "posterior covariance" in err[1]
+
+
+def test_model_file_loads_in_a_fresh_process(logs, fitted):
+    data = logs / "contact.npz"
+    pred = logs / "pred_lgp.csv"
+    if not pred.exists():
+        assert main(["predict", str(fitted["lgp"]), str(data), "--out", str(pred)]) == 0
+    code = (
+        "import sys, numpy as np; from lagrangian_gp import workflow as W; from lagrangian_gp.data.logs import load_log;"
+        f"k, m, e = W.load_model({str(fitted['lgp'])!r}); log = load_log({str(data)!r}, cutoff_hz=e['cutoff_hz']);"
+        "mu, sd = W.predict_log(k, m, log); np.save(sys.argv[1], mu)"
+    )
+    outp = logs / "fresh.npy"
+    subprocess.run([sys.executable, "-c", code, str(outp)], check=True)
+    P = np.loadtxt(pred, delimiter=",", skiprows=1)
+    np.testing.assert_allclose(np.load(outp), P[:, 1:3], rtol=1e-8, atol=1e-8)
+
+
+def test_outputs_are_never_overwritten_unless_asked(logs, fitted, capsys):
+    target = logs / "keep.csv"
+    target.write_text("user data")
+    assert main(["predict", str(fitted["pcls"]), str(logs / "contact.npz"), "--out", str(target)]) == 1
+    assert target.read_text() == "user data"
+    assert "exists" in capsys.readouterr().err
+    assert main(["fit", str(logs / "train.csv"), "--model", "pcls", "--urdf", URDF, "--out", str(fitted["pcls"])]) == 1
+    assert main(["predict", str(fitted["pcls"]), str(logs / "contact.npz"), "--out", str(target), "--overwrite"]) == 0
+    assert target.read_text().startswith("t,tau_hat1")
+
+
+def test_fit_refusals(logs, capsys):
+    assert main(["fit", str(logs / "train.csv"), "--model", "pcls", "--out", str(logs / "n.npz")]) == 1
+    assert "--urdf" in capsys.readouterr().err
+    assert main(["fit", str(logs / "train.csv"), "--model", "gp", "--samples", "100000", "--out", str(logs / "n.npz")]) == 1
+    assert "exceeds" in capsys.readouterr().err
+
+
+def _csv(tmp_path, text, name="bad.csv"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("t,q1,q2\n0,1,2\n", "missing column.*tau1..tauN"),
+        ("t,q1,q2,tau1\n" + "".join(f"{i},0,0,0\n" for i in range(20)), "unequal joint counts: q has 2 joints but tau has 1"),
+        ("t,q1,tau1\n0,0,0\n0.1,abc,0\n", "row 3, column 'q1': 'abc' is not a number"),
+        ("t,q1,tau1\n" + "".join(f"{i},0,{'nan' if i == 7 else 0}\n" for i in range(20)), "row 9, column 'tau1'.*NaN"),
+        ("t,q1,tau1\n" + "".join(f"{min(i, 5)},0,0\n" for i in range(20)), "time stamps do not increase at row 8"),
+        ("t,q1,tau1\n" + "".join(f"{i},0,0\n" for i in range(5)), "too few samples: 5"),
+        ("t,q1,q3,tau1,tau2\n0,0,0,0,0\n", "numbered q1..q2 without gaps"),
+        ("", "empty"),
+    ],
+    ids=["missing", "joints", "non-numeric", "nan", "time", "few", "gap", "empty"],
+)
+def test_malformed_csv_messages(tmp_path, text, match):
+    p = _csv(tmp_path, text)
+    with pytest.raises(ValueError, match=match) as ei:
+        read_log(p)
+    assert str(p) in str(ei.value)
+
+
+def test_malformed_npz_and_cli_one_line(tmp_path, capsys):
+    p = tmp_path / "bad.npz"
+    np.savez(p, t=np.arange(20.0), q=np.zeros((20, 2)))
+    with pytest.raises(ValueError, match="missing array.*tau"):
+        read_log(p)
+    np.savez(p, t=np.arange(20.0), q=np.zeros((20, 2)), tau=np.zeros((19, 2)))
+    with pytest.raises(ValueError, match=r"tau must have shape \(20, N\)"):
+        read_log(p)
+    assert main(["fit", str(p), "--model", "gp", "--out", str(tmp_path / "m.npz")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "bad.npz" in err
+
+
+def test_preprocessing_resamples_and_differentiates(tmp_path):
+    rng = np.random.default_rng(0)
+    t = np.arange(2000) * 2e-3 + rng.uniform(-4e-4, 4e-4, 2000)  # a logger with ±20 % jitter
+    w = 2 * np.pi * 0.5
+    write_log(tmp_path / "nu.csv", t, np.sin(w * t)[:, None], np.cos(w * t)[:, None])
+    log = load_log(tmp_path / "nu.csv")
+    assert log.preprocessing["resampled"] and np.allclose(np.diff(log.t), log.sample_time)
+    inner = slice(200, -200)  # away from the zero-phase filter's edge transients
+    np.testing.assert_allclose(log.dq[inner, 0], w * np.cos(w * log.t[inner]), atol=2e-3)
+    np.testing.assert_allclose(log.ddq[inner, 0], -(w**2) * np.sin(w * log.t[inner]), atol=2e-2)
+    # given dq and ddq are used as they are
+    tt = np.arange(100) * 0.01
+    write_log(tmp_path / "full.npz", tt, np.zeros((100, 1)), np.zeros((100, 1)), dq=np.ones((100, 1)), ddq=2 * np.ones((100, 1)))
+    lg = load_log(tmp_path / "full.npz")
+    assert lg.preprocessing["dq"] == lg.preprocessing["ddq"] == "from the file" and np.all(lg.ddq == 2)
+
+
+def test_help_has_examples(capsys):
+    for cmd in ("fit", "predict", "evaluate", "observe"):
+        with pytest.raises(SystemExit) as ei:
+            main([cmd, "--help"])
+        assert ei.value.code == 0
+        assert "example" in capsys.readouterr().out
