@@ -12,7 +12,7 @@ from lagrangian_gp.cli import main
 
 def test_reproduce_two_link_small(tmp_path, capsys):
     out = tmp_path / "res"
-    names = ["fig4", "fig5", "fig1", "bounds-two-link", "coverage", "observer-two-link", "fig9", "fig10", "table2"]
+    names = ["fig4", "fig5", "fig1", "bounds-two-link", "coverage", "observer-two-link"]  # iiwa ones: test_demo
     assert main(["reproduce", *names, "--small", "--out", str(out)]) == 0
     for name in names:
         data = json.loads((out / f"{name}.json").read_text())
@@ -49,17 +49,6 @@ def test_reproduce_two_link_small(tmp_path, capsys):
         assert b["within_rho_lgp_mo_static_1"] and b["within_rho_lgp_mo_adaptive_1"]
         assert b["rho_mo_adaptive_Nm"] == 2 * b["rho_mo_static_Nm"]  # k̄/k̲ = 40/20 for K1=K2=K3=20 I
         assert b["rho_pdmo_adaptive_1"] > b["rho_pdmo_static_1"] > 0
-    f9 = json.loads((out / "fig9.json").read_text())
-    assert set(f9) >= {"vendor", "ls", "pcls", "segp", "lgp", "setup"}
-    assert f9["pcls"]["physically_consistent"] and f9["pcls"]["torque_rms_val_Nm"] < f9["vendor"]["torque_rms_val_Nm"]
-    assert f9["lgp"]["violation_frac_val_1"] == 0.0  # the valid bound holds along the log
-    f10 = json.loads((out / "fig10.json").read_text())
-    assert f10["lgp"]["mass_symmetry_max_val_kgm2"] < 1e-12
-    assert f10["lgp"]["coriolis_rms_val_Nm"] < f10["true"]["coriolis_rms_val_Nm"] + 0.5
-    t2 = json.loads((out / "table2.json").read_text())["lgp"]
-    assert t2["alpha_PD_printed_1ps"] > t2["alpha_PD_valid_static_1ps"]  # printed rate exceeds the slowest pole
-    assert abs(t2["rho_printed_Nm"] - 2 * t2["Delta_Nm"]) < 1e-9 * t2["Delta_Nm"]
-    assert {p.name for p in out.glob("fig9*")} >= {"fig9.json", "fig9.npz", "fig9_errors_and_bounds.png"}
     arr = np.load(out / "fig4.npz")
     assert arr["eig_lgp"].shape == arr["eig_true"].shape
     # a rerun replaces its own files, nothing else

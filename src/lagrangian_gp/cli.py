@@ -162,6 +162,23 @@ def _observe(args) -> int:
     return 0
 
 
+EPILOG_DEMO = """examples:
+  lgp demo                 # full study (about 5-8 minutes on 2 cores), report in demo/
+  lgp demo --quick         # reduced sizes (under 2 minutes)
+  lgp demo --out my_demo   # another folder
+
+writes DIR/report.md (tables + figures), DIR/demo.json, DIR/results/*.{json,png,npz} and the
+fitted models DIR/models/{lgp,pcls,ls,segp}.npz; a rerun replaces only these files.
+"""
+
+
+def _demo(args) -> int:
+    from .experiments.demo import run_demo
+
+    run_demo(args.out, quick=args.quick, seed=args.seed)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="lgp",
@@ -182,6 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_reproduce)
 
     raw = argparse.RawDescriptionHelpFormatter
+    d = sub.add_parser("demo", help="the main job: the simulated-iiwa study end to end, as a report", epilog=EPILOG_DEMO, formatter_class=raw)
+    d.add_argument("--quick", action="store_true", help="reduced problem sizes (under 2 minutes)")
+    d.add_argument("--out", default="demo", help="report folder (default demo)")
+    d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    d.set_defaults(func=_demo)
+
     f = sub.add_parser("fit", help="fit a model to logged robot data", epilog=EPILOG_FIT, formatter_class=raw)
     f.add_argument("data", nargs="+", help="log files (.csv or .npz)")
     f.add_argument("--model", required=True, choices=("lgp", "gp", "ls", "pcls"), help="model kind")

@@ -366,16 +366,10 @@ def run_fig10(small: bool = False, seed: int = 0):
     return metrics, {"fig10_components": fig}, arrays
 
 
-def run_table2(small: bool = False, seed: int = 0):
-    """Table II: bound constants, Δ, and the observers' ρ and α, as printed and valid."""
-    import matplotlib.pyplot as plt
-
-    cfg = IiwaConfig(seed=seed, small=small)
+@functools.lru_cache(maxsize=2)
+def _derivative_bounds(cfg: IiwaConfig):
+    """Δ̃ (App. C) at a finite subset of the validation states: (indices, ϱ(x)‖ẋ‖ per state)."""
     st = iiwa_study(cfg)
-    consts, _ = _bound_constants(cfg)
-    bd = _model_bounds(cfg)
-    Delta = float(max(bd[s]["lgp_bound"].max() for s in ("train", "val")))
-    # Δ̃ (App. C) on a finite subset of the validation states
     e = st["eval"]["val"]
     n = 7
     k_idx = np.linspace(0, len(e["t"]) - 2, 8 if st["cfg"].small else 40).astype(int)
@@ -386,6 +380,20 @@ def run_table2(small: bool = False, seed: int = 0):
         B.derivative_bound(st["lgp"], e["q"][i], e["dq"][i], e["ddq"][i], np.concatenate([e["dq"][i], e["ddq"][i], dddq[i]]), beta_d)
         for i in k_idx
     ]
+    return k_idx, np.asarray(rates)
+
+
+def run_table2(small: bool = False, seed: int = 0):
+    """Table II: bound constants, Δ, and the observers' ρ and α, as printed and valid."""
+    import matplotlib.pyplot as plt
+
+    cfg = IiwaConfig(seed=seed, small=small)
+    st = iiwa_study(cfg)
+    consts, _ = _bound_constants(cfg)
+    bd = _model_bounds(cfg)
+    Delta = float(max(bd[s]["lgp_bound"].max() for s in ("train", "val")))
+    e = st["eval"]["val"]
+    k_idx, rates = _derivative_bounds(cfg)
     Delta_dot = float(max(rates))
     k_low, k_high = th.lemma3_bounds(20.0, 20.0, 20.0)
     t1 = th.theorem1(Delta, k_low, k_high)

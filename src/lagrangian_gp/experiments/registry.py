@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bounds_study, iiwa_identification, observer_two_link, two_link
+from . import bounds_study, iiwa_identification, iiwa_observers, observer_two_link, two_link
 
 
 def _two_link(fn):
@@ -35,6 +35,8 @@ REGISTRY = {
     "fig9": ("simulated iiwa: regression errors of vendor, LS, PC-LS, SE-GP, L-GP and the error bounds", iiwa_identification.run_fig9),
     "fig10": ("simulated iiwa: the L-GP's inertial, Coriolis, gravity, friction, transmission torques vs truth", iiwa_identification.run_fig10),
     "table2": ("simulated iiwa: Table II bound constants and observer radii/rates, printed vs valid", iiwa_identification.run_table2),
+    "table1": ("simulated iiwa: six disturbance observers, free and with a gripper (STD/RMS)", iiwa_observers.run_table1),
+    "fig11": ("simulated iiwa: gripper disturbance estimates of joints 4-7 with bands and bounds", iiwa_observers.run_fig11),
 }
 
 

@@ -49,7 +49,27 @@ import numpy as np
 
 from .rigid_body import PinocchioRobot, _load_pinocchio_model, chain_from_pinocchio, urdf_path
 
-__all__ = ["IiwaEffects", "SimulatedIiwa", "vendor_inertias", "KUKA_CAD_MASSES"]
+__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
+
+FLANGE_OFFSET = 0.045  # the flange frame iiwa_link_ee: z + 0.045 m in link 7's frame
+
+
+@dataclasses.dataclass(frozen=True)
+class Payload:
+    """A rigid payload fixed to the flange: mass [kg], COM in the flange frame [m], diagonal
+    rotational inertia about its COM [kg m²]."""
+
+    mass: float
+    com: tuple
+    inertia: tuple
+
+    def to_dict(self) -> dict:
+        return {"mass_kg": self.mass, "com_flange_m": list(self.com), "inertia_com_kgm2": list(self.inertia)}
+
+
+# A Schunk-like parallel gripper (e.g. a WSG/EGP class unit with fingers): 1.2 kg, COM 6 cm
+# beyond the flange and slightly off-axis, inertia of a 9 cm × 9 cm × 12 cm box.
+GRIPPER = Payload(mass=1.2, com=(0.01, 0.0, 0.06), inertia=(0.0022, 0.0022, 0.0016))
 
 # KUKA CAD masses of links 1..7 (Drake's URDF comments give links 2-7; link 1 keeps Drake's 5.76)
 KUKA_CAD_MASSES = (5.76, 3.95, 3.18, 2.74, 1.69, 1.8, 0.31)
@@ -188,14 +208,21 @@ class SimulatedIiwa:
 
     n_dof = 7
 
-    def __init__(self, effects: IiwaEffects | None = None, *, kp: float = 2500.0, kd: float = 100.0):
+    def __init__(self, effects: IiwaEffects | None = None, *, kp: float = 2500.0, kd: float = 100.0,
+                 payload: Payload | None = None):
         import pinocchio as pin
 
         self._pin = pin
         self.effects = effects or IiwaEffects()
         self.model = _load_pinocchio_model(urdf_path("iiwa14"))
+        self.bare_model = pin.Model(self.model)  # without payload
+        self.payload = payload
+        if payload is not None:
+            c = np.asarray(payload.com, dtype=np.float64) + np.array([0.0, 0.0, FLANGE_OFFSET])
+            extra = pin.Inertia(float(payload.mass), c, np.diag(np.asarray(payload.inertia, dtype=np.float64)))
+            self.model.inertias[self.model.njoints - 1] = self.model.inertias[self.model.njoints - 1] + extra
         self.data = self.model.createData()
-        self.vendor_model = vendor_inertias(self.model)
+        self.vendor_model = vendor_inertias(self.bare_model)  # the vendor knows no payload
         self.vendor_data = self.vendor_model.createData()
         self.kp, self.kd = float(kp), float(kd)
         self.position_limit = np.asarray(self.model.upperPositionLimit)
@@ -208,14 +235,31 @@ class SimulatedIiwa:
         fx = self.effects
         return 0.8 * (np.asarray(fx.viscous) * dq + np.asarray(fx.coulomb) * np.tanh(dq / 0.01))
 
+    def payload_torque(self, q, dq, ddq):
+        """The payload's joint torque rnea_with − rnea_without at states (T, 7): the external
+        torque is its negative, τ_ext = −payload_torque (zero without a payload)."""
+        pin = self._pin
+        q, dq, ddq = (np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, dq, ddq))
+        if self.payload is None:
+            return np.zeros_like(q)
+        d0 = self.bare_model.createData()
+        return np.stack(
+            [pin.rnea(self.model, self.data, a, b, c) - pin.rnea(self.bare_model, d0, a, b, c) for a, b, c in zip(q, dq, ddq)]
+        )
+
     # --- models ---
     def true_rigid_body(self) -> PinocchioRobot:
         """The true rigid-body part (pinocchio, no friction)."""
         return PinocchioRobot(self.model)
 
     def vendor(self) -> PinocchioRobot:
-        """The vendor model (pinocchio, no friction)."""
-        return PinocchioRobot(self.vendor_model)
+        """The vendor model (pinocchio, no friction); its ``urdf`` is the shipped iiwa14
+        description (same kinematics), so models identified on it can be saved."""
+        from pathlib import Path
+
+        robot = PinocchioRobot(self.vendor_model)
+        robot.urdf = Path(urdf_path("iiwa14")).read_text()
+        return robot
 
     def vendor_chain(self):
         """The vendor model as a JAX :class:`RigidBodyChain` (no friction)."""
