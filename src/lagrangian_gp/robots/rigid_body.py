@@ -97,6 +97,23 @@ def _link_poses(rotation, translation, axis, q):
     return R, p
 
 
+def _init_chain(self, n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset):
+    """Set and check the fields that RigidBodyChain and ParametricChain share (in __init__)."""
+    self.n_dof = int(n)
+    self.rotation = _float_array(rotation)
+    self.translation = _float_array(translation)
+    axis = _float_array(axis)
+    self.axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+    self.gravity_vector = _float_array(gravity_vector)
+    self.viscous = _per_joint(viscous, n, "viscous")
+    self.coulomb = _per_joint(coulomb, n, "coulomb")
+    self.coulomb_sharpness = coulomb_sharpness
+    self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
+    for name, shape in {"rotation": (n, 3, 3), "translation": (n, 3), "axis": (n, 3), "gravity_vector": (3,)}.items():
+        if getattr(self, name).shape != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
+
+
 def _friction_law(dq, viscous, coulomb, sharpness):
     return viscous * dq + coulomb * (2.0 / np.pi) * jnp.arctan(sharpness * dq)
 
@@ -162,28 +179,11 @@ class RigidBodyChain(AbstractRobot):
         if mass.ndim != 1:
             raise ValueError(f"mass must have shape (n,), got {mass.shape}")
         n = mass.shape[0]
-        self.n_dof = int(n)
-        self.rotation = _float_array(rotation)
-        self.translation = _float_array(translation)
-        axis = _float_array(axis)
-        self.axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+        _init_chain(self, n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset)
         self.mass = mass
         self.com = _float_array(com)
         self.inertia = _float_array(inertia)
-        self.gravity_vector = _float_array(gravity_vector)
-        self.viscous = _per_joint(viscous, n, "viscous")
-        self.coulomb = _per_joint(coulomb, n, "coulomb")
-        self.coulomb_sharpness = coulomb_sharpness
-        self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
-        expected = {
-            "rotation": (n, 3, 3),
-            "translation": (n, 3),
-            "axis": (n, 3),
-            "com": (n, 3),
-            "inertia": (n, 3, 3),
-            "gravity_vector": (3,),
-        }
-        for name, shape in expected.items():
+        for name, shape in {"com": (n, 3), "inertia": (n, 3, 3)}.items():
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
 
@@ -250,21 +250,8 @@ class ParametricChain(AbstractRobot):
         pi = _float_array(pi)
         if pi.ndim != 2 or pi.shape[1] != 10:
             raise ValueError(f"pi must have shape (n, 10) (pinocchio's per-link order), got {pi.shape}")
-        n = pi.shape[0]
-        self.n_dof = int(n)
-        self.rotation = _float_array(rotation)
-        self.translation = _float_array(translation)
-        axis = _float_array(axis)
-        self.axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+        _init_chain(self, pi.shape[0], rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset)
         self.pi = pi
-        self.gravity_vector = _float_array(gravity_vector)
-        self.viscous = _per_joint(viscous, n, "viscous")
-        self.coulomb = _per_joint(coulomb, n, "coulomb")
-        self.coulomb_sharpness = coulomb_sharpness
-        self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
-        for name, shape in {"rotation": (n, 3, 3), "translation": (n, 3), "axis": (n, 3), "gravity_vector": (3,)}.items():
-            if getattr(self, name).shape != shape:
-                raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
 
     def _inertia_about_origin(self):
         ixx, ixy, iyy, ixz, iyz, izz = (self.pi[:, k] for k in range(4, 10))
