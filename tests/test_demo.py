@@ -53,7 +53,8 @@ def test_table1_structure_and_observer_checks(demo):
     for name in OBSERVERS:
         assert {f"{s}_{sc}_Nm" for s in ("rms", "std") for sc in ("free", "gripper")} <= set(t1[name])
         assert {f"rms_{sc}_pclsref_Nm" for sc in ("free", "gripper")} <= set(t1[name])
-    assert "| Σ-adapt. L-GP-PD-MO |" in t1["setup"]["markdown"]
+    md = (demo / "results" / "table1.md").read_text()
+    assert md == t1["setup"]["markdown"] and "| Σ-adapt. L-GP-PD-MO |" in md
     # the paper's reference (PC-LS with minus without gripper) tracks the exact payload torque:
     # stated tolerance, quick size (6 s excitation): RMS deviation below 20 % of the payload torque's RMS
     ref = t1["reference"]

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bounds_study, iiwa_identification, iiwa_observers, observer_two_link, two_link
+from . import bounds_study, iiwa_identification, iiwa_observers, observer_two_link, soft_robot, two_link
 
 
 def _two_link(fn):
@@ -36,6 +36,9 @@ REGISTRY = {
     "fig10": ("simulated iiwa: the L-GP's inertial, Coriolis, gravity, friction, transmission torques vs truth", iiwa_identification.run_fig10),
     "table2": ("simulated iiwa: Table II bound constants and observer radii/rates, printed vs valid", iiwa_identification.run_table2),
     "table1": ("simulated iiwa: six disturbance observers, free and with a gripper (STD/RMS)", iiwa_observers.run_table1),
+    "fig6": ("soft robot: rod shape (L-GP vs FEM) and eigenvalues of the L-GP mass matrix", soft_robot.run_fig6),
+    "fig7": ("soft robot: bending angles re-simulated by L-GP and LS vs FEM", soft_robot.run_fig7),
+    "fig8": ("soft robot: validation step responses for other amplitudes", soft_robot.run_fig8),
     "fig11": ("simulated iiwa: gripper disturbance estimates of joints 4-7 with bands and bounds", iiwa_observers.run_fig11),
 }
 
@@ -64,7 +67,9 @@ def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
         raise ValueError(f"unknown experiment {name!r}; available: {', '.join(sorted(REGISTRY))}.")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for old in list(out.glob(f"{name}.json")) + list(out.glob(f"{name}.npz")) + list(out.glob(f"{name}_*.png")):
+    for old in [out / f"{name}.{ext}" for ext in ("json", "npz", "md")] + list(out.glob(f"{name}_*.png")):
+        if not old.exists():
+            continue
         old.unlink()
     t0 = time.perf_counter()
     metrics, figures, arrays = REGISTRY[name][1](small, seed)
@@ -79,6 +84,9 @@ def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
     if arrays:
         np.savez(out / f"{name}.npz", **{k: np.asarray(v) for k, v in arrays.items()})
         files.append(f"{name}.npz")
+    if isinstance(metrics["setup"].get("markdown"), str):  # a table: also as Markdown
+        (out / f"{name}.md").write_text(metrics["setup"]["markdown"])
+        files.append(f"{name}.md")
     metrics["setup"]["files"] = files + [f"{name}.json"]
     (out / f"{name}.json").write_text(json.dumps(_jsonable(metrics), indent=2, sort_keys=True))
     return metrics

@@ -1,0 +1,86 @@
+# SPDX-License-Identifier: MIT
+"""The planar soft robot: FEM rod ground truth, CC mapping, PCC model, and the reproductions."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lagrangian_gp import mechanics
+from lagrangian_gp.robots.soft_rod import FEMRod, PCCSoftArm, cc_coordinates, pcc_regressor_fit
+
+
+def test_fem_rod_conserves_energy_without_damping_and_torque():
+    rod = FEMRod(n_links=10)
+    q0 = np.linspace(0.05, 0.2, 10)
+    s = rod.simulate(0.0, T=0.5, n_out=51, damping=0.0, q0=q0, rtol=1e-10, atol=1e-12)
+    E = rod.energy(s["q"], s["dq"])
+    assert np.ptp(E) < 1e-6 * max(1.0, abs(E[0])) + 1e-7
+
+
+def test_fem_rod_settles_at_the_static_equilibrium():
+    rod = FEMRod(n_links=10, damping=1.0)
+    s = rod.simulate(1.0, T=30.0, n_out=31)
+    q = s["q"][-1]
+    # k q + g(q) = a at rest (gravity along +x pulls the rod back toward q = 0)
+    np.testing.assert_allclose(rod.stiffness * q + rod.gravity_torque(q)[0], 1.0, atol=1e-4)
+    assert np.abs(s["dq"][-1]).max() < 1e-4
+
+
+def test_cc_mapping_sums_element_angles():
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(3, 100))
+    Q = cc_coordinates(q)
+    np.testing.assert_allclose(Q[:, 1], q[:, 25:50].sum(axis=1))
+    assert Q.shape == (3, 4)
+    with pytest.raises(ValueError, match="equal segments"):
+        cc_coordinates(np.zeros((2, 10)), 4)
+    # the CC angles of a constant-curvature FEM shape reproduce its tip (same arc)
+    rod = FEMRod()
+    q_el = np.full(100, 0.02)
+    tip_fem = rod.backbone(q_el)[0, -1]
+    tip_cc = np.asarray(PCCSoftArm().tip_curve(jnp.asarray(cc_coordinates(q_el[None])[0]), 50))[-1]
+    np.testing.assert_allclose(tip_cc, tip_fem, atol=rod.length / rod.n_links)  # within one element length
+
+
+def test_pcc_model_is_mechanical():
+    arm = PCCSoftArm()
+    rng = np.random.default_rng(1)
+    for q in [np.zeros(4), rng.uniform(-2, 2, 4)]:
+        q, dq = jnp.asarray(q), jnp.asarray(rng.normal(size=4))
+        M = np.asarray(arm.mass_matrix(q))
+        np.testing.assert_allclose(M, M.T, atol=1e-14)
+        assert np.linalg.eigvalsh(M).min() > 0
+        C = np.asarray(arm.coriolis_matrix(q, dq))
+        Mdot = np.asarray(jax.jvp(arm.mass_matrix, (q,), (dq,))[1])
+        np.testing.assert_allclose(Mdot - 2 * C, -(Mdot - 2 * C).T, atol=1e-12)
+    # at the hanging configuration gravity exerts no torque
+    np.testing.assert_allclose(np.asarray(arm.gravity(jnp.zeros(4))), 0.0, atol=1e-14)
+
+
+def test_pcc_least_squares_recovers_its_own_parameters():
+    truth = PCCSoftArm(mass=[0.3, 0.2, 0.25, 0.2], inertia=[0.002, 0.001, 0.0015, 0.001], stiffness=[0.5, 0.3, 0.4, 0.35], damping=0.05)
+    rng = np.random.default_rng(2)
+    q, dq, ddq = (rng.uniform(-1, 1, (30, 4)) for _ in range(3))
+    tau = np.asarray(jax.vmap(truth.torque)(q, dq, ddq))
+    fit, rms = pcc_regressor_fit(q, dq, ddq, tau)
+    assert rms < 1e-10
+    np.testing.assert_allclose(np.asarray(fit.stiffness), np.asarray(truth.stiffness), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(fit.mass), np.asarray(truth.mass), rtol=1e-6)
+
+
+def test_soft_reproductions_small(tmp_path):
+    from lagrangian_gp.cli import main
+
+    out = tmp_path / "soft"
+    assert main(["reproduce", "fig7", "fig6", "fig8", "--small", "--out", str(out)]) == 0
+    f7 = json.loads((out / "fig7.json").read_text())
+    assert f7["ls"]["diverged_at_s"] is None and np.isfinite(f7["ls"]["angle_rms_train_deg"])
+    assert f7["ls"]["angle_rms_train_deg"] < f7["prior"]["angle_rms_train_deg"]  # LS corrects the perturbed stiffness
+    assert len(f7["lgp"]["fit_stages"]) == 2 and "diverged_at_s" in f7["lgp"]
+    f6 = json.loads((out / "fig6.json").read_text())
+    assert f6["lgp"]["mass_min_eig_response_kgm2"] > 0 and f6["lgp"]["mass_symmetry_max_kgm2"] < 1e-12
+    for name in ("fig6", "fig7", "fig8"):
+        assert list(out.glob(f"{name}_*.png")) and (out / f"{name}.npz").exists()
