@@ -79,7 +79,7 @@ def test_soft_reproductions_small(tmp_path):
     f7 = json.loads((out / "fig7.json").read_text())
     assert f7["ls"]["diverged_at_s"] is None and np.isfinite(f7["ls"]["angle_rms_train_deg"])
     assert f7["ls"]["angle_rms_train_deg"] < f7["prior"]["angle_rms_train_deg"]  # LS corrects the perturbed stiffness
-    assert len(f7["lgp"]["fit_stages"]) == 2 and "diverged_at_s" in f7["lgp"]
+    assert f7["lgp"]["diverged_at_s"] is None and f7["lgp"]["angle_rms_train_deg"] < f7["prior"]["angle_rms_train_deg"]
     f6 = json.loads((out / "fig6.json").read_text())
     assert f6["lgp"]["mass_min_eig_response_kgm2"] > 0 and f6["lgp"]["mass_symmetry_max_kgm2"] < 1e-12
     for name in ("fig6", "fig7", "fig8"):

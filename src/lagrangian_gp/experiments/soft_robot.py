@@ -14,10 +14,12 @@ r"""The planar soft robot study (paper Sec. V-A, Fig. 6-8; REFERENCES §5).
    stiffness), gravity GP with G(0) = 0, ∇G(0) = 0 (the rod hangs at q = 0), diagonal damping GP,
    an elastic-potential GP for the stiffness error, a kinetic GP with a tiny prior variance
    (``kinetic_prior_scale`` 1e-8: the PCC mass matrix's smallest eigenvalue is 2e-5 kg m², so
-   larger kinetic corrections make M̂ indefinite), Σ_τ = (0.01 a)², Σ_q̈ ≈ 0 (q̈ is exact). **Hyperparameters by torque least squares** on the
-   other samples of the 0.04 s grid (the paper's authors used the re-simulated trajectory
-   error; torque LSQ needs no simulation inside the optimiser). The paper's mirror-symmetric
-   kernels are not used.
+   larger kinetic corrections make M̂ indefinite), Σ_τ = (0.01 a)², Σ_q̈ ≈ 0 (q̈ is exact).
+   **Hyperparameters by the marginal likelihood** (60 L-BFGS iterations; the paper's authors
+   used the re-simulated trajectory error). Measured alternatives: torque least squares on the
+   held-out grid samples fits the held-out torques to the noise level but re-simulates at 14°
+   RMS without the elastic GP and 219° with it; the marginal likelihood without the elastic GP
+   diverges. The paper's mirror-symmetric kernels are not used.
 6. Both models re-simulated from rest under the constant torque a (stiff Radau solver, output
    every 10 ms) and compared with
    the FEM bending angles: RMS in degrees (paper: L-GP 1.65°, LS 3.86°).
@@ -41,7 +43,8 @@ class SoftConfig:
     seed: int = 0
     small: bool = False
     n_links: int = 100
-    lsq_iter: int = 12
+    method: str = "mll"
+    fit_iter: int = 60
     validation_amplitudes: tuple = (0.5, 1.5)
     dt: float = 0.01
     # the PCC mass matrix has λ_min ≈ 2e-5 kg m² against entries up to 0.22: a kinetic GP whose
@@ -50,9 +53,7 @@ class SoftConfig:
     kinetic_prior_scale: float = 1e-8
 
     def sized(self) -> SoftConfig:
-        return dataclasses.replace(self, lsq_iter=6, validation_amplitudes=(0.5,)) if self.small else self
-
-    # lsq_iter: total L-BFGS iterations of the staged fit (stages of 3)
+        return dataclasses.replace(self, fit_iter=10, validation_amplitudes=(0.5,)) if self.small else self
 
 
 def _rollout(robot_or_model, a, T, dt, n):
@@ -108,25 +109,9 @@ def soft_study(cfg: SoftConfig) -> dict:
     X = lambda idx: (tr["q"][idx], tr["dq"][idx], tr["ddq"][idx], tau_all[idx])  # noqa: E731
     ls_arm, ls_rms = pcc_regressor_fit(*X(train))
     prior = PCCSoftArm(stiffness=0.4 * np.array([1.25, 0.75, 1.25, 0.75]), damping=0.04)
-    # torque least squares in stages of 3 L-BFGS iterations, each stage warm-started from the
-    # last; keep the stage whose re-simulated training response (at the training time stamps)
-    # is closest to the training angles (the authors' criterion), because torque LSQ alone can
-    # leave the learned potential unstable near rest, where the training set has no samples
-    kw = dict(prior=prior, noise_tau=1e-4, noise_ddq=1e-10, validation=X(held), method="lsq", elastic=True,
-              kinetic_prior_scale=cfg.kinetic_prior_scale)
-    hp, best, history = None, None, []
-    for stage in range(max(1, cfg.lsq_iter // 3)):
-        model_k = lgp.fit(*X(train), max_iter=3, hyperparameters=hp, **kw)
-        hp = {k: np.asarray(v) for k, v in model_k.hyperparameters.items()}
-        t_s, q_s, _ = _rollout(model_k, 1.0, 4.0, cfg.dt, 4)
-        qi = np.stack([np.interp(tr["t"][train], t_s, q_s[:, j]) for j in range(4)], axis=1)
-        err = float(np.degrees(np.sqrt(np.mean((qi - tr["q"][train]) ** 2))))
-        history.append({"iterations": 3 * (stage + 1), "torque_lsq": model_k.info.get("objective"), "resim_train_deg": err})
-        if np.isfinite(err) and (best is None or err < best[0]):
-            best = (err, model_k)
-    if best is None:
-        raise RuntimeError(f"every L-GP fit diverged when re-simulated: {history}")
-    model = best[1]
+    fit_kw = dict(validation=X(held), method="lsq") if cfg.method == "lsq" else dict(method="mll")
+    model = lgp.fit(*X(train), prior=prior, noise_tau=1e-4, noise_ddq=1e-10, elastic=True,
+                    kinetic_prior_scale=cfg.kinetic_prior_scale, max_iter=cfg.fit_iter, progress=True, **fit_kw)
     print(f"  [soft] fitted LS and the L-GP ({time.perf_counter() - t0:.1f} s)", flush=True)
     sims = {}
     for a in fem:
@@ -136,7 +121,7 @@ def soft_study(cfg: SoftConfig) -> dict:
             "prior": _rollout(prior, a, 4.0, cfg.dt, 4),
         }
     print(f"  [soft] re-simulated ({time.perf_counter() - t0:.1f} s)", flush=True)
-    return {"cfg": cfg, "rod": rod, "fem": fem, "cc": cc, "train": train, "held": held, "ls": ls_arm, "ls_rms": ls_rms, "history": history,
+    return {"cfg": cfg, "rod": rod, "fem": fem, "cc": cc, "train": train, "held": held, "ls": ls_arm, "ls_rms": ls_rms,
             "prior": prior, "lgp": model, "sims": sims, "t0": t0}
 
 
@@ -169,8 +154,8 @@ def run_fig7(small: bool = False, seed: int = 0):
         rms, qi = _angle_rms_deg(st, 1.0, name)
         metrics[name] = {"angle_rms_train_deg": rms, "diverged_at_s": _diverged_at(st, 1.0, name)}
         curves[name] = qi
-    metrics["lgp"]["torque_lsq_objective"] = st["lgp"].info.get("objective")
-    metrics["lgp"]["fit_stages"] = st["history"]
+    metrics["lgp"]["fit_objective"] = st["lgp"].info.get("objective")
+    metrics["lgp"]["fit_method"] = st["cfg"].method
     metrics["ls"]["torque_rms_fit_Nm"] = st["ls_rms"]
     metrics["ls"]["parameters"] = {k: np.asarray(getattr(st["ls"], k)).tolist() for k in ("mass", "inertia", "stiffness", "damping")}
     metrics["paper"] = {"lgp_angle_rms_deg": 1.65, "ls_angle_rms_deg": 3.86}
@@ -188,8 +173,7 @@ def run_fig7(small: bool = False, seed: int = 0):
     metrics["setup"] = {
         "amplitude_Nm": 1.0, "n_train": int(len(st["train"])), "n_lsq": int(len(st["held"])), "dt_resim_s": st["cfg"].dt,
         "n_fem_links": st["cfg"].n_links, "fem_wall_s": st["fem"][1.0]["wall_s"],
-        "hyperparameters": "torque least squares on the held-out 0.04 s grid samples, in stages of 3 L-BFGS iterations; "
-        "the stage with the smallest re-simulated training-response error is kept (the paper: re-simulation error)",
+        "hyperparameters": f"{st['cfg'].method} ({st['cfg'].fit_iter} L-BFGS iterations); the paper: re-simulation error",
     }
     arrays = {"t": c["t"], "q_fem": c["q"], "q_lgp": curves["lgp"], "q_ls": curves["ls"]}
     return metrics, {"fig7_angles": fig}, arrays

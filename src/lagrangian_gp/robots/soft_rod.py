@@ -19,8 +19,8 @@ rotational inertia I_n) with bending angle q_n,
 :math:`p_n = \mathrm{tip}_{n-1} + L_n\frac{\sin(q_n/2)}{q_n}[\cos,\sin](\theta_{n-1} + q_n/2)`,
 :math:`\omega_n = \dot\theta_{n-1} + \dot q_n/2`; T = ½Σ(μ‖ṗ‖² + I ω²), gravity
 U = −gΣμ p_x, springs ½Σk q², dampers d q̇. M, C, g come from autodiff
-(:class:`~lagrangian_gp.robots.AbstractRobot`); sin(q/2)/q is evaluated as ½ sinc(q/2π), smooth
-through q = 0.
+(:class:`~lagrangian_gp.robots.AbstractRobot`); sin(q/2)/q is evaluated by its Taylor series
+near 0 (:func:`_half_sinc`).
 """
 
 from __future__ import annotations
@@ -147,8 +147,18 @@ def cc_coordinates(x, n_segments: int = 4) -> np.ndarray:
 
 
 def _half_sinc(q):
-    """sin(q/2)/q, smooth at 0."""
-    return 0.5 * jnp.sinc(q / (2 * jnp.pi))
+    """sin(q/2)/q, accurate with all its derivatives near 0.
+
+    ``jnp.sinc``'s derivatives lose all precision for tiny nonzero arguments (the quotient rule
+    cancels: at q = 1e-20 the model's forward dynamics came out 5·10⁴ times too large, NaN below
+    1e-150), so |q| < 1e-2 uses the Taylor series ½ − q²/48 + q⁴/3840 − q⁶/645120 (error < 1e-17),
+    and the exact quotient is evaluated at a safe argument elsewhere (the double-where trick).
+    """
+    small = jnp.abs(q) < 1e-2
+    q_safe = jnp.where(small, 1.0, q)
+    q2 = q * q
+    series = 0.5 - q2 / 48.0 + q2 * q2 / 3840.0 - q2 * q2 * q2 / 645120.0
+    return jnp.where(small, series, jnp.sin(q_safe / 2) / q_safe)
 
 
 class PCCSoftArm(AbstractRobot):

@@ -1,0 +1,57 @@
+# SPDX-License-Identifier: MIT
+"""Wall time of the soft-robot study (issue: 4 s FEM of 100 links ≤ 60 s; whole study ≤ 5 min).
+
+* the FEM rod alone: a 4 s step response of 100 links (Radau with the exact ABA Jacobian),
+  median of ``--repeats``; baseline in the same run: the same response of a 25-link rod;
+* the whole study as ``lgp reproduce fig7 fig6 fig8`` runs it (three FEM responses, LS, the
+  L-GP fit, six re-simulations, figures).
+
+Usage: python benchmarks/soft_study.py [--repeats 3] [--out benchmarks/results/soft_study.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+import numpy as np
+from _common import write_json
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default="benchmarks/results/soft_study.json")
+    args = ap.parse_args()
+
+    from lagrangian_gp.experiments import registry
+    from lagrangian_gp.robots.soft_rod import FEMRod
+
+    fem = {n: [FEMRod(n_links=n).simulate(1.0)["wall_s"] for _ in range(args.repeats)] for n in (100, 25)}
+    print(f"FEM 4 s, 100 links: median {np.median(fem[100]):.2f} s (25 links: {np.median(fem[25]):.2f} s)")
+    stages = {}
+    with tempfile.TemporaryDirectory() as out:
+        t_all = time.perf_counter()
+        for name in ("fig7", "fig6", "fig8"):
+            t0 = time.perf_counter()
+            registry.run(name, out)
+            stages[name] = time.perf_counter() - t0
+        total = time.perf_counter() - t_all
+    print(f"soft-robot study (fig7 + fig6 + fig8): {total:.1f} s {stages}")
+    write_json(
+        {
+            "cpu_count": os.cpu_count(),
+            "fem_100_links_4s_median_s": float(np.median(fem[100])),
+            "fem_100_links_4s_all_s": fem[100],
+            "baseline_fem_25_links_4s_median_s": float(np.median(fem[25])),
+            "study_total_s": total,
+            "study_stages_s": stages,
+        },
+        args.out,
+    )
+
+
+if __name__ == "__main__":
+    main()
