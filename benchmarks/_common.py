@@ -17,6 +17,27 @@ def write_json(result: dict, path) -> None:
     print(f"wrote {out}")
 
 
+def time_reproductions(names) -> tuple[float, dict]:
+    """Run registry reproductions ``names`` in order (sharing their in-process caches) into a
+    temporary folder; returns (total wall time, {name: wall time}) in seconds and prints them."""
+    import tempfile
+    import time
+
+    from lagrangian_gp.experiments import registry
+
+    stages = {}
+    with tempfile.TemporaryDirectory() as out:
+        t_all = time.perf_counter()
+        for name in names:
+            t0 = time.perf_counter()
+            registry.run(name, out)
+            stages[name] = time.perf_counter() - t0
+            print(f"{name}: {stages[name]:.1f} s")
+        total = time.perf_counter() - t_all
+    print(f"{' + '.join(names)}: {total:.1f} s")
+    return total, stages
+
+
 def iiwa_lgp(D: int = 100, seed: int = 0):
     """An L-GP conditioned (default hyperparameters) on D noisy iiwa14 samples, rigid-body prior."""
     import jax

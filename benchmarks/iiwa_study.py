@@ -15,11 +15,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 import time
 
 import numpy as np
-from _common import write_json
+from _common import time_reproductions, write_json
 
 
 def main():
@@ -31,7 +30,6 @@ def main():
     import pinocchio as pin
 
     from lagrangian_gp.data import design_excitation
-    from lagrangian_gp.experiments import registry
     from lagrangian_gp.robots.iiwa import SimulatedIiwa
 
     sim = SimulatedIiwa()
@@ -53,16 +51,7 @@ def main():
         aba_times.append(time.perf_counter() - t0)
     print(f"simulate 50 s: median {np.median(sim_times):.2f} s (baseline plain aba loop {np.median(aba_times):.2f} s)")
 
-    stages = {}
-    with tempfile.TemporaryDirectory() as out:
-        t_all = time.perf_counter()
-        for name in ("fig9", "fig10", "table2"):
-            t0 = time.perf_counter()
-            registry.run(name, out)
-            stages[name] = time.perf_counter() - t0
-            print(f"{name}: {stages[name]:.1f} s")
-        total = time.perf_counter() - t_all
-    print(f"full study (fig9 + fig10 + table2): {total:.1f} s")
+    total, stages = time_reproductions(("fig9", "fig10", "table2"))
     write_json(
         {
             "cpu_count": os.cpu_count(),

@@ -13,11 +13,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
-import time
 
 import numpy as np
-from _common import write_json
+from _common import time_reproductions, write_json
 
 
 def main():
@@ -26,20 +24,11 @@ def main():
     ap.add_argument("--out", default="benchmarks/results/soft_study.json")
     args = ap.parse_args()
 
-    from lagrangian_gp.experiments import registry
     from lagrangian_gp.robots.soft_rod import FEMRod
 
     fem = {n: [FEMRod(n_links=n).simulate(1.0)["wall_s"] for _ in range(args.repeats)] for n in (100, 25)}
     print(f"FEM 4 s, 100 links: median {np.median(fem[100]):.2f} s (25 links: {np.median(fem[25]):.2f} s)")
-    stages = {}
-    with tempfile.TemporaryDirectory() as out:
-        t_all = time.perf_counter()
-        for name in ("fig7", "fig6", "fig8"):
-            t0 = time.perf_counter()
-            registry.run(name, out)
-            stages[name] = time.perf_counter() - t0
-        total = time.perf_counter() - t_all
-    print(f"soft-robot study (fig7 + fig6 + fig8): {total:.1f} s {stages}")
+    total, stages = time_reproductions(("fig7", "fig6", "fig8"))
     write_json(
         {
             "cpu_count": os.cpu_count(),
