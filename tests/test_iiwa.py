@@ -9,7 +9,8 @@ import pytest
 
 from lagrangian_gp import identification as ident
 from lagrangian_gp.data import design_excitation, differentiate
-from lagrangian_gp.experiments.iiwa_identification import IiwaConfig, iiwa_study, ripple_periods
+from lagrangian_gp.experiments.iiwa_identification import IiwaConfig, iiwa_study
+from lagrangian_gp.identification import ripple_periods
 from lagrangian_gp.robots.iiwa import (
     IiwaEffects,
     SimulatedIiwa,
@@ -68,7 +69,15 @@ def test_simulator_satisfies_rigid_body_identity_plus_documented_effects(study):
     np.testing.assert_allclose(log["tau_motor"][k] + log["tau_ext"][k], rhs, atol=1e-6)
     # the documented friction = monotone + Stribeck parts; ripple only on joints 2-4
     v = np.linspace(-1, 1, 41)[:, None] * np.ones(7)
-    np.testing.assert_allclose(friction_torque(v, fx), _monotone_friction(v, fx)[0] + _stribeck_excess(v, fx), atol=1e-12)
+    dv, fc, fs = (np.asarray(a) for a in (fx.viscous, fx.coulomb, fx.stribeck))
+    documented = dv * v + (fc + (fs - fc) * np.exp(-((v / fx.stribeck_velocity) ** 2))) * np.tanh(v / fx.sign_smoothing)
+    np.testing.assert_allclose(friction_torque(v, fx), documented, atol=1e-12)
+    np.testing.assert_allclose(_monotone_friction(v, fx)[0] + _stribeck_excess(v, fx), documented, atol=1e-12)
+    # the implicit step's ingredients: slope = d value / dq̇ and potential' = value
+    h = 1e-7
+    val, slope, psi = _monotone_friction(v, fx)
+    np.testing.assert_allclose((_monotone_friction(v + h, fx)[0] - _monotone_friction(v - h, fx)[0]) / (2 * h), slope, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose((_monotone_friction(v + h, fx)[2] - _monotone_friction(v - h, fx)[2]) / (2 * h), val, atol=1e-6)
     r = ripple_torque(q, dq, fx)
     assert np.all(r[:, [0, 4, 5, 6]] == 0) and np.all(np.abs(r[:, 1:4]).max(axis=0) > 0.1)
     # integration: q_{k+1} = q_k + Ts dq_{k+1}

@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lagrangian_gp import mechanics
 from lagrangian_gp.robots.soft_rod import FEMRod, PCCSoftArm, cc_coordinates, pcc_regressor_fit
 
 

@@ -60,6 +60,7 @@ __all__ = [
     "trajectory_bound",
     "torque_jacobian_distribution",
     "derivative_bound",
+    "derivative_bound_along",
 ]
 
 BoundForm = Literal["ellipsoid", "lambda_max", "printed"]
@@ -496,3 +497,18 @@ def derivative_bound(model, q, dq, ddq, xdot, beta_value, *, s_bar: float = 0.0,
     _, cov = torque_jacobian_distribution(model, q, dq, ddq)
     rho = bound_radius(np.asarray(cov), beta_value, form, s_bar) + L_terms * d
     return float(rho * np.linalg.norm(np.asarray(xdot)))
+
+
+def derivative_bound_along(model, t, q, dq, ddq, idx, delta: float) -> np.ndarray:
+    r"""Δ̃ samples of Theorem 2: :func:`derivative_bound` at the states ``idx`` of a uniformly
+    sampled motion, with β of Lemma 1 for that finite set (output dimension n·3n) and
+    ẋ = (q̇, q̈, d³q), d³q by central differences of ``ddq``. Returns (len(idx),) [Nm/s]; their
+    maximum is Δ̃ on that set."""
+    q, dq, ddq = (np.asarray(a, dtype=np.float64) for a in (q, dq, ddq))
+    idx = np.asarray(idx)
+    n = q.shape[1]
+    dddq = np.gradient(ddq, float(t[1] - t[0]), axis=0)
+    beta_d = beta_finite(delta, len(idx), n * 3 * n)
+    return np.asarray([
+        derivative_bound(model, q[i], dq[i], ddq[i], np.concatenate([dq[i], ddq[i], dddq[i]]), beta_d) for i in idx
+    ])

@@ -105,13 +105,11 @@ def _fit(args) -> int:
 
 
 def _predict(args) -> int:
-    import numpy as np
-
     from . import workflow as W
 
     _out_path(args.out, args.overwrite)
     kind, model, extra = W.load_model(args.model)
-    log = W._load_for(extra, args.data, model.n_dof)
+    log = W.load_log_for_model(extra, args.data, model.n_dof)
     mean, std = W.predict_log(kind, model, log)
     n = log.n_dof
     names = ["t"] + [f"tau_hat{j + 1}" for j in range(n)]
@@ -119,7 +117,7 @@ def _predict(args) -> int:
     if std is not None:
         names += [f"tau_std{j + 1}" for j in range(n)]
         cols.append(std)
-    _write_csv(args.out, names, [np.atleast_2d(c.T).T if c.ndim == 1 else c for c in cols], args.overwrite)
+    _write_csv(args.out, names, cols, args.overwrite)
     print(f"[lgp] predicted {len(log)} samples with a {kind} model; wrote {args.out}", file=sys.stderr)
     return 0
 
@@ -130,7 +128,7 @@ def _evaluate(args) -> int:
     if args.json:
         _out_path(args.json, args.overwrite)
     kind, model, extra = W.load_model(args.model)
-    log = W._load_for(extra, args.data, model.n_dof)
+    log = W.load_log_for_model(extra, args.data, model.n_dof)
     res = {"model": kind, "model_file": args.model, "data": args.data, **W.evaluate_log(kind, model, log)}
     print(json.dumps(res, indent=2))
     if args.json:
@@ -139,21 +137,19 @@ def _evaluate(args) -> int:
 
 
 def _observe(args) -> int:
-    import numpy as np
-
     from . import workflow as W
 
     for p in (args.out, args.json):
         if p:
             _out_path(p, args.overwrite)
     kind, model, extra = W.load_model(args.model)
-    log = W._load_for(extra, args.data, model.n_dof)
+    log = W.load_log_for_model(extra, args.data, model.n_dof)
     r, bound, metrics = W.observe_log(
         kind, model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
         K3=args.k3, K_D=args.kd, delta=args.delta,
     )
     n = log.n_dof
-    _write_csv(args.out, ["t"] + [f"r{j + 1}" for j in range(n)] + ["bound"], [log.t[:, None], r, np.asarray(bound)[:, None]], args.overwrite)
+    _write_csv(args.out, ["t"] + [f"r{j + 1}" for j in range(n)] + ["bound"], [log.t, r, bound], args.overwrite)
     res = {"model_file": args.model, "data": args.data, **metrics}
     print(json.dumps(res, indent=2))
     if args.json:

@@ -37,6 +37,7 @@ __all__ = [
     "pseudo_inertia",
     "base_parameter_columns",
     "stacked_regressor",
+    "ripple_periods",
 ]
 
 _SHARPNESS = 100.0
@@ -324,3 +325,17 @@ def physically_consistent_least_squares(
         offset=th[p_in + 2 * n :], method="pc-ls", n_base=n_base, lmi_min_eig=lmi,
         rms_fit=float(np.sqrt((np.sum((R @ th - z) ** 2) + rss0) / len(b))), urdf=getattr(robot, "urdf", None),
     )
+
+
+def ripple_periods(q, residual, joints, *, min_period: float = 0.2, max_period: float = 5.0):
+    """Dominant period [rad] of each joint's torque residual as a function of its angle
+    (Lomb-Scargle periodogram over periods in [min_period, max_period])."""
+    from scipy.signal import lombscargle
+
+    f = np.linspace(1.0 / max_period, 1.0 / min_period, 4000)
+    out = []
+    for j in joints:
+        r = residual[:, j] - residual[:, j].mean()
+        P = lombscargle(q[:, j], r, 2 * np.pi * f)
+        out.append(1.0 / f[int(np.argmax(P))])
+    return np.asarray(out)

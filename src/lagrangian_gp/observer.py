@@ -184,6 +184,16 @@ class MomentumObserver(eqx.Module):
         out = ObserverOutput(r=new.r, ddq=jnp.where(ok, ddq_hat, jnp.nan), gain=K, valid=ok)
         return new, out
 
+    def gain_bounds(self) -> tuple[float, float]:
+        """(k̲, k̄) of the proportional gain: Lemma 3's range (21) for the adaptive gain, the
+        extreme eigenvalues of K for a static one (Theorem 1's ρ = Δ k̄/k̲)."""
+        from .observer_theory import lemma3_bounds
+
+        if self.adaptive:
+            return lemma3_bounds(self.K1, self.K2, self.K3)
+        ev = np.linalg.eigvalsh(np.asarray(self.K))
+        return float(ev.min()), float(ev.max())
+
     def gains(self, q, dq, ddq):
         """Adaptive gains of a whole log from the measured accelerations, (T, n, n), batched."""
         cov = self.model.torque(q, dq, ddq).cov

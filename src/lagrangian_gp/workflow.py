@@ -23,7 +23,7 @@ import numpy as np
 
 from .data.logs import RobotLog, load_logs
 
-__all__ = ["KINDS", "fit_logs", "load_model", "predict_log", "evaluate_log", "observe_log", "training_indices"]
+__all__ = ["KINDS", "fit_logs", "load_model", "predict_log", "evaluate_log", "observe_log", "training_indices", "load_log_for_model"]
 
 KINDS = ("lgp", "gp", "ls", "pcls")
 MAX_ID_SAMPLES = 5000  # samples used by the LS identifications (equidistant)
@@ -117,23 +117,16 @@ def fit_logs(
         kw["validation"] = (q[val], dq[val], ddq[val], tau[val])
         extra["lsq_samples"] = int(len(val))
     if per and prior is not None:
-        from .experiments.iiwa_identification import ripple_periods
+        from .identification import ripple_periods
 
         stride = max(1, len(q) // MAX_ID_SAMPLES)
-        res = tau[::stride] - np.asarray(prior_torque(prior, q[::stride], dq[::stride], ddq[::stride]))
+        res = tau[::stride] - pc.torque(q[::stride], dq[::stride], ddq[::stride])
         kw["hyperparameters"] = {"per_period": ripple_periods(q[::stride], res, per)}
     model = lgp.fit(
         q[idx], dq[idx], ddq[idx], tau[idx], prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq,
         coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, **kw,
     )
     return model, extra
-
-
-def prior_torque(robot, q, dq, ddq):
-    import jax
-    import jax.numpy as jnp
-
-    return jax.vmap(robot.torque)(jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
 
 
 def save_fitted(model, extra: dict, path, *, overwrite: bool = False) -> None:
@@ -154,7 +147,8 @@ def load_model(path):
     return kind, model, extra
 
 
-def _load_for(model_extra, data, n_dof):
+def load_log_for_model(model_extra, data, n_dof):
+    """Load a log with the preprocessing a model file recorded (its cut-off); check the joints."""
     from .data.logs import load_log
 
     log = load_log(data, cutoff_hz=float(model_extra.get("cutoff_hz", 20.0)))
@@ -211,14 +205,7 @@ def observe_log(kind, model, log: RobotLog, *, observer="mo", gain="static", K=4
     if kind == "lgp":
         cov = np.asarray(model.torque(log.q, log.dq, log.ddq).cov)
         beta = B.beta_finite(delta, len(log), log.n_dof)
-        if gain == "adaptive":
-            k_low, k_high = th.lemma3_bounds(K1, K2, K3)
-        else:
-            from .observer import check_gain
-
-            ev = np.linalg.eigvalsh(np.asarray(check_gain("K", K, log.n_dof)))
-            k_low, k_high = float(ev.min()), float(ev.max())
-        bound = (k_high / k_low) * B.bound_radius(cov, beta, "lambda_max")
+        bound = th.theorem1(B.bound_radius(cov, beta, "lambda_max"), *obs.gain_bounds())["rho"]
     else:
         bound = np.full(len(log), np.nan)
     ref = log.tau_ext if log.tau_ext is not None else np.zeros_like(r)

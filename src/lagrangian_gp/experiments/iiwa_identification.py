@@ -40,7 +40,7 @@ import numpy as np
 from .. import bounds as B
 from .. import observer_theory as th
 
-__all__ = ["IiwaConfig", "iiwa_study", "run_fig9", "run_fig10", "run_table2", "ripple_periods"]
+__all__ = ["IiwaConfig", "iiwa_study", "run_fig9", "run_fig10", "run_table2"]
 
 MODELS = ("vendor", "ls", "pcls", "segp", "lgp")
 LABELS = {"vendor": "vendor (CAD)", "ls": "LS", "pcls": "PC-LS (LMI)", "segp": "SE-GP", "lgp": "L-GP"}
@@ -66,20 +66,6 @@ class IiwaConfig:
         return dataclasses.replace(self, excitation_s=6.0, validation_s=6.0, n_train=24, lsq_iter=4, eval_stride=40, id_stride=20)
 
 
-def ripple_periods(q, residual, joints, *, min_period: float = 0.2, max_period: float = 5.0):
-    """Dominant period [rad] of each joint's torque residual as a function of its angle
-    (Lomb-Scargle periodogram over periods in [min_period, max_period])."""
-    from scipy.signal import lombscargle
-
-    f = np.linspace(1.0 / max_period, 1.0 / min_period, 4000)
-    out = []
-    for j in joints:
-        r = residual[:, j] - residual[:, j].mean()
-        P = lombscargle(q[:, j], r, 2 * np.pi * f)
-        out.append(1.0 / f[int(np.argmax(P))])
-    return np.asarray(out)
-
-
 def _progress(msg, t0):
     print(f"  [iiwa] {msg} ({time.perf_counter() - t0:.1f} s)", flush=True)
 
@@ -90,7 +76,7 @@ def iiwa_study(cfg: IiwaConfig) -> dict:
     import lagrangian_gp as lgp
 
     from ..data import design_excitation
-    from ..identification import least_squares, physically_consistent_least_squares
+    from ..identification import least_squares, physically_consistent_least_squares, ripple_periods
     from ..robots.iiwa import SimulatedIiwa
     from ..segp import fit_standard_gp
 
@@ -155,7 +141,7 @@ def iiwa_study(cfg: IiwaConfig) -> dict:
     return {
         "cfg": cfg, "sim": sim, "vendor": vendor, "logs": logs, "ls": ls, "pcls": pcls, "lgp": model, "segp": segp,
         "eval": ev, "excitation": exc, "excitation_info": exc_info, "validation": val, "validation_info": val_info,
-        "periods_init": periods, "train_idx": train_idx, "lsq_idx": lsq_idx, "t0": t0,
+        "periods_init": periods, "train_idx": train_idx, "lsq_idx": lsq_idx, "id_idx": id_idx, "t0": t0,
     }
 
 
@@ -262,7 +248,7 @@ def run_fig9(small: bool = False, seed: int = 0):
         "n_train": c.n_train,
         "n_lsq": int(len(st["lsq_idx"])),
         "lsq_iterations": c.lsq_iter,
-        "id_samples": int(len(range(100, len(st["logs"]["train"]["t"]) - 100, c.id_stride))),
+        "id_samples": int(len(st["id_idx"])),
         "delta": c.delta,
         "d": c.d,
         "excitation": st["excitation_info"],
@@ -371,16 +357,9 @@ def _derivative_bounds(cfg: IiwaConfig):
     """Δ̃ (App. C) at a finite subset of the validation states: (indices, ϱ(x)‖ẋ‖ per state)."""
     st = iiwa_study(cfg)
     e = st["eval"]["val"]
-    n = 7
     k_idx = np.linspace(0, len(e["t"]) - 2, 8 if st["cfg"].small else 40).astype(int)
-    dt = float(e["t"][1] - e["t"][0])
-    dddq = np.gradient(e["ddq"], dt, axis=0)
-    beta_d = B.beta_finite(cfg.delta, len(k_idx), n * 3 * n)
-    rates = [
-        B.derivative_bound(st["lgp"], e["q"][i], e["dq"][i], e["ddq"][i], np.concatenate([e["dq"][i], e["ddq"][i], dddq[i]]), beta_d)
-        for i in k_idx
-    ]
-    return k_idx, np.asarray(rates)
+    rates = B.derivative_bound_along(st["lgp"], e["t"], e["q"], e["dq"], e["ddq"], k_idx, cfg.delta)
+    return k_idx, rates
 
 
 def run_table2(small: bool = False, seed: int = 0):
@@ -393,7 +372,7 @@ def run_table2(small: bool = False, seed: int = 0):
     bd = _model_bounds(cfg)
     Delta = float(max(bd[s]["lgp_bound"].max() for s in ("train", "val")))
     e = st["eval"]["val"]
-    k_idx, rates = _derivative_bounds(cfg)
+    k_idx, rates = _derivative_bounds(cfg)  # Δ̃ on a finite subset of the validation states
     Delta_dot = float(max(rates))
     k_low, k_high = th.lemma3_bounds(20.0, 20.0, 20.0)
     t1 = th.theorem1(Delta, k_low, k_high)

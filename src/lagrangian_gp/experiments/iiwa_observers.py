@@ -123,16 +123,15 @@ def _bounds(cfg, ob, sc):
     T = len(ob["logs"][sc]["t"])
     beta = B.beta_finite(1e-2, len(k), 7)
     local = B.bound_radius(cov, beta, "lambda_max")  # model-error bound at the evaluated states
-    hold = np.minimum(np.searchsorted(k, np.arange(T), side="right") - 1, len(k) - 1)
-    local_t = local[hold]
-    k_low, k_high = th.lemma3_bounds(20.0, 20.0, 20.0)
+    local_t = local[np.arange(T) // cfg.sized().eval_stride]  # held between evaluated states
+    k_low, k_high = th.lemma3_bounds(20.0, 20.0, 20.0)  # the adaptive gain's range (Table II)
     _, rates = _derivative_bounds(cfg)
     D, Dd = float(local.max()), float(rates.max())
     pd_static = th.pd_certificate(40.0, 40.0, 20.0, Delta=D, Delta_dot=Dd)["rho"]
     pd_adapt = th.pd_certificate(20.0, 40.0, 20.0, Delta=D, Delta_dot=Dd)["rho"]
     return {
-        "lgp_mo_static": local_t,  # k̄/k̲ = 1
-        "lgp_mo_adaptive": (k_high / k_low) * local_t,
+        "lgp_mo_static": th.theorem1(local_t, 40.0, 40.0)["rho"],
+        "lgp_mo_adaptive": th.theorem1(local_t, k_low, k_high)["rho"],
         "lgp_pdmo_static": np.full(T, pd_static),
         "lgp_pdmo_adaptive": np.full(T, pd_adapt),
         "model_error": local_t,

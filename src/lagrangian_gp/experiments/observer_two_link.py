@@ -109,18 +109,11 @@ def model_error_bounds(robot, model, log, consts, *, every: int = 20) -> dict:
     tau_true = np.asarray(jax.vmap(robot.torque)(q, dq, ddq))
     err = tau_true - mean
     dt = float(log["t"][1] - log["t"][0])
-    dddq = np.gradient(ddq, dt, axis=0)
-    idx = np.arange(0, len(q), every)
-    n = q.shape[1]
-    beta_d = B.beta_finite(consts.delta, len(idx), n * 3 * n)
-    rates = [
-        B.derivative_bound(model, q[i], dq[i], ddq[i], np.concatenate([dq[i], ddq[i], dddq[i]]), beta_d)
-        for i in idx
-    ]
+    rates = B.derivative_bound_along(model, log["t"], q, dq, ddq, np.arange(0, len(q), every), consts.delta)
     derr = np.gradient(err, dt, axis=0)
     return {
         "Delta_Nm": float(Delta_t.max()),
-        "Delta_dot_Nmps": float(max(rates)),
+        "Delta_dot_Nmps": float(rates.max()),
         "error_max_Nm": float(np.linalg.norm(err, axis=1).max()),
         "error_dot_max_Nmps": float(np.linalg.norm(derr, axis=1)[1:-1].max()),
     }

@@ -68,9 +68,7 @@ def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for old in [out / f"{name}.{ext}" for ext in ("json", "npz", "md")] + list(out.glob(f"{name}_*.png")):
-        if not old.exists():
-            continue
-        old.unlink()
+        old.unlink(missing_ok=True)
     t0 = time.perf_counter()
     metrics, figures, arrays = REGISTRY[name][1](small, seed)
     metrics.setdefault("setup", {})["runtime_s"] = round(time.perf_counter() - t0, 2)

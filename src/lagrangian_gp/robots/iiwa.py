@@ -103,9 +103,8 @@ class IiwaEffects:
 
 def friction_torque(dq, fx: IiwaEffects, xp=np):
     """Viscous + Coulomb + Stribeck friction, (…, 7); ``xp`` is ``numpy`` or ``jax.numpy``."""
-    dv, fc, fs = (xp.asarray(v) for v in (fx.viscous, fx.coulomb, fx.stribeck))
-    level = fc + (fs - fc) * xp.exp(-((dq / fx.stribeck_velocity) ** 2))
-    return dv * dq + level * xp.tanh(dq / fx.sign_smoothing)
+    dv, fc = xp.asarray(fx.viscous), xp.asarray(fx.coulomb)
+    return dv * dq + fc * xp.tanh(dq / fx.sign_smoothing) + _stribeck_excess(dq, fx, xp)
 
 
 def _monotone_friction(v, fx: IiwaEffects):
@@ -118,10 +117,10 @@ def _monotone_friction(v, fx: IiwaEffects):
     return dv * v + fc * th, dv + fc * (1 - th**2) / eps, 0.5 * dv * v**2 + fc * eps * logcosh
 
 
-def _stribeck_excess(v, fx: IiwaEffects):
+def _stribeck_excess(v, fx: IiwaEffects, xp=np):
     """The Stribeck part (f_s − f_c)e^{−(q̇/v_s)²}tanh(q̇/ε), taken explicitly in the step."""
-    fs, fc = np.asarray(fx.stribeck), np.asarray(fx.coulomb)
-    return (fs - fc) * np.exp(-((v / fx.stribeck_velocity) ** 2)) * np.tanh(v / fx.sign_smoothing)
+    fs, fc = xp.asarray(fx.stribeck), xp.asarray(fx.coulomb)
+    return (fs - fc) * xp.exp(-((v / fx.stribeck_velocity) ** 2)) * xp.tanh(v / fx.sign_smoothing)
 
 
 def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50):

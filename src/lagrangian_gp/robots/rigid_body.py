@@ -97,28 +97,50 @@ def _link_poses(rotation, translation, axis, q):
     return R, p
 
 
-def _init_chain(self, n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset):
-    """Set and check the fields that RigidBodyChain and ParametricChain share (in __init__)."""
-    self.n_dof = int(n)
-    self.rotation = _float_array(rotation)
-    self.translation = _float_array(translation)
-    axis = _float_array(axis)
-    self.axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
-    self.gravity_vector = _float_array(gravity_vector)
-    self.viscous = _per_joint(viscous, n, "viscous")
-    self.coulomb = _per_joint(coulomb, n, "coulomb")
-    self.coulomb_sharpness = coulomb_sharpness
-    self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
-    for name, shape in {"rotation": (n, 3, 3), "translation": (n, 3), "axis": (n, 3), "gravity_vector": (3,)}.items():
-        if getattr(self, name).shape != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
-
-
 def _friction_law(dq, viscous, coulomb, sharpness):
     return viscous * dq + coulomb * (2.0 / np.pi) * jnp.arctan(sharpness * dq)
 
 
-class RigidBodyChain(AbstractRobot):
+class _SerialChain(AbstractRobot):
+    """What the serial revolute chains share: kinematics (see :class:`RigidBodyChain`), the smooth
+    viscous + Coulomb friction law and a constant torque offset. Subclasses add the inertial
+    parameters and the two energies."""
+
+    rotation: jax.Array
+    translation: jax.Array
+    axis: jax.Array
+    gravity_vector: jax.Array
+    viscous: jax.Array
+    coulomb: jax.Array
+    coulomb_sharpness: float
+    torque_offset: jax.Array
+    n_dof: int = eqx.field(static=True)
+
+    def _init_chain(self, n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset):
+        """Set and check the shared fields (call from a subclass ``__init__``)."""
+        self.n_dof = int(n)
+        self.rotation = _float_array(rotation)
+        self.translation = _float_array(translation)
+        axis = _float_array(axis)
+        self.axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+        self.gravity_vector = _float_array(gravity_vector)
+        self.viscous = _per_joint(viscous, n, "viscous")
+        self.coulomb = _per_joint(coulomb, n, "coulomb")
+        self.coulomb_sharpness = coulomb_sharpness
+        self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
+        for name, shape in {"rotation": (n, 3, 3), "translation": (n, 3), "axis": (n, 3), "gravity_vector": (3,)}.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
+
+    def link_poses(self, q):
+        """World rotation ``(n, 3, 3)`` and origin ``(n, 3)`` [m] of every link frame."""
+        return _link_poses(self.rotation, self.translation, self.axis, q)
+
+    def friction(self, dq):
+        return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
+
+
+class RigidBodyChain(_SerialChain):
     r"""Fixed-base serial chain of ``n`` revolute joints, single sample (vmap to batch).
 
     Link ``i`` (0-based, ``i = 0..n-1``) is the body moved by joint ``i``; its frame is the joint
@@ -148,18 +170,9 @@ class RigidBodyChain(AbstractRobot):
     generalized gravity torque ``g(q)`` of :class:`AbstractRobot`.
     """
 
-    rotation: jax.Array
-    translation: jax.Array
-    axis: jax.Array
     mass: jax.Array
     com: jax.Array
     inertia: jax.Array
-    gravity_vector: jax.Array
-    viscous: jax.Array
-    coulomb: jax.Array
-    coulomb_sharpness: float
-    torque_offset: jax.Array
-    n_dof: int = eqx.field(static=True)
 
     def __init__(
         self,
@@ -179,7 +192,7 @@ class RigidBodyChain(AbstractRobot):
         if mass.ndim != 1:
             raise ValueError(f"mass must have shape (n,), got {mass.shape}")
         n = mass.shape[0]
-        _init_chain(self, n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset)
+        self._init_chain(n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset)
         self.mass = mass
         self.com = _float_array(com)
         self.inertia = _float_array(inertia)
@@ -188,10 +201,6 @@ class RigidBodyChain(AbstractRobot):
                 raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
 
     # --- kinematics ---
-    def link_poses(self, q):
-        """World rotation ``(n, 3, 3)`` and origin ``(n, 3)`` [m] of every link frame."""
-        return _link_poses(self.rotation, self.translation, self.axis, q)
-
     def com_positions(self, q):
         """World positions of the link centres of mass, ``(n, 3)`` [m]."""
         return self._rotations_and_coms(q)[1]
@@ -212,11 +221,8 @@ class RigidBodyChain(AbstractRobot):
         c = self.com_positions(q)
         return -jnp.sum(self.mass * (c @ self.gravity_vector)) + self.torque_offset @ q
 
-    def friction(self, dq):
-        return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
 
-
-class ParametricChain(AbstractRobot):
+class ParametricChain(_SerialChain):
     r"""A serial revolute chain whose energies are *linear* in the inertial parameters.
 
     Per link, π_i = (m, h_x, h_y, h_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz) in pinocchio's order
@@ -234,23 +240,14 @@ class ParametricChain(AbstractRobot):
     ``coulomb_sharpness``, ``torque_offset``.
     """
 
-    rotation: jax.Array
-    translation: jax.Array
-    axis: jax.Array
     pi: jax.Array
-    gravity_vector: jax.Array
-    viscous: jax.Array
-    coulomb: jax.Array
-    coulomb_sharpness: float
-    torque_offset: jax.Array
-    n_dof: int = eqx.field(static=True)
 
     def __init__(self, rotation, translation, axis, pi, gravity_vector=(0.0, 0.0, -9.81), viscous=None,
                  coulomb=None, coulomb_sharpness: float = 100.0, torque_offset=None):
         pi = _float_array(pi)
         if pi.ndim != 2 or pi.shape[1] != 10:
             raise ValueError(f"pi must have shape (n, 10) (pinocchio's per-link order), got {pi.shape}")
-        _init_chain(self, pi.shape[0], rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset)
+        self._init_chain(pi.shape[0], rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset)
         self.pi = pi
 
     def _inertia_about_origin(self):
@@ -260,7 +257,7 @@ class ParametricChain(AbstractRobot):
         )
 
     def kinetic_energy(self, q, dq):
-        (R, _), (dR, dp) = jax.jvp(lambda x: _link_poses(self.rotation, self.translation, self.axis, x), (q,), (dq,))
+        (R, _), (dR, dp) = jax.jvp(self.link_poses, (q,), (dq,))
         omega = _vee(jnp.einsum("nji,njk->nik", R, dR))
         v = jnp.einsum("nji,nj->ni", R, dp)  # origin velocity in the link frame
         m, h = self.pi[:, 0], self.pi[:, 1:4]
@@ -270,13 +267,10 @@ class ParametricChain(AbstractRobot):
         )
 
     def potential_energy(self, q):
-        R, p = _link_poses(self.rotation, self.translation, self.axis, q)
+        R, p = self.link_poses(q)
         m, h = self.pi[:, 0], self.pi[:, 1:4]
         pos = m[:, None] * p + jnp.einsum("nij,nj->ni", R, h)  # m × COM position
         return -jnp.sum(pos @ self.gravity_vector) + self.torque_offset @ q
-
-    def friction(self, dq):
-        return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
 
 
 def _per_joint(x, n, name):
