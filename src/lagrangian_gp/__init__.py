@@ -7,6 +7,8 @@ Read this first:
   :class:`LagrangianGP`, the posterior of paper eq. (13), whose methods give
   ``torque`` (mean + covariance), ``mass_matrix``, ``coriolis_matrix``, ``gravity``,
   ``friction``, energies and ``forward_dynamics``; :func:`load` / ``model.save``.
+* :func:`fit_sparse` learns a :class:`SparseLagrangianGP` (same interface) from every sample
+  of a long log, through inducing variables of the latent energies (:mod:`lagrangian_gp.sparse`).
 * :mod:`lagrangian_gp.mechanics` holds the one Euler-Lagrange operator used everywhere.
 * :mod:`lagrangian_gp.kernels` holds the latent energy kernels and the functionals.
 * :mod:`lagrangian_gp.robots` holds analytic robots, a JAX rigid-body chain from URDF and a
@@ -25,7 +27,9 @@ from ._model import LagrangianGP as LagrangianGP  # noqa: E402
 from ._model import condition as condition  # noqa: E402
 from .fit import fit as fit  # noqa: E402
 from .kernels import KernelConfig as KernelConfig  # noqa: E402
+from .sparse import SparseLagrangianGP as SparseLagrangianGP  # noqa: E402
+from .sparse import fit_sparse as fit_sparse  # noqa: E402
 
 __version__ = "0.1.0"
 
-__all__ = ["Gaussian", "KernelConfig", "LagrangianGP", "condition", "fit", "load"]
+__all__ = ["Gaussian", "KernelConfig", "LagrangianGP", "SparseLagrangianGP", "condition", "fit", "fit_sparse", "load"]

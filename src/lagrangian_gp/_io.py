@@ -139,6 +139,12 @@ def save_model(model, path, *, overwrite: bool = False, extra: dict | None = Non
         spec, parr = robot_to_arrays(model.prior, "prior_")
         header["prior"] = spec
         arrays.update(parr)
+    if header["kind"] == "SparseLagrangianGP":
+        # the posterior arrays are stored too: re-conditioning on a whole log costs seconds
+        header["approximation"] = model.approximation
+        header["inducing_blocks"] = list(model.inducing)
+        arrays.update({f"inducing_{k}": np.asarray(v) for k, v in model.inducing.items()})
+        arrays.update(alpha=np.asarray(model.alpha), chol_inv=np.asarray(model.chol_inv))
     _write(path, header, arrays)
 
 
@@ -188,6 +194,18 @@ def load(path):
     hp = {k: jnp.asarray(z[f"hp_{k}"]) for k in header["hyperparameters"]}
     prior = None if header["prior"] is None else robot_from_arrays(header["prior"], z, "prior_")
     X = tuple(jnp.asarray(z[k]) for k in ("q", "dq", "ddq"))
+    if kind == "SparseLagrangianGP":
+        import json as _json
+
+        from .sparse import SparseLagrangianGP
+
+        return SparseLagrangianGP(
+            cfg=cfg, hyperparameters=hp, prior=prior, q=X[0], dq=X[1], ddq=X[2], tau=jnp.asarray(z["tau"]),
+            noise_tau=jnp.asarray(z["noise_tau"]), noise_ddq=jnp.asarray(z["noise_ddq"]), jitter=header["jitter"],
+            alpha=jnp.asarray(z["alpha"]), chol_inv=jnp.asarray(z["chol_inv"]), meta=_json.dumps(header["meta"], sort_keys=True),
+            inducing={k: jnp.asarray(z[f"inducing_{k}"]) for k in header["inducing_blocks"]},
+            approximation=header["approximation"],
+        )
     return condition(
         hp,
         cfg,

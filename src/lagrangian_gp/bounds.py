@@ -368,8 +368,20 @@ def kernel_max_fro(model, X_domain) -> float:
     return float(jnp.max(jax.jit(jax.vmap(tr))(jnp.asarray(X_domain))))
 
 
+def _require_exact(model, what):
+    from .sparse import SparseLagrangianGP
+
+    if isinstance(model, SparseLagrangianGP):
+        raise ValueError(
+            f"{what}: Lemma 1-2's constants (‖K_y⁻¹‖, the data count, ‖α‖) belong to the exact GP "
+            "posterior; this is a sparse L-GP. Compute the bound constants with an exact L-GP (lagrangian_gp.fit), "
+            "e.g. the one whose hyperparameters the sparse model reuses."
+        )
+
+
 def inverse_gram_fro(model) -> float:
     """‖K_y⁻¹‖_F = ‖L⁻ᵀ L⁻¹‖_F from the stored inverse Cholesky factor."""
+    _require_exact(model, "inverse_gram_fro")
     Li = np.asarray(model.chol_inv)
     return float(np.linalg.norm(Li.T @ Li, "fro"))
 
@@ -407,6 +419,7 @@ def model_bound_constants(
 ) -> BoundConstants:
     """All Lemma 2 constants of a fitted L-GP (paper Table II) on a sampled domain."""
     _check_prob("delta", delta)
+    _require_exact(model, "model_bound_constants")
     N = model.n_dof
     L_K = kernel_lipschitz(model, X_domain)
     Ky = inverse_gram_fro(model)

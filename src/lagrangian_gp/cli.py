@@ -38,6 +38,7 @@ EPILOG_FIT = """examples:
   lgp fit run1.csv run2.npz --model lgp --samples 60 --out arm.npz  # data-driven L-GP
   lgp fit log.csv --model pcls --urdf robot.urdf --out pcls.npz     # LMI-constrained LS
   lgp fit log.csv --model gp --out gp.npz                           # standard SE-ARD GP
+  lgp fit log.csv --model lgp --urdf robot.urdf --sparse 20 --out arm.npz  # sparse L-GP, all samples
 
 log files: CSV with header t, q1..qN, [dq1..dqN], [ddq1..ddqN], tau1..tauN, [tau_ext1..tau_extN]
 (SI units), or NPZ with arrays t, q, [dq], [ddq], tau, [tau_ext]. Missing dq/ddq are computed
@@ -97,7 +98,7 @@ def _fit(args) -> int:
     model, extra = W.fit_logs(
         args.data, args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
         periodic_joints=per, coulomb=not args.no_coulomb, noise_tau=args.noise_tau, noise_ddq=args.noise_ddq,
-        max_iter=args.max_iter, method=args.method, progress=True,
+        max_iter=args.max_iter, method=args.method, sparse=args.sparse, approximation=args.approximation, progress=True,
     )
     W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
     print(f"[lgp] fitted a {args.model} model on {', '.join(args.data)}; wrote {args.out}", file=sys.stderr)
@@ -213,6 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--noise-tau", type=float, default=0.1, help="torque-noise variance [Nm^2] (default 0.1)")
     f.add_argument("--noise-ddq", type=float, default=0.1, help="acceleration-noise variance (default 0.1)")
     f.add_argument("--method", choices=("lsq", "mll"), default="lsq", help="lgp hyperparameters (default lsq)")
+    f.add_argument("--sparse", type=int, metavar="M", help="lgp: then a sparse L-GP with M inducing inputs per block on ALL samples")
+    f.add_argument("--approximation", choices=("vfe", "fitc"), default="vfe", help="sparse L-GP approximation (default vfe)")
     f.add_argument("--max-iter", type=int, default=50, help="L-BFGS iterations (default 50)")
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=_fit)

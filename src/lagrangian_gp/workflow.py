@@ -68,12 +68,23 @@ def fit_logs(
     noise_ddq: float = 0.1,
     max_iter: int = 50,
     method: str = "lsq",
+    sparse: int | None = None,
+    approximation: str = "vfe",
     progress: bool = False,
 ):
     """Fit a model of ``kind`` to the logs at ``paths``; returns ``(model, extra)`` where
-    ``extra`` is the metadata the model file keeps (see :func:`save_fitted`)."""
+    ``extra`` is the metadata the model file keeps (see :func:`save_fitted`).
+
+    ``sparse=M`` (``lgp`` only): after the exact L-GP on ``samples`` training samples has
+    given the hyperparameters, a sparse L-GP with M inducing inputs per block
+    (:func:`lagrangian_gp.sparse.fit_sparse`) is conditioned on *every* sample of the logs
+    and returned instead."""
     if kind not in KINDS:
         raise ValueError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
+    if sparse is not None and kind != "lgp":
+        raise ValueError(f"--sparse needs --model lgp (got --model {kind})")
+    if sparse is not None and int(sparse) < 1:
+        raise ValueError(f"--sparse M needs M >= 1 inducing inputs per block, got {sparse}")
     if kind in ("ls", "pcls") and urdf is None:
         raise ValueError(f"--model {kind} identifies a robot's parameters: give its URDF with --urdf FILE")
     logs = load_logs(paths, cutoff_hz=cutoff_hz)
@@ -126,6 +137,11 @@ def fit_logs(
         q[idx], dq[idx], ddq[idx], tau[idx], prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq,
         coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, **kw,
     )
+    if sparse is not None:
+        from .sparse import fit_sparse
+
+        model = fit_sparse(q, dq, ddq, tau, inducing=int(sparse), approximation=approximation, hyperparameters=model, progress=progress)
+        extra["sparse"] = {"inducing": int(sparse), "approximation": approximation, "n_inducing": model.n_inducing, "n_data": int(len(q))}
     return model, extra
 
 
@@ -141,7 +157,7 @@ def load_model(path):
     header = read_header(path)
     model = load(path)
     extra = header.get("extra") or {}
-    kind = extra.get("model") or {"LagrangianGP": "lgp", "StandardGP": "gp"}.get(header.get("kind"))
+    kind = extra.get("model") or {"LagrangianGP": "lgp", "SparseLagrangianGP": "lgp", "StandardGP": "gp"}.get(header.get("kind"))
     if kind is None:  # an identified model saved from Python
         kind = "ls" if header.get("method") == "ls" else "pcls"
     return kind, model, extra

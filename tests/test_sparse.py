@@ -1,0 +1,178 @@
+# SPDX-License-Identifier: MIT
+"""The sparse L-GP: converges to the exact posterior as the inducing inputs approach the data,
+keeps the L-GP's structure (M̂ symmetric PD, Ṁ̂ − 2Ĉ skew), its objective's gradient agrees
+with finite differences, it saves/loads, runs the observers unchanged and refuses bad input."""
+
+import importlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import N_BATCH, TWO_LINK_HP, two_link_data
+
+import lagrangian_gp as lgp
+from lagrangian_gp import sparse as S
+from lagrangian_gp.kernels import param_specs
+from lagrangian_gp.observer import MomentumObserver
+
+
+@pytest.fixture(scope="module")
+def sparse_model():
+    """A sparse L-GP on 400 noisy two-link samples, 8 inducing inputs per block."""
+    rng = np.random.default_rng(5)
+    data = two_link_data(rng, 400, sigma_tau=0.05, sigma_ddq=0.01)
+    model = lgp.fit_sparse(*data, inducing=8, hyperparameters=TWO_LINK_HP, optimize=False,
+                           noise_tau=0.05**2, noise_ddq=0.01**2)
+    return model, data
+
+
+def _near_data_inducing(q, dq, M, seed=2):
+    """M inducing inputs: the data states first, then copies jittered around them."""
+    rng = np.random.default_rng(seed)
+    k = -(-M // len(q))
+    near = np.arange(len(q) * k)[:, None] >= len(q)  # the first copy is the data itself
+    qq = (np.concatenate([q] * k) + 0.05 * rng.standard_normal((len(q) * k, 2)) * near)[:M]
+    dd = (np.concatenate([dq] * k) + 0.5 * rng.standard_normal((len(q) * k, 2)) * near)[:M]
+    return {"kinetic": np.concatenate([qq, dd], 1), "potential": qq, "friction": dd}
+
+
+@pytest.mark.parametrize("approximation", ["vfe", "fitc"])
+def test_converges_to_the_exact_posterior(two_link_model, query_states, approximation):
+    exact, _ = two_link_model
+    rng = np.random.default_rng(0)
+    data = two_link_data(rng, 16, sigma_tau=0.05, sigma_ddq=0.01)
+    exact = lgp.fit(*data, noise_tau=0.05**2, noise_ddq=0.01**2, hyperparameters=TWO_LINK_HP, optimize=False)
+    g_ex = exact.torque(*query_states)
+    mu, cov = np.asarray(g_ex.mean), np.asarray(g_ex.cov)
+    errs = []
+    for M in (16, 64):
+        sp = lgp.fit_sparse(*data, inducing=_near_data_inducing(data[0], data[1], M), hyperparameters=exact,
+                            approximation=approximation)
+        g = sp.torque(*query_states)
+        errs.append((np.abs(np.asarray(g.mean) - mu).max() / np.abs(mu).max(),
+                     np.abs(np.asarray(g.cov) - cov).max() / np.abs(cov).max()))
+    (m16, c16), (m64, c64) = errs
+    # measured (VFE): mean 1.3e-2 -> 5e-5, covariance 6e-2 -> 3e-4 of their largest entries
+    assert m64 < 0.05 * m16 and c64 < 0.05 * c16
+    assert m64 < 1e-3 and c64 < 5e-3
+
+
+def test_mass_matrix_symmetric_pd_and_skew_identity(sparse_model, query_states):
+    model, _ = sparse_model
+    q, dq, _ = query_states
+    M = np.asarray(model.mass_matrix(q))
+    np.testing.assert_array_equal(M, np.swapaxes(M, 1, 2))
+    assert np.linalg.eigvalsh(M).min() > 0.05
+    h = 1e-5
+    dM = (np.asarray(model.mass_matrix(q + h * dq)) - np.asarray(model.mass_matrix(q - h * dq))) / (2 * h)
+    N = dM - 2 * np.asarray(model.coriolis_matrix(q, dq))
+    assert np.max(np.abs(N + np.swapaxes(N, 1, 2))) < 1e-6 * max(1.0, np.max(np.abs(N)))
+
+
+def test_learns_the_arm_and_splits_the_torque(sparse_model, robot, query_states):
+    model, _ = sparse_model
+    q, dq, ddq = query_states
+    tau = np.asarray(jax.vmap(robot.torque)(jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq)))
+    g = model.torque(q, dq, ddq)
+    assert np.sqrt(np.mean((np.asarray(g.mean) - tau) ** 2)) < 0.1 * np.sqrt(np.mean(tau**2))
+    split = (np.einsum("bij,bj->bi", np.asarray(model.mass_matrix(q)), ddq)
+             + np.einsum("bij,bj->bi", np.asarray(model.coriolis_matrix(q, dq)), dq)
+             + np.asarray(model.gravity(q)) + np.asarray(model.friction(dq)))
+    np.testing.assert_allclose(split, np.asarray(g.mean), atol=1e-8)
+    assert np.linalg.eigvalsh(np.asarray(g.cov)).min() > -1e-9  # Σ_τ(x) is a covariance
+    assert model.n_inducing == 8 + 2 * 8 + 2 * 4 + 3  # kinetic, potential, friction, virtual
+
+
+@pytest.fixture(scope="module")
+def small_problem():
+    """60 two-link samples; the objective runs on 40 of them (the shapes fit_sparse uses)."""
+    data = two_link_data(np.random.default_rng(6), 60, sigma_tau=0.05, sigma_ddq=0.01)
+    cfg = lgp.KernelConfig(n_dof=2)
+    specs = tuple(param_specs(cfg))
+    hp0 = {s.name: jnp.full(s.shape, s.init, dtype=jnp.float64) for s in specs}
+    Z = {k: jnp.asarray(v) for k, v in S.select_inducing(hp0, cfg, data[0], data[1], S.InducingSizes.from_total(6, cfg)).items()}
+    sub = np.unique(np.linspace(0, 59, 40).round().astype(int))
+    X = tuple(jnp.asarray(a[sub]) for a in data[:3])
+    noise = (0.05**2 * jnp.eye(2), 0.01**2 * jnp.eye(2))
+    return data, cfg, specs, hp0, Z, X, jnp.asarray(data[3][sub]), noise
+
+
+# jitter 1e-4 (the virtual observations' noise): at the default 1e-8 the objective's round-off
+# (~1e-9 relative) swamps central differences; the gradient is the same code either way
+JITTER = 1e-4
+
+
+@pytest.mark.parametrize("approximation", ["vfe", "fitc"])
+def test_objective_gradient_matches_finite_differences(small_problem, approximation):
+    _, cfg, specs, hp0, Z, X, tau, noise = small_problem
+    hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in TWO_LINK_HP.items()}
+    u = np.asarray(importlib.import_module("lagrangian_gp.fit").pack(hp, specs))
+    args = (cfg, specs, None, Z, X, tau, *noise, JITTER, approximation, S.CHUNK)
+    f = lambda v: S._sparse_vg(jnp.asarray(v), *args)  # noqa: E731  (the optimiser's compiled value and gradient)
+    g = np.asarray(f(u)[1])
+    for d in np.random.default_rng(4).standard_normal((3, u.size)):
+        d = d / np.linalg.norm(d)
+        h = 1e-4
+        fd = (float(f(u + h * d)[0]) - float(f(u - h * d)[0])) / (2 * h)
+        assert abs(g @ d - fd) < 1e-6 * max(1.0, abs(fd)), (g @ d, fd)
+
+
+def test_optimising_the_sparse_objective_lowers_it(small_problem):
+    data, cfg, specs, hp0, Z, X, tau, noise = small_problem
+    m = lgp.fit_sparse(*data, inducing=6, noise_tau=0.05**2, noise_ddq=0.01**2, max_iter=8, objective_samples=40, jitter=JITTER)
+    info = m.info
+    assert info["n_iter"] >= 1 and info["objective_samples"] == 40
+    start = float(S.sparse_objective(hp0, cfg, None, Z, X, tau, *noise, JITTER))
+    assert info["objective"] < start
+
+
+def test_save_load_roundtrip_and_observer(sparse_model, query_states, tmp_path):
+    model, _ = sparse_model
+    path = tmp_path / "sparse.npz"
+    model.save(path)
+    back = lgp.load(path)
+    assert isinstance(back, S.SparseLagrangianGP) and back.approximation == model.approximation
+    a, b = model.torque(*query_states), back.torque(*query_states)
+    np.testing.assert_array_equal(np.asarray(a.mean), np.asarray(b.mean))
+    np.testing.assert_array_equal(np.asarray(a.cov), np.asarray(b.cov))
+    # the adaptive PD observer runs on the sparse model through the same interface
+    t = np.arange(400) / 1000.0
+    q = 0.3 * np.sin(2 * t)[:, None] * np.ones((1, 2))
+    dq = 0.6 * np.cos(2 * t)[:, None] * np.ones((1, 2))
+    ddq = -1.2 * np.sin(2 * t)[:, None] * np.ones((1, 2))
+    ext = np.array([1.0, -0.5])
+    tau = np.asarray(model.torque(q, dq, ddq).mean) - ext  # τ_m = model torque - τ_ext
+    for kind in ("mo", "pd-mo"):
+        out = MomentumObserver.create(back, observer=kind, gain="adaptive").run(t, q, dq, tau)
+        r = np.asarray(out.r)
+        assert np.all(np.isfinite(r)) and np.all(np.asarray(out.valid))
+    # the MO's adaptive gain K >= K1 = 20/s: after 0.4 s the residual is within e^-8 of τ_ext
+    # (the PD-MO's slowest pole is ~1-2/s, REFERENCES §3, so only the MO is checked here)
+    out = MomentumObserver.create(back, observer="mo", gain="adaptive").run(t, q, dq, tau)
+    np.testing.assert_allclose(np.asarray(out.r)[-1], ext, atol=0.01)
+
+
+class TestBadInput:
+    def test_inducing_shapes_and_blocks(self, sparse_model):
+        model, data = sparse_model
+        with pytest.raises(ValueError, match=r"block 'kinetic' must have shape \(M, 4\)"):
+            lgp.fit_sparse(*data, inducing={"kinetic": np.zeros((3, 2))}, hyperparameters=model)
+        with pytest.raises(ValueError, match="not part of this kernel"):
+            lgp.fit_sparse(*data, inducing={"additive": np.zeros((3, 4))}, hyperparameters=model)
+        with pytest.raises(ValueError, match="NaN"):
+            lgp.fit_sparse(*data, inducing={"potential": np.full((3, 2), np.nan)}, hyperparameters=model)
+        with pytest.raises(ValueError, match=">= 1"):
+            lgp.fit_sparse(*data, inducing=0, hyperparameters=model)
+        with pytest.raises(ValueError, match="approximation"):
+            lgp.fit_sparse(*data, approximation="dtc", hyperparameters=model)
+
+    def test_exact_only_bounds_refuse(self, sparse_model):
+        from lagrangian_gp import bounds
+
+        with pytest.raises(ValueError, match="sparse L-GP"):
+            bounds.inverse_gram_fro(sparse_model[0])
+
+    def test_query_shapes(self, sparse_model):
+        with pytest.raises(ValueError):
+            sparse_model[0].torque(np.zeros((N_BATCH, 3)), np.zeros((N_BATCH, 3)), np.zeros((N_BATCH, 3)))
