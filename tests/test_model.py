@@ -256,3 +256,15 @@ def test_large_batches_are_chunked_consistently(two_link_model, query_states):
     small = model.torque(*query_states)
     np.testing.assert_allclose(big.mean[-N_BATCH:], small.mean, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(big.cov[:N_BATCH], small.cov, rtol=1e-10, atol=1e-12)
+
+
+def test_gram_matrix_in_row_chunks_equals_one_vmap(two_link_model, monkeypatch):
+    """Large Gram matrices are built in row chunks (memory); the numbers must not change."""
+    from lagrangian_gp import _model
+
+    model, data = two_link_model
+    X = tuple(np.asarray(a)[:37] for a in data[:3])  # 37 rows: chunks of 32 plus a padded one
+    G1 = np.asarray(_model.gram_matrix(model.hyperparameters, model.cfg, X))
+    monkeypatch.setattr(_model, "GRAM_PAIRS_UNCHUNKED", 0)
+    G2 = np.asarray(_model.gram_matrix(model.hyperparameters, model.cfg, X))
+    np.testing.assert_allclose(G2, G1, rtol=1e-13, atol=1e-12)

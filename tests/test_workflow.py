@@ -114,6 +114,36 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
     assert len(err) == 2 and "no mass matrix" in err[0] and "posterior covariance" in err[1]
 
 
+def test_sparse_fit_uses_every_sample(logs, fitted, capsys):
+    """`lgp fit --sparse M`: the exact L-GP's hyperparameters, then a sparse L-GP on all 1600
+    samples; evaluate and the adaptive observer run on it through the same commands."""
+    from lagrangian_gp.sparse import SparseLagrangianGP
+
+    path = logs / "sparse.npz"
+    args = ["fit", str(logs / "train.csv"), "--model", "lgp", "--urdf", URDF, "--samples", "30", "--max-iter", "4"]
+    assert main([*args, "--sparse", "4", "--out", str(path)]) == 0
+    kind, model, extra = W.load_model(path)
+    assert kind == "lgp" and isinstance(model, SparseLagrangianGP)
+    assert extra["sparse"]["n_data"] == 1600 == model.n_data and extra["sparse"]["approximation"] == "vfe"
+    _, exact, _ = W.load_model(fitted["lgp"])
+    assert {k: np.asarray(v).tolist() for k, v in model.hyperparameters.items()} == {
+        k: np.asarray(v).tolist() for k, v in exact.hyperparameters.items()}
+    data = logs / "contact.npz"
+    js = logs / "eval_sparse.json"
+    assert main(["evaluate", str(path), str(data), "--json", str(js)]) == 0
+    rms_sparse = json.loads(js.read_text())["rms_overall_Nm"]
+    rms_exact = W.evaluate_log("lgp", exact, load_log(data, cutoff_hz=extra["cutoff_hz"]))["rms_overall_Nm"]
+    assert rms_sparse < 1.5 * rms_exact, (rms_sparse, rms_exact)
+    out = logs / "obs_sparse.csv"
+    assert main(["observe", str(path), str(data), "--observer", "mo", "--gain", "adaptive", "--out", str(out)]) == 0
+    R = np.loadtxt(out, delimiter=",", skiprows=1)
+    late = R[:, 0] > R[-1, 0] - 0.5
+    np.testing.assert_allclose(R[late, 1:3].mean(axis=0), [1.0, -0.5], atol=0.35)
+    capsys.readouterr()
+    assert main([*args[:4], "--model", "gp", "--sparse", "4", "--out", str(logs / "y.npz")]) == 1
+    assert "--sparse needs --model lgp" in capsys.readouterr().err
+
+
 def test_model_file_loads_in_a_fresh_process(logs, fitted):
     data = logs / "contact.npz"
     pred = logs / "pred_lgp.csv"

@@ -51,14 +51,32 @@ def _cross_torque_data(hp, cfg, F: K.Functional, X):
     return jnp.transpose(blocks, (1, 0, 2)).reshape(m, D * n)
 
 
+# Above this many sample pairs the Gram matrix is built in row chunks (lax.map): one vmap over
+# all pairs keeps every pair's autodiff intermediates alive at once (measured: 5.5 GB for
+# D = 1000, out of memory at D = 2000 on 23 GB), a chunk of rows keeps only its own.
+GRAM_PAIRS_UNCHUNKED = 250_000
+GRAM_ROW_CHUNK = 32
+
+
 def cross_gram(hp, cfg: KernelConfig, Xa, Xb):
     """Torque cross-covariance K(Xa, Xb), shape (Da·n, Db·n), ordering ``row = d*n + j``."""
 
     def block(xa, xb):
         return K.cross_covariance(hp, cfg, _torque_f(xa), _torque_f(xb))
 
-    blocks = jax.vmap(lambda xa: jax.vmap(lambda xb: block(xa, xb))(Xb))(Xa)  # (Da, Db, n, n)
-    Da, Db, n, _ = blocks.shape
+    def rows(xa_rows):  # (R, ...) -> (R, Db, n, n)
+        return jax.vmap(lambda xa: jax.vmap(lambda xb: block(xa, xb))(Xb))(xa_rows)
+
+    Da, Db = Xa[0].shape[0], Xb[0].shape[0]
+    if Da * Db <= GRAM_PAIRS_UNCHUNKED:
+        blocks = rows(Xa)  # (Da, Db, n, n)
+    else:
+        c = GRAM_ROW_CHUNK
+        pad = (-Da) % c
+        Xp = tuple(jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).reshape((Da + pad) // c, c, -1) for a in Xa)
+        blocks = jax.lax.map(rows, Xp)
+        blocks = blocks.reshape((Da + pad,) + blocks.shape[2:])[:Da]
+    n = blocks.shape[-1]
     return jnp.transpose(blocks, (0, 2, 1, 3)).reshape(Da * n, Db * n)
 
 
@@ -217,6 +235,9 @@ class LagrangianGP(eqx.Module):
         m, c = self._gaussian(K.torque_functional(q, dq, ddq))
         return self._with_prior(m, "torque", q, dq, ddq), c
 
+    def _torque_mean1(self, q, dq, ddq):
+        return self._with_prior(self._mean(K.torque_functional(q, dq, ddq)), "torque", q, dq, ddq)
+
     def _mass1(self, q):
         # M̂ = ∂²T̂/∂dq² of the posterior kinetic energy: contracting with α first and then
         # differentiating the scalar T̂ is ~6x cheaper than the vec-M functional (same numbers)
@@ -291,6 +312,12 @@ class LagrangianGP(eqx.Module):
             the full torque covariance Σ_τ(x) used by the adaptive observers.
         """
         return Gaussian(*self._call("torque", _torque_core, q=q, dq=dq, ddq=ddq))
+
+    def torque_mean(self, q, dq, ddq):
+        """Posterior-mean joint torque only, (…, n) [Nm]: what :meth:`torque` returns as
+        ``mean``, without the covariance (the cheap path: one cross-covariance row block, no
+        O(N²) product)."""
+        return self._call("torque_mean", _torque_mean_core, q=q, dq=dq, ddq=ddq)
 
     def mass_matrix(self, q):
         """Posterior mean M̂(q) [kg m²], (…, n, n); symmetric by construction."""
@@ -378,6 +405,7 @@ def _mk(fn):
 
 
 _torque_core = _mk(lambda m, q, dq, ddq: m._torque1(q, dq, ddq))
+_torque_mean_core = _mk(lambda m, q, dq, ddq: m._torque_mean1(q, dq, ddq))
 _mass_core = _mk(lambda m, q: m._mass1(q))
 _mass_cov_core = _mk(lambda m, q: m._mass_cov1(q))
 _coriolis_core = _mk(lambda m, q, dq: m._coriolis1(q, dq))

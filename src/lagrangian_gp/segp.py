@@ -20,7 +20,7 @@ from ._validate import as_data, as_state_array
 from .fit import _lbfgs, pack, unpack
 from .kernels import ParamSpec
 
-__all__ = ["StandardGP", "fit_standard_gp"]
+__all__ = ["StandardGP", "fit_standard_gp", "condition_standard_gp"]
 
 
 def _se_gram(Xa, Xb, std, ls):
@@ -113,6 +113,11 @@ def fit_standard_gp(q, dq, ddq, tau, *, prior=None, max_iter: int = 300, jitter:
     vg = jax.jit(jax.value_and_grad(nll))
     res = _lbfgs(vg, np.asarray(pack(init, specs)), max_iter, False, label="segp")
     hp = unpack(jnp.asarray(res.x), specs)
+    return _condition(X, Y, hp["signal_std"], hp["ls"], hp["noise_std"], prior, jitter)
+
+
+def _condition(X, Y, signal_std, length_scales, noise_std, prior, jitter):
+    D = X.shape[0]
 
     def cond(y, s, ls, sn):
         A = _se_gram(X, X, s, ls) + (sn**2 + jitter) * jnp.eye(D)
@@ -120,15 +125,20 @@ def fit_standard_gp(q, dq, ddq, tau, *, prior=None, max_iter: int = 300, jitter:
         Li = jax.scipy.linalg.solve_triangular(L, jnp.eye(D), lower=True)
         return Li.T @ (Li @ y), Li
 
-    alpha, Li = jax.vmap(cond)(Y, hp["signal_std"], hp["ls"], hp["noise_std"])
+    alpha, Li = jax.vmap(cond)(Y, signal_std, length_scales, noise_std)
     if not bool(jnp.all(jnp.isfinite(Li))):
         raise ValueError("standard GP: Cholesky failed; increase `jitter` or check for duplicate samples.")
-    return StandardGP(
-        X=X,
-        alpha=alpha,
-        chol_inv=Li,
-        signal_std=hp["signal_std"],
-        length_scales=hp["ls"],
-        noise_std=hp["noise_std"],
-        prior=prior,
-    )
+    return StandardGP(X=X, alpha=alpha, chol_inv=Li, signal_std=signal_std, length_scales=length_scales,
+                      noise_std=noise_std, prior=prior)
+
+
+def condition_standard_gp(model: StandardGP, q, dq, ddq, tau, *, jitter: float = 1e-8) -> StandardGP:
+    """``model``'s hyperparameters and prior, conditioned on other data (no fitting)."""
+    q, dq, ddq, tau = as_data(q, dq, ddq, tau)
+    if q.shape[1] != model.n_dof:
+        raise ValueError(f"the model has {model.n_dof} joints but the data have {q.shape[1]}.")
+    X = jnp.asarray(np.concatenate([q, dq, ddq], axis=1))
+    resid = tau
+    if model.prior is not None:
+        resid = tau - np.asarray(jax.vmap(model.prior.torque)(jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq)))
+    return _condition(X, jnp.asarray(resid.T), model.signal_std, model.length_scales, model.noise_std, model.prior, jitter)

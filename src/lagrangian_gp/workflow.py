@@ -238,6 +238,11 @@ def observe_log(kind, model, log: RobotLog, *, observer="mo", gain="static", K=4
         "invalid_samples": int(np.sum(~np.asarray(out.valid))),
     }
     if kind == "lgp":
+        from .sparse import SparseLagrangianGP
+
+        if isinstance(model, SparseLagrangianGP):
+            metrics["bound_note"] = ("sparse L-GP: the bound uses its approximate posterior covariance; Lemma 1's "
+                                     "probability statement holds for the exact posterior only")
         metrics["bound_mean"] = float(np.mean(bound))
         metrics["within_bound_frac"] = float(np.mean(np.linalg.norm(err, axis=1) <= bound))
     return r, bound, metrics
