@@ -9,6 +9,15 @@ from pathlib import Path
 import numpy as np
 
 
+def parser(doc: str, out: str):
+    """The benchmarks' argument parser: ``doc`` as its help text and ``--out`` (the JSON file)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=out, help=f"result JSON (default {out})")
+    return ap
+
+
 def write_json(result: dict, path) -> None:
     """Write a benchmark's result dict as JSON (creating the folder) and say where."""
     out = Path(path)

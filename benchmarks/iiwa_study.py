@@ -13,18 +13,16 @@ Usage: python benchmarks/iiwa_study.py [--repeats 3] [--out benchmarks/results/i
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 
 import numpy as np
-from _common import time_reproductions, write_json
+from _common import parser, time_reproductions, write_json
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__, "benchmarks/results/iiwa_study.json")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--out", default="benchmarks/results/iiwa_study.json")
     args = ap.parse_args()
 
     import pinocchio as pin

@@ -30,20 +30,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import write_json
+from _common import parser, write_json
+
+from lagrangian_gp.experiments.efficiency import time_call
 
 EDGE = 100
-
-
-def _median_us(fn, repeats):
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    ts = 1e6 * np.asarray(ts)
-    return {"median_us": float(np.median(ts)), "p99_us": float(np.percentile(ts, 99)), "repeats": repeats}
 
 
 def _val(z):
@@ -70,24 +61,22 @@ def child(D: int, folder: str) -> dict:
     idx = np.linspace(EDGE, N - EDGE - 1, D).astype(int)
     X = tuple(z[f"tr_{k}"][idx] for k in ("q", "dq", "ddq"))
     t = time.perf_counter()
-    m = lgp.condition(ref.hyperparameters, ref.cfg, X, z["tr_tau"][idx], prior=ref.prior, noise_tau=ref.noise_tau,
-                      noise_ddq=ref.noise_ddq, jitter=ref.jitter)
+    m = ref.with_data(*X, z["tr_tau"][idx])
     jax.block_until_ready(m.chol_inv)
     out["condition_s"] = time.perf_counter() - t
     out["n_observations"] = int(m.alpha.shape[0])
     vq, vdq, vddq, vtau = _val(z)
     out["val_rms_Nm"] = _rms(m.torque_mean(vq, vdq, vddq), vtau)
     x1 = (vq[10], vdq[10], vddq[10])
-    out["posterior_one_state"] = _median_us(lambda: jax.block_until_ready(m.torque(*x1).cov), 5 if D >= 1000 else 30)
+    out["posterior_one_state"] = time_call(lambda: jax.block_until_ready(m.torque(*x1).cov), 5 if D >= 1000 else 30)
     out["peak_rss_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     return out
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__, "benchmarks/results/scale.json")
     ap.add_argument("--exact", default="100,500,1000,2000", help="data sizes of the exact L-GP")
     ap.add_argument("--inducing", type=int, default=20, help="sparse L-GP inducing inputs per block")
-    ap.add_argument("--out", default="benchmarks/results/scale.json")
     ap.add_argument("--child", nargs=2, metavar=("D", "FOLDER"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -137,11 +126,11 @@ def main():
     s = {"n_data": int(len(all_idx)), "inducing_per_block": args.inducing, "n_inducing": sp.n_inducing, "fit_s": fit_s,
          "val_rms_Nm": _rms(sp.torque_mean(vq, vdq, vddq), vtau), "exact100_val_rms_Nm": _rms(ref.torque_mean(vq, vdq, vddq), vtau)}
     for name, m in (("sparse", sp), ("exact100", ref)):
-        s[f"{name}_posterior_one_state"] = _median_us(lambda m=m: jax.block_until_ready(m.torque(*x1).cov), 300)
+        s[f"{name}_posterior_one_state"] = time_call(lambda m=m: jax.block_until_ready(m.torque(*x1).cov), 300)
         obs = MomentumObserver.create(m, observer="pd-mo", gain="adaptive")
         state = obs.init(0.0, *(np.asarray(a) for a in x1[:2]))
         step = jax.jit(lambda st_, *a, _o=obs: _o.step(st_, *a))
-        s[f"{name}_adaptive_pdmo_step"] = _median_us(
+        s[f"{name}_adaptive_pdmo_step"] = time_call(
             lambda step=step, state=state: jax.block_until_ready(step(state, 0.001, x1[0], x1[1], np.zeros(7))[1].r), 300)
     # issue 4's offline target with the sparse model: a 50 s, 1 kHz log (the validation log, tiled)
     T = 50_000

@@ -11,17 +11,15 @@ Usage: python benchmarks/soft_study.py [--repeats 3] [--out benchmarks/results/s
 
 from __future__ import annotations
 
-import argparse
 import os
 
 import numpy as np
-from _common import time_reproductions, write_json
+from _common import parser, time_reproductions, write_json
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__, "benchmarks/results/soft_study.json")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--out", default="benchmarks/results/soft_study.json")
     args = ap.parse_args()
 
     from lagrangian_gp.robots.soft_rod import FEMRod

@@ -3,8 +3,6 @@
 keeps the L-GP's structure (M̂ symmetric PD, Ṁ̂ − 2Ĉ skew), its objective's gradient agrees
 with finite differences, it saves/loads, runs the observers unchanged and refuses bad input."""
 
-import importlib
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,6 +11,7 @@ from conftest import N_BATCH, TWO_LINK_HP, two_link_data
 
 import lagrangian_gp as lgp
 from lagrangian_gp import sparse as S
+from lagrangian_gp.fit import pack
 from lagrangian_gp.kernels import param_specs
 from lagrangian_gp.observer import MomentumObserver
 
@@ -38,8 +37,7 @@ def _near_data_inducing(q, dq, M, seed=2):
 
 
 @pytest.mark.parametrize("approximation", ["vfe", "fitc"])
-def test_converges_to_the_exact_posterior(two_link_model, query_states, approximation):
-    exact, _ = two_link_model
+def test_converges_to_the_exact_posterior(query_states, approximation):
     rng = np.random.default_rng(0)
     data = two_link_data(rng, 16, sigma_tau=0.05, sigma_ddq=0.01)
     exact = lgp.fit(*data, noise_tau=0.05**2, noise_ddq=0.01**2, hyperparameters=TWO_LINK_HP, optimize=False)
@@ -107,7 +105,7 @@ JITTER = 1e-4
 def test_objective_gradient_matches_finite_differences(small_problem, approximation):
     _, cfg, specs, hp0, Z, X, tau, noise = small_problem
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in TWO_LINK_HP.items()}
-    u = np.asarray(importlib.import_module("lagrangian_gp.fit").pack(hp, specs))
+    u = np.asarray(pack(hp, specs))
     args = (cfg, specs, None, Z, X, tau, *noise, JITTER, approximation, S.CHUNK)
     f = lambda v: S._sparse_vg(jnp.asarray(v), *args)  # noqa: E731  (the optimiser's compiled value and gradient)
     g = np.asarray(f(u)[1])

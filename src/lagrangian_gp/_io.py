@@ -195,14 +195,12 @@ def load(path):
     prior = None if header["prior"] is None else robot_from_arrays(header["prior"], z, "prior_")
     X = tuple(jnp.asarray(z[k]) for k in ("q", "dq", "ddq"))
     if kind == "SparseLagrangianGP":
-        import json as _json
-
         from .sparse import SparseLagrangianGP
 
         return SparseLagrangianGP(
             cfg=cfg, hyperparameters=hp, prior=prior, q=X[0], dq=X[1], ddq=X[2], tau=jnp.asarray(z["tau"]),
             noise_tau=jnp.asarray(z["noise_tau"]), noise_ddq=jnp.asarray(z["noise_ddq"]), jitter=header["jitter"],
-            alpha=jnp.asarray(z["alpha"]), chol_inv=jnp.asarray(z["chol_inv"]), meta=_json.dumps(header["meta"], sort_keys=True),
+            alpha=jnp.asarray(z["alpha"]), chol_inv=jnp.asarray(z["chol_inv"]), meta=json.dumps(header["meta"], sort_keys=True),
             inducing={k: jnp.asarray(z[f"inducing_{k}"]) for k in header["inducing_blocks"]},
             approximation=header["approximation"],
         )

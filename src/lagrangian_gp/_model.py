@@ -388,6 +388,13 @@ class LagrangianGP(eqx.Module):
             raise ValueError(f"simulate: dt must be a positive number of seconds, got {dt!r}.")
         return _simulate(self, jnp.asarray(q0), jnp.asarray(dq0), float(dt), jnp.asarray(tau))
 
+    def with_data(self, q, dq, ddq, tau) -> "LagrangianGP":
+        """The same kernel, hyperparameters, prior, noise and jitter conditioned on other data
+        (no fitting), e.g. hyperparameters from a small fit applied to a larger data set."""
+        X = tuple(jnp.asarray(a) for a in (q, dq, ddq))
+        return condition(self.hyperparameters, self.cfg, X, jnp.asarray(tau), prior=self.prior, noise_tau=self.noise_tau,
+                         noise_ddq=self.noise_ddq, jitter=self.jitter)
+
     def save(self, path, *, overwrite: bool = False, extra: dict | None = None) -> None:
         """Save to a ``.npz`` file (arrays + JSON metadata, no pickle); see :func:`load`.
         ``extra``: a JSON-able dict stored with it (:func:`lagrangian_gp._io.read_header`)."""

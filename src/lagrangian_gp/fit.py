@@ -26,7 +26,7 @@ from . import _model
 from ._validate import as_data, as_noise
 from .kernels import KernelConfig, ParamSpec, param_specs
 
-__all__ = ["fit", "objective", "pack", "unpack"]
+__all__ = ["fit", "initial_hyperparameters", "objective", "pack", "unpack"]
 
 
 def unpack(u, specs: list[ParamSpec]) -> dict:
@@ -85,6 +85,31 @@ def _kinetic_init_from_prior(prior, q, scale: float, specs) -> np.ndarray:
     L = np.sqrt(scale * d[rows] / (rows + 1.0))
     spec = next(s for s in specs if s.name == "kin_chol")
     return np.clip(L, spec.lo + 1e-9 * (spec.hi - spec.lo), spec.hi * (1 - 1e-9))
+
+
+def initial_hyperparameters(cfg: KernelConfig, hyperparameters=None, *, prior=None, q=None, kinetic_prior_scale=0.01):
+    """``(specs, init)``: the kernel's hyperparameter specs and the constrained starting values -
+    the defaults of :func:`~lagrangian_gp.kernels.param_specs`, the user's ``hyperparameters``
+    (checked: known names, inside their bounds) and, with a ``prior``, the kinetic GP scaled to
+    the prior's inertia on the training ``q`` (see ``kinetic_prior_scale`` in :func:`fit`)."""
+    specs = tuple(param_specs(cfg))
+    init = {s.name: np.full(s.shape, s.init, dtype=np.float64) for s in specs}
+    for name, v in (hyperparameters or {}).items():
+        spec = next((s for s in specs if s.name == name), None)
+        if spec is None:
+            raise ValueError(
+                f"unknown hyperparameter {name!r}; this kernel has {[s.name for s in specs]}."
+            )
+        v = np.broadcast_to(np.asarray(v, dtype=np.float64), spec.shape).copy()
+        if np.any(v < spec.lo) or np.any(v > spec.hi):
+            raise ValueError(
+                f"hyperparameter {name!r}={v.tolist()} is outside its bounds "
+                f"[{spec.lo}, {spec.hi}]."
+            )
+        init[name] = v
+    if prior is not None and kinetic_prior_scale is not None and "kin_chol" not in (hyperparameters or {}):
+        init["kin_chol"] = _kinetic_init_from_prior(prior, q, float(kinetic_prior_scale), specs)
+    return specs, init
 
 
 def fit(
@@ -195,24 +220,7 @@ def fit(
     else:
         val = None
 
-    specs = tuple(param_specs(cfg))
-    init = {s.name: np.full(s.shape, s.init, dtype=np.float64) for s in specs}
-    for name, v in (hyperparameters or {}).items():
-        spec = next((s for s in specs if s.name == name), None)
-        if spec is None:
-            raise ValueError(
-                f"unknown hyperparameter {name!r}; this kernel has {[s.name for s in specs]}."
-            )
-        v = np.broadcast_to(np.asarray(v, dtype=np.float64), spec.shape).copy()
-        if np.any(v < spec.lo) or np.any(v > spec.hi):
-            raise ValueError(
-                f"hyperparameter {name!r}={v.tolist()} is outside its bounds "
-                f"[{spec.lo}, {spec.hi}]."
-            )
-        init[name] = v
-
-    if prior is not None and kinetic_prior_scale is not None and "kin_chol" not in (hyperparameters or {}):
-        init["kin_chol"] = _kinetic_init_from_prior(prior, q, float(kinetic_prior_scale), specs)
+    specs, init = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
     X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
     tau_j = jnp.asarray(tau)
     meta = {"method": method if optimize else "none", "n_data": int(q.shape[0]), "seed": seed}

@@ -56,9 +56,10 @@ O(m² + chunk·n·m), time O(D·n·m²) for m inducing variables.
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import json
 import math
+import sys
+import time
 
 import equinox as eqx
 import jax
@@ -68,6 +69,8 @@ import numpy as np
 from . import _model
 from . import kernels as K
 from ._model import LagrangianGP
+from ._validate import as_data, as_noise
+from .fit import _lbfgs, initial_hyperparameters, pack, unpack
 from .kernels import KernelConfig
 
 __all__ = [
@@ -94,20 +97,15 @@ def _kinetic_f(z):
     return K.Functional(T=lambda f: f(qz, dqz)[..., None], V=None, F=None, E=None, size=1)
 
 
-def _potential_f(z):
-    return K.Functional(T=None, V=lambda f: jax.jacfwd(f)(z), F=None, E=None, size=z.shape[-1])
-
-
-def _friction_f(z):
-    return K.friction_functional(z)
-
-
 def _additive_f(z):
     n = z.shape[-1] // 2
     return K.additive_functional(z[:n], z[n:])
 
 
-_BLOCKS = {"kinetic": _kinetic_f, "potential": _potential_f, "friction": _friction_f, "additive": _additive_f}
+# block -> the functional at one inducing input (potential: ∂V/∂q(q_z); friction: τ_f(dq_z))
+_BLOCKS = {"kinetic": _kinetic_f, "potential": K.gravity_functional, "friction": K.friction_functional, "additive": _additive_f}
+# block -> what one row of its inducing inputs holds
+_ROWS = {"kinetic": "[q, dq]", "potential": "q", "friction": "dq", "additive": "[q, dq]"}
 
 
 def _block_columns(cfg: KernelConfig, name: str) -> np.ndarray:
@@ -165,7 +163,8 @@ def n_inducing_variables(cfg: KernelConfig, Z: dict) -> int:
 
 
 # ----------------------------------------------------------------------------- inducing inputs
-class InducingSizes(eqx.Module):
+@dataclasses.dataclass(frozen=True)
+class InducingSizes:
     """Number of inducing inputs per block; ``from_total`` splits one budget M."""
 
     kinetic: int
@@ -331,6 +330,14 @@ class SparseLagrangianGP(LagrangianGP):
     def _cross(self, F: K.Functional):
         return inducing_cross(self.hyperparameters, self.cfg, F, self.inducing)
 
+    def with_data(self, q, dq, ddq, tau) -> "SparseLagrangianGP":
+        """The same kernel, hyperparameters, prior, noise, inducing inputs and approximation
+        conditioned on other data (no fitting)."""
+        X = tuple(jnp.asarray(a) for a in (q, dq, ddq))
+        return condition_sparse(self.hyperparameters, self.cfg, X, jnp.asarray(tau), self.inducing, prior=self.prior,
+                                noise_tau=self.noise_tau, noise_ddq=self.noise_ddq, jitter=self.jitter,
+                                approximation=self.approximation)
+
 
 def condition_sparse(
     hyperparameters: dict,
@@ -384,10 +391,6 @@ _posterior_jit = eqx.filter_jit(_posterior)
 
 
 # ----------------------------------------------------------------------------- fitting
-def _block_dim(name: str, n: int) -> int:
-    return 2 * n if name in ("kinetic", "additive") else n
-
-
 def _check_inducing(Z: dict, cfg: KernelConfig) -> dict:
     active = _active_blocks(cfg)
     out = {}
@@ -395,11 +398,11 @@ def _check_inducing(Z: dict, cfg: KernelConfig) -> dict:
         if name not in active:
             raise ValueError(f"inducing block {name!r} is not part of this kernel; its blocks are {list(active)}.")
         v = np.asarray(v, dtype=np.float64)
-        dim = _block_dim(name, cfg.n_dof)
+        dim = 2 * cfg.n_dof if _ROWS[name] == "[q, dq]" else cfg.n_dof
         if v.ndim != 2 or v.shape[1] != dim or v.shape[0] < 1:
             raise ValueError(
                 f"inducing inputs of block {name!r} must have shape (M, {dim}) with M >= 1 "
-                f"({'[q, dq]' if dim == 2 * cfg.n_dof else 'q' if name == 'potential' else 'dq'} per row), got {v.shape}."
+                f"({_ROWS[name]} per row), got {v.shape}."
             )
         if not np.all(np.isfinite(v)):
             raise ValueError(f"inducing inputs of block {name!r} contain NaN or inf.")
@@ -422,6 +425,7 @@ def fit_sparse(
     noise_tau=0.1,
     noise_ddq=0.1,
     kernel: KernelConfig | None = None,
+    kinetic_prior_scale: float | None = 0.01,
     optimize: bool | None = None,
     max_iter: int = 50,
     objective_samples: int = 2000,
@@ -443,8 +447,8 @@ def fit_sparse(
             hyperparameters from a D ≈ 100 exact fit, the posterior from every sample), a dict
             of initial hyperparameters, or ``None`` for the defaults of
             :func:`~lagrangian_gp.kernels.param_specs`.
-        prior, noise_tau, noise_ddq, kernel, jitter, ``**kernel_options``: as in
-            :func:`lagrangian_gp.fit` (ignored when ``hyperparameters`` is a fitted model).
+        prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, ``**kernel_options``:
+            as in :func:`lagrangian_gp.fit` (ignored when ``hyperparameters`` is a fitted model).
         optimize: minimise the sparse objective (negative ELBO / FITC likelihood) over the
             hyperparameters with L-BFGS before conditioning; default: only when
             ``hyperparameters`` is not a fitted model. The inducing inputs stay at the rule's
@@ -459,12 +463,6 @@ def fit_sparse(
         :class:`SparseLagrangianGP`; ``model.info`` records the approximation, the inducing
         sizes, the objective and the timings.
     """
-    import sys
-    import time
-
-    from ._validate import as_data, as_noise
-
-    fit_module = _fit_module()
     q, dq, ddq, tau = as_data(q, dq, ddq, tau)
     D, n = q.shape
     if approximation not in APPROXIMATIONS:
@@ -481,12 +479,9 @@ def fit_sparse(
         cfg = kernel or KernelConfig(n_dof=n, **kernel_options)
         if cfg.n_dof != n:
             raise ValueError(f"kernel.n_dof={cfg.n_dof} but the data have {n} joints.")
-        specs = K.param_specs(cfg)
-        hp = {s.name: np.full(s.shape, s.init, dtype=np.float64) for s in specs}
-        for name, v in (hyperparameters or {}).items():
-            if name not in hp:
-                raise ValueError(f"unknown hyperparameter {name!r}; this kernel has {sorted(hp)}.")
-            hp[name] = np.broadcast_to(np.asarray(v, dtype=np.float64), hp[name].shape).copy()
+        if prior is not None and getattr(prior, "n_dof", n) != n:
+            raise ValueError(f"prior has n_dof={prior.n_dof} but the data have {n} joints.")
+        _, hp = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
         Sig_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
         Sig_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
         optimize = True if optimize is None else optimize
@@ -494,11 +489,10 @@ def fit_sparse(
         raise ValueError(f"jitter must be a finite number > 0 for the sparse L-GP, got {jitter!r}.")
     if isinstance(inducing, dict):
         Z = _check_inducing(inducing, cfg)
-        sizes = {k: int(v.shape[0]) for k, v in Z.items()}
     else:
         sz = inducing if isinstance(inducing, InducingSizes) else InducingSizes.from_total(inducing, cfg)
         Z = select_inducing(hp, cfg, q, dq, sz)
-        sizes = {k: int(v.shape[0]) for k, v in Z.items()}
+    sizes = {k: int(v.shape[0]) for k, v in Z.items()}
     Zj = {k: jnp.asarray(v) for k, v in Z.items()}
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hp.items()}
     X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
@@ -510,9 +504,9 @@ def fit_sparse(
         sub = np.unique(np.linspace(0, D - 1, min(D, int(objective_samples))).round().astype(int))
         Xs = tuple(a[sub] for a in X)
         args = (cfg, specs, prior, Zj, Xs, tau_j[sub], Sig_tau, Sig_ddq, float(jitter), approximation, chunk)
-        u0 = np.asarray(fit_module.pack(hp, specs))
-        res = fit_module._lbfgs(lambda u: _sparse_vg(u, *args), u0, max_iter, progress, label="sparse")
-        hp = fit_module.unpack(jnp.asarray(res.x), specs)
+        u0 = np.asarray(pack(hp, specs))
+        res = _lbfgs(lambda u: _sparse_vg(u, *args), u0, max_iter, progress, label="sparse")
+        hp = unpack(jnp.asarray(res.x), specs)
         meta.update(objective=float(res.fun), n_iter=int(res.nit), converged=bool(res.success), objective_samples=int(len(sub)),
                     optimise_seconds=round(time.perf_counter() - t0, 3))
     if progress:
@@ -526,13 +520,8 @@ def fit_sparse(
     return dataclasses.replace(model, meta=json.dumps(info, sort_keys=True))
 
 
-def _fit_module():
-    # the module lagrangian_gp.fit (the package attribute ``lagrangian_gp.fit`` is the function)
-    return importlib.import_module("lagrangian_gp.fit")
-
-
 def _unconstrained_objective(u, cfg, specs, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk):
-    hp = _fit_module().unpack(u, specs)
+    hp = unpack(u, specs)
     return sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk)
 
 

@@ -31,14 +31,15 @@ import time
 
 import numpy as np
 
-__all__ = ["run_fig12", "D_FULL"]
+__all__ = ["run_fig12", "time_call", "D_FULL"]
 
 D_FULL = (10, 20, 40, 100, 200, 400, 1000)
 D_SMALL = (10, 24)
 REPEATS = 50
 
 
-def _time_call(fn, repeats: int) -> dict:
+def time_call(fn, repeats: int) -> dict:
+    """Wall-clock of ``fn()`` over ``repeats`` calls after one warm-up: median, 25/75/99 % [µs]."""
     fn()  # compile / warm
     ts = []
     for _ in range(repeats):
@@ -46,7 +47,8 @@ def _time_call(fn, repeats: int) -> dict:
         fn()
         ts.append(time.perf_counter() - t)
     ts = np.asarray(ts) * 1e6
-    return {"median_us": float(np.median(ts)), "p25_us": float(np.percentile(ts, 25)), "p75_us": float(np.percentile(ts, 75))}
+    p25, p75, p99 = np.percentile(ts, [25, 75, 99])
+    return {"median_us": float(np.median(ts)), "p25_us": float(p25), "p75_us": float(p75), "p99_us": float(p99), "repeats": repeats}
 
 
 def _fit_timed(fn):
@@ -71,7 +73,6 @@ def _errors(pred, tau) -> dict:
 def run_fig12(small: bool = False, seed: int = 0):
     """Fig. 12 (+ the sparse L-GP): accuracy and timings over D for LS, SE-GP and L-GP."""
     import jax
-    import matplotlib.pyplot as plt
 
     import lagrangian_gp as lgp
 
@@ -106,7 +107,7 @@ def run_fig12(small: bool = False, seed: int = 0):
             row["fit_s"] = time.perf_counter() - t
             for seg, d in ev.items():
                 row[seg] = _errors(ls.torque(*d[:3]), d[3])
-            row["predict_mean"] = _time_call(lambda: ls.torque(*x1), repeats)
+            row["predict_mean"] = time_call(lambda: ls.torque(*x1), repeats)
         except ValueError as exc:  # too few samples for the regressor's rank
             row["skipped"] = str(exc).splitlines()[0]
         rows["ls"].append(row)
@@ -115,17 +116,15 @@ def run_fig12(small: bool = False, seed: int = 0):
         gp, row["fit_first_s"], row["fit_s"] = _fit_timed(lambda: condition_standard_gp(st["segp"], *data))
         for seg, d in ev.items():
             row[seg] = _errors(gp.torque(*d[:3]).mean, d[3])
-        row["predict_mean_cov"] = _time_call(lambda: jax.block_until_ready(gp.torque(*x1).mean), repeats)
+        row["predict_mean_cov"] = time_call(lambda: jax.block_until_ready(gp.torque(*x1).mean), repeats)
         rows["segp"].append(row)
         # L-GP (exact), the study's hyperparameters
         row = {"D": D}
-        model, row["fit_first_s"], row["fit_s"] = _fit_timed(lambda: lgp.condition(
-            ref.hyperparameters, ref.cfg, tuple(np.asarray(a) for a in data[:3]), np.asarray(data[3]), prior=ref.prior,
-            noise_tau=ref.noise_tau, noise_ddq=ref.noise_ddq, jitter=ref.jitter))
+        model, row["fit_first_s"], row["fit_s"] = _fit_timed(lambda: ref.with_data(*data))
         for seg, d in ev.items():
             row[seg] = _errors(model.torque_mean(*d[:3]), d[3])
-        row["predict_mean"] = _time_call(lambda: jax.block_until_ready(model.torque_mean(*x1)), repeats)
-        row["predict_mean_cov"] = _time_call(lambda: jax.block_until_ready(model.torque(*x1).cov), repeats)
+        row["predict_mean"] = time_call(lambda: jax.block_until_ready(model.torque_mean(*x1)), repeats)
+        row["predict_mean_cov"] = time_call(lambda: jax.block_until_ready(model.torque(*x1).cov), repeats)
         rows["lgp"].append(row)
         print(f"  [fig12] D = {D}: LS {rows['ls'][-1].get('val', {}).get('rms_Nm', float('nan')):.3g}, "
               f"SE-GP {rows['segp'][-1]['val']['rms_Nm']:.3g}, L-GP {row['val']['rms_Nm']:.3g} Nm validation RMS "
@@ -140,8 +139,8 @@ def run_fig12(small: bool = False, seed: int = 0):
     sparse = {"D": int(len(all_idx)), "inducing_per_block": M, "n_inducing": sp.n_inducing, "fit_s": time.perf_counter() - t}
     for seg, d in ev.items():
         sparse[seg] = _errors(sp.torque_mean(*d[:3]), d[3])
-    sparse["predict_mean"] = _time_call(lambda: jax.block_until_ready(sp.torque_mean(*x1)), repeats)
-    sparse["predict_mean_cov"] = _time_call(lambda: jax.block_until_ready(sp.torque(*x1).cov), repeats)
+    sparse["predict_mean"] = time_call(lambda: jax.block_until_ready(sp.torque_mean(*x1)), repeats)
+    sparse["predict_mean_cov"] = time_call(lambda: jax.block_until_ready(sp.torque(*x1).cov), repeats)
     print(f"  [fig12] sparse L-GP on {sparse['D']} samples (m = {sp.n_inducing}): validation RMS "
           f"{sparse['val']['rms_Nm']:.3g} Nm ({time.perf_counter() - t0:.0f} s)", flush=True)
 
