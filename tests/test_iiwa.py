@@ -216,6 +216,12 @@ def test_parametric_chain_equals_pinocchio_and_ls_models(study, sim):
     pc = ParametricChain(kin.rotation, kin.translation, kin.axis, rb.dynamic_parameters().reshape(7, 10), kin.gravity_vector)
     q, dq, ddq = _states(rng, 4)
     np.testing.assert_allclose(np.asarray(jax.vmap(pc.torque)(q, dq, ddq)), rb.torque(q, dq, ddq), atol=1e-10)
+    # the Jacobian-form mass matrix is the Hessian of the kinetic energy, and pinocchio's CRBA
+    from lagrangian_gp import mechanics
+
+    Mj = np.asarray(jax.vmap(pc.mass_matrix)(jnp.asarray(q)))
+    np.testing.assert_allclose(Mj, np.asarray(jax.vmap(mechanics.mass_matrix(pc.kinetic_energy))(jnp.asarray(q))), atol=1e-12)
+    np.testing.assert_allclose(Mj, rb.mass_matrix(q), atol=1e-10)
     # any identified model (here the non-physical LS one) becomes a robot with M, C, g
     ls = study["ls"]
     robot = ls.to_robot()

@@ -90,6 +90,47 @@ def test_gram_is_symmetric_psd(name):
     assert ev.min() >= -1e-9 * ev.max(), f"Gram matrix not PSD: min eigenvalue {ev.min()}"
 
 
+CLOSED_FORM_CONFIGS = dict(CONFIGS, **{
+    "7dof-ard": K.KernelConfig(n_dof=7, kinetic_ard=True),
+    "no-gravity-no-friction": K.KernelConfig(n_dof=3, gravity=False, friction="none"),
+})
+
+
+@pytest.mark.parametrize("name", list(CLOSED_FORM_CONFIGS))
+def test_closed_form_torque_block_equals_autodiff(name):
+    """torque_cross_block (closed form, the hot path) is the autodiff definition to rounding,
+    for one pair, a pair at the same state and a batch of data; kinetic_data_mass is the
+    dq-Hessian of the contracted autodiff kernel."""
+    cfg = CLOSED_FORM_CONFIGS[name]
+    n = cfg.n_dof
+    hp = {s.name: jnp.asarray(RNG.uniform(0.5, 1.5, s.shape)) for s in K.param_specs(cfg)}
+
+    @jax.jit  # eager autodiff of fourth derivatives dispatches thousands of ops
+    def ref(xa, xb):
+        return K.cross_covariance(hp, cfg, K.torque_functional(*xa), K.torque_functional(*xb))
+
+    xa, xb = _x(n), _x(n)
+    for a, b in ((xa, xb), (xa, xa)):
+        want = ref(a, b)
+        np.testing.assert_allclose(K.torque_cross_block(hp, cfg, a, b), want, atol=1e-13 * np.abs(want).max())
+    Xb = tuple(jnp.asarray(RNG.uniform(-1.5, 1.5, (5, n))) for _ in range(3))
+    want = jax.jit(jax.vmap(lambda *x: ref(xa, x)))(*Xb)
+    np.testing.assert_allclose(K.torque_cross_block(hp, cfg, xa, Xb), want, atol=1e-13 * np.abs(want).max())
+    # the static (non-inertial) part is the torque block of the potential/friction/additive latents
+    static = K.Functional(T=None, V=lambda f: jax.jacfwd(f)(xa[0]), F=xa[1], E=(xa[0], xa[1]), size=n)
+    want = jax.jit(lambda xb: K.cross_covariance(hp, cfg, static, K.torque_functional(*xb)))(xb)
+    np.testing.assert_allclose(K.static_torque_block(hp, cfg, xa[:2], xb[:2]), want, atol=1e-13 * max(1.0, np.abs(want).max()))
+    # posterior-mean mass matrix from data-side weights
+    A = jnp.asarray(RNG.normal(size=(5, n)))
+
+    def T_hat(dq):
+        FT = K.Functional(T=lambda f: f(xa[0], dq)[..., None], V=None, F=None, E=None, size=1)
+        return jnp.sum(jax.vmap(lambda *x, a: K.cross_covariance(hp, cfg, FT, K.torque_functional(*x))[0] @ a)(*Xb, a=A))
+
+    want = jax.jit(jax.hessian(T_hat))(xa[1])
+    np.testing.assert_allclose(K.kinetic_data_mass(hp, cfg, xa[0], Xb, A), want, atol=1e-13 * np.abs(want).max())
+
+
 def test_additive_periodic_gp_acts_on_its_joint_only():
     cfg = K.KernelConfig(n_dof=3, periodic_joints=(1,), gravity=False, friction="none")
     hp = {s.name: jnp.full(s.shape, s.init) for s in K.param_specs(cfg)}

@@ -61,11 +61,8 @@ GRAM_ROW_CHUNK = 32
 def cross_gram(hp, cfg: KernelConfig, Xa, Xb):
     """Torque cross-covariance K(Xa, Xb), shape (Da·n, Db·n), ordering ``row = d*n + j``."""
 
-    def block(xa, xb):
-        return K.cross_covariance(hp, cfg, _torque_f(xa), _torque_f(xb))
-
-    def rows(xa_rows):  # (R, ...) -> (R, Db, n, n)
-        return jax.vmap(lambda xa: jax.vmap(lambda xb: block(xa, xb))(Xb))(xa_rows)
+    def rows(xa_rows):  # (R, ...) -> (R, Db, n, n); the closed-form block broadcasts over Xb
+        return jax.vmap(lambda *xa: K.torque_cross_block(hp, cfg, xa, Xb))(*xa_rows)
 
     Da, Db = Xa[0].shape[0], Xb[0].shape[0]
     if Da * Db <= GRAM_PAIRS_UNCHUNKED:
@@ -90,10 +87,16 @@ def cross_observations(hp, cfg: KernelConfig, Xq, X):
     """cov(τ(Xq), all observations): torque samples at X then the virtual ones, (Dq·n, N)."""
     C = cross_gram(hp, cfg, Xq, X)
     if cfg.gravity_constraints:
-        vf = K.virtual_functional(cfg.n_dof, X[0].dtype)
-        Cv = jax.vmap(lambda x: K.cross_covariance(hp, cfg, _torque_f(x), vf))(Xq)
+        Cv = jax.vmap(lambda *x: virtual_cross(hp, cfg, x))(*Xq)
         C = jnp.concatenate([C, Cv.reshape(-1, cfg.n_virtual)], axis=1)
     return C
+
+
+def virtual_cross(hp, cfg: KernelConfig, x):
+    """cov(τ(x), [G(0), ∇G(0)]), (n, 1 + n): only the potential latent enters, so it is
+    ∂/∂q of the potential kernel's cross-covariance with the virtual functional."""
+    vf = K.virtual_functional(cfg.n_dof, x[0].dtype)
+    return K.cross_covariance(hp, cfg, K.gravity_functional(x[0]), vf)
 
 
 def noise_blocks(hp, cfg: KernelConfig, prior, q, noise_tau, noise_ddq):
@@ -186,6 +189,9 @@ class LagrangianGP(eqx.Module):
     alpha: jax.Array
     chol_inv: jax.Array
     meta: str = eqx.field(static=True, default="{}")
+    cov_blocks: tuple | None = None
+    """Block rows of the lower-triangular ``chol_inv``, transposed (:func:`triangle_blocks`), or
+    None: the covariance product then reads only the triangle (measured 1.8x faster)."""
 
     @property
     def n_dof(self) -> int:
@@ -201,6 +207,19 @@ class LagrangianGP(eqx.Module):
         return json.loads(self.meta)
 
     # ------------------------------------------------------------------ single-sample core
+    @property
+    def _X(self):
+        return self.q, self.dq, self.ddq
+
+    def _torque_cross(self, q, dq, ddq):
+        """cov(τ(x), all observations), (n, N): closed-form blocks (:func:`kernels.torque_cross_block`)."""
+        hp, cfg, x = self.hyperparameters, self.cfg, (q, dq, ddq)
+        blocks = K.torque_cross_block(hp, cfg, x, self._X)  # (D, n, n)
+        C = jnp.transpose(blocks, (1, 0, 2)).reshape(cfg.n_dof, -1)
+        if cfg.gravity_constraints:
+            C = jnp.concatenate([C, virtual_cross(hp, cfg, x)], axis=1)
+        return C
+
     def _cross(self, F: K.Functional):
         hp, cfg = self.hyperparameters, self.cfg
         C = _cross_torque_data(hp, cfg, F, (self.q, self.dq, self.ddq))
@@ -212,16 +231,31 @@ class LagrangianGP(eqx.Module):
     def _mean(self, F: K.Functional):
         return self._cross(F) @ self.alpha
 
+    def _whiten(self, C):
+        """C L⁻ᵀ for C (m, N), so that C A⁻¹ Cᵀ = (C L⁻ᵀ)(C L⁻ᵀ)ᵀ: block rows of the triangle
+        when stored (the product is memory-bound, and half of L⁻¹ is zeros)."""
+        if self.cov_blocks is None:
+            return C @ self.chol_inv.T
+        # materialise C once: otherwise XLA re-fuses its producer into every block's operand
+        C = jax.lax.optimization_barrier(C)
+        return jnp.concatenate([C[..., : blk.shape[0]] @ blk for blk in self.cov_blocks], axis=-1)
+
     def _gaussian(self, F: K.Functional):
         C = self._cross(F)
-        B = C @ self.chol_inv.T  # C A^{-1} C^T = (C L^{-T})(C L^{-T})^T
+        B = self._whiten(C)
         prior_cov = K.cross_covariance(self.hyperparameters, self.cfg, F, F)
         cov = prior_cov - B @ B.T
         return C @ self.alpha, 0.5 * (cov + cov.T)
 
     def _kinetic_gp(self, q, dq):
-        F = K.Functional(T=lambda f: f(q, dq)[..., None], V=None, F=None, E=None, size=1)
-        return self._mean(F)[0]
+        """GP part of T̂(q, dq) = ½ dqᵀ M̂_gp(q) dq (exactly quadratic; virtual observations
+        of the potential do not enter)."""
+        return 0.5 * dq @ self._mass_gp(q) @ dq
+
+    def _mass_gp(self, q):
+        """GP part of M̂(q) in closed form (:func:`kernels.kinetic_data_mass`), O(D n²)."""
+        D, n = self.q.shape
+        return K.kinetic_data_mass(self.hyperparameters, self.cfg, q, self._X, self.alpha[: D * n].reshape(D, n))
 
     def _potential_gp(self, q):
         F = K.Functional(T=None, V=lambda f: f(q)[..., None], F=None, E=None, size=1)
@@ -231,18 +265,28 @@ class LagrangianGP(eqx.Module):
         """value + prior.<name>(*args) (the GP models the residual about the prior)."""
         return value if self.prior is None else value + getattr(self.prior, name)(*args)
 
+    def _torque_cov1(self, q, dq, ddq):
+        """Σ_τ(x) = K(x, x) − C A⁻¹ Cᵀ with C = cov(τ(x), y): the observers' covariance."""
+        C = self._torque_cross(q, dq, ddq)
+        B = self._whiten(C)
+        x = (q, dq, ddq)
+        cov = K.torque_cross_block(self.hyperparameters, self.cfg, x, x) - B @ B.T
+        return C, 0.5 * (cov + cov.T)
+
     def _torque1(self, q, dq, ddq):
-        m, c = self._gaussian(K.torque_functional(q, dq, ddq))
-        return self._with_prior(m, "torque", q, dq, ddq), c
+        C, c = self._torque_cov1(q, dq, ddq)
+        return self._with_prior(C @ self.alpha, "torque", q, dq, ddq), c
 
     def _torque_mean1(self, q, dq, ddq):
-        return self._with_prior(self._mean(K.torque_functional(q, dq, ddq)), "torque", q, dq, ddq)
+        return self._with_prior(self._torque_cross(q, dq, ddq) @ self.alpha, "torque", q, dq, ddq)
 
     def _mass1(self, q):
-        # M̂ = ∂²T̂/∂dq² of the posterior kinetic energy: contracting with α first and then
-        # differentiating the scalar T̂ is ~6x cheaper than the vec-M functional (same numbers)
-        m = jax.hessian(self._kinetic_gp, argnums=1)(q, jnp.zeros_like(q))
-        return self._with_prior(0.5 * (m + m.T), "mass_matrix", q)
+        # M̂ = ∂²T̂/∂dq² of the posterior kinetic energy: the training-side operator contracted
+        # with α first, in closed form (kinetic_data_mass); symmetric by construction
+        # materialised before symmetrising: inside one fusion XLA may compute m_ij and m_ji by
+        # different instruction sequences (vector lanes, FMA), which breaks exact symmetry
+        m = jax.lax.optimization_barrier(self._with_prior(self._mass_gp(q), "mass_matrix", q))
+        return 0.5 * (m + m.T)
 
     def _mass_cov1(self, q):
         n = self.n_dof
@@ -277,9 +321,23 @@ class LagrangianGP(eqx.Module):
     def _potential1(self, q):
         return self._with_prior(self._potential_gp(q), "potential_energy", q)
 
+    def _rest_gp(self, q, dq):
+        """GP part of ĝ + τ̂_f + ê: the non-inertial blocks (:func:`kernels.static_torque_block`)
+        over the data and the virtual observations, contracted with α - one pass."""
+        hp, cfg = self.hyperparameters, self.cfg
+        D, n = self.q.shape
+        blocks = K.static_torque_block(hp, cfg, (q, dq), (self.q, self.dq))  # (D, n, n)
+        out = jnp.einsum("dik,dk->i", blocks, self.alpha[: D * n].reshape(D, n))
+        if cfg.gravity_constraints:
+            out = out + virtual_cross(hp, cfg, (q, dq)) @ self.alpha[D * n :]
+        return out
+
     def _rest1(self, q, dq):
         """ĝ + τ̂_f + ê: every non-inertial torque but the Coriolis one (prior included)."""
-        return self._gravity1(q) + self._friction1(dq) + self._mean(K.additive_functional(q, dq))
+        out = self._rest_gp(q, dq)
+        if self.prior is not None:
+            out = out + self.prior.gravity(q) + self.prior.friction(dq)
+        return out
 
     def observer_terms(self, q, dq):
         """(M̂, p, η̂, n̂) of a momentum-observer update from the posterior means (single sample)."""
@@ -450,6 +508,21 @@ def _dispatch(core, model, batched, *args):
     return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:B], *outs)
 
 
+# The covariance product C L⁻ᵀ reads all of L⁻¹ for one sample: memory-bound (4 MB for D = 100,
+# 7 joints). Stored as block rows of the triangle it reads about half: measured 175 vs 325 µs.
+# Above COV_BLOCKS_MAX_N observations the copy would cost too much memory and is not made.
+COV_BLOCK_ROWS = 128
+COV_BLOCKS_MAX_N = 8192
+
+
+def triangle_blocks(L_inv, rows: int = COV_BLOCK_ROWS):
+    """``(L_inv[a:b, :b].T for each block of rows)`` of a lower-triangular matrix, so that
+    ``C @ L_inv.T == concatenate([C[:, :b] @ blk ...], axis=1)`` with b = blk.shape[0]."""
+    N = L_inv.shape[0]
+    edges = list(range(0, N, rows)) + [N]
+    return tuple(jnp.asarray(L_inv[a:b, :b].T) for a, b in zip(edges[:-1], edges[1:]) if b > a)
+
+
 def condition(
     hyperparameters: dict,
     cfg: KernelConfig,
@@ -499,6 +572,7 @@ def condition(
         alpha=alpha,
         chol_inv=L_inv,
         meta=json.dumps(meta or {}, sort_keys=True),
+        cov_blocks=triangle_blocks(L_inv) if L_inv.shape[0] <= COV_BLOCKS_MAX_N else None,
     )
 
 

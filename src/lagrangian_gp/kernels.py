@@ -13,8 +13,16 @@ Everything the model observes or predicts is a *linear functional* of these late
 sample is :math:`\mathcal L T + \nabla V + \tau_f + e`, the mass matrix is
 :math:`\partial^2 T/\partial\dot q^2`, the gravity torque is :math:`\nabla V` and so on. A
 :class:`Functional` says which operator acts on each latent; :func:`cross_covariance` applies
-two functionals to the two arguments of each latent kernel by autodiff, so no kernel block is
-ever derived by hand. The Euler-Lagrange operator is :func:`lagrangian_gp.mechanics.euler_lagrange`.
+two functionals to the two arguments of each latent kernel by autodiff; that is the definition
+of every covariance in the package. The Euler-Lagrange operator is
+:func:`lagrangian_gp.mechanics.euler_lagrange`.
+
+One block is also written in closed form, for speed: the torque-torque covariance
+(:func:`torque_cross_block`), which every Gram matrix, prediction and observer step evaluates
+D times. Autodiff builds it from fourth derivatives of the kinetic kernel (2.2 µs per block for
+7 joints); the closed form reduces the operator on the data side to a mass matrix
+(:func:`kinetic_data_mass`) and costs O(n²). Tests check it against :func:`cross_covariance` to
+rounding error for every kernel configuration.
 
 Hyperparameters are a flat ``dict[str, Array]`` of *constrained* (physical) values; their
 bounds, initial values and the unconstrained parametrisation live in :class:`ParamSpec`.
@@ -40,6 +48,9 @@ __all__ = [
     "apply_operators",
     "cross_covariance",
     "torque_functional",
+    "torque_cross_block",
+    "static_torque_block",
+    "kinetic_data_mass",
     "tril_from_vector",
 ]
 
@@ -412,4 +423,153 @@ def cross_covariance(hp, cfg: KernelConfig, A: Functional, B: Functional):
         Ke = additive_kernel(hp, cfg)
         if Ke is not None:
             out = out + Ke(*A.E, *B.E)
+    return out
+
+
+# ----------------------------------------------------------------------------- closed forms
+def _kinetic_parts(hp, cfg: KernelConfig, q, qd, dqd, ddqd):
+    """S, Λ = 1/ℓ², h = k_SE(q, q_d), r = Λ(q − q_d) and b = ddq_d + (r·dq_d) dq_d.
+
+    Features first: ``q`` is (n,), the data ``qd, dqd, ddqd`` are (n, ...) (any trailing batch
+    axes); h is (1, ...), r and b are (n, ...)."""
+    n = cfg.n_dof
+    L = tril_from_vector(hp["kin_chol"], n)
+    S = L @ L.T
+    ls = hp["kin_ls"]
+    ls_ = ls.reshape(ls.shape + (1,) * (qd.ndim - 1))
+    z = (q.reshape((n,) + (1,) * (qd.ndim - 1)) - qd) / ls_
+    h = jnp.exp(-0.5 * jnp.sum(z * z, axis=0, keepdims=True))
+    lam = jnp.broadcast_to(1.0 / (ls * ls), (n,))
+    r = z / ls_
+    b = ddqd + jnp.sum(r * dqd, axis=0, keepdims=True) * dqd
+    return S, lam, h, r, b
+
+
+def kinetic_data_mass(hp, cfg: KernelConfig, q, X, A):
+    r"""The kinetic GP's posterior-mean mass matrix from data-side weights, in closed form.
+
+    For the quadratic-form kernel :math:`k_T = \tfrac14 k_{SE}(q,q')\,u^\top S u`,
+    :math:`u = \dot q\circ\dot q'`, the data-side Euler-Lagrange operator at
+    :math:`x_d = (q_d, \dot q_d, \ddot q_d)`, contracted with :math:`a_d\in\mathbb R^n`, is a
+    quadratic form in the query velocity,
+    :math:`a_d^\top\mathcal L_{x_d}k_T(q,\dot q;\cdot) = \tfrac12\dot q^\top M_d(q)\dot q` with
+
+    .. math:: M_d = h_d\,S\circ\big[\tfrac12(a_d b_d^\top + b_d a_d^\top)
+              - \tfrac12(a_d\cdot r_d)\,\dot q_d\dot q_d^\top\big],
+
+    :math:`h_d = k_{SE}(q, q_d)`, :math:`r_d = \Lambda(q - q_d)`, :math:`\Lambda = \ell^{-2}`,
+    :math:`b_d = \ddot q_d + (r_d\cdot\dot q_d)\dot q_d`. Summed over the data with
+    :math:`a = \alpha` it is the GP part of :math:`\hat M(q)` (eq. 13), an O(D n²) sum instead of
+    a Hessian of D fourth-order kernel derivatives.
+
+    Args:
+        q: query configuration (n,). X: data (q_d, dq_d, ddq_d), each (D, n). A: weights (D, n).
+
+    Returns:
+        (n, n), symmetric.
+    """
+    qd, dqd, ddqd = (a.T for a in X)
+    S, _, h, r, b = _kinetic_parts(hp, cfg, q, qd, dqd, ddqd)
+    hab = jnp.einsum("d,id,jd->ij", h[0], A.T, b)
+    w = h[0] * jnp.sum(A.T * r, axis=0)
+    P = 0.5 * (hab + hab.T) - 0.5 * jnp.einsum("d,id,jd->ij", w, dqd, dqd)
+    return S * P
+
+
+def _kinetic_torque_block(hp, cfg: KernelConfig, xa, xb):
+    r"""cov(𝓛_{x_a} T, 𝓛_{x_b} T) in closed form, (..., n, n); ``xb`` may carry leading batch axes.
+
+    Column k is the query-side operator applied to :math:`\tfrac12\dot q^\top M_k(q)\dot q`
+    (:func:`kinetic_data_mass` with :math:`a = e_k`): :math:`M_k\ddot q + \dot M_k\dot q
+    - \tfrac12\nabla_q(\dot q^\top M_k\dot q)`, using :math:`\nabla_q h = -h r`,
+    :math:`\partial r/\partial q = \Lambda`, :math:`\partial b/\partial q = v(\Lambda v)^\top`
+    (v = dq_b, u = dq_a, w = ddq_a). With :math:`w' = w - (r\cdot u)u`,
+    :math:`\beta = (\Lambda u\cdot v)v`, :math:`s = S(v\circ u)`, :math:`c = (v\circ u)\cdot s` and
+    :math:`\pi = u\circ S(b\circ u) - \tfrac12 c\,r`, the block is
+
+    .. math:: h\Big[\mathrm{diag}\big(\tfrac12 S(b\circ w' + \beta\circ u) + \tfrac14 c\Lambda\big)
+              + \tfrac12 S\circ(b w'^\top + \beta u^\top)
+              - \tfrac12(v\circ S(v\circ w'))r^\top - \tfrac12(v\circ s)(\Lambda u)^\top
+              + \tfrac12 r\pi^\top - \tfrac12(\Lambda v)(u\circ s)^\top\Big]
+
+    For a batch of data it works features first, (n, n, B), so that XLA vectorises along the
+    batch (measured 1.4x faster than batch-first for D = 100), with the data-side products as
+    one GEMM with S.
+    """
+    q, u, w = xa
+    batched = xb[0].ndim > 1
+    qd, v, ddqd = (a.T for a in xb) if batched else xb  # features first: (n, B)
+    S, lam, h, r, b = _kinetic_parts(hp, cfg, q, qd, v, ddqd)
+    ex = (slice(None),) + (None,) * (qd.ndim - 1)  # (n,) -> (n, 1...) against the data
+    u_, w_, lam_ = u[ex], w[ex], lam[ex]
+    w1 = w_ - jnp.sum(r * u_, axis=0, keepdims=True) * u_
+    beta = jnp.sum(lam_ * u_ * v, axis=0, keepdims=True) * v
+    # the four products with S in one GEMM: columns b∘w' + β∘u, v∘w', v∘u, b∘u
+    P = S @ jnp.concatenate([b * w1 + beta * u_, v * w1, v * u_, b * u_], axis=-1) if batched else \
+        S @ jnp.stack([b * w1 + beta * u_, v * w1, v * u_, b * u_], axis=-1)
+    P0, P1, s, P3 = jnp.split(P, 4, axis=-1) if batched else (P[:, 0], P[:, 1], P[:, 2], P[:, 3])
+    c = jnp.sum(v * u_ * s, axis=0, keepdims=True)
+    pi = u_ * P3 - 0.5 * c * r
+    # out[i, k, ...]
+    outer = 0.5 * (
+        -(v * P1)[:, None] * r[None]
+        - (v * s)[:, None] * (lam * u)[(None, slice(None)) + (None,) * (qd.ndim - 1)]
+        + r[:, None] * pi[None]
+        - (lam_ * v)[:, None] * (u_ * s)[None]
+    )
+    had = 0.5 * S[(slice(None), slice(None)) + (None,) * (qd.ndim - 1)] * (b[:, None] * w1[None] + beta[:, None] * u_[None])
+    dvec = 0.5 * P0 + 0.25 * c * lam_
+    eye = jnp.eye(q.shape[-1], dtype=q.dtype)[(slice(None), slice(None)) + (None,) * (qd.ndim - 1)]
+    out = h[None] * (eye * dvec[None] + had + outer)  # (n, n, ...)
+    return jnp.moveaxis(out, (0, 1), (-2, -1)) if batched else out
+
+
+def torque_cross_block(hp, cfg: KernelConfig, xa, xb):
+    r"""cov(τ(x_a), τ(x_b)) of two torque samples, (n, n): the closed form of
+    ``cross_covariance(hp, cfg, torque_functional(*xa), torque_functional(*xb))``. ``xb`` may
+    be a batch, each of q, dq, ddq (B, n): the result is then (B, n, n).
+
+    Kinetic part: :func:`_kinetic_torque_block`; the rest: :func:`static_torque_block`.
+    """
+    return _kinetic_torque_block(hp, cfg, xa, xb) + static_torque_block(hp, cfg, xa[:2], xb[:2])
+
+
+def static_torque_block(hp, cfg: KernelConfig, xa, xb):
+    r"""The non-inertial part of :func:`torque_cross_block`: cov(∇V + τ_f + e at (q_a, dq_a),
+    τ(x_b)), which is also cov(∇V + τ_f + e, ∇V + τ_f + e) - the kinetic latent does not enter.
+    ``xa = (q_a, dq_a)``, ``xb = (q_b, dq_b)`` with optional batch axes on xb.
+
+    Gravitational potential (SE): :math:`\sigma_g^2 k_{SE}\,[\Lambda_g - \Lambda_g z (\Lambda_g z)^\top]`,
+    :math:`z = q_a - q_b`. The elastic potential (rarely used) goes through autodiff; friction
+    and additive GPs are not differentiated in either form.
+    """
+    if xb[0].ndim > 1:  # a batch of data samples: the SE part broadcasts, the rest vmaps
+        out = jax.vmap(lambda *x: _torque_block_rest(hp, cfg, xa, x))(*xb)
+    else:
+        out = _torque_block_rest(hp, cfg, xa, xb)
+    if cfg.gravity and not cfg.elastic:
+        n = cfg.n_dof
+        lead = (1,) * (xb[0].ndim - 1)
+        lg = (1.0 / hp["grav_ls"] ** 2).reshape(lead + (n,))
+        z = xa[0].reshape(lead + (n,)) - xb[0]
+        kg = hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(z * z * lg, axis=-1))
+        lz = lg * z
+        eye_l = jnp.diag(lg.reshape(n)).reshape(lead + (n, n))
+        out = out + kg[..., None, None] * (eye_l - lz[..., :, None] * lz[..., None, :])
+    return out
+
+
+def _torque_block_rest(hp, cfg: KernelConfig, xa, xb):
+    """The elastic potential (autodiff), friction and additive parts of :func:`static_torque_block`."""
+    n = cfg.n_dof
+    out = jnp.zeros((n, n), dtype=xa[0].dtype)
+    if cfg.elastic:
+        qa, qb = xa[0], xb[0]
+        out = out + apply_operators(lambda f: jax.jacfwd(f)(qa), lambda f: jax.jacfwd(f)(qb), potential_kernel(hp, cfg))
+    Kf = friction_kernel(hp, cfg)
+    if Kf is not None:
+        out = out + Kf(xa[1], xb[1])
+    Ke = additive_kernel(hp, cfg)
+    if Ke is not None:
+        out = out + Ke(xa[0], xa[1], xb[0], xb[1])
     return out

@@ -36,7 +36,7 @@ import numpy as np
 
 from ._model import LagrangianGP
 
-__all__ = ["ObserverState", "ObserverOutput", "MomentumObserver", "adaptive_gain", "check_gain"]
+__all__ = ["ObserverState", "ObserverOutput", "MomentumObserver", "adaptive_gain", "check_gain", "pin_to_cpu"]
 
 
 class ObserverState(NamedTuple):
@@ -60,6 +60,41 @@ class ObserverOutput(NamedTuple):
     valid: jax.Array
     """False when the sample was rejected (NaN/inf, or a time stamp that does not increase):
     the state is then held and ``r`` repeats the last estimate (hold-and-flag)."""
+
+
+def pin_to_cpu(cpu: int | None = None) -> int:
+    """Pin every thread of this process - JAX's and XLA's worker threads included - to one CPU
+    core, as a real-time observer loop is deployed (``taskset -c K`` does the same from the shell).
+
+    On a small machine XLA otherwise hands independent parts of one observer step to another
+    core and waits for it; measured on 2 cores: the Σ-adaptive PD-MO step of a D = 100 iiwa
+    L-GP takes 516 µs median pinned against 685 µs unpinned (``benchmarks/observer_speed.py``).
+    Batch work (fitting, ``observer.run`` over a log) is faster unpinned.
+
+    Args:
+        cpu: the core; default the last one this process may run on.
+
+    Returns:
+        The core used.
+
+    Raises:
+        ValueError: if the platform cannot set thread affinities (Linux only) or ``cpu`` is not
+            one this process may use.
+    """
+    import os
+
+    if not hasattr(os, "sched_setaffinity"):
+        raise ValueError("pin_to_cpu needs Linux (os.sched_setaffinity); pin the process with your OS's tools instead.")
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = allowed[-1] if cpu is None else int(cpu)
+    if cpu not in allowed:
+        raise ValueError(f"cpu {cpu} is not available to this process; allowed: {allowed}.")
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), {cpu})
+        except (ProcessLookupError, PermissionError):  # a thread that just ended
+            pass
+    return cpu
 
 
 def check_gain(name: str, K, n: int) -> np.ndarray:
@@ -137,7 +172,7 @@ class MomentumObserver(eqx.Module):
             ddq_hat = ddq_meas
         else:
             ddq_hat = jnp.linalg.solve(M, tau_m + r - n_hat)  # remark after eq. (33)
-        Sigma = self.model._torque1(q, dq, ddq_hat)[1]
+        Sigma = self.model._torque_cov1(q, dq, ddq_hat)[1]
         return adaptive_gain(Sigma, self.K1, self.K2, self.K3)
 
     def init(self, t0, q0, dq0) -> ObserverState:

@@ -4,8 +4,9 @@ r"""Sparse L-GP: inducing variables in the Lagrangian's input space, learning fr
 The exact L-GP conditions on ``D·n`` torque observations and costs O((D n)³). The sparse L-GP
 summarises the latent energies by *inducing variables* - linear functionals of the same latent
 GPs at inducing inputs in (q, dq) - and lets every torque sample inform them through the same
-Euler-Lagrange operator. All covariances come from :func:`lagrangian_gp.kernels.cross_covariance`
-(autodiff of the scalar kernels), so nothing is derived by hand and the posterior keeps the
+Euler-Lagrange operator. All covariances with inducing variables come from
+:func:`lagrangian_gp.kernels.cross_covariance` (autodiff of the scalar kernels; only the
+torque-torque prior block K_dd uses the tested closed form), and the posterior keeps the
 L-GP's structure: :math:`\hat M` is the dq-Hessian of one posterior kinetic energy (symmetric),
 :math:`\hat C` is its Christoffel form (:math:`\dot{\hat M}-2\hat C` skew), and the split into
 :math:`\hat M, \hat C, \hat g, \hat\tau_f, \hat e` and the torque covariance Σ_τ(x) for the
@@ -248,7 +249,7 @@ def _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approxi
         V = jax.scipy.linalg.solve_triangular(Lu, Kdu.T, lower=True)  # (m, n)
         Lam = _model.noise_blocks(hp, cfg, prior, q[None], noise_tau, noise_ddq)[0]
         y = t - _model._prior_torque(prior, q, dq, ddq)
-        Kdd = K.cross_covariance(hp, cfg, tf, tf)
+        Kdd = K.torque_cross_block(hp, cfg, (q, dq, ddq), (q, dq, ddq))
         diff = Kdd - V.T @ V  # K_dd - Q_dd
         diff = 0.5 * (diff + diff.T)
         Lt = Lam + diff if approximation == "fitc" else Lam
@@ -329,6 +330,24 @@ class SparseLagrangianGP(LagrangianGP):
 
     def _cross(self, F: K.Functional):
         return inducing_cross(self.hyperparameters, self.cfg, F, self.inducing)
+
+    # the exact model's closed forms are sums over the training samples; here everything goes
+    # through the inducing variables
+    def _torque_cross(self, q, dq, ddq):
+        return self._cross(K.torque_functional(q, dq, ddq))
+
+    def _rest_gp(self, q, dq):
+        return self._mean(K.gravity_functional(q)) + self._mean(K.friction_functional(dq)) + self._mean(K.additive_functional(q, dq))
+
+    def _kinetic_gp(self, q, dq):
+        F = K.Functional(T=lambda f: f(q, dq)[..., None], V=None, F=None, E=None, size=1)
+        return self._mean(F)[0]
+
+    def _mass_gp(self, q):
+        # ∂²T̂/∂dq² of the posterior kinetic energy (contracting with alpha first, then one
+        # Hessian of the scalar: ~6x cheaper than the vec-M functional, same numbers)
+        m = jax.hessian(self._kinetic_gp, argnums=1)(q, jnp.zeros_like(q))
+        return 0.5 * (m + m.T)
 
     def with_data(self, q, dq, ddq, tau) -> "SparseLagrangianGP":
         """The same kernel, hyperparameters, prior, noise, inducing inputs and approximation
