@@ -439,16 +439,16 @@ def run(args):
     bench_one("core_jax_jit", lambda a, b, c: core_jit(dyn, a, b, c), jnp_pool,
               "jax.jit on the pre-partitioned model: no filter_jit pytree handling")
 
-    mean_only = eqx.filter_jit(lambda m, a, b, c: m._mean(K.torque_functional(a, b, c)))
+    mean_only = eqx.filter_jit(lambda m, a, b, c: m._torque_mean1(a, b, c))
     bench_one("mean_only_filter_jit", lambda a, b, c: mean_only(model, a, b, c), jnp_pool,
-              "eqx.filter_jit(m._mean(torque_functional)): cross block + C @ alpha")
+              "eqx.filter_jit(m._torque_mean1): cross block + C @ alpha + prior torque")
 
     @jax.jit
     def cross_only(dyn, a, b, c):
-        return eqx.combine(dyn, static)._cross(K.torque_functional(a, b, c))
+        return eqx.combine(dyn, static)._torque_cross(a, b, c)
 
     bench_one("cross_block_only", lambda a, b, c: cross_only(dyn, a, b, c), jnp_pool,
-              f"jax.jit(m._cross): the ({n} x {N}) cross-covariance block alone")
+              f"jax.jit(m._torque_cross): the ({n} x {N}) cross-covariance block alone")
 
     chol_inv = getattr(model, "chol_inv", None)
     if chol_inv is not None:
@@ -457,12 +457,13 @@ def run(args):
         Kxx = jnp.eye(n)
 
         @jax.jit
-        def cov_algebra(C, Li, alpha, Kxx):
-            B = C @ Li.T
+        def cov_algebra(dyn, C, Kxx):
+            m = eqx.combine(dyn, static)
+            B = m._whiten(C)  # the triangle blocks of L^-1 where stored
             cov = Kxx - B @ B.T
-            return C @ alpha, 0.5 * (cov + cov.T)
+            return C @ m.alpha, 0.5 * (cov + cov.T)
 
-        bench_one("cov_algebra_only", lambda C: cov_algebra(C, chol_inv, model.alpha, Kxx),
+        bench_one("cov_algebra_only", lambda C: cov_algebra(dyn, C, Kxx),
                   C_pool, f"jax.jit: C @ alpha, K - (C L^-T)(C L^-T)^T for a given C ({n} x {N})")
 
     def validate_only(a, b, c):
@@ -471,11 +472,11 @@ def run(args):
 
     @jax.jit
     def prior_only(dyn, a, b, c):
-        F = K.torque_functional(a, b, c)
-        return K.cross_covariance(eqx.combine(dyn, static).hyperparameters, cfg, F, F)
+        x = (a, b, c)
+        return K.torque_cross_block(eqx.combine(dyn, static).hyperparameters, cfg, x, x)
 
     bench_one("prior_block_only", lambda a, b, c: prior_only(dyn, a, b, c), jnp_pool,
-              f"jax.jit(cross_covariance(F, F)): the prior ({n} x {n}) block K(x, x) alone")
+              f"jax.jit(torque_cross_block(x, x)): the prior ({n} x {n}) block K(x, x) alone")
 
     bench_one("api_validation_only", validate_only, np_pool,
               "as_state_array x3 + jnp.asarray x3 (the Python work of the API layer)")
@@ -604,7 +605,7 @@ def print_table(res):
         "api_torque": "model.torque (public API, NumPy)",
         "core_filter_jit": "filter_jit(_torque1), jnp in",
         "core_jax_jit": "jax.jit(_torque1), partitioned",
-        "mean_only_filter_jit": "mean only: filter_jit(_mean)",
+        "mean_only_filter_jit": "mean only: filter_jit(_torque_mean1)",
         "prior_block_only": f"prior block K(x,x) ({c['n_dof']}x{c['n_dof']}) only",
         "cross_block_only": f"cross block C ({c['n_dof']}x{c['n_observations']}) only",
         "cov_algebra_only": "C@alpha, K - BB^T given C (XLA)",

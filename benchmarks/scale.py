@@ -10,7 +10,7 @@ On the simulated iiwa study's logs and hyperparameters (torque least squares at 
 * **sparse L-GP** (:func:`lagrangian_gp.fit_sparse`, ``--inducing`` M per block) on every
   excitation sample: fit time (target ≤ 2 min on 2 cores), validation RMS (target: no worse
   than the exact D = 100), one-state posterior time against the exact D = 100 model in the
-  same process (target ≥ 5x faster), one adaptive L-GP-PD-MO step for both (issue 4's
+  same process (target ≥ 5x faster) and the per-sample time of a 2048-state batch, one adaptive L-GP-PD-MO step for both (issue 4's
   streaming target is ≤ 600 µs median) and the sparse model's offline adaptive PD-MO over a
   50 s, 1 kHz log (issue 4: ≤ 30 s).
 
@@ -125,8 +125,11 @@ def main():
     x1 = (vq[10], vdq[10], vddq[10])
     s = {"n_data": int(len(all_idx)), "inducing_per_block": args.inducing, "n_inducing": sp.n_inducing, "fit_s": fit_s,
          "val_rms_Nm": _rms(sp.torque_mean(vq, vdq, vddq), vtau), "exact100_val_rms_Nm": _rms(ref.torque_mean(vq, vdq, vddq), vtau)}
+    xb = tuple(np.resize(a, (2048, a.shape[1])) for a in (vq, vdq, vddq))  # a batch of 2048 validation states
     for name, m in (("sparse", sp), ("exact100", ref)):
         s[f"{name}_posterior_one_state"] = time_call(lambda m=m: jax.block_until_ready(m.torque(*x1).cov), 300)
+        tb = time_call(lambda m=m: jax.block_until_ready(m.torque(*xb).cov), 5)
+        s[f"{name}_posterior_batched_per_sample_us"] = tb["median_us"] / len(xb[0])
         obs = MomentumObserver.create(m, observer="pd-mo", gain="adaptive")
         state = obs.init(0.0, *(np.asarray(a) for a in x1[:2]))
         step = jax.jit(lambda st_, *a, _o=obs: _o.step(st_, *a))
@@ -143,12 +146,14 @@ def main():
     obs.run(lt, lq, ldq, ltau, ddq=lddq)
     s["sparse_offline_pdmo_50s_s"] = time.perf_counter() - t
     s["posterior_speedup"] = s["exact100_posterior_one_state"]["median_us"] / s["sparse_posterior_one_state"]["median_us"]
+    s["posterior_batched_speedup"] = s["exact100_posterior_batched_per_sample_us"] / s["sparse_posterior_batched_per_sample_us"]
     s["pdmo_step_speedup"] = s["exact100_adaptive_pdmo_step"]["median_us"] / s["sparse_adaptive_pdmo_step"]["median_us"]
     res["sparse"] = s
     print(f"sparse L-GP on {s['n_data']} samples (m = {s['n_inducing']}): fit {fit_s:.1f} s, validation RMS "
           f"{s['val_rms_Nm']:.3f} Nm (exact D = 100: {s['exact100_val_rms_Nm']:.3f}); one-state posterior "
           f"{s['sparse_posterior_one_state']['median_us']:.0f} vs {s['exact100_posterior_one_state']['median_us']:.0f} µs "
-          f"({s['posterior_speedup']:.2f}x); adaptive PD-MO step {s['sparse_adaptive_pdmo_step']['median_us']:.0f} vs "
+          f"({s['posterior_speedup']:.2f}x), batched {s['sparse_posterior_batched_per_sample_us']:.0f} vs "
+          f"{s['exact100_posterior_batched_per_sample_us']:.0f} µs per sample ({s['posterior_batched_speedup']:.2f}x); adaptive PD-MO step {s['sparse_adaptive_pdmo_step']['median_us']:.0f} vs "
           f"{s['exact100_adaptive_pdmo_step']['median_us']:.0f} µs; offline adaptive PD-MO over 50 s "
           f"{s['sparse_offline_pdmo_50s_s']:.1f} s")
     write_json(res, args.out)

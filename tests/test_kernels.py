@@ -1,6 +1,8 @@
 # SPDX-License-Identifier: MIT
 """Operator kernels: hand-derived references, PSD Gram matrices, composition, parametrisation."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -129,6 +131,13 @@ def test_closed_form_torque_block_equals_autodiff(name):
 
     want = jax.jit(jax.hessian(T_hat))(xa[1])
     np.testing.assert_allclose(K.kinetic_data_mass(hp, cfg, xa[0], Xb, A), want, atol=1e-13 * np.abs(want).max())
+    # closed_forms=False evaluates the same functions by autodiff
+    auto = dataclasses.replace(cfg, closed_forms=False)
+    for f, args in ((K.torque_cross_block, (xa, Xb)), (K.static_torque_block, (xa[:2], Xb[:2])),
+                    (K.potential_torque_block, (xa[0], Xb[0])), (K.kinetic_energy_cross, (xa, Xb[0], Xb[1])),
+                    (K.kinetic_data_mass, (xa[0], Xb, A))):
+        want = jax.jit(lambda *a, f=f: f(hp, auto, *a))(*args)
+        np.testing.assert_allclose(f(hp, cfg, *args), want, atol=1e-13 * max(1.0, np.abs(want).max()), err_msg=f.__name__)
 
 
 def test_additive_periodic_gp_acts_on_its_joint_only():

@@ -273,32 +273,24 @@ def test_gram_matrix_in_row_chunks_equals_one_vmap(two_link_model, monkeypatch):
 def test_closed_form_posterior_paths_equal_the_autodiff_functionals(two_link_model, query_states):
     """The exact model's hot paths (closed-form kinetic mass, one-pass non-inertial torque,
     closed-form torque cross-covariance, triangle-block covariance product) give the numbers of
-    the generic autodiff functionals (kernels.cross_covariance)."""
-    from lagrangian_gp import kernels as K
+    the autodiff definition: the same model with ``KernelConfig(closed_forms=False)``."""
+    import dataclasses
 
     model, _ = two_link_model
-    q, dq, ddq = (jnp.asarray(a[0]) for a in query_states)
-
-    @jax.jit
-    def generic(m, q, dq, ddq):
-        FT = lambda dq_: K.Functional(T=lambda f: f(q, dq_)[..., None], V=None, F=None, E=None, size=1)  # noqa: E731
-        M = jax.hessian(lambda dq_: m._mean(FT(dq_))[0])(dq)
-        rest = m._mean(K.gravity_functional(q)) + m._mean(K.friction_functional(dq)) + m._mean(K.additive_functional(q, dq))
-        C = m._cross(K.torque_functional(q, dq, ddq))
-        F = K.torque_functional(q, dq, ddq)
-        B = C @ m.chol_inv.T
-        cov = K.cross_covariance(m.hyperparameters, m.cfg, F, F) - B @ B.T
-        return M, rest, C, cov
-
-    @jax.jit
-    def fast(m, q, dq, ddq):
-        C, cov = m._torque_cov1(q, dq, ddq)
-        return m._mass_gp(q), m._rest_gp(q, dq), C, cov
-
-    assert model.cov_blocks is not None and len(model.cov_blocks) >= 1
-    for name, a, b in zip(("mass", "rest", "cross", "cov"), fast(model, q, dq, ddq), generic(model, q, dq, ddq)):
-        scale = max(1.0, float(np.abs(b).max()))
-        np.testing.assert_allclose(a, b, atol=1e-11 * scale, err_msg=name)
-    # the triangle blocks reproduce C L^-T exactly where they are used
-    C = model._torque_cross(q, dq, ddq)
-    np.testing.assert_allclose(model._whiten(C), C @ model.chol_inv.T, rtol=1e-12, atol=1e-12)
+    auto = dataclasses.replace(model, cfg=dataclasses.replace(model.cfg, closed_forms=False), cov_blocks=None)
+    assert model.cfg.closed_forms and model.cov_blocks is not None
+    q, dq, ddq = query_states
+    pairs = [
+        (model.torque(q, dq, ddq).mean, auto.torque(q, dq, ddq).mean),
+        (model.torque(q, dq, ddq).cov, auto.torque(q, dq, ddq).cov),
+        (model.mass_matrix(q), auto.mass_matrix(q)),
+        (model.coriolis_matrix(q, dq), auto.coriolis_matrix(q, dq)),
+        (model.gravity(q), auto.gravity(q)),
+        (model.friction(dq), auto.friction(dq)),
+        (model.forward_dynamics(q, dq, ddq), auto.forward_dynamics(q, dq, ddq)),
+    ]
+    for k, (a, b) in enumerate(pairs):
+        np.testing.assert_allclose(a, b, atol=1e-11 * max(1.0, float(np.abs(b).max())), err_msg=f"quantity {k}")
+    terms = [jax.vmap(m.observer_terms)(jnp.asarray(q), jnp.asarray(dq)) for m in (model, auto)]
+    for a, b in zip(*terms):
+        np.testing.assert_allclose(a, b, atol=1e-11 * max(1.0, float(np.abs(b).max())))

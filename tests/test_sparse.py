@@ -174,3 +174,20 @@ class TestBadInput:
     def test_query_shapes(self, sparse_model):
         with pytest.raises(ValueError):
             sparse_model[0].torque(np.zeros((N_BATCH, 3)), np.zeros((N_BATCH, 3)), np.zeros((N_BATCH, 3)))
+
+
+@pytest.mark.parametrize("kw", [dict(n_dof=2), dict(n_dof=3, periodic_joints=(1,), kinetic_ard=True),
+                                dict(n_dof=2, elastic=True, friction="full", coulomb=True)])
+def test_closed_form_inducing_torque_cross_equals_autodiff(kw):
+    """The hot path cov(τ(x), u) (closed-form blocks) is the autodiff definition to rounding."""
+    cfg = lgp.KernelConfig(**kw)
+    n = cfg.n_dof
+    rng = np.random.default_rng(8)
+    hp = {s.name: jnp.asarray(rng.uniform(0.5, 1.5, s.shape)) for s in param_specs(cfg)}
+    q, dq = rng.uniform(-1, 1, (30, n)), rng.uniform(-1, 1, (30, n))
+    Z = {k: jnp.asarray(v) for k, v in S.select_inducing(hp, cfg, q, dq, S.InducingSizes.from_total(4, cfg)).items()}
+    x = tuple(jnp.asarray(rng.uniform(-1, 1, n)) for _ in range(3))
+    want = jax.jit(lambda x: S.inducing_cross(hp, cfg, lgp.kernels.torque_functional(*x), Z))(x)
+    got = S.inducing_torque_cross(hp, cfg, x, Z)
+    assert got.shape == want.shape == (n, S.n_inducing_variables(cfg, Z))
+    np.testing.assert_allclose(got, want, atol=1e-13 * np.abs(want).max())

@@ -128,6 +128,13 @@ def noise_blocks(hp, cfg: KernelConfig, prior, q, noise_tau, noise_ddq):
     return jax.vmap(one)(q)
 
 
+def _mirror_upper(m):
+    """The symmetric matrix with m's upper triangle (selected, not computed: exactly symmetric)."""
+    n = m.shape[-1]
+    upper = np.triu(np.ones((n, n), dtype=bool))
+    return jnp.where(upper, m, m.T)
+
+
 def _prior_torque(prior, q, dq, ddq):
     if prior is None:
         return jnp.zeros_like(q)
@@ -283,10 +290,10 @@ class LagrangianGP(eqx.Module):
     def _mass1(self, q):
         # M̂ = ∂²T̂/∂dq² of the posterior kinetic energy: the training-side operator contracted
         # with α first, in closed form (kinetic_data_mass); symmetric by construction
-        # materialised before symmetrising: inside one fusion XLA may compute m_ij and m_ji by
-        # different instruction sequences (vector lanes, FMA), which breaks exact symmetry
-        m = jax.lax.optimization_barrier(self._with_prior(self._mass_gp(q), "mass_matrix", q))
-        return 0.5 * (m + m.T)
+        # mirror the upper triangle: exactly symmetric whatever XLA fuses (0.5 (m + mᵀ) was
+        # not, under vmap: different instruction sequences for m_ij and m_ji, FMA contraction)
+        m = self._with_prior(self._mass_gp(q), "mass_matrix", q)
+        return _mirror_upper(m)
 
     def _mass_cov1(self, q):
         n = self.n_dof
@@ -325,6 +332,8 @@ class LagrangianGP(eqx.Module):
         """GP part of ĝ + τ̂_f + ê: the non-inertial blocks (:func:`kernels.static_torque_block`)
         over the data and the virtual observations, contracted with α - one pass."""
         hp, cfg = self.hyperparameters, self.cfg
+        if not cfg.closed_forms:
+            return self._mean(K.gravity_functional(q)) + self._mean(K.friction_functional(dq)) + self._mean(K.additive_functional(q, dq))
         D, n = self.q.shape
         blocks = K.static_torque_block(hp, cfg, (q, dq), (self.q, self.dq))  # (D, n, n)
         out = jnp.einsum("dik,dk->i", blocks, self.alpha[: D * n].reshape(D, n))
@@ -518,9 +527,10 @@ COV_BLOCKS_MAX_N = 8192
 def triangle_blocks(L_inv, rows: int = COV_BLOCK_ROWS):
     """``(L_inv[a:b, :b].T for each block of rows)`` of a lower-triangular matrix, so that
     ``C @ L_inv.T == concatenate([C[:, :b] @ blk ...], axis=1)`` with b = blk.shape[0]."""
-    N = L_inv.shape[0]
+    Ln = np.asarray(L_inv)  # sliced on the host: jnp slicing would compile one XLA call per block shape
+    N = Ln.shape[0]
     edges = list(range(0, N, rows)) + [N]
-    return tuple(jnp.asarray(L_inv[a:b, :b].T) for a, b in zip(edges[:-1], edges[1:]) if b > a)
+    return tuple(jnp.asarray(np.ascontiguousarray(Ln[a:b, :b].T)) for a, b in zip(edges[:-1], edges[1:]) if b > a)
 
 
 def condition(

@@ -17,12 +17,17 @@ two functionals to the two arguments of each latent kernel by autodiff; that is 
 of every covariance in the package. The Euler-Lagrange operator is
 :func:`lagrangian_gp.mechanics.euler_lagrange`.
 
-One block is also written in closed form, for speed: the torque-torque covariance
-(:func:`torque_cross_block`), which every Gram matrix, prediction and observer step evaluates
-D times. Autodiff builds it from fourth derivatives of the kinetic kernel (2.2 µs per block for
-7 joints); the closed form reduces the operator on the data side to a mass matrix
-(:func:`kinetic_data_mass`) and costs O(n²). Tests check it against :func:`cross_covariance` to
-rounding error for every kernel configuration.
+The blocks that the hot paths evaluate D times - the torque-torque covariance
+(:func:`torque_cross_block`: every Gram matrix, prediction and observer step), the posterior
+mass matrix (:func:`kinetic_data_mass`), the non-inertial blocks (:func:`static_torque_block`,
+:func:`potential_torque_block`) and the sparse model's kinetic-energy block
+(:func:`kinetic_energy_cross`) - are also written in closed form, used when
+``KernelConfig.closed_forms`` (default). Autodiff builds the torque block from fourth
+derivatives of the kinetic kernel; the closed form reduces the operator on the data side to a
+mass matrix and costs O(n²) with a few fused XLA kernels per batch (measured on the iiwa,
+D = 100: the adaptive observer step 565 vs 791 µs pinned). Each function holds its autodiff
+definition beside the closed form (``closed_forms=False`` runs it), and the tests check one
+against the other to 1e-13 for every kernel configuration.
 
 Hyperparameters are a flat ``dict[str, Array]`` of *constrained* (physical) values; their
 bounds, initial values and the unconstrained parametrisation live in :class:`ParamSpec`.
@@ -50,6 +55,8 @@ __all__ = [
     "torque_functional",
     "torque_cross_block",
     "static_torque_block",
+    "potential_torque_block",
+    "kinetic_energy_cross",
     "kinetic_data_mass",
     "tril_from_vector",
 ]
@@ -73,6 +80,10 @@ class KernelConfig:
         coulomb_sharpness: d_s in h(dq) = arctan(d_s dq) [s/rad].
         periodic_joints: 0-based joints that get an additive transmission GP on their torque,
             periodic in q_j with a velocity-dependent amplitude (SE in dq_j).
+        closed_forms: evaluate the blocks of the hot paths (torque-torque blocks, the posterior
+            mass matrix and non-inertial torque, the sparse model's torque-inducing blocks) by
+            their closed forms (default) instead of autodiff. Same numbers (tested to 1e-13
+            against autodiff, which defines them); autodiff alone is ~1.5-3x slower.
     """
 
     n_dof: int
@@ -84,6 +95,7 @@ class KernelConfig:
     coulomb: bool = False
     coulomb_sharpness: float = 100.0
     periodic_joints: tuple[int, ...] = ()
+    closed_forms: bool = True
 
     def __post_init__(self):
         if not isinstance(self.n_dof, int) or self.n_dof < 1:
@@ -427,6 +439,11 @@ def cross_covariance(hp, cfg: KernelConfig, A: Functional, B: Functional):
 
 
 # ----------------------------------------------------------------------------- closed forms
+def _batched(f, xb):
+    """f(*xb) for one sample, vmapped when xb's arrays carry a leading batch axis."""
+    return jax.vmap(f)(*xb) if xb[0].ndim > 1 else f(*xb)
+
+
 def _kinetic_parts(hp, cfg: KernelConfig, q, qd, dqd, ddqd):
     """S, Λ = 1/ℓ², h = k_SE(q, q_d), r = Λ(q − q_d) and b = ddq_d + (r·dq_d) dq_d.
 
@@ -468,6 +485,13 @@ def kinetic_data_mass(hp, cfg: KernelConfig, q, X, A):
     Returns:
         (n, n), symmetric.
     """
+    if not cfg.closed_forms:
+        def T_hat(dq):
+            FT = Functional(T=lambda f: f(q, dq)[..., None], V=None, F=None, E=None, size=1)
+            blocks = jax.vmap(lambda *x: cross_covariance(hp, cfg, FT, torque_functional(*x))[0])(*X)  # (D, n)
+            return jnp.sum(blocks * A)
+
+        return jax.hessian(T_hat)(jnp.zeros_like(q))
     qd, dqd, ddqd = (a.T for a in X)
     S, _, h, r, b = _kinetic_parts(hp, cfg, q, qd, dqd, ddqd)
     hab = jnp.einsum("d,id,jd->ij", h[0], A.T, b)
@@ -531,6 +555,8 @@ def torque_cross_block(hp, cfg: KernelConfig, xa, xb):
 
     Kinetic part: :func:`_kinetic_torque_block`; the rest: :func:`static_torque_block`.
     """
+    if not cfg.closed_forms:
+        return _batched(lambda *x: cross_covariance(hp, cfg, torque_functional(*xa), torque_functional(*x)), xb)
     return _kinetic_torque_block(hp, cfg, xa, xb) + static_torque_block(hp, cfg, xa[:2], xb[:2])
 
 
@@ -543,29 +569,72 @@ def static_torque_block(hp, cfg: KernelConfig, xa, xb):
     :math:`z = q_a - q_b`. The elastic potential (rarely used) goes through autodiff; friction
     and additive GPs are not differentiated in either form.
     """
+    if not cfg.closed_forms:
+        def static(q, dq):
+            return Functional(T=None, V=lambda f: jax.jacfwd(f)(q), F=dq, E=(q, dq), size=q.shape[-1])
+
+        return _batched(lambda *x: cross_covariance(hp, cfg, static(*xa), static(*x)), xb)
     if xb[0].ndim > 1:  # a batch of data samples: the SE part broadcasts, the rest vmaps
         out = jax.vmap(lambda *x: _torque_block_rest(hp, cfg, xa, x))(*xb)
     else:
         out = _torque_block_rest(hp, cfg, xa, xb)
-    if cfg.gravity and not cfg.elastic:
-        n = cfg.n_dof
-        lead = (1,) * (xb[0].ndim - 1)
-        lg = (1.0 / hp["grav_ls"] ** 2).reshape(lead + (n,))
-        z = xa[0].reshape(lead + (n,)) - xb[0]
-        kg = hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(z * z * lg, axis=-1))
-        lz = lg * z
-        eye_l = jnp.diag(lg.reshape(n)).reshape(lead + (n, n))
-        out = out + kg[..., None, None] * (eye_l - lz[..., :, None] * lz[..., None, :])
+    if cfg.gravity or cfg.elastic:
+        out = out + potential_torque_block(hp, cfg, xa[0], xb[0])
     return out
 
 
+def potential_torque_block(hp, cfg: KernelConfig, qa, qb):
+    r"""cov(∇V(q_a), ∇V(q_b)), (n, n), or (B, n, n) for a batch ``qb`` (B, n): closed form for
+    the gravitational SE, :math:`\sigma_g^2 k_{SE}[\Lambda_g - \Lambda_g z(\Lambda_g z)^\top]`,
+    z = q_a − q_b; the elastic quadratic form by autodiff."""
+    n = cfg.n_dof
+    if not cfg.closed_forms:
+        return _batched(lambda qb1: cross_covariance(hp, cfg, gravity_functional(qa), gravity_functional(qb1)), (qb,))
+    if cfg.elastic:
+        def one(qb1):
+            return apply_operators(lambda f: jax.jacfwd(f)(qa), lambda f: jax.jacfwd(f)(qb1), potential_kernel(hp, cfg))
+
+        return jax.vmap(one)(qb) if qb.ndim > 1 else one(qb)
+    if not cfg.gravity:
+        return jnp.zeros(qb.shape[:-1] + (n, n), dtype=qa.dtype)
+    lead = (1,) * (qb.ndim - 1)
+    lg = (1.0 / hp["grav_ls"] ** 2).reshape(lead + (n,))
+    z = qa.reshape(lead + (n,)) - qb
+    kg = hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(z * z * lg, axis=-1))
+    lz = lg * z
+    eye_l = jnp.diag(lg.reshape(n)).reshape(lead + (n, n))
+    return kg[..., None, None] * (eye_l - lz[..., :, None] * lz[..., None, :])
+
+
+def kinetic_energy_cross(hp, cfg: KernelConfig, xa, Zq, Zdq):
+    r"""cov(τ(x_a), T(q_z, dq_z)) for M kinetic-energy points, (n, M): the sparse L-GP's
+    kinetic inducing block in closed form (:func:`cross_covariance` is the definition).
+
+    As a function of the query, :math:`k_T = \tfrac12\dot q^\top M_z(q)\dot q` with
+    :math:`M_z = \tfrac12 h\,S\circ(v v^\top)`, v = dq_z; with :math:`\nabla_q h = -h r`,
+    :math:`r = \Lambda(q - q_z)`, the operator gives
+    :math:`M_z(\ddot q - (r\cdot\dot q)\dot q) + \tfrac12 r\,(\dot q^\top M_z\dot q)`.
+    """
+    if not cfg.closed_forms:
+        def one(qz, dqz):
+            FT = Functional(T=lambda f: f(qz, dqz)[..., None], V=None, F=None, E=None, size=1)
+            return cross_covariance(hp, cfg, torque_functional(*xa), FT)[:, 0]
+
+        return jax.vmap(one)(Zq, Zdq).T
+    q, u, w = xa
+    qz, v = Zq.T, Zdq.T  # features first (n, M)
+    S, lam, h, r, _ = _kinetic_parts(hp, cfg, q, qz, v, jnp.zeros_like(v))
+    u_, w_ = u[:, None], w[:, None]
+    w1 = w_ - jnp.sum(r * u_, axis=0, keepdims=True) * u_
+    Sw, Su = jnp.split(S @ jnp.concatenate([v * w1, v * u_], axis=-1), 2, axis=-1)  # (S∘vvᵀ)y = v∘S(v∘y)
+    quad = jnp.sum(u_ * v * Su, axis=0, keepdims=True)  # uᵀ(S∘vvᵀ)u
+    return 0.5 * h * (v * Sw + 0.5 * r * quad)
+
+
 def _torque_block_rest(hp, cfg: KernelConfig, xa, xb):
-    """The elastic potential (autodiff), friction and additive parts of :func:`static_torque_block`."""
+    """The friction and additive parts of :func:`static_torque_block`."""
     n = cfg.n_dof
     out = jnp.zeros((n, n), dtype=xa[0].dtype)
-    if cfg.elastic:
-        qa, qb = xa[0], xb[0]
-        out = out + apply_operators(lambda f: jax.jacfwd(f)(qa), lambda f: jax.jacfwd(f)(qb), potential_kernel(hp, cfg))
     Kf = friction_kernel(hp, cfg)
     if Kf is not None:
         out = out + Kf(xa[1], xb[1])

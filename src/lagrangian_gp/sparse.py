@@ -79,6 +79,7 @@ __all__ = [
     "InducingSizes",
     "select_inducing",
     "inducing_cross",
+    "inducing_torque_cross",
     "inducing_gram",
     "sparse_objective",
     "condition_sparse",
@@ -142,6 +143,35 @@ def inducing_cross(hp, cfg: KernelConfig, F: K.Functional, Z: dict):
         cols.append(jnp.transpose(blk, (1, 0, 2)).reshape(F.size, -1))
     if cfg.gravity_constraints:
         cols.append(K.cross_covariance(hp, cfg, F, K.virtual_functional(cfg.n_dof, hp["kin_chol"].dtype)))
+    return jnp.concatenate(cols, axis=1)
+
+
+def inducing_torque_cross(hp, cfg: KernelConfig, x, Z: dict):
+    """cov(τ(x), u), (n, m): :func:`inducing_cross` of the torque functional with the blocks in
+    closed form (kernels.kinetic_energy_cross, potential_torque_block; friction and additive
+    kernels are not differentiated) - the hot path of prediction, observers and the sparse
+    statistics; tested against :func:`inducing_cross`."""
+    if not cfg.closed_forms:
+        return inducing_cross(hp, cfg, K.torque_functional(*x), Z)
+    q, dq, _ = x
+    n = cfg.n_dof
+    Kf, Ke = K.friction_kernel(hp, cfg), K.additive_kernel(hp, cfg)
+    cols = []
+    for name, pts in Z.items():
+        sel = _block_columns(cfg, name)
+        if name == "kinetic":
+            cols.append(K.kinetic_energy_cross(hp, cfg, x, pts[:, :n], pts[:, n:]))
+            continue
+        if name == "potential":
+            blk = K.potential_torque_block(hp, cfg, q, pts)  # (M, n, n)
+        elif name == "friction":
+            blk = jax.vmap(lambda dqz: Kf(dq, dqz))(pts)
+        else:
+            blk = jax.vmap(lambda z: Ke(q, dq, z[:n], z[n:]))(pts)
+        blk = blk[..., sel]
+        cols.append(jnp.transpose(blk, (1, 0, 2)).reshape(n, -1))
+    if cfg.gravity_constraints:
+        cols.append(_model.virtual_cross(hp, cfg, x))
     return jnp.concatenate(cols, axis=1)
 
 
@@ -244,8 +274,7 @@ def _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approxi
     m = Lu.shape[0]
 
     def per_sample(q, dq, ddq, t, w):
-        tf = K.torque_functional(q, dq, ddq)
-        Kdu = inducing_cross(hp, cfg, tf, Z)  # (n, m)
+        Kdu = inducing_torque_cross(hp, cfg, (q, dq, ddq), Z)  # (n, m)
         V = jax.scipy.linalg.solve_triangular(Lu, Kdu.T, lower=True)  # (m, n)
         Lam = _model.noise_blocks(hp, cfg, prior, q[None], noise_tau, noise_ddq)[0]
         y = t - _model._prior_torque(prior, q, dq, ddq)
@@ -334,7 +363,7 @@ class SparseLagrangianGP(LagrangianGP):
     # the exact model's closed forms are sums over the training samples; here everything goes
     # through the inducing variables
     def _torque_cross(self, q, dq, ddq):
-        return self._cross(K.torque_functional(q, dq, ddq))
+        return inducing_torque_cross(self.hyperparameters, self.cfg, (q, dq, ddq), self.inducing)
 
     def _rest_gp(self, q, dq):
         return self._mean(K.gravity_functional(q)) + self._mean(K.friction_functional(dq)) + self._mean(K.additive_functional(q, dq))
