@@ -198,3 +198,30 @@ def test_theory_helpers_and_the_pd_correction():
     assert printed["alpha"] > 4 * cert["alpha"]  # the printed (35b) claims a rate no solution has
     with pytest.raises(ValueError, match="positive definite"):
         th.lemma3_bounds(-1.0, 20.0, 20.0)
+
+
+def test_pin_to_cpu_pins_every_thread_and_refuses_other_cores():
+    """Real-time deployment helper: run in a fresh process (pinning this one would slow the
+    rest of the tests), where every thread - XLA's pool included - ends on one core."""
+    import os
+    import subprocess
+    import sys
+
+    from lagrangian_gp.observer import pin_to_cpu
+
+    if not hasattr(os, "sched_setaffinity"):
+        pytest.skip("thread affinity is Linux-only")
+    with pytest.raises(ValueError, match="not available"):
+        pin_to_cpu(10_000)
+    code = (
+        "import os, jax.numpy as jnp\n"
+        "from lagrangian_gp.observer import pin_to_cpu\n"
+        "c = pin_to_cpu()\n"
+        "float(jnp.ones(3).sum())  # start JAX on the pinned core\n"
+        "cores = {frozenset(os.sched_getaffinity(int(t))) for t in os.listdir('/proc/self/task')}\n"
+        "assert cores == {frozenset({c})}, cores\n"
+        "print('pinned', c)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("pinned")
