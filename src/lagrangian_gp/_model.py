@@ -360,17 +360,6 @@ class LagrangianGP(eqx.Module):
         return mechanics.forward_dynamics(self._mass1(q), self._nonlinear1(q, dq), tau)
 
     # ------------------------------------------------------------------ public, batched API
-    def _call(self, name, core, **args):
-        names = list(args)
-        arrs = [as_state_array(f"{name}: {nm}", a, self.n_dof) for nm, a in args.items()]
-        if len({a.shape for a in arrs}) != 1:
-            raise ValueError(
-                f"{name}: inputs must have equal shapes, got "
-                + ", ".join(f"{nm}.shape={a.shape}" for nm, a in zip(names, arrs))
-            )
-        batched = arrs[0].ndim == 2
-        return _dispatch(core, self, batched, *arrs)
-
     def torque(self, q, dq, ddq) -> Gaussian:
         """Posterior of the latent joint torque τ(q, dq, ddq) (noise excluded) [Nm].
 
@@ -378,57 +367,57 @@ class LagrangianGP(eqx.Module):
             ``Gaussian(mean (…, n), cov (…, n, n))``: mean ``M̂ ddq + Ĉ dq + ĝ + τ̂_f + ê`` and
             the full torque covariance Σ_τ(x) used by the adaptive observers.
         """
-        return Gaussian(*self._call("torque", _torque_core, q=q, dq=dq, ddq=ddq))
+        return Gaussian(*_call(self, "torque", _torque_core, q=q, dq=dq, ddq=ddq))
 
     def torque_mean(self, q, dq, ddq):
         """Posterior-mean joint torque only, (…, n) [Nm]: what :meth:`torque` returns as
         ``mean``, without the covariance (the cheap path: one cross-covariance row block, no
         O(N²) product)."""
-        return self._call("torque_mean", _torque_mean_core, q=q, dq=dq, ddq=ddq)
+        return _call(self, "torque_mean", _torque_mean_core, q=q, dq=dq, ddq=ddq)
 
     def mass_matrix(self, q):
         """Posterior mean M̂(q) [kg m²], (…, n, n); symmetric by construction."""
-        return self._call("mass_matrix", _mass_core, q=q)
+        return _call(self, "mass_matrix", _mass_core, q=q)
 
     def mass_matrix_distribution(self, q) -> Gaussian:
         """Posterior of M̂(q): mean (…, n, n) and covariance of vec(M) (row-major), (…, n², n²)."""
-        return Gaussian(*self._call("mass_matrix_distribution", _mass_cov_core, q=q))
+        return Gaussian(*_call(self, "mass_matrix_distribution", _mass_cov_core, q=q))
 
     def coriolis_matrix(self, q, dq):
         """Posterior-mean Coriolis matrix Ĉ(q, dq) in Christoffel form, (…, n, n)."""
-        return self._call("coriolis_matrix", _coriolis_core, q=q, dq=dq)
+        return _call(self, "coriolis_matrix", _coriolis_core, q=q, dq=dq)
 
     def gravity(self, q):
         """Posterior-mean potential torque ĝ(q) = ∂(Ĝ + Û)/∂q [Nm], (…, n)."""
-        return self._call("gravity", _gravity_core, q=q)
+        return _call(self, "gravity", _gravity_core, q=q)
 
     def gravity_distribution(self, q) -> Gaussian:
         """Posterior of g(q): mean (…, n), covariance (…, n, n)."""
-        return Gaussian(*self._call("gravity_distribution", _gravity_cov_core, q=q))
+        return Gaussian(*_call(self, "gravity_distribution", _gravity_cov_core, q=q))
 
     def friction(self, dq):
         """Posterior-mean friction torque τ̂_f(dq) [Nm], (…, n)."""
-        return self._call("friction", _friction_core, dq=dq)
+        return _call(self, "friction", _friction_core, dq=dq)
 
     def friction_distribution(self, dq) -> Gaussian:
         """Posterior of τ_f(dq): mean (…, n), covariance (…, n, n)."""
-        return Gaussian(*self._call("friction_distribution", _friction_cov_core, dq=dq))
+        return Gaussian(*_call(self, "friction_distribution", _friction_cov_core, dq=dq))
 
     def additive_distribution(self, q, dq) -> Gaussian:
         """Posterior of the additive (transmission) GPs ê(q, dq): mean (…, n), cov (…, n, n)."""
-        return Gaussian(*self._call("additive_distribution", _additive_cov_core, q=q, dq=dq))
+        return Gaussian(*_call(self, "additive_distribution", _additive_cov_core, q=q, dq=dq))
 
     def kinetic_energy(self, q, dq):
         """Posterior-mean kinetic energy T̂(q, dq) [J], exactly quadratic in dq, shape (…)."""
-        return self._call("kinetic_energy", _kinetic_core, q=q, dq=dq)
+        return _call(self, "kinetic_energy", _kinetic_core, q=q, dq=dq)
 
     def potential_energy(self, q):
         """Posterior-mean potential energy Ĝ(q) + Û(q) [J], shape (…)."""
-        return self._call("potential_energy", _potential_core, q=q)
+        return _call(self, "potential_energy", _potential_core, q=q)
 
     def forward_dynamics(self, q, dq, tau):
         """Learned forward dynamics ddq = M̂⁻¹(τ − Ĉ dq − ĝ − τ̂_f − ê) [rad/s²], (…, n)."""
-        return self._call("forward_dynamics", _forward_core, q=q, dq=dq, tau=tau)
+        return _call(self, "forward_dynamics", _forward_core, q=q, dq=dq, tau=tau)
 
     def simulate(self, q0, dq0, *, dt: float, n_steps: int | None = None, tau=None):
         """Simulate the learned dynamics with RK4 (:func:`lagrangian_gp.mechanics.rk4_rollout`).
@@ -468,6 +457,23 @@ class LagrangianGP(eqx.Module):
         from ._io import save_model
 
         save_model(self, path, overwrite=overwrite, extra=extra)
+
+
+def _call(model, name, core, **args):
+    """Check the inputs of a public method and dispatch its jitted core, single or batched.
+
+    A module-level function, not a method: every method looked up on an equinox module builds
+    a bound-method module (≈ 30 µs measured), which a single-sample call would pay twice."""
+    names = list(args)
+    n = model.cfg.n_dof
+    arrs = [as_state_array(f"{name}: {nm}", a, n) for nm, a in args.items()]
+    if len({a.shape for a in arrs}) != 1:
+        raise ValueError(
+            f"{name}: inputs must have equal shapes, got "
+            + ", ".join(f"{nm}.shape={a.shape}" for nm, a in zip(names, arrs))
+        )
+    batched = arrs[0].ndim == 2
+    return _dispatch(core, model, batched, *arrs)
 
 
 def _mk(fn):
