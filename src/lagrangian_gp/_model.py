@@ -197,8 +197,9 @@ class LagrangianGP(eqx.Module):
     chol_inv: jax.Array
     meta: str = eqx.field(static=True, default="{}")
     cov_blocks: tuple | None = None
-    """Block rows of the lower-triangular ``chol_inv``, transposed (:func:`triangle_blocks`), or
-    None: the covariance product then reads only the triangle (measured 1.8x faster)."""
+    """Block rows of the lower-triangular ``chol_inv``, transposed (:func:`triangle_blocks`): the
+    covariance product then reads only the triangle (measured 1.8x faster). None (the sparse
+    model, or above ``COV_BLOCKS_MAX_N`` observations): the full ``chol_inv`` is used."""
 
     @property
     def n_dof(self) -> int:
@@ -219,7 +220,8 @@ class LagrangianGP(eqx.Module):
         return self.q, self.dq, self.ddq
 
     def _torque_cross(self, q, dq, ddq):
-        """cov(τ(x), all observations), (n, N): closed-form blocks (:func:`kernels.torque_cross_block`)."""
+        """cov(τ(x), all observations), (n, N): :func:`kernels.torque_cross_block` over the data
+        (closed form unless ``cfg.closed_forms`` is False) and the virtual observations."""
         hp, cfg, x = self.hyperparameters, self.cfg, (q, dq, ddq)
         blocks = K.torque_cross_block(hp, cfg, x, self._X)  # (D, n, n)
         C = jnp.transpose(blocks, (1, 0, 2)).reshape(cfg.n_dof, -1)
@@ -289,9 +291,9 @@ class LagrangianGP(eqx.Module):
 
     def _mass1(self, q):
         # M̂ = ∂²T̂/∂dq² of the posterior kinetic energy: the training-side operator contracted
-        # with α first, in closed form (kinetic_data_mass); symmetric by construction
-        # mirror the upper triangle: exactly symmetric whatever XLA fuses (0.5 (m + mᵀ) was
-        # not, under vmap: different instruction sequences for m_ij and m_ji, FMA contraction)
+        # with α first (kinetic_data_mass). The upper triangle is mirrored so that M̂ is exactly
+        # symmetric whatever XLA fuses (0.5 (m + mᵀ) was not, under vmap: m_ij and m_ji came
+        # from different instruction sequences - vector lanes, FMA contraction)
         m = self._with_prior(self._mass_gp(q), "mass_matrix", q)
         return _mirror_upper(m)
 

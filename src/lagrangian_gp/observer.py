@@ -68,7 +68,7 @@ def pin_to_cpu(cpu: int | None = None) -> int:
 
     On a small machine XLA otherwise hands independent parts of one observer step to another
     core and waits for it; measured on 2 cores: the Σ-adaptive PD-MO step of a D = 100 iiwa
-    L-GP takes 516 µs median pinned against 685 µs unpinned (``benchmarks/observer_speed.py``).
+    L-GP takes 492 µs median pinned against 737 µs unpinned (``benchmarks/observer_speed.py``).
     Batch work (fitting, ``observer.run`` over a log) is faster unpinned.
 
     Args:

@@ -4,9 +4,11 @@ r"""Sparse L-GP: inducing variables in the Lagrangian's input space, learning fr
 The exact L-GP conditions on ``D·n`` torque observations and costs O((D n)³). The sparse L-GP
 summarises the latent energies by *inducing variables* - linear functionals of the same latent
 GPs at inducing inputs in (q, dq) - and lets every torque sample inform them through the same
-Euler-Lagrange operator. All covariances with inducing variables come from
-:func:`lagrangian_gp.kernels.cross_covariance` (autodiff of the scalar kernels; only the
-torque-torque prior block K_dd uses the tested closed form), and the posterior keeps the
+Euler-Lagrange operator. All covariances with inducing variables are defined by
+:func:`lagrangian_gp.kernels.cross_covariance` (autodiff of the scalar kernels); the hot ones -
+the torque-inducing block (:func:`inducing_torque_cross`) and the torque-torque prior block
+K_dd - are evaluated in closed form unless ``KernelConfig.closed_forms`` is False (tested
+against autodiff). The posterior keeps the
 L-GP's structure: :math:`\hat M` is the dq-Hessian of one posterior kinetic energy (symmetric),
 :math:`\hat C` is its Christoffel form (:math:`\dot{\hat M}-2\hat C` skew), and the split into
 :math:`\hat M, \hat C, \hat g, \hat\tau_f, \hat e` and the torque covariance Σ_τ(x) for the
