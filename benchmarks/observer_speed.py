@@ -19,6 +19,7 @@ Usage: python benchmarks/observer_speed.py [--steps 2000] [--seconds 50]
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -114,7 +115,7 @@ def main():
         write_json(res, args.out)
         return
 
-    res = {"pinned_cpu": sorted(__import__("os").sched_getaffinity(0))[0]}
+    res = {"pinned_cpu": sorted(os.sched_getaffinity(0))[0]}
     stream("_pinned")
     # where the adaptive step's time goes (each part jitted alone, pinned)
     q, dq, ddq = (jnp.asarray(a[7]) for a in (qt, dqt, ddqt))

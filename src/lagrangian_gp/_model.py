@@ -256,15 +256,31 @@ class LagrangianGP(eqx.Module):
         cov = prior_cov - B @ B.T
         return C @ self.alpha, 0.5 * (cov + cov.T)
 
+    @property
+    def _sums_over_data(self) -> bool:
+        """Whether the posterior means are closed-form sums over the training samples
+        (``alpha`` weights the torque observations); otherwise autodiff of the functionals."""
+        return self.cfg.closed_forms
+
+    @property
+    def _alpha_data(self):
+        """The weights of the torque observations, (D, n) (the virtual ones follow in ``alpha``)."""
+        D, n = self.q.shape
+        return self.alpha[: D * n].reshape(D, n)
+
     def _kinetic_gp(self, q, dq):
-        """GP part of T̂(q, dq) = ½ dqᵀ M̂_gp(q) dq (exactly quadratic; virtual observations
-        of the potential do not enter)."""
-        return 0.5 * dq @ self._mass_gp(q) @ dq
+        """GP part of T̂(q, dq), exactly quadratic in dq (virtual observations of the potential
+        do not enter)."""
+        if self._sums_over_data:
+            return 0.5 * dq @ self._mass_gp(q) @ dq
+        return self._mean(K.Functional(T=lambda f: f(q, dq)[..., None], V=None, F=None, E=None, size=1))[0]
 
     def _mass_gp(self, q):
-        """GP part of M̂(q) in closed form (:func:`kernels.kinetic_data_mass`), O(D n²)."""
-        D, n = self.q.shape
-        return K.kinetic_data_mass(self.hyperparameters, self.cfg, q, self._X, self.alpha[: D * n].reshape(D, n))
+        """GP part of M̂(q) = ∂²T̂/∂dq²: closed form (:func:`kernels.kinetic_data_mass`, O(D n²)),
+        or the Hessian of the contracted scalar T̂ (~6x cheaper than the vec-M functional)."""
+        if self._sums_over_data:
+            return K.kinetic_data_mass(self.hyperparameters, self.cfg, q, self._X, self._alpha_data)
+        return jax.hessian(self._kinetic_gp, argnums=1)(q, jnp.zeros_like(q))
 
     def _potential_gp(self, q):
         F = K.Functional(T=None, V=lambda f: f(q)[..., None], F=None, E=None, size=1)
@@ -334,13 +350,12 @@ class LagrangianGP(eqx.Module):
         """GP part of ĝ + τ̂_f + ê: the non-inertial blocks (:func:`kernels.static_torque_block`)
         over the data and the virtual observations, contracted with α - one pass."""
         hp, cfg = self.hyperparameters, self.cfg
-        if not cfg.closed_forms:
-            return self._mean(K.gravity_functional(q)) + self._mean(K.friction_functional(dq)) + self._mean(K.additive_functional(q, dq))
-        D, n = self.q.shape
+        if not self._sums_over_data:
+            return self._mean(K.static_functional(q, dq))
         blocks = K.static_torque_block(hp, cfg, (q, dq), (self.q, self.dq))  # (D, n, n)
-        out = jnp.einsum("dik,dk->i", blocks, self.alpha[: D * n].reshape(D, n))
+        out = jnp.einsum("dik,dk->i", blocks, self._alpha_data)
         if cfg.gravity_constraints:
-            out = out + virtual_cross(hp, cfg, (q, dq)) @ self.alpha[D * n :]
+            out = out + virtual_cross(hp, cfg, (q, dq)) @ self.alpha[self._alpha_data.size :]
         return out
 
     def _rest1(self, q, dq):

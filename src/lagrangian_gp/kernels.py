@@ -53,6 +53,7 @@ __all__ = [
     "apply_operators",
     "cross_covariance",
     "torque_functional",
+    "static_functional",
     "torque_cross_block",
     "static_torque_block",
     "potential_torque_block",
@@ -365,6 +366,12 @@ def torque_functional(q, dq, ddq) -> Functional:
     )
 
 
+def static_functional(q, dq) -> Functional:
+    r"""The non-inertial torque :math:`\nabla V + \tau_f + e` at (q, dq): the torque functional
+    without its kinetic part (:func:`static_torque_block`)."""
+    return Functional(T=None, V=lambda f: jax.jacfwd(f)(q), F=dq, E=(q, dq), size=q.shape[-1])
+
+
 def mass_functional(q) -> Functional:
     """vec(M(q)) = vec(∂²T/∂dq²), row-major, size N²."""
     n = q.shape[-1]
@@ -444,20 +451,27 @@ def _batched(f, xb):
     return jax.vmap(f)(*xb) if xb[0].ndim > 1 else f(*xb)
 
 
+def _as_batch(f, xb):
+    """Evaluate the batch-only closed form ``f(xb)`` (each array (B, n), result (B, ...)) for one
+    sample or a batch: a single sample goes through as a batch of one."""
+    if xb[0].ndim > 1:
+        return f(xb)
+    return f(tuple(a[None] for a in xb))[0]
+
+
 def _kinetic_parts(hp, cfg: KernelConfig, q, qd, dqd, ddqd):
     """S, Λ = 1/ℓ², h = k_SE(q, q_d), r = Λ(q − q_d) and b = ddq_d + (r·dq_d) dq_d.
 
-    Features first: ``q`` is (n,), the data ``qd, dqd, ddqd`` are (n, ...) (any trailing batch
-    axes); h is (1, ...), r and b are (n, ...)."""
+    Features first: ``q`` is (n,), the data ``qd, dqd, ddqd`` are (n, B); h is (1, B), r and b
+    are (n, B), Λ is (n, 1)."""
     n = cfg.n_dof
     L = tril_from_vector(hp["kin_chol"], n)
     S = L @ L.T
-    ls = hp["kin_ls"]
-    ls_ = ls.reshape(ls.shape + (1,) * (qd.ndim - 1))
-    z = (q.reshape((n,) + (1,) * (qd.ndim - 1)) - qd) / ls_
+    ls = hp["kin_ls"][:, None]  # (1, 1) shared or (n, 1) ARD
+    z = (q[:, None] - qd) / ls
     h = jnp.exp(-0.5 * jnp.sum(z * z, axis=0, keepdims=True))
-    lam = jnp.broadcast_to(1.0 / (ls * ls), (n,))
-    r = z / ls_
+    lam = jnp.broadcast_to(1.0 / (ls * ls), (n, 1))
+    r = z / ls
     b = ddqd + jnp.sum(r * dqd, axis=0, keepdims=True) * dqd
     return S, lam, h, r, b
 
@@ -501,7 +515,7 @@ def kinetic_data_mass(hp, cfg: KernelConfig, q, X, A):
 
 
 def _kinetic_torque_block(hp, cfg: KernelConfig, xa, xb):
-    r"""cov(𝓛_{x_a} T, 𝓛_{x_b} T) in closed form, (..., n, n); ``xb`` may carry leading batch axes.
+    r"""cov(𝓛_{x_a} T, 𝓛_{x_b} T) in closed form for a batch ``xb`` (each (B, n)): (B, n, n).
 
     Column k is the query-side operator applied to :math:`\tfrac12\dot q^\top M_k(q)\dot q`
     (:func:`kinetic_data_mass` with :math:`a = e_k`): :math:`M_k\ddot q + \dot M_k\dot q
@@ -516,36 +530,30 @@ def _kinetic_torque_block(hp, cfg: KernelConfig, xa, xb):
               - \tfrac12(v\circ S(v\circ w'))r^\top - \tfrac12(v\circ s)(\Lambda u)^\top
               + \tfrac12 r\pi^\top - \tfrac12(\Lambda v)(u\circ s)^\top\Big]
 
-    For a batch of data it works features first, (n, n, B), so that XLA vectorises along the
-    batch (measured 1.4x faster than batch-first for D = 100), with the data-side products as
-    one GEMM with S.
+    It works features first, (n, n, B), so that XLA vectorises along the batch (measured 1.4x
+    faster than batch-first for D = 100), with the data-side products as one GEMM with S.
     """
-    q, u, w = xa
-    batched = xb[0].ndim > 1
-    qd, v, ddqd = (a.T for a in xb) if batched else xb  # features first: (n, B)
-    S, lam, h, r, b = _kinetic_parts(hp, cfg, q, qd, v, ddqd)
-    ex = (slice(None),) + (None,) * (qd.ndim - 1)  # (n,) -> (n, 1...) against the data
-    u_, w_, lam_ = u[ex], w[ex], lam[ex]
-    w1 = w_ - jnp.sum(r * u_, axis=0, keepdims=True) * u_
-    beta = jnp.sum(lam_ * u_ * v, axis=0, keepdims=True) * v
-    # the four products with S in one GEMM: columns b∘w' + β∘u, v∘w', v∘u, b∘u
-    P = S @ jnp.concatenate([b * w1 + beta * u_, v * w1, v * u_, b * u_], axis=-1) if batched else \
-        S @ jnp.stack([b * w1 + beta * u_, v * w1, v * u_, b * u_], axis=-1)
-    P0, P1, s, P3 = jnp.split(P, 4, axis=-1) if batched else (P[:, 0], P[:, 1], P[:, 2], P[:, 3])
-    c = jnp.sum(v * u_ * s, axis=0, keepdims=True)
-    pi = u_ * P3 - 0.5 * c * r
-    # out[i, k, ...]
+    q, u, w = (a[:, None] for a in xa)  # (n, 1) against the data
+    qd, v, ddqd = (a.T for a in xb)  # features first: (n, B)
+    S, lam, h, r, b = _kinetic_parts(hp, cfg, xa[0], qd, v, ddqd)
+    w1 = w - jnp.sum(r * u, axis=0, keepdims=True) * u
+    beta = jnp.sum(lam * u * v, axis=0, keepdims=True) * v
+    # the four products with S in one GEMM: b∘w' + β∘u, v∘w', v∘u, b∘u side by side
+    P0, P1, s, P3 = jnp.split(S @ jnp.concatenate([b * w1 + beta * u, v * w1, v * u, b * u], axis=1), 4, axis=1)
+    c = jnp.sum(v * u * s, axis=0, keepdims=True)
+    pi = u * P3 - 0.5 * c * r
+    # out[i, k, B]
     outer = 0.5 * (
         -(v * P1)[:, None] * r[None]
-        - (v * s)[:, None] * (lam * u)[(None, slice(None)) + (None,) * (qd.ndim - 1)]
+        - (v * s)[:, None] * (lam * u)[None]
         + r[:, None] * pi[None]
-        - (lam_ * v)[:, None] * (u_ * s)[None]
+        - (lam * v)[:, None] * (u * s)[None]
     )
-    had = 0.5 * S[(slice(None), slice(None)) + (None,) * (qd.ndim - 1)] * (b[:, None] * w1[None] + beta[:, None] * u_[None])
-    dvec = 0.5 * P0 + 0.25 * c * lam_
-    eye = jnp.eye(q.shape[-1], dtype=q.dtype)[(slice(None), slice(None)) + (None,) * (qd.ndim - 1)]
-    out = h[None] * (eye * dvec[None] + had + outer)  # (n, n, ...)
-    return jnp.moveaxis(out, (0, 1), (-2, -1)) if batched else out
+    had = 0.5 * S[:, :, None] * (b[:, None] * w1[None] + beta[:, None] * u[None])
+    dvec = 0.5 * P0 + 0.25 * c * lam
+    eye = jnp.eye(cfg.n_dof, dtype=q.dtype)[:, :, None]
+    out = h[None] * (eye * dvec[None] + had + outer)
+    return jnp.moveaxis(out, 2, 0)  # (B, n, n)
 
 
 def torque_cross_block(hp, cfg: KernelConfig, xa, xb):
@@ -557,7 +565,7 @@ def torque_cross_block(hp, cfg: KernelConfig, xa, xb):
     """
     if not cfg.closed_forms:
         return _batched(lambda *x: cross_covariance(hp, cfg, torque_functional(*xa), torque_functional(*x)), xb)
-    return _kinetic_torque_block(hp, cfg, xa, xb) + static_torque_block(hp, cfg, xa[:2], xb[:2])
+    return _as_batch(lambda xb: _kinetic_torque_block(hp, cfg, xa, xb) + static_torque_block(hp, cfg, xa[:2], xb[:2]), xb)
 
 
 def static_torque_block(hp, cfg: KernelConfig, xa, xb):
@@ -570,14 +578,8 @@ def static_torque_block(hp, cfg: KernelConfig, xa, xb):
     and additive GPs are not differentiated in either form.
     """
     if not cfg.closed_forms:
-        def static(q, dq):
-            return Functional(T=None, V=lambda f: jax.jacfwd(f)(q), F=dq, E=(q, dq), size=q.shape[-1])
-
-        return _batched(lambda *x: cross_covariance(hp, cfg, static(*xa), static(*x)), xb)
-    if xb[0].ndim > 1:  # a batch of data samples: the SE part broadcasts, the rest vmaps
-        out = jax.vmap(lambda *x: _torque_block_rest(hp, cfg, xa, x))(*xb)
-    else:
-        out = _torque_block_rest(hp, cfg, xa, xb)
+        return _batched(lambda *x: cross_covariance(hp, cfg, static_functional(*xa), static_functional(*x)), xb)
+    out = _batched(lambda *x: _torque_block_rest(hp, cfg, xa, x), xb)  # friction, additive: no derivatives
     if cfg.gravity or cfg.elastic:
         out = out + potential_torque_block(hp, cfg, xa[0], xb[0])
     return out
@@ -588,22 +590,18 @@ def potential_torque_block(hp, cfg: KernelConfig, qa, qb):
     the gravitational SE, :math:`\sigma_g^2 k_{SE}[\Lambda_g - \Lambda_g z(\Lambda_g z)^\top]`,
     z = q_a − q_b; the elastic quadratic form by autodiff."""
     n = cfg.n_dof
-    if not cfg.closed_forms:
+    if not cfg.closed_forms or cfg.elastic:
         return _batched(lambda qb1: cross_covariance(hp, cfg, gravity_functional(qa), gravity_functional(qb1)), (qb,))
-    if cfg.elastic:
-        def one(qb1):
-            return apply_operators(lambda f: jax.jacfwd(f)(qa), lambda f: jax.jacfwd(f)(qb1), potential_kernel(hp, cfg))
-
-        return jax.vmap(one)(qb) if qb.ndim > 1 else one(qb)
     if not cfg.gravity:
         return jnp.zeros(qb.shape[:-1] + (n, n), dtype=qa.dtype)
-    lead = (1,) * (qb.ndim - 1)
-    lg = (1.0 / hp["grav_ls"] ** 2).reshape(lead + (n,))
-    z = qa.reshape(lead + (n,)) - qb
-    kg = hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(z * z * lg, axis=-1))
-    lz = lg * z
-    eye_l = jnp.diag(lg.reshape(n)).reshape(lead + (n, n))
-    return kg[..., None, None] * (eye_l - lz[..., :, None] * lz[..., None, :])
+
+    def se_hessian(qb):  # (B, n)
+        lg = (1.0 / hp["grav_ls"] ** 2)[None]  # (1, n)
+        lz = lg * (qa[None] - qb)
+        kg = hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(lz * (qa[None] - qb), axis=-1))
+        return kg[:, None, None] * (jnp.diag(lg[0])[None] - lz[:, :, None] * lz[:, None, :])
+
+    return _as_batch(lambda xb: se_hessian(xb[0]), (qb,))
 
 
 def kinetic_energy_cross(hp, cfg: KernelConfig, xa, Zq, Zdq):
@@ -621,13 +619,12 @@ def kinetic_energy_cross(hp, cfg: KernelConfig, xa, Zq, Zdq):
             return cross_covariance(hp, cfg, torque_functional(*xa), FT)[:, 0]
 
         return jax.vmap(one)(Zq, Zdq).T
-    q, u, w = xa
+    u, w = xa[1][:, None], xa[2][:, None]
     qz, v = Zq.T, Zdq.T  # features first (n, M)
-    S, lam, h, r, _ = _kinetic_parts(hp, cfg, q, qz, v, jnp.zeros_like(v))
-    u_, w_ = u[:, None], w[:, None]
-    w1 = w_ - jnp.sum(r * u_, axis=0, keepdims=True) * u_
-    Sw, Su = jnp.split(S @ jnp.concatenate([v * w1, v * u_], axis=-1), 2, axis=-1)  # (S∘vvᵀ)y = v∘S(v∘y)
-    quad = jnp.sum(u_ * v * Su, axis=0, keepdims=True)  # uᵀ(S∘vvᵀ)u
+    S, _, h, r, _ = _kinetic_parts(hp, cfg, xa[0], qz, v, jnp.zeros_like(v))
+    w1 = w - jnp.sum(r * u, axis=0, keepdims=True) * u
+    Sw, Su = jnp.split(S @ jnp.concatenate([v * w1, v * u], axis=1), 2, axis=1)  # (S∘vvᵀ)y = v∘S(v∘y)
+    quad = jnp.sum(u * v * Su, axis=0, keepdims=True)  # uᵀ(S∘vvᵀ)u
     return 0.5 * h * (v * Sw + 0.5 * r * quad)
 
 

@@ -362,23 +362,12 @@ class SparseLagrangianGP(LagrangianGP):
     def _cross(self, F: K.Functional):
         return inducing_cross(self.hyperparameters, self.cfg, F, self.inducing)
 
-    # the exact model's closed forms are sums over the training samples; here everything goes
-    # through the inducing variables
+    @property
+    def _sums_over_data(self) -> bool:
+        return False  # alpha weights the inducing variables: the means go through _cross
+
     def _torque_cross(self, q, dq, ddq):
         return inducing_torque_cross(self.hyperparameters, self.cfg, (q, dq, ddq), self.inducing)
-
-    def _rest_gp(self, q, dq):
-        return self._mean(K.gravity_functional(q)) + self._mean(K.friction_functional(dq)) + self._mean(K.additive_functional(q, dq))
-
-    def _kinetic_gp(self, q, dq):
-        F = K.Functional(T=lambda f: f(q, dq)[..., None], V=None, F=None, E=None, size=1)
-        return self._mean(F)[0]
-
-    def _mass_gp(self, q):
-        # ∂²T̂/∂dq² of the posterior kinetic energy (contracting with alpha first, then one
-        # Hessian of the scalar: ~6x cheaper than the vec-M functional, same numbers)
-        m = jax.hessian(self._kinetic_gp, argnums=1)(q, jnp.zeros_like(q))
-        return 0.5 * (m + m.T)
 
     def with_data(self, q, dq, ddq, tau) -> "SparseLagrangianGP":
         """The same kernel, hyperparameters, prior, noise, inducing inputs and approximation
