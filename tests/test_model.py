@@ -294,3 +294,25 @@ def test_closed_form_posterior_paths_equal_the_autodiff_functionals(two_link_mod
     terms = [jax.vmap(m.observer_terms)(jnp.asarray(q), jnp.asarray(dq)) for m in (model, auto)]
     for a, b in zip(*terms):
         np.testing.assert_allclose(a, b, atol=1e-11 * max(1.0, float(np.abs(b).max())))
+
+
+def test_public_methods_are_plain_callables(two_link_model, query_states):
+    """The public queries look up as plain partials (not equinox BoundMethod modules, ≈ 30 µs
+    each) and keep their names, docs and signatures for users and the API docs."""
+    import functools
+    import inspect
+
+    from lagrangian_gp.segp import StandardGP
+
+    m, _ = two_link_model
+    LagrangianGP = lgp.LagrangianGP
+    for name in ("torque", "torque_mean", "mass_matrix", "coriolis_matrix", "gravity", "friction",
+                 "forward_dynamics", "kinetic_energy", "potential_energy", "mass_matrix_distribution"):
+        bound = getattr(m, name)
+        assert isinstance(bound, functools.partial) and bound.args == (m,), name
+        assert getattr(LagrangianGP, name).__doc__ and getattr(LagrangianGP, name).__name__ == name
+        assert "self" not in inspect.signature(bound).parameters
+    assert list(inspect.signature(LagrangianGP.torque).parameters) == ["self", "q", "dq", "ddq"]
+    assert isinstance(StandardGP.__dict__["torque"].__get__(object()), functools.partial)
+    q, dq, ddq = (a[0] for a in query_states)
+    np.testing.assert_array_equal(m.torque(q, dq, ddq).mean, LagrangianGP.torque(m, q, dq, ddq).mean)

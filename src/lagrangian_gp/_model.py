@@ -14,6 +14,7 @@ G(0) = 0, ∇G(0) = 0 of the residual potential (when enabled).
 
 from __future__ import annotations
 
+import functools
 import json
 from typing import NamedTuple
 
@@ -38,6 +39,23 @@ class Gaussian(NamedTuple):
     """Posterior mean."""
     cov: jax.Array
     """Posterior covariance (per sample for batched queries)."""
+
+
+class _plain_method:
+    """A method whose lookup on an instance is a ``functools.partial`` (≈ 1 µs), not equinox's
+    ``BoundMethod`` module (≈ 30 µs pinned, measured; equinox wraps every bound method so that
+    it is a pytree). For the public query methods, which a 1 kHz loop calls once per sample;
+    they are never passed to a JAX transform themselves (their jitted cores are)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+        functools.update_wrapper(self, fn)
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else functools.partial(self.fn, obj)
+
+    def __call__(self, *args, **kwargs):
+        return self.fn(*args, **kwargs)
 
 
 def _torque_f(x):
@@ -377,6 +395,7 @@ class LagrangianGP(eqx.Module):
         return mechanics.forward_dynamics(self._mass1(q), self._nonlinear1(q, dq), tau)
 
     # ------------------------------------------------------------------ public, batched API
+    @_plain_method
     def torque(self, q, dq, ddq) -> Gaussian:
         """Posterior of the latent joint torque τ(q, dq, ddq) (noise excluded) [Nm].
 
@@ -386,52 +405,64 @@ class LagrangianGP(eqx.Module):
         """
         return Gaussian(*_call(self, "torque", _torque_core, q=q, dq=dq, ddq=ddq))
 
+    @_plain_method
     def torque_mean(self, q, dq, ddq):
         """Posterior-mean joint torque only, (…, n) [Nm]: what :meth:`torque` returns as
         ``mean``, without the covariance (the cheap path: one cross-covariance row block, no
         O(N²) product)."""
         return _call(self, "torque_mean", _torque_mean_core, q=q, dq=dq, ddq=ddq)
 
+    @_plain_method
     def mass_matrix(self, q):
         """Posterior mean M̂(q) [kg m²], (…, n, n); symmetric by construction."""
         return _call(self, "mass_matrix", _mass_core, q=q)
 
+    @_plain_method
     def mass_matrix_distribution(self, q) -> Gaussian:
         """Posterior of M̂(q): mean (…, n, n) and covariance of vec(M) (row-major), (…, n², n²)."""
         return Gaussian(*_call(self, "mass_matrix_distribution", _mass_cov_core, q=q))
 
+    @_plain_method
     def coriolis_matrix(self, q, dq):
         """Posterior-mean Coriolis matrix Ĉ(q, dq) in Christoffel form, (…, n, n)."""
         return _call(self, "coriolis_matrix", _coriolis_core, q=q, dq=dq)
 
+    @_plain_method
     def gravity(self, q):
         """Posterior-mean potential torque ĝ(q) = ∂(Ĝ + Û)/∂q [Nm], (…, n)."""
         return _call(self, "gravity", _gravity_core, q=q)
 
+    @_plain_method
     def gravity_distribution(self, q) -> Gaussian:
         """Posterior of g(q): mean (…, n), covariance (…, n, n)."""
         return Gaussian(*_call(self, "gravity_distribution", _gravity_cov_core, q=q))
 
+    @_plain_method
     def friction(self, dq):
         """Posterior-mean friction torque τ̂_f(dq) [Nm], (…, n)."""
         return _call(self, "friction", _friction_core, dq=dq)
 
+    @_plain_method
     def friction_distribution(self, dq) -> Gaussian:
         """Posterior of τ_f(dq): mean (…, n), covariance (…, n, n)."""
         return Gaussian(*_call(self, "friction_distribution", _friction_cov_core, dq=dq))
 
+    @_plain_method
     def additive_distribution(self, q, dq) -> Gaussian:
         """Posterior of the additive (transmission) GPs ê(q, dq): mean (…, n), cov (…, n, n)."""
         return Gaussian(*_call(self, "additive_distribution", _additive_cov_core, q=q, dq=dq))
 
+    @_plain_method
     def kinetic_energy(self, q, dq):
         """Posterior-mean kinetic energy T̂(q, dq) [J], exactly quadratic in dq, shape (…)."""
         return _call(self, "kinetic_energy", _kinetic_core, q=q, dq=dq)
 
+    @_plain_method
     def potential_energy(self, q):
         """Posterior-mean potential energy Ĝ(q) + Û(q) [J], shape (…)."""
         return _call(self, "potential_energy", _potential_core, q=q)
 
+    @_plain_method
     def forward_dynamics(self, q, dq, tau):
         """Learned forward dynamics ddq = M̂⁻¹(τ − Ĉ dq − ĝ − τ̂_f − ê) [rad/s²], (…, n)."""
         return _call(self, "forward_dynamics", _forward_core, q=q, dq=dq, tau=tau)

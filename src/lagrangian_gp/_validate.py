@@ -22,7 +22,7 @@ def as_state_array(name: str, x, n_dof: int | None, *, allow_batch: bool = True)
             f"{name} has {arr.shape[-1]} joints (shape {arr.shape}) but the model has "
             f"n_dof={n_dof}. Pass one column per joint."
         )
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ValueError(
             f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)}). "
@@ -67,7 +67,7 @@ def as_noise(name: str, value, n_dof: int) -> np.ndarray:
             f"{name} must be a variance (scalar), a diagonal (n_dof,) or a covariance "
             f"(n_dof, n_dof) = ({n_dof}, {n_dof}); got shape {arr.shape}."
         )
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or inf: {arr.tolist()}.")
     if not np.allclose(arr, arr.T):
         raise ValueError(f"{name} must be symmetric, got {arr.tolist()}.")

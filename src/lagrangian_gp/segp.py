@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._model import Gaussian
+from ._model import Gaussian, _plain_method
 from ._validate import as_data, as_state_array
 from .fit import _lbfgs, pack, unpack
 from .kernels import ParamSpec
@@ -62,6 +62,7 @@ class StandardGP(eqx.Module):
             mean = mean + self.prior.torque(q, dq, ddq)
         return mean, jnp.diag(jnp.maximum(var, 0.0))
 
+    @_plain_method
     def torque(self, q, dq, ddq) -> Gaussian:
         """Posterior of the joint torque [Nm]; covariance diagonal (independent joints)."""
         arrs = [as_state_array(f"torque: {nm}", a, self.n_dof) for nm, a in zip(("q", "dq", "ddq"), (q, dq, ddq))]
@@ -73,8 +74,10 @@ class StandardGP(eqx.Module):
         return Gaussian(*_single(self, *args))
 
 
-_single = eqx.filter_jit(lambda m, q, dq, ddq: m._torque1(q, dq, ddq))
-_batched = eqx.filter_jit(jax.vmap(lambda m, q, dq, ddq: m._torque1(q, dq, ddq), in_axes=(None, 0, 0, 0)))
+# plain jax.jit as for the L-GP (every leaf is an array or a Python number): the timing
+# comparisons of Fig. 12 then pay the same dispatch for both models
+_single = jax.jit(lambda m, q, dq, ddq: m._torque1(q, dq, ddq))
+_batched = jax.jit(jax.vmap(lambda m, q, dq, ddq: m._torque1(q, dq, ddq), in_axes=(None, 0, 0, 0)))
 
 
 def fit_standard_gp(q, dq, ddq, tau, *, prior=None, max_iter: int = 300, jitter: float = 1e-8):
