@@ -140,8 +140,15 @@ def test_sparse_fit_uses_every_sample(logs, fitted, capsys):
     late = R[:, 0] > R[-1, 0] - 0.5
     np.testing.assert_allclose(R[late, 1:3].mean(axis=0), [1.0, -0.5], atol=0.35)
     capsys.readouterr()
+    assert extra["sparse"]["inducing"] == "4" and extra["sparse"]["inducing_sizes"]["kinetic"] == 4
+    capsys.readouterr()
     assert main([*args[:4], "--model", "gp", "--sparse", "4", "--out", str(logs / "y.npz")]) == 1
     assert "--sparse needs --model lgp" in capsys.readouterr().err
+    for bad in ("0", "4,4", "20,5,x,5", "20,0,5,5"):  # refused before any log is read or fit started
+        assert main([*args, "--sparse", bad, "--out", str(logs / "y.npz")]) == 1
+        err = capsys.readouterr().err
+        assert "--sparse" in err and "inducing" in err, err
+    assert not (logs / "y.npz").exists()
 
 
 def test_model_file_loads_in_a_fresh_process(logs, fitted):

@@ -214,7 +214,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--noise-tau", type=float, default=0.1, help="torque-noise variance [Nm^2] (default 0.1)")
     f.add_argument("--noise-ddq", type=float, default=0.1, help="acceleration-noise variance (default 0.1)")
     f.add_argument("--method", choices=("lsq", "mll"), default="lsq", help="lgp hyperparameters (default lsq)")
-    f.add_argument("--sparse", type=int, metavar="M", help="lgp: then a sparse L-GP with M inducing inputs per block on ALL samples")
+    f.add_argument("--sparse", metavar="M|K,P,F,A",
+                   help="lgp: then a sparse L-GP on ALL samples, with M inducing inputs per block or K,P,F,A "
+                        "(kinetic, potential, friction, additive), e.g. 20 or 20,5,5,5")
     f.add_argument("--approximation", choices=("vfe", "fitc"), default="vfe", help="sparse L-GP approximation (default vfe)")
     f.add_argument("--max-iter", type=int, default=50, help="L-BFGS iterations (default 50)")
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")

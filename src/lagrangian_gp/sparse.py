@@ -215,6 +215,30 @@ class InducingSizes:
             raise ValueError(f"the number of inducing inputs must be >= 1, got {M}.")
         return cls(kinetic=M, potential=M, friction=max(1, math.ceil(M / 2)), additive=M)
 
+    @classmethod
+    def parse(cls, spec, cfg: KernelConfig | None = None) -> "InducingSizes":
+        """An :class:`InducingSizes` from ``M`` (an int or ``"20"``: :meth:`from_total`) or
+        ``"K,P,F,A"`` (kinetic, potential, friction, additive inputs, e.g. ``"20,5,5,5"``: 113
+        inducing variables on the 7-joint iiwa instead of 298, see the README's scale section)."""
+        if isinstance(spec, InducingSizes):
+            return spec
+        text = str(spec).strip()
+        parts = [p.strip() for p in text.split(",")]
+        try:
+            vals = [int(p) for p in parts]
+        except ValueError:
+            vals = None
+        if vals is None or len(vals) not in (1, 4) or isinstance(spec, bool):
+            raise ValueError(
+                f"inducing sizes must be M (inputs per block, e.g. 20) or K,P,F,A (kinetic, potential, "
+                f"friction, additive inputs, e.g. 20,5,5,5), got {spec!r}."
+            )
+        if len(vals) == 1:
+            return cls.from_total(vals[0], cfg)
+        if min(vals) < 1:
+            raise ValueError(f"every block needs >= 1 inducing input in K,P,F,A, got {text!r}.")
+        return cls(*vals)
+
 
 def _farthest_points(Y: np.ndarray, M: int) -> np.ndarray:
     """Greedy k-center: M row indices of Y, the first nearest the mean, each next the farthest."""
@@ -478,7 +502,8 @@ def fit_sparse(
     Args:
         q, dq, ddq, tau: training data (D, n_dof), SI units.
         inducing: the inducing inputs: a number M (:meth:`InducingSizes.from_total`, placed by
-            :func:`select_inducing`), an :class:`InducingSizes`, or a dict ``{block: array}``
+            :func:`select_inducing`), an :class:`InducingSizes` or its text ``"K,P,F,A"``
+            (:meth:`InducingSizes.parse`), or a dict ``{block: array}``
             of explicit inputs (kinetic/additive rows ``[q, dq]``, potential ``q``, friction ``dq``).
         approximation: ``"vfe"`` (default; Titsias' variational posterior and bound) or ``"fitc"``.
         hyperparameters: a fitted exact :class:`~lagrangian_gp.LagrangianGP` (its kernel,
@@ -529,7 +554,7 @@ def fit_sparse(
     if isinstance(inducing, dict):
         Z = _check_inducing(inducing, cfg)
     else:
-        sz = inducing if isinstance(inducing, InducingSizes) else InducingSizes.from_total(inducing, cfg)
+        sz = InducingSizes.parse(inducing, cfg)
         Z = select_inducing(hp, cfg, q, dq, sz)
     sizes = {k: int(v.shape[0]) for k, v in Z.items()}
     Zj = {k: jnp.asarray(v) for k, v in Z.items()}

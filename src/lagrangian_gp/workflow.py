@@ -68,7 +68,7 @@ def fit_logs(
     noise_ddq: float = 0.1,
     max_iter: int = 50,
     method: str = "lsq",
-    sparse: int | None = None,
+    sparse: int | str | None = None,
     approximation: str = "vfe",
     progress: bool = False,
 ):
@@ -76,15 +76,21 @@ def fit_logs(
     ``extra`` is the metadata the model file keeps (see :func:`save_fitted`).
 
     ``sparse=M`` (``lgp`` only): after the exact L-GP on ``samples`` training samples has
-    given the hyperparameters, a sparse L-GP with M inducing inputs per block
-    (:func:`lagrangian_gp.sparse.fit_sparse`) is conditioned on *every* sample of the logs
+    given the hyperparameters, a sparse L-GP with M inducing inputs per block, or
+    ``sparse="K,P,F,A"`` inputs per block (:meth:`lagrangian_gp.sparse.InducingSizes.parse`;
+    :func:`lagrangian_gp.sparse.fit_sparse`), is conditioned on *every* sample of the logs
     and returned instead."""
     if kind not in KINDS:
         raise ValueError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
     if sparse is not None and kind != "lgp":
         raise ValueError(f"--sparse needs --model lgp (got --model {kind})")
-    if sparse is not None and int(sparse) < 1:
-        raise ValueError(f"--sparse M needs M >= 1 inducing inputs per block, got {sparse}")
+    if sparse is not None:
+        from .sparse import InducingSizes
+
+        try:
+            sizes = InducingSizes.parse(sparse)
+        except ValueError as exc:
+            raise ValueError(f"--sparse: {exc}") from None
     if kind in ("ls", "pcls") and urdf is None:
         raise ValueError(f"--model {kind} identifies a robot's parameters: give its URDF with --urdf FILE")
     logs = load_logs(paths, cutoff_hz=cutoff_hz)
@@ -140,8 +146,9 @@ def fit_logs(
     if sparse is not None:
         from .sparse import fit_sparse
 
-        model = fit_sparse(q, dq, ddq, tau, inducing=int(sparse), approximation=approximation, hyperparameters=model, progress=progress)
-        extra["sparse"] = {"inducing": int(sparse), "approximation": approximation, "n_inducing": model.n_inducing, "n_data": int(len(q))}
+        model = fit_sparse(q, dq, ddq, tau, inducing=sizes, approximation=approximation, hyperparameters=model, progress=progress)
+        extra["sparse"] = {"inducing": str(sparse), "inducing_sizes": model.info["inducing_sizes"], "approximation": approximation,
+                           "n_inducing": model.n_inducing, "n_data": int(len(q))}
     return model, extra
 
 
