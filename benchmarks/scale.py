@@ -53,6 +53,14 @@ def _rms(pred, tau):
     return float(np.sqrt(np.mean((np.asarray(pred) - tau) ** 2)))
 
 
+def _run_child(*argv) -> tuple[dict | None, str | None]:
+    """Run this script with ``argv`` in a fresh process: (its JSON result, None) or (None, why it failed)."""
+    p = subprocess.run([sys.executable, __file__, *argv], capture_output=True, text=True)
+    if p.returncode != 0:
+        return None, p.stderr.strip().splitlines()[-1] if p.stderr.strip() else f"rc {p.returncode}"
+    return json.loads(p.stdout.strip().splitlines()[-1]), None
+
+
 def child(D: int, folder: str) -> dict:
     """Condition the exact L-GP on D samples in this (fresh) process; peak memory included."""
     import jax
@@ -152,12 +160,11 @@ def main():
     np.savez(Path(folder) / "logs.npz", **{f"tr_{k}": tr[k] for k in ("q", "dq", "ddq", "tau")},
              **{f"va_{k}": va[k] for k in ("q", "dq", "ddq", "tau")})
     for D in [0] + [int(x) for x in args.exact.split(",")]:
-        p = subprocess.run([sys.executable, __file__, "--child", str(D), folder], capture_output=True, text=True)
-        if p.returncode != 0:
-            res["exact"].append({"D": D, "failed": p.stderr.strip().splitlines()[-1] if p.stderr.strip() else f"rc {p.returncode}"})
-            print(f"exact D = {D}: failed ({res['exact'][-1]['failed']})", flush=True)
+        r, failed = _run_child("--child", str(D), folder)
+        if failed:
+            res["exact"].append({"D": D, "failed": failed})
+            print(f"exact D = {D}: failed ({failed})", flush=True)
             continue
-        r = json.loads(p.stdout.strip().splitlines()[-1])
         if D == 0:
             res["baseline_rss_GB"] = r["rss_after_load_GB"]
             continue
@@ -172,18 +179,18 @@ def main():
     x1 = (vq[10], vdq[10], vddq[10])
     xb = tuple(np.resize(a, (2048, a.shape[1])) for a in (vq, vdq, vddq))  # a batch of 2048 validation states
 
-    def posterior_times(m, prefix, out):
-        out[f"{prefix}posterior_one_state"] = time_call(lambda: jax.block_until_ready(m.torque(*x1).cov), 300)
-        out[f"{prefix}posterior_batched_per_sample_us"] = time_call(lambda: jax.block_until_ready(m.torque(*xb).cov), 5)["median_us"] / len(xb[0])
+    def posterior_times(m) -> dict:
         obs = MomentumObserver.create(m, observer="pd-mo", gain="adaptive")
         state = obs.init(0.0, *(np.asarray(a) for a in x1[:2]))
         step = jax.jit(lambda st_, *a, _o=obs: _o.step(st_, *a))
-        out[f"{prefix}adaptive_pdmo_step"] = time_call(
-            lambda: jax.block_until_ready(step(state, 0.001, x1[0], x1[1], np.zeros(7))[1].r), 300)
+        return {
+            "posterior_one_state": time_call(lambda: jax.block_until_ready(m.torque(*x1).cov), 300),
+            "posterior_batched_per_sample_us": time_call(lambda: jax.block_until_ready(m.torque(*xb).cov), 5)["median_us"] / len(xb[0]),
+            "adaptive_pdmo_step": time_call(lambda: jax.block_until_ready(step(state, 0.001, x1[0], x1[1], np.zeros(7))[1].r), 300),
+        }
 
     # the baseline: the exact D = 100 model in this process
-    base = {"val_rms_Nm": _rms(ref.torque_mean(vq, vdq, vddq), vtau)}
-    posterior_times(ref, "", base)
+    base = {"val_rms_Nm": _rms(ref.torque_mean(vq, vdq, vddq), vtau), **posterior_times(ref)}
     res["exact100_baseline"] = base
     # issue 4's offline target with the sparse model: a 50 s, 1 kHz log (the validation log, tiled)
     T = 50_000
@@ -199,8 +206,7 @@ def main():
         fit_s = time.perf_counter() - t
         s = {"inducing": spec, "inducing_sizes": sp.info["inducing_sizes"], "n_data": int(len(all_idx)),
              "n_inducing": sp.n_inducing, "fit_s": fit_s, "val_rms_Nm": _rms(sp.torque_mean(vq, vdq, vddq), vtau),
-             "exact100_val_rms_Nm": base["val_rms_Nm"]}
-        posterior_times(sp, "", s)
+             "exact100_val_rms_Nm": base["val_rms_Nm"], **posterior_times(sp)}
         obs = MomentumObserver.create(sp, observer="pd-mo", gain="adaptive", acceleration="measured")
         obs.run(lt[:2048], lq[:2048], ldq[:2048], ltau[:2048], ddq=lddq[:2048])  # compile
         t = time.perf_counter()
@@ -222,11 +228,10 @@ def main():
               f"{base['adaptive_pdmo_step']['median_us']:.0f} µs; offline adaptive PD-MO over 50 s "
               f"{s['offline_pdmo_50s_s']:.1f} s", flush=True)
     # the one-state posterior again, pinned to one core, with the costs every call shares
-    p = subprocess.run([sys.executable, __file__, "--pinned-child", folder, *names], capture_output=True, text=True)
-    if p.returncode != 0:
-        res["pinned"] = {"failed": p.stderr.strip().splitlines()[-1] if p.stderr.strip() else f"rc {p.returncode}"}
+    pin, failed = _run_child("--pinned-child", folder, *names)
+    if failed:
+        res["pinned"] = {"failed": failed}
     else:
-        pin = json.loads(p.stdout.strip().splitlines()[-1])
         e = pin["exact100"]
         for name, s in zip(names[1:], res["sparse"]):
             s["pinned_public_one_state"] = pin[name]["public_one_state"]

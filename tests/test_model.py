@@ -302,6 +302,7 @@ def test_public_methods_are_plain_callables(two_link_model, query_states):
     import functools
     import inspect
 
+    from lagrangian_gp import _model
     from lagrangian_gp.segp import StandardGP
 
     m, _ = two_link_model
@@ -313,6 +314,6 @@ def test_public_methods_are_plain_callables(two_link_model, query_states):
         assert getattr(LagrangianGP, name).__doc__ and getattr(LagrangianGP, name).__name__ == name
         assert "self" not in inspect.signature(bound).parameters
     assert list(inspect.signature(LagrangianGP.torque).parameters) == ["self", "q", "dq", "ddq"]
-    assert isinstance(StandardGP.__dict__["torque"].__get__(object()), functools.partial)
+    assert isinstance(StandardGP.__dict__["torque"], _model._plain_method)
     q, dq, ddq = (a[0] for a in query_states)
     np.testing.assert_array_equal(m.torque(q, dq, ddq).mean, LagrangianGP.torque(m, q, dq, ddq).mean)

@@ -196,10 +196,10 @@ def test_closed_form_inducing_torque_cross_equals_autodiff(kw):
 def test_inducing_sizes_parse():
     """``M`` or ``K,P,F,A`` (the CLI's --sparse): from_total, explicit sizes, clear refusals."""
     cfg = lgp.KernelConfig(n_dof=7, coulomb=True, periodic_joints=(1, 2, 3))
-    assert S.InducingSizes.parse(20, cfg) == S.InducingSizes.parse(" 20 ", cfg) == S.InducingSizes(20, 20, 10, 20)
+    assert S.InducingSizes.parse(20) == S.InducingSizes.parse(" 20 ") == S.InducingSizes.from_total(20, cfg) == S.InducingSizes(20, 20, 10, 20)
     assert S.InducingSizes.parse("20,5,5,5") == S.InducingSizes(20, 5, 5, 5)
     sz = S.InducingSizes(3, 2, 1, 1)
     assert S.InducingSizes.parse(sz) is sz
     for bad in (0, "0", "4,4", "a", "20,5,x,5", "20,0,5,5", "", True):
         with pytest.raises(ValueError, match="inducing"):
-            S.InducingSizes.parse(bad, cfg)
+            S.InducingSizes.parse(bad)

@@ -139,7 +139,6 @@ def test_sparse_fit_uses_every_sample(logs, fitted, capsys):
     R = np.loadtxt(out, delimiter=",", skiprows=1)
     late = R[:, 0] > R[-1, 0] - 0.5
     np.testing.assert_allclose(R[late, 1:3].mean(axis=0), [1.0, -0.5], atol=0.35)
-    capsys.readouterr()
     assert extra["sparse"]["inducing"] == "4" and extra["sparse"]["inducing_sizes"]["kinetic"] == 4
     capsys.readouterr()
     assert main([*args[:4], "--model", "gp", "--sparse", "4", "--out", str(logs / "y.npz")]) == 1

@@ -45,17 +45,14 @@ class _plain_method:
     """A method whose lookup on an instance is a ``functools.partial`` (≈ 1 µs), not equinox's
     ``BoundMethod`` module (≈ 30 µs pinned, measured; equinox wraps every bound method so that
     it is a pytree). For the public query methods, which a 1 kHz loop calls once per sample;
-    they are never passed to a JAX transform themselves (their jitted cores are)."""
+    they are never passed to a JAX transform themselves (their jitted cores are). On the class
+    the plain function is returned (names, docs and signatures for users and the API docs)."""
 
     def __init__(self, fn):
         self.fn = fn
-        functools.update_wrapper(self, fn)
 
     def __get__(self, obj, objtype=None):
-        return self if obj is None else functools.partial(self.fn, obj)
-
-    def __call__(self, *args, **kwargs):
-        return self.fn(*args, **kwargs)
+        return self.fn if obj is None else functools.partial(self.fn, obj)
 
 
 def _torque_f(x):
@@ -267,12 +264,15 @@ class LagrangianGP(eqx.Module):
         C = jax.lax.optimization_barrier(C)
         return jnp.concatenate([C[..., : blk.shape[0]] @ blk for blk in self.cov_blocks], axis=-1)
 
+    def _posterior_cov(self, C, prior_cov):
+        """K(F, F) − C A⁻¹ Cᵀ for the cross-covariance C of F with the observations, symmetrised."""
+        B = self._whiten(C)
+        cov = prior_cov - B @ B.T
+        return 0.5 * (cov + cov.T)
+
     def _gaussian(self, F: K.Functional):
         C = self._cross(F)
-        B = self._whiten(C)
-        prior_cov = K.cross_covariance(self.hyperparameters, self.cfg, F, F)
-        cov = prior_cov - B @ B.T
-        return C @ self.alpha, 0.5 * (cov + cov.T)
+        return C @ self.alpha, self._posterior_cov(C, K.cross_covariance(self.hyperparameters, self.cfg, F, F))
 
     @property
     def _sums_over_data(self) -> bool:
@@ -311,10 +311,8 @@ class LagrangianGP(eqx.Module):
     def _torque_cov1(self, q, dq, ddq):
         """Σ_τ(x) = K(x, x) − C A⁻¹ Cᵀ with C = cov(τ(x), y): the observers' covariance."""
         C = self._torque_cross(q, dq, ddq)
-        B = self._whiten(C)
         x = (q, dq, ddq)
-        cov = K.torque_cross_block(self.hyperparameters, self.cfg, x, x) - B @ B.T
-        return C, 0.5 * (cov + cov.T)
+        return C, self._posterior_cov(C, K.torque_cross_block(self.hyperparameters, self.cfg, x, x))
 
     def _torque1(self, q, dq, ddq):
         C, c = self._torque_cov1(q, dq, ddq)
@@ -509,9 +507,7 @@ class LagrangianGP(eqx.Module):
 
 def _call(model, name, core, **args):
     """Check the inputs of a public method and dispatch its jitted core, single or batched.
-
-    A module-level function, not a method: every method looked up on an equinox module builds
-    a bound-method module (≈ 30 µs measured), which a single-sample call would pay twice."""
+    A module-level function, not a method, for the reason of :class:`_plain_method`."""
     names = list(args)
     n = model.cfg.n_dof
     arrs = [as_state_array(f"{name}: {nm}", a, n) for nm, a in args.items()]

@@ -68,10 +68,9 @@ class StandardGP(eqx.Module):
         arrs = [as_state_array(f"torque: {nm}", a, self.n_dof) for nm, a in zip(("q", "dq", "ddq"), (q, dq, ddq))]
         if len({a.shape for a in arrs}) != 1:
             raise ValueError(f"torque: q, dq, ddq must have equal shapes, got {[a.shape for a in arrs]}.")
-        args = [jnp.asarray(a) for a in arrs]
         if arrs[0].ndim == 2:
-            return Gaussian(*_batched(self, *args))
-        return Gaussian(*_single(self, *args))
+            return Gaussian(*_batched(self, *arrs))
+        return Gaussian(*_single(self, *arrs))
 
 
 # plain jax.jit as for the L-GP (every leaf is an array or a Python number): the timing

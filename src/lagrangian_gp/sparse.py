@@ -206,35 +206,35 @@ class InducingSizes:
     additive: int
 
     @classmethod
-    def from_total(cls, M: int, cfg: KernelConfig) -> "InducingSizes":
+    def from_total(cls, M: int, cfg: KernelConfig | None = None) -> "InducingSizes":
         """M inducing *inputs* for the kinetic, potential and additive blocks each and ⌈M/2⌉ for
         friction (one-dimensional per joint). With M = 20 on the 7-joint iiwa (Coulomb friction,
-        3 periodic joints): m = 20 + 140 + 70 + 60 + 8 = 298 inducing variables."""
+        3 periodic joints): m = 20 + 140 + 70 + 60 + 8 = 298 inducing variables. The split does
+        not depend on the kernel; ``cfg`` is accepted for compatibility."""
         M = int(M)
         if M < 1:
             raise ValueError(f"the number of inducing inputs must be >= 1, got {M}.")
         return cls(kinetic=M, potential=M, friction=max(1, math.ceil(M / 2)), additive=M)
 
     @classmethod
-    def parse(cls, spec, cfg: KernelConfig | None = None) -> "InducingSizes":
+    def parse(cls, spec) -> "InducingSizes":
         """An :class:`InducingSizes` from ``M`` (an int or ``"20"``: :meth:`from_total`) or
         ``"K,P,F,A"`` (kinetic, potential, friction, additive inputs, e.g. ``"20,5,5,5"``: 113
         inducing variables on the 7-joint iiwa instead of 298, see the README's scale section)."""
         if isinstance(spec, InducingSizes):
             return spec
         text = str(spec).strip()
-        parts = [p.strip() for p in text.split(",")]
         try:
-            vals = [int(p) for p in parts]
+            vals = None if isinstance(spec, bool) else [int(p) for p in text.split(",")]
         except ValueError:
             vals = None
-        if vals is None or len(vals) not in (1, 4) or isinstance(spec, bool):
+        if vals is None or len(vals) not in (1, 4):
             raise ValueError(
                 f"inducing sizes must be M (inputs per block, e.g. 20) or K,P,F,A (kinetic, potential, "
                 f"friction, additive inputs, e.g. 20,5,5,5), got {spec!r}."
             )
         if len(vals) == 1:
-            return cls.from_total(vals[0], cfg)
+            return cls.from_total(vals[0])
         if min(vals) < 1:
             raise ValueError(f"every block needs >= 1 inducing input in K,P,F,A, got {text!r}.")
         return cls(*vals)
@@ -554,7 +554,7 @@ def fit_sparse(
     if isinstance(inducing, dict):
         Z = _check_inducing(inducing, cfg)
     else:
-        sz = InducingSizes.parse(inducing, cfg)
+        sz = InducingSizes.parse(inducing)
         Z = select_inducing(hp, cfg, q, dq, sz)
     sizes = {k: int(v.shape[0]) for k, v in Z.items()}
     Zj = {k: jnp.asarray(v) for k, v in Z.items()}

@@ -78,6 +78,12 @@ def _vee(W):
     return 0.25 * jnp.einsum("ijk,...ik->...j", _EPS, W - W.swapaxes(-1, -2))
 
 
+def _body_angular_velocity(R, dR):
+    """ω_b = vee(Rᵀ Ṙ) of every link, ``(..., n, 3)``, for rotations ``R`` (n, 3, 3) and their
+    derivatives ``dR`` (..., n, 3, 3) - one tangent, or a leading axis of them."""
+    return _vee(jnp.einsum("nji,...njk->...nik", R, dR))
+
+
 def _link_poses(rotation, translation, axis, q):
     """World rotation ``(n, 3, 3)`` and origin ``(n, 3)`` of every link frame of a serial chain."""
     K = _skew(axis)  # (n, 3, 3)
@@ -219,7 +225,7 @@ class RigidBodyChain(_SerialChain):
     # --- energies and friction ---
     def kinetic_energy(self, q, dq):
         (R, _), (dR, v_c) = jax.jvp(self._rotations_and_coms, (q,), (dq,))
-        omega = _vee(jnp.einsum("nji,njk->nik", R, dR))  # R^T Rdot = skew(omega_body)
+        omega = _body_angular_velocity(R, dR)
         translational = 0.5 * jnp.sum(self.mass * jnp.sum(v_c**2, axis=-1))
         rotational = 0.5 * jnp.einsum("ni,nij,nj->", omega, self.inertia, omega)
         return translational + rotational
@@ -229,7 +235,7 @@ class RigidBodyChain(_SerialChain):
         with n tangents); the same numbers as the Hessian of the kinetic energy, ≈ 4x faster
         (iiwa14: 36 vs 147 µs)."""
         (R, _), (dR, v_c) = _jacobian_columns(self._rotations_and_coms, q)  # tangents (k, n, ...)
-        omega = _vee(jnp.einsum("nji,knjl->knil", R, dR))  # body angular velocity per column
+        omega = _body_angular_velocity(R, dR)  # per column
         return jnp.einsum("n,kni,lni->kl", self.mass, v_c, v_c) + jnp.einsum("kni,nij,lnj->kl", omega, self.inertia, omega)
 
     def potential_energy(self, q):
@@ -273,8 +279,8 @@ class ParametricChain(_SerialChain):
 
     def kinetic_energy(self, q, dq):
         (R, _), (dR, dp) = jax.jvp(self.link_poses, (q,), (dq,))
-        omega = _vee(jnp.einsum("nji,njk->nik", R, dR))
-        v = jnp.einsum("nji,nj->ni", R, dp)  # origin velocity in the link frame
+        omega = _body_angular_velocity(R, dR)
+        v = jnp.einsum("nji,...nj->...ni", R, dp)  # origin velocity in the link frame
         m, h = self.pi[:, 0], self.pi[:, 1:4]
         I = self._inertia_about_origin()
         return jnp.sum(
@@ -285,8 +291,8 @@ class ParametricChain(_SerialChain):
         """M(q) from the link Jacobians (bilinear form of :meth:`kinetic_energy`), one forward
         pass with n tangents; the same numbers as the Hessian of the kinetic energy."""
         (R, _), (dR, dp) = _jacobian_columns(self.link_poses, q)
-        omega = _vee(jnp.einsum("nji,knjl->knil", R, dR))  # (k, n, 3)
-        v = jnp.einsum("nji,knj->kni", R, dp)
+        omega = _body_angular_velocity(R, dR)  # (k, n, 3)
+        v = jnp.einsum("nji,...nj->...ni", R, dp)
         m, h = self.pi[:, 0], self.pi[:, 1:4]
         I = self._inertia_about_origin()
         vwh = jnp.einsum("kni,lni->kl", v, jnp.cross(omega, h[None]))  # v_k · (ω_l × h)
