@@ -43,13 +43,9 @@ def _stream(step, st, qt, dqt, taut, n_steps):
 def _median_us(f, *args, n=1000):
     import jax
 
-    jax.block_until_ready(f(*args))
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1e6)
+    from lagrangian_gp.experiments.efficiency import time_call
+
+    return time_call(lambda: jax.block_until_ready(f(*args)), n)["median_us"]
 
 
 def main():
