@@ -32,7 +32,7 @@ def time_reproductions(names) -> tuple[float, dict]:
     import tempfile
     import time
 
-    from lagrangian_gp.experiments import registry
+    from lagrangian_gp.studies import registry
 
     stages = {}
     with tempfile.TemporaryDirectory() as out:

@@ -28,7 +28,7 @@ def main():
     import pinocchio as pin
 
     from lagrangian_gp.data import design_excitation
-    from lagrangian_gp.robots.iiwa import SimulatedIiwa
+    from lagrangian_gp.studies.iiwa_sim import SimulatedIiwa
 
     sim = SimulatedIiwa()
     traj, _ = design_excitation(sim.vendor(), period=20.0, position_limit=sim.position_limit,

@@ -43,7 +43,7 @@ def _stream(step, st, qt, dqt, taut, n_steps):
 def _median_us(f, *args, n=1000):
     import jax
 
-    from lagrangian_gp.experiments.efficiency import time_call
+    from lagrangian_gp.studies.common import time_call
 
     return time_call(lambda: jax.block_until_ready(f(*args)), n)["median_us"]
 
@@ -55,7 +55,7 @@ def main():
     ap.add_argument("--pinned-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.pinned_child:
-        from lagrangian_gp.observer import pin_to_cpu
+        from lagrangian_gp.observers import pin_to_cpu
 
         pin_to_cpu()  # before JAX starts: XLA then sizes its thread pool to one core
 
@@ -63,7 +63,7 @@ def main():
     import jax.numpy as jnp
 
     from lagrangian_gp import kernels as K
-    from lagrangian_gp.observer import MomentumObserver
+    from lagrangian_gp.observers import CovarianceAdaptiveGain, PDMomentumObserver
 
     model, rng = iiwa_lgp(100)
     D, n = model.n_data, model.n_dof
@@ -72,8 +72,8 @@ def main():
     taut = np.asarray(model.torque(qt[:4096], dqt[:4096], ddqt[:4096]).mean)
     res = {"n_dof": n, "n_data": D, "devices": [str(d) for d in jax.devices()], "steps": args.steps}
     observers = {
-        "adaptive_pdmo": MomentumObserver.create(model, observer="pd-mo", gain="adaptive"),
-        "static_pdmo": MomentumObserver.create(model, observer="pd-mo"),
+        "adaptive_pdmo": PDMomentumObserver(model, CovarianceAdaptiveGain()),
+        "static_pdmo": PDMomentumObserver(model),
     }
     steps = {k: jax.jit(lambda s, *a, _o=o: _o.step(s, *a)) for k, o in observers.items()}
     states = {k: o.init(0.0, qt[0], dqt[0]) for k, o in observers.items()}
@@ -89,7 +89,7 @@ def main():
 
     if not args.pinned_child:
         stream("")  # XLA may spread one step over every core
-        obs = MomentumObserver.create(model, observer="pd-mo", gain="adaptive", acceleration="measured")
+        obs = PDMomentumObserver(model, CovarianceAdaptiveGain(measured_acceleration=True))
         tau_log = np.tile(taut, (T // 4096 + 1, 1))[:T]
         obs.run(t[:2048], qt[:2048], dqt[:2048], tau_log[:2048], ddq=ddqt[:2048])  # compile
         t0 = time.perf_counter()
@@ -115,14 +115,14 @@ def main():
     stream("_pinned")
     # where the adaptive step's time goes (each part jitted alone, pinned)
     q, dq, ddq = (jnp.asarray(a[7]) for a in (qt, dqt, ddqt))
-    C = model._torque_cross(q, dq, ddq)
+    C = model.torque_observation_cross(q, dq, ddq)
     x = (q, dq, ddq)
     parts = {
         "model_terms": _median_us(jax.jit(lambda m, q, dq: m.observer_terms(q, dq)), model, q, dq),
-        "torque_cross_covariance": _median_us(jax.jit(lambda m, q, dq, ddq: m._torque_cross(q, dq, ddq)), model, q, dq, ddq),
-        "covariance_product": _median_us(jax.jit(lambda m, C: (lambda B: B @ B.T)(m._whiten(C))), model, C),
+        "torque_cross_covariance": _median_us(jax.jit(lambda m, q, dq, ddq: m.torque_observation_cross(q, dq, ddq)), model, q, dq, ddq),
+        "covariance_product": _median_us(jax.jit(lambda m, C: (lambda B: B @ B.T)(m.whiten(C))), model, C),
         "prior_block_K_xx": _median_us(jax.jit(lambda m, x: K.torque_cross_block(m.hyperparameters, m.cfg, x, x)), model, x),
-        "torque_covariance_total": _median_us(jax.jit(lambda m, q, dq, ddq: m._torque_cov1(q, dq, ddq)[1]), model, q, dq, ddq),
+        "torque_covariance_total": _median_us(jax.jit(lambda m, q, dq, ddq: m.torque_covariance_at(q, dq, ddq)), model, q, dq, ddq),
     }
     res["adaptive_step_parts_median_us_pinned"] = parts
     print("adaptive step, parts (pinned, each jitted alone): " + ", ".join(f"{k} {v:.0f} us" for k, v in parts.items()))

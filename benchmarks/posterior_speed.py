@@ -213,7 +213,7 @@ def make_data(n_dof, n_data, seed, noise_std, viscous, coulomb):
     import jax.numpy as jnp
     import pinocchio as pin
 
-    from lagrangian_gp.robots.rigid_body import RigidBodyChain, chain_from_urdf, urdf_path
+    from lagrangian_gp.robots import RigidBodyChain, chain_from_urdf, urdf_path
 
     path = urdf_path("iiwa14")
     chain = chain_from_urdf(path, viscous=viscous, coulomb=coulomb)
@@ -299,13 +299,13 @@ def value_and_grad_objective(cfg, specs, model, X, method="mll"):
     name it has (``objective_function(...) -> f(u)`` or ``objective(u, ...)``)."""
     import jax
 
-    fitmod = importlib.import_module("lagrangian_gp.fit")
+    fitmod = importlib.import_module("lagrangian_gp.fitting")
     kw = dict(cfg=cfg, specs=specs, prior=model.prior, X=X, tau=model.tau,
               noise_tau=model.noise_tau, noise_ddq=model.noise_ddq, jitter=model.jitter,
               method=method, validation=None)
     if hasattr(fitmod, "objective_function"):
         f = fitmod.objective_function(**kw)
-        used = "lagrangian_gp.fit.objective_function"
+        used = "lagrangian_gp.fitting.objective_function"
     elif hasattr(fitmod, "objective"):
         obj = fitmod.objective
         names = list(inspect.signature(obj).parameters)[1:]
@@ -314,9 +314,9 @@ def value_and_grad_objective(cfg, specs, model, X, method="mll"):
         def f(u):
             return obj(u, **kw)
 
-        used = "lagrangian_gp.fit.objective"
+        used = "lagrangian_gp.fitting.objective"
     else:
-        raise AttributeError("lagrangian_gp.fit has neither objective_function nor objective")
+        raise AttributeError("lagrangian_gp.fitting has neither objective_function nor objective")
     return jax.jit(jax.value_and_grad(f)), used
 
 
@@ -326,11 +326,11 @@ def run(args):
     import jax.numpy as jnp
 
     import lagrangian_gp as lgp
-    from lagrangian_gp import _model
     from lagrangian_gp import kernels as K
-    from lagrangian_gp._validate import as_state_array
-    from lagrangian_gp.fit import pack
+    from lagrangian_gp._checks import as_state_array
     from lagrangian_gp.kernels import param_specs
+    from lagrangian_gp.optimize import pack
+    from lagrangian_gp.posterior.exact import build_system, gram_matrix
 
     n, D = args.n_dof, args.n_data
     T = {"load_average_start": list(os.getloadavg())}  # timings
@@ -361,7 +361,7 @@ def run(args):
     log(f"fit(optimize=False): N = {N} observations")
 
     # --- Gram matrix --------------------------------------------------------------------
-    gram = jax.jit(_model.gram_matrix, static_argnums=1)
+    gram = jax.jit(gram_matrix, static_argnums=1)
     t_first = first_call(lambda: gram(hp, cfg, X))
     G = gram(hp, cfg, X)
     ts = time_calls(lambda: gram(hp, cfg, X), args.gram_runs, warmup=1)
@@ -370,7 +370,7 @@ def run(args):
     log("gram")
 
     # --- conditioning breakdown: build_system, Cholesky, L^-1 ---------------------------
-    build = jax.jit(_model.build_system, static_argnums=1)
+    build = jax.jit(build_system, static_argnums=1)
     bargs = (hp, cfg, model.prior, X, model.tau, model.noise_tau, model.noise_ddq, model.jitter)
     first_b = first_call(lambda: build(*bargs))
     A, _y = build(*bargs)
@@ -426,29 +426,29 @@ def run(args):
               "model.torque(q, dq, ddq): NumPy (n,) inputs -> Gaussian(mean (n,), cov (n, n))")
     log("api torque")
 
-    core = eqx.filter_jit(lambda m, a, b, c: m._torque1(a, b, c))
+    core = eqx.filter_jit(lambda m, a, b, c: m.torque_at(a, b, c))
     bench_one("core_filter_jit", lambda a, b, c: core(model, a, b, c), jnp_pool,
-              "eqx.filter_jit(m._torque1) on jnp inputs: no validation")
+              "eqx.filter_jit(m.torque_at) on jnp inputs: no validation")
 
     dyn, static = eqx.partition(model, eqx.is_array)
 
     @jax.jit
     def core_jit(dyn, a, b, c):
-        return eqx.combine(dyn, static)._torque1(a, b, c)
+        return eqx.combine(dyn, static).torque_at(a, b, c)
 
     bench_one("core_jax_jit", lambda a, b, c: core_jit(dyn, a, b, c), jnp_pool,
               "jax.jit on the pre-partitioned model: no filter_jit pytree handling")
 
-    mean_only = eqx.filter_jit(lambda m, a, b, c: m._torque_mean1(a, b, c))
+    mean_only = eqx.filter_jit(lambda m, a, b, c: m.torque_mean_at(a, b, c))
     bench_one("mean_only_filter_jit", lambda a, b, c: mean_only(model, a, b, c), jnp_pool,
-              "eqx.filter_jit(m._torque_mean1): cross block + C @ alpha + prior torque")
+              "eqx.filter_jit(m.torque_mean_at): cross block + C @ alpha + prior torque")
 
     @jax.jit
     def cross_only(dyn, a, b, c):
-        return eqx.combine(dyn, static)._torque_cross(a, b, c)
+        return eqx.combine(dyn, static).torque_observation_cross(a, b, c)
 
     bench_one("cross_block_only", lambda a, b, c: cross_only(dyn, a, b, c), jnp_pool,
-              f"jax.jit(m._torque_cross): the ({n} x {N}) cross-covariance block alone")
+              f"jax.jit(m.torque_observation_cross): the ({n} x {N}) cross-covariance block alone")
 
     chol_inv = getattr(model, "chol_inv", None)
     if chol_inv is not None:
@@ -459,7 +459,7 @@ def run(args):
         @jax.jit
         def cov_algebra(dyn, C, Kxx):
             m = eqx.combine(dyn, static)
-            B = m._whiten(C)  # the triangle blocks of L^-1 where stored
+            B = m.whiten(C)  # the triangle blocks of L^-1 where stored
             cov = Kxx - B @ B.T
             return C @ m.alpha, 0.5 * (cov + cov.T)
 

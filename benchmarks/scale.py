@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 from _common import parser, write_json
 
-from lagrangian_gp.experiments.efficiency import time_call
+from lagrangian_gp.studies.common import time_call
 
 EDGE = 100
 
@@ -91,7 +91,7 @@ def child(D: int, folder: str) -> dict:
 def pinned_child(folder: str, names: list[str]) -> dict:
     """One-state posterior of the saved models, and the costs every single call shares, in this
     process pinned to one core before JAX starts."""
-    from lagrangian_gp.observer import pin_to_cpu
+    from lagrangian_gp.observers import pin_to_cpu
 
     pin_to_cpu()
     import jax
@@ -99,17 +99,17 @@ def pinned_child(folder: str, names: list[str]) -> dict:
 
     import lagrangian_gp as lgp
     from lagrangian_gp import kernels as K
-    from lagrangian_gp._model import _call
+    from lagrangian_gp.protocol import JittedCore, query
 
     z = np.load(Path(folder) / "logs.npz")
     vq, vdq, vddq, _ = _val(z)
     x1 = (vq[10], vdq[10], vddq[10])
     xj = tuple(jnp.asarray(a) for a in x1)
     out = {}
-    core = jax.jit(lambda m, q, dq, ddq: m._torque1(q, dq, ddq))
-    noop = (jax.jit(lambda m, q, dq, ddq: q), None)  # a jitted core that does nothing
+    core = jax.jit(lambda m, q, dq, ddq: m.torque_at(q, dq, ddq))
+    noop = JittedCore(jax.jit(lambda m, q, dq, ddq: q), None)  # a jitted core that does nothing
     # what every single call of this prior and kernel computes: the prior's torque and K(x, x)
-    shared = (jax.jit(lambda m, q, dq, ddq: (m.prior.torque(q, dq, ddq),
+    shared = JittedCore(jax.jit(lambda m, q, dq, ddq: (m.prior.torque(q, dq, ddq),
                                              K.torque_cross_block(m.hyperparameters, m.cfg, (q, dq, ddq), (q, dq, ddq)))), None)
     for name in names:
         m = lgp.load(Path(folder) / f"{name}.npz")
@@ -120,7 +120,7 @@ def pinned_child(folder: str, names: list[str]) -> dict:
         if name == "exact100":  # the same prior and kernel as every sparse model here
             for key, c in (("per_call_floor", noop), ("shared_single_call", shared)):
                 r[key] = time_call(lambda m=m, c=c: jax.block_until_ready(
-                    _call(m, "torque", c, q=x1[0], dq=x1[1], ddq=x1[2])), 1000)
+                    query(m, "torque", c, q=x1[0], dq=x1[1], ddq=x1[2])), 1000)
         out[name] = r
     return out
 
@@ -143,15 +143,15 @@ def main():
     import jax
 
     import lagrangian_gp as lgp
-    from lagrangian_gp.experiments.iiwa_identification import IiwaConfig, iiwa_study
-    from lagrangian_gp.observer import MomentumObserver
-    from lagrangian_gp.sparse import InducingSizes
+    from lagrangian_gp.observers import CovarianceAdaptiveGain, PDMomentumObserver
+    from lagrangian_gp.posterior import InducingSizes
+    from lagrangian_gp.studies.iiwa_identification import IiwaConfig, iiwa_study
 
     sizes = [InducingSizes.parse(spec) for spec in args.inducing]  # refuse a bad size before the study
     t0 = time.perf_counter()
     st = iiwa_study(IiwaConfig())
-    ref = st["lgp"]
-    tr, va = st["logs"]["train"], st["logs"]["val"]
+    ref = st.lgp
+    tr, va = st.logs["train"], st.logs["val"]
     res = {"devices": [str(d) for d in jax.devices()], "hyperparameters": "iiwa study, torque least squares at D = 100",
            "study_s": time.perf_counter() - t0, "exact": []}
     folder_ctx = tempfile.TemporaryDirectory()
@@ -180,7 +180,7 @@ def main():
     xb = tuple(np.resize(a, (2048, a.shape[1])) for a in (vq, vdq, vddq))  # a batch of 2048 validation states
 
     def posterior_times(m) -> dict:
-        obs = MomentumObserver.create(m, observer="pd-mo", gain="adaptive")
+        obs = PDMomentumObserver(m, CovarianceAdaptiveGain())
         state = obs.init(0.0, *(np.asarray(a) for a in x1[:2]))
         step = jax.jit(lambda st_, *a, _o=obs: _o.step(st_, *a))
         return {
@@ -207,7 +207,7 @@ def main():
         s = {"inducing": spec, "inducing_sizes": sp.info["inducing_sizes"], "n_data": int(len(all_idx)),
              "n_inducing": sp.n_inducing, "fit_s": fit_s, "val_rms_Nm": _rms(sp.torque_mean(vq, vdq, vddq), vtau),
              "exact100_val_rms_Nm": base["val_rms_Nm"], **posterior_times(sp)}
-        obs = MomentumObserver.create(sp, observer="pd-mo", gain="adaptive", acceleration="measured")
+        obs = PDMomentumObserver(sp, CovarianceAdaptiveGain(measured_acceleration=True))
         obs.run(lt[:2048], lq[:2048], ldq[:2048], ltau[:2048], ddq=lddq[:2048])  # compile
         t = time.perf_counter()
         obs.run(lt, lq, ldq, ltau, ddq=lddq)

@@ -22,7 +22,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
 
-    from lagrangian_gp.robots.soft_rod import FEMRod
+    from lagrangian_gp.studies.soft_rod import FEMRod
 
     fem = {n: [FEMRod(n_links=n).simulate(1.0)["wall_s"] for _ in range(args.repeats)] for n in (100, 25)}
     print(f"FEM 4 s, 100 links: median {np.median(fem[100]):.2f} s (25 links: {np.median(fem[25]):.2f} s)")

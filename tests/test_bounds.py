@@ -32,7 +32,7 @@ def test_beta_matches_mpmath_including_extreme_range(N):
 
 
 def test_beta_check_values_from_the_paper():
-    # REFERENCES §2.2 / §9: unit ball in R^21, N = 7
+    # the paper's Fig. 1 set-up: unit ball in R^21, N = 7
     for delta, d, want in [(1e-1, 1e-15, 39.74), (1e-10, 1e-15, 40.26), (1e-5, 1e-2, 18.24), (1e-10, 9, 7.86)]:
         assert round(B.beta(delta, B.log_covering_ball(21, d), 7), 2) == want
     assert abs(B.beta(1e-10, 335 * LN10, 7) - 40.2476) < 5e-5

@@ -10,7 +10,7 @@ import pytest
 
 from lagrangian_gp import kernels as K
 from lagrangian_gp import mechanics
-from lagrangian_gp._model import gram_matrix
+from lagrangian_gp.posterior.exact import cross_gram
 from lagrangian_gp.robots import TwoLinkArm
 
 RNG = np.random.default_rng(3)
@@ -85,10 +85,10 @@ def test_gram_is_symmetric_psd(name):
     n = cfg.n_dof
     hp = {s.name: jnp.full(s.shape, s.init) for s in K.param_specs(cfg)}
     X = tuple(jnp.asarray(RNG.uniform(-1, 1, (6, n))) for _ in range(3))
-    G = np.asarray(jax.jit(lambda hp, X: gram_matrix(hp, cfg, X))(hp, X))
+    G = np.asarray(jax.jit(lambda hp, X: cross_gram(hp, cfg, X, X))(hp, X))  # not symmetrised by the code
     assert G.shape == (6 * n, 6 * n)
-    np.testing.assert_allclose(G, G.T, atol=1e-12)
-    ev = np.linalg.eigvalsh(G)
+    np.testing.assert_allclose(G, G.T, atol=1e-11 * np.abs(G).max())
+    ev = np.linalg.eigvalsh(0.5 * (G + G.T))
     assert ev.min() >= -1e-9 * ev.max(), f"Gram matrix not PSD: min eigenvalue {ev.min()}"
 
 

@@ -18,10 +18,18 @@ def _grid(lim):
 
 @pytest.mark.parametrize("lim", [1.0, np.pi / 2])
 def test_mass_matrix_symmetric_positive_definite_on_grid(two_link_model, lim):
+    """M̂ is the Hessian of the posterior kinetic energy: symmetric *before* the code mirrors its
+    upper triangle (the closed form and the autodiff Hessian both), and positive definite."""
+    import dataclasses
+
     model, _ = two_link_model
-    M = np.asarray(model.mass_matrix(_grid(lim)))
+    Q = _grid(lim)
+    auto = dataclasses.replace(model, cfg=dataclasses.replace(model.cfg, closed_forms=False))
+    for m in (model, auto):
+        raw = np.asarray(jax.vmap(m._mass_matrix_gp)(jnp.asarray(Q)))  # before mirroring
+        np.testing.assert_allclose(raw, np.swapaxes(raw, 1, 2), rtol=0, atol=1e-12 * np.abs(raw).max())
+    M = np.asarray(model.mass_matrix(Q))
     assert M.shape == (N_BATCH, 2, 2)
-    np.testing.assert_array_equal(M, np.swapaxes(M, 1, 2))
     assert np.linalg.eigvalsh(M).min() > 0.05
 
 
@@ -87,8 +95,20 @@ def test_posterior_covariance_is_psd_and_shrinks_at_data(two_link_model, query_s
     q, dq, ddq = query_states
     cov = np.asarray(model.torque(q, dq, ddq).cov)
     assert cov.shape == (N_BATCH, 2, 2)
-    np.testing.assert_allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-12)
     assert np.linalg.eigvalsh(cov).min() > -1e-9
+    # against an independent dense computation: K(x, x) − K(x, X) A⁻¹ K(X, x), A by build_system
+    from lagrangian_gp.posterior.exact import build_system, cross_observations
+
+    hp, cfg = model.hyperparameters, model.cfg
+    A, y = build_system(hp, cfg, None, (model.q, model.dq, model.ddq), model.tau, model.noise_tau, model.noise_ddq, model.jitter)
+    A, y = np.asarray(A), np.asarray(y)
+    for i in (0, 7):
+        x = tuple(jnp.asarray(a[i : i + 1]) for a in (q, dq, ddq))
+        Ks = np.asarray(cross_observations(hp, cfg, x, (model.q, model.dq, model.ddq)))  # (2, N)
+        Kxx = np.asarray(lgp.kernels.torque_cross_block(hp, cfg, tuple(a[0] for a in x), tuple(a[0] for a in x)))
+        want = Kxx - Ks @ np.linalg.solve(A, Ks.T)
+        np.testing.assert_allclose(cov[i], want, rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(model.torque(q[i], dq[i], ddq[i]).mean), Ks @ np.linalg.solve(A, y), rtol=1e-8, atol=1e-9)
     far = model.torque(np.array([6.0, -6.0]), np.array([2.0, 2.0]), np.array([4.0, 4.0])).cov
     near = model.torque(data[0][0], data[1][0], data[2][0]).cov
     assert np.trace(near) < 0.05 * np.trace(far)
@@ -140,12 +160,12 @@ def test_save_load_roundtrip(two_link_model, query_states, tmp_path):
     np.testing.assert_array_equal(np.asarray(a.mean), np.asarray(b.mean))
     np.testing.assert_array_equal(np.asarray(a.cov), np.asarray(b.cov))
     assert loaded.info == model.info and loaded.cfg == model.cfg
-    with pytest.raises(FileExistsError, match="overwrite"):
+    with pytest.raises(lgp.errors.OutputError, match="overwrite"):
         model.save(path)
     model.save(path, overwrite=True)
     bad = tmp_path / "other.npz"
     np.savez(bad, x=np.zeros(3))
-    with pytest.raises(ValueError, match="not a lagrangian_gp model"):
+    with pytest.raises(lgp.errors.ModelFileError, match="not a lagrangian_gp model"):
         lgp.load(bad)
     with pytest.raises(FileNotFoundError):
         lgp.load(tmp_path / "missing.npz")
@@ -177,14 +197,15 @@ def test_fit_optimises_reproducibly():
     for k in m1.hyperparameters:
         np.testing.assert_array_equal(np.asarray(m1.hyperparameters[k]), np.asarray(m2.hyperparameters[k]))
     m0 = lgp.fit(*tr, optimize=False, **kw)
-    from lagrangian_gp.fit import _value_and_grad, pack
+    from lagrangian_gp.fitting import objective
     from lagrangian_gp.kernels import param_specs
+    from lagrangian_gp.optimize import pack
 
     specs = param_specs(m0.cfg)
     X = (m0.q, m0.dq, m0.ddq)
     args = (m0.cfg, specs, "lsq", None, X, m0.tau, m0.noise_tau, m0.noise_ddq, jnp.asarray(1e-8))
     vl = tuple(jnp.asarray(a) for a in va)
-    f0, _ = _value_and_grad(pack(m0.hyperparameters, specs), *args, vl)
+    f0 = objective(pack(m0.hyperparameters, specs), *args, vl)
     m3 = lgp.fit(*tr, method="auto", validation=va, **kw)
     assert m3.info["method"] == "lsq" and m3.info["objective"] <= float(f0) + 1e-12
     for s in specs:
@@ -246,7 +267,7 @@ class TestBadInput:
 
 
 def test_large_batches_are_chunked_consistently(two_link_model, query_states):
-    from lagrangian_gp._model import BATCH_CHUNK
+    from lagrangian_gp.protocol import BATCH_CHUNK
 
     model, _ = two_link_model
     q, dq, ddq = (np.tile(a, (BATCH_CHUNK // N_BATCH + 2, 1)) for a in query_states)  # 288 rows
@@ -260,13 +281,13 @@ def test_large_batches_are_chunked_consistently(two_link_model, query_states):
 
 def test_gram_matrix_in_row_chunks_equals_one_vmap(two_link_model, monkeypatch):
     """Large Gram matrices are built in row chunks (memory); the numbers must not change."""
-    from lagrangian_gp import _model
+    from lagrangian_gp.posterior import exact
 
     model, data = two_link_model
     X = tuple(np.asarray(a)[:37] for a in data[:3])  # 37 rows: chunks of 32 plus a padded one
-    G1 = np.asarray(_model.gram_matrix(model.hyperparameters, model.cfg, X))
-    monkeypatch.setattr(_model, "GRAM_PAIRS_UNCHUNKED", 0)
-    G2 = np.asarray(_model.gram_matrix(model.hyperparameters, model.cfg, X))
+    G1 = np.asarray(exact.gram_matrix(model.hyperparameters, model.cfg, X))
+    monkeypatch.setattr(exact, "GRAM_PAIRS_UNCHUNKED", 0)
+    G2 = np.asarray(exact.gram_matrix(model.hyperparameters, model.cfg, X))
     np.testing.assert_allclose(G2, G1, rtol=1e-13, atol=1e-12)
 
 
@@ -302,8 +323,8 @@ def test_public_methods_are_plain_callables(two_link_model, query_states):
     import functools
     import inspect
 
-    from lagrangian_gp import _model
-    from lagrangian_gp.segp import StandardGP
+    from lagrangian_gp.baselines import SEGP
+    from lagrangian_gp.protocol import QueryMethod
 
     m, _ = two_link_model
     LagrangianGP = lgp.LagrangianGP
@@ -314,6 +335,6 @@ def test_public_methods_are_plain_callables(two_link_model, query_states):
         assert getattr(LagrangianGP, name).__doc__ and getattr(LagrangianGP, name).__name__ == name
         assert "self" not in inspect.signature(bound).parameters
     assert list(inspect.signature(LagrangianGP.torque).parameters) == ["self", "q", "dq", "ddq"]
-    assert isinstance(StandardGP.__dict__["torque"], _model._plain_method)
+    assert isinstance(SEGP.__dict__["torque"], QueryMethod)
     q, dq, ddq = (a[0] for a in query_states)
     np.testing.assert_array_equal(m.torque(q, dq, ddq).mean, LagrangianGP.torque(m, q, dq, ddq).mean)

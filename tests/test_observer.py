@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lagrangian_gp.observer import MomentumObserver, adaptive_gain
+from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain, adaptive_gain
 from lagrangian_gp.robots import TwoLinkArm
 
 TS = 1e-3
@@ -37,7 +37,7 @@ def log():
 def test_mo_error_follows_the_discrete_prediction(log):
     r, q, dq, tau_m, tau_ext = log
     K = np.diag([40.0, 25.0])
-    out = MomentumObserver.create(r, K=K).run(T(q), q, dq, tau_m)
+    out = MomentumObserver(r, StaticGain(K)).run(T(q), q, dq, tau_m)
     e = np.asarray(out.r) - tau_ext
     A = np.eye(2) - TS * K
     pred = np.stack([np.linalg.matrix_power(A, k) @ (-tau_ext) for k in range(len(q))])
@@ -51,15 +51,15 @@ def test_mo_error_follows_the_discrete_prediction(log):
 
 def test_remark4_pd_with_zero_kp_is_the_mo(log):
     r, q, dq, tau_m, _ = log
-    mo = MomentumObserver.create(r, K=30.0).run(T(q), q, dq, tau_m)
-    pd = MomentumObserver.create(r, observer="pd-mo", K=1e-300, K_D=30.0).run(T(q), q, dq, tau_m)
+    mo = MomentumObserver(r, StaticGain(30.0)).run(T(q), q, dq, tau_m)
+    pd = PDMomentumObserver(r, StaticGain(1e-300), K_D=30.0).run(T(q), q, dq, tau_m)
     np.testing.assert_allclose(pd.r, mo.r, atol=1e-12)
 
 
 def test_pd_error_follows_its_second_order_recursion(log):
     r, q, dq, tau_m, tau_ext = log
     KP, KD = 40.0, 20.0
-    out = MomentumObserver.create(r, observer="pd-mo", K=KP, K_D=KD).run(T(q), q, dq, tau_m)
+    out = PDMomentumObserver(r, StaticGain(KP), K_D=KD).run(T(q), q, dq, tau_m)
     e = np.asarray(out.r) - tau_ext
     # Δe_k = −Ts e_{k−1}: s_k = s_{k−1} − Ts KP e_{k−1}, e_k = e_{k−1} + Ts s_k − Ts KD e_{k−1}
     ek, sk = -tau_ext, np.zeros(2)
@@ -79,7 +79,7 @@ def test_exact_model_without_external_torque_gives_zero_residual(log):
     r, q, dq, tau_m, tau_ext = log
     tau_free = tau_m + tau_ext
     tau_free[0] = 0.0
-    out = MomentumObserver.create(r).run(T(q), q, dq, tau_free)
+    out = MomentumObserver(r).run(T(q), q, dq, tau_free)
     assert np.max(np.abs(np.asarray(out.r[1:]))) < 1e-9
 
 
@@ -95,14 +95,16 @@ def test_adaptive_gain_stays_inside_lemma3_bounds():
 def test_bad_input(log):
     r, q, dq, tau_m, _ = log
     with pytest.raises(ValueError, match="positive definite"):
-        MomentumObserver.create(r, K=np.diag([1.0, -1.0]))
+        MomentumObserver(r, StaticGain(np.diag([1.0, -1.0])))
     with pytest.raises(ValueError, match="symmetric"):
-        MomentumObserver.create(r, K=np.array([[1.0, 0.5], [0.0, 1.0]]))
+        MomentumObserver(r, StaticGain(np.array([[1.0, 0.5], [0.0, 1.0]])))
     with pytest.raises(ValueError, match="adaptive gain needs"):
-        MomentumObserver.create(r, gain="adaptive")
-    with pytest.raises(ValueError, match="acceleration"):
-        MomentumObserver.create(r, acceleration="filtered")
-    obs = MomentumObserver.create(r)
+        MomentumObserver(r, CovarianceAdaptiveGain())
+    with pytest.raises(ValueError, match="StaticGain or CovarianceAdaptiveGain"):
+        MomentumObserver(r, 40.0)
+    with pytest.raises(ValueError, match="K_D"):
+        PDMomentumObserver(r, K_D=-1.0)
+    obs = MomentumObserver(r)
     with pytest.raises(ValueError, match="shape"):
         obs.run(T(q), q, dq[:-1], tau_m)
     bad = q.copy()
@@ -118,7 +120,7 @@ def test_bad_input(log):
 def test_streaming_hold_and_flag(log):
     """A NaN sample or a repeated time stamp in streaming use: state held, output flagged."""
     r, q, dq, tau_m, _ = log
-    obs = MomentumObserver.create(r, K=40.0)
+    obs = MomentumObserver(r, StaticGain(40.0))
     step = jax.jit(lambda *a: obs.step(*a))
     st = obs.init(0.0, q[0], dq[0])
     outs = []
@@ -141,7 +143,7 @@ def test_float32_matches_float64(log):
     import equinox as eqx
 
     r, q, dq, tau_m, _ = log
-    obs = MomentumObserver.create(r)
+    obs = MomentumObserver(r)
     r64 = np.asarray(obs.run(T(q), q, dq, tau_m).r)
     f32 = lambda a: a.astype(jnp.float32) if eqx.is_array(a) and a.dtype == jnp.float64 else a  # noqa: E731
     obs32 = jax.tree.map(f32, obs)
@@ -156,7 +158,7 @@ def test_float32_matches_float64(log):
 def test_adaptive_lgp_observer_runs_with_gain_inside_bounds(two_link_model, log):
     model, _ = two_link_model
     r, q, dq, tau_m, tau_ext = log
-    obs = MomentumObserver.create(model, observer="pd-mo", gain="adaptive")
+    obs = PDMomentumObserver(model, CovarianceAdaptiveGain())
     out = obs.run(T(q[:200]), q[:200], dq[:200], tau_m[:200])
     ev = np.linalg.eigvalsh(np.asarray(out.gain))
     assert ev.min() > 20 - 1e-9 and ev.max() < 40 + 1e-9
@@ -167,7 +169,7 @@ def test_adaptive_lgp_observer_runs_with_gain_inside_bounds(two_link_model, log)
 
 def test_model_error_residual_stays_inside_theorem1_radius(log):
     """Misspecified model, τ_ext = 0: ‖r(t)‖ ≤ ρ = Δ k̄/k̲ with Δ = max ‖τ − τ̂‖ along the log."""
-    from lagrangian_gp.observer_theory import theorem1
+    from lagrangian_gp.observers.theory import theorem1
 
     r, q, dq, tau_m, tau_ext = log
     wrong = TwoLinkArm(m2=1.3, damping=(0.7, 1.4))
@@ -177,14 +179,14 @@ def test_model_error_residual_stays_inside_theorem1_radius(log):
     ddq = np.gradient(dq, TS, axis=0)
     err = np.asarray(jax.vmap(r.torque)(q, dq, ddq)) - np.asarray(jax.vmap(wrong.torque)(q, dq, ddq))
     Delta = float(np.max(np.linalg.norm(err[2:-2], axis=1)))
-    out = MomentumObserver.create(wrong, K=40.0).run(T(q), q, dq, tau_true)
+    out = MomentumObserver(wrong, StaticGain(40.0)).run(T(q), q, dq, tau_true)
     rho = theorem1(Delta, 40.0, 40.0)["rho"]
     assert np.max(np.linalg.norm(np.asarray(out.r[1:]), axis=1)) <= rho * 1.01
     assert np.max(np.linalg.norm(np.asarray(out.r[1:]), axis=1)) > 0.1 * rho  # not trivially inside
 
 
 def test_theory_helpers_and_the_pd_correction():
-    from lagrangian_gp import observer_theory as th
+    from lagrangian_gp.observers import theory as th
 
     assert th.lemma3_bounds(20.0, 20.0, 20.0) == (20.0, 40.0)
     t1 = th.theorem1(21.86, 20.0, 40.0)
@@ -207,7 +209,7 @@ def test_pin_to_cpu_pins_every_thread_and_refuses_other_cores():
     import subprocess
     import sys
 
-    from lagrangian_gp.observer import pin_to_cpu
+    from lagrangian_gp.observers import pin_to_cpu
 
     if not hasattr(os, "sched_setaffinity"):
         pytest.skip("thread affinity is Linux-only")
@@ -215,7 +217,7 @@ def test_pin_to_cpu_pins_every_thread_and_refuses_other_cores():
         pin_to_cpu(10_000)
     code = (
         "import os, jax.numpy as jnp\n"
-        "from lagrangian_gp.observer import pin_to_cpu\n"
+        "from lagrangian_gp.observers import pin_to_cpu\n"
         "c = pin_to_cpu()\n"
         "float(jnp.ones(3).sum())  # start JAX on the pinned core\n"
         "cores = {frozenset(os.sched_getaffinity(int(t))) for t in os.listdir('/proc/self/task')}\n"

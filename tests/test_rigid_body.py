@@ -12,7 +12,7 @@ import pinocchio as pin  # noqa: E402
 import pytest  # noqa: E402
 
 from lagrangian_gp.robots.analytic import TwoLinkArm  # noqa: E402
-from lagrangian_gp.robots.rigid_body import (  # noqa: E402
+from lagrangian_gp.robots import (  # noqa: E402
     PinocchioRobot,
     RigidBodyChain,
     chain_from_pinocchio,

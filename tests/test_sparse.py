@@ -10,10 +10,11 @@ import pytest
 from conftest import N_BATCH, TWO_LINK_HP, two_link_data
 
 import lagrangian_gp as lgp
-from lagrangian_gp import sparse as S
-from lagrangian_gp.fit import pack
+from lagrangian_gp import fitting
+from lagrangian_gp.optimize import pack
+from lagrangian_gp.posterior import sparse as S
 from lagrangian_gp.kernels import param_specs
-from lagrangian_gp.observer import MomentumObserver
+from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +90,7 @@ def small_problem():
     cfg = lgp.KernelConfig(n_dof=2)
     specs = tuple(param_specs(cfg))
     hp0 = {s.name: jnp.full(s.shape, s.init, dtype=jnp.float64) for s in specs}
-    Z = {k: jnp.asarray(v) for k, v in S.select_inducing(hp0, cfg, data[0], data[1], S.InducingSizes.from_total(6, cfg)).items()}
+    Z = {k: jnp.asarray(v) for k, v in S.select_inducing(hp0, cfg, data[0], data[1], S.InducingSizes.from_total(6)).items()}
     sub = np.unique(np.linspace(0, 59, 40).round().astype(int))
     X = tuple(jnp.asarray(a[sub]) for a in data[:3])
     noise = (0.05**2 * jnp.eye(2), 0.01**2 * jnp.eye(2))
@@ -107,7 +108,7 @@ def test_objective_gradient_matches_finite_differences(small_problem, approximat
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in TWO_LINK_HP.items()}
     u = np.asarray(pack(hp, specs))
     args = (cfg, specs, None, Z, X, tau, *noise, JITTER, approximation, S.CHUNK)
-    f = lambda v: S._sparse_vg(jnp.asarray(v), *args)  # noqa: E731  (the optimiser's compiled value and gradient)
+    f = lambda v: fitting._sparse_value_and_grad(jnp.asarray(v), *args)  # noqa: E731  (the optimiser's compiled value and gradient)
     g = np.asarray(f(u)[1])
     for d in np.random.default_rng(4).standard_normal((3, u.size)):
         d = d / np.linalg.norm(d)
@@ -141,13 +142,13 @@ def test_save_load_roundtrip_and_observer(sparse_model, query_states, tmp_path):
     ddq = -1.2 * np.sin(2 * t)[:, None] * np.ones((1, 2))
     ext = np.array([1.0, -0.5])
     tau = np.asarray(model.torque(q, dq, ddq).mean) - ext  # τ_m = model torque - τ_ext
-    for kind in ("mo", "pd-mo"):
-        out = MomentumObserver.create(back, observer=kind, gain="adaptive").run(t, q, dq, tau)
+    for obs in (MomentumObserver(back, CovarianceAdaptiveGain()), PDMomentumObserver(back, CovarianceAdaptiveGain())):
+        out = obs.run(t, q, dq, tau)
         r = np.asarray(out.r)
         assert np.all(np.isfinite(r)) and np.all(np.asarray(out.valid))
     # the MO's adaptive gain K >= K1 = 20/s: after 0.4 s the residual is within e^-8 of τ_ext
-    # (the PD-MO's slowest pole is ~1-2/s, REFERENCES §3, so only the MO is checked here)
-    out = MomentumObserver.create(back, observer="mo", gain="adaptive").run(t, q, dq, tau)
+    # (the PD-MO's slowest pole is ~1-2/s, docs/theory.md "Observers", so only the MO is checked here)
+    out = MomentumObserver(back, CovarianceAdaptiveGain()).run(t, q, dq, tau)
     np.testing.assert_allclose(np.asarray(out.r)[-1], ext, atol=0.01)
 
 
@@ -168,7 +169,7 @@ class TestBadInput:
     def test_exact_only_bounds_refuse(self, sparse_model):
         from lagrangian_gp import bounds
 
-        with pytest.raises(ValueError, match="sparse L-GP"):
+        with pytest.raises(ValueError, match="SparseLagrangianGP"):
             bounds.inverse_gram_fro(sparse_model[0])
 
     def test_query_shapes(self, sparse_model):
@@ -185,7 +186,7 @@ def test_closed_form_inducing_torque_cross_equals_autodiff(kw):
     rng = np.random.default_rng(8)
     hp = {s.name: jnp.asarray(rng.uniform(0.5, 1.5, s.shape)) for s in param_specs(cfg)}
     q, dq = rng.uniform(-1, 1, (30, n)), rng.uniform(-1, 1, (30, n))
-    Z = {k: jnp.asarray(v) for k, v in S.select_inducing(hp, cfg, q, dq, S.InducingSizes.from_total(4, cfg)).items()}
+    Z = {k: jnp.asarray(v) for k, v in S.select_inducing(hp, cfg, q, dq, S.InducingSizes.from_total(4)).items()}
     x = tuple(jnp.asarray(rng.uniform(-1, 1, n)) for _ in range(3))
     want = jax.jit(lambda x: S.inducing_cross(hp, cfg, lgp.kernels.torque_functional(*x), Z))(x)
     got = S.inducing_torque_cross(hp, cfg, x, Z)
@@ -195,8 +196,7 @@ def test_closed_form_inducing_torque_cross_equals_autodiff(kw):
 
 def test_inducing_sizes_parse():
     """``M`` or ``K,P,F,A`` (the CLI's --sparse): from_total, explicit sizes, clear refusals."""
-    cfg = lgp.KernelConfig(n_dof=7, coulomb=True, periodic_joints=(1, 2, 3))
-    assert S.InducingSizes.parse(20) == S.InducingSizes.parse(" 20 ") == S.InducingSizes.from_total(20, cfg) == S.InducingSizes(20, 20, 10, 20)
+    assert S.InducingSizes.parse(20) == S.InducingSizes.parse(" 20 ") == S.InducingSizes.from_total(20) == S.InducingSizes(20, 20, 10, 20)
     assert S.InducingSizes.parse("20,5,5,5") == S.InducingSizes(20, 5, 5, 5)
     sz = S.InducingSizes(3, 2, 1, 1)
     assert S.InducingSizes.parse(sz) is sz

@@ -53,7 +53,7 @@ def fitted(logs):
     """One model file of every kind, fitted through the CLI."""
     out = {}
     for kind, extra in (("lgp", ["--urdf", URDF, "--samples", "30", "--max-iter", "4"]), ("pcls", ["--urdf", URDF]),
-                        ("ls", ["--urdf", URDF]), ("gp", ["--samples", "30"])):
+                        ("ls", ["--urdf", URDF]), ("segp", ["--samples", "30"])):
         path = logs / f"{kind}.npz"
         assert main(["fit", str(logs / "train.csv"), "--model", kind, *extra, "--out", str(path)]) == 0
         out[kind] = path
@@ -70,7 +70,7 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
         js = logs / f"eval_{kind}.json"
         assert main(["evaluate", str(path), str(data), "--json", str(js)]) == 0
         got = json.loads(js.read_text())
-        ref = W.evaluate_log(kind, model, log)
+        ref = W.evaluate_log(model, log)
         np.testing.assert_allclose(got["rms_Nm"], ref["rms_Nm"], rtol=1e-12)
         assert len(got["smse"]) == 2 and got["rms_overall_Nm"] > 0
         # predict
@@ -78,9 +78,9 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
         assert main(["predict", str(path), str(data), "--out", str(csv)]) == 0
         header = csv.read_text().splitlines()[0].split(",")
         P = np.loadtxt(csv, delimiter=",", skiprows=1)
-        mean, std = W.predict_log(kind, model, log)
+        mean, std = W.predict_log(model, log)
         np.testing.assert_allclose(P[:, 1:3], mean, rtol=1e-8, atol=1e-8)
-        if kind in ("lgp", "gp"):
+        if model.has_covariance:
             assert header == ["t", "tau_hat1", "tau_hat2", "tau_std1", "tau_std2"]
             np.testing.assert_allclose(P[:, 3:5], std, rtol=1e-8, atol=1e-8)
         else:
@@ -95,7 +95,7 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
         k, model, ex = W.load_model(fitted[kind])
         log = load_log(data, cutoff_hz=ex["cutoff_hz"])
         obs = ["pd-mo", "adaptive"] if kind == "lgp" else ["mo", "static"]
-        r, bound, metrics = W.observe_log(k, model, log, observer=obs[0], gain=obs[1])
+        r, bound, metrics = W.observe_log(model, log, observer=obs[0], gain=obs[1])
         np.testing.assert_allclose(R[:, 1:3], r, atol=1e-8)
         m = json.loads(js.read_text())
         assert m["reference"] == "tau_ext" and abs(m["rms_Nm"] - metrics["rms_Nm"]) < 1e-12
@@ -107,8 +107,8 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
         else:
             assert np.all(np.isnan(bound))
     capsys.readouterr()
-    # a gp model has no mass matrix; the adaptive gain needs an L-GP: one-line refusals
-    assert main(["observe", str(fitted["gp"]), str(data), "--out", str(logs / "x.csv")]) == 1
+    # an SE-GP has no mass matrix; the adaptive gain needs an L-GP: one-line refusals
+    assert main(["observe", str(fitted["segp"]), str(data), "--out", str(logs / "x.csv")]) == 1
     assert main(["observe", str(fitted["pcls"]), str(data), "--gain", "adaptive", "--out", str(logs / "x.csv")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "no mass matrix" in err[0] and "posterior covariance" in err[1]
@@ -117,7 +117,7 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
 def test_sparse_fit_uses_every_sample(logs, fitted, capsys):
     """`lgp fit --sparse M`: the exact L-GP's hyperparameters, then a sparse L-GP on all 1600
     samples; evaluate and the adaptive observer run on it through the same commands."""
-    from lagrangian_gp.sparse import SparseLagrangianGP
+    from lagrangian_gp import SparseLagrangianGP
 
     path = logs / "sparse.npz"
     args = ["fit", str(logs / "train.csv"), "--model", "lgp", "--urdf", URDF, "--samples", "30", "--max-iter", "4"]
@@ -132,7 +132,7 @@ def test_sparse_fit_uses_every_sample(logs, fitted, capsys):
     js = logs / "eval_sparse.json"
     assert main(["evaluate", str(path), str(data), "--json", str(js)]) == 0
     rms_sparse = json.loads(js.read_text())["rms_overall_Nm"]
-    rms_exact = W.evaluate_log("lgp", exact, load_log(data, cutoff_hz=extra["cutoff_hz"]))["rms_overall_Nm"]
+    rms_exact = W.evaluate_log(exact, load_log(data, cutoff_hz=extra["cutoff_hz"]))["rms_overall_Nm"]
     assert rms_sparse < 1.5 * rms_exact, (rms_sparse, rms_exact)
     out = logs / "obs_sparse.csv"
     assert main(["observe", str(path), str(data), "--observer", "mo", "--gain", "adaptive", "--out", str(out)]) == 0
@@ -158,7 +158,7 @@ def test_model_file_loads_in_a_fresh_process(logs, fitted):
     code = (
         "import sys, numpy as np; from lagrangian_gp import workflow as W; from lagrangian_gp.data.logs import load_log;"
         f"k, m, e = W.load_model({str(fitted['lgp'])!r}); log = load_log({str(data)!r}, cutoff_hz=e['cutoff_hz']);"
-        "mu, sd = W.predict_log(k, m, log); np.save(sys.argv[1], mu)"
+        "mu, sd = W.predict_log(m, log); np.save(sys.argv[1], mu)"
     )
     outp = logs / "fresh.npy"
     subprocess.run([sys.executable, "-c", code, str(outp)], check=True)

@@ -1,19 +1,25 @@
 # SPDX-License-Identifier: MIT
 r"""lagrangian_gp: physically consistent Lagrangian-GP robot models and momentum observers.
 
-Read this first:
+Read this first (the layers, bottom to top; ``docs/theory.md`` has the mathematics):
 
-* :func:`fit` turns joint data ``(q, dq, ddq, tau)`` of shape (D, n_dof) into a
-  :class:`LagrangianGP`, the posterior of paper eq. (13), whose methods give
-  ``torque`` (mean + covariance), ``mass_matrix``, ``coriolis_matrix``, ``gravity``,
-  ``friction``, energies and ``forward_dynamics``; :func:`load` / ``model.save``.
-* :func:`fit_sparse` learns a :class:`SparseLagrangianGP` (same interface) from every sample
-  of a long log, through inducing variables of the latent energies (:mod:`lagrangian_gp.sparse`).
-* :mod:`lagrangian_gp.mechanics` holds the one Euler-Lagrange operator used everywhere.
-* :mod:`lagrangian_gp.kernels` holds the latent energy kernels and the functionals.
-* :mod:`lagrangian_gp.robots` holds analytic robots, a JAX rigid-body chain from URDF and a
-  pinocchio wrapper for ground truth.
+* :mod:`~lagrangian_gp.mechanics`: the one Euler-Lagrange operator used everywhere.
+* :mod:`~lagrangian_gp.robots`: robot models - analytic arms, a JAX rigid-body chain from a
+  URDF, the PCC soft arm, and a pinocchio wrapper for ground truth.
+* :mod:`~lagrangian_gp.kernels`: the latent energy kernels, the functionals that observe them,
+  and closed forms of the hot blocks.
+* :mod:`~lagrangian_gp.posterior`: :class:`LagrangianGP` (exact, paper eq. 13) and
+  :class:`SparseLagrangianGP` (inducing variables, whole logs), both answering ``torque`` (mean +
+  covariance), ``mass_matrix``, ``coriolis_matrix``, ``gravity``, ``friction``, energies and
+  ``forward_dynamics``.
+* :func:`fit` / :func:`fit_sparse` (:mod:`~lagrangian_gp.fitting`): data -> fitted posterior.
+* :mod:`~lagrangian_gp.baselines`: the SE-GP and LS / physically consistent LS identification.
+* :mod:`~lagrangian_gp.bounds`, :mod:`~lagrangian_gp.observers`: error bounds and momentum
+  observers.
+* :func:`load` / ``model.save`` (:mod:`~lagrangian_gp.io`); :mod:`~lagrangian_gp.workflow` and
+  the ``lgp`` command for logged data.
 
+Every fitted model follows one protocol (:class:`~lagrangian_gp.protocol.AbstractTorqueModel`).
 JAX runs in float64: importing this package enables ``jax_enable_x64``.
 """
 
@@ -21,15 +27,30 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from ._io import load as load  # noqa: E402
-from ._model import Gaussian as Gaussian  # noqa: E402
-from ._model import LagrangianGP as LagrangianGP  # noqa: E402
-from ._model import condition as condition  # noqa: E402
-from .fit import fit as fit  # noqa: E402
+from . import errors as errors  # noqa: E402
+from .fitting import fit as fit  # noqa: E402
+from .fitting import fit_sparse as fit_sparse  # noqa: E402
+from .io import load as load  # noqa: E402
 from .kernels import KernelConfig as KernelConfig  # noqa: E402
-from .sparse import SparseLagrangianGP as SparseLagrangianGP  # noqa: E402
-from .sparse import fit_sparse as fit_sparse  # noqa: E402
+from .posterior import AbstractPosterior as AbstractPosterior  # noqa: E402
+from .posterior import LagrangianGP as LagrangianGP  # noqa: E402
+from .posterior import SparseLagrangianGP as SparseLagrangianGP  # noqa: E402
+from .posterior import condition as condition  # noqa: E402
+from .protocol import AbstractTorqueModel as AbstractTorqueModel  # noqa: E402
+from .protocol import Gaussian as Gaussian  # noqa: E402
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
-__all__ = ["Gaussian", "KernelConfig", "LagrangianGP", "SparseLagrangianGP", "condition", "fit", "fit_sparse", "load"]
+__all__ = [
+    "AbstractPosterior",
+    "AbstractTorqueModel",
+    "Gaussian",
+    "KernelConfig",
+    "LagrangianGP",
+    "SparseLagrangianGP",
+    "condition",
+    "errors",
+    "fit",
+    "fit_sparse",
+    "load",
+]

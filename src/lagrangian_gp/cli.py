@@ -15,7 +15,7 @@ EPILOG_REPRODUCE = """examples:
 
 
 def _reproduce(args) -> int:
-    from .experiments.registry import REGISTRY, run
+    from .studies.registry import REGISTRY, run
 
     if args.list or not args.names:
         for k, (desc, _) in sorted(REGISTRY.items()):
@@ -37,7 +37,7 @@ EPILOG_FIT = """examples:
   lgp fit log.csv --model lgp --urdf robot.urdf --out arm.npz     # PC-LS prior + L-GP
   lgp fit run1.csv run2.npz --model lgp --samples 60 --out arm.npz  # data-driven L-GP
   lgp fit log.csv --model pcls --urdf robot.urdf --out pcls.npz     # LMI-constrained LS
-  lgp fit log.csv --model gp --out gp.npz                           # standard SE-ARD GP
+  lgp fit log.csv --model segp --out segp.npz                       # SE-GP (--model gp works too)
   lgp fit log.csv --model lgp --urdf robot.urdf --sparse 20 --out arm.npz  # sparse L-GP, all samples
 
 log files: CSV with header t, q1..qN, [dq1..dqN], [ddq1..ddqN], tau1..tauN, [tau_ext1..tau_extN]
@@ -46,7 +46,7 @@ by zero-phase low-pass filtering (--cutoff-hz) and differentiation.
 """
 
 EPILOG_PREDICT = """example:
-  lgp predict arm.npz val.csv --out pred.csv   # columns t, tau_hat1..N, tau_std1..N (GP models)
+  lgp predict arm.npz val.csv --out pred.csv   # columns t, tau_hat1..N, tau_std1..N (models with a covariance)
 """
 
 EPILOG_EVALUATE = """example:
@@ -63,37 +63,38 @@ L-GP model-error bound; nan for parametric models). Default gains: the paper's T
 """
 
 
-def _out_path(path, overwrite):
-    from pathlib import Path
+def _out_path(path, overwrite, suffix=None):
+    from .records import check_output_path
 
-    p = Path(path)
-    if p.exists() and not overwrite:
-        raise FileExistsError(f"{p} exists; pass --overwrite to replace it")
-    return p
+    return check_output_path(path, suffix=suffix, overwrite=overwrite)
 
 
 def _write_json(path, obj, overwrite):
-    from pathlib import Path
+    from .records import atomic_write
 
-    p = _out_path(path, overwrite)
-    tmp = Path(str(p) + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
-    tmp.replace(p)
+    p = _out_path(path, overwrite, ".json")
+    text = json.dumps(obj, indent=2, allow_nan=False).encode()
+    atomic_write(p, lambda fh: fh.write(text))
 
 
 def _write_csv(path, names, cols, overwrite):
+    import io
+
     import numpy as np
 
-    p = _out_path(path, overwrite)
-    tmp = p.with_name(p.name + ".tmp")
-    np.savetxt(tmp, np.column_stack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.10g")
-    tmp.replace(p)
+    from .records import atomic_write
+
+    p = _out_path(path, overwrite, ".csv")
+    buf = io.StringIO()
+    np.savetxt(buf, np.column_stack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    data = buf.getvalue().encode()
+    atomic_write(p, lambda fh: fh.write(data))
 
 
 def _fit(args) -> int:
     from . import workflow as W
 
-    _out_path(args.out, args.overwrite)  # fail before the (long) fit, not after
+    _out_path(args.out, args.overwrite, ".npz")  # fail before the (long) fit, not after
     per = tuple(int(x) for x in args.periodic_joints.split(",") if x.strip()) if args.periodic_joints else ()
     model, extra = W.fit_logs(
         args.data, args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
@@ -111,7 +112,7 @@ def _predict(args) -> int:
     _out_path(args.out, args.overwrite)
     kind, model, extra = W.load_model(args.model)
     log = W.load_log_for_model(extra, args.data, model.n_dof)
-    mean, std = W.predict_log(kind, model, log)
+    mean, std = W.predict_log(model, log)
     n = log.n_dof
     names = ["t"] + [f"tau_hat{j + 1}" for j in range(n)]
     cols = [log.t, mean]
@@ -130,7 +131,7 @@ def _evaluate(args) -> int:
         _out_path(args.json, args.overwrite)
     kind, model, extra = W.load_model(args.model)
     log = W.load_log_for_model(extra, args.data, model.n_dof)
-    res = {"model": kind, "model_file": args.model, "data": args.data, **W.evaluate_log(kind, model, log)}
+    res = {"model": kind, "model_file": args.model, "data": args.data, **W.evaluate_log(model, log)}
     print(json.dumps(res, indent=2))
     if args.json:
         _write_json(args.json, res, args.overwrite)
@@ -146,7 +147,7 @@ def _observe(args) -> int:
     kind, model, extra = W.load_model(args.model)
     log = W.load_log_for_model(extra, args.data, model.n_dof)
     r, bound, metrics = W.observe_log(
-        kind, model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
+        model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
         K3=args.k3, K_D=args.kd, delta=args.delta,
     )
     n = log.n_dof
@@ -170,7 +171,7 @@ fitted models DIR/models/{lgp,pcls,ls,segp}.npz; a rerun replaces only these fil
 
 
 def _demo(args) -> int:
-    from .experiments.demo import run_demo
+    from .studies.demo import run_demo
 
     run_demo(args.out, quick=args.quick, seed=args.seed)
     return 0
@@ -181,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lgp",
         description="Physically consistent Lagrangian-GP robot models and momentum observers.",
     )
+    p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser(
         "reproduce",
@@ -204,9 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser("fit", help="fit a model to logged robot data", epilog=EPILOG_FIT, formatter_class=raw)
     f.add_argument("data", nargs="+", help="log files (.csv or .npz)")
-    f.add_argument("--model", required=True, choices=("lgp", "gp", "ls", "pcls"), help="model kind")
+    f.add_argument("--model", required=True, choices=("lgp", "segp", "gp", "ls", "pcls"), help="model kind (gp = segp)")
     f.add_argument("--urdf", help="robot description: needed for ls/pcls; gives lgp its PC-LS prior mean")
-    f.add_argument("--samples", type=int, default=100, help="training samples D for lgp/gp, equidistant (default 100)")
+    f.add_argument("--samples", type=int, default=100, help="training samples D for lgp/segp, equidistant (default 100)")
     f.add_argument("--out", default="model.npz", help="model file to write (default model.npz)")
     f.add_argument("--cutoff-hz", type=float, default=20.0, help="low-pass cut-off for derived dq/ddq (default 20)")
     f.add_argument("--periodic-joints", default="", help="lgp: 1-based joints with a transmission GP, e.g. 2,3,4")
@@ -255,11 +257,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run the ``lgp`` command line; returns the exit status. Any error becomes one line on
+    stderr and exit status 1 (``--debug`` shows the traceback instead)."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, TypeError, FileExistsError, FileNotFoundError, RuntimeError) as exc:
-        msg = " ".join(str(exc).split())  # one line
+    except Exception as exc:  # noqa: BLE001 - the CLI's one boundary: every error becomes one line
+        if args.debug:
+            raise
+        msg = " ".join(str(exc).split()) or type(exc).__name__  # one line
+        if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in msg:
+            msg = f"{exc.filename}: {msg}"
         print(f"lgp {args.command}: error: {msg}", file=sys.stderr)
         return 1
 

@@ -19,6 +19,8 @@ import dataclasses
 
 import numpy as np
 
+from ..robots.pinocchio_robot import base_parameter_columns
+
 __all__ = ["FourierTrajectory", "design_excitation", "base_columns"]
 
 
@@ -54,8 +56,6 @@ class FourierTrajectory:
 def base_columns(robot, rng, n_samples: int = 200, tol: float = 1e-8):
     """Indices of a set of base-parameter columns of ``robot.regressor`` (QR with pivoting on
     random states); their number is the number of identifiable (base) inertial parameters."""
-    from ..identification import base_parameter_columns
-
     n = robot.n_dof
     q = rng.uniform(-np.pi, np.pi, (n_samples, n))
     dq = rng.uniform(-2, 2, (n_samples, n))

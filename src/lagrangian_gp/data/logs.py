@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .preprocess import differentiate, lowpass
+
 __all__ = ["RobotLog", "read_log", "load_log", "load_logs", "write_log", "MIN_SAMPLES"]
 
 MIN_SAMPLES = 16
@@ -190,8 +192,6 @@ def read_log(path) -> dict:
 
 def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4) -> RobotLog:
     """Read, check and preprocess one log file (see the module docstring)."""
-    from .preprocess import differentiate, lowpass
-
     raw = read_log(path)
     t = raw["t"]
     dt = np.diff(t)

@@ -40,7 +40,7 @@ class Pendulum(AbstractRobot):
 
 
 class TwoLinkArm(AbstractRobot):
-    r"""Planar two-link elbow arm (Spong-Hutchinson-Vidyasagar p. 164; REFERENCES §6).
+    r"""Planar two-link elbow arm (Spong, Hutchinson, Vidyasagar, *Robot Modeling and Control*, p. 164).
 
     Hanging-down convention: q = 0 is the stable equilibrium, V(0) = 0, g(0) = 0.
     Link inertias :math:`I_i` are about the centre of mass; the paper's authors use

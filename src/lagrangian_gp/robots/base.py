@@ -1,7 +1,6 @@
 # SPDX-License-Identifier: MIT
 """The robot-model interface: energies and friction in, M, C, g and torques out (by autodiff)."""
 
-from __future__ import annotations
 
 import abc
 

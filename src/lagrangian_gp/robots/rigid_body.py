@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: MIT
-r"""Serial rigid-body chains: a JAX model defined by its energies, and a pinocchio reference.
+r"""Serial rigid-body chains in JAX, defined by their energies.
 
 :class:`RigidBodyChain` is a fixed-base serial chain of revolute joints written in JAX. It only
 implements forward kinematics and the two energies,
@@ -12,23 +12,13 @@ with the COM velocity :math:`v_{c,i}` and the body-frame angular velocity
 :math:`\omega_{b,i} = \mathrm{vee}(R_i^\top \dot R_i)` obtained by one ``jax.jvp`` of the link
 poses along :math:`\dot q`. ``M``, ``C`` (Christoffel form), ``g`` and the inverse dynamics come
 from :class:`~lagrangian_gp.robots.base.AbstractRobot` by autodiff: nothing is hand-derived.
-
-:class:`PinocchioRobot` wraps a pinocchio model (NumPy, not jittable) and serves as the
-independent reference (RNEA, CRBA, ABA, Coriolis matrix, joint-torque regressor) and as a fast
-simulator. Both use the same friction law
+:class:`ParametricChain` is the same chain with energies linear in the inertial parameters.
+Both use the friction law of :class:`~lagrangian_gp.robots.pinocchio_robot.PinocchioRobot`,
 
 .. math:: \tau_f(\dot q) = d_v \dot q + d_c \tfrac{2}{\pi}\arctan(d_s \dot q).
-
-Shipped descriptions (:func:`urdf_path`): ``"iiwa14"`` (KUKA LBR iiwa 14 R820 with Drake's public
-parameters, REFERENCES §7.1) and ``"two_link"`` (equal to :class:`~.analytic.TwoLinkArm` defaults
-when gravity is ``(0, 0, -10)``).
 """
 
 from __future__ import annotations
-
-import importlib.resources
-import os
-from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -36,25 +26,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .base import AbstractRobot
+from .pinocchio_robot import REVOLUTE_AXES, check_serial_revolute, load_pinocchio_model, per_joint_array
 
-__all__ = [
-    "RigidBodyChain",
-    "ParametricChain",
-    "chain_from_pinocchio",
-    "chain_from_urdf",
-    "PinocchioRobot",
-    "urdf_path",
-    "SHIPPED_URDFS",
-]
+__all__ = ["AbstractSerialChain", "RigidBodyChain", "ParametricChain", "chain_from_pinocchio", "chain_from_urdf"]
 
-SHIPPED_URDFS = ("iiwa14", "two_link")
-
-_REVOLUTE_AXES = {
-    "JointModelRX": (1.0, 0.0, 0.0),
-    "JointModelRY": (0.0, 1.0, 0.0),
-    "JointModelRZ": (0.0, 0.0, 1.0),
-}
-_REVOLUTE_TYPES = (*_REVOLUTE_AXES, "JointModelRevoluteUnaligned")
 
 
 def _float_array(x):
@@ -114,7 +89,7 @@ def _friction_law(dq, viscous, coulomb, sharpness):
     return viscous * dq + coulomb * (2.0 / np.pi) * jnp.arctan(sharpness * dq)
 
 
-class _SerialChain(AbstractRobot):
+class AbstractSerialChain(AbstractRobot):
     """What the serial revolute chains share: kinematics (see :class:`RigidBodyChain`), the smooth
     viscous + Coulomb friction law and a constant torque offset. Subclasses add the inertial
     parameters and the two energies."""
@@ -153,7 +128,7 @@ class _SerialChain(AbstractRobot):
         return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
 
 
-class RigidBodyChain(_SerialChain):
+class RigidBodyChain(AbstractSerialChain):
     r"""Fixed-base serial chain of ``n`` revolute joints, single sample (vmap to batch).
 
     Link ``i`` (0-based, ``i = 0..n-1``) is the body moved by joint ``i``; its frame is the joint
@@ -243,7 +218,7 @@ class RigidBodyChain(_SerialChain):
         return -jnp.sum(self.mass * (c @ self.gravity_vector)) + self.torque_offset @ q
 
 
-class ParametricChain(_SerialChain):
+class ParametricChain(AbstractSerialChain):
     r"""A serial revolute chain whose energies are *linear* in the inertial parameters.
 
     Per link, π_i = (m, h_x, h_y, h_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz) in pinocchio's order
@@ -316,63 +291,6 @@ def _per_joint(x, n, name):
     return x
 
 
-def _np_per_joint(x, n, name):
-    if x is None:
-        return np.zeros(n)
-    x = np.asarray(x, dtype=np.float64)
-    if x.ndim == 0:
-        x = np.full(n, float(x))
-    if x.shape != (n,):
-        raise ValueError(f"{name} must be a scalar or have shape ({n},), got {x.shape}")
-    return np.array(x)
-
-
-# --- construction from pinocchio / URDF ---
-def _check_serial_revolute(model):
-    """Raise a ValueError unless ``model`` is a fixed-base serial chain of revolute joints."""
-    names = list(model.names)
-    joints = [model.joints[i] for i in range(1, model.njoints)]  # joint 0 is the universe
-    if model.nq != model.nv:
-        offending = [
-            f"'{names[i + 1]}' ({j.shortname()}: nq={j.nq}, nv={j.nv})"
-            for i, j in enumerate(joints)
-            if j.nq != j.nv
-        ]
-        raise ValueError(
-            f"model '{model.name}' has nq={model.nq} != nv={model.nv}; joints with nq != nv: "
-            f"{', '.join(offending) or 'none found'}. RigidBodyChain needs a fixed-base chain of "
-            "1-DoF revolute joints: load the URDF without a root (floating) joint and give "
-            "'continuous' joints type 'revolute' with limits."
-        )
-    for i, j in enumerate(joints):
-        if j.shortname() not in _REVOLUTE_TYPES:
-            raise ValueError(
-                f"joint '{names[i + 1]}' is of type {j.shortname()} (nq={j.nq}, nv={j.nv}); "
-                "RigidBodyChain supports only revolute joints "
-                f"({', '.join(_REVOLUTE_TYPES)}). Prismatic, planar, spherical, floating and mimic "
-                "joints are not supported: make the joint 'revolute' or 'fixed' in the URDF, or "
-                "lock it with pinocchio.buildReducedModel."
-            )
-    for i in range(1, model.njoints):
-        parent = model.parents[i]
-        if parent != i - 1:
-            children = {}
-            for k in range(1, model.njoints):
-                children.setdefault(model.parents[k], []).append(names[k])
-            branching = {names[p]: c for p, c in children.items() if len(c) > 1}
-            raise ValueError(
-                f"model '{model.name}' is not a serial chain: joint '{names[i]}' (index {i}) has "
-                f"parent '{names[parent]}' (index {parent}), expected '{names[i - 1]}' "
-                f"(index {i - 1}). Branches (parent: children): {branching}. RigidBodyChain "
-                "supports only serial chains: remove the extra branches from the URDF, make "
-                "them 'fixed', or lock them with pinocchio.buildReducedModel."
-            )
-    if np.any(np.asarray(model.armature) != 0.0):
-        raise ValueError(
-            f"model '{model.name}' has nonzero armature {np.asarray(model.armature)}; "
-            "rotor inertia is not modelled by RigidBodyChain: set model.armature to zero."
-        )
-
 
 def chain_from_pinocchio(
     model, *, viscous=None, coulomb=None, gravity=None, coulomb_sharpness: float = 100.0
@@ -390,13 +308,13 @@ def chain_from_pinocchio(
     Raises:
         ValueError: if the model is not a fixed-base serial chain of revolute joints.
     """
-    _check_serial_revolute(model)
+    check_serial_revolute(model)
     n = model.nv
     rot, trans, axes, mass, com, inertia = [], [], [], [], [], []
     for i in range(1, model.njoints):
         joint = model.joints[i]
         kind = joint.shortname()
-        axis = _REVOLUTE_AXES[kind] if kind in _REVOLUTE_AXES else np.asarray(joint.extract().axis)
+        axis = REVOLUTE_AXES[kind] if kind in REVOLUTE_AXES else np.asarray(joint.extract().axis)
         placement = model.jointPlacements[i]
         body = model.inertias[i]
         rot.append(np.asarray(placement.rotation))
@@ -415,24 +333,10 @@ def chain_from_pinocchio(
         com=np.stack(com),
         inertia=np.stack(inertia),
         gravity_vector=np.asarray(gravity, dtype=np.float64),
-        viscous=_np_per_joint(viscous, n, "viscous"),
-        coulomb=_np_per_joint(coulomb, n, "coulomb"),
+        viscous=per_joint_array(viscous, n, "viscous"),
+        coulomb=per_joint_array(coulomb, n, "coulomb"),
         coulomb_sharpness=coulomb_sharpness,
     )
-
-
-def _load_pinocchio_model(path_or_xml):
-    import pinocchio as pin
-
-    if isinstance(path_or_xml, str) and path_or_xml.lstrip().startswith("<"):
-        return pin.buildModelFromXML(path_or_xml)
-    path = Path(os.fspath(path_or_xml))
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"URDF file not found: {path} (pass a path, a URDF XML string, or urdf_path(name) "
-            f"with name in {SHIPPED_URDFS})"
-        )
-    return pin.buildModelFromUrdf(str(path))
 
 
 def chain_from_urdf(
@@ -444,130 +348,10 @@ def chain_from_urdf(
     ``gravity`` defaults to pinocchio's ``(0, 0, -9.81)`` m/s^2 (URDF has no gravity); the
     shipped ``"two_link"`` arm needs ``gravity=(0, 0, -10)`` to equal ``TwoLinkArm()``.
     """
-    model = _load_pinocchio_model(path_or_xml_string)
+    model = load_pinocchio_model(path_or_xml_string)
     return chain_from_pinocchio(
         model, viscous=viscous, coulomb=coulomb, gravity=gravity,
         coulomb_sharpness=coulomb_sharpness,
     )
 
 
-def urdf_path(name: str) -> str:
-    """Path of a URDF shipped with the package: ``"iiwa14"`` or ``"two_link"``."""
-    if name not in SHIPPED_URDFS:
-        raise ValueError(
-            f"unknown robot description {name!r}; available: {', '.join(SHIPPED_URDFS)}"
-        )
-    resource = importlib.resources.files(__package__) / "urdf" / f"{name}.urdf"
-    path = Path(str(resource))
-    if not path.is_file():  # pragma: no cover - broken installation
-        raise FileNotFoundError(f"shipped URDF {name!r} missing at {path}")
-    return str(path)
-
-
-# --- pinocchio reference ---
-def _batched_np(fn, *args):
-    """Apply a single-sample NumPy function to ``(n,)`` or ``(B, n)`` inputs."""
-    args = [np.asarray(a, dtype=np.float64) for a in args]
-    if args[0].ndim == 1:
-        return fn(*args)
-    if any(a.ndim != 2 or a.shape[0] != args[0].shape[0] for a in args):
-        raise ValueError(f"inputs must all be (n,) or (B, n), got {[a.shape for a in args]}")
-    return np.stack([fn(*row) for row in zip(*args)])
-
-
-class PinocchioRobot:
-    r"""NumPy wrapper of a pinocchio model/data pair (not jittable), single sample or batch.
-
-    Every method takes ``(n,)`` arrays (one sample) or ``(B, n)`` arrays (a batch, looped in
-    Python) and returns NumPy arrays. Friction follows the same law as :class:`RigidBodyChain`,
-    ``viscous * dq + coulomb * (2/π) arctan(coulomb_sharpness * dq)``; it enters :meth:`torque`
-    and :meth:`forward_dynamics` only (not :meth:`regressor`).
-    """
-
-    def __init__(self, model, *, viscous=None, coulomb=None, coulomb_sharpness: float = 100.0,
-                 gravity=None):
-        import pinocchio as pin
-
-        self._pin = pin
-        self.model = pin.Model(model)  # a copy: setting gravity must not touch the caller's model
-        if gravity is not None:
-            self.model.gravity.linear = np.asarray(gravity, dtype=np.float64)
-        self.data = self.model.createData()
-        self.viscous = _np_per_joint(viscous, self.model.nv, "viscous")
-        self.coulomb = _np_per_joint(coulomb, self.model.nv, "coulomb")
-        self.coulomb_sharpness = float(coulomb_sharpness)
-        self.urdf = None  # the URDF text, when built by from_urdf
-
-    @classmethod
-    def from_urdf(cls, path_or_xml, **kwargs) -> PinocchioRobot:
-        """Load a fixed-base model from a URDF path or XML string; ``kwargs`` as ``__init__``.
-        The URDF text is kept as :attr:`urdf` (so identified models can be saved)."""
-        robot = cls(_load_pinocchio_model(path_or_xml), **kwargs)
-        if isinstance(path_or_xml, str) and path_or_xml.lstrip().startswith("<"):
-            robot.urdf = path_or_xml
-        else:
-            robot.urdf = Path(os.fspath(path_or_xml)).read_text()
-        return robot
-
-    @property
-    def n_dof(self) -> int:
-        return int(self.model.nv)
-
-    def friction(self, dq):
-        dq = np.asarray(dq, dtype=np.float64)
-        smooth_sign = (2.0 / np.pi) * np.arctan(self.coulomb_sharpness * dq)
-        return self.viscous * dq + self.coulomb * smooth_sign
-
-    def mass_matrix(self, q):
-        def f(q):
-            M = self._pin.crba(self.model, self.data, q)
-            U = np.triu(M)
-            return U + np.triu(M, 1).T
-
-        return _batched_np(f, q)
-
-    def coriolis_matrix(self, q, dq):
-        return _batched_np(
-            lambda q, dq: np.array(self._pin.computeCoriolisMatrix(self.model, self.data, q, dq)),
-            q, dq,
-        )
-
-    def gravity(self, q):
-        return _batched_np(
-            lambda q: np.array(self._pin.computeGeneralizedGravity(self.model, self.data, q)), q
-        )
-
-    def torque(self, q, dq, ddq):
-        return _batched_np(
-            lambda q, dq, ddq: np.array(self._pin.rnea(self.model, self.data, q, dq, ddq))
-            + self.friction(dq),
-            q, dq, ddq,
-        )
-
-    def forward_dynamics(self, q, dq, tau):
-        return _batched_np(
-            lambda q, dq, tau: np.array(
-                self._pin.aba(self.model, self.data, q, dq, tau - self.friction(dq))
-            ),
-            q, dq, tau,
-        )
-
-    def regressor(self, q, dq, ddq):
-        """Joint-torque regressor ``Y``, ``(n, 10 n)`` (or ``(B, n, 10 n)``): ``Y π = rnea``."""
-        return _batched_np(
-            lambda q, dq, ddq: np.array(
-                self._pin.computeJointTorqueRegressor(self.model, self.data, q, dq, ddq)
-            ),
-            q, dq, ddq,
-        )
-
-    def dynamic_parameters(self):
-        """Stacked inertial parameters ``π`` ``(10 n,)`` in pinocchio's order
-        ``(m, m c, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz)`` per body, inertia about the joint frame
-        origin, matching :meth:`regressor`."""
-        return np.concatenate(
-            [
-                np.asarray(self.model.inertias[i].toDynamicParameters())
-                for i in range(1, self.model.njoints)
-            ]
-        )

@@ -1,0 +1,25 @@
+# SPDX-License-Identifier: MIT
+"""Baselines the L-GP is compared with: the SE-GP (a black-box GP per joint) and parametric
+identification (LS and physically consistent LS on the rigid-body regressor)."""
+
+from .identification import IdentifiedModel as IdentifiedModel
+from .identification import least_squares as least_squares
+from .identification import physically_consistent_least_squares as physically_consistent_least_squares
+from .identification import pseudo_inertia as pseudo_inertia
+from .identification import ripple_periods as ripple_periods
+from .identification import stacked_regressor as stacked_regressor
+from .segp import SEGP as SEGP
+from .segp import condition_segp as condition_segp
+from .segp import fit_segp as fit_segp
+
+__all__ = [
+    "IdentifiedModel",
+    "SEGP",
+    "condition_segp",
+    "fit_segp",
+    "least_squares",
+    "physically_consistent_least_squares",
+    "pseudo_inertia",
+    "ripple_periods",
+    "stacked_regressor",
+]

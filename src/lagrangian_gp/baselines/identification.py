@@ -1,0 +1,366 @@
+# SPDX-License-Identifier: MIT
+r"""Parametric identification baselines on the inverse-dynamics regressor (pinocchio).
+
+The torque model is linear in the parameters,
+
+.. math:: \tau = Y(q,\dot q,\ddot q)\,\pi + \mathrm{diag}(\dot q)\,f_v
+          + \mathrm{diag}\big(\tfrac{2}{\pi}\arctan(d_s\dot q)\big)\,f_c + o,
+
+with the per-link inertial parameters π_i = (m, h_x, h_y, h_z, I_xx, I_xy, I_yy, I_xz, I_yz,
+I_zz) in pinocchio's order (h = m c; I about the joint-frame origin), viscous and Coulomb
+friction f_v, f_c (the smooth Coulomb law of :class:`~lagrangian_gp.robots.RigidBodyChain`) and
+a constant torque offset o (the torque sensor's).
+
+* :func:`least_squares`: unconstrained LS on the base parameters (QR with column pivoting gives
+  the identifiable combinations; the other inertial columns are set to zero). Predicts torque,
+  but its π is in general not a physical rigid body.
+* :func:`physically_consistent_least_squares` (Wensing, Kim, Slotine, RA-L 2017): the full π with
+  the pseudo-inertia LMIs :math:`J(\pi_i) = [[\tfrac12\mathrm{tr}(I)1 - I, h], [h^\top, m]] \succeq
+  \varepsilon 1` per link and f_v, f_c ≥ 0, plus a small pull λ‖π − π_prior‖² toward the prior
+  (the full π is not identifiable). Solved with cvxpy + Clarabel on the QR-reduced problem
+  (‖Aθ − τ‖² = ‖Rθ − Qᵀτ‖² + const, so the cone program has 13n rows, not n·S); every LMI is
+  checked numerically after the solve. The result converts to a jittable
+  :class:`~lagrangian_gp.robots.RigidBodyChain` (:meth:`IdentifiedModel.to_chain`), the L-GP's
+  prior mean.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import numpy as np
+
+from .._checks import as_state_array
+from ..errors import ModelFileError
+from ..protocol import AbstractTorqueModel, Gaussian
+from ..records import ModelRecord
+from ..robots.pinocchio_robot import PinocchioRobot, base_parameter_columns, check_serial_revolute
+from ..robots.rigid_body import ParametricChain, RigidBodyChain, chain_from_pinocchio
+
+__all__ = [
+    "IdentifiedModel",
+    "least_squares",
+    "physically_consistent_least_squares",
+    "pseudo_inertia",
+    "stacked_regressor",
+    "ripple_periods",
+]
+
+_SHARPNESS = 100.0
+
+
+def pseudo_inertia(pi_i):
+    """4×4 pseudo-inertia J(π_i) of one link (NumPy)."""
+    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = np.asarray(pi_i, dtype=np.float64)
+    I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    J = np.zeros((4, 4))
+    J[:3, :3] = 0.5 * np.trace(I) * np.eye(3) - I
+    J[:3, 3] = J[3, :3] = (hx, hy, hz)
+    J[3, 3] = m
+    return J
+
+
+def _check_data(q, dq, ddq, tau):
+    arrs = [np.asarray(a, dtype=np.float64) for a in (q, dq, ddq, tau)]
+    shapes = [a.shape for a in arrs]
+    if any(a.ndim != 2 for a in arrs) or len(set(shapes)) != 1:
+        raise ValueError(f"q, dq, ddq, tau must all have the same shape (S, n), got {shapes}")
+    for name, a in zip(("q", "dq", "ddq", "tau"), arrs):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} contains NaN or inf: clean the log before identification")
+    return arrs
+
+
+def stacked_regressor(robot, q, dq, ddq, *, friction: bool = True, offset: bool = True):
+    """A = [Y | diag(q̇) | diag(smooth sign q̇) | I] stacked over samples, (S·n, 10n + 3n)."""
+    robot_check(robot)
+    q, dq, ddq = (np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, dq, ddq))
+    S, n = q.shape
+    Y = robot.regressor(q, dq, ddq)
+    if Y.ndim == 2:
+        Y = Y[None]
+    blocks = [Y]
+    eye = np.arange(n)
+    if friction:
+        F = np.zeros((S, n, 2 * n))
+        F[:, eye, eye] = dq
+        F[:, eye, n + eye] = (2 / np.pi) * np.arctan(_SHARPNESS * dq)
+        blocks.append(F)
+    if offset:
+        blocks.append(np.broadcast_to(np.eye(n), (S, n, n)))
+    return np.concatenate(blocks, axis=2).reshape(S * n, -1)
+
+
+def robot_check(robot):
+    """Raise a clear error unless ``robot`` is a PinocchioRobot of a serial revolute chain."""
+    if not isinstance(robot, PinocchioRobot):
+        raise TypeError(f"identification needs a PinocchioRobot (kinematics + regressor), got {type(robot).__name__}")
+    check_serial_revolute(robot.model)
+
+
+class IdentifiedModel(AbstractTorqueModel):
+    """An identified parametric torque model (NumPy predictions; see :meth:`to_chain`).
+
+    A parametric model has no predictive covariance: ``torque(...).cov`` is zero
+    (``has_covariance`` is False).
+
+    Attributes:
+        robot: the :class:`~lagrangian_gp.robots.PinocchioRobot` giving kinematics and regressor.
+        pi: (10n,) inertial parameters, pinocchio order; non-identifiable columns are zero for
+            ``method="ls"``.
+        viscous, coulomb, offset: (n,) friction and torque offset.
+        method: ``"ls"`` or ``"pc-ls"``.
+        n_base: number of identifiable inertial (base) parameters, rank of Y.
+        lmi_min_eig: (n,) smallest eigenvalue of each link's J(π_i) (physically consistent iff > 0).
+        rms_fit: RMS torque residual on the identification data [Nm].
+        urdf: the URDF text of the kinematics (kept so that saved files are self-contained).
+    """
+
+    robot: object = eqx.field(static=True)
+    pi: np.ndarray
+    viscous: np.ndarray
+    coulomb: np.ndarray
+    offset: np.ndarray
+    method: str = eqx.field(static=True)
+    n_base: int = eqx.field(static=True)
+    lmi_min_eig: np.ndarray
+    rms_fit: float
+    urdf: str | None = eqx.field(static=True, default=None)
+
+    has_covariance = False
+
+    @property
+    def kind(self) -> str:
+        return "ls" if self.method == "ls" else "pcls"
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.viscous)
+
+    def theta(self):
+        return np.concatenate([self.pi, self.viscous, self.coulomb, self.offset])
+
+    def torque_mean(self, q, dq, ddq):
+        """Predicted torque [Nm]: (n,) for one sample, (S, n) for a batch."""
+        arrs = [as_state_array(f"torque: {nm}", a, self.n_dof) for nm, a in zip(("q", "dq", "ddq"), (q, dq, ddq))]
+        if len({a.shape for a in arrs}) != 1:
+            raise ValueError(f"torque: q, dq, ddq must have equal shapes, got {[a.shape for a in arrs]}.")
+        single = arrs[0].ndim == 1
+        q2, dq2, ddq2 = (np.atleast_2d(a) for a in arrs)
+        A = stacked_regressor(self.robot, q2, dq2, ddq2)
+        out = (A @ self.theta()).reshape(q2.shape)
+        return out[0] if single else out
+
+    def torque(self, q, dq, ddq) -> Gaussian:
+        """Predicted torque as a :class:`~lagrangian_gp.Gaussian` with zero covariance."""
+        mean = self.torque_mean(q, dq, ddq)
+        return Gaussian(mean, np.zeros(mean.shape + (mean.shape[-1],)))
+
+    def observer_model(self):
+        return self.to_robot()
+
+    @property
+    def physically_consistent(self) -> bool:
+        return bool(np.all(self.lmi_min_eig > 0))
+
+    def to_robot(self):
+        """The model as a jittable :class:`~lagrangian_gp.robots.ParametricChain` (energies linear
+        in π): works for any π, so an unconstrained LS model also gives M, C, g for an
+        observer; its M(q) is positive definite only if π is physically consistent."""
+        kin = chain_from_pinocchio(self.robot.model)
+        return ParametricChain(
+            rotation=kin.rotation, translation=kin.translation, axis=kin.axis, pi=self.pi.reshape(self.n_dof, 10),
+            gravity_vector=kin.gravity_vector, viscous=self.viscous, coulomb=self.coulomb,
+            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset,
+        )
+
+    def to_chain(self):
+        """The model as a jittable :class:`RigidBodyChain` (same kinematics, friction law and
+        offset). Needs a physically consistent π (m > 0, I_c ⪰ 0)."""
+        if not self.physically_consistent:
+            raise ValueError(
+                f"{self.method} parameters are not physically consistent (smallest pseudo-inertia "
+                f"eigenvalues {np.round(self.lmi_min_eig, 6).tolist()}): use physically_consistent_least_squares"
+            )
+        kin = chain_from_pinocchio(self.robot.model)
+        n = self.n_dof
+        P = self.pi.reshape(n, 10)
+        mass = P[:, 0]
+        com = P[:, 1:4] / mass[:, None]
+        inertia = np.empty((n, 3, 3))
+        for i in range(n):
+            _, _, _, _, ixx, ixy, iyy, ixz, iyz, izz = P[i]
+            I_o = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+            c = com[i]
+            inertia[i] = I_o - mass[i] * (np.dot(c, c) * np.eye(3) - np.outer(c, c))  # parallel axis
+        return RigidBodyChain(
+            rotation=kin.rotation, translation=kin.translation, axis=kin.axis, mass=mass, com=com,
+            inertia=inertia, gravity_vector=kin.gravity_vector, viscous=self.viscous, coulomb=self.coulomb,
+            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset,
+        )
+
+    def summary(self) -> dict:
+        return {
+            "method": self.method,
+            "n_base_inertial": self.n_base,
+            "n_parameters": int(len(self.theta())),
+            "physically_consistent": self.physically_consistent,
+            "lmi_min_eig_min": float(np.min(self.lmi_min_eig)),
+            "rms_fit_Nm": self.rms_fit,
+            "viscous": self.viscous.tolist(),
+            "coulomb": self.coulomb.tolist(),
+            "offset": self.offset.tolist(),
+        }
+
+    def to_record(self) -> ModelRecord:
+        if not self.urdf:
+            raise ValueError("this identified model has no URDF text (IdentifiedModel.urdf); identify it from a URDF to save it.")
+        header = {"method": self.method, "n_base": int(self.n_base), "rms_fit": float(self.rms_fit), "urdf": self.urdf}
+        arrays = {k: np.asarray(getattr(self, k)) for k in ("pi", "viscous", "coulomb", "offset", "lmi_min_eig")}
+        return ModelRecord(kind="IdentifiedModel", header=header, arrays=arrays)
+
+    @classmethod
+    def from_record(cls, record: ModelRecord) -> "IdentifiedModel":
+        """Rebuild from a record; the robot comes from the URDF *text* the file embeds (a path
+        named in a file is never opened)."""
+        urdf = record.field("urdf", str)
+        method = record.field("method", str)
+        if method not in ("ls", "pc-ls"):
+            raise ModelFileError(f"{record.source}: unknown identification method {method!r}; expected 'ls' or 'pc-ls'.")
+        try:
+            robot = PinocchioRobot.from_urdf_string(urdf)
+        except (ValueError, RuntimeError) as exc:
+            raise ModelFileError(f"{record.source}: the embedded URDF cannot be parsed ({' '.join(str(exc).split())[:200]}).") from None
+        n = robot.n_dof
+        return cls(
+            robot=robot, pi=record.array("pi", shape=(10 * n,)), viscous=record.array("viscous", shape=(n,)),
+            coulomb=record.array("coulomb", shape=(n,)), offset=record.array("offset", shape=(n,)), method=method,
+            n_base=int(record.field("n_base", int)), lmi_min_eig=record.array("lmi_min_eig", shape=(n,)),
+            rms_fit=float(record.field("rms_fit", (int, float))), urdf=urdf,
+        )
+
+
+def _prepare(robot, q, dq, ddq, tau, tol):
+    q, dq, ddq, tau = _check_data(q, dq, ddq, tau)
+    A = stacked_regressor(robot, q, dq, ddq)
+    S, n = q.shape
+    p_in = 10 * n
+    if A.shape[0] < A.shape[1]:
+        raise ValueError(
+            f"too few samples: {S} samples x {n} joints give {A.shape[0]} equations for {A.shape[1]} "
+            f"parameters; use at least {int(np.ceil(A.shape[1] / n))} samples (far more in practice)"
+        )
+    base = base_parameter_columns(A[:, :p_in], tol)
+    n_base = int(len(base))
+    extra = np.arange(p_in, A.shape[1])
+    Ab = A[:, np.concatenate([base, extra])]
+    Abn = Ab / np.maximum(np.linalg.norm(Ab, axis=0), 1e-300)
+    sv = np.linalg.svd(Abn, compute_uv=False)
+    if sv[-1] < tol * sv[0]:
+        # which friction/offset columns are the culprits: joints that hardly move
+        still = [j + 1 for j in range(n) if np.ptp(dq[:, j]) < 1e-6]
+        raise ValueError(
+            "the regressor is rank-deficient on this data (condition number "
+            f"{sv[0] / max(sv[-1], 1e-300):.3g}): the trajectory does not excite all base, friction "
+            f"and offset parameters{'; joints not moving: ' + str(still) if still else ''}. "
+            "Use a richer excitation (e.g. design_excitation) or fewer friction terms."
+        )
+    return A, tau.reshape(-1), base, n_base, p_in, n
+
+
+def least_squares(robot, q, dq, ddq, tau, *, tol: float = 1e-8) -> IdentifiedModel:
+    """Unconstrained least squares on the base parameters plus friction and offset.
+
+    Raises:
+        ValueError: too few samples, a rank-deficient regressor, non-finite data, or a model
+            that is not a serial chain of revolute joints.
+    """
+    A, b, base, n_base, p_in, n = _prepare(robot, q, dq, ddq, tau, tol)
+    cols = np.concatenate([base, np.arange(p_in, A.shape[1])])
+    sol, *_ = np.linalg.lstsq(A[:, cols], b, rcond=None)
+    theta = np.zeros(A.shape[1])
+    theta[cols] = sol
+    pi = theta[:p_in]
+    return IdentifiedModel(
+        robot=robot, pi=pi, viscous=theta[p_in : p_in + n], coulomb=theta[p_in + n : p_in + 2 * n],
+        offset=theta[p_in + 2 * n :], method="ls", n_base=n_base,
+        lmi_min_eig=np.array([np.linalg.eigvalsh(pseudo_inertia(pi[10 * i : 10 * i + 10])).min() for i in range(n)]),
+        rms_fit=float(np.sqrt(np.mean((A @ theta - b) ** 2))), urdf=getattr(robot, "urdf", None),
+    )
+
+
+def physically_consistent_least_squares(
+    robot, q, dq, ddq, tau, *, prior_pi=None, regularization: float = 1e-2, eps: float = 1e-6, tol: float = 1e-8
+) -> IdentifiedModel:
+    """Least squares with the pseudo-inertia LMIs J(π_i) ⪰ εI and f_v, f_c ≥ 0 (cvxpy + Clarabel).
+
+    Args:
+        robot: :class:`~lagrangian_gp.robots.PinocchioRobot` giving kinematics and regressor.
+        prior_pi: (10n,) parameters the non-identifiable directions are pulled toward (default:
+            ``robot.dynamic_parameters()``, e.g. the vendor model).
+        regularization: λ of λ‖π − π_prior‖² [Nm² per parameter unit²].
+        eps: margin ε of the LMIs.
+
+    Raises:
+        ValueError: as :func:`least_squares`; RuntimeError if the solver fails or returns a
+            solution that violates an LMI by more than 1e-7.
+    """
+    import cvxpy as cp
+
+    A, b, _, n_base, p_in, n = _prepare(robot, q, dq, ddq, tau, tol)
+    prior = robot.dynamic_parameters() if prior_pi is None else np.asarray(prior_pi, dtype=np.float64)
+    if prior.shape != (p_in,):
+        raise ValueError(f"prior_pi must have shape ({p_in},), got {prior.shape}")
+    Q, R = np.linalg.qr(A)
+    z = Q.T @ b
+    rss0 = float(b @ b - z @ z)  # residual outside range(A)
+    # scale rows so the cone program is well conditioned
+    s = 1.0 / max(np.linalg.norm(R, 2), 1e-300)
+    theta = cp.Variable(A.shape[1])
+    pi = theta[:p_in]
+    cons = [theta[p_in : p_in + 2 * n] >= 0]
+    for i in range(n):
+        m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = (pi[10 * i + k] for k in range(10))
+        tr = 0.5 * (ixx + iyy + izz)
+        J = cp.bmat(
+            [
+                [tr - ixx, -ixy, -ixz, hx],
+                [-ixy, tr - iyy, -iyz, hy],
+                [-ixz, -iyz, tr - izz, hz],
+                [hx, hy, hz, m],
+            ]
+        )
+        cons.append(0.5 * (J + J.T) >> eps * np.eye(4))
+    obj = cp.sum_squares(s * (R @ theta - z)) + regularization * s**2 * cp.sum_squares(pi - prior)
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.SolverError as exc:  # pragma: no cover - solver failure
+        raise RuntimeError(f"Clarabel failed on the physically consistent LS problem: {exc}") from exc
+    if prob.status not in ("optimal", "optimal_inaccurate") or theta.value is None:
+        raise RuntimeError(f"physically consistent LS: solver status {prob.status!r}")
+    th = np.asarray(theta.value)
+    pi_v = th[:p_in]
+    lmi = np.array([np.linalg.eigvalsh(pseudo_inertia(pi_v[10 * i : 10 * i + 10])).min() for i in range(n)])
+    if np.any(lmi < eps - 1e-7):
+        raise RuntimeError(f"physically consistent LS violates an LMI after the solve: min eigenvalues {lmi}")
+    fr = th[p_in : p_in + 2 * n]
+    th[p_in : p_in + 2 * n] = np.maximum(fr, 0.0)  # remove solver round-off below zero
+    return IdentifiedModel(
+        robot=robot, pi=pi_v, viscous=th[p_in : p_in + n], coulomb=th[p_in + n : p_in + 2 * n],
+        offset=th[p_in + 2 * n :], method="pc-ls", n_base=n_base, lmi_min_eig=lmi,
+        rms_fit=float(np.sqrt((np.sum((R @ th - z) ** 2) + rss0) / len(b))), urdf=getattr(robot, "urdf", None),
+    )
+
+
+def ripple_periods(q, residual, joints, *, min_period: float = 0.2, max_period: float = 5.0):
+    """Dominant period [rad] of each joint's torque residual as a function of its angle
+    (Lomb-Scargle periodogram over periods in [min_period, max_period])."""
+    from scipy.signal import lombscargle
+
+    f = np.linspace(1.0 / max_period, 1.0 / min_period, 4000)
+    out = []
+    for j in joints:
+        r = residual[:, j] - residual[:, j].mean()
+        P = lombscargle(q[:, j], r, 2 * np.pi * f)
+        out.append(1.0 / f[int(np.argmax(P))])
+    return np.asarray(out)

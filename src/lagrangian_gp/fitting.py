@@ -1,0 +1,379 @@
+# SPDX-License-Identifier: MIT
+r"""Fitting L-GPs to data: checks, hyperparameter optimisation, conditioning.
+
+:func:`fit` (the exact L-GP) has two objectives on the same unconstrained parametrisation
+(:class:`~lagrangian_gp.kernels.ParamSpec`, :mod:`lagrangian_gp.optimize`):
+
+* ``"lsq"`` (the paper's method, Sec. V-B): mean squared error of the posterior-mean torque on
+  held-out samples ``validation=(q, dq, ddq, tau)``.
+* ``"mll"``: negative log marginal likelihood of the training torques (GPML eq. 2.30),
+  including the noise-free virtual observations.
+
+:func:`fit_sparse` fits a sparse L-GP to every sample of a long log
+(:mod:`lagrangian_gp.posterior.sparse`). Optimisation is L-BFGS with exact JAX gradients.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._checks import as_data, as_noise
+from .errors import DataError, OptionError
+from .kernels import KernelConfig, param_specs
+from .optimize import lbfgs, pack, unpack
+from .posterior.exact import LagrangianGP, build_system, condition, cross_observations
+from .posterior.noise import prior_torque
+from .posterior.sparse import (
+    APPROXIMATIONS,
+    CHUNK,
+    InducingSizes,
+    SparseLagrangianGP,
+    check_inducing,
+    condition_sparse,
+    n_inducing_variables,
+    select_inducing,
+    sparse_objective,
+)
+
+__all__ = ["fit", "fit_sparse", "initial_hyperparameters", "objective"]
+
+
+def objective(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation):
+    """The scalar objective of the unconstrained vector ``u`` (pure, differentiable).
+
+    ``method="mll"``: negative log marginal likelihood per observation; ``"lsq"``: mean squared
+    posterior-mean torque error on ``validation = (q, dq, ddq, tau)``.
+    """
+    hp = unpack(u, specs)
+    A, y = build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
+    L = jnp.linalg.cholesky(A)
+    a = jax.scipy.linalg.cho_solve((L, True), y)
+    if method == "mll":
+        n_obs = y.shape[0]
+        # GPML eq. (2.30), divided by the number of observations for a well-scaled optimum
+        val = 0.5 * y @ a + jnp.sum(jnp.log(jnp.diag(L))) + 0.5 * n_obs * jnp.log(2 * jnp.pi)
+        return val / n_obs
+    vq, vdq, vddq, vtau = validation
+    C = cross_observations(hp, cfg, (vq, vdq, vddq), X)
+    pred = (C @ a).reshape(vtau.shape)
+    pred = pred + jax.vmap(lambda a_, b_, c_: prior_torque(prior, a_, b_, c_))(vq, vdq, vddq)
+    return jnp.mean((pred - vtau) ** 2)
+
+
+# One compiled value-and-gradient per (kernel structure, method, data shapes): repeated fits,
+# restarts and CLI calls on data of the same size reuse it.
+_exact_value_and_grad = eqx.filter_jit(jax.value_and_grad(objective))
+
+
+def _kinetic_init_from_prior(prior, q, scale: float, specs) -> np.ndarray:
+    """kin_chol (row-major lower triangle of L, S = L Lᵀ) scaled to the prior's inertia."""
+    if not (np.isfinite(scale) and scale > 0):
+        raise OptionError(f"kinetic_prior_scale must be a positive number or None, got {scale!r}.")
+    n = q.shape[1]
+    M0 = np.asarray(jax.vmap(prior.mass_matrix)(jnp.asarray(q)))
+    d = np.abs(np.mean(np.diagonal(M0, axis1=1, axis2=2), axis=0))
+    if not np.all(np.isfinite(d)) or np.all(d == 0):
+        raise DataError("the prior's mass matrix is not finite or zero on the training q: check the prior model.")
+    d = np.maximum(d, 1e-6 * d.max())
+    rows, cols = np.tril_indices(n)
+    L = np.sqrt(scale * d[rows] / (rows + 1.0))
+    spec = next(s for s in specs if s.name == "kin_chol")
+    return np.clip(L, spec.lo + 1e-9 * (spec.hi - spec.lo), spec.hi * (1 - 1e-9))
+
+
+def initial_hyperparameters(cfg: KernelConfig, hyperparameters=None, *, prior=None, q=None, kinetic_prior_scale=0.01):
+    """``(specs, init)``: the kernel's hyperparameter specs and the constrained starting values -
+    the defaults of :func:`~lagrangian_gp.kernels.param_specs`, the user's ``hyperparameters``
+    (checked: known names, inside their bounds) and, with a ``prior``, the kinetic GP scaled to
+    the prior's inertia on the training ``q`` (see ``kinetic_prior_scale`` in :func:`fit`)."""
+    specs = tuple(param_specs(cfg))
+    init = {s.name: np.full(s.shape, s.init, dtype=np.float64) for s in specs}
+    for name, v in (hyperparameters or {}).items():
+        spec = next((s for s in specs if s.name == name), None)
+        if spec is None:
+            raise OptionError(
+                f"unknown hyperparameter {name!r}; this kernel has {[s.name for s in specs]}."
+            )
+        v = np.broadcast_to(np.asarray(v, dtype=np.float64), spec.shape).copy()
+        if np.any(v < spec.lo) or np.any(v > spec.hi):
+            raise OptionError(
+                f"hyperparameter {name!r}={v.tolist()} is outside its bounds "
+                f"[{spec.lo}, {spec.hi}]."
+            )
+        init[name] = v
+    if prior is not None and kinetic_prior_scale is not None and "kin_chol" not in (hyperparameters or {}):
+        init["kin_chol"] = _kinetic_init_from_prior(prior, q, float(kinetic_prior_scale), specs)
+    return specs, init
+
+
+def fit(
+    q,
+    dq,
+    ddq,
+    tau,
+    *,
+    prior=None,
+    noise_tau=0.1,
+    noise_ddq=0.1,
+    kernel: KernelConfig | None = None,
+    friction: str = "diagonal",
+    coulomb: bool = False,
+    gravity: bool = True,
+    gravity_constraints: bool = True,
+    elastic: bool = False,
+    periodic_joints: tuple[int, ...] = (),
+    kinetic_ard: bool = False,
+    kinetic_prior_scale: float | None = 0.01,
+    method: str = "auto",
+    validation=None,
+    hyperparameters: dict | None = None,
+    optimize: bool = True,
+    max_iter: int = 200,
+    restarts: int = 0,
+    seed: int = 0,
+    jitter: float = 1e-8,
+    progress: bool = False,
+):
+    r"""Fit a physically consistent Lagrangian-GP to joint torque data.
+
+    Args:
+        q, dq, ddq, tau: training data, each of shape (D, n_dof), SI units
+            (rad, rad/s, rad/s², Nm).
+        prior: parametric prior-mean robot (any :class:`~lagrangian_gp.robots.AbstractRobot`,
+            e.g. a rigid-body model), or ``None`` for a zero mean. The GP models the residual.
+        noise_tau: torque-noise covariance Σ_τ [Nm²]: a variance, a (n,) diagonal or (n, n).
+            Default 0.1 I (the paper's iiwa value; 0.1 is the *variance*).
+        noise_ddq: acceleration-noise covariance Σ_q̈ [rad²/s⁴], same forms; default 0.1 I.
+            Propagated into per-sample torque noise, see :func:`lagrangian_gp.posterior.noise.noise_blocks`.
+        kernel: a full :class:`~lagrangian_gp.kernels.KernelConfig`; when given, the keyword
+            kernel options below are ignored.
+        friction, coulomb, gravity, gravity_constraints, elastic, periodic_joints, kinetic_ard:
+            the kernel parts, see :class:`~lagrangian_gp.kernels.KernelConfig`. Defaults suit a
+            typical arm: kinetic + gravity GP with G(0)=0, ∇G(0)=0, diagonal viscous friction.
+        kinetic_prior_scale: with a ``prior`` and no user ``kin_chol``, the kinetic GP's
+            S (the prior variance of each M̂ entry, eq. 12) starts at this fraction of the
+            prior's inertia, S_ii = s·M̄0_ii and S_ij = s·√(M̄0_ii M̄0_jj)·√((j+1)/(i+1)) (j < i),
+            M̄0 the prior's mass matrix averaged over the training q: a 10 % prior standard
+            deviation at the default 0.01. The unscaled default (S_ij = min(i, j) + 1) lets a
+            7-joint arm's GP correct the wrist's 0.001 kg m² inertia by ±1 kg m², and M̂ loses
+            positive definiteness (``docs/theory.md``, "Kinetic prior scale").
+            ``None`` keeps the unscaled default.
+        method: ``"lsq"`` (held-out torque least squares, the paper's method; needs
+            ``validation``), ``"mll"`` (marginal likelihood), or ``"auto"`` (default):
+            ``"lsq"`` when ``validation`` is given, else ``"mll"``.
+        validation: ``(q, dq, ddq, tau)`` held-out samples for ``"lsq"``.
+        hyperparameters: initial values (constrained, physical units) overriding the defaults,
+            ``{name: array}``; names from :func:`~lagrangian_gp.kernels.param_specs`.
+        optimize: ``False`` conditions on the initial hyperparameters without fitting.
+        max_iter: L-BFGS iterations per start.
+        restarts: extra random starts (initial values perturbed, drawn from ``seed``); the best
+            objective wins. With ``restarts=0`` the fit is deterministic.
+        seed: seed of the restarts' random perturbations.
+        jitter: added to the Gram diagonal [Nm²].
+        progress: print optimiser progress to stderr.
+
+    Returns:
+        The conditioned :class:`~lagrangian_gp.LagrangianGP`; ``model.info`` records the method,
+        objective and iterations.
+
+    Raises:
+        ValueError: on malformed data (shapes, NaN/inf, empty), negative or malformed noise,
+            an unknown option, or a Cholesky failure (with what to change).
+    """
+    q, dq, ddq, tau = as_data(q, dq, ddq, tau)
+    n = q.shape[1]
+    cfg = kernel or KernelConfig(
+        n_dof=n,
+        kinetic_ard=kinetic_ard,
+        gravity=gravity,
+        gravity_constraints=gravity_constraints,
+        elastic=elastic,
+        friction=friction,
+        coulomb=coulomb,
+        periodic_joints=tuple(periodic_joints),
+    )
+    if cfg.n_dof != n:
+        raise DataError(f"kernel.n_dof={cfg.n_dof} but the data have {n} joints.")
+    if prior is not None and getattr(prior, "n_dof", n) != n:
+        raise DataError(f"prior has n_dof={prior.n_dof} but the data have {n} joints.")
+    Sig_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
+    Sig_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
+    if not (np.isfinite(jitter) and jitter >= 0):
+        raise OptionError(f"jitter must be a finite number >= 0, got {jitter!r}.")
+    if method == "auto":
+        method = "lsq" if validation is not None else "mll"
+    if method not in ("lsq", "mll"):
+        raise OptionError(f"method must be 'auto', 'lsq' or 'mll', got {method!r}.")
+    if method == "lsq":
+        if validation is None:
+            raise OptionError("method='lsq' needs validation=(q, dq, ddq, tau) held-out samples.")
+        val = tuple(jnp.asarray(a) for a in as_data(*validation, what="validation data"))
+        if val[0].shape[1] != n:
+            raise DataError(f"validation data have {val[0].shape[1]} joints, training data {n}.")
+    else:
+        val = None
+
+    specs, init = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
+    X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
+    tau_j = jnp.asarray(tau)
+    meta = {"method": method if optimize else "none", "n_data": int(q.shape[0]), "seed": seed}
+    hp = init
+    if optimize:
+        args = (cfg, specs, method, prior, X, tau_j, Sig_tau, Sig_ddq, jnp.asarray(jitter), val)
+
+        def vg(u):
+            return _exact_value_and_grad(u, *args)
+
+        u0 = np.asarray(pack(init, specs))
+        rng = np.random.default_rng(seed)
+        starts = [u0] + [u0 + rng.normal(0.0, 1.0, u0.shape) for _ in range(restarts)]
+        best = None
+        t0 = time.perf_counter()
+        for k, us in enumerate(starts):
+            res = lbfgs(vg, us, max_iter, progress=progress, label=f"fit start {k + 1}/{len(starts)}")
+            if best is None or res.fun < best.fun:
+                best = res
+        hp = unpack(jnp.asarray(best.x), specs)
+        meta.update(
+            objective=float(best.fun),
+            n_iter=int(best.nit),
+            converged=bool(best.success),
+            fit_seconds=round(time.perf_counter() - t0, 3),
+            restarts=restarts,
+        )
+    return condition(
+        hp,
+        cfg,
+        X,
+        tau_j,
+        prior=prior,
+        noise_tau=Sig_tau,
+        noise_ddq=Sig_ddq,
+        jitter=jitter,
+        meta=meta,
+    )
+
+
+def fit_sparse(
+    q,
+    dq,
+    ddq,
+    tau,
+    *,
+    inducing=20,
+    approximation: str = "vfe",
+    hyperparameters=None,
+    prior=None,
+    noise_tau=0.1,
+    noise_ddq=0.1,
+    kernel: KernelConfig | None = None,
+    kinetic_prior_scale: float | None = 0.01,
+    optimize: bool | None = None,
+    max_iter: int = 50,
+    objective_samples: int = 2000,
+    jitter: float = 1e-8,
+    progress: bool = False,
+    chunk: int = CHUNK,
+    **kernel_options,
+) -> SparseLagrangianGP:
+    r"""Fit a sparse L-GP to *all* the torque samples (e.g. a whole 1 kHz log).
+
+    Args:
+        q, dq, ddq, tau: training data (D, n_dof), SI units.
+        inducing: the inducing inputs: a number M (:meth:`InducingSizes.from_total`, placed by
+            :func:`select_inducing`), an :class:`InducingSizes` or its text ``"K,P,F,A"``
+            (:meth:`InducingSizes.parse`), or a dict ``{block: array}``
+            of explicit inputs (kinetic/additive rows ``[q, dq]``, potential ``q``, friction ``dq``).
+        approximation: ``"vfe"`` (default; Titsias' variational posterior and bound) or ``"fitc"``.
+        hyperparameters: a fitted exact :class:`~lagrangian_gp.LagrangianGP` (its kernel,
+            hyperparameters, prior, noise and jitter are reused - the recommended route:
+            hyperparameters from a D ≈ 100 exact fit, the posterior from every sample), a dict
+            of initial hyperparameters, or ``None`` for the defaults of
+            :func:`~lagrangian_gp.kernels.param_specs`.
+        prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, ``**kernel_options``:
+            as in :func:`lagrangian_gp.fit` (ignored when ``hyperparameters`` is a fitted model).
+        optimize: minimise the sparse objective (negative ELBO / FITC likelihood) over the
+            hyperparameters with L-BFGS before conditioning; default: only when
+            ``hyperparameters`` is not a fitted model. The inducing inputs stay at the rule's
+            places for the initial hyperparameters.
+        max_iter: L-BFGS iterations.
+        objective_samples: the objective is evaluated on at most this many equidistant samples
+            (its cost is linear in them); the posterior always uses all samples.
+        progress: print progress to stderr.
+        chunk: samples per accumulation step (memory O(chunk·n·m)).
+
+    Returns:
+        :class:`SparseLagrangianGP`; ``model.info`` records the approximation, the inducing
+        sizes, the objective and the timings.
+    """
+    q, dq, ddq, tau = as_data(q, dq, ddq, tau)
+    D, n = q.shape
+    if approximation not in APPROXIMATIONS:
+        raise OptionError(f"approximation must be one of {APPROXIMATIONS}, got {approximation!r}.")
+    t0 = time.perf_counter()
+    if isinstance(hyperparameters, LagrangianGP):
+        src = hyperparameters
+        if src.n_dof != n:
+            raise DataError(f"the model given as hyperparameters has {src.n_dof} joints but the data have {n}.")
+        cfg, hp, prior = src.cfg, dict(src.hyperparameters), src.prior
+        Sig_tau, Sig_ddq, jitter = src.noise_tau, src.noise_ddq, src.jitter
+        optimize = False if optimize is None else optimize
+    else:
+        cfg = kernel or KernelConfig(n_dof=n, **kernel_options)
+        if cfg.n_dof != n:
+            raise DataError(f"kernel.n_dof={cfg.n_dof} but the data have {n} joints.")
+        if prior is not None and getattr(prior, "n_dof", n) != n:
+            raise DataError(f"prior has n_dof={prior.n_dof} but the data have {n} joints.")
+        _, hp = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
+        Sig_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
+        Sig_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
+        optimize = True if optimize is None else optimize
+    if not (np.isfinite(jitter) and jitter > 0):
+        raise OptionError(f"jitter must be a finite number > 0 for the sparse L-GP, got {jitter!r}.")
+    if isinstance(inducing, dict):
+        Z = check_inducing(inducing, cfg)
+    else:
+        sz = InducingSizes.parse(inducing)
+        Z = select_inducing(hp, cfg, q, dq, sz)
+    sizes = {k: int(v.shape[0]) for k, v in Z.items()}
+    Zj = {k: jnp.asarray(v) for k, v in Z.items()}
+    hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hp.items()}
+    X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
+    tau_j = jnp.asarray(tau)
+    meta = {"method": "sparse", "approximation": approximation, "n_data": int(D), "inducing_sizes": sizes,
+            "n_inducing": n_inducing_variables(cfg, Zj)}
+    if optimize:
+        specs = tuple(param_specs(cfg))
+        sub = np.unique(np.linspace(0, D - 1, min(D, int(objective_samples))).round().astype(int))
+        Xs = tuple(a[sub] for a in X)
+        args = (cfg, specs, prior, Zj, Xs, tau_j[sub], Sig_tau, Sig_ddq, float(jitter), approximation, chunk)
+        u0 = np.asarray(pack(hp, specs))
+        res = lbfgs(lambda u: _sparse_value_and_grad(u, *args), u0, max_iter, progress=progress, label="fit sparse")
+        hp = unpack(jnp.asarray(res.x), specs)
+        meta.update(objective=float(res.fun), n_iter=int(res.nit), converged=bool(res.success), objective_samples=int(len(sub)),
+                    optimise_seconds=round(time.perf_counter() - t0, 3))
+    if progress:
+        print(f"  [lgp fit sparse] conditioning on {D} samples with {meta['n_inducing']} inducing variables",
+              file=sys.stderr, flush=True)
+    t1 = time.perf_counter()
+    model = condition_sparse(hp, cfg, X, tau_j, Zj, prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq, jitter=jitter,
+                             approximation=approximation, meta=meta, chunk=chunk)
+    jax.block_until_ready(model.alpha)
+    info = dict(meta, condition_seconds=round(time.perf_counter() - t1, 3), fit_seconds=round(time.perf_counter() - t0, 3))
+    return dataclasses.replace(model, meta=json.dumps(info, sort_keys=True))
+
+
+def _unconstrained_sparse_objective(u, cfg, specs, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk):
+    hp = unpack(u, specs)
+    return sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk)
+
+
+_sparse_value_and_grad = eqx.filter_jit(jax.value_and_grad(_unconstrained_sparse_objective))

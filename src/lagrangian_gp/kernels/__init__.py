@@ -1,0 +1,72 @@
+# SPDX-License-Identifier: MIT
+r"""Kernels of the L-GP: the latent GPs' covariance functions, the functionals that observe them,
+and closed forms of the blocks on the hot paths.
+
+* :mod:`~lagrangian_gp.kernels.config`: :class:`KernelConfig` (which latents make up the prior)
+  and the hyperparameter blocks (:class:`ParamSpec`, :func:`param_specs`).
+* :mod:`~lagrangian_gp.kernels.latent`: the latent kernels (kinetic energy eq. 12, potential,
+  friction eqs. 9-11, additive transmission GPs).
+* :mod:`~lagrangian_gp.kernels.functionals`: :class:`Functional` and :func:`cross_covariance`,
+  the definition of every covariance (autodiff through the Euler-Lagrange operator).
+* :mod:`~lagrangian_gp.kernels.closed_forms`: the same blocks in closed form where they are
+  evaluated D times per call, each checked against its definition.
+
+All functions take the hyperparameters ``hp`` (a dict of constrained values) and the static
+``cfg``: a pure function of a pytree and a static structure, differentiable in ``hp``.
+"""
+
+from .closed_forms import kinetic_data_mass as kinetic_data_mass
+from .closed_forms import kinetic_energy_cross as kinetic_energy_cross
+from .closed_forms import potential_torque_block as potential_torque_block
+from .closed_forms import static_torque_block as static_torque_block
+from .closed_forms import torque_cross_block as torque_cross_block
+from .config import KernelConfig as KernelConfig
+from .config import ParamSpec as ParamSpec
+from .config import param_specs as param_specs
+from .config import tril_from_vector as tril_from_vector
+from .functionals import Functional as Functional
+from .functionals import additive_functional as additive_functional
+from .functionals import apply_operators as apply_operators
+from .functionals import cross_covariance as cross_covariance
+from .functionals import friction_functional as friction_functional
+from .functionals import gravity_functional as gravity_functional
+from .functionals import kinetic_energy_functional as kinetic_energy_functional
+from .functionals import mass_functional as mass_functional
+from .functionals import potential_energy_functional as potential_energy_functional
+from .functionals import static_functional as static_functional
+from .functionals import torque_functional as torque_functional
+from .functionals import virtual_functional as virtual_functional
+from .functionals import virtual_torque_cross as virtual_torque_cross
+from .latent import additive_kernel as additive_kernel
+from .latent import friction_kernel as friction_kernel
+from .latent import kinetic_kernel as kinetic_kernel
+from .latent import potential_kernel as potential_kernel
+
+__all__ = [
+    "KernelConfig",
+    "ParamSpec",
+    "param_specs",
+    "tril_from_vector",
+    "Functional",
+    "apply_operators",
+    "cross_covariance",
+    "torque_functional",
+    "static_functional",
+    "mass_functional",
+    "gravity_functional",
+    "friction_functional",
+    "additive_functional",
+    "virtual_functional",
+    "kinetic_energy_functional",
+    "potential_energy_functional",
+    "virtual_torque_cross",
+    "kinetic_kernel",
+    "potential_kernel",
+    "friction_kernel",
+    "additive_kernel",
+    "torque_cross_block",
+    "static_torque_block",
+    "potential_torque_block",
+    "kinetic_energy_cross",
+    "kinetic_data_mass",
+]

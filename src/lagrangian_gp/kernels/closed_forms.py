@@ -1,0 +1,226 @@
+# SPDX-License-Identifier: MIT
+r"""Closed forms of the kernel blocks that the hot paths evaluate D times.
+
+The torque-torque covariance (:func:`torque_cross_block`: every Gram matrix, prediction and
+observer step), the posterior mass matrix (:func:`kinetic_data_mass`), the non-inertial blocks
+(:func:`static_torque_block`, :func:`potential_torque_block`) and the sparse model's
+kinetic-energy block (:func:`kinetic_energy_cross`). Autodiff builds the torque block from
+fourth derivatives of the kinetic kernel; the closed form reduces the operator on the data side
+to a mass matrix and costs O(n²) per pair. Each function holds its autodiff definition
+(:func:`lagrangian_gp.kernels.functionals.cross_covariance`) beside the closed form, and
+``KernelConfig(closed_forms=False)`` runs the definition; the tests check one against the other
+for every kernel configuration (``docs/theory.md``, "Closed forms").
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .config import KernelConfig, tril_from_vector
+from .functionals import cross_covariance, gravity_functional, kinetic_energy_functional, static_functional, torque_functional
+from .latent import additive_kernel, friction_kernel
+
+__all__ = [
+    "torque_cross_block",
+    "static_torque_block",
+    "potential_torque_block",
+    "kinetic_energy_cross",
+    "kinetic_data_mass",
+]
+
+
+def _batched(f, xb):
+    """f(*xb) for one sample, vmapped when xb's arrays carry a leading batch axis."""
+    return jax.vmap(f)(*xb) if xb[0].ndim > 1 else f(*xb)
+
+
+def _as_batch(f, xb):
+    """Evaluate the batch-only closed form ``f(xb)`` (each array (B, n), result (B, ...)) for one
+    sample or a batch: a single sample goes through as a batch of one."""
+    if xb[0].ndim > 1:
+        return f(xb)
+    return f(tuple(a[None] for a in xb))[0]
+
+
+def _kinetic_parts(hp, cfg: KernelConfig, q, qd, dqd, ddqd):
+    """S, Λ = 1/ℓ², h = k_SE(q, q_d), r = Λ(q − q_d) and b = ddq_d + (r·dq_d) dq_d.
+
+    Features first: ``q`` is (n,), the data ``qd, dqd, ddqd`` are (n, B); h is (1, B), r and b
+    are (n, B), Λ is (n, 1)."""
+    n = cfg.n_dof
+    L = tril_from_vector(hp["kin_chol"], n)
+    S = L @ L.T
+    ls = hp["kin_ls"][:, None]  # (1, 1) shared or (n, 1) ARD
+    z = (q[:, None] - qd) / ls
+    h = jnp.exp(-0.5 * jnp.sum(z * z, axis=0, keepdims=True))
+    lam = jnp.broadcast_to(1.0 / (ls * ls), (n, 1))
+    r = z / ls
+    b = ddqd + jnp.sum(r * dqd, axis=0, keepdims=True) * dqd
+    return S, lam, h, r, b
+
+
+def kinetic_data_mass(hp, cfg: KernelConfig, q, X, A):
+    r"""The kinetic GP's posterior-mean mass matrix from data-side weights, in closed form.
+
+    For the quadratic-form kernel :math:`k_T = \tfrac14 k_{SE}(q,q')\,u^\top S u`,
+    :math:`u = \dot q\circ\dot q'`, the data-side Euler-Lagrange operator at
+    :math:`x_d = (q_d, \dot q_d, \ddot q_d)`, contracted with :math:`a_d\in\mathbb R^n`, is a
+    quadratic form in the query velocity,
+    :math:`a_d^\top\mathcal L_{x_d}k_T(q,\dot q;\cdot) = \tfrac12\dot q^\top M_d(q)\dot q` with
+
+    .. math:: M_d = h_d\,S\circ\big[\tfrac12(a_d b_d^\top + b_d a_d^\top)
+              - \tfrac12(a_d\cdot r_d)\,\dot q_d\dot q_d^\top\big],
+
+    :math:`h_d = k_{SE}(q, q_d)`, :math:`r_d = \Lambda(q - q_d)`, :math:`\Lambda = \ell^{-2}`,
+    :math:`b_d = \ddot q_d + (r_d\cdot\dot q_d)\dot q_d`. Summed over the data with
+    :math:`a = \alpha` it is the GP part of :math:`\hat M(q)` (eq. 13), an O(D n²) sum instead of
+    a Hessian of D fourth-order kernel derivatives.
+
+    Args:
+        q: query configuration (n,). X: data (q_d, dq_d, ddq_d), each (D, n). A: weights (D, n).
+
+    Returns:
+        (n, n), symmetric.
+    """
+    if not cfg.closed_forms:
+        def T_hat(dq):
+            FT = kinetic_energy_functional(q, dq)
+            blocks = jax.vmap(lambda *x: cross_covariance(hp, cfg, FT, torque_functional(*x))[0])(*X)  # (D, n)
+            return jnp.sum(blocks * A)
+
+        return jax.hessian(T_hat)(jnp.zeros_like(q))
+    qd, dqd, ddqd = (a.T for a in X)
+    S, _, h, r, b = _kinetic_parts(hp, cfg, q, qd, dqd, ddqd)
+    hab = jnp.einsum("d,id,jd->ij", h[0], A.T, b)
+    w = h[0] * jnp.sum(A.T * r, axis=0)
+    P = 0.5 * (hab + hab.T) - 0.5 * jnp.einsum("d,id,jd->ij", w, dqd, dqd)
+    return S * P
+
+
+def _kinetic_torque_block(hp, cfg: KernelConfig, xa, xb):
+    r"""cov(𝓛_{x_a} T, 𝓛_{x_b} T) in closed form for a batch ``xb`` (each (B, n)): (B, n, n).
+
+    Column k is the query-side operator applied to :math:`\tfrac12\dot q^\top M_k(q)\dot q`
+    (:func:`kinetic_data_mass` with :math:`a = e_k`): :math:`M_k\ddot q + \dot M_k\dot q
+    - \tfrac12\nabla_q(\dot q^\top M_k\dot q)`, using :math:`\nabla_q h = -h r`,
+    :math:`\partial r/\partial q = \Lambda`, :math:`\partial b/\partial q = v(\Lambda v)^\top`
+    (v = dq_b, u = dq_a, w = ddq_a). With :math:`w' = w - (r\cdot u)u`,
+    :math:`\beta = (\Lambda u\cdot v)v`, :math:`s = S(v\circ u)`, :math:`c = (v\circ u)\cdot s` and
+    :math:`\pi = u\circ S(b\circ u) - \tfrac12 c\,r`, the block is
+
+    .. math:: h\Big[\mathrm{diag}\big(\tfrac12 S(b\circ w' + \beta\circ u) + \tfrac14 c\Lambda\big)
+              + \tfrac12 S\circ(b w'^\top + \beta u^\top)
+              - \tfrac12(v\circ S(v\circ w'))r^\top - \tfrac12(v\circ s)(\Lambda u)^\top
+              + \tfrac12 r\pi^\top - \tfrac12(\Lambda v)(u\circ s)^\top\Big]
+
+    It works features first, (n, n, B), so that XLA vectorises along the batch, with the
+    data-side products as one GEMM with S.
+    """
+    q, u, w = (a[:, None] for a in xa)  # (n, 1) against the data
+    qd, v, ddqd = (a.T for a in xb)  # features first: (n, B)
+    S, lam, h, r, b = _kinetic_parts(hp, cfg, xa[0], qd, v, ddqd)
+    w1 = w - jnp.sum(r * u, axis=0, keepdims=True) * u
+    beta = jnp.sum(lam * u * v, axis=0, keepdims=True) * v
+    # the four products with S in one GEMM: b∘w' + β∘u, v∘w', v∘u, b∘u side by side
+    P0, P1, s, P3 = jnp.split(S @ jnp.concatenate([b * w1 + beta * u, v * w1, v * u, b * u], axis=1), 4, axis=1)
+    c = jnp.sum(v * u * s, axis=0, keepdims=True)
+    pi = u * P3 - 0.5 * c * r
+    # out[i, k, B]
+    outer = 0.5 * (
+        -(v * P1)[:, None] * r[None]
+        - (v * s)[:, None] * (lam * u)[None]
+        + r[:, None] * pi[None]
+        - (lam * v)[:, None] * (u * s)[None]
+    )
+    had = 0.5 * S[:, :, None] * (b[:, None] * w1[None] + beta[:, None] * u[None])
+    dvec = 0.5 * P0 + 0.25 * c * lam
+    eye = jnp.eye(cfg.n_dof, dtype=q.dtype)[:, :, None]
+    out = h[None] * (eye * dvec[None] + had + outer)
+    return jnp.moveaxis(out, 2, 0)  # (B, n, n)
+
+
+def torque_cross_block(hp, cfg: KernelConfig, xa, xb):
+    r"""cov(τ(x_a), τ(x_b)) of two torque samples, (n, n): the closed form of
+    ``cross_covariance(hp, cfg, torque_functional(*xa), torque_functional(*xb))``. ``xb`` may
+    be a batch, each of q, dq, ddq (B, n): the result is then (B, n, n).
+
+    Kinetic part: :func:`_kinetic_torque_block`; the rest: :func:`static_torque_block`.
+    """
+    if not cfg.closed_forms:
+        return _batched(lambda *x: cross_covariance(hp, cfg, torque_functional(*xa), torque_functional(*x)), xb)
+    return _as_batch(lambda xb: _kinetic_torque_block(hp, cfg, xa, xb) + static_torque_block(hp, cfg, xa[:2], xb[:2]), xb)
+
+
+def static_torque_block(hp, cfg: KernelConfig, xa, xb):
+    r"""The non-inertial part of :func:`torque_cross_block`: cov(∇V + τ_f + e at (q_a, dq_a),
+    τ(x_b)), which is also cov(∇V + τ_f + e, ∇V + τ_f + e) - the kinetic latent does not enter.
+    ``xa = (q_a, dq_a)``, ``xb = (q_b, dq_b)`` with optional batch axes on xb.
+
+    Gravitational potential (SE): :math:`\sigma_g^2 k_{SE}\,[\Lambda_g - \Lambda_g z (\Lambda_g z)^\top]`,
+    :math:`z = q_a - q_b`. The elastic potential (rarely used) goes through autodiff; friction
+    and additive GPs are not differentiated in either form.
+    """
+    if not cfg.closed_forms:
+        return _batched(lambda *x: cross_covariance(hp, cfg, static_functional(*xa), static_functional(*x)), xb)
+    out = _batched(lambda *x: _torque_block_rest(hp, cfg, xa, x), xb)  # friction, additive: no derivatives
+    if cfg.gravity or cfg.elastic:
+        out = out + potential_torque_block(hp, cfg, xa[0], xb[0])
+    return out
+
+
+def potential_torque_block(hp, cfg: KernelConfig, qa, qb):
+    r"""cov(∇V(q_a), ∇V(q_b)), (n, n), or (B, n, n) for a batch ``qb`` (B, n): closed form for
+    the gravitational SE, :math:`\sigma_g^2 k_{SE}[\Lambda_g - \Lambda_g z(\Lambda_g z)^\top]`,
+    z = q_a − q_b; the elastic quadratic form by autodiff."""
+    n = cfg.n_dof
+    if not cfg.closed_forms or cfg.elastic:
+        return _batched(lambda qb1: cross_covariance(hp, cfg, gravity_functional(qa), gravity_functional(qb1)), (qb,))
+    if not cfg.gravity:
+        return jnp.zeros(qb.shape[:-1] + (n, n), dtype=qa.dtype)
+
+    def se_hessian(qb):  # (B, n)
+        lg = (1.0 / hp["grav_ls"] ** 2)[None]  # (1, n)
+        lz = lg * (qa[None] - qb)
+        kg = hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(lz * (qa[None] - qb), axis=-1))
+        return kg[:, None, None] * (jnp.diag(lg[0])[None] - lz[:, :, None] * lz[:, None, :])
+
+    return _as_batch(lambda xb: se_hessian(xb[0]), (qb,))
+
+
+def kinetic_energy_cross(hp, cfg: KernelConfig, xa, Zq, Zdq):
+    r"""cov(τ(x_a), T(q_z, dq_z)) for M kinetic-energy points, (n, M): the sparse L-GP's
+    kinetic inducing block in closed form (:func:`cross_covariance` is the definition).
+
+    As a function of the query, :math:`k_T = \tfrac12\dot q^\top M_z(q)\dot q` with
+    :math:`M_z = \tfrac12 h\,S\circ(v v^\top)`, v = dq_z; with :math:`\nabla_q h = -h r`,
+    :math:`r = \Lambda(q - q_z)`, the operator gives
+    :math:`M_z(\ddot q - (r\cdot\dot q)\dot q) + \tfrac12 r\,(\dot q^\top M_z\dot q)`.
+    """
+    if not cfg.closed_forms:
+        def one(qz, dqz):
+            FT = kinetic_energy_functional(qz, dqz)
+            return cross_covariance(hp, cfg, torque_functional(*xa), FT)[:, 0]
+
+        return jax.vmap(one)(Zq, Zdq).T
+    u, w = xa[1][:, None], xa[2][:, None]
+    qz, v = Zq.T, Zdq.T  # features first (n, M)
+    S, _, h, r, _ = _kinetic_parts(hp, cfg, xa[0], qz, v, jnp.zeros_like(v))
+    w1 = w - jnp.sum(r * u, axis=0, keepdims=True) * u
+    Sw, Su = jnp.split(S @ jnp.concatenate([v * w1, v * u], axis=1), 2, axis=1)  # (S∘vvᵀ)y = v∘S(v∘y)
+    quad = jnp.sum(u * v * Su, axis=0, keepdims=True)  # uᵀ(S∘vvᵀ)u
+    return 0.5 * h * (v * Sw + 0.5 * r * quad)
+
+
+def _torque_block_rest(hp, cfg: KernelConfig, xa, xb):
+    """The friction and additive parts of :func:`static_torque_block`."""
+    n = cfg.n_dof
+    out = jnp.zeros((n, n), dtype=xa[0].dtype)
+    Kf = friction_kernel(hp, cfg)
+    if Kf is not None:
+        out = out + Kf(xa[1], xb[1])
+    Ke = additive_kernel(hp, cfg)
+    if Ke is not None:
+        out = out + Ke(xa[0], xa[1], xb[0], xb[1])
+    return out
+

@@ -1,0 +1,140 @@
+# SPDX-License-Identifier: MIT
+r"""The latent GPs of the L-GP prior and their kernels (paper eqs. 9-12).
+
+Independent GP priors on
+
+* the kinetic energy :math:`T(q,\dot q)` with the quadratic-form kernel (paper eq. 12),
+* the potential energy :math:`V(q) = G(q) + U(q)`: gravitational (squared exponential) plus an
+  optional elastic part that is a quadratic form in ``q``,
+* the friction torque :math:`\tau_f(\dot q)` (paper eqs. 9-11), a vector-valued GP,
+* optional additive scalar GPs on chosen joints' torques (periodic transmission ripple).
+
+Each ``*_kernel(hp, cfg)`` returns the covariance function of one latent for the
+hyperparameters ``hp`` (:mod:`lagrangian_gp.kernels.config`); the observed quantities are
+functionals of these latents (:mod:`lagrangian_gp.kernels.functionals`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from .config import KernelConfig, tril_from_vector
+
+__all__ = ["kinetic_kernel", "potential_kernel", "friction_kernel", "additive_kernel"]
+
+
+def _se(x, x2, ls):
+    """exp(−½‖(x − x')/ℓ‖²)."""
+    r = (x - x2) / ls
+    return jnp.exp(-0.5 * jnp.sum(r * r))
+
+
+# ----------------------------------------------------------------------------- latent kernels
+def kinetic_kernel(hp, cfg: KernelConfig) -> Callable:
+    r"""Eq. (12), consistent form: :math:`k_T = \tfrac14 (\dot q\circ\dot q')^\top\Theta(q,q')(\dot q\circ\dot q')`.
+
+    ``Θ(q,q') = k_SE(q,q')·S`` with ``S = L Lᵀ`` element-wise non-negative, so T is exactly
+    quadratic in ``dq`` and ``M = ∂²T/∂dq²`` is a matrix-valued GP in ``q`` alone.
+    (The printed eq. (12) ends in ``diag(dq) dq``: a typo, ``docs/theory.md``, "Corrections".)
+    """
+    n = cfg.n_dof
+    L = tril_from_vector(hp["kin_chol"], n)  # S = L Lᵀ
+    ls = hp["kin_ls"]
+
+    def k(q, dq, q2, dq2):
+        u = dq * dq2
+        w = L.T @ u  # uᵀ S u = ‖Lᵀu‖²: one matvec in the 4th-order derivative graphs
+        return 0.25 * _se(q, q2, ls) * jnp.sum(w * w)
+
+    return k
+
+
+def potential_kernel(hp, cfg: KernelConfig) -> Callable:
+    r"""Kernel of V = G + U: :math:`\rho_g^2 k_{SE}(q,q';P_g)` plus the elastic quadratic form
+    :math:`\tfrac14 (q\circ q')^\top\Theta_U(q,q')(q\circ q')`."""
+    n = cfg.n_dof
+    parts = []
+    if cfg.gravity:
+        var = hp["grav_std"][0] ** 2
+        gls = hp["grav_ls"]
+        parts.append(lambda q, q2: var * _se(q, q2, gls))
+    if cfg.elastic:
+        Le = tril_from_vector(hp["elast_chol"], n)
+        Se = Le @ Le.T
+        els = hp["elast_ls"]
+
+        def ku(q, q2):
+            u = q * q2
+            return 0.25 * _se(q, q2, els) * (u @ Se @ u)
+
+        parts.append(ku)
+
+    def k(q, q2):
+        return sum(p(q, q2) for p in parts)
+
+    return k
+
+
+def _matrix_gp(hp, cfg, std_name, chol_name, ls_name, feature):
+    """diag(φ(dq)) [S ∘ k_SE(dq, dq')] diag(φ(dq')) with S diagonal or full (eq. 11)."""
+    n = cfg.n_dof
+    ls = hp[ls_name]
+    if cfg.friction == "diagonal":
+        var = hp[std_name] ** 2
+
+        def K(dq, dq2):
+            r = (dq - dq2) / ls
+            kv = var * jnp.exp(-0.5 * r * r)  # one SE per joint
+            return jnp.diag(feature(dq) * kv * feature(dq2))
+
+    else:
+        L = tril_from_vector(hp[chol_name], n)
+        S = L @ L.T
+
+        def K(dq, dq2):
+            f1, f2 = feature(dq), feature(dq2)
+            return jnp.outer(f1, f2) * S * _se(dq, dq2, ls)
+
+    return K
+
+
+def friction_kernel(hp, cfg: KernelConfig) -> Callable | None:
+    r"""Dissipative covariance (eq. 11): viscous :math:`\mathrm{diag}(\dot q)K_v\mathrm{diag}(\dot q')`
+    plus Coulomb :math:`\mathrm{diag}(h)K_d\mathrm{diag}(h')`, :math:`h=\arctan(d_s\dot q)`."""
+    if cfg.friction == "none":
+        return None
+    parts = [_matrix_gp(hp, cfg, "visc_std", "visc_chol", "visc_ls", lambda dq: dq)]
+    if cfg.coulomb:
+        ds = cfg.coulomb_sharpness
+        parts.append(
+            _matrix_gp(hp, cfg, "coul_std", "coul_chol", "coul_ls", lambda dq: jnp.arctan(ds * dq))
+        )
+
+    def K(dq, dq2):
+        return sum(p(dq, dq2) for p in parts)
+
+    return K
+
+
+def additive_kernel(hp, cfg: KernelConfig) -> Callable | None:
+    r"""Additive per-joint transmission GPs: for joint j,
+    :math:`\sigma^2\exp(-2\sin^2(\pi(q_j-q_j')/p)/\ell^2)\,k_{SE}(\dot q_j,\dot q_j';\ell_v)`."""
+    if not cfg.periodic_joints:
+        return None
+    idx = np.asarray(cfg.periodic_joints)
+    n = cfg.n_dof
+
+    def K(q, dq, q2, dq2):
+        s = jnp.sin(jnp.pi * (q[idx] - q2[idx]) / hp["per_period"])
+        kp = jnp.exp(-2.0 * s * s / hp["per_ls"] ** 2)
+        rv = (dq[idx] - dq2[idx]) / hp["per_vel_ls"]
+        kv = jnp.exp(-0.5 * rv * rv)
+        d = jnp.zeros((n,), dtype=q.dtype).at[idx].set(hp["per_std"] ** 2 * kp * kv)
+        return jnp.diag(d)
+
+    return K
+
+

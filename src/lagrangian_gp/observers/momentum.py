@@ -1,0 +1,284 @@
+# SPDX-License-Identifier: MIT
+r"""Discrete-time momentum observers: the MO (classical and L-GP, Thm 1) and the PD-MO (Thm 2).
+
+Continuous time (paper eqs. 22-23, 34, in their consistent form, ``docs/theory.md``,
+"Observers"):
+
+.. math:: p = \hat M(q)\dot q,\qquad \hat\eta = \hat g - \hat C^\top\dot q + \hat\tau_f,\qquad
+          \dot{\hat p} = \tau_m - \hat\eta + r
+
+* MO (:class:`MomentumObserver`):    :math:`\dot r = K_O(\Sigma)\,(\dot p - \dot{\hat p})`
+* PD-MO (:class:`PDMomentumObserver`): :math:`\dot s = K_P(\Sigma)\,(\dot p - \dot{\hat p})`,
+  :math:`\dot r = s + K_D(\dot p - \dot{\hat p})`
+
+Discretisation (**incremental form**, exact for gains that change from step to step): with the
+increment of :math:`p - \hat p` over one sample,
+:math:`\Delta e_k = (p_k - p_{k-1}) - T_s(\tau_{m,k} - \hat\eta_k + r_{k-1})`,
+
+* MO:    :math:`r_k = r_{k-1} + K_k\,\Delta e_k`
+* PD-MO: :math:`s_k = s_{k-1} + K_{P,k}\Delta e_k`, :math:`r_k = r_{k-1} + T_s s_k + K_D\Delta e_k`
+
+For an exact model and constant :math:`\tau_{ext}` the MO error obeys
+:math:`e_k = (I - T_sK)e_{k-1}`. The gain is an object (:mod:`lagrangian_gp.observers.gains`):
+static, or covariance-adaptive (eq. 20). Both observers run on any model with
+``observer_terms(q, dq)``: a robot (:class:`~lagrangian_gp.robots.AbstractRobot`) or an L-GP
+posterior; a fitted model of any kind is accepted through its ``observer_model()``.
+"""
+
+
+import abc
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import DataError, OptionError
+from ..posterior.base import AbstractPosterior
+from ..protocol import AbstractTorqueModel
+from ..robots.base import AbstractRobot
+from .gains import AbstractGain, StaticGain, check_gain
+
+__all__ = ["ObserverState", "ObserverOutput", "AbstractMomentumObserver", "MomentumObserver", "PDMomentumObserver"]
+
+
+class ObserverState(NamedTuple):
+    t_prev: jax.Array
+    """Time stamp of the previous accepted sample [s]."""
+    p_prev: jax.Array
+    """Generalized momentum p = M̂(q) dq at the previous accepted sample."""
+    r: jax.Array
+    """Residual (external-torque estimate) r_{k-1}."""
+    s: jax.Array
+    """PD integrator state s_{k-1} (zero for the MO)."""
+
+
+class ObserverOutput(NamedTuple):
+    r: jax.Array
+    """External-torque estimate r_k [Nm]."""
+    ddq: jax.Array
+    """Acceleration estimate M̂⁻¹(τ_m + r_k − n̂) [rad/s²]."""
+    gain: jax.Array
+    """The (proportional) gain used at this step, (n, n)."""
+    valid: jax.Array
+    """False when the sample was rejected (NaN/inf, or a time stamp that does not increase):
+    the state is then held and ``r`` repeats the last estimate (hold-and-flag)."""
+
+
+def _observer_model(model):
+    """The single-sample Lagrangian model of ``model`` (a fitted model's ``observer_model()``)."""
+    if isinstance(model, AbstractTorqueModel):
+        return model.observer_model()
+    if isinstance(model, AbstractRobot):
+        return model
+    raise OptionError(f"a momentum observer needs a robot model or a fitted model with a mass matrix, got {type(model).__name__}.")
+
+
+def _resolve_gain(gain, model, name="gain"):
+    if not isinstance(gain, AbstractGain):
+        raise OptionError(f"{name} must be a StaticGain or CovarianceAdaptiveGain, got {type(gain).__name__}.")
+    if gain.needs_covariance and not isinstance(model, AbstractPosterior):
+        raise OptionError(
+            f"the covariance-adaptive gain needs a posterior covariance: use a fitted L-GP model, not a {type(model).__name__}."
+        )
+    return gain.for_joints(model.n_dof)
+
+
+class AbstractMomentumObserver(eqx.Module):
+    """A momentum observer on a model (see the module docstring): ``init`` / ``step`` for
+    streaming use and ``run`` for a whole log. Subclasses define the form's recursion."""
+
+    model: eqx.AbstractVar[object]
+    gain: eqx.AbstractVar[AbstractGain]
+
+    @abc.abstractmethod
+    def integrate(self, state: ObserverState, K, de, dt):
+        """The form's recursion: ``(r_k, s_k)`` from the previous state, the gain K and the
+        momentum-error increment Δe_k over the step dt."""
+
+    @property
+    def n_dof(self) -> int:
+        return self.model.n_dof
+
+    def gain_bounds(self) -> tuple[float, float]:
+        """(k̲, k̄) of the proportional gain: Lemma 3's range (21) for the adaptive gain, the
+        extreme eigenvalues of K for a static one (Theorem 1's ρ = Δ k̄/k̲)."""
+        return self.gain.bounds()
+
+    def init(self, t0, q0, dq0) -> ObserverState:
+        """Observer state at the first sample (r = 0, p̂ = p).
+
+        Raises:
+            DataError: for a time stamp or state that is not finite, or a wrong shape.
+        """
+        n = self.n_dof
+        q0, dq0 = (jnp.asarray(a) for a in (q0, dq0))
+        if q0.shape != (n,) or dq0.shape != (n,):
+            raise DataError(f"init: q0 and dq0 must have shape ({n},), got {q0.shape} and {dq0.shape}.")
+        if not (np.ndim(t0) == 0 and np.isfinite(float(t0))):
+            raise DataError(f"init: t0 must be a finite time stamp [s], got {t0!r}.")
+        if not (bool(jnp.all(jnp.isfinite(q0))) and bool(jnp.all(jnp.isfinite(dq0)))):
+            raise DataError("init: q0 and dq0 must be finite (the first sample defines the observer's momentum).")
+        p = self.model.observer_terms(q0, dq0)[1]
+        z = jnp.zeros_like(q0)
+        return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=p, r=z, s=z)
+
+    def step(self, state: ObserverState, t, q, dq, tau_m, ddq=None, gain=None):
+        """One sample: ``(state, t_k, q_k, dq_k, tau_m_k) -> (state, output)``, pure and jittable.
+
+        ``ddq``: measured acceleration (only for a gain with ``measured_acceleration``). ``gain``:
+        a precomputed gain for this sample (used by :meth:`run`). A sample with NaN/inf or with
+        ``t_k <= t_{k-1}`` is rejected: the state is held and ``output.valid`` is False.
+        For online use, jit it once: ``step = jax.jit(lambda *a: observer.step(*a))``.
+        """
+        n = self.n_dof
+        for name, a in (("q", q), ("dq", dq), ("tau_m", tau_m)) + ((("ddq", ddq),) if ddq is not None else ()):
+            if jnp.shape(a) != (n,):
+                raise DataError(f"step: {name} must have shape ({n},) (one sample of this {n}-joint model), got {jnp.shape(a)}.")
+        if jnp.ndim(t) != 0:
+            raise DataError(f"step: t must be a scalar time stamp, got shape {jnp.shape(t)}.")
+        ok = jnp.isfinite(t) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
+        if ddq is not None:
+            ok = ok & jnp.all(jnp.isfinite(ddq))
+        # evaluate the model on a safe sample, then select: keeps NaN out of the state
+        q_, dq_ = (jnp.where(ok, a, jnp.zeros_like(a)) for a in (q, dq))
+        ddq_ = None if ddq is None else jnp.where(ok, ddq, jnp.zeros_like(ddq))
+        # the model terms (M̂, p, η̂, n̂); robots and L-GPs share mechanics.observer_terms
+        M, p, eta, n_hat = self.model.observer_terms(q_, dq_)
+        return self._update(state, t, tau_m, M, p, eta, n_hat, ok, q_, dq_, ddq_, gain)
+
+    def _gain_at(self, q, dq, tau_m, r, M, n_hat, ddq_measured):
+        if not self.gain.needs_covariance:
+            return self.gain.matrix(self.model, q, dq, None, ddq_measured)
+        ddq_estimate = jnp.linalg.solve(M, tau_m + r - n_hat)  # remark after eq. (33)
+        return self.gain.matrix(self.model, q, dq, ddq_estimate, ddq_measured)
+
+    def _update(self, state, t, tau_m, M, p, eta, n_hat, ok, q, dq, ddq, gain):
+        """The observer recursion given the model terms of the sample (cheap algebra)."""
+        dt = t - state.t_prev
+        ok = ok & jnp.isfinite(dt) & (dt > 0) & jnp.all(jnp.isfinite(tau_m))
+        tau_ = jnp.where(ok, tau_m, jnp.zeros_like(tau_m))
+        dt_ = jnp.where(ok, dt, 1.0)
+        de = (p - state.p_prev) - dt_ * (tau_ - eta + state.r)  # increment of p − p̂
+        K = self._gain_at(q, dq, tau_, state.r, M, n_hat, ddq) if gain is None else gain
+        r, s = self.integrate(state, K, de, dt_)
+        ddq_hat = jnp.linalg.solve(M, tau_ + r - n_hat)
+        new = ObserverState(t_prev=jnp.where(ok, t, state.t_prev), p_prev=p, r=r, s=s)
+        new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, state)
+        out = ObserverOutput(r=new.r, ddq=jnp.where(ok, ddq_hat, jnp.nan), gain=K, valid=ok)
+        return new, out
+
+    def run(self, t, q, dq, tau_m, ddq=None) -> ObserverOutput:
+        """Process a whole log with ``lax.scan``: outputs (T, …); r = 0 at the first sample.
+
+        Raises:
+            DataError: on shape mismatches, NaN/inf samples or time stamps that do not strictly
+                increase (offline data are checked up front; use :meth:`step` for the streaming
+                hold-and-flag behaviour).
+        """
+        n = self.n_dof
+        arrs = {"q": q, "dq": dq, "tau_m": tau_m}
+        if self.gain.needs_measured_acceleration:
+            if ddq is None:
+                raise DataError("this gain uses the measured acceleration: pass the log's ddq to run().")
+            arrs["ddq"] = ddq
+        try:
+            arrs = {k: np.asarray(v, dtype=np.float64) for k, v in arrs.items()}
+            t = np.asarray(t, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise DataError(f"run: t, q, dq and tau_m must be numeric arrays ({exc}).") from None
+        if t.ndim != 1 or len(t) < 2:
+            raise DataError(f"t must be a 1-D array of at least 2 time stamps, got shape {t.shape}.")
+        T = len(t)
+        if not np.all(np.isfinite(t)):
+            raise DataError(f"t contains NaN or inf (first at row {int(np.argwhere(~np.isfinite(t))[0, 0])}); every time stamp must be finite.")
+        for k, v in arrs.items():
+            if v.shape != (T, n):
+                raise DataError(f"{k} must have shape (T, n) = ({T}, {n}) to match t; got {v.shape}.")
+            if not np.all(np.isfinite(v)):
+                row = int(np.argwhere(~np.isfinite(v))[0, 0])
+                raise DataError(f"{k} contains NaN or inf (first at row {row}); remove or interpolate it first.")
+        bad = np.flatnonzero(np.diff(t) <= 0)
+        if bad.size:
+            raise DataError(f"time stamps must strictly increase; t[{bad[0] + 1}] = {t[bad[0] + 1]} <= t[{bad[0]}] = {t[bad[0]]}.")
+        K_all = self.gain.log_matrices(self.model, arrs["q"], arrs["dq"], arrs["ddq"]) if "ddq" in arrs else None
+        q_, dq_, tau_ = (jnp.asarray(arrs[k]) for k in ("q", "dq", "tau_m"))
+        terms = _batch_terms(self, q_, dq_)  # state-independent model terms, batched
+        return _scan(self, jnp.asarray(t), q_, dq_, tau_, K_all, *terms)
+
+
+class MomentumObserver(AbstractMomentumObserver):
+    """The momentum observer (MO): r_k = r_{k-1} + K_k Δe_k (module docstring).
+
+    Args:
+        model: a robot model, an L-GP posterior, or any fitted model with a mass matrix.
+        gain: a :class:`~lagrangian_gp.observers.StaticGain` (default: the paper's 40 I) or a
+            :class:`~lagrangian_gp.observers.CovarianceAdaptiveGain` (needs an L-GP).
+    """
+
+    model: object
+    gain: AbstractGain
+
+    def __init__(self, model, gain: AbstractGain | None = None):
+        self.model = _observer_model(model)
+        self.gain = _resolve_gain(StaticGain(40.0) if gain is None else gain, self.model)
+
+    def integrate(self, state, K, de, dt):
+        return state.r + K @ de, state.s
+
+
+class PDMomentumObserver(AbstractMomentumObserver):
+    """The PD momentum observer (PD-MO): s_k = s_{k-1} + K_{P,k}Δe_k, r_k = r_{k-1} + T_s s_k + K_D Δe_k.
+
+    Args:
+        model: as :class:`MomentumObserver`.
+        gain: the proportional gain K_P (default: static 40 I, the paper's Table II).
+        K_D: the derivative gain (scalar, diagonal or matrix; default 20 I).
+    """
+
+    model: object
+    gain: AbstractGain
+    K_D: jax.Array
+
+    def __init__(self, model, gain: AbstractGain | None = None, K_D=20.0):
+        self.model = _observer_model(model)
+        self.gain = _resolve_gain(StaticGain(40.0) if gain is None else gain, self.model)
+        self.K_D = jnp.asarray(check_gain("K_D", K_D, self.model.n_dof))
+
+    def integrate(self, state, K, de, dt):
+        s = state.s + K @ de
+        return state.r + dt * s + self.K_D @ de, s
+
+
+def _batch_terms(obs, q, dq, chunk: int = 256):
+    """M̂, p, η̂, n̂ of a whole log in padded chunks (they do not depend on the observer state)."""
+    T = q.shape[0]
+    pad = (-T) % chunk
+    qp = jnp.concatenate([q, jnp.repeat(q[-1:], pad, axis=0)]) if pad else q
+    dqp = jnp.concatenate([dq, jnp.repeat(dq[-1:], pad, axis=0)]) if pad else dq
+    outs = [_terms_batched(obs, qp[i : i + chunk], dqp[i : i + chunk]) for i in range(0, T + pad, chunk)]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:T], *outs)
+
+
+@eqx.filter_jit
+def _terms_batched(obs, q, dq):
+    return jax.vmap(obs.model.observer_terms)(q, dq)
+
+
+@eqx.filter_jit
+def _scan(obs, t, q, dq, tau_m, K_all, M, p, eta, n_hat):
+    n = q.shape[1]
+    state = ObserverState(t_prev=t[0], p_prev=p[0], r=jnp.zeros(n), s=jnp.zeros(n))
+    ok = jnp.array(True)
+
+    def body(st, x):
+        tk, qk, dqk, tmk, Mk, pk, ek, nk = x[:8]
+        Kk = x[8] if len(x) == 9 else None
+        return obs._update(st, tk, tmk, Mk, pk, ek, nk, ok, qk, dqk, None, Kk)
+
+    xs = (t[1:], q[1:], dq[1:], tau_m[1:], M[1:], p[1:], eta[1:], n_hat[1:]) + (() if K_all is None else (K_all[1:],))
+    _, out = jax.lax.scan(body, state, xs)
+    K0 = obs._gain_at(q[0], dq[0], tau_m[0], jnp.zeros(n), M[0], n_hat[0], None) if K_all is None else K_all[0]
+    first = ObserverOutput(r=jnp.zeros(n), ddq=jnp.linalg.solve(M[0], tau_m[0] - n_hat[0]), gain=K0, valid=jnp.array(True))
+    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)

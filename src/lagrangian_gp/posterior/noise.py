@@ -1,0 +1,56 @@
+# SPDX-License-Identifier: MIT
+r"""The observation model shared by the exact and the sparse posterior: prior mean and noise.
+
+For each training sample d (paper eqs. 4, 10),
+
+.. math:: \tau_d = m_\tau(x_d) + \mathcal L_{x_d} T + \nabla V(q_d) + \tau_f(\dot q_d) + e(q_d,\dot q_d)
+          + \epsilon_d,
+
+with :math:`m_\tau` the parametric prior mean (a robot model, or zero) and
+:math:`\epsilon_d \sim \mathcal N(0, \Sigma_n(x_d))` (:func:`noise_blocks`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ..kernels import KernelConfig, cross_covariance, mass_functional
+
+__all__ = ["noise_blocks", "prior_torque"]
+
+
+def prior_torque(prior, q, dq, ddq):
+    """The prior mean torque m_τ(x) at one sample: ``prior.torque`` or zero."""
+    if prior is None:
+        return jnp.zeros_like(q)
+    return prior.torque(q, dq, ddq)
+
+
+def noise_blocks(hp, cfg: KernelConfig, prior, q, noise_tau, noise_ddq):
+    r"""Per-sample torque-noise covariance, shape (D, n, n) (``docs/theory.md``, "Noise").
+
+    With measured :math:`\ddot q_m = \ddot q + \zeta`, :math:`\zeta\sim\mathcal N(0, Z)`, the
+    torque residual gains :math:`-M(q)\zeta`. Its covariance is approximated by the *prior*
+    second moment
+
+    .. math:: \Sigma_n(x_d) = \Sigma_\tau + M_0 Z M_0^\top + \mathbb E[M_{gp} Z M_{gp}^\top],
+              \quad \mathbb E[M_{gp}ZM_{gp}^\top]_{ik} = \sum_{jl}\mathrm{cov}(M_{ij},M_{kl})Z_{jl}
+
+    computed exactly from the kinetic kernel by autodiff. Approximations: the posterior is
+    neglected (the prior moment is used), the product :math:`M\zeta` is treated as Gaussian
+    and independent of the latent functions, and only diagonal blocks are affected (the
+    acceleration noise is white in time).
+    """
+    n = cfg.n_dof
+
+    def one(qd):
+        mf = mass_functional(qd)
+        c4 = cross_covariance(hp, cfg, mf, mf).reshape(n, n, n, n)
+        s = jnp.einsum("ijkl,jl->ik", c4, noise_ddq)
+        if prior is not None:
+            M0 = prior.mass_matrix(qd)
+            s = s + M0 @ noise_ddq @ M0.T
+        return noise_tau + 0.5 * (s + s.T)
+
+    return jax.vmap(one)(q)

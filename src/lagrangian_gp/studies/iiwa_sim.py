@@ -1,0 +1,367 @@
+# SPDX-License-Identifier: MIT
+r"""A realistic simulated KUKA LBR iiwa 14 R820 (the paper's real-robot data are private).
+
+**True robot.** The shipped ``iiwa14`` URDF (the public parameters of Drake's iiwa14 description) loaded
+with pinocchio, plus the effects a rigid-body model misses (values in :class:`IiwaEffects`):
+
+* joint friction, viscous + Coulomb + Stribeck,
+  :math:`\tau_{f,j} = d_{v,j}\dot q_j + \big(f_{c,j} + (f_{s,j}-f_{c,j})e^{-(\dot q_j/v_{s,j})^2}\big)
+  \tanh(\dot q_j/\epsilon)`;
+* transmission torque ripple on joints 2–4 (1-based), periodic in the joint angle with an
+  amplitude that grows with speed,
+  :math:`\tau_{r,j} = a_j(1 + c_j|\dot q_j|)\sin(N_j q_j + \varphi_j)`;
+* a joint-torque sensor with white noise and a constant offset per joint, and encoders with a
+  finite resolution (positions are quantised).
+
+The dynamics are :math:`M(q)\ddot q + C(q,\dot q)\dot q + g(q) + \tau_f(\dot q) + \tau_r(q,\dot q)
+= \tau_m + \tau_{ext}`.
+
+**Vendor model.** A second parameter set stands in for the manufacturer's model: KUKA's CAD
+masses (quoted in Drake's URDF comments; link 1 keeps Drake's value), centres of mass rounded to
+1 cm and rotational inertias rounded to one significant digit, no friction.
+
+**Simulation** (:meth:`SimulatedIiwa.simulate`): 1 kHz, a computed-torque controller on the vendor
+model (a plain PD loop is unstable at 1 ms on this arm) plus the vendor's friction
+feed-forward (80 % of the true viscous and Coulomb coefficients, on the reference velocity),
+with perfect state feedback and zero-order hold. The plant step is semi-implicit Euler with the friction taken *implicitly* at the
+end-of-step velocity (a few Newton steps on a 7×7 system): the Coulomb/Stribeck slope near zero
+velocity makes an explicit 1 ms step unstable on the light wrist joints. So the simulator's
+exact identity is
+
+.. math:: \tau_{m,k} + \tau_{ext,k} = \mathrm{rnea}(q_k,\dot q_k,\ddot q_k) + f_m(\dot q_{k+1})
+          + f_S(\dot q_k) + \tau_r(q_k,\dot q_k), \qquad \dot q_{k+1} = \dot q_k + T_s\ddot q_k,\;
+          q_{k+1} = q_k + T_s\dot q_{k+1},
+
+with the monotone viscous + Coulomb part f_m implicit (a damped Newton solve that always
+converges) and the Stribeck excess f_S = τ_f − f_m explicit (its negative slope would make the
+implicit equation ill-posed); the tests check this identity. Logged signals are what the real robot gives: quantised positions, the
+measured torque (noise + offset), and velocities/accelerations computed from the positions by
+zero-phase filtering and differentiation (:func:`lagrangian_gp.data.differentiate`), never taken
+from the simulator.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from ..data.preprocess import differentiate
+from ..robots import PinocchioRobot, chain_from_pinocchio, urdf_path
+from ..robots.pinocchio_robot import load_pinocchio_model
+
+__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
+
+FLANGE_OFFSET = 0.045  # the flange frame iiwa_link_ee: z + 0.045 m in link 7's frame
+
+
+@dataclasses.dataclass(frozen=True)
+class Payload:
+    """A rigid payload fixed to the flange: mass [kg], COM in the flange frame [m], diagonal
+    rotational inertia about its COM [kg m²]."""
+
+    mass: float
+    com: tuple
+    inertia: tuple
+
+    def to_dict(self) -> dict:
+        return {"mass_kg": self.mass, "com_flange_m": list(self.com), "inertia_com_kgm2": list(self.inertia)}
+
+
+# A Schunk-like parallel gripper (e.g. a WSG/EGP class unit with fingers): 1.2 kg, COM 6 cm
+# beyond the flange and slightly off-axis, inertia of a 9 cm × 9 cm × 12 cm box.
+GRIPPER = Payload(mass=1.2, com=(0.01, 0.0, 0.06), inertia=(0.0022, 0.0022, 0.0016))
+
+# KUKA CAD masses of links 1..7 (Drake's URDF comments give links 2-7; link 1 keeps Drake's 5.76)
+KUKA_CAD_MASSES = (5.76, 3.95, 3.18, 2.74, 1.69, 1.8, 0.31)
+
+
+@dataclasses.dataclass(frozen=True)
+class IiwaEffects:
+    """Documented non-rigid-body effects of the simulated iiwa (per joint, SI units).
+
+    Friction values are typical of the iiwa's link-side torque sensing (viscous
+    0.1–1 Nm s/rad, Coulomb 0.5–2 Nm); the ripple acts on joints 2–4 (0-based 1–3).
+    """
+
+    viscous: tuple = (0.8, 0.8, 0.5, 0.5, 0.3, 0.2, 0.2)  # d_v [Nm s/rad]
+    coulomb: tuple = (1.2, 1.2, 0.8, 0.8, 0.5, 0.3, 0.3)  # f_c [Nm]
+    stribeck: tuple = (1.8, 1.8, 1.2, 1.2, 0.7, 0.4, 0.4)  # f_s, static friction [Nm]
+    stribeck_velocity: float = 0.05  # v_s [rad/s]
+    sign_smoothing: float = 0.005  # ε of tanh(q̇/ε) [rad/s]
+    ripple_joints: tuple = (1, 2, 3)  # 0-based
+    ripple_amplitude: tuple = (0.8, 0.5, 0.5)  # a_j [Nm]
+    ripple_speed_gain: tuple = (1.0, 1.0, 1.0)  # c_j [s/rad]
+    ripple_frequency: tuple = (6.0, 8.0, 10.0)  # N_j [1/rad]
+    ripple_phase: tuple = (0.0, 0.7, 1.9)  # φ_j [rad]
+    sensor_noise_std: float = 0.2  # σ of the torque sensor [Nm]
+    sensor_offset: tuple = (0.3, -0.4, 0.2, 0.25, -0.1, 0.05, 0.05)  # [Nm]
+    encoder_resolution: float = 2 * np.pi / 2**20  # [rad]
+
+    def to_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
+
+
+def friction_torque(dq, fx: IiwaEffects, xp=np):
+    """Viscous + Coulomb + Stribeck friction, (…, 7); ``xp`` is ``numpy`` or ``jax.numpy``."""
+    dv, fc = xp.asarray(fx.viscous), xp.asarray(fx.coulomb)
+    return dv * dq + fc * xp.tanh(dq / fx.sign_smoothing) + _stribeck_excess(dq, fx, xp)
+
+
+def _monotone_friction(v, fx: IiwaEffects):
+    """Viscous + Coulomb part (monotone in q̇): value, slope and its potential Ψ (Ψ' = value)."""
+    dv, fc = np.asarray(fx.viscous), np.asarray(fx.coulomb)
+    eps = fx.sign_smoothing
+    x = v / eps
+    th = np.tanh(x)
+    logcosh = np.abs(x) + np.log1p(np.exp(-2 * np.abs(x))) - np.log(2.0)
+    return dv * v + fc * th, dv + fc * (1 - th**2) / eps, 0.5 * dv * v**2 + fc * eps * logcosh
+
+
+def _stribeck_excess(v, fx: IiwaEffects, xp=np):
+    """The Stribeck part (f_s − f_c)e^{−(q̇/v_s)²}tanh(q̇/ε), taken explicitly in the step."""
+    fs, fc = xp.asarray(fx.stribeck), xp.asarray(fx.coulomb)
+    return (fs - fc) * xp.exp(-((v / fx.stribeck_velocity) ** 2)) * xp.tanh(v / fx.sign_smoothing)
+
+
+def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50):
+    r"""Solve M a + f_m(q̇ + Ts a) = rhs for a, f_m the monotone (viscous + Coulomb) friction.
+
+    It is the stationarity condition of the strictly convex
+    Φ(a) = ½aᵀMa + Σ_j Ψ_j(q̇_j + Ts a_j)/Ts − rhsᵀa (Ψ' = f_m), so Newton steps that are
+    accepted when the residual shrinks, and otherwise backtracked on Φ, converge from any start,
+    however steep the smoothed Coulomb law.
+    """
+
+    def phi(a):
+        return 0.5 * a @ M @ a + np.sum(_monotone_friction(dq + Ts * a, fx)[2]) / Ts - rhs @ a
+
+    scale = tol * (1.0 + np.max(np.abs(rhs)))
+    a = a0.copy()
+    f, slope, _ = _monotone_friction(dq + Ts * a, fx)
+    g = M @ a + f - rhs
+    for _ in range(max_iter):
+        gn = np.max(np.abs(g))
+        if gn < scale:
+            return a
+        step = np.linalg.solve(M + Ts * np.diag(slope), g)
+        cand = a - step
+        f, slope, _ = _monotone_friction(dq + Ts * cand, fx)
+        g_c = M @ cand + f - rhs
+        if np.max(np.abs(g_c)) < gn:
+            a, g = cand, g_c
+            continue
+        lam, f0 = 1.0, phi(a)
+        while lam > 1e-10:
+            lam *= 0.5
+            cand = a - lam * step
+            if phi(cand) <= f0 - 1e-4 * lam * (g @ step):
+                break
+        a = cand
+        f, slope, _ = _monotone_friction(dq + Ts * a, fx)
+        g = M @ a + f - rhs
+    if np.max(np.abs(g)) < 1e3 * scale:
+        return a
+    raise FloatingPointError(f"implicit friction step did not converge (residual {np.max(np.abs(g)):.3g} Nm)")
+
+
+def ripple_torque(q, dq, fx: IiwaEffects, xp=np):
+    """Transmission ripple a_j(1 + c_j|q̇_j|) sin(N_j q_j + φ_j) on the ripple joints, (…, 7)."""
+    n = q.shape[-1]
+    idx = np.asarray(fx.ripple_joints)
+    a, c, N, ph = (xp.asarray(v) for v in (fx.ripple_amplitude, fx.ripple_speed_gain, fx.ripple_frequency, fx.ripple_phase))
+    r = a * (1 + c * xp.abs(dq[..., idx])) * xp.sin(N * q[..., idx] + ph)
+    sel = np.zeros((len(idx), n))
+    sel[np.arange(len(idx)), idx] = 1.0
+    return r @ xp.asarray(sel)
+
+
+def _round_sig(x, sig=1):
+    x = np.asarray(x, dtype=float)
+    out = np.zeros_like(x)
+    nz = x != 0
+    mag = np.floor(np.log10(np.abs(x[nz])))
+    out[nz] = np.round(x[nz] / 10**mag, sig - 1) * 10**mag
+    return out
+
+
+def vendor_inertias(model):
+    """The vendor parameter set of a pinocchio iiwa model: CAD masses, rounded COM and inertia."""
+    import pinocchio as pin
+
+    vendor = pin.Model(model)
+    for i in range(1, vendor.njoints):
+        body = vendor.inertias[i]
+        c = np.round(np.asarray(body.lever), 2)
+        inertia = np.diag(_round_sig(np.diag(np.asarray(body.inertia)), 1))
+        vendor.inertias[i] = pin.Inertia(float(KUKA_CAD_MASSES[i - 1]), c, inertia)
+    return vendor
+
+
+class SimulatedIiwa:
+    """The simulated iiwa 14: true and vendor models, extra effects and a 1 kHz simulator.
+
+    Args:
+        effects: the non-rigid-body effects (:class:`IiwaEffects`; documented defaults).
+        kp, kd: computed-torque gains [1/s², 1/s] (per joint scalars).
+    """
+
+    n_dof = 7
+
+    def __init__(self, effects: IiwaEffects | None = None, *, kp: float = 2500.0, kd: float = 100.0,
+                 payload: Payload | None = None):
+        import pinocchio as pin
+
+        self._pin = pin
+        self.effects = effects or IiwaEffects()
+        self.model = load_pinocchio_model(urdf_path("iiwa14"))
+        self.bare_model = pin.Model(self.model)  # without payload
+        self.payload = payload
+        if payload is not None:
+            c = np.asarray(payload.com, dtype=np.float64) + np.array([0.0, 0.0, FLANGE_OFFSET])
+            extra = pin.Inertia(float(payload.mass), c, np.diag(np.asarray(payload.inertia, dtype=np.float64)))
+            self.model.inertias[self.model.njoints - 1] = self.model.inertias[self.model.njoints - 1] + extra
+        self.data = self.model.createData()
+        self.vendor_model = vendor_inertias(self.bare_model)  # the vendor knows no payload
+        self.vendor_data = self.vendor_model.createData()
+        self.kp, self.kd = float(kp), float(kd)
+        self.position_limit = np.asarray(self.model.upperPositionLimit)
+        self.velocity_limit = np.asarray(self.model.velocityLimit)
+        self.effort_limit = np.asarray(self.model.effortLimit)
+
+    def vendor_friction(self, dq):
+        """The vendor's friction estimate used as feed-forward: 80 % of the true viscous and
+        Coulomb coefficients, sign smoothed over 0.01 rad/s."""
+        fx = self.effects
+        return 0.8 * (np.asarray(fx.viscous) * dq + np.asarray(fx.coulomb) * np.tanh(dq / 0.01))
+
+    def payload_torque(self, q, dq, ddq):
+        """The payload's joint torque rnea_with − rnea_without at states (T, 7): the external
+        torque is its negative, τ_ext = −payload_torque (zero without a payload)."""
+        pin = self._pin
+        q, dq, ddq = (np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, dq, ddq))
+        if self.payload is None:
+            return np.zeros_like(q)
+        d0 = self.bare_model.createData()
+        return np.stack(
+            [pin.rnea(self.model, self.data, a, b, c) - pin.rnea(self.bare_model, d0, a, b, c) for a, b, c in zip(q, dq, ddq)]
+        )
+
+    # --- models ---
+    def true_rigid_body(self) -> PinocchioRobot:
+        """The true rigid-body part (pinocchio, no friction)."""
+        return PinocchioRobot(self.model)
+
+    def vendor(self) -> PinocchioRobot:
+        """The vendor model (pinocchio, no friction); its ``urdf`` is the shipped iiwa14
+        description (same kinematics), so models identified on it can be saved."""
+        from pathlib import Path
+
+        robot = PinocchioRobot(self.vendor_model)
+        robot.urdf = Path(urdf_path("iiwa14")).read_text()
+        return robot
+
+    def vendor_chain(self):
+        """The vendor model as a JAX :class:`RigidBodyChain` (no friction)."""
+        return chain_from_pinocchio(self.vendor_model)
+
+    def true_torque_fn(self):
+        """The true inverse dynamics (rigid body + friction at q̇ + ripple) as a jittable JAX
+        function of one sample (for Lipschitz constants and bounds)."""
+        import jax.numpy as jnp
+
+        chain = chain_from_pinocchio(self.model)
+        fx = self.effects
+
+        def torque(q, dq, ddq):
+            return chain.torque(q, dq, ddq) + friction_torque(dq, fx, jnp) + ripple_torque(q, dq, fx, jnp)
+
+        return torque
+
+    def components(self, q, dq, ddq) -> dict:
+        """True torque components at states (T, 7): inertial M q̈, Coriolis C q̇, gravity g,
+        friction τ_f(q̇), ripple τ_r and their sum ``total`` (NumPy, pinocchio)."""
+        pin, m, d = self._pin, self.model, self.data
+        q, dq, ddq = (np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, dq, ddq))
+        T = len(q)
+        out = {k: np.empty((T, 7)) for k in ("inertial", "coriolis", "gravity")}
+        z = np.zeros(7)
+        for k in range(T):
+            g = pin.computeGeneralizedGravity(m, d, q[k])
+            out["gravity"][k] = g
+            out["coriolis"][k] = pin.rnea(m, d, q[k], dq[k], z) - g
+            out["inertial"][k] = pin.rnea(m, d, q[k], z, ddq[k]) - g
+        out["friction"] = friction_torque(dq, self.effects)
+        out["ripple"] = ripple_torque(q, dq, self.effects)
+        out["total"] = sum(out[k] for k in ("inertial", "coriolis", "gravity", "friction", "ripple"))
+        return out
+
+    # --- simulation ---
+    def simulate(self, t, q_ref, dq_ref, ddq_ref, *, tau_ext=None, seed: int = 0, cutoff_hz: float = 20.0, progress: bool = False) -> dict:
+        """Track a reference with computed torque on the vendor model; log like the real robot.
+
+        Args:
+            t: (T,) uniformly spaced time stamps [s] (1 kHz for the paper's set-up).
+            q_ref, dq_ref, ddq_ref: (T, 7) reference.
+            tau_ext: optional (T, 7) external joint torque acting on the arm [Nm].
+            seed: seed of the sensor noise.
+            cutoff_hz: cut-off of the zero-phase Butterworth filter used to differentiate q.
+
+        Returns:
+            dict of arrays: measured ``t, q, dq, ddq, tau`` (the logged signals) and the
+            simulator's own ``q_true, dq_true, ddq_true, dq_next_true, tau_motor`` (applied motor
+            torque), ``tau_ext``, plus ``saturation`` (max |τ_m|/effort limit).
+        """
+        pin, m, d, mv, dv = self._pin, self.model, self.data, self.vendor_model, self.vendor_data
+        t = np.asarray(t, dtype=np.float64)
+        T = len(t)
+        q_ref, dq_ref, ddq_ref = (np.asarray(a, dtype=np.float64) for a in (q_ref, dq_ref, ddq_ref))
+        for name, a in (("q_ref", q_ref), ("dq_ref", dq_ref), ("ddq_ref", ddq_ref)):
+            if a.shape != (T, 7):
+                raise ValueError(f"{name} must have shape ({T}, 7) to match t, got {a.shape}")
+        Ts = float(t[1] - t[0])
+        if not np.allclose(np.diff(t), Ts, rtol=1e-6, atol=1e-12):
+            raise ValueError("t must be uniformly spaced (the simulator runs at a fixed rate)")
+        ext = np.zeros((T, 7)) if tau_ext is None else np.asarray(tau_ext, dtype=np.float64)
+        fx = self.effects
+        q, dq = q_ref[0].copy(), dq_ref[0].copy()
+        a_prev = np.zeros(7)
+        Q, DQ, DDQ, DQN, TAU = (np.empty((T, 7)) for _ in range(5))
+        t0 = time.perf_counter()
+        for k in range(T):
+            a_cmd = ddq_ref[k] + self.kp * (q_ref[k] - q) + self.kd * (dq_ref[k] - dq)
+            tau = pin.rnea(mv, dv, q, dq, a_cmd) + self.vendor_friction(dq_ref[k])
+            M = pin.crba(m, d, q)
+            M = np.triu(M) + np.triu(M, 1).T
+            h = pin.nonLinearEffects(m, d, q, dq)
+            rhs = tau + ext[k] - h - ripple_torque(q, dq, fx) - _stribeck_excess(dq, fx)
+            a = _implicit_acceleration(M, dq, rhs, Ts, fx, a_prev)
+            a_prev = a
+            Q[k], DQ[k], DDQ[k], TAU[k] = q, dq, a, tau
+            dq = dq + Ts * a
+            q = q + Ts * dq
+            DQN[k] = dq
+            if not np.all(np.isfinite(q)):
+                raise FloatingPointError(f"simulation diverged at t = {t[k]:.3f} s")
+            if progress and k and k % 10000 == 0:
+                print(f"  [iiwa sim] {t[k]:.0f} s of {t[-1]:.0f} s ({time.perf_counter() - t0:.1f} s)", flush=True)
+        rng = np.random.default_rng(seed)
+        res = fx.encoder_resolution
+        q_meas = np.round(Q / res) * res
+        tau_meas = TAU + np.asarray(fx.sensor_offset) + fx.sensor_noise_std * rng.standard_normal((T, 7))
+        dq_f, ddq_f = differentiate(t, q_meas, cutoff_hz=cutoff_hz)
+        return {
+            "t": t,
+            "q": q_meas,
+            "dq": dq_f,
+            "ddq": ddq_f,
+            "tau": tau_meas,
+            "q_true": Q,
+            "dq_true": DQ,
+            "ddq_true": DDQ,
+            "dq_next_true": DQN,
+            "tau_motor": TAU,
+            "tau_ext": ext,
+            "saturation": float(np.max(np.abs(TAU) / self.effort_limit)),
+        }

@@ -1,0 +1,87 @@
+# SPDX-License-Identifier: MIT
+"""The simulated iiwa (a study's simulator) and the identification study on its logs."""
+
+import numpy as np
+import pytest
+
+from lagrangian_gp.studies.iiwa_identification import IiwaConfig, iiwa_study
+from lagrangian_gp.studies.iiwa_sim import (
+    IiwaEffects,
+    SimulatedIiwa,
+    _monotone_friction,
+    _stribeck_excess,
+    friction_torque,
+    ripple_torque,
+)
+
+
+@pytest.fixture(scope="session")
+def study():
+    """The small iiwa study (shared with the CLI and demo tests through iiwa_study's cache)."""
+    return iiwa_study(IiwaConfig(small=True, seed=0))
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return SimulatedIiwa()
+
+
+@pytest.mark.slow
+def test_simulator_satisfies_rigid_body_identity_plus_documented_effects(study):
+    sim, log = study.sim, study.logs["train"]
+    fx = sim.effects
+    k = np.arange(0, len(log["t"]), 37)
+    rb = sim.true_rigid_body()
+    q, dq, ddq, dqn = (log[x][k] for x in ("q_true", "dq_true", "ddq_true", "dq_next_true"))
+    rhs = rb.torque(q, dq, ddq) + _monotone_friction(dqn, fx)[0] + _stribeck_excess(dq, fx) + ripple_torque(q, dq, fx)
+    np.testing.assert_allclose(log["tau_motor"][k] + log["tau_ext"][k], rhs, atol=1e-6)
+    # the documented friction = monotone + Stribeck parts; ripple only on joints 2-4
+    v = np.linspace(-1, 1, 41)[:, None] * np.ones(7)
+    dv, fc, fs = (np.asarray(a) for a in (fx.viscous, fx.coulomb, fx.stribeck))
+    documented = dv * v + (fc + (fs - fc) * np.exp(-((v / fx.stribeck_velocity) ** 2))) * np.tanh(v / fx.sign_smoothing)
+    np.testing.assert_allclose(friction_torque(v, fx), documented, atol=1e-12)
+    np.testing.assert_allclose(_monotone_friction(v, fx)[0] + _stribeck_excess(v, fx), documented, atol=1e-12)
+    # the implicit step's ingredients: slope = d value / dq̇ and potential' = value
+    h = 1e-7
+    val, slope, psi = _monotone_friction(v, fx)
+    np.testing.assert_allclose((_monotone_friction(v + h, fx)[0] - _monotone_friction(v - h, fx)[0]) / (2 * h), slope, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose((_monotone_friction(v + h, fx)[2] - _monotone_friction(v - h, fx)[2]) / (2 * h), val, atol=1e-6)
+    r = ripple_torque(q, dq, fx)
+    assert np.all(r[:, [0, 4, 5, 6]] == 0) and np.all(np.abs(r[:, 1:4]).max(axis=0) > 0.1)
+    # integration: q_{k+1} = q_k + Ts dq_{k+1}
+    Ts = log["t"][1] - log["t"][0]
+    np.testing.assert_allclose(log["q_true"][1:], log["q_true"][:-1] + Ts * log["dq_next_true"][:-1], atol=1e-12)
+    # the logged signals are measured: quantised q, noisy torque with offset, derived dq and ddq
+    res = fx.encoder_resolution
+    assert np.allclose(log["q"] / res, np.round(log["q"] / res))
+    noise = log["tau"] - log["tau_motor"] - np.asarray(fx.sensor_offset)
+    assert abs(np.std(noise) - fx.sensor_noise_std) < 0.02
+    inner = slice(100, -100)
+    assert np.sqrt(np.mean((log["dq"] - log["dq_true"])[inner] ** 2)) < 0.02
+    assert log["saturation"] < 1.0
+
+
+def test_simulator_is_seeded_and_rejects_bad_input(sim):
+    t = np.arange(50) * 1e-3
+    ref = [np.zeros((50, 7))] * 3
+    a, b = sim.simulate(t, *ref, seed=3), sim.simulate(t, *ref, seed=3)
+    np.testing.assert_array_equal(a["tau"], b["tau"])
+    with pytest.raises(ValueError, match="shape"):
+        sim.simulate(t, np.zeros((49, 7)), *ref[1:])
+    with pytest.raises(ValueError, match="uniformly"):
+        sim.simulate(np.r_[t[:-1], 1.0], *ref)
+
+
+def test_effects_are_documented_values():
+    fx = IiwaEffects()
+    d = fx.to_dict()
+    assert d["ripple_joints"] == [1, 2, 3] and len(d["viscous"]) == 7
+    assert all(s >= c for s, c in zip(fx.stribeck, fx.coulomb))
+
+
+@pytest.mark.slow
+def test_pcls_beats_the_vendor_model_on_the_study(study):
+    ev = study.eval["val"]
+    rms = lambda m: np.sqrt(np.mean((ev[m] - ev["tau"]) ** 2))  # noqa: E731
+    assert rms("pcls") < 0.5 * rms("vendor")
+    assert study.pcls.physically_consistent

@@ -1,0 +1,146 @@
+# SPDX-License-Identifier: MIT
+"""The package's structure, read from the source: an import graph without cycles, no private
+names across modules, no function-local imports of the package's own modules (outside the
+CLI), the studies apart from the library, and documentation that stands alone."""
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src" / "lagrangian_gp"
+PKG = "lagrangian_gp"
+LAZY_ALLOWED = {f"{PKG}.cli", f"{PKG}.__main__"}  # the CLI imports lazily for its start-up time
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(SRC.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _is_package(path: Path) -> bool:
+    return path.name == "__init__.py"
+
+
+MODULES = {_module_name(p): p for p in SRC.rglob("*.py")}
+
+
+def _resolve(importer: str, is_pkg: bool, node) -> str:
+    """The absolute module an ``import`` / ``from ... import`` statement names."""
+    if isinstance(node, ast.Import):
+        return None
+    if node.level == 0:
+        return node.module
+    base = importer.split(".") if is_pkg else importer.split(".")[:-1]
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def _imports(name: str):
+    """``(target module, imported names, lineno, local)`` for every import of the package's own
+    modules in module ``name``; ``local``: inside a function or class body."""
+    path = MODULES[name]
+    tree = ast.parse(path.read_text())
+    out = []
+
+    def visit(node, local):
+        for child in ast.iter_child_nodes(node):
+            inner = local or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda, ast.ClassDef))
+            if isinstance(child, ast.Import):
+                for a in child.names:
+                    if a.name == PKG or a.name.startswith(PKG + "."):
+                        out.append((a.name, [], child.lineno, local))
+            elif isinstance(child, ast.ImportFrom):
+                mod = _resolve(name, _is_package(path), child)
+                if mod and (mod == PKG or mod.startswith(PKG + ".")):
+                    names = [a.name for a in child.names]
+                    # `from pkg import submodule` is an import of the submodule
+                    subs = [f"{mod}.{n}" for n in names if f"{mod}.{n}" in MODULES]
+                    rest = [n for n in names if f"{mod}.{n}" not in MODULES]
+                    for s in subs:
+                        out.append((s, [], child.lineno, local))
+                    if rest:
+                        out.append((mod, rest, child.lineno, local))
+            visit(child, inner)
+
+    visit(tree, False)
+    return out
+
+
+GRAPH = {name: _imports(name) for name in MODULES}
+
+
+def test_every_import_resolves_to_a_module():
+    for name, imps in GRAPH.items():
+        for target, *_ in imps:
+            assert target in MODULES, f"{name} imports {target}, which is not a module of the package"
+
+
+def test_import_graph_has_no_cycles():
+    edges = {name: sorted({t for t, *_ in imps if t != name}) for name, imps in GRAPH.items()}
+    state, stack = {}, []
+
+    def dfs(u):
+        state[u] = "open"
+        stack.append(u)
+        for v in edges[u]:
+            if state.get(v) == "open":
+                cycle = stack[stack.index(v):] + [v]
+                pytest.fail("import cycle: " + " -> ".join(cycle))
+            if v not in state:
+                dfs(v)
+        stack.pop()
+        state[u] = "done"
+
+    for u in sorted(edges):
+        if u not in state:
+            dfs(u)
+
+
+def test_no_private_names_imported_across_modules():
+    bad = [f"{name}:{line} imports {n} from {target}" for name, imps in GRAPH.items() for target, names, line, _ in imps
+           for n in names if n.startswith("_") and not n.startswith("__")]
+    assert not bad, bad
+
+
+def test_no_function_local_imports_of_the_package_outside_the_cli():
+    bad = [f"{name}:{line} imports {target} inside a function" for name, imps in GRAPH.items() if name not in LAZY_ALLOWED
+           for target, _, line, local in imps if local]
+    assert not bad, bad
+
+
+def test_the_library_never_imports_the_studies():
+    studies = f"{PKG}.studies"
+    bad = [f"{name} imports {target}" for name, imps in GRAPH.items()
+           if not (name == studies or name.startswith(studies + ".")) and name not in LAZY_ALLOWED
+           for target, *_ in imps if target == studies or target.startswith(studies + ".")]
+    assert not bad, bad
+
+
+def test_models_never_import_the_loader():
+    """io.py sits at the top: it knows every model; no model (or anything below it) imports it."""
+    users = sorted(name for name, imps in GRAPH.items() if any(t == f"{PKG}.io" for t, *_ in imps))
+    allowed = {PKG, f"{PKG}.workflow", f"{PKG}.cli"}
+    assert set(users) <= allowed, users
+
+
+def test_docs_stand_alone():
+    files = [ROOT / "README.md", *(ROOT / "docs").rglob("*.md"), *SRC.rglob("*.py")]
+    bad = [f"{p.relative_to(ROOT)}:{i + 1}" for p in files if p.exists()
+           for i, line in enumerate(p.read_text().splitlines()) if re.search(r"REFERENCES|\.\./shared", line)]
+    assert not bad, bad
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 200
+
+
+def test_docstrings_cite_sections_that_exist():
+    """Every ``docs/theory.md``, "Section" citation in the source names a heading of that file."""
+    theory = ROOT / "docs" / "theory.md"
+    headings = {m.group(1).strip() for m in re.finditer(r"^#+\s+(.+)$", theory.read_text(), re.M)}
+    cited = {m.group(1) for p in SRC.rglob("*.py") for m in re.finditer(r'docs/theory\.md``?, "([^"]+)"', p.read_text())}
+    missing = sorted(c for c in cited if not any(h == c or h.startswith(c) for h in headings))
+    assert not missing, f"docs/theory.md has no section {missing}"
