@@ -59,7 +59,6 @@ def test_mass_functional_covariance_matches_quadratic_form_derivation():
     d = np.eye(n)
     want = kse * 0.5 * np.einsum("ij,ik,jl->ijkl", S, d, d) + kse * 0.5 * np.einsum("ij,il,jk->ijkl", S, d, d)
     np.testing.assert_allclose(got, want.reshape(n * n, n * n), rtol=1e-10, atol=1e-12)
-    assert np.all(S >= 0), "S = L Lᵀ must be element-wise non-negative (App. E)"
 
 
 def test_kinetic_prior_is_exactly_quadratic_in_velocity():

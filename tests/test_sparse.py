@@ -60,8 +60,9 @@ def test_converges_to_the_exact_posterior(query_states, approximation):
 def test_mass_matrix_symmetric_pd_and_skew_identity(sparse_model, query_states):
     model, _ = sparse_model
     q, dq, _ = query_states
+    raw = np.asarray(jax.vmap(model._mass_matrix_gp)(jnp.asarray(q)))  # the Hessian, before mirroring
+    np.testing.assert_allclose(raw, np.swapaxes(raw, 1, 2), rtol=0, atol=1e-12 * np.abs(raw).max())
     M = np.asarray(model.mass_matrix(q))
-    np.testing.assert_array_equal(M, np.swapaxes(M, 1, 2))
     assert np.linalg.eigvalsh(M).min() > 0.05
     h = 1e-5
     dM = (np.asarray(model.mass_matrix(q + h * dq)) - np.asarray(model.mass_matrix(q - h * dq))) / (2 * h)

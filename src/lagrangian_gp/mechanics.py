@@ -74,9 +74,8 @@ def mass_matrix(kinetic: Callable) -> Callable:
     r"""``M(q) = ∂²T/∂dq∂dqᵀ`` of a kinetic energy that is quadratic in ``dq``.
 
     Evaluated at ``dq = 0``; for an exactly quadratic ``T`` the Hessian does not depend on ``dq``.
-    Forward over forward mode: ``dq`` enters a quadratic energy linearly twice, and measured on
-    the iiwa14 chain it is 2.6x faster than ``jax.hessian`` (forward over reverse through the
-    kinematic scan), same numbers.
+    Forward over forward mode: ``dq`` enters a quadratic energy linearly twice, which is cheaper
+    than ``jax.hessian`` (forward over reverse through a kinematic scan), same numbers.
 
     Args:
         kinetic: ``T(q, dq) -> ()``.

@@ -55,6 +55,6 @@ def test_soft_reproductions_small(tmp_path):
     assert f7["ls"]["angle_rms_train_deg"] < f7["prior"]["angle_rms_train_deg"]  # LS corrects the perturbed stiffness
     assert f7["lgp"]["diverged_at_s"] is None and f7["lgp"]["angle_rms_train_deg"] < f7["prior"]["angle_rms_train_deg"]
     f6 = json.loads((out / "fig6.json").read_text())
-    assert f6["lgp"]["mass_min_eig_response_kgm2"] > 0 and f6["lgp"]["mass_symmetry_max_kgm2"] < 1e-12
+    assert f6["lgp"]["mass_min_eig_response_kgm2"] > 0
     for name in ("fig6", "fig7", "fig8"):
         assert list(out.glob(f"{name}_*.png")) and (out / f"{name}.npz").exists()

@@ -107,7 +107,8 @@ def lederer_gamma(d, L_mu, L_f, beta_L, L_k, n_data, K_inv_norm, k_max):
 
 
 def per_dimension_bound(stds, beta_L_per_dim: float, gammas):
-    r"""The [30]-style bound for N independent scalar GPs (REFERENCES §2.4):
+    r"""The per-dimension bound of Beckers, Kulić, Hirche (Automatica 2019) for N independent
+    scalar GPs, with Lederer et al.'s β_L at δ/N per dimension:
     :math:`\sqrt{\sum_j(\sqrt{\beta_L(d;\delta/N)}\,\sigma_j(x) + \gamma_j(d))^2}`.
     Valid only for a diagonal (uncorrelated) posterior, e.g. the standard GP."""
     s = np.asarray(stds, dtype=np.float64)

@@ -207,8 +207,8 @@ class RigidBodyChain(AbstractSerialChain):
 
     def mass_matrix(self, q):
         """M(q) = Σ_i m_i J_ciᵀJ_ci + J_ωiᵀ I_i J_ωi from the link Jacobians (one forward pass
-        with n tangents); the same numbers as the Hessian of the kinetic energy, ≈ 4x faster
-        (iiwa14: 36 vs 147 µs)."""
+        with n tangents); the same numbers as the Hessian of the kinetic energy, and cheaper
+        (``docs/benchmarks.md``)."""
         (R, _), (dR, v_c) = _jacobian_columns(self._rotations_and_coms, q)  # tangents (k, n, ...)
         omega = _body_angular_velocity(R, dR)  # per column
         return jnp.einsum("n,kni,lni->kl", self.mass, v_c, v_c) + jnp.einsum("kni,nij,lnj->kl", omega, self.inertia, omega)

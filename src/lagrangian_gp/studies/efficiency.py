@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
 r"""Fig. 12: efficiency of LS, the standard GP and the L-GP over data sizes, plus the sparse L-GP.
 
-On the simulated iiwa study's logs (:func:`~lagrangian_gp.experiments.iiwa_identification.iiwa_study`:
+On the simulated iiwa study's logs (:func:`~lagrangian_gp.studies.iiwa_identification.iiwa_study`:
 20 s excitation, 30 s validation, 1 kHz), for each data size D (equidistant excitation samples):
 
 * **LS**: unconstrained least squares on the base parameters + friction + offsets on the D
@@ -10,9 +10,9 @@ On the simulated iiwa study's logs (:func:`~lagrangian_gp.experiments.iiwa_ident
   D = 100) conditioned on the D samples;
 * **L-GP**: the exact L-GP with the study's hyperparameters (torque least squares at D = 100,
   the paper's method) conditioned on the D samples. Both GPs keep their D = 100 hyperparameters:
-  refitting at every D would dominate the run (the SE-GP's marginal-likelihood fit alone took
-  90 s at D = 400 and over 10 min at D = 1000, measured) and is not what the timing is meant to
-  show; the D = 100 fit times are reported separately;
+  refitting at every D would dominate the run (the SE-GP's marginal-likelihood fit alone takes
+  minutes at D ≥ 400) and is not what the timing is meant to show; the D = 100 fit times are
+  reported separately;
 * **sparse L-GP** (beyond the paper): the same hyperparameters, conditioned on *all* excitation
   samples through inducing variables (:func:`lagrangian_gp.fit_sparse`, M = 20 per block).
 

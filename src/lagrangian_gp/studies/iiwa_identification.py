@@ -7,7 +7,7 @@ Pipeline (:func:`iiwa_study`, cached per configuration so that ``fig9``, ``fig10
 1. **Data.** A 20 s excitation (Fourier series, period 20 s, 5 harmonics, the best-conditioned
    of 24 candidates within 75 % of the joint, velocity and torque limits) and a distinct 30 s
    validation trajectory (period 30 s, other seed), tracked on the simulated iiwa
-   (:class:`~lagrangian_gp.robots.iiwa.SimulatedIiwa`) at 1 kHz; velocities and accelerations
+   (:class:`~lagrangian_gp.studies.iiwa_sim.SimulatedIiwa`) at 1 kHz; velocities and accelerations
    from the quantised positions by zero-phase filtering and differentiation.
 2. **Models.** The vendor model (CAD masses, no friction); unconstrained LS and physically
    consistent LS (pseudo-inertia LMIs, cvxpy + Clarabel) on every 10th excitation sample; a

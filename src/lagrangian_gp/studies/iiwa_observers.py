@@ -2,10 +2,10 @@
 r"""Disturbance observation on the simulated iiwa (paper Sec. V-C: Table I, Fig. 11).
 
 Two scenarios on the 30 s validation trajectory of the identification study
-(:func:`~lagrangian_gp.experiments.iiwa_identification.iiwa_study`):
+(:func:`~lagrangian_gp.studies.iiwa_identification.iiwa_study`):
 
 * ``free``: the arm as identified, τ_ext = 0;
-* ``gripper``: a Schunk-like payload (:data:`~lagrangian_gp.robots.iiwa.GRIPPER`: 1.2 kg, COM
+* ``gripper``: a Schunk-like payload (:data:`~lagrangian_gp.studies.iiwa_sim.GRIPPER`: 1.2 kg, COM
   (1, 0, 6) cm from the flange, box inertia) mounted at the flange. Its inertial and
   gravitational forces are the external torque. Two references: **exact**, from the simulator,
   τ_ext = −(rnea_with − rnea_without) at the true states; and **as in the paper**, the
@@ -24,7 +24,7 @@ joint averaged over joints.
 Bounds: for the MO observers, Theorem 1's radius with the local model-error bound,
 ρ(x) = (k̄/k̲)·β·√λ_max(Σ_τ(x)) (β of Lemma 1 on the finite set of evaluated states,
 δ = 1e-2); for the PD-MO observers, the LMI certificate's radius of
-:func:`~lagrangian_gp.observer_theory.pd_certificate` with Δ = max ρ-numerator and the App. C
+:func:`~lagrangian_gp.observers.theory.pd_certificate` with Δ = max ρ-numerator and the App. C
 Δ̃ of ``table2``. Σ_τ is evaluated at 100 Hz and held in between.
 """
 

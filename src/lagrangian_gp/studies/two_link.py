@@ -11,8 +11,8 @@ A standard SE-ARD GP on the same data is the black-box baseline.
 Deviation from the authors' design (``design="identifiable"``, the default). In the authors'
 set the 25 grid samples all share dq = (−1, 1) and ddq = (4, 4). Then M(q)·ddq and g(q) are both
 functions of q alone and the data cannot tell them apart: with the correct operator kernel the
-posterior trades mass for gravity and M̂ loses positive definiteness (min eigenvalue ≈ −1.2 to
-−2.9 kg m², measured). The default keeps the same 34 samples, grids and noise but draws each
+posterior trades mass for gravity and M̂ loses positive definiteness (``docs/theory.md``,
+"Corrections"). The default keeps the same 34 samples, grids and noise but draws each
 grid sample's dq ∈ [−1, 1]² and ddq ∈ [−4, 4]² (and the validation grid's, in [−1.5, 1.5]² and
 [−4, 4]²) from the seed. ``design="authors"`` reproduces the printed set.
 """
