@@ -90,7 +90,7 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
     for kind, extra in (("lgp", ["--observer", "pd-mo", "--gain", "adaptive"]), ("pcls", ["--observer", "mo"])):
         out, js = logs / f"obs_{kind}.csv", logs / f"obs_{kind}.json"
         assert main(["observe", str(fitted[kind]), str(data), *extra, "--out", str(out), "--json", str(js)]) == 0
-        R = np.loadtxt(out, delimiter=",", skiprows=1)
+        R = np.genfromtxt(out, delimiter=",", skip_header=1)  # an empty bound cell reads as nan here
         assert out.read_text().splitlines()[0] == "t,r1,r2,bound"
         k, model, ex = W.load_model(fitted[kind])
         log = load_log(data, cutoff_hz=ex["cutoff_hz"])
@@ -104,8 +104,10 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
         np.testing.assert_allclose(r[late].mean(axis=0), [1.0, -0.5], atol=0.35)
         if kind == "lgp":
             assert np.all(np.isfinite(bound)) and m["within_bound_frac"] > 0.9
+            np.testing.assert_allclose(R[:, 3], bound, rtol=1e-8)
         else:
-            assert np.all(np.isnan(bound))
+            assert bound is None and "bound_mean" not in m
+            assert all(line.endswith(",") for line in out.read_text().splitlines()[1:])  # empty cells, never "nan"
     capsys.readouterr()
     # an SE-GP has no mass matrix; the adaptive gain needs an L-GP: one-line refusals
     assert main(["observe", str(fitted["segp"]), str(data), "--out", str(logs / "x.csv")]) == 1
@@ -230,7 +232,8 @@ def test_preprocessing_resamples_and_differentiates(tmp_path):
     w = 2 * np.pi * 0.5
     write_log(tmp_path / "nu.csv", t, np.sin(w * t)[:, None], np.cos(w * t)[:, None])
     log = load_log(tmp_path / "nu.csv")
-    assert log.preprocessing["resampled"] and np.allclose(np.diff(log.t), log.sample_time)
+    # the log keeps the recorded samples and time stamps; derivatives came from a uniform grid
+    assert log.preprocessing["resampled"] and len(log) == 2000 and np.array_equal(log.t, np.sort(t))
     inner = slice(200, -200)  # away from the zero-phase filter's edge transients
     np.testing.assert_allclose(log.dq[inner, 0], w * np.cos(w * log.t[inner]), atol=2e-3)
     np.testing.assert_allclose(log.ddq[inner, 0], -(w**2) * np.sin(w * log.t[inner]), atol=2e-2)

@@ -28,6 +28,7 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from . import errors as errors  # noqa: E402
+from ._version import __version__ as __version__  # noqa: E402
 from .fitting import fit as fit  # noqa: E402
 from .fitting import fit_sparse as fit_sparse  # noqa: E402
 from .io import load as load  # noqa: E402
@@ -39,7 +40,6 @@ from .posterior import condition as condition  # noqa: E402
 from .protocol import AbstractTorqueModel as AbstractTorqueModel  # noqa: E402
 from .protocol import Gaussian as Gaussian  # noqa: E402
 
-__version__ = "0.2.0"
 
 __all__ = [
     "AbstractPosterior",

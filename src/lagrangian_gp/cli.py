@@ -58,7 +58,7 @@ EPILOG_OBSERVE = """examples:
   lgp observe pcls.npz contact.csv --observer mo --gain static --k-static 40
 
 output columns: t, r1..rN (external-torque estimate, Nm), bound (Theorem 1 radius with the local
-L-GP model-error bound; nan for parametric models). Default gains: the paper's Table II
+L-GP model-error bound; empty for models without a covariance). Default gains: the paper's Table II
 (static 40 I; K1 = K2 = K3 = K_D = 20 I); the sample time comes from the data.
 """
 
@@ -78,27 +78,56 @@ def _write_json(path, obj, overwrite):
 
 
 def _write_csv(path, names, cols, overwrite):
+    """Write columns (arrays (T,) or (T, k), or ``None`` for a column of empty cells) as CSV,
+    atomically; a non-finite number is refused (no NaN or inf ever reaches a written file)."""
     import io
 
     import numpy as np
 
+    from .errors import NumericalError
     from .records import atomic_write
 
     p = _out_path(path, overwrite, ".csv")
+    blocks = []
+    for c in cols:
+        if c is None:
+            continue
+        c = np.asarray(c, dtype=np.float64)
+        blocks.append(c[:, None] if c.ndim == 1 else c)
+    block = np.concatenate(blocks, axis=1)
+    if not np.all(np.isfinite(block)):
+        raise NumericalError(f"refusing to write {p}: the results contain NaN or inf")
     buf = io.StringIO()
-    np.savetxt(buf, np.column_stack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.10g")
-    data = buf.getvalue().encode()
+    np.savetxt(buf, block, delimiter=",", fmt="%.10g")
+    lines = buf.getvalue().splitlines()
+    empty = [i for i, c in enumerate(cols) if c is None]
+    if empty:  # only trailing empty columns are used (e.g. `bound` without a covariance)
+        lines = [line + "," * len(empty) for line in lines]
+    data = (",".join(names) + "\n" + "\n".join(lines) + "\n").encode()
     atomic_write(p, lambda fh: fh.write(data))
+
+
+def _row_columns(log, names, cols):
+    """Append the ``input_row`` column (0-based sample of the file) when the log lost samples
+    (segments too short to filter), so that the output can still be joined with the input."""
+    if log.rows_match_file:
+        return names, cols
+    import warnings
+
+    from .data.logs import LogWarning
+
+    warnings.warn(f"{log.source}: {log.preprocessing['dropped_samples']} samples were dropped (segments between gaps too "
+                  "short to filter): the output has a column input_row with each row's sample in the file", LogWarning)
+    return names + ["input_row"], cols + [log.rows]
 
 
 def _fit(args) -> int:
     from . import workflow as W
 
     _out_path(args.out, args.overwrite, ".npz")  # fail before the (long) fit, not after
-    per = tuple(int(x) for x in args.periodic_joints.split(",") if x.strip()) if args.periodic_joints else ()
     model, extra = W.fit_logs(
         args.data, args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
-        periodic_joints=per, coulomb=not args.no_coulomb, noise_tau=args.noise_tau, noise_ddq=args.noise_ddq,
+        periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb, noise_tau=args.noise_tau, noise_ddq=args.noise_ddq,
         max_iter=args.max_iter, method=args.method, sparse=args.sparse, approximation=args.approximation, progress=True,
     )
     W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
@@ -109,9 +138,9 @@ def _fit(args) -> int:
 def _predict(args) -> int:
     from . import workflow as W
 
-    _out_path(args.out, args.overwrite)
+    _out_path(args.out, args.overwrite, ".csv")
     kind, model, extra = W.load_model(args.model)
-    log = W.load_log_for_model(extra, args.data, model.n_dof)
+    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz)
     mean, std = W.predict_log(model, log)
     n = log.n_dof
     names = ["t"] + [f"tau_hat{j + 1}" for j in range(n)]
@@ -119,6 +148,7 @@ def _predict(args) -> int:
     if std is not None:
         names += [f"tau_std{j + 1}" for j in range(n)]
         cols.append(std)
+    names, cols = _row_columns(log, names, cols)
     _write_csv(args.out, names, cols, args.overwrite)
     print(f"[lgp] predicted {len(log)} samples with a {kind} model; wrote {args.out}", file=sys.stderr)
     return 0
@@ -128,9 +158,9 @@ def _evaluate(args) -> int:
     from . import workflow as W
 
     if args.json:
-        _out_path(args.json, args.overwrite)
+        _out_path(args.json, args.overwrite, ".json")
     kind, model, extra = W.load_model(args.model)
-    log = W.load_log_for_model(extra, args.data, model.n_dof)
+    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz)
     res = {"model": kind, "model_file": args.model, "data": args.data, **W.evaluate_log(model, log)}
     print(json.dumps(res, indent=2))
     if args.json:
@@ -141,17 +171,19 @@ def _evaluate(args) -> int:
 def _observe(args) -> int:
     from . import workflow as W
 
-    for p in (args.out, args.json):
-        if p:
-            _out_path(p, args.overwrite)
+    _out_path(args.out, args.overwrite, ".csv")
+    if args.json:
+        _out_path(args.json, args.overwrite, ".json")
     kind, model, extra = W.load_model(args.model)
-    log = W.load_log_for_model(extra, args.data, model.n_dof)
+    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz)
     r, bound, metrics = W.observe_log(
         model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
         K3=args.k3, K_D=args.kd, delta=args.delta,
     )
     n = log.n_dof
-    _write_csv(args.out, ["t"] + [f"r{j + 1}" for j in range(n)] + ["bound"], [log.t, r, bound], args.overwrite)
+    names, cols = _row_columns(log, ["t"] + [f"r{j + 1}" for j in range(n)], [log.t, r])
+    # `bound` is always the last column; empty cells for a model without a covariance
+    _write_csv(args.out, names + ["bound"], cols + [bound], args.overwrite)
     res = {"model_file": args.model, "data": args.data, **metrics}
     print(json.dumps(res, indent=2))
     if args.json:
@@ -177,13 +209,60 @@ def _demo(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``lgp fit: error: argument --max-iter: ...``), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
+def _number(kind, test, what):
+    """An argparse type: ``kind(text)`` that passes ``test``, else an error saying ``what``."""
+
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        if not test(value):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+
+    parse.__name__ = what
+    return parse
+
+
+def _finite(x):
+    return x == x and abs(x) != float("inf")
+
+
+_POS_INT = _number(int, lambda v: v >= 1, "an integer >= 1")
+_NONNEG_INT = _number(int, lambda v: v >= 0, "an integer >= 0")
+_SAMPLES = _number(int, lambda v: v >= 2, "an integer >= 2")
+_POS_FLOAT = _number(float, lambda v: _finite(v) and v > 0, "a positive number")
+_NONNEG_FLOAT = _number(float, lambda v: _finite(v) and v >= 0, "a number >= 0")
+_PROBABILITY = _number(float, lambda v: 0 < v < 1, "a probability in (0, 1)")
+
+
+def _joint_list(text):
+    """``2,3,4`` -> (2, 3, 4): 1-based joint numbers (checked against the log's joints later)."""
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    try:
+        joints = tuple(int(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be comma-separated 1-based joint numbers such as 2,3,4, got {text!r}") from None
+    if any(j < 1 for j in joints) or len(set(joints)) != len(joints):
+        raise argparse.ArgumentTypeError(f"must be distinct 1-based joint numbers (>= 1), got {text!r}")
+    return joints
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="lgp",
         description="Physically consistent Lagrangian-GP robot models and momentum observers.",
     )
     p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser(
         "reproduce",
         help="reproduce a figure or table of the paper",
@@ -193,7 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("names", nargs="*", help="experiment names (see --list)")
     r.add_argument("--out", default="results", help="output folder (default: results)")
     r.add_argument("--small", action="store_true", help="reduced problem size (CI smoke run)")
-    r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    r.add_argument("--seed", type=_NONNEG_INT, default=0, help="random seed (default 0)")
     r.add_argument("--list", action="store_true", help="list the experiments")
     r.set_defaults(func=_reproduce)
 
@@ -201,26 +280,26 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the main job: the simulated-iiwa study end to end, as a report", epilog=EPILOG_DEMO, formatter_class=raw)
     d.add_argument("--quick", action="store_true", help="reduced problem sizes (under 2 minutes)")
     d.add_argument("--out", default="demo", help="report folder (default demo)")
-    d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    d.add_argument("--seed", type=_NONNEG_INT, default=0, help="random seed (default 0)")
     d.set_defaults(func=_demo)
 
     f = sub.add_parser("fit", help="fit a model to logged robot data", epilog=EPILOG_FIT, formatter_class=raw)
     f.add_argument("data", nargs="+", help="log files (.csv or .npz)")
     f.add_argument("--model", required=True, choices=("lgp", "segp", "gp", "ls", "pcls"), help="model kind (gp = segp)")
     f.add_argument("--urdf", help="robot description: needed for ls/pcls; gives lgp its PC-LS prior mean")
-    f.add_argument("--samples", type=int, default=100, help="training samples D for lgp/segp, equidistant (default 100)")
+    f.add_argument("--samples", type=_SAMPLES, default=100, help="training samples D for lgp/segp, equidistant (default 100)")
     f.add_argument("--out", default="model.npz", help="model file to write (default model.npz)")
-    f.add_argument("--cutoff-hz", type=float, default=20.0, help="low-pass cut-off for derived dq/ddq (default 20)")
-    f.add_argument("--periodic-joints", default="", help="lgp: 1-based joints with a transmission GP, e.g. 2,3,4")
+    f.add_argument("--cutoff-hz", type=_POS_FLOAT, default=20.0, help="low-pass cut-off for derived dq/ddq (default 20)")
+    f.add_argument("--periodic-joints", type=_joint_list, default=(), help="lgp: 1-based joints with a transmission GP, e.g. 2,3,4")
     f.add_argument("--no-coulomb", action="store_true", help="lgp: no Coulomb-friction GP")
-    f.add_argument("--noise-tau", type=float, default=0.1, help="torque-noise variance [Nm^2] (default 0.1)")
-    f.add_argument("--noise-ddq", type=float, default=0.1, help="acceleration-noise variance (default 0.1)")
+    f.add_argument("--noise-tau", type=_NONNEG_FLOAT, default=0.1, help="torque-noise variance [Nm^2] (default 0.1)")
+    f.add_argument("--noise-ddq", type=_NONNEG_FLOAT, default=0.1, help="acceleration-noise variance (default 0.1)")
     f.add_argument("--method", choices=("lsq", "mll"), default="lsq", help="lgp hyperparameters (default lsq)")
     f.add_argument("--sparse", metavar="M|K,P,F,A",
                    help="lgp: then a sparse L-GP on ALL samples, with M inducing inputs per block or K,P,F,A "
                         "(kinetic, potential, friction, additive), e.g. 20 or 20,5,5,5")
     f.add_argument("--approximation", choices=("vfe", "fitc"), default="vfe", help="sparse L-GP approximation (default vfe)")
-    f.add_argument("--max-iter", type=int, default=50, help="L-BFGS iterations (default 50)")
+    f.add_argument("--max-iter", type=_POS_INT, default=50, help="L-BFGS iterations (default 50)")
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=_fit)
 
@@ -228,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("model", help="model file from lgp fit")
     pr.add_argument("data", help="log file (.csv or .npz)")
     pr.add_argument("--out", default="predict.csv", help="CSV to write (default predict.csv)")
+    pr.add_argument("--cutoff-hz", type=_POS_FLOAT, help="low-pass cut-off for derived dq/ddq (default: the model's)")
     pr.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     pr.set_defaults(func=_predict)
 
@@ -235,6 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("model", help="model file from lgp fit")
     ev.add_argument("data", help="log file (.csv or .npz)")
     ev.add_argument("--json", help="also write the result to this JSON file")
+    ev.add_argument("--cutoff-hz", type=_POS_FLOAT, help="low-pass cut-off for derived dq/ddq (default: the model's)")
     ev.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     ev.set_defaults(func=_evaluate)
 
@@ -243,14 +324,15 @@ def build_parser() -> argparse.ArgumentParser:
     ob.add_argument("data", help="log file (.csv or .npz)")
     ob.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="classical/L-GP MO or PD-MO (default mo)")
     ob.add_argument("--gain", choices=("static", "adaptive"), default="static", help="static or covariance-adaptive (lgp)")
-    ob.add_argument("--k-static", type=float, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
-    ob.add_argument("--k1", type=float, default=20.0, help="adaptive gain K1 (default 20)")
-    ob.add_argument("--k2", type=float, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
-    ob.add_argument("--k3", type=float, default=20.0, help="adaptive gain K3 (default 20)")
-    ob.add_argument("--kd", type=float, default=20.0, help="PD-MO derivative gain K_D (default 20)")
-    ob.add_argument("--delta", type=float, default=0.01, help="violation probability of the bound column (default 0.01)")
+    ob.add_argument("--k-static", type=_POS_FLOAT, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
+    ob.add_argument("--k1", type=_POS_FLOAT, default=20.0, help="adaptive gain K1 (default 20)")
+    ob.add_argument("--k2", type=_POS_FLOAT, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
+    ob.add_argument("--k3", type=_POS_FLOAT, default=20.0, help="adaptive gain K3 (default 20)")
+    ob.add_argument("--kd", type=_POS_FLOAT, default=20.0, help="PD-MO derivative gain K_D (default 20)")
+    ob.add_argument("--delta", type=_PROBABILITY, default=0.01, help="violation probability of the bound column (default 0.01)")
     ob.add_argument("--out", default="observe.csv", help="CSV to write (default observe.csv)")
     ob.add_argument("--json", help="also write the metrics to this JSON file")
+    ob.add_argument("--cutoff-hz", type=_POS_FLOAT, help="low-pass cut-off for derived dq/ddq (default: the model's)")
     ob.add_argument("--overwrite", action="store_true", help="replace existing output files")
     ob.set_defaults(func=_observe)
     return p
@@ -259,9 +341,18 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Run the ``lgp`` command line; returns the exit status. Any error becomes one line on
     stderr and exit status 1 (``--debug`` shows the traceback instead)."""
+    import warnings
+
     args = build_parser().parse_args(argv)
+
+    def one_line(message, category, *_args, **_kw):
+        print(f"lgp {args.command}: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
     try:
-        return args.func(args)
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = one_line
+            return args.func(args)
     except Exception as exc:  # noqa: BLE001 - the CLI's one boundary: every error becomes one line
         if args.debug:
             raise

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._version import __version__
 from .errors import ModelFileError, OutputError
 
 __all__ = ["ModelRecord", "FORMAT", "VERSION", "write_record", "read_record", "check_output_path"]
@@ -89,10 +90,10 @@ def check_output_path(path, *, suffix: str | None = None, overwrite: bool = Fals
     directory exists and is writable, that it is not a directory, and that it does not exist
     unless ``overwrite``. Raises :class:`~lagrangian_gp.errors.OutputError` saying what to do."""
     p = Path(path)
-    if suffix is not None and p.suffix.lower() != suffix:
-        raise OutputError(f"{p}: this file must end in {suffix} (got {p.suffix or 'no suffix'!r}); name it e.g. {p.with_suffix(suffix).name}.")
     if p.is_dir():
         raise OutputError(f"{p} is a directory; give a file name inside it, e.g. {p / ('out' + (suffix or ''))}.")
+    if suffix is not None and p.suffix.lower() != suffix:
+        raise OutputError(f"{p}: this file must end in {suffix} (got {p.suffix or 'no suffix'!r}); name it e.g. {p.with_suffix(suffix).name}.")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
         raise OutputError(f"{p}: the directory {parent} does not exist; create it first.")
@@ -130,8 +131,8 @@ def atomic_write(path: Path, write) -> None:
 def write_record(path, record: ModelRecord, *, overwrite: bool = False, extra: dict | None = None) -> None:
     """Write ``record`` to ``path`` (``.npz``), atomically; ``extra`` replaces ``record.extra``."""
     path = check_output_path(path, suffix=".npz", overwrite=overwrite)
-    header = {"format": FORMAT, "version": VERSION, "kind": record.kind, **record.header,
-              "extra": dict(record.extra if extra is None else extra)}
+    header = {"format": FORMAT, "version": VERSION, "written_by": f"lagrangian_gp {__version__}", "kind": record.kind,
+              **record.header, "extra": dict(record.extra if extra is None else extra)}
     try:
         text = json.dumps(header, allow_nan=False)
     except (TypeError, ValueError) as exc:
@@ -155,7 +156,7 @@ def read_record(path) -> ModelRecord:
     if path.is_dir():
         raise ModelFileError(f"{path} is a directory, not a model file.")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # our handle: closed whatever np.load does
             members = list(z.files)
             if "header" not in members:
                 raise ModelFileError(f"{path} is not a lagrangian_gp model file (no header; it has {members[:8]}).")
@@ -177,9 +178,10 @@ def read_record(path) -> ModelRecord:
     if not isinstance(version, int) or isinstance(version, bool):
         raise ModelFileError(f"{path}: the header's version must be an integer, got {version!r}.")
     if version > VERSION:
+        writer = header.get("written_by") if isinstance(header.get("written_by"), str) else "a newer lagrangian_gp"
         raise ModelFileError(
-            f"{path} was written by a newer lagrangian_gp (file version {version}; this one reads <= {VERSION}); "
-            "upgrade the package (pip install -U lagrangian_gp)."
+            f"{path} was written by {writer} (file format version {version}; this is lagrangian_gp {__version__}, which "
+            f"reads versions <= {VERSION}); upgrade: pip install -U lagrangian_gp."
         )
     kind = header.get("kind", "LagrangianGP")  # version-1 files of the first release had no kind
     if not isinstance(kind, str):
@@ -187,5 +189,5 @@ def read_record(path) -> ModelRecord:
     extra = header.get("extra") or {}
     if not isinstance(extra, dict):
         raise ModelFileError(f"{path}: the header's extra must be a JSON object, got {type(extra).__name__}.")
-    fields = {k: v for k, v in header.items() if k not in ("format", "version", "kind", "extra")}
+    fields = {k: v for k, v in header.items() if k not in ("format", "version", "written_by", "kind", "extra")}
     return ModelRecord(kind=kind, header=fields, arrays=arrays, extra=extra, source=str(path))

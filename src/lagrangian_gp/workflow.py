@@ -22,13 +22,15 @@ cut-off. Everything after the fit works on any model through its protocol
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from . import bounds
 from .baselines.identification import least_squares, physically_consistent_least_squares, ripple_periods
 from .baselines.segp import fit_segp
-from .data.logs import RobotLog, load_log, load_logs
-from .errors import DataError, OptionError
+from .data.logs import LogWarning, RobotLog, load_log, load_logs, static_joints
+from .errors import DataError, NumericalError, OptionError
 from .fitting import fit, fit_sparse
 from .io import load
 from .observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain
@@ -117,8 +119,18 @@ def fit_logs(
             raise OptionError(f"--sparse: {exc}") from None
     if kind in ("ls", "pcls") and urdf is None:
         raise OptionError(f"--model {kind} identifies a robot's parameters: give its URDF with --urdf FILE")
+    for name, value, ok in (("--samples", samples, isinstance(samples, int) and samples >= 2),
+                            ("--max-iter", max_iter, isinstance(max_iter, int) and max_iter >= 1),
+                            ("--noise-tau", noise_tau, np.isfinite(noise_tau) and noise_tau >= 0),
+                            ("--noise-ddq", noise_ddq, np.isfinite(noise_ddq) and noise_ddq >= 0)):
+        if not ok:
+            raise OptionError(f"{name} must be {'an integer >= 2' if name == '--samples' else 'an integer >= 1' if name == '--max-iter' else 'a finite variance >= 0'}, got {value!r}")
     logs = load_logs(paths, cutoff_hz=cutoff_hz)
     q, dq, ddq, tau = _concat(logs)
+    still = static_joints(q, dq)
+    if still:
+        warnings.warn(f"joint(s) {still} do not move in the training logs (range of q < 1e-3 rad, |dq| < 1e-3 rad/s): "
+                      "no model can learn how their torque depends on the motion; excite every joint", LogWarning, stacklevel=2)
     extra = {
         "model": kind,
         "n_dof": int(q.shape[1]),
@@ -180,9 +192,10 @@ def load_model(path):
     return model.kind, model, read_record(path).extra
 
 
-def load_log_for_model(model_extra, data, n_dof):
-    """Load a log with the preprocessing a model file recorded (its cut-off); check the joints."""
-    log = load_log(data, cutoff_hz=float(model_extra.get("cutoff_hz", 20.0)))
+def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = None):
+    """Load a log with the preprocessing a model file recorded (its cut-off, unless
+    ``cutoff_hz`` overrides it); check the joints."""
+    log = load_log(data, cutoff_hz=float(model_extra.get("cutoff_hz", 20.0) if cutoff_hz is None else cutoff_hz))
     if log.n_dof != n_dof:
         raise DataError(f"{data}: the model has {n_dof} joints but the log has {log.n_dof}")
     return log
@@ -192,9 +205,20 @@ def predict_log(model, log: RobotLog):
     """``(mean (T, n), std (T, n) or None)``: torque prediction on a log (std when the model has
     a covariance)."""
     g = model.torque(log.q, log.dq, log.ddq)
+    mean = _finite("the predicted torque", np.asarray(g.mean), log)
     if not model.has_covariance:
-        return np.asarray(g.mean), None
-    return np.asarray(g.mean), np.sqrt(np.maximum(np.diagonal(np.asarray(g.cov), axis1=1, axis2=2), 0.0))
+        return mean, None
+    return mean, _finite("the predicted standard deviation", np.sqrt(np.maximum(np.diagonal(np.asarray(g.cov), axis1=1, axis2=2), 0.0)), log)
+
+
+def _finite(what, a, log):
+    """``a`` if every entry is finite, else a NumericalError naming the first bad sample."""
+    bad = ~np.isfinite(a)
+    if bad.any():
+        i = int(np.argwhere(bad)[0][0])
+        raise NumericalError(f"{log.source}: {what} is not finite at t = {log.t[i]:g} s (row {int(log.rows[i]) + 2}); "
+                             "the state there is far outside what the model can evaluate; check the log")
+    return a
 
 
 def evaluate_log(model, log: RobotLog) -> dict:
@@ -238,21 +262,30 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
                 K_D=20.0, delta: float = 0.01):
     """Run a momentum observer over a log.
 
-    Returns ``(r (T, n), bound (T,), metrics)``. ``bound`` is Theorem 1's steady-state radius
-    with the local model-error bound: (k̄/k̲)·β·√λ_max(Σ_τ(x_k)), β from Lemma 1 on the log's
-    finite set of states at probability 1 − ``delta`` (the estimate error ‖r − τ_ext‖ stays
-    below it after the transient, up to sensor noise). NaN for models without a covariance.
+    Returns ``(r (T, n), bound (T,) or None, metrics)``. ``bound`` is Theorem 1's steady-state
+    radius with the local model-error bound: (k̄/k̲)·β·√λ_max(Σ_τ(x_k)), β from Lemma 1 on the
+    log's finite set of states at probability 1 − ``delta`` (the estimate error ‖r − τ_ext‖ stays
+    below it after the transient, up to sensor noise); ``None`` for models without a covariance.
+    The observer restarts (r = 0) at the start of every segment of the log (after every gap).
     Metrics: RMS and STD of r − τ_ext (or of r, when the log has no τ_ext).
     """
     obs = create_observer(model, observer=observer, gain=gain, K=K, K1=K1, K2=K2, K3=K3, K_D=K_D)
-    out = obs.run(log.t, log.q, log.dq, log.tau)
-    r = np.asarray(out.r)
+    r = np.zeros_like(log.q)
+    invalid = 0
+    for a, b in log.segments:  # the observer restarts after every gap: it never integrates across one
+        if b - a < 2:
+            invalid += b - a  # a lone sample between gaps: no momentum increment, no estimate
+            continue
+        out = obs.run(log.t[a:b], log.q[a:b], log.dq[a:b], log.tau[a:b])
+        r[a:b] = np.asarray(out.r)
+        invalid += int(np.sum(~np.asarray(out.valid)))
+    r = _finite("the observer's residual", r, log)
     if model.has_covariance:
         cov = np.asarray(model.torque(log.q, log.dq, log.ddq).cov)
         beta = bounds.beta_finite(delta, len(log), log.n_dof)
-        bound = theorem1(bounds.bound_radius(cov, beta, "lambda_max"), *obs.gain_bounds())["rho"]
+        bound = _finite("the bound", theorem1(bounds.bound_radius(cov, beta, "lambda_max"), *obs.gain_bounds())["rho"], log)
     else:
-        bound = np.full(len(log), np.nan)
+        bound = None
     ref = log.tau_ext if log.tau_ext is not None else np.zeros_like(r)
     err = r - ref
     metrics = {
@@ -264,7 +297,8 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
         "std_Nm": float(np.mean(np.std(err, axis=0))),
         "rms_joints_Nm": np.sqrt(np.mean(err**2, axis=0)).tolist(),
         "sample_time_s": log.sample_time,
-        "invalid_samples": int(np.sum(~np.asarray(out.valid))),
+        "invalid_samples": invalid,
+        "segments": len(log.segments),
     }
     if model.has_covariance:
         if isinstance(model, SparseLagrangianGP):

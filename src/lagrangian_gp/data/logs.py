@@ -5,45 +5,78 @@ r"""Robot logs from files: reading, checking and preprocessing (what ``lgp fit/p
 
 * CSV with a header row: ``t``, ``q1..qN``, optional ``dq1..dqN`` and ``ddq1..ddqN``,
   ``tau1..tauN`` (the measured joint or motor torque the model should explain), optional
-  ``tau_ext1..tau_extN`` (an external-torque reference for evaluation). Other columns are
-  ignored; column order is free.
-* NPZ with arrays ``t`` (T,), ``q``, ``tau`` and optional ``dq``, ``ddq``, ``tau_ext`` (T, N).
+  ``tau_ext1..tau_extN`` (an external-torque reference for evaluation) and ``contact`` (an
+  integer label: 0 = no contact, k = contact on link k). Other columns are ignored; column order
+  is free; names are matched without regard to case or surrounding spaces; the separator may be
+  ``,``, ``;`` or a tab; a UTF-8 byte-order mark is ignored.
+* NPZ with arrays ``t`` (T,), ``q``, ``tau`` and optional ``dq``, ``ddq``, ``tau_ext`` (T, N)
+  and ``contact`` (T,).
+
+**Checks**: every value finite, real and of physical magnitude (≤ :data:`MAX_MAGNITUDE` in SI
+units), at least :data:`MIN_SAMPLES` samples, time stamps strictly increasing. Every problem is
+reported with the file, the column or array, and the row (1-based line number of a CSV file,
+0-based index of an NPZ array), as a :class:`~lagrangian_gp.errors.LogError`.
 
 **Preprocessing** (:func:`load_log`, recorded in :attr:`RobotLog.preprocessing` and saved with
-a fitted model):
+a fitted model). The log keeps every sample as recorded, with its own time stamp; nothing is
+invented between samples:
 
-1. time stamps must increase strictly; if they are not uniform (any step more than 1 % off the
-   median step) every signal is resampled to the median step by linear interpolation;
-2. missing q̇ and q̈ are computed from q by a zero-phase Butterworth low-pass (order 4,
-   cut-off ``cutoff_hz``, default 20 Hz) and central differences
+1. **Segments.** A step between time stamps longer than :data:`GAP_FACTOR` times the median
+   step is a gap (a dropped connection, two sessions in one file): the log is split into
+   segments there, and no filter, derivative or observer runs across a gap.
+2. **Derivatives.** Missing q̇ and q̈ are computed per segment from q by a zero-phase
+   Butterworth low-pass (order 4, cut-off ``cutoff_hz``, default 20 Hz) and central differences
    (:func:`lagrangian_gp.data.differentiate`); if only q̈ is missing, it is computed from q̇ the
-   same way. Columns present in the file are used as they are.
-
-Every problem is reported with the file, the column or array, and the row (1-based line
-number of a CSV file, 0-based index of an NPZ array).
+   same way. Both need uniformly spaced samples: a segment whose steps vary by more than 1 % is
+   processed on a uniform grid of its median step (linear interpolation of q or q̇ onto it) and
+   the derivatives are interpolated back to the recorded time stamps. A segment too short to
+   filter is dropped with a warning. Columns present in the file are used as they are.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import re
+import warnings
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from ..errors import LogError, OptionError, OutputError
+from ..records import check_output_path
 from .preprocess import differentiate, lowpass
 
-__all__ = ["RobotLog", "read_log", "load_log", "load_logs", "write_log", "MIN_SAMPLES"]
+__all__ = ["RobotLog", "read_log", "load_log", "load_logs", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
+           "LogWarning", "static_joints"]
 
 MIN_SAMPLES = 16
+GAP_FACTOR = 5.0
+"""A step longer than this many median steps separates two segments."""
+MAX_MAGNITUDE = 1e6
+"""The largest absolute value accepted in q, dq, ddq, tau, tau_ext (SI units): anything larger
+is not a physical joint quantity (e.g. a unit mix-up or a corrupted file)."""
 _SIGNALS = ("q", "dq", "ddq", "tau", "tau_ext")
-_COLUMN = re.compile(r"^(t|q|dq|ddq|tau|tau_ext)(\d*)$")
+_COLUMN = re.compile(r"^(t|q|dq|ddq|tau|tau_ext|contact)(\d*)$")
+
+
+class LogWarning(UserWarning):
+    """Something in a log the user should know about (a dropped segment, joints that do not move)."""
 
 
 @dataclasses.dataclass
 class RobotLog:
-    """One preprocessed log: arrays (T,) and (T, N) in SI units; ``tau_ext`` may be ``None``."""
+    """One preprocessed log: arrays (T,) and (T, N) in SI units, one row per recorded sample
+    (except samples of dropped segments, see :attr:`rows`); ``tau_ext`` and ``contact`` may be
+    ``None``.
+
+    Attributes:
+        segments: ``(start, stop)`` index ranges of the contiguous segments (split at gaps).
+        rows: the 0-based row of each sample in the file (differs from ``arange(T)`` only when a
+            segment was dropped).
+    """
 
     t: np.ndarray
     q: np.ndarray
@@ -53,6 +86,15 @@ class RobotLog:
     tau_ext: np.ndarray | None
     source: str
     preprocessing: dict
+    segments: tuple = ()
+    rows: np.ndarray | None = None
+    contact: np.ndarray | None = None
+
+    def __post_init__(self):
+        if not self.segments:
+            self.segments = ((0, len(self.t)),)
+        if self.rows is None:
+            self.rows = np.arange(len(self.t))
 
     @property
     def n_dof(self) -> int:
@@ -63,34 +105,63 @@ class RobotLog:
 
     @property
     def sample_time(self) -> float:
-        return float(np.median(np.diff(self.t)))
+        """Median step [s] over the segments (gaps excluded)."""
+        steps = np.concatenate([np.diff(self.t[a:b]) for a, b in self.segments if b - a > 1] or [np.diff(self.t)])
+        return float(np.median(steps))
+
+    @property
+    def rows_match_file(self) -> bool:
+        """Whether the log has exactly one sample per row of its file, in order."""
+        return bool(self.preprocessing.get("dropped_samples", 0) == 0)
 
     def take(self, idx) -> RobotLog:
-        """A sub-log of the samples ``idx``."""
-        te = None if self.tau_ext is None else self.tau_ext[idx]
-        return RobotLog(self.t[idx], self.q[idx], self.dq[idx], self.ddq[idx], self.tau[idx], te, self.source, self.preprocessing)
+        """A sub-log of the samples ``idx`` (increasing); a new segment starts wherever the taken
+        samples leave one of this log's segments."""
+        idx = np.asarray(idx)
+        seg_id = np.zeros(len(self), dtype=int)
+        for k, (a, b) in enumerate(self.segments):
+            seg_id[a:b] = k
+        sid = seg_id[idx]
+        cuts = [0] + [i for i in range(1, len(idx)) if sid[i] != sid[i - 1]] + [len(idx)]
+        segs = tuple((a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
+        pick = lambda a: None if a is None else a[idx]  # noqa: E731
+        return RobotLog(self.t[idx], self.q[idx], self.dq[idx], self.ddq[idx], self.tau[idx], pick(self.tau_ext), self.source,
+                        self.preprocessing, segs, self.rows[idx], pick(self.contact))
 
 
 def _err(path, msg):
-    return ValueError(f"{path}: {msg}")
+    return LogError(f"{path}: {msg}")
+
+
+def _decode(path: Path) -> str:
+    raw = path.read_bytes()
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise _err(path, f"is not a UTF-8 text file (byte {exc.start} cannot be decoded); export the log as UTF-8 CSV") from None
 
 
 def _read_csv(path: Path) -> dict:
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    if not rows:
+    text = _decode(path)
+    lines = text.splitlines()
+    if not lines or not lines[0].strip():
         raise _err(path, "the file is empty; expected a header row (t, q1..qN, tau1..tauN, ...)")
+    first = lines[0]
+    delimiter = max((",", ";", "\t"), key=first.count)
+    rows = list(csv.reader(io.StringIO(text), delimiter=delimiter))
     header = [h.strip() for h in rows[0]]
-    cols: dict[str, dict[int, int]] = {s: {} for s in ("t",) + _SIGNALS}
+    cols: dict[str, dict[int, int]] = {s: {} for s in ("t", "contact") + _SIGNALS}
     for j, name in enumerate(header):
-        m = _COLUMN.match(name)
+        m = _COLUMN.match(name.lower())
         if not m:
             continue
         sig, num = m.group(1), m.group(2)
-        if sig == "t":
+        if sig in ("t", "contact"):
             if num:
                 continue
-            cols["t"][0] = j
+            if 0 in cols[sig]:
+                raise _err(path, f"column {name!r} appears twice (columns {cols[sig][0] + 1} and {j + 1})")
+            cols[sig][0] = j
             continue
         if not num:
             raise _err(path, f"column {name!r} has no joint number; name the joints {sig}1..{sig}N")
@@ -101,24 +172,26 @@ def _read_csv(path: Path) -> dict:
     missing = [s for s in ("t", "q", "tau") if not cols[s]]
     if missing:
         want = {"t": "t", "q": "q1..qN", "tau": "tau1..tauN"}
-        raise _err(path, f"missing column(s) {', '.join(want[s] for s in missing)}; the header has {header}")
+        hint = ""
+        if len(header) == 1 and any(c in header[0] for c in ",; \t"):
+            hint = " (one column only: is the separator ',', ';' or a tab?)"
+        raise _err(path, f"missing column(s) {', '.join(want[s] for s in missing)}; the header has {header[:12]}{hint}")
     data = rows[1:]
-    # drop trailing blank lines only
-    while data and not any(c.strip() for c in data[-1]):
+    while data and not any(c.strip() for c in data[-1]):  # drop trailing blank lines only
         data.pop()
     out = {}
     for sig, idx in cols.items():
         if not idx:
             continue
         nums = sorted(idx)
-        if sig != "t" and nums != list(range(1, len(nums) + 1)):
+        if sig not in ("t", "contact") and nums != list(range(1, len(nums) + 1)):
             raise _err(path, f"{sig} columns must be numbered {sig}1..{sig}{len(nums)} without gaps, got {[f'{sig}{k}' for k in nums]}")
         arr = np.empty((len(data), len(nums)))
         for r, row in enumerate(data):
             line = r + 2
             for c, k in enumerate(nums):
                 j = idx[k]
-                name = "t" if sig == "t" else f"{sig}{k}"
+                name = sig if sig in ("t", "contact") else f"{sig}{k}"
                 if j >= len(row):
                     raise _err(path, f"row {line} has {len(row)} fields, column {name!r} (field {j + 1}) is missing")
                 cell = row[j].strip()
@@ -126,35 +199,52 @@ def _read_csv(path: Path) -> dict:
                     arr[r, c] = float(cell)
                 except ValueError:
                     raise _err(path, f"row {line}, column {name!r}: {cell!r} is not a number") from None
-        out[sig] = arr[:, 0] if sig == "t" else arr
+        out[sig] = arr[:, 0] if sig in ("t", "contact") else arr
     return out
 
 
 def _read_npz(path: Path) -> dict:
-    try:
-        z = np.load(path, allow_pickle=False)
-    except Exception as exc:  # noqa: BLE001 - any failure means "not a readable npz"
-        raise _err(path, f"cannot read as NPZ ({exc})") from None
-    missing = [k for k in ("t", "q", "tau") if k not in z.files]
-    if missing:
-        raise _err(path, f"missing array(s) {missing}; the file has {z.files} (need t (T,), q and tau (T, N))")
-    out = {}
-    for k in ("t",) + _SIGNALS:
-        if k in z.files:
+    with open(path, "rb") as fh:  # our handle: closed whatever np.load does
+        try:
+            z = np.load(fh, allow_pickle=False)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise _err(path, f"cannot read as NPZ ({type(exc).__name__}: {exc})") from None
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise _err(path, "is a single NumPy array (.npy), not an NPZ archive; save the log with "
+                             "np.savez(path, t=..., q=..., tau=...)")
+        return _npz_arrays(path, z)
+
+
+def _npz_arrays(path, z) -> dict:
+    with z:
+        missing = [k for k in ("t", "q", "tau") if k not in z.files]
+        if missing:
+            raise _err(path, f"missing array(s) {missing}; the file has {z.files} (need t (T,), q and tau (T, N))")
+        out = {}
+        for k in ("t", "contact") + _SIGNALS:
+            if k not in z.files:
+                continue
             try:
-                out[k] = np.asarray(z[k], dtype=np.float64)
-            except (TypeError, ValueError):
-                raise _err(path, f"array {k!r} is not numeric (dtype {z[k].dtype})") from None
+                a = z[k]
+            except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+                raise _err(path, f"array {k!r} cannot be read ({type(exc).__name__}: {exc}); the file is damaged") from None
+            if a.dtype.kind == "c":
+                raise _err(path, f"array {k!r} is complex (dtype {a.dtype}); logs hold real numbers")
+            if a.dtype.kind not in "fiub":
+                raise _err(path, f"array {k!r} is not numeric (dtype {a.dtype})")
+            out[k] = np.asarray(a, dtype=np.float64)
     return out
 
 
 def read_log(path) -> dict:
-    """Read and check a CSV or NPZ log; returns raw arrays ``{t, q, tau[, dq, ddq, tau_ext]}``.
+    """Read and check a CSV or NPZ log; returns raw arrays ``{t, q, tau[, dq, ddq, tau_ext, contact]}``.
 
     Raises:
-        FileNotFoundError, or ValueError naming the file, column/array and row of the problem.
+        FileNotFoundError, or LogError naming the file, column/array and row of the problem.
     """
     path = Path(path)
+    if path.is_dir():
+        raise _err(path, "is a directory; give a log file (.csv or .npz)")
     if not path.is_file():
         raise FileNotFoundError(f"no log file at {path}")
     if path.suffix.lower() == ".npz":
@@ -167,9 +257,15 @@ def read_log(path) -> dict:
     if t.ndim != 1:
         raise _err(path, f"t must be one-dimensional (T,), got shape {t.shape}")
     T = len(t)
-    N = raw["q"].shape[1] if raw["q"].ndim == 2 else None
+    if raw["q"].ndim != 2:
+        raise _err(path, f"q must have shape (T, N), got {raw['q'].shape}")
+    N = raw["q"].shape[1]
+    if N < 1:
+        raise _err(path, "q has no joints (shape (T, 0))")
     for k, a in raw.items():
-        if k == "t":
+        if k in ("t", "contact"):
+            if a.shape != (T,):
+                raise _err(path, f"{k} must have shape ({T},) to match t, got {a.shape}")
             continue
         if a.ndim != 2 or a.shape[0] != T:
             raise _err(path, f"{k} must have shape ({T}, N) to match t, got {a.shape}")
@@ -181,6 +277,18 @@ def read_log(path) -> dict:
             i = int(np.argwhere(bad)[0][0])
             col = k if a.ndim == 1 else f"{k}{int(np.argwhere(bad)[0][1]) + 1}"
             raise _err(path, f"{row(i)}, column {col!r}: {a[bad][0]} (NaN or inf); remove or interpolate that sample")
+        limit = 1e12 if k == "t" else MAX_MAGNITUDE
+        big = np.abs(a) > limit
+        if big.any():
+            i = int(np.argwhere(big)[0][0])
+            col = k if a.ndim == 1 else f"{k}{int(np.argwhere(big)[0][1]) + 1}"
+            raise _err(path, f"{row(i)}, column {col!r}: {a[big][0]:g} is not a physical value (|value| > {limit:g}); "
+                             "check the units (SI: s, rad, rad/s, rad/s², Nm) and the file")
+    if "contact" in raw:
+        c = raw["contact"]
+        if np.any(c != np.round(c)) or np.any(c < 0) or np.any(c > N):
+            i = int(np.argmax((c != np.round(c)) | (c < 0) | (c > N)))
+            raise _err(path, f"{row(i)}, column 'contact': {c[i]:g}; the contact label is 0 (no contact) or a link number 1..{N}")
     if T < MIN_SAMPLES:
         raise _err(path, f"too few samples: {T} (need at least {MIN_SAMPLES})")
     dt = np.diff(t)
@@ -190,36 +298,113 @@ def read_log(path) -> dict:
     return raw
 
 
+def _segments(t) -> list[tuple[int, int]]:
+    """``(start, stop)`` of the runs of samples whose steps are at most GAP_FACTOR median steps."""
+    dt = np.diff(t)
+    gap = np.flatnonzero(dt > GAP_FACTOR * np.median(dt))
+    edges = [0] + [int(i) + 1 for i in gap] + [len(t)]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def _min_filter_samples(order: int) -> int:
+    """The fewest samples a zero-phase Butterworth of this order can filter (scipy's padding)."""
+    n_sections = (order + 1) // 2
+    return max(MIN_SAMPLES, 3 * (2 * n_sections + 1) + 1)
+
+
+def _derivatives(t, q, dq, cutoff_hz, order):
+    """(dq, ddq) of one segment at its own time stamps: missing ones by filtering and
+    differentiating on a uniform grid of the median step, interpolated back when the segment's
+    steps are not uniform (within 1 %)."""
+    step = np.diff(t)
+    Ts = float(np.median(step))
+    uniform = np.max(np.abs(step - Ts)) <= 0.01 * Ts
+    grid = t if uniform else t[0] + Ts * np.arange(int(np.floor((t[-1] - t[0]) / Ts + 1e-9)) + 1)
+    on_grid = (lambda a: a) if uniform else (lambda a: np.stack([np.interp(grid, t, a[:, j]) for j in range(a.shape[1])], axis=1))
+    back = (lambda a: a) if uniform else (lambda a: np.stack([np.interp(t, grid, a[:, j]) for j in range(a.shape[1])], axis=1))
+    if dq is None:
+        dq_g, ddq_g = differentiate(grid, on_grid(q), cutoff_hz=cutoff_hz, order=order)
+        return back(dq_g), back(ddq_g)
+    ddq_g = np.gradient(lowpass(on_grid(dq), Ts, cutoff_hz, order), Ts, axis=0)
+    return dq, back(ddq_g)
+
+
 def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4) -> RobotLog:
-    """Read, check and preprocess one log file (see the module docstring)."""
+    """Read, check and preprocess one log file (see the module docstring).
+
+    Raises:
+        LogError for a malformed file; OptionError for a cut-off the log cannot carry (not
+        below its Nyquist frequency).
+    """
+    if not (isinstance(cutoff_hz, (int, float)) and np.isfinite(cutoff_hz) and cutoff_hz > 0):
+        raise OptionError(f"the cut-off frequency must be a positive number of Hz, got {cutoff_hz!r}")
     raw = read_log(path)
     t = raw["t"]
-    dt = np.diff(t)
-    Ts = float(np.median(dt))
-    pre = {"cutoff_hz": float(cutoff_hz), "filter_order": int(filter_order), "sample_time_s": Ts}
-    if np.max(np.abs(dt - Ts)) > 0.01 * Ts:
-        tn = t[0] + Ts * np.arange(int(np.floor((t[-1] - t[0]) / Ts + 1e-9)) + 1)
-        raw = {k: (tn if k == "t" else np.stack([np.interp(tn, t, a[:, j]) for j in range(a.shape[1])], axis=1)) for k, a in raw.items()}
-        pre["resampled"] = f"non-uniform time stamps (steps {dt.min():g}-{dt.max():g} s) resampled to {Ts:g} s by linear interpolation"
-        t = tn
-    else:
-        pre["resampled"] = False
-    if "dq" not in raw:
-        dq, ddq = differentiate(t, raw["q"], cutoff_hz=cutoff_hz, order=filter_order)
-        if "ddq" in raw:
-            ddq = raw["ddq"]
+    segs = _segments(t)
+    step = np.concatenate([np.diff(t[a:b]) for a, b in segs if b - a > 1] or [np.diff(t)])
+    Ts = float(np.median(step))
+    nyquist = 0.5 / Ts
+    pre = {"cutoff_hz": float(cutoff_hz), "filter_order": int(filter_order), "sample_time_s": Ts,
+           "segments": len(segs), "gap_factor": GAP_FACTOR}
+    need_filter = "dq" not in raw or "ddq" not in raw
+    if need_filter and not cutoff_hz < nyquist:
+        raise OptionError(f"{path}: the cut-off {cutoff_hz:g} Hz is not below the log's Nyquist frequency {nyquist:g} Hz "
+                          f"(median sample time {Ts:g} s); use --cutoff-hz below {nyquist:g}")
+    if len(segs) > 1:
+        pre["gaps"] = [{"after_t_s": float(t[a - 1]), "length_s": float(t[a] - t[a - 1])} for a, _ in segs[1:]]
+    keep = np.ones(len(t), dtype=bool)
+    dq = raw.get("dq")
+    ddq = raw.get("ddq")
+    dq_out = np.empty_like(raw["q"]) if dq is None else dq
+    ddq_out = np.empty_like(raw["q"]) if ddq is None else ddq
+    dropped = []
+    if need_filter:
+        shortest = _min_filter_samples(filter_order)
+        for a, b in segs:
+            if b - a < shortest:
+                keep[a:b] = False
+                dropped.append((a, b))
+                continue
+            d1, d2 = _derivatives(t[a:b], raw["q"][a:b], None if dq is None else dq[a:b], cutoff_hz, filter_order)
+            if dq is None:
+                dq_out[a:b] = d1
+            if ddq is None:
+                ddq_out[a:b] = d2
+    pre["resampled"] = False
+    if need_filter and any(np.max(np.abs(np.diff(t[a:b]) - np.median(np.diff(t[a:b])))) > 0.01 * np.median(np.diff(t[a:b]))
+                           for a, b in segs if b - a >= 2 and keep[a]):
+        pre["resampled"] = ("non-uniform time stamps: derivatives computed on a uniform grid of each segment's median "
+                            "step and interpolated back to the recorded time stamps")
+    if dq is None:
         pre["dq"] = "low-pass + central differences of q"
-        pre["ddq"] = "from the file" if "ddq" in raw else "low-pass + central differences of q"
+        pre["ddq"] = "from the file" if ddq is not None else "low-pass + central differences of q"
     else:
-        dq = raw["dq"]
         pre["dq"] = "from the file"
-        if "ddq" in raw:
-            ddq = raw["ddq"]
-            pre["ddq"] = "from the file"
-        else:
-            ddq = np.gradient(lowpass(dq, Ts, cutoff_hz, filter_order), Ts, axis=0)
-            pre["ddq"] = "low-pass + central differences of dq"
-    return RobotLog(t, raw["q"], dq, ddq, raw["tau"], raw.get("tau_ext"), str(path), pre)
+        pre["ddq"] = "from the file" if ddq is not None else "low-pass + central differences of dq"
+    pre["dropped_samples"] = int(np.sum(~keep))
+    if dropped:
+        spans = ", ".join(f"t = {t[a]:g}-{t[b - 1]:g} s ({b - a} samples)" for a, b in dropped[:5])
+        warnings.warn(f"{path}: {len(dropped)} segment(s) between gaps too short to filter were dropped: {spans}"
+                      f"{' ...' if len(dropped) > 5 else ''}", LogWarning, stacklevel=2)
+    idx = np.flatnonzero(keep)
+    if len(idx) < MIN_SAMPLES:
+        raise _err(path, f"only {len(idx)} samples remain after dropping segments too short to filter "
+                         f"(need at least {MIN_SAMPLES}); the log is cut into short pieces by gaps")
+    # segments in the kept samples
+    kept_segs, pos = [], 0
+    for a, b in segs:
+        if keep[a]:
+            kept_segs.append((pos, pos + b - a))
+            pos += b - a
+    pick = lambda a: None if a is None else a[idx]  # noqa: E731
+    contact = raw.get("contact")
+    log = RobotLog(t[idx], raw["q"][idx], dq_out[idx], ddq_out[idx], raw["tau"][idx], pick(raw.get("tau_ext")), str(path), pre,
+                   tuple(kept_segs), idx, None if contact is None else contact[idx].astype(int))
+    for name in ("dq", "ddq"):
+        a = getattr(log, name)
+        if not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_MAGNITUDE):
+            raise _err(path, f"the derived {name} is not finite or not physical (|value| > {MAX_MAGNITUDE:g}); check q and its units")
+    return log
 
 
 def load_logs(paths, **kwargs) -> list[RobotLog]:
@@ -227,15 +412,24 @@ def load_logs(paths, **kwargs) -> list[RobotLog]:
     logs = [load_log(p, **kwargs) for p in paths]
     ns = {lg.n_dof for lg in logs}
     if len(ns) > 1:
-        raise ValueError(f"the logs have different joint counts: {[(lg.source, lg.n_dof) for lg in logs]}")
+        raise LogError(f"the logs have different joint counts: {[(lg.source, lg.n_dof) for lg in logs]}")
     return logs
+
+
+def static_joints(q, dq, *, position_tol: float = 1e-3, velocity_tol: float = 1e-3) -> list[int]:
+    """1-based joints that do not move in the data: range of q below ``position_tol`` [rad] and
+    largest |q̇| below ``velocity_tol`` [rad/s]. A model cannot learn how such a joint's torque
+    depends on its motion."""
+    q, dq = np.asarray(q), np.asarray(dq)
+    return [j + 1 for j in range(q.shape[1]) if np.ptp(q[:, j]) < position_tol and np.max(np.abs(dq[:, j])) < velocity_tol]
 
 
 def write_log(path, t, q, tau, *, dq=None, ddq=None, tau_ext=None, overwrite: bool = False) -> None:
     """Write a log as CSV (header ``t, q1.., [dq1..], [ddq1..], tau1.., [tau_ext1..]``) or NPZ."""
     path = Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True (CLI: --overwrite) to replace it")
+    check_output_path(path, overwrite=overwrite)
+    if path.suffix.lower() not in (".csv", ".npz"):
+        raise OutputError(f"{path}: a log file ends in .csv or .npz, got {path.suffix or 'no suffix'!r}")
     sig = {"q": q, "dq": dq, "ddq": ddq, "tau": tau, "tau_ext": tau_ext}
     sig = {k: np.asarray(v, dtype=np.float64) for k, v in sig.items() if v is not None}
     t = np.asarray(t, dtype=np.float64)

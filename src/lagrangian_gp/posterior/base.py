@@ -438,10 +438,17 @@ def read_posterior_record(record: ModelRecord):
     specs = {s.name: s for s in param_specs(cfg)}
     if sorted(names) != sorted(specs):
         raise ModelFileError(f"{record.source}: the file's hyperparameters {sorted(names)} do not match its kernel's {sorted(specs)}.")
-    hp = {k: jnp.asarray(record.array(f"hp_{k}", shape=specs[k].shape)) for k in names}
+    hp = {}
+    for k in names:
+        v = record.array(f"hp_{k}", shape=specs[k].shape)
+        if np.any(v < specs[k].lo) or np.any(v > specs[k].hi):
+            raise ModelFileError(f"{record.source}: hyperparameter {k!r} = {v.tolist()} is outside its bounds [{specs[k].lo}, {specs[k].hi}].")
+        hp[k] = jnp.asarray(v)
     n = cfg.n_dof
     q = record.array("q", shape=(None, n))
     D = q.shape[0]
+    if D < 1:
+        raise ModelFileError(f"{record.source}: the model has no training samples (q has shape {q.shape}).")
     X = (jnp.asarray(q), jnp.asarray(record.array("dq", shape=(D, n))), jnp.asarray(record.array("ddq", shape=(D, n))))
     tau = jnp.asarray(record.array("tau", shape=(D, n)))
     noise_tau = jnp.asarray(record.array("noise_tau", shape=(n, n)))

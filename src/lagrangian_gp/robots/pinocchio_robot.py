@@ -10,8 +10,11 @@ the public parameters of Drake's iiwa14 description) and ``"two_link"`` (equal t
 
 from __future__ import annotations
 
+import contextlib
 import importlib.resources
 import os
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -86,19 +89,47 @@ def check_serial_revolute(model):
         )
 
 
+@contextlib.contextmanager
+def _captured_stderr(sink: list):
+    """Redirect the process's stderr (file descriptor 2, where pinocchio's URDF parser prints
+    its C++ diagnostics) into ``sink`` for the duration."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            sink.append(tmp.read().decode(errors="replace"))
+
+
 def load_pinocchio_model(path_or_xml):
-    """A ``pinocchio.Model`` from a URDF file path or a URDF XML string (text starting with ``<``)."""
+    """A ``pinocchio.Model`` from a URDF file path or a URDF XML string (text starting with ``<``).
+
+    Raises:
+        FileNotFoundError, or ValueError with the parser's first diagnostic for an invalid URDF.
+    """
     import pinocchio as pin
 
-    if isinstance(path_or_xml, str) and path_or_xml.lstrip().startswith("<"):
-        return pin.buildModelFromXML(path_or_xml)
-    path = Path(os.fspath(path_or_xml))
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"URDF file not found: {path} (pass a path, a URDF XML string, or urdf_path(name) "
-            f"with name in {SHIPPED_URDFS})"
-        )
-    return pin.buildModelFromUrdf(str(path))
+    text = isinstance(path_or_xml, str) and path_or_xml.lstrip().startswith("<")
+    if not text:
+        path = Path(os.fspath(path_or_xml))
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"URDF file not found: {path} (pass a path, a URDF XML string, or urdf_path(name) "
+                f"with name in {SHIPPED_URDFS})"
+            )
+    diagnostics: list = []
+    try:
+        with _captured_stderr(diagnostics):
+            return pin.buildModelFromXML(path_or_xml) if text else pin.buildModelFromUrdf(str(path))
+    except (ValueError, RuntimeError) as exc:
+        detail = " ".join(line.strip() for line in "".join(diagnostics).splitlines() if line.strip().startswith("Error"))
+        where = "the URDF text" if text else str(path)
+        raise ValueError(f"{where} is not a valid URDF ({' '.join(str(exc).split())}{'; ' + detail[:300] if detail else ''})") from None
 
 
 def urdf_path(name: str) -> str:

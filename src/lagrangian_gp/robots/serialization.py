@@ -56,16 +56,18 @@ def robot_from_record(spec: dict, record, prefix: str):
     fields, array_fields = spec.get("fields", {}), spec.get("array_fields", [])
     if not isinstance(fields, dict) or not isinstance(array_fields, list):
         raise ModelFileError(f"{record.source}: the prior's spec is malformed (fields must be an object, array_fields a list).")
-    kw = dict(fields)
-    for name in spec.get("tuple_fields", []):
-        kw[name] = tuple(kw[name])
-    for name in array_fields:
-        kw[name] = jnp.asarray(record.array(f"{prefix}{name}"))
-    # classes with their own __init__ derive some fields (e.g. n_dof from the mass vector)
-    accepted = inspect.signature(cls.__init__).parameters
-    if not any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
-        kw = {k: v for k, v in kw.items() if k in accepted}
     try:
+        kw = dict(fields)
+        for name in spec.get("tuple_fields", []):
+            kw[name] = tuple(kw[name])
+        for name in array_fields:
+            kw[name] = jnp.asarray(record.array(f"{prefix}{name}"))
+        # classes with their own __init__ derive some fields (e.g. n_dof from the mass vector)
+        accepted = inspect.signature(cls.__init__).parameters
+        if not any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
+            kw = {k: v for k, v in kw.items() if k in accepted}
         return cls(**kw)
-    except (TypeError, ValueError) as exc:
+    except ModelFileError:
+        raise
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
         raise ModelFileError(f"{record.source}: the stored prior ({cls.__name__}) cannot be rebuilt: {exc}") from None
