@@ -256,6 +256,14 @@ def _joint_list(text):
     return joints
 
 
+def _model_and_log(parser, model_help="model file from lgp fit"):
+    """The arguments every command on a fitted model and a log shares."""
+    parser.add_argument("model", help=model_help)
+    parser.add_argument("data", help="log file (.csv or .npz)")
+    parser.add_argument("--cutoff-hz", type=_POS_FLOAT, help="low-pass cut-off for derived dq/ddq (default: the model's)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="lgp",
@@ -304,24 +312,17 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=_fit)
 
     pr = sub.add_parser("predict", help="predict joint torques on a log", epilog=EPILOG_PREDICT, formatter_class=raw)
-    pr.add_argument("model", help="model file from lgp fit")
-    pr.add_argument("data", help="log file (.csv or .npz)")
+    _model_and_log(pr)
     pr.add_argument("--out", default="predict.csv", help="CSV to write (default predict.csv)")
-    pr.add_argument("--cutoff-hz", type=_POS_FLOAT, help="low-pass cut-off for derived dq/ddq (default: the model's)")
-    pr.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     pr.set_defaults(func=_predict)
 
     ev = sub.add_parser("evaluate", help="RMS and SMSE of a model on a log", epilog=EPILOG_EVALUATE, formatter_class=raw)
-    ev.add_argument("model", help="model file from lgp fit")
-    ev.add_argument("data", help="log file (.csv or .npz)")
+    _model_and_log(ev)
     ev.add_argument("--json", help="also write the result to this JSON file")
-    ev.add_argument("--cutoff-hz", type=_POS_FLOAT, help="low-pass cut-off for derived dq/ddq (default: the model's)")
-    ev.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     ev.set_defaults(func=_evaluate)
 
     ob = sub.add_parser("observe", help="estimate external torques with a momentum observer", epilog=EPILOG_OBSERVE, formatter_class=raw)
-    ob.add_argument("model", help="model file from lgp fit (lgp, ls or pcls)")
-    ob.add_argument("data", help="log file (.csv or .npz)")
+    _model_and_log(ob, "model file from lgp fit (lgp, ls or pcls)")
     ob.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="classical/L-GP MO or PD-MO (default mo)")
     ob.add_argument("--gain", choices=("static", "adaptive"), default="static", help="static or covariance-adaptive (lgp)")
     ob.add_argument("--k-static", type=_POS_FLOAT, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
@@ -332,8 +333,6 @@ def build_parser() -> argparse.ArgumentParser:
     ob.add_argument("--delta", type=_PROBABILITY, default=0.01, help="violation probability of the bound column (default 0.01)")
     ob.add_argument("--out", default="observe.csv", help="CSV to write (default observe.csv)")
     ob.add_argument("--json", help="also write the metrics to this JSON file")
-    ob.add_argument("--cutoff-hz", type=_POS_FLOAT, help="low-pass cut-off for derived dq/ddq (default: the model's)")
-    ob.add_argument("--overwrite", action="store_true", help="replace existing output files")
     ob.set_defaults(func=_observe)
     return p
 

@@ -29,7 +29,8 @@ from ._checks import as_data, as_noise
 from .errors import DataError, OptionError
 from .kernels import KernelConfig, param_specs
 from .optimize import lbfgs, pack, unpack
-from .posterior.exact import LagrangianGP, build_system, condition, cross_observations
+from .posterior.base import AbstractPosterior
+from .posterior.exact import build_system, condition, cross_observations
 from .posterior.noise import prior_torque
 from .posterior.sparse import (
     APPROXIMATIONS,
@@ -293,7 +294,7 @@ def fit_sparse(
             (:meth:`InducingSizes.parse`), or a dict ``{block: array}``
             of explicit inputs (kinetic/additive rows ``[q, dq]``, potential ``q``, friction ``dq``).
         approximation: ``"vfe"`` (default; Titsias' variational posterior and bound) or ``"fitc"``.
-        hyperparameters: a fitted exact :class:`~lagrangian_gp.LagrangianGP` (its kernel,
+        hyperparameters: a fitted L-GP, exact or sparse (its kernel,
             hyperparameters, prior, noise and jitter are reused - the recommended route:
             hyperparameters from a D ≈ 100 exact fit, the posterior from every sample), a dict
             of initial hyperparameters, or ``None`` for the defaults of
@@ -319,7 +320,7 @@ def fit_sparse(
     if approximation not in APPROXIMATIONS:
         raise OptionError(f"approximation must be one of {APPROXIMATIONS}, got {approximation!r}.")
     t0 = time.perf_counter()
-    if isinstance(hyperparameters, LagrangianGP):
+    if isinstance(hyperparameters, AbstractPosterior):
         src = hyperparameters
         if src.n_dof != n:
             raise DataError(f"the model given as hyperparameters has {src.n_dof} joints but the data have {n}.")

@@ -42,31 +42,9 @@ from .latent import friction_kernel as friction_kernel
 from .latent import kinetic_kernel as kinetic_kernel
 from .latent import potential_kernel as potential_kernel
 
-__all__ = [
-    "KernelConfig",
-    "ParamSpec",
-    "param_specs",
-    "tril_from_vector",
-    "Functional",
-    "apply_operators",
-    "cross_covariance",
-    "torque_functional",
-    "static_functional",
-    "mass_functional",
-    "gravity_functional",
-    "friction_functional",
-    "additive_functional",
-    "virtual_functional",
-    "kinetic_energy_functional",
-    "potential_energy_functional",
-    "virtual_torque_cross",
-    "kinetic_kernel",
-    "potential_kernel",
-    "friction_kernel",
-    "additive_kernel",
-    "torque_cross_block",
-    "static_torque_block",
-    "potential_torque_block",
-    "kinetic_energy_cross",
-    "kinetic_data_mass",
-]
+from . import closed_forms as _closed_forms  # noqa: E402
+from . import config as _config  # noqa: E402
+from . import functionals as _functionals  # noqa: E402
+from . import latent as _latent  # noqa: E402
+
+__all__ = [*_config.__all__, *_latent.__all__, *_functionals.__all__, *_closed_forms.__all__]
