@@ -36,7 +36,7 @@ from .io import load
 from .observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain
 from .observers.theory import theorem1
 from .posterior.sparse import InducingSizes, SparseLagrangianGP
-from .records import read_record, write_record
+from .records import read_record
 from .robots.pinocchio_robot import PinocchioRobot
 
 __all__ = [
@@ -182,7 +182,7 @@ def fit_logs(
 
 def save_fitted(model, extra: dict, path, *, overwrite: bool = False) -> None:
     """Write a model returned by :func:`fit_logs` with its metadata."""
-    write_record(path, model.to_record(), overwrite=overwrite, extra=extra)
+    model.save(path, overwrite=overwrite, extra=extra)
 
 
 def load_model(path):
