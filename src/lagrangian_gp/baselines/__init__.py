@@ -4,8 +4,10 @@ identification (LS and physically consistent LS on the rigid-body regressor)."""
 
 from .identification import IdentifiedModel as IdentifiedModel
 from .identification import least_squares as least_squares
+from .identification import lmi_least_squares as lmi_least_squares
 from .identification import physically_consistent_least_squares as physically_consistent_least_squares
 from .identification import pseudo_inertia as pseudo_inertia
+from .identification import pseudo_inertia_expression as pseudo_inertia_expression
 from .identification import ripple_periods as ripple_periods
 from .identification import stacked_regressor as stacked_regressor
 from .segp import SEGP as SEGP
@@ -18,8 +20,10 @@ __all__ = [
     "condition_segp",
     "fit_segp",
     "least_squares",
+    "lmi_least_squares",
     "physically_consistent_least_squares",
     "pseudo_inertia",
+    "pseudo_inertia_expression",
     "ripple_periods",
     "stacked_regressor",
 ]

@@ -19,7 +19,8 @@ a constant torque offset o (the torque sensor's).
   \varepsilon 1` per link and f_v, f_c ≥ 0, plus a small pull λ‖π − π_prior‖² toward the prior
   (the full π is not identifiable). Solved with cvxpy + Clarabel on the QR-reduced problem
   (‖Aθ − τ‖² = ‖Rθ − Qᵀτ‖² + const, so the cone program has 13n rows, not n·S); every LMI is
-  checked numerically after the solve. The result converts to a jittable
+  checked numerically after the solve (:func:`lmi_least_squares`, shared with
+  :mod:`lagrangian_gp.payload`). The result converts to a jittable
   :class:`~lagrangian_gp.robots.RigidBodyChain` (:meth:`IdentifiedModel.to_chain`), the L-GP's
   prior mean.
 """
@@ -40,7 +41,9 @@ __all__ = [
     "IdentifiedModel",
     "least_squares",
     "physically_consistent_least_squares",
+    "lmi_least_squares",
     "pseudo_inertia",
+    "pseudo_inertia_expression",
     "stacked_regressor",
     "ripple_periods",
 ]
@@ -288,10 +291,88 @@ def least_squares(robot, q, dq, ddq, tau, *, tol: float = 1e-8) -> IdentifiedMod
     )
 
 
+def pseudo_inertia_expression(pi_i):
+    """The 4×4 pseudo-inertia J(π_i) of a cvxpy affine 10-vector π_i (pinocchio order), as a
+    symmetric cvxpy expression: [[½tr(I)1 − I, h], [hᵀ, m]] (:func:`pseudo_inertia` in NumPy)."""
+    import cvxpy as cp
+
+    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = (pi_i[k] for k in range(10))
+    tr = 0.5 * (ixx + iyy + izz)
+    J = cp.bmat(
+        [
+            [tr - ixx, -ixy, -ixz, hx],
+            [-ixy, tr - iyy, -iyz, hy],
+            [-ixz, -iyz, tr - izz, hz],
+            [hx, hy, hz, m],
+        ]
+    )
+    return 0.5 * (J + J.T)
+
+
+def lmi_least_squares(A, b, bodies, *, eps: float = 1e-6, nonneg=(), prior=None, regularization: float = 0.0,
+                      label: str = "physically consistent LS"):
+    """Least squares under pseudo-inertia LMIs: the solver behind PC-LS and payload identification.
+
+    Minimises ‖Aθ − b‖² + λ‖θ[:len(prior)] − prior‖² subject to J(θ[10i : 10i + 10]) ⪰ εI for
+    every body start ``i`` in ``bodies`` (:func:`pseudo_inertia`) and θ[``nonneg``] ≥ 0. The
+    cone program is solved on the QR-reduced problem (‖Aθ − b‖² = ‖Rθ − Qᵀb‖² + const, so it has
+    as many rows as θ has entries), scaled by 1/‖R‖₂, with cvxpy + Clarabel; every LMI is
+    re-checked numerically after the solve and the ``nonneg`` entries are clipped at 0 (solver
+    round-off).
+
+    Args:
+        A: (rows, p) design matrix; b: (rows,) targets.
+        bodies: start indices of the 10-parameter blocks that must be physically consistent.
+        eps: margin ε of the LMIs (in the units of J).
+        nonneg: indices of θ constrained to be non-negative.
+        prior, regularization: the pull λ‖θ[:len(prior)] − prior‖² (none when ``prior`` is None).
+        label: the problem's name in error messages.
+
+    Returns:
+        ``(theta (p,), lmi_min_eig (len(bodies),), rss)``: the solution, the smallest eigenvalue
+        of each J and the residual sum of squares ‖Aθ − b‖².
+
+    Raises:
+        RuntimeError: if the solver fails or returns a solution that violates an LMI by more
+            than 1e-7.
+    """
+    import cvxpy as cp
+
+    A = np.asarray(A, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    Q, R = np.linalg.qr(A)
+    z = Q.T @ b
+    rss0 = max(float(b @ b - z @ z), 0.0)  # residual outside range(A)
+    s = 1.0 / max(np.linalg.norm(R, 2), 1e-300)  # scale rows so the cone program is well conditioned
+    theta = cp.Variable(A.shape[1])
+    nonneg = np.asarray(nonneg, dtype=int)
+    cons = [theta[nonneg] >= 0] if nonneg.size else []
+    cons += [pseudo_inertia_expression(theta[i : i + 10]) >> eps * np.eye(4) for i in bodies]
+    obj = cp.sum_squares(s * (R @ theta - z))
+    if prior is not None:
+        prior = np.asarray(prior, dtype=np.float64)
+        obj = obj + regularization * s**2 * cp.sum_squares(theta[: len(prior)] - prior)
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.SolverError as exc:  # pragma: no cover - solver failure
+        raise RuntimeError(f"Clarabel failed on the {label} problem: {exc}") from exc
+    if prob.status not in ("optimal", "optimal_inaccurate") or theta.value is None:
+        raise RuntimeError(f"{label}: solver status {prob.status!r}")
+    th = np.asarray(theta.value, dtype=np.float64).copy()
+    lmi = np.array([np.linalg.eigvalsh(pseudo_inertia(th[i : i + 10])).min() for i in bodies])
+    if np.any(lmi < eps - 1e-7):
+        raise RuntimeError(f"{label} violates an LMI after the solve: min eigenvalues {lmi}")
+    if nonneg.size:
+        th[nonneg] = np.maximum(th[nonneg], 0.0)
+    return th, lmi, float(np.sum((R @ th - z) ** 2) + rss0)
+
+
 def physically_consistent_least_squares(
     robot, q, dq, ddq, tau, *, prior_pi=None, regularization: float = 1e-2, eps: float = 1e-6, tol: float = 1e-8
 ) -> IdentifiedModel:
-    """Least squares with the pseudo-inertia LMIs J(π_i) ⪰ εI and f_v, f_c ≥ 0 (cvxpy + Clarabel).
+    """Least squares with the pseudo-inertia LMIs J(π_i) ⪰ εI and f_v, f_c ≥ 0 (cvxpy + Clarabel,
+    :func:`lmi_least_squares`).
 
     Args:
         robot: :class:`~lagrangian_gp.robots.PinocchioRobot` giving kinematics and regressor.
@@ -304,51 +385,19 @@ def physically_consistent_least_squares(
         ValueError: as :func:`least_squares`; RuntimeError if the solver fails or returns a
             solution that violates an LMI by more than 1e-7.
     """
-    import cvxpy as cp
-
     A, b, _, n_base, p_in, n = _prepare(robot, q, dq, ddq, tau, tol)
     prior = robot.dynamic_parameters() if prior_pi is None else np.asarray(prior_pi, dtype=np.float64)
     if prior.shape != (p_in,):
         raise ValueError(f"prior_pi must have shape ({p_in},), got {prior.shape}")
-    Q, R = np.linalg.qr(A)
-    z = Q.T @ b
-    rss0 = float(b @ b - z @ z)  # residual outside range(A)
-    # scale rows so the cone program is well conditioned
-    s = 1.0 / max(np.linalg.norm(R, 2), 1e-300)
-    theta = cp.Variable(A.shape[1])
-    pi = theta[:p_in]
-    cons = [theta[p_in : p_in + 2 * n] >= 0]
-    for i in range(n):
-        m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = (pi[10 * i + k] for k in range(10))
-        tr = 0.5 * (ixx + iyy + izz)
-        J = cp.bmat(
-            [
-                [tr - ixx, -ixy, -ixz, hx],
-                [-ixy, tr - iyy, -iyz, hy],
-                [-ixz, -iyz, tr - izz, hz],
-                [hx, hy, hz, m],
-            ]
-        )
-        cons.append(0.5 * (J + J.T) >> eps * np.eye(4))
-    obj = cp.sum_squares(s * (R @ theta - z)) + regularization * s**2 * cp.sum_squares(pi - prior)
-    prob = cp.Problem(cp.Minimize(obj), cons)
-    try:
-        prob.solve(solver=cp.CLARABEL)
-    except cp.SolverError as exc:  # pragma: no cover - solver failure
-        raise RuntimeError(f"Clarabel failed on the physically consistent LS problem: {exc}") from exc
-    if prob.status not in ("optimal", "optimal_inaccurate") or theta.value is None:
-        raise RuntimeError(f"physically consistent LS: solver status {prob.status!r}")
-    th = np.asarray(theta.value)
+    th, lmi, rss = lmi_least_squares(
+        A, b, range(0, p_in, 10), eps=eps, nonneg=np.arange(p_in, p_in + 2 * n), prior=prior,
+        regularization=regularization,
+    )
     pi_v = th[:p_in]
-    lmi = np.array([np.linalg.eigvalsh(pseudo_inertia(pi_v[10 * i : 10 * i + 10])).min() for i in range(n)])
-    if np.any(lmi < eps - 1e-7):
-        raise RuntimeError(f"physically consistent LS violates an LMI after the solve: min eigenvalues {lmi}")
-    fr = th[p_in : p_in + 2 * n]
-    th[p_in : p_in + 2 * n] = np.maximum(fr, 0.0)  # remove solver round-off below zero
     return IdentifiedModel(
         robot=robot, pi=pi_v, viscous=th[p_in : p_in + n], coulomb=th[p_in + n : p_in + 2 * n],
         offset=th[p_in + 2 * n :], method="pc-ls", n_base=n_base, lmi_min_eig=lmi,
-        rms_fit=float(np.sqrt((np.sum((R @ th - z) ** 2) + rss0) / len(b))), urdf=getattr(robot, "urdf", None),
+        rms_fit=float(np.sqrt(rss / len(b))), urdf=getattr(robot, "urdf", None),
     )
 
 

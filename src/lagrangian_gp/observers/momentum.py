@@ -177,9 +177,17 @@ class AbstractMomentumObserver(eqx.Module):
                 increase (offline data are checked up front; use :meth:`step` for the streaming
                 hold-and-flag behaviour).
         """
+        t, arrs = self._checked_log(t, q, dq, tau_m, ddq, needs_ddq=self.gain.needs_measured_acceleration)
+        K_all = self.gain.log_matrices(self.model, arrs["q"], arrs["dq"], arrs["ddq"]) if "ddq" in arrs else None
+        q_, dq_, tau_ = (jnp.asarray(arrs[k]) for k in ("q", "dq", "tau_m"))
+        terms = _batch_terms(self, q_, dq_)  # state-independent model terms, batched
+        return _scan(self, jnp.asarray(t), q_, dq_, tau_, K_all, *terms)
+
+    def _checked_log(self, t, q, dq, tau_m, ddq=None, *, needs_ddq=False):
+        """The checks of :meth:`run`: ``(t (T,), {"q", "dq", "tau_m"[, "ddq"]: (T, n)})`` as float64."""
         n = self.n_dof
         arrs = {"q": q, "dq": dq, "tau_m": tau_m}
-        if self.gain.needs_measured_acceleration:
+        if needs_ddq:
             if ddq is None:
                 raise DataError("this gain uses the measured acceleration: pass the log's ddq to run().")
             arrs["ddq"] = ddq
@@ -202,10 +210,67 @@ class AbstractMomentumObserver(eqx.Module):
         bad = np.flatnonzero(np.diff(t) <= 0)
         if bad.size:
             raise DataError(f"time stamps must strictly increase; t[{bad[0] + 1}] = {t[bad[0] + 1]} <= t[{bad[0]}] = {t[bad[0]]}.")
-        K_all = self.gain.log_matrices(self.model, arrs["q"], arrs["dq"], arrs["ddq"]) if "ddq" in arrs else None
-        q_, dq_, tau_ = (jnp.asarray(arrs[k]) for k in ("q", "dq", "tau_m"))
-        terms = _batch_terms(self, q_, dq_)  # state-independent model terms, batched
-        return _scan(self, jnp.asarray(t), q_, dq_, tau_, K_all, *terms)
+        return t, arrs
+
+    def momentum_signal(self, t, q, dq, tau_m):
+        r"""The signal the observer filters, d_k = (p_k − p_{k−1})/T_s − (τ_m,k − η̂_k), (T, n), d_0 = 0.
+
+        The momentum-error increment of :meth:`run` is Δe_k = T_s(d_k − r_{k−1}), so for a
+        static gain ``run(t, q, dq, tau_m).r`` equals ``linear_response(t, d)``: one evaluation of
+        the model terms serves both observer forms and any static gain. For an exact model, d is
+        the external torque (up to the discretisation of ṗ).
+
+        Raises:
+            DataError: as :meth:`run`.
+        """
+        t, arrs = self._checked_log(t, q, dq, tau_m)
+        q_, dq_ = jnp.asarray(arrs["q"]), jnp.asarray(arrs["dq"])
+        _, p, eta, _ = _batch_terms(self, q_, dq_)
+        p, eta = np.asarray(p), np.asarray(eta)
+        d = np.zeros_like(arrs["q"])
+        d[1:] = np.diff(p, axis=0) / np.diff(t)[:, None] - (arrs["tau_m"][1:] - eta[1:])
+        return d
+
+    def linear_response(self, t, u, gains=None):
+        r"""The observer's estimate of an external torque u on an exact model: (T, n) or (T, n, p).
+
+        With an exact model the momentum-error increment is Δe_k = T_s(u_k − r_{k−1}), and the
+        observer's recursion (:meth:`integrate`, from r_0 = s_0 = 0 as in :meth:`run`) is a
+        linear filter of u: r = H u, with unit steady-state gain. Applied to the p columns of a
+        regressor Y(t) (``u`` of shape (T, n, p)) it gives the regressor of the residual,
+        r ≈ (H Y) π (``docs/theory.md``, "Payload identification").
+
+        Args:
+            t: (T,) strictly increasing time stamps [s] (the log's).
+            u: (T, n) external torque, or (T, n, p) p torque signals filtered at once.
+            gains: (T, n, n) the proportional gain of every sample, ``ObserverOutput.gain`` of the
+                :meth:`run` whose residual is modelled; needed for a covariance-adaptive gain.
+                ``None``: the static gain.
+
+        Raises:
+            DataError: shapes that do not match, or time stamps that do not strictly increase.
+            OptionError: an adaptive gain without ``gains``.
+        """
+        n = self.n_dof
+        t = np.asarray(t, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        if t.ndim != 1 or len(t) < 2 or not np.all(np.diff(t) > 0):
+            raise DataError(f"linear_response: t must hold at least 2 strictly increasing time stamps, got shape {t.shape}.")
+        T = len(t)
+        if u.ndim not in (2, 3) or u.shape[:2] != (T, n):
+            raise DataError(f"linear_response: u must have shape (T, n) or (T, n, p) with (T, n) = ({T}, {n}), got {u.shape}.")
+        if gains is None:
+            if self.gain.needs_covariance:
+                raise OptionError("linear_response: a covariance-adaptive gain varies per sample: pass the gains of the run (ObserverOutput.gain).")
+            K_all = jnp.broadcast_to(jnp.asarray(self.gain.matrix(self.model, None, None, None, None)), (T, n, n))
+        else:
+            K_all = jnp.asarray(np.asarray(gains, dtype=np.float64))
+            if K_all.shape != (T, n, n):
+                raise DataError(f"linear_response: gains must have shape (T, n, n) = ({T}, {n}, {n}), got {K_all.shape}.")
+        squeeze = u.ndim == 2
+        u3 = jnp.asarray(u[..., None] if squeeze else u)
+        out = _linear_scan(self, jnp.asarray(t), u3, K_all)
+        return np.asarray(out[..., 0] if squeeze else out)
 
 
 class MomentumObserver(AbstractMomentumObserver):
@@ -264,6 +329,22 @@ def _batch_terms(obs, q, dq, chunk: int = 256):
 @eqx.filter_jit
 def _terms_batched(obs, q, dq):
     return jax.vmap(obs.model.observer_terms)(q, dq)
+
+
+@eqx.filter_jit
+def _linear_scan(obs, t, u, K_all):
+    """r_k of the observer's recursion driven by Δe_k = T_s(u_k − r_{k−1}), r_0 = 0."""
+    z = jnp.zeros(u.shape[1:], dtype=u.dtype)
+    state = ObserverState(t_prev=t[0], p_prev=z, r=z, s=z)
+
+    def body(st, x):
+        tk, uk, Kk = x
+        dt = tk - st.t_prev
+        r, s = obs.integrate(st, Kk, dt * (uk - st.r), dt)
+        return ObserverState(t_prev=tk, p_prev=st.p_prev, r=r, s=s), r
+
+    _, r = jax.lax.scan(body, state, (t[1:], u[1:], K_all[1:]))
+    return jnp.concatenate([z[None], r])
 
 
 @eqx.filter_jit
