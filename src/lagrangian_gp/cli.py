@@ -160,6 +160,38 @@ def _observe(args) -> int:
     return 0
 
 
+EPILOG_PAYLOAD = """examples:
+  lgp payload arm.npz tool.csv --urdf robot.urdf --frame iiwa_link_ee --json payload.json
+  lgp payload arm.npz tool.csv --urdf robot.urdf --frame iiwa_link_ee --observer pd-mo --gain adaptive
+  lgp payload pcls.npz tool.csv --urdf robot.urdf --frame iiwa_link_ee --observer none   # torques, no observer
+
+MODEL: a model of the bare arm (lgp, pcls, ls); LOG: a log recorded with the payload. Prints the
+mass [kg], the centre of mass in the frame [m] and the inertia about it [kg m^2], each with ± one
+standard error; --parameters mass-com skips the inertia (auto does when the motion is too slow).
+"""
+
+
+def _payload(args) -> int:
+    from . import workflow as W
+
+    if args.json:
+        _out_path(args.json, args.overwrite, ".json")
+    kind, model, extra = W.load_model(args.model)
+    log = W.load_log_for_model(extra, args.data, model.n_dof)
+    est = W.payload_log(
+        model, log, args.urdf, args.frame, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1,
+        K2=args.k2, K3=args.k3, K_D=args.kd, weighted=not args.unweighted, parameters=args.parameters.replace("-", "_"),
+        transient_s=args.transient_s, max_condition=args.max_condition,
+    )
+    print(est.summary())
+    if args.json:
+        res = {"model": kind, "model_file": args.model, "data": args.data, "urdf": args.urdf, "observer": args.observer,
+               "gain": args.gain, **est.to_dict()}
+        _write_json(args.json, res, args.overwrite)
+        print(f"[lgp] wrote {args.json}", file=sys.stderr)
+    return 0
+
+
 EPILOG_DEMO = """examples:
   lgp demo                 # full study (about 5-8 minutes on 2 cores), report in demo/
   lgp demo --quick         # reduced sizes (under 2 minutes)
@@ -253,6 +285,29 @@ def build_parser() -> argparse.ArgumentParser:
     ob.add_argument("--json", help="also write the metrics to this JSON file")
     ob.add_argument("--overwrite", action="store_true", help="replace existing output files")
     ob.set_defaults(func=_observe)
+
+    pl = sub.add_parser("payload", help="identify a payload's mass, centre of mass and inertia from a log", epilog=EPILOG_PAYLOAD,
+                        formatter_class=raw)
+    pl.add_argument("model", help="model file of the bare arm (lgp, pcls or ls)")
+    pl.add_argument("data", help="log recorded with the payload (.csv or .npz)")
+    pl.add_argument("--urdf", required=True, help="the robot's URDF (kinematics and frames)")
+    pl.add_argument("--frame", required=True, help="the frame the payload is fixed to, e.g. the flange")
+    pl.add_argument("--observer", choices=("mo", "pd-mo", "none"), default="mo",
+                    help="observer whose residual is fitted, or none: model torque minus measured torque (default mo)")
+    pl.add_argument("--gain", choices=("static", "adaptive"), default="static", help="observer gain (adaptive needs an lgp model)")
+    pl.add_argument("--k-static", type=float, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
+    pl.add_argument("--k1", type=float, default=20.0, help="adaptive gain K1 (default 20)")
+    pl.add_argument("--k2", type=float, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
+    pl.add_argument("--k3", type=float, default=20.0, help="adaptive gain K3 (default 20)")
+    pl.add_argument("--kd", type=float, default=20.0, help="PD-MO derivative gain K_D (default 20)")
+    pl.add_argument("--parameters", choices=("auto", "all", "mass-com"), default="auto",
+                    help="what to identify: auto (the inertia only when the motion excites it), all, mass-com")
+    pl.add_argument("--unweighted", action="store_true", help="do not weight by the model's covariance")
+    pl.add_argument("--transient-s", type=float, default=0.5, help="seconds at the log's start left out of the fit (default 0.5)")
+    pl.add_argument("--max-condition", type=float, default=1000.0, help="largest accepted condition number (default 1000)")
+    pl.add_argument("--json", help="also write the estimate to this JSON file")
+    pl.add_argument("--overwrite", action="store_true", help="replace an existing JSON file")
+    pl.set_defaults(func=_payload)
     return p
 
 

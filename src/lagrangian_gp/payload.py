@@ -146,9 +146,9 @@ def payload_regressor(robot_or_urdf, frame: str, q, dq, ddq) -> np.ndarray:
     return Y @ T
 
 
-def _states(robot, q, dq, ddq, **more):
+def _states(robot, q, dq, ddq=None, **more):
     n = robot.n_dof
-    arrs = {"q": q, "dq": dq, "ddq": ddq, **more}
+    arrs = {"q": q, "dq": dq, **({} if ddq is None else {"ddq": ddq}), **more}
     out = {}
     for name, a in arrs.items():
         try:
@@ -354,7 +354,7 @@ def _integrated_time(e):
 
 def identify_payload(
     robot_or_urdf, frame: str, t, q, dq, ddq, r, Sigma_r=None, *, observer=None, gains=None, parameters: str = "auto",
-    transient_s: float = 0.0, length_scale: float = 0.1, max_condition: float = 100.0, eps: float = 1e-9,
+    transient_s: float = 0.0, length_scale: float = 0.1, max_condition: float = 1000.0, eps: float = 1e-9, regressor=None,
 ) -> PayloadEstimate:
     r"""Physically consistent least squares of a payload at ``frame`` from an observer's residual.
 
@@ -381,7 +381,10 @@ def identify_payload(
         transient_s: samples within this time of the log's start are left out of the fit (the
             regressor is filtered from the first sample).
         length_scale: ℓ [m] of the parameter scaling (the payload's size).
+        max_condition: the largest condition number :func:`condition_numbers` accepts.
         eps: margin of the LMI, in kg.
+        regressor: (T, n, 10) :func:`payload_regressor` of this log and frame, when already
+            computed (several fits on one log).
 
     Raises:
         DataError: shapes that do not match the URDF or each other, NaN/inf, a log too short, or
@@ -405,7 +408,12 @@ def identify_payload(
             f"{MIN_SAMPLES} are needed (in practice several seconds of motion)."
         )
     frame_placement(robot, frame)  # the frame error before any work
-    Y = payload_regressor(robot, frame, q, dq, ddq)
+    if regressor is None:
+        Y = payload_regressor(robot, frame, q, dq, ddq)
+    else:
+        Y = np.asarray(regressor, dtype=np.float64)
+        if Y.shape != (T, n, 10):
+            raise DataError(f"regressor must have shape (T, n, 10) = ({T}, {n}, 10), got {Y.shape}.")
     if observer is not None:
         if not isinstance(observer, AbstractMomentumObserver):
             raise OptionError(f"observer must be a MomentumObserver or PDMomentumObserver, got {type(observer).__name__}.")
@@ -504,6 +512,9 @@ def _solve(A, b, r_raw, A_raw, frame, parameters, length_scale, max_condition, e
     mass_se = float(np.sqrt(max(cov[0, 0], 0.0)))
     if m <= 0:
         msg += "; the mass is at its bound 0, so the centre of mass is undefined"
+    elif m < 2 * mass_se:
+        msg += (f"; the mass is not significantly above 0 ({m:.3g} kg < 2 standard errors): the centre of mass and the "
+                "inertia are not determined")
     return PayloadEstimate(
         frame=frame, mass=m, mass_se=mass_se, com=com, com_se=np.asarray(com_se), inertia=inertia, inertia_se=inertia_se,
         parameters=theta, covariance=cov, identified=("mass", "com", "inertia") if mode == "all" else ("mass", "com"),

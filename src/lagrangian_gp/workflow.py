@@ -33,6 +33,7 @@ from .fitting import fit, fit_sparse
 from .io import load
 from .observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain
 from .observers.theory import theorem1
+from .payload import PARAMETER_CHOICES, frame_placement, identify_payload, identify_payload_from_torques, residual_covariance
 from .posterior.sparse import InducingSizes, SparseLagrangianGP
 from .records import read_record, write_record
 from .robots.pinocchio_robot import PinocchioRobot
@@ -48,6 +49,7 @@ __all__ = [
     "evaluate_log",
     "observe_log",
     "create_observer",
+    "payload_log",
     "training_indices",
 ]
 
@@ -273,3 +275,49 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
         metrics["bound_mean"] = float(np.mean(bound))
         metrics["within_bound_frac"] = float(np.mean(np.linalg.norm(err, axis=1) <= bound))
     return r, bound, metrics
+
+
+PAYLOAD_OBSERVERS = ("mo", "pd-mo", "none")
+
+
+def payload_log(model, log: RobotLog, urdf, frame: str, *, observer: str = "mo", gain: str = "static", K=40.0, K1=20.0,
+                K2=20.0, K3=20.0, K_D=20.0, weighted: bool = True, parameters: str = "auto", transient_s: float = 0.5,
+                stride: int = 10, max_condition: float = 1000.0):
+    """Identify the payload at ``frame`` from a log recorded with it and a model of the bare arm
+    (``lgp payload``): a :class:`~lagrangian_gp.payload.PayloadEstimate`.
+
+    ``observer`` ``"mo"`` or ``"pd-mo"``: the observer of :func:`create_observer` runs over the log and
+    :func:`~lagrangian_gp.payload.identify_payload` fits its residual (regressor filtered by the
+    same observer; weighted by :func:`~lagrangian_gp.payload.residual_covariance` when the model has
+    a covariance and ``weighted``, Σ_τ evaluated at every ``stride``-th sample). ``"none"``: the
+    one-shot :func:`~lagrangian_gp.payload.identify_payload_from_torques` (model torque minus
+    measured torque). The first ``transient_s`` seconds are left out of the fit.
+
+    Raises:
+        DataError: the URDF's joints do not match the log, or the log cannot identify the payload.
+        OptionError: an unknown frame (the message lists them), observer, gain or parameter set.
+    """
+    if observer not in PAYLOAD_OBSERVERS:
+        raise OptionError(f"observer must be one of {PAYLOAD_OBSERVERS}, got {observer!r}.")
+    if urdf is None:
+        raise OptionError("payload identification needs the robot's kinematics: give its URDF with --urdf FILE")
+    robot = PinocchioRobot.from_urdf(urdf)
+    if robot.n_dof != log.n_dof:
+        raise DataError(f"the URDF {urdf} has {robot.n_dof} joints but the log has {log.n_dof}")
+    if model.n_dof != log.n_dof:
+        raise DataError(f"the model has {model.n_dof} joints but the log has {log.n_dof}")
+    if parameters not in PARAMETER_CHOICES:
+        raise OptionError(f"parameters must be one of {PARAMETER_CHOICES}, got {parameters!r}.")
+    frame_placement(robot, frame)  # an unknown frame fails before the observer runs
+    fit = dict(parameters=parameters, transient_s=transient_s, max_condition=max_condition)
+    if observer == "none":
+        return identify_payload_from_torques(robot, frame, log.q, log.dq, log.ddq, log.tau, model, t=log.t,
+                                             weighted=weighted, stride=stride, **fit)
+    obs = create_observer(model, observer=observer, gain=gain, K=K, K1=K1, K2=K2, K3=K3, K_D=K_D)
+    out = obs.run(log.t, log.q, log.dq, log.tau)
+    gains = np.asarray(out.gain) if obs.gain.needs_covariance else None
+    Sig = None
+    if weighted and model.has_covariance:
+        Sig = residual_covariance(model, log.q, log.dq, log.ddq, observer=obs, gains=gains, t=log.t, stride=stride)
+    return identify_payload(robot, frame, log.t, log.q, log.dq, log.ddq, np.asarray(out.r), Sig, observer=obs,
+                            gains=gains, **fit)

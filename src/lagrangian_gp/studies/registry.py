@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bounds_study, efficiency, iiwa_identification, iiwa_observers, observer_two_link, soft_robot, two_link
+from . import bounds_study, efficiency, iiwa_identification, iiwa_observers, observer_two_link, payload, soft_robot, two_link
 
 
 def _two_link(fn):
@@ -40,6 +40,7 @@ REGISTRY = {
     "fig7": ("soft robot: bending angles re-simulated by L-GP and LS vs FEM", soft_robot.run_fig7),
     "fig8": ("soft robot: validation step responses for other amplitudes", soft_robot.run_fig8),
     "fig11": ("simulated iiwa: gripper disturbance estimates of joints 4-7 with bands and bounds", iiwa_observers.run_fig11),
+    "payload": ("simulated iiwa: payload mass, COM and inertia identified from the observers' residuals (issue #19)", payload.run_payload),
     "fig12": ("simulated iiwa: accuracy and timings of LS, SE-GP, L-GP over data sizes, and the sparse L-GP", efficiency.run_fig12),
 }
 
