@@ -189,6 +189,21 @@ def test_slow_motion_identifies_mass_and_com_only_and_says_so(iiwa):
     assert json.dumps(est.to_dict(), allow_nan=False)
 
 
+def test_auto_drops_an_inertia_that_is_excited_but_not_determined(iiwa):
+    """Fast motion (κ_all ≈ 100) but a residual error of 1 Nm: the inertia's standard error exceeds
+    m ℓ², so "auto" identifies the mass and the COM only and says why; at 0.01 Nm it keeps all 10."""
+    rng = np.random.default_rng(12)
+    q, dq, ddq = _states(rng, 100)
+    Y = P.payload_regressor(iiwa, FLANGE, q, dq, ddq)
+    clean = -Y @ P.payload_parameters(*GRIPPER)
+    t = np.arange(100) * 0.01
+    for noise, want in ((0.01, ("mass", "com", "inertia")), (1.0, ("mass", "com"))):
+        est = P.identify_payload(iiwa, FLANGE, t, q, dq, ddq, clean + noise * rng.standard_normal((100, 7)), regressor=Y)
+        assert est.identified == want and est.condition_number < 1000
+        assert abs(est.mass - GRIPPER[0]) < 3 * est.mass_se
+    assert "not determined" in est.message and "standard error" in est.message
+
+
 def test_one_shot_variant_from_torques(iiwa):
     """τ − model.torque(...) of an exact bare-arm model gives the payload exactly."""
     rng = np.random.default_rng(7)

@@ -183,7 +183,7 @@ def _payload(args) -> int:
         K2=args.k2, K3=args.k3, K_D=args.kd, weighted=not args.unweighted, parameters=args.parameters.replace("-", "_"),
         transient_s=args.transient_s, max_condition=args.max_condition,
     )
-    print(est.summary())
+    print(est.summary(), flush=True)
     if args.json:
         res = {"model": kind, "model_file": args.model, "data": args.data, "urdf": args.urdf, "observer": args.observer,
                "gain": args.gain, **est.to_dict()}

@@ -376,8 +376,10 @@ def identify_payload(
             None: unweighted.
         observer: the :class:`~lagrangian_gp.observers.AbstractMomentumObserver` that produced r.
         gains: (T, n, n) its per-sample gains (``ObserverOutput.gain``); needed for an adaptive gain.
-        parameters: ``"auto"`` (all 10 when κ_all ≤ ``max_condition``, else mass and COM when
-            κ_mass_com ≤ ``max_condition``), ``"all"`` or ``"mass_com"`` (:func:`condition_numbers`).
+        parameters: ``"auto"``: all 10 when the inertia is excited (κ_all ≤ ``max_condition``,
+            :func:`condition_numbers`) and determined (every standard error of the inertia about
+            the COM below m ℓ²), else the mass and COM when κ_mass_com ≤ ``max_condition``;
+            ``"all"`` or ``"mass_com"``.
         transient_s: samples within this time of the log's start are left out of the fit (the
             regressor is filtered from the first sample).
         length_scale: ℓ [m] of the parameter scaling (the payload's size).
@@ -442,84 +444,87 @@ def _consistent_lsq(A, b, eps):
     return lmi_least_squares(A, b, [0], eps=eps, label="payload identification")[0]
 
 
+def _fit(As, bb, S, n, D, mode, eps):
+    """One fit on the scaled, whitened rows: θ = D θ̃ (10,) (NaN where not fitted), its
+    covariance (10, 10), τ_int and the physical quantities with their standard errors."""
+    cols = np.arange(10 if mode == "all" else 4)
+    if mode == "all":
+        th_s = _consistent_lsq(As, bb, eps)
+        lmi_min = pseudo_inertia_min_eig(th_s)
+    else:  # mass and first moment: the LMI reduces to m ≥ 0 (a point mass completes any m > 0)
+        th4 = np.linalg.lstsq(As[:, :4], bb, rcond=None)[0]
+        if th4[0] < 0:
+            th4 = lmi_least_squares(As[:, :4], bb, [], nonneg=[0], label="payload identification")[0]
+        th_s = np.concatenate([th4, np.full(6, np.nan)])
+        lmi_min = float(th4[0])
+    # standard errors on the identified subspace, the samples counted by the residual's correlation time
+    Ac = As[:, cols]
+    res = (bb - Ac @ th_s[cols]).reshape(S, n)
+    sigma2 = float(np.sum(res**2) / max(Ac.shape[0] - len(cols), 1))
+    tau_int = _integrated_time(res)
+    cov_s = np.full((10, 10), np.nan)
+    cov_s[np.ix_(cols, cols)] = sigma2 * tau_int * np.linalg.pinv(Ac.T @ Ac)
+    theta, cov = th_s * D, cov_s * np.outer(D, D)
+    m = float(theta[0])
+    com = theta[1:4] / m if m > 0 else np.full(3, np.nan)
+    inertia = inertia_se = np.full((3, 3), np.nan)
+    if m > 0 and mode == "all":  # delta method through (m, c, I_c)
+        Jp = np.asarray(jax.jacfwd(_physical)(jnp.asarray(theta)))
+        se = np.sqrt(np.maximum(np.diag(Jp @ cov @ Jp.T), 0.0))
+        inertia, inertia_se, com_se = _sym(np.asarray(_physical(jnp.asarray(theta)))[4:]), _sym(se[4:]), se[1:4]
+    elif m > 0:
+        Jc = np.zeros((3, 4))
+        Jc[:, 0] = -theta[1:4] / m**2
+        Jc[:, 1:] = np.eye(3) / m
+        com_se = np.sqrt(np.maximum(np.diag(Jc @ cov[:4, :4] @ Jc.T), 0.0))
+    else:
+        com_se = np.full(3, np.inf)
+    return dict(cols=cols, theta=theta, cov=cov, tau_int=tau_int, m=m, com=com, com_se=com_se, inertia=inertia,
+                inertia_se=inertia_se, mass_se=float(np.sqrt(max(cov[0, 0], 0.0))), lmi_min=lmi_min)
+
+
 def _solve(A, b, r_raw, A_raw, frame, parameters, length_scale, max_condition, eps, weighted, source):
     S, n = b.shape
     D = _scale(length_scale)
     As = (A * D).reshape(-1, 10)
     bb = b.reshape(-1)
     k_all, k_mc = condition_numbers(A, length_scale=length_scale)
-    if parameters == "auto":
-        if k_all <= max_condition:
-            mode = "all"
-        elif k_mc <= max_condition:
-            mode = "mass_com"
-        else:
-            raise DataError(
-                f"the motion cannot separate the payload's parameters: condition number {k_mc:.3g} of the mass and "
-                f"centre-of-mass regressor (all 10: {k_all:.3g}) exceeds {max_condition:g}; move several joints, "
-                "through wrist orientations that turn the payload relative to gravity."
-            )
-    else:
-        mode = parameters
+    if parameters == "auto" and k_all > max_condition and k_mc > max_condition:
+        raise DataError(
+            f"the motion cannot separate the payload's parameters: condition number {k_mc:.3g} of the mass and "
+            f"centre-of-mass regressor (all 10: {k_all:.3g}) exceeds {max_condition:g}; move several joints, "
+            "through wrist orientations that turn the payload relative to gravity."
+        )
+    mode = parameters if parameters != "auto" else ("all" if k_all <= max_condition else "mass_com")
+    f = _fit(As, bb, S, n, D, mode, eps)
+    scale_I = f["m"] * length_scale**2  # the inertia of a point mass m at ℓ from the COM
     if mode == "all":
-        cols = np.arange(10)
-        th_s = _consistent_lsq(As, bb, eps)
-        lmi_min = pseudo_inertia_min_eig(th_s)
-        msg = (f"mass, centre of mass and inertia identified (condition number {k_all:.3g}"
-               + (f" > {max_condition:g}: forced by parameters='all', the inertia is poorly determined)" if k_all > max_condition else ")"))
+        msg = f"mass, centre of mass and inertia identified (condition number {k_all:.3g}"
+        msg += f" > {max_condition:g}: forced by parameters='all', the inertia is poorly determined)" if k_all > max_condition else ")"
+        if parameters == "auto" and f["m"] > 0 and np.nanmax(f["inertia_se"]) > scale_I:
+            se_I = float(np.nanmax(f["inertia_se"]))
+            mode, f = "mass_com", _fit(As, bb, S, n, D, "mass_com", eps)
+            msg = (f"mass and centre of mass identified, inertia not: it is excited (condition number {k_all:.3g}) but not "
+                   f"determined (standard error {se_I:.2g} kg m² > m ℓ² = {scale_I:.2g} kg m²)")
     else:
-        cols = np.arange(4)
-        th4 = np.linalg.lstsq(As[:, :4], bb, rcond=None)[0]
-        if th4[0] < 0:
-            th4 = lmi_least_squares(As[:, :4], bb, [], nonneg=[0], label="payload identification")[0]
-        th_s = np.concatenate([th4, np.full(6, np.nan)])
-        lmi_min = float(th4[0])
         why = (f"the motion does not excite the inertia (condition number {k_all:.3g} > {max_condition:g} with all 10 "
                f"parameters, {k_mc:.3g} with mass and COM)") if parameters == "auto" else "parameters='mass_com'"
         msg = f"mass and centre of mass identified, inertia not: {why}"
-    theta = th_s * D
-    # standard errors on the identified subspace, samples counted by the residual's correlation time
-    Ac = As[:, cols]
-    res = (bb - Ac @ th_s[cols]).reshape(S, n)
-    dof = max(Ac.shape[0] - len(cols), 1)
-    sigma2 = float(np.sum(res**2) / dof)
-    tau_int = _integrated_time(res)
-    G = np.linalg.pinv(Ac.T @ Ac)
-    cov_s = np.full((10, 10), np.nan)
-    cov_s[np.ix_(cols, cols)] = sigma2 * tau_int * G
-    cov = cov_s * np.outer(D, D)
-    # physical quantities and their standard errors (delta method)
-    fit_raw = (A_raw[..., cols] @ theta[cols]).reshape(r_raw.shape)
-    rms = float(np.sqrt(np.mean((r_raw - fit_raw) ** 2)))
-    m = float(theta[0])
-    com = theta[1:4] / m if m > 0 else np.full(3, np.nan)
-    if mode == "all" and m > 0:
-        phys = np.asarray(_physical(jnp.asarray(theta)))
-        Jp = np.asarray(jax.jacfwd(_physical)(jnp.asarray(theta)))
-        cp_ = Jp @ cov @ Jp.T
-        se = np.sqrt(np.maximum(np.diag(cp_), 0.0))
-        inertia, inertia_se = _sym(phys[4:]), _sym(se[4:])
-        com_se = se[1:4]
-    else:
-        inertia = inertia_se = np.full((3, 3), np.nan)
-        if m > 0:
-            Jc = np.zeros((3, 4))
-            Jc[:, 0] = -theta[1:4] / m**2
-            Jc[:, 1:] = np.eye(3) / m
-            com_se = np.sqrt(np.maximum(np.diag(Jc @ cov[:4, :4] @ Jc.T), 0.0))
-        else:
-            com_se = np.full(3, np.inf)
-    mass_se = float(np.sqrt(max(cov[0, 0], 0.0)))
+    m, mass_se = f["m"], f["mass_se"]
     if m <= 0:
         msg += "; the mass is at its bound 0, so the centre of mass is undefined"
     elif m < 2 * mass_se:
         msg += (f"; the mass is not significantly above 0 ({m:.3g} kg < 2 standard errors): the centre of mass and the "
                 "inertia are not determined")
+    cols = f["cols"]
+    fit_raw = (A_raw[..., cols] @ f["theta"][cols]).reshape(r_raw.shape)
     return PayloadEstimate(
-        frame=frame, mass=m, mass_se=mass_se, com=com, com_se=np.asarray(com_se), inertia=inertia, inertia_se=inertia_se,
-        parameters=theta, covariance=cov, identified=("mass", "com", "inertia") if mode == "all" else ("mass", "com"),
-        condition_number=k_all, condition_number_mass_com=k_mc, residual_rms=rms, n_samples=int(S),
-        effective_samples=float(S / tau_int), weighted=weighted, source=source, lmi_min_eig=lmi_min, message=msg + ".",
+        frame=frame, mass=m, mass_se=mass_se, com=f["com"], com_se=np.asarray(f["com_se"]), inertia=f["inertia"],
+        inertia_se=f["inertia_se"], parameters=f["theta"], covariance=f["cov"],
+        identified=("mass", "com", "inertia") if mode == "all" else ("mass", "com"), condition_number=k_all,
+        condition_number_mass_com=k_mc, residual_rms=float(np.sqrt(np.mean((r_raw - fit_raw) ** 2))), n_samples=int(S),
+        effective_samples=float(S / f["tau_int"]), weighted=weighted, source=source, lmi_min_eig=f["lmi_min"],
+        message=msg + ".",
     )
 
 

@@ -4,10 +4,11 @@
 Stages (each one a reproduction of the registry, sharing one simulation and one set of fits):
 simulate the iiwa and identify/fit all models (``fig9``), the L-GP's components (``fig10``),
 the bound constants (``table2``), the disturbance observers free and with a gripper
-(``table1``), and the gripper estimates (``fig11``). The folder gets ``report.md`` (tables and
-every figure), ``demo.json`` (the headline metrics), each reproduction's JSON/PNG/NPZ under
-``results/``, and the fitted models under ``models/`` (loadable with ``lgp.load`` and usable by
-``lgp predict / evaluate / observe``). A rerun replaces only the demo's own files.
+(``table1``), the gripper estimates (``fig11``) and the payload identification from the
+observers' residuals (``payload``). The folder gets ``report.md`` (tables and every figure),
+``demo.json`` (the headline metrics), each reproduction's JSON/PNG/NPZ under ``results/``, and
+the fitted models under ``models/`` (loadable with ``lgp.load`` and usable by
+``lgp predict / evaluate / observe / payload``). A rerun replaces only the demo's own files.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ STAGES = (
     ("table2", "bound constants, Δ, Δ̃ and the observers' radii and rates"),
     ("table1", "six disturbance observers, free and with a gripper"),
     ("fig11", "gripper disturbance estimates, bands and bounds"),
+    ("payload", "payload mass, COM and inertia from the observers' residuals"),
 )
 
 
@@ -89,6 +91,15 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
     f9_md = _fig9_markdown(metrics["fig9"])
     ref = metrics["table1"]["reference"]
     figs = sorted(p.name for p in res_dir.glob("*.png"))
+    pay = metrics["payload"]
+    pg, pn = pay["lgp"]["gripper"]["mo"], pay["lgp"]["gripper"]["naive_mo"]
+    pay_line = (
+        f"Payload identification (`payload`): the {pay['true']['gripper']['mass_kg']:g} kg gripper from the L-GP MO's "
+        f"residual: mass {pg['mass_kg']:.3f} ± {pg['mass_se_kg']:.3f} kg ({pg['mass_err_pct']:+.1f} %), COM error "
+        f"{pg['com_err_mm']:.1f} mm (PC-LS {pay['pcls']['gripper']['mo']['mass_err_pct']:+.1f} % / "
+        f"{pay['pcls']['gripper']['mo']['com_err_mm']:.1f} mm, vendor {pay['vendor']['gripper']['mo']['mass_err_pct']:+.1f} %; "
+        f"naive static mass {pn['mass_err_pct']:+.1f} %; targets 2 % / 5 mm). All payloads and variants: `results/payload.md`."
+    )
     report = [
         "# lagrangian_gp demo: the simulated KUKA LBR iiwa 14",
         "",
@@ -106,6 +117,8 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
         f"PC-LS-difference reference deviates from it by {ref['gripper_rms_paper_minus_exact_Nm']:.3f} Nm RMS "
         "(columns `*_pclsref` in `results/table1.json` use it).",
         "",
+        pay_line,
+        "",
         "## Bounds and observer theory (Table II)",
         "",
         t2_md,
@@ -120,6 +133,7 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
         "torque_rms_all_Nm": {m: metrics["fig9"][m]["torque_rms_all_Nm"] for m in ("vendor", "ls", "pcls", "segp", "lgp")},
         "table1": {k: v for k, v in metrics["table1"].items() if k not in ("setup",)},
         "table2": metrics["table2"]["lgp"],
+        "payload": metrics["payload"]["targets"],
         "files": {"report": "report.md", "results": sorted(p.name for p in res_dir.iterdir()), "models": sorted(p.name for p in mdl_dir.iterdir())},
     }
     (out / "demo.json").write_text(json.dumps(registry._jsonable(head), indent=2, sort_keys=True))

@@ -20,6 +20,7 @@ Bare-arm models of the identification study (:func:`~lagrangian_gp.studies.iiwa_
 * ``torques`` (PC-LS, L-GP; the L-GP also ``torques_weighted``): the one-shot variant,
   r = τ̂ − τ_m (:func:`~lagrangian_gp.payload.identify_payload_from_torques`), on every 5th
   sample (200 Hz: no observer filter to run at the log's rate).
+* ``mo_auto``: the L-GP's MO with the default ``parameters="auto"`` (what ``lgp payload`` does).
 * ``mo_tare``: the MO residual minus the MO residual of the same motion without payload (the
   identification study's validation log): the bare model's error cancels; beyond the issue, it
   shows how much of the error is the bare model's.
@@ -121,6 +122,10 @@ def payload_study(cfg: IiwaConfig) -> dict:
             for f in FORMS:
                 obs = observers[m][f]
                 est[(m, name, f)] = identify_payload(robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], observer=obs, **fit)
+                if m == "lgp" and f == "mo":  # what the default parameters="auto" identifies
+                    est[(m, name, "mo_auto")] = identify_payload(
+                        robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], observer=obs, **dict(fit, parameters="auto")
+                    )
                 naive[(m, name, f)] = naive_payload_mass(robot, FRAME, Lr["q"][keep], Lr["dq"][keep], rr[f][keep])
                 arrays[f"{name}_r_{m}_{f}"] = r[f]
             if len(bare["t"]) == len(L["t"]):
@@ -152,7 +157,9 @@ def payload_study(cfg: IiwaConfig) -> dict:
 
 def _errors(e, pl: Payload) -> dict:
     truth_I = np.diag(pl.inertia)
+    err_I = np.linalg.norm(np.asarray(e.inertia) - truth_I) / np.linalg.norm(truth_I)
     d = {
+        "identified": list(e.identified),
         "mass_kg": e.mass,
         "mass_se_kg": e.mass_se,
         "mass_err_pct": 100.0 * (e.mass - pl.mass) / pl.mass,
@@ -162,7 +169,7 @@ def _errors(e, pl: Payload) -> dict:
         "com_err_mm": 1000.0 * float(np.linalg.norm(np.asarray(e.com) - np.asarray(pl.com))),
         "inertia_kgm2": np.asarray(e.inertia).tolist(),
         "inertia_se_kgm2": np.asarray(e.inertia_se).tolist(),
-        "inertia_err_pct": 100.0 * float(np.linalg.norm(np.asarray(e.inertia) - truth_I) / np.linalg.norm(truth_I)),
+        "inertia_err_pct": 100.0 * float(err_I) if np.isfinite(err_I) else None,
         "condition_number_1": e.condition_number,
         "condition_number_mass_com_1": e.condition_number_mass_com,
         "residual_rms_Nm": e.residual_rms,
@@ -184,15 +191,16 @@ def payload_markdown(metrics: dict) -> str:
     for name in PAYLOADS:
         for m in MODELS:
             sub = metrics[m][name]
-            for v in ("mo", "pd-mo", "mo_weighted", "pd-mo_weighted", "torques", "torques_weighted", "mo_tare"):
+            for v in ("mo", "pd-mo", "mo_auto", "mo_weighted", "pd-mo_weighted", "torques", "torques_weighted", "mo_tare"):
                 if v not in sub:
                     continue
                 d = sub[v]
                 nv = sub.get(f"naive_{v}")
                 naive = f"{nv['mass_err_pct']:+.1f} %" if isinstance(nv, dict) else "–"
+                inertia = "–" if d["inertia_err_pct"] is None else f"{d['inertia_err_pct']:.0f} %"
                 lines.append(
                     f"| {name} | {LABELS[m]} | {v} | {d['mass_kg']:.3f} ± {d['mass_se_kg']:.3f} | {d['mass_err_pct']:+.1f} % | "
-                    f"{d['com_err_mm']:.1f} | {d['inertia_err_pct']:.0f} % | {naive} |"
+                    f"{d['com_err_mm']:.1f} | {inertia} | {naive} |"
                 )
     return "\n".join(lines) + "\n"
 
@@ -239,10 +247,12 @@ def run_payload(small: bool = False, seed: int = 0):
         "condition_number_motion_1": k_all,
         "condition_number_mass_com_motion_1": k_mc,
         "condition_number_filtered_mo_1": e0.condition_number,
-        "auto_identified": ["mass", "com", "inertia"] if e0.condition_number <= 1000.0 else ["mass", "com"],
+        "auto_identified": {n: list(ps["est"][("lgp", n, "mo_auto")].identified) for n in PAYLOADS},
+        "auto_message_gripper": ps["est"][("lgp", "gripper", "mo_auto")].message,
         "residual_cov_stride": ps["residual_cov_stride"],
         "variants": {
-            "mo / pd-mo": "identify_payload on the observer's residual, regressor filtered by the observer",
+            "mo / pd-mo": "identify_payload on the observer's residual, regressor filtered by the observer, parameters='all'",
+            "mo_auto": "the same with the default parameters='auto' (the L-GP's MO)",
             "*_weighted": "weighted by Sigma_r = Sigma_tau(x) of the L-GP + the sensor noise through the observer",
             "torques": "identify_payload_from_torques: r = model torque - measured torque (no observer)",
             "mo_tare": "MO residual minus the MO residual of the same motion without payload (beyond the issue)",
