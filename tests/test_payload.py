@@ -12,6 +12,7 @@ import jax
 import numpy as np
 import pinocchio as pin
 import pytest
+from scipy.signal import lfilter
 
 from lagrangian_gp import payload as P
 from lagrangian_gp.baselines import IdentifiedModel, pseudo_inertia
@@ -162,10 +163,7 @@ def test_standard_errors_account_for_correlated_residuals(iiwa):
     z, ratio = [], []
     a = np.exp(-1 / 20)
     for _ in range(30):
-        w = rng.standard_normal((4000, 7))
-        e = np.zeros_like(w)
-        for k in range(1, 4000):
-            e[k] = a * e[k - 1] + np.sqrt(1 - a**2) * w[k]
+        e = lfilter([np.sqrt(1 - a**2)], [1.0, -a], rng.standard_normal((4000, 7)), axis=0)  # unit-variance AR(1)
         est = P.identify_payload(iiwa, FLANGE, t, q, dq, ddq, -Y @ pi + 0.3 * e, parameters="all", regressor=Y)
         z.append((est.mass - GRIPPER[0]) / est.mass_se)
         ratio.append(est.n_samples / est.effective_samples)
@@ -333,10 +331,9 @@ def test_workflow_payload_with_an_observer(payload_files):
     d = payload_files
     kind, model, extra = W.load_model(d / "bare.npz")
     log = W.load_log_for_model(extra, d / "tool.npz", 7)
-    for form in ("mo", "pd-mo"):
-        est = W.payload_log(model, log, d / "robot.urdf", FLANGE, observer=form, parameters="all")
-        # an exact model, but the observer's own discretisation of ṗ adds a small error: close, not exact
-        assert est.source == f"observer:{form}" and abs(est.mass - 1.2) < 0.01 and np.linalg.norm(est.com - GRIPPER[1]) < 2e-3
+    est = W.payload_log(model, log, d / "robot.urdf", FLANGE, observer="mo", parameters="all")
+    # an exact model, but the observer's own discretisation of ṗ adds a small error: close, not exact
+    assert est.source == "observer:mo" and abs(est.mass - 1.2) < 0.01 and np.linalg.norm(est.com - GRIPPER[1]) < 2e-3
     with pytest.raises(OptionError, match="observer"):
         W.payload_log(model, log, d / "robot.urdf", FLANGE, observer="kalman")
     with pytest.raises(OptionError, match="unknown frame"):

@@ -189,6 +189,10 @@ def _physical(theta):
     return jnp.concatenate([m[None], c, jnp.array([Ic[i, j] for i, j in _SYM])])
 
 
+_physical_jit = jax.jit(_physical)
+_physical_jacobian = jax.jit(jax.jacfwd(_physical))
+
+
 @dataclasses.dataclass(frozen=True)
 class PayloadEstimate:
     """The identified payload at a frame F (SI units; ± values are one standard error).
@@ -469,9 +473,9 @@ def _fit(As, bb, S, n, D, mode, eps):
     com = theta[1:4] / m if m > 0 else np.full(3, np.nan)
     inertia = inertia_se = np.full((3, 3), np.nan)
     if m > 0 and mode == "all":  # delta method through (m, c, I_c)
-        Jp = np.asarray(jax.jacfwd(_physical)(jnp.asarray(theta)))
+        Jp = np.asarray(_physical_jacobian(jnp.asarray(theta)))
         se = np.sqrt(np.maximum(np.diag(Jp @ cov @ Jp.T), 0.0))
-        inertia, inertia_se, com_se = _sym(np.asarray(_physical(jnp.asarray(theta)))[4:]), _sym(se[4:]), se[1:4]
+        inertia, inertia_se, com_se = _sym(np.asarray(_physical_jit(jnp.asarray(theta)))[4:]), _sym(se[4:]), se[1:4]
     elif m > 0:
         Jc = np.zeros((3, 4))
         Jc[:, 0] = -theta[1:4] / m**2
