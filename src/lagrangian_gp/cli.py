@@ -193,7 +193,7 @@ def _payload(args) -> int:
 
 
 EPILOG_DEMO = """examples:
-  lgp demo                 # full study (about 5-8 minutes on 2 cores), report in demo/
+  lgp demo                 # full study (about 5-8 minutes on 2 cores, plus the payload stage), report in demo/
   lgp demo --quick         # reduced sizes (under 2 minutes)
   lgp demo --out my_demo   # another folder
 
