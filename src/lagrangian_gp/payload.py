@@ -597,7 +597,10 @@ def identify_payload_from_torques(
         raise DataError(f"the model has {model.n_dof} joints but the robot has {robot.n_dof}.")
     r = np.asarray(model.torque_mean(q, dq, ddq)) - tau
     Sig = residual_covariance(model, q, dq, ddq, stride=stride) if (weighted and model.has_covariance) else None
-    t = np.arange(len(q), dtype=np.float64) if t is None else t
+    if t is None:
+        if kwargs.get("transient_s", 0.0) > 0:
+            raise OptionError("identify_payload_from_torques: transient_s needs the time stamps t.")
+        t = np.arange(len(q), dtype=np.float64)
     est = identify_payload(robot, frame, t, q, dq, ddq, r, Sig, **kwargs)
     return dataclasses.replace(est, source="torques")
 
