@@ -231,6 +231,26 @@ def test_weighting_by_a_residual_covariance(iiwa):
         P.identify_payload(iiwa, FLANGE, t, q, dq, ddq, r, np.eye(6), regressor=Y)
 
 
+def test_residual_covariance_through_the_observer(two_link_model):
+    """Σ_noise of the MO is the stationary variance of e_k = (1 − T_s k) e_{k−1} + T_s k n_k,
+    T_s k σ²/(2 − T_s k); Σ_r adds the L-GP's Σ_τ, evaluated every stride-th sample and held."""
+    model, (q, dq, ddq, _) = two_link_model
+    obs = MomentumObserver(TwoLinkArm(), StaticGain(40.0))
+    Sn = np.diag([0.1, 0.2])
+    a = 1e-3 * 40.0
+    np.testing.assert_allclose(P.observer_noise_covariance(obs, Sn, 1e-3), Sn * a / (2 - a), rtol=1e-10)
+    t = np.arange(12) * 1e-3
+    S = P.residual_covariance(model, q[:12], dq[:12], ddq[:12], observer=MomentumObserver(model), t=t, stride=4)
+    cov = np.asarray(model.torque(q[[0, 4, 8]], dq[[0, 4, 8]], ddq[[0, 4, 8]]).cov)
+    noise = P.observer_noise_covariance(MomentumObserver(model), np.asarray(model.noise_tau), 1e-3)
+    np.testing.assert_allclose(S, cov[np.arange(12) // 4] + noise, rtol=1e-10, atol=1e-14)
+    assert np.all(np.linalg.eigvalsh(S) > 0)
+    without = P.residual_covariance(model, q[:12], dq[:12], ddq[:12], stride=4)  # torque difference: Σ_τ + Σ_n
+    np.testing.assert_allclose(without, cov[np.arange(12) // 4] + np.asarray(model.noise_tau), rtol=1e-10, atol=1e-14)
+    with pytest.raises(OptionError, match="posterior covariance"):
+        P.residual_covariance(TwoLinkArm(), q, dq, ddq)
+
+
 def test_naive_static_mass(iiwa):
     rng = np.random.default_rng(9)
     q = rng.uniform(-2, 2, (50, 7))
