@@ -8,6 +8,9 @@ r"""Fitting L-GPs to data: checks, hyperparameter optimisation, conditioning.
   held-out samples ``validation=(q, dq, ddq, tau)``.
 * ``"mll"``: negative log marginal likelihood of the training torques (GPML eq. 2.30),
   including the noise-free virtual observations.
+* ``"trajectory"``: the RMS error of the model's own forward simulation of an observed
+  trajectory, searched from the marginal-likelihood fit (:mod:`lagrangian_gp.trajectory_fit`;
+  ``docs/theory.md``, "Trajectory objective").
 
 :func:`fit_sparse` fits a sparse L-GP to every sample of a long log
 (:mod:`lagrangian_gp.posterior.sparse`). Optimisation is L-BFGS with exact JAX gradients.
@@ -43,6 +46,7 @@ from .posterior.sparse import (
     select_inducing,
     sparse_objective,
 )
+from .trajectory_fit import Trajectory, TrajectorySearch, fit_trajectory, prepare
 
 __all__ = ["fit", "fit_sparse", "initial_hyperparameters", "objective"]
 
@@ -135,6 +139,8 @@ def fit(
     kinetic_prior_scale: float | None = 0.01,
     method: str = "auto",
     validation=None,
+    trajectory=None,
+    trajectory_options: dict | None = None,
     hyperparameters: dict | None = None,
     optimize: bool = True,
     max_iter: int = 200,
@@ -168,13 +174,34 @@ def fit(
             positive definiteness (``docs/theory.md``, "Kinetic prior scale").
             ``None`` keeps the unscaled default.
         method: ``"lsq"`` (held-out torque least squares, the paper's method; needs
-            ``validation``), ``"mll"`` (marginal likelihood), or ``"auto"`` (default):
+            ``validation``), ``"mll"`` (marginal likelihood), ``"trajectory"`` (the
+            re-simulated trajectory error; needs ``trajectory``), or ``"auto"`` (default):
             ``"lsq"`` when ``validation`` is given, else ``"mll"``.
         validation: ``(q, dq, ddq, tau)`` held-out samples for ``"lsq"``.
+        trajectory: for ``"trajectory"``: a :class:`~lagrangian_gp.trajectory_fit.Trajectory`
+            or a tuple ``(t, q_observed, q0, dq0, tau[, t0])``: observation times (K,) [s],
+            observed positions (K, n), the initial state at ``t0`` (default 0) and the input
+            torque (a constant, a callable ``tau(t)`` or samples ``(t_tau, tau_values)``). The
+            hyperparameters minimise the RMS of the model's own forward simulation (fixed-step
+            Radau IIA from the initial state) against ``q_observed`` (``docs/theory.md``,
+            "Trajectory objective"). The search starts from the marginal-likelihood fit
+            (``max_iter`` L-BFGS iterations from ``hyperparameters``) or, with
+            ``trajectory_options={"start": "given"}``, from ``hyperparameters`` themselves.
+        trajectory_options: for ``"trajectory"``: ``start`` (``"mll"``, default, or
+            ``"given"``) and the fields of
+            :class:`~lagrangian_gp.trajectory_fit.TrajectorySearch`: ``params`` (searched
+            blocks; default all but ``kin_*``), ``search`` (``"powell"``, default;
+            ``"nelder-mead"``; ``"lbfgs"`` on the exact gradient), ``coordinates``
+            (``"scales"``, default: one log-scale factor per block; ``"full"``), ``max_iter``
+            (default 3 Powell sweeps), ``max_step`` (default span/400 s), ``newton_iter``,
+            ``newton_tol``, ``step_tol``, ``progress``. ``model.info`` then records
+            ``trajectory_rms_start``, ``trajectory_rms`` and ``trajectory_rms_half_step`` [rad]
+            (the selected model at half the step), evaluations and seconds.
         hyperparameters: initial values (constrained, physical units) overriding the defaults,
             ``{name: array}``; names from :func:`~lagrangian_gp.kernels.param_specs`.
         optimize: ``False`` conditions on the initial hyperparameters without fitting.
-        max_iter: L-BFGS iterations per start.
+        max_iter: L-BFGS iterations per start (for ``"trajectory"``: of the
+            marginal-likelihood start).
         restarts: extra random starts (initial values perturbed, drawn from ``seed``); the best
             objective wins. With ``restarts=0`` the fit is deterministic.
         seed: seed of the restarts' random perturbations.
@@ -188,6 +215,12 @@ def fit(
     Raises:
         ValueError: on malformed data (shapes, NaN/inf, empty), negative or malformed noise,
             an unknown option, or a Cholesky failure (with what to change).
+            For ``"trajectory"``: :class:`~lagrangian_gp.errors.DataError` for a bad trajectory
+            (no initial state, non-finite or misshaped arrays, times not increasing),
+            :class:`~lagrangian_gp.errors.OptionError` for bad ``trajectory_options``,
+            :class:`~lagrangian_gp.errors.NumericalError` when the simulation of the start or
+            of the selected model fails (the message names the Newton correction or the
+            half-step change).
     """
     q, dq, ddq, tau = as_data(q, dq, ddq, tau)
     n = q.shape[1]
@@ -211,8 +244,12 @@ def fit(
         raise OptionError(f"jitter must be a finite number >= 0, got {jitter!r}.")
     if method == "auto":
         method = "lsq" if validation is not None else "mll"
-    if method not in ("lsq", "mll"):
-        raise OptionError(f"method must be 'auto', 'lsq' or 'mll', got {method!r}.")
+    if method not in ("lsq", "mll", "trajectory"):
+        raise OptionError(f"method must be 'auto', 'lsq', 'mll' or 'trajectory', got {method!r}.")
+    if method == "trajectory" and optimize:
+        return _fit_trajectory(q, dq, ddq, tau, cfg, prior, Sig_tau, Sig_ddq, jitter, trajectory, trajectory_options,
+                               hyperparameters=hyperparameters, kinetic_prior_scale=kinetic_prior_scale,
+                               max_iter=max_iter, restarts=restarts, seed=seed, progress=progress)
     if method == "lsq":
         if validation is None:
             raise OptionError("method='lsq' needs validation=(q, dq, ddq, tau) held-out samples.")
@@ -261,6 +298,44 @@ def fit(
         jitter=jitter,
         meta=meta,
     )
+
+
+def _fit_trajectory(q, dq, ddq, tau, cfg, prior, Sig_tau, Sig_ddq, jitter, trajectory, options, *, hyperparameters,
+                    kinetic_prior_scale, max_iter, restarts, seed, progress):
+    """``method="trajectory"``: the start (the marginal-likelihood fit, or the given
+    hyperparameters), :func:`~lagrangian_gp.trajectory_fit.fit_trajectory`, conditioning."""
+    if trajectory is None:
+        raise OptionError("method='trajectory' needs trajectory=(t, q_observed, q0, dq0, tau): observation times, "
+                          "observed positions, the initial state and the input torque.")
+    if isinstance(options, TrajectorySearch):
+        start, search = "mll", options
+    else:
+        if options is not None and not isinstance(options, dict):
+            raise OptionError(f"trajectory_options must be a dict, got {type(options).__name__}.")
+        options = dict(options or {})
+        start = options.pop("start", "mll")
+        search = TrajectorySearch.coerce(options)
+    if start not in ("mll", "given"):
+        raise OptionError(f"trajectory_options start must be 'mll' or 'given', got {start!r}.")
+    trajectory = Trajectory.coerce(trajectory)
+    prepare(trajectory, cfg.n_dof, search.max_step)  # bad input fails before the (long) start
+    t0 = time.perf_counter()
+    if start == "mll":
+        m0 = fit(q, dq, ddq, tau, prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq, kernel=cfg,
+                 kinetic_prior_scale=kinetic_prior_scale, method="mll", hyperparameters=hyperparameters,
+                 max_iter=max_iter, restarts=restarts, seed=seed, jitter=jitter, progress=progress)
+        hp0, meta = {k: np.asarray(v) for k, v in m0.hyperparameters.items()}, dict(m0.info)
+        meta["mll_objective"] = meta.pop("objective", None)
+    else:
+        _, hp0 = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
+        meta = {"n_data": int(q.shape[0]), "seed": seed}
+    specs = tuple(param_specs(cfg))
+    X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
+    hp, tmeta = fit_trajectory(trajectory, hp0, specs, cfg, prior, X, jnp.asarray(tau), Sig_tau, Sig_ddq, jitter, search)
+    meta.update(tmeta, method="trajectory", trajectory_start=start, objective=tmeta["trajectory_rms"],
+                fit_seconds=round(time.perf_counter() - t0, 3))
+    return condition(hp, cfg, X, jnp.asarray(tau), prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq, jitter=jitter,
+                     meta=meta)
 
 
 def fit_sparse(

@@ -40,11 +40,13 @@ def pack(hp: dict, specs: list[ParamSpec]):
     return jnp.concatenate([jnp.ravel(s.to_unconstrained(hp[s.name])) for s in specs])
 
 
-def lbfgs(value_and_grad, u0, max_iter: int, *, progress: bool = False, label: str = "fit"):
+def lbfgs(value_and_grad, u0, max_iter: int, *, progress: bool = False, label: str = "fit", bounds=None):
     """Minimise ``value_and_grad(u) -> (value, gradient)`` from ``u0`` with L-BFGS-B.
 
     Trial points where the value or gradient is not finite (a failed Cholesky factorisation)
-    are rejected with :data:`REJECTED`, so the line search backtracks.
+    are rejected with :data:`REJECTED`, so the line search backtracks. ``bounds``: SciPy's
+    ``[(lo, hi), ...]`` box per entry of ``u`` (``None``: unbounded, the packed parametrisation
+    of :func:`unpack` needs none).
 
     Returns:
         SciPy's ``OptimizeResult``.
@@ -68,7 +70,8 @@ def lbfgs(value_and_grad, u0, max_iter: int, *, progress: bool = False, label: s
         if progress and (state["it"] % 10 == 0 or state["it"] == 1):
             print(f"  [lgp {label}] iter {state['it']:4d}/{max_iter}  objective {state['best']:.6g}", file=sys.stderr, flush=True)
 
-    res = scipy.optimize.minimize(fun, u0, jac=True, method="L-BFGS-B", callback=cb, options={"maxiter": max_iter})
+    res = scipy.optimize.minimize(fun, u0, jac=True, method="L-BFGS-B", callback=cb, bounds=bounds,
+                                  options={"maxiter": max_iter})
     if not np.isfinite(res.fun) or res.fun >= REJECTED:
         raise NumericalError(
             "hyperparameter optimisation found no point where the Gram matrix is positive "
