@@ -54,7 +54,18 @@ def test_soft_reproductions_small(tmp_path):
     assert f7["ls"]["diverged_at_s"] is None and np.isfinite(f7["ls"]["angle_rms_train_deg"])
     assert f7["ls"]["angle_rms_train_deg"] < f7["prior"]["angle_rms_train_deg"]  # LS corrects the perturbed stiffness
     assert f7["lgp"]["diverged_at_s"] is None and f7["lgp"]["angle_rms_train_deg"] < f7["prior"]["angle_rms_train_deg"]
+    # the trajectory-error L-GP (its search path: --small runs no sweep) and the
+    # marginal-likelihood L-GP it starts from, both re-simulated
+    assert f7["lgp"]["fit_method"] == "trajectory" and f7["lgp"]["fit_info"]["trajectory_start"] == "given"
+    assert np.isfinite(f7["lgp_mll"]["angle_rms_train_deg"])
+    mech = f7["lgp"]["mechanics_along_response"]
+    assert mech["mass_min_eig_kgm2"] > 0 and mech["mass_asymmetry_max"] == 0
+    assert mech["skew_defect_max"] < 1e-12 * max(1.0, mech["mdot_max"])
+    assert f7["fem"]["range"]["excursion_frac"] >= 0 and "before_first_sample" in f7["lgp"]["angle_rms_split_deg"]
     f6 = json.loads((out / "fig6.json").read_text())
     assert f6["lgp"]["mass_min_eig_response_kgm2"] > 0
+    f8 = json.loads((out / "fig8.json").read_text())
+    assert f8["setup"]["amplitudes_Nm"] == [0.5] and "range_a0.5" in f8["fem"] and "mechanics_a0.5" in f8["lgp"]
+    assert (out / "fig8_rms_vs_amplitude.png").exists()
     for name in ("fig6", "fig7", "fig8"):
         assert list(out.glob(f"{name}_*.png")) and (out / f"{name}.npz").exists()
