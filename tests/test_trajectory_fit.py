@@ -80,7 +80,7 @@ def test_radau_matches_a_linear_oscillator():
     assert float(res.max()) < 1e-10
 
 
-def test_powell_search_lowers_the_error_to_a_coordinate_minimum(data):
+def test_powell_search_lowers_the_error_to_a_coordinate_minimum(data, tmp_path):
     m = lgp.fit(*data["X"], method="trajectory", trajectory=data["traj"], trajectory_options=_opts(), hyperparameters=START,
                 **_kw())
     info = m.info
@@ -102,6 +102,9 @@ def test_powell_search_lowers_the_error_to_a_coordinate_minimum(data):
     # the fitted model is the conditioned L-GP at the selected hyperparameters
     for k, val in prob.hyperparameters(w).items():
         np.testing.assert_allclose(np.asarray(m.hyperparameters[k]), val, rtol=1e-12)
+    # a model file keeps the fit's record and loads within the bounds
+    m.save(tmp_path / "traj.npz")
+    assert lgp.load(tmp_path / "traj.npz").info["trajectory_rms"] == info["trajectory_rms"]
     # the fitted model re-simulates as the objective did, M̂ stays SPD along that response and
     # Ṁ − 2Ĉ is skew there
     _, q, dq, res = tf.simulate(m, data["traj"], max_step=STEP)
@@ -144,6 +147,15 @@ def test_objective_gradient_matches_finite_differences_and_lbfgs_uses_it(data):
     free = (w > lo + 1e-6) & (w < hi - 1e-6)
     assert "PROJECTED GRADIENT" in info["trajectory_message"]
     assert np.abs(g[free]).max(initial=0.0) <= 1e-5  # L-BFGS-B's default pgtol: it stopped on this gradient
+
+
+def test_nelder_mead_and_no_search(data):
+    kw = dict(method="trajectory", trajectory=data["traj"], hyperparameters=START, **_kw())
+    nm = lgp.fit(*data["X"], trajectory_options=_opts(search="nelder-mead", max_iter=40), **kw).info
+    assert nm["trajectory_search"] == "nelder-mead" and nm["trajectory_rms"] < nm["trajectory_rms_start"]
+    none = lgp.fit(*data["X"], trajectory_options=_opts(max_iter=0), **kw).info
+    assert none["trajectory_rms"] == none["trajectory_rms_start"] and none["trajectory_evaluations"] == 1
+    assert none["trajectory_message"].startswith("no search")
 
 
 def test_bad_inputs_raise_clear_errors(data):

@@ -619,7 +619,8 @@ class TrajectoryProblem:
         Xs = np.concatenate([X1, np.asarray(X2)[1:]])
         n = p.q_obs.shape[1]
         err = Xs[fine.obs_idx, :n] - p.q_obs
-        return float(np.sqrt(np.mean(err * err))), max(float(r1), float(r2))
+        res = np.array([float(r1), float(r2)])
+        return float(np.sqrt(np.mean(err * err))), (float(res.max()) if np.all(np.isfinite(res)) else np.inf)
 
     def hyperparameters(self, w) -> dict:
         """The full constrained hyperparameter dict at search coordinates ``w``."""
@@ -655,6 +656,7 @@ def fit_trajectory(trajectory, hp0: dict, specs, cfg: KernelConfig, prior, X, ta
     """
     opt = TrajectorySearch.coerce(options)
     names = [s.name for s in specs]
+    by_name = {s.name: s for s in specs}
     params = tuple(nm for nm in names if not nm.startswith("kin_")) if opt.params is None else tuple(opt.params)
     prob = TrajectoryProblem.build(trajectory, hp0, tuple(specs), cfg, prior, X, tau, noise_tau, noise_ddq, jitter, params,
                                    opt.coordinates, opt.max_step, opt.newton_iter)
@@ -709,6 +711,7 @@ def fit_trajectory(trajectory, hp0: dict, specs, cfg: KernelConfig, prior, X, ta
     if max_iter > 0:
         if opt.search == "lbfgs":
             res = lbfgs(fg, w0, max_iter, progress=opt.progress, label="fit trajectory", bounds=prob.bounds)
+            state["it"] = int(res.nit)
         elif opt.search == "powell":
             # max_iter sweeps of SciPy's bounded Powell, each restarted from the best point seen:
             # its golden-section line search over the whole box explores, but can end a sweep on
@@ -748,4 +751,6 @@ def fit_trajectory(trajectory, hp0: dict, specs, cfg: KernelConfig, prior, X, ta
         "trajectory_steps": int(len(prob.prepared.h)),
         "trajectory_seconds": round(time.perf_counter() - t_start, 3),
     }
-    return prob.hyperparameters(w_best), meta
+    # inside each spec's box to the last bit (exp(log hi) can round above hi; model files check it)
+    hp = {k: (np.clip(v, by_name[k].lo, by_name[k].hi) if k in by_name else v) for k, v in prob.hyperparameters(w_best).items()}
+    return hp, meta
