@@ -121,7 +121,7 @@ def _skew_defect(m, q, dq):
     """max |(Ṁ − 2Ĉ) + (Ṁ − 2Ĉ)ᵀ| and max |Ṁ| at each state, Ṁ = dM̂/dq · q̇ by forward mode."""
 
     def one(q, dq):
-        M, Mdot = jax.jvp(m.mass_matrix_at, (q,), (dq,))
+        _, Mdot = jax.jvp(m.mass_matrix_at, (q,), (dq,))
         S = Mdot - 2 * m.coriolis_matrix_at(q, dq)
         return jnp.max(jnp.abs(S + S.T)), jnp.max(jnp.abs(Mdot))
 
