@@ -160,6 +160,64 @@ def _observe(args) -> int:
     return 0
 
 
+EPILOG_DETECT = """examples:
+  lgp detect arm.npz run.csv --threshold adaptive --kappa 5 --out events.csv --json detect.json
+  lgp detect arm.npz run.csv --threshold adaptive --calibrate free.csv --out events.csv  # per-joint scales from a free log
+  lgp detect pcls.npz run.csv --threshold fixed --calibrate free.csv --margin 1.2 --out events.csv
+  lgp detect arm.npz run.csv --threshold bound --delta 0.01 --observer pd-mo --gain adaptive --out events.csv
+
+output: one row per detected contact: start_s, end_s, peak_residual_Nm (largest |r| in it), link (the
+isolated link: the highest joint whose residual was significant; contact on link k excites joints <= k).
+With a 'contact' label column (0 = none, k = link) or tau_ext columns in the log, the JSON (and the
+printed metrics) score the detections: detection rate, false alarms per minute, delay, isolation.
+"""
+
+
+def _floats(text, name):
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{name} must be comma-separated numbers, got {text!r}") from None
+
+
+def _json_safe(x):
+    """NaN and inf (a score without events) as null: the JSON files are strict."""
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, float) and not (x == x and abs(x) != float("inf")):
+        return None
+    return x
+
+
+def _detect(args) -> int:
+    from . import workflow as W
+
+    for p in (args.out, args.json):
+        if p:
+            _out_path(p, args.overwrite, ".csv" if p == args.out else ".json")
+    kind, model, extra = W.load_model(args.model)
+    log = W.load_log_for_model(extra, args.data, model.n_dof)
+    cal = W.load_log_for_model(extra, args.calibrate, model.n_dof) if args.calibrate else None
+    levels = _floats(args.levels, "--levels") if args.levels else None
+    noise = args.noise
+    events, out, metrics = W.detect_log(
+        model, log, threshold=args.threshold, levels=levels, kappa=args.kappa, floor=args.floor, noise=noise,
+        delta=args.delta, calibration=cal, margin=args.margin, debounce=args.debounce, release=args.release,
+        acceleration=args.acceleration, grace_s=args.grace, reference_level=args.reference_level,
+        observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3, K_D=args.kd,
+    )
+    _write_csv(args.out, ["start_s", "end_s", "peak_residual_Nm", "link"],
+               [events.start_s, events.end_s, events.peak_Nm, events.link], args.overwrite)
+    res = _json_safe({"model_file": args.model, "data": args.data, "calibration_log": args.calibrate, **metrics})
+    print(json.dumps(res, indent=2))
+    if args.json:
+        _write_json(args.json, res, args.overwrite)
+    print(f"[lgp] {len(events)} contact event(s) in {len(log)} samples; wrote {args.out}", file=sys.stderr)
+    return 0
+
+
 EPILOG_DEMO = """examples:
   lgp demo                 # full study (about 5-8 minutes on 2 cores), report in demo/
   lgp demo --quick         # reduced sizes (under 2 minutes)
@@ -253,6 +311,39 @@ def build_parser() -> argparse.ArgumentParser:
     ob.add_argument("--json", help="also write the metrics to this JSON file")
     ob.add_argument("--overwrite", action="store_true", help="replace existing output files")
     ob.set_defaults(func=_observe)
+
+    de = sub.add_parser("detect", help="detect contacts and collisions from a momentum observer's residual", epilog=EPILOG_DETECT,
+                        formatter_class=raw)
+    de.add_argument("model", help="model file from lgp fit (lgp, ls or pcls)")
+    de.add_argument("data", help="log file (.csv or .npz)")
+    de.add_argument("--threshold", choices=("fixed", "adaptive", "bound"), default="adaptive",
+                    help="fixed (--levels or --calibrate), adaptive (kappa sqrt(Sigma_tau + noise) + floor; default) or bound (Theorem 1 / Lemma 1)")
+    de.add_argument("--levels", help="fixed thresholds per joint [Nm], e.g. 5,5,4,3,2,2,1")
+    de.add_argument("--kappa", type=float, default=5.0, help="adaptive: standard deviations kappa (default 5)")
+    de.add_argument("--floor", type=float, default=0.0, help="adaptive / bound: added to every joint's threshold [Nm] (default 0)")
+    de.add_argument("--noise", type=float, help="torque-noise variance [Nm^2] (default: the L-GP's noise_tau; needed for adaptive on ls/pcls)")
+    de.add_argument("--delta", type=float, default=0.01, help="bound: violation probability (default 0.01)")
+    de.add_argument("--calibrate", metavar="FREE_LOG", help="a contact-free log: fixed levels, or per-joint scales, from it")
+    de.add_argument("--margin", type=float, default=1.2, help="calibration margin over the largest free-motion level (default 1.2)")
+    de.add_argument("--debounce", type=int, default=1, help="consecutive significant samples before a contact (default 1)")
+    de.add_argument("--release", type=float, default=1.0, help="a contact ends below release x threshold (hysteresis; default 1)")
+    de.add_argument("--acceleration", choices=("estimate", "measured"), default="measured",
+                    help="Sigma_tau (adaptive gain and threshold) at the log's ddq (default) or at the observer's own "
+                         "estimate, which lags at a contact's onset (what an online detector without ddq has)")
+    de.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="classical/L-GP MO or PD-MO (default mo)")
+    de.add_argument("--gain", choices=("static", "adaptive"), default="static", help="static or covariance-adaptive (lgp)")
+    de.add_argument("--k-static", type=float, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
+    de.add_argument("--k1", type=float, default=20.0, help="adaptive gain K1 (default 20)")
+    de.add_argument("--k2", type=float, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
+    de.add_argument("--k3", type=float, default=20.0, help="adaptive gain K3 (default 20)")
+    de.add_argument("--kd", type=float, default=20.0, help="PD-MO derivative gain K_D (default 20)")
+    de.add_argument("--grace", type=float, default=0.5, help="scores: a detection up to this long after a contact's end counts [s] (default 0.5)")
+    de.add_argument("--reference-level", type=float, default=0.1,
+                    help="scores from tau_ext columns: contact where |tau_ext| exceeds this [Nm] (default 0.1)")
+    de.add_argument("--out", default="events.csv", help="events CSV to write (default events.csv)")
+    de.add_argument("--json", help="also write the metrics to this JSON file")
+    de.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    de.set_defaults(func=_detect)
     return p
 
 

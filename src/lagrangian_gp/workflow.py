@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: MIT
-r"""Fit, predict, evaluate and observe on logged robot data: the Python API behind
-``lgp fit / predict / evaluate / observe`` (``docs/cli.md``).
+r"""Fit, predict, evaluate, observe and detect on logged robot data: the Python API behind
+``lgp fit / predict / evaluate / observe / detect`` (``docs/cli.md``).
 
 Model kinds (``fit_logs(kind=...)``, the CLI's ``--model``):
 
@@ -28,6 +28,15 @@ from . import bounds
 from .baselines.identification import least_squares, physically_consistent_least_squares, ripple_periods
 from .baselines.segp import fit_segp
 from .data.logs import RobotLog, load_log, load_logs
+from .detection import (
+    AdaptiveThreshold,
+    BoundThreshold,
+    ContactDetector,
+    FixedThreshold,
+    contact_events,
+    reference_events,
+    score_events,
+)
 from .errors import DataError, OptionError
 from .fitting import fit, fit_sparse
 from .io import load
@@ -48,6 +57,8 @@ __all__ = [
     "evaluate_log",
     "observe_log",
     "create_observer",
+    "create_detector",
+    "detect_log",
     "training_indices",
 ]
 
@@ -273,3 +284,71 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
         metrics["bound_mean"] = float(np.mean(bound))
         metrics["within_bound_frac"] = float(np.mean(np.linalg.norm(err, axis=1) <= bound))
     return r, bound, metrics
+
+
+THRESHOLDS = ("fixed", "adaptive", "bound")
+
+
+def create_detector(model, *, threshold: str = "adaptive", levels=None, kappa: float = 5.0, floor: float = 0.0, noise=None,
+                    delta: float = 0.01, calibration: RobotLog | None = None, margin: float = 1.2, debounce: int = 1,
+                    release: float = 1.0, sample_time: float = 1e-3, acceleration: str = "measured", **observer_options):
+    """The contact detector the CLI's options name (``lagrangian_gp.detection``): ``threshold``
+    ``"fixed"`` (:class:`FixedThreshold`: ``levels`` [Nm], or calibrated on ``calibration``),
+    ``"adaptive"`` (:class:`AdaptiveThreshold` κ = ``kappa``, ``floor``, ``noise``) or ``"bound"``
+    (:class:`BoundThreshold`, ``delta``), on the observer of :func:`create_observer`
+    (``observer_options``). With a ``calibration`` log (contact-free), a fixed threshold is set
+    from it and an adaptive or bound threshold gets per-joint scales from it, ``margin`` above
+    the largest free-motion level. ``acceleration``: where Σ_τ is evaluated, for the adaptive
+    gain and the threshold alike: ``"estimate"`` (the observer's, online) or ``"measured"``
+    (the log's q̈)."""
+    if threshold not in THRESHOLDS:
+        raise OptionError(f"threshold must be one of {THRESHOLDS}, got {threshold!r}.")
+    obs = create_observer(model, acceleration=acceleration, **observer_options)
+    measured = acceleration == "measured"
+    if calibration is not None and calibration.contact is not None and np.any(calibration.contact > 0):
+        raise DataError(f"{calibration.source}: the calibration log must be contact-free, but its contact column marks "
+                        f"{int(np.sum(calibration.contact > 0))} samples.")
+    kw = dict(sample_time=sample_time, debounce=debounce, release=release, measured_acceleration=measured)
+    cal_args = () if calibration is None else (calibration.t, calibration.q, calibration.dq, calibration.tau)
+    if threshold == "fixed":
+        if levels is None and calibration is None:
+            raise OptionError("the fixed threshold needs its levels (--levels L1,..,LN [Nm]) or a contact-free log to calibrate them on (--calibrate FREE_LOG).")
+        thr = (FixedThreshold(levels) if calibration is None
+               else FixedThreshold.calibrate(obs, *cal_args, calibration.ddq, margin=margin, debounce=debounce))
+        return ContactDetector(obs, thr, **kw)
+    thr = AdaptiveThreshold(kappa, floor, noise=noise) if threshold == "adaptive" else BoundThreshold(delta, noise=noise, floor=floor)
+    det = ContactDetector(obs, thr, **kw)
+    if calibration is not None:
+        det = det.calibrate(*cal_args, calibration.ddq, margin=margin)
+    return det
+
+
+def detect_log(model, log: RobotLog, *, grace_s: float = 0.5, reference_level: float = 0.1, **detector_options):
+    """Run a contact detector (:func:`create_detector`) over a log.
+
+    Returns ``(events, output, metrics)``: the detected :class:`~lagrangian_gp.detection.Events`,
+    the per-sample :class:`~lagrangian_gp.detection.DetectorOutput`, and the metrics: event
+    counts and rates and, when the log has a ``contact`` label or ``tau_ext`` columns, the scores
+    of :func:`~lagrangian_gp.detection.score_events` against them (grace ``grace_s`` after each
+    contact; a ``tau_ext`` reference marks contact where ‖τ_ext‖ > ``reference_level`` Nm).
+    """
+    sample_time = detector_options.pop("sample_time", log.sample_time)
+    det = create_detector(model, sample_time=sample_time, **detector_options)
+    out = det.run(log.t, log.q, log.dq, log.tau, log.ddq)
+    events = contact_events(log.t, out.contact, out.link, out.r)
+    minutes = float(log.t[-1] - log.t[0]) / 60.0
+    metrics = {
+        "model": model.kind,
+        "detector": det.describe(),
+        "n_samples": int(len(log)),
+        "duration_s": float(log.t[-1] - log.t[0]),
+        "n_events": int(len(events)),
+        "events_per_min": len(events) / minutes if minutes > 0 else float("nan"),
+        "invalid_samples": int(np.sum(~np.asarray(out.valid))),
+    }
+    if log.contact is not None or log.tau_ext is not None:
+        ref = reference_events(log.t, contact=log.contact, tau_ext=log.tau_ext, level=reference_level)
+        sc = score_events(log.t, events, ref, grace_s=grace_s)
+        metrics["reference"] = "contact column" if log.contact is not None else f"tau_ext (contact where |tau_ext| > {reference_level:g} Nm)"
+        metrics["scores"] = {k: v for k, v in sc.items() if not isinstance(v, np.ndarray)}
+    return events, out, metrics

@@ -75,6 +75,12 @@ class AbstractGain(eqx.Module):
         estimate and the measured acceleration (``None`` when not given)."""
 
     @abc.abstractmethod
+    def matrix_from_covariance(self, Sigma):
+        """The gain matrix (n, n) given the posterior torque covariance Σ_τ at the state
+        (traceable; ``Sigma`` is ignored by a gain without ``needs_covariance``). Lets a caller
+        that needs Σ_τ itself (the contact detector) compute it once for both."""
+
+    @abc.abstractmethod
     def log_matrices(self, model, q, dq, ddq):
         """The gains (T, n, n) of a whole log when they do not depend on the observer's state
         (computed in one batch), else ``None`` (the observer evaluates :meth:`matrix` per step)."""
@@ -99,6 +105,9 @@ class StaticGain(AbstractGain):
         return False
 
     def matrix(self, model, q, dq, ddq_estimate, ddq_measured):
+        return self.K
+
+    def matrix_from_covariance(self, Sigma):
         return self.K
 
     def log_matrices(self, model, q, dq, ddq):
@@ -135,7 +144,10 @@ class CovarianceAdaptiveGain(AbstractGain):
 
     def matrix(self, model, q, dq, ddq_estimate, ddq_measured):
         ddq = ddq_measured if self.measured_acceleration else ddq_estimate
-        return adaptive_gain(model.torque_covariance_at(q, dq, ddq), self.K1, self.K2, self.K3)
+        return self.matrix_from_covariance(model.torque_covariance_at(q, dq, ddq))
+
+    def matrix_from_covariance(self, Sigma):
+        return adaptive_gain(Sigma, self.K1, self.K2, self.K3)
 
     def log_matrices(self, model, q, dq, ddq):
         if not self.measured_acceleration:

@@ -124,12 +124,15 @@ class AbstractMomentumObserver(eqx.Module):
         z = jnp.zeros_like(q0)
         return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=p, r=z, s=z)
 
-    def step(self, state: ObserverState, t, q, dq, tau_m, ddq=None, gain=None):
+    def step(self, state: ObserverState, t, q, dq, tau_m, ddq=None, gain=None, terms=None):
         """One sample: ``(state, t_k, q_k, dq_k, tau_m_k) -> (state, output)``, pure and jittable.
 
         ``ddq``: measured acceleration (only for a gain with ``measured_acceleration``). ``gain``:
-        a precomputed gain for this sample (used by :meth:`run`). A sample with NaN/inf or with
-        ``t_k <= t_{k-1}`` is rejected: the state is held and ``output.valid`` is False.
+        a precomputed gain for this sample (used by :meth:`run`). ``terms``: the model terms
+        ``(M̂, p, η̂, n̂)`` of this sample as ``model.observer_terms`` returns them (at zeros for
+        a non-finite q or dq), when the caller has computed them already (the contact detector).
+        A sample with NaN/inf or with ``t_k <= t_{k-1}`` is rejected: the state is held and
+        ``output.valid`` is False.
         For online use, jit it once: ``step = jax.jit(lambda *a: observer.step(*a))``.
         """
         n = self.n_dof
@@ -145,7 +148,7 @@ class AbstractMomentumObserver(eqx.Module):
         q_, dq_ = (jnp.where(ok, a, jnp.zeros_like(a)) for a in (q, dq))
         ddq_ = None if ddq is None else jnp.where(ok, ddq, jnp.zeros_like(ddq))
         # the model terms (M̂, p, η̂, n̂); robots and L-GPs share mechanics.observer_terms
-        M, p, eta, n_hat = self.model.observer_terms(q_, dq_)
+        M, p, eta, n_hat = self.model.observer_terms(q_, dq_) if terms is None else terms
         return self._update(state, t, tau_m, M, p, eta, n_hat, ok, q_, dq_, ddq_, gain)
 
     def _gain_at(self, q, dq, tau_m, r, M, n_hat, ddq_measured):
@@ -169,8 +172,19 @@ class AbstractMomentumObserver(eqx.Module):
         out = ObserverOutput(r=new.r, ddq=jnp.where(ok, ddq_hat, jnp.nan), gain=K, valid=ok)
         return new, out
 
-    def run(self, t, q, dq, tau_m, ddq=None) -> ObserverOutput:
+    def log_terms(self, q, dq):
+        """The model terms (M̂, p, η̂, n̂) of a whole log (each (T, …)), batched in chunks: they
+        do not depend on the observer's state or gain, so observers on one model can share them
+        (``run(..., terms=...)``)."""
+        return _batch_terms(self, jnp.asarray(q, dtype=jnp.float64), jnp.asarray(dq, dtype=jnp.float64))
+
+    def run(self, t, q, dq, tau_m, ddq=None, gains=None, terms=None) -> ObserverOutput:
         """Process a whole log with ``lax.scan``: outputs (T, …); r = 0 at the first sample.
+
+        ``gains``: the gain matrices (T, n, n) of every sample when computed already (several
+        observers or detectors on one log share one batch of posterior covariances); default:
+        the gain's own (``gain.log_matrices``, or per step). ``terms``: :meth:`log_terms` of this
+        log, when computed already by an observer on the same model.
 
         Raises:
             DataError: on shape mismatches, NaN/inf samples or time stamps that do not strictly
@@ -179,7 +193,7 @@ class AbstractMomentumObserver(eqx.Module):
         """
         n = self.n_dof
         arrs = {"q": q, "dq": dq, "tau_m": tau_m}
-        if self.gain.needs_measured_acceleration:
+        if self.gain.needs_measured_acceleration and gains is None:
             if ddq is None:
                 raise DataError("this gain uses the measured acceleration: pass the log's ddq to run().")
             arrs["ddq"] = ddq
@@ -202,9 +216,17 @@ class AbstractMomentumObserver(eqx.Module):
         bad = np.flatnonzero(np.diff(t) <= 0)
         if bad.size:
             raise DataError(f"time stamps must strictly increase; t[{bad[0] + 1}] = {t[bad[0] + 1]} <= t[{bad[0]}] = {t[bad[0]]}.")
-        K_all = self.gain.log_matrices(self.model, arrs["q"], arrs["dq"], arrs["ddq"]) if "ddq" in arrs else None
+        if gains is not None:
+            K_all = jnp.asarray(gains, dtype=jnp.float64)
+            if K_all.shape != (T, n, n):
+                raise DataError(f"gains must have shape (T, n, n) = ({T}, {n}, {n}) to match t; got {K_all.shape}.")
+        else:
+            K_all = self.gain.log_matrices(self.model, arrs["q"], arrs["dq"], arrs["ddq"]) if "ddq" in arrs else None
         q_, dq_, tau_ = (jnp.asarray(arrs[k]) for k in ("q", "dq", "tau_m"))
-        terms = _batch_terms(self, q_, dq_)  # state-independent model terms, batched
+        if terms is None:
+            terms = _batch_terms(self, q_, dq_)  # state-independent model terms, batched
+        elif len(terms) != 4 or any(jnp.shape(a)[:1] != (T,) for a in terms):
+            raise DataError(f"terms must be the 4 arrays of log_terms(q, dq) for this log's {T} samples.")
         return _scan(self, jnp.asarray(t), q_, dq_, tau_, K_all, *terms)
 
 

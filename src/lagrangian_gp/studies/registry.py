@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bounds_study, efficiency, iiwa_identification, iiwa_observers, observer_two_link, soft_robot, two_link
+from . import bounds_study, detection, efficiency, iiwa_identification, iiwa_observers, observer_two_link, soft_robot, two_link
 
 
 def _two_link(fn):
@@ -41,6 +41,7 @@ REGISTRY = {
     "fig8": ("soft robot: validation step responses for other amplitudes", soft_robot.run_fig8),
     "fig11": ("simulated iiwa: gripper disturbance estimates of joints 4-7 with bands and bounds", iiwa_observers.run_fig11),
     "fig12": ("simulated iiwa: accuracy and timings of LS, SE-GP, L-GP over data sizes, and the sparse L-GP", efficiency.run_fig12),
+    "detection": ("simulated iiwa: contact detection with fixed, uncertainty-adaptive and certified thresholds", detection.run_detection),
 }
 
 

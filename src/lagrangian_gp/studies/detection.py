@@ -1,0 +1,538 @@
+# SPDX-License-Identifier: MIT
+r"""Contact and collision detection on the simulated iiwa (``lgp reproduce detection``).
+
+Set-up (the demo's simulator, validation trajectory and models:
+:func:`~lagrangian_gp.studies.iiwa_identification.iiwa_study`):
+
+* **Motion.** The 30 s validation trajectory played at speed factors 1.0, 1.1, 1.2, 1.3
+  (q(s·t), velocities ×s, accelerations ×s²) from staggered phases, in 30 s runs at 1 kHz: the
+  faster runs leave the states the models were fitted on.
+* **Contacts** (:func:`generate_contacts`, seeded): a force F(t)·u at a point of a random link
+  3-7 (1-based; on the segment to the next joint, 6 cm off its axis) in a uniformly random
+  direction u (fixed in the world), τ_ext = J_link(q)ᵀ F (pinocchio, at the reference
+  configuration: the tracking error under the largest push is below 0.01 rad). Two kinds:
+  **collisions**, half-sines of 20-100 ms, and **pushes**, ramp (0.1-0.3 s) - hold - ramp
+  (0.1 s) of 0.5-3 s; peak forces log-uniform in 2-40 N; 2/3 collisions; the first at 1 s,
+  then gaps of 0.6-1.0 s. The log's ``contact`` label is the link (0 = none).
+* **Runs.** Calibration: the identification study's validation log (1.0×, contact-free).
+  False alarms: a contact-free run of ≥ 5 min (10 runs of 30 s). Detection: 11 contact runs of
+  30 s (≥ 200 events). Small (tests): 2 free runs and 3 contact runs of 6 s.
+* **Detectors** {``nominal_mo`` (vendor model), ``param_mo`` (PC-LS), ``lgp_mo_static``,
+  ``lgp_mo_adaptive``, ``lgp_pdmo_adaptive``} × {``fixed`` (calibrated per joint on the
+  calibration log, margin 1.2), ``adaptive`` (κ = 5, floor 0, σ²_n = the sensor's 0.04 Nm²),
+  ``adaptive_cal`` (the same with per-joint scales calibrated on the calibration log, margin
+  1.2: the information the fixed threshold gets), ``bound`` (Lemma 1, δ = 0.01, one hour of
+  states)}; Table II gains; debounce 2 samples, release at 0.8 θ. A parametric model has no covariance: its adaptive threshold is κ·√(g₂σ²_n),
+  constant, and it has no bound threshold. Σ_τ is evaluated at the logged (filtered)
+  acceleration every 10th sample and interpolated linearly between (the adaptive gains and the
+  thresholds share it; the streaming detector evaluates it at every sample).
+* **Scores** (:func:`lagrangian_gp.detection.score_events`, grace 0.5 s after a contact's end;
+  from 0.5 s to the last 0.1 s of each log): at each detector's setting, and at **zero false
+  alarms over the free run** (the threshold scaled by the smallest factor with no alarm there):
+  detection rate per force bin (2-4, 4-8, 8-16, 16-40 N), false alarms per minute, delay from
+  the contact's onset (median, p95), isolation accuracy, and F₉₀, the smallest peak force F such
+  that ≥ 90 % of the collisions (pushes, all) with peak ≥ F are detected (over at least 10
+  events); an ROC over the threshold scale.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..detection import (
+    AdaptiveThreshold,
+    BoundThreshold,
+    ContactDetector,
+    FixedThreshold,
+    contact_events,
+    decide,
+    reference_events,
+    score_events,
+)
+from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
+from .common import progress
+from .iiwa_identification import IiwaConfig, iiwa_study
+from .iiwa_sim import FLANGE_OFFSET
+
+__all__ = [
+    "DetectionConfig",
+    "Contact",
+    "generate_contacts",
+    "contact_torques",
+    "detection_logs",
+    "detection_study",
+    "run_detection",
+    "OBSERVERS",
+    "THRESHOLDS",
+    "detection_markdown",
+]
+
+OBSERVERS = ("nominal_mo", "param_mo", "lgp_mo_static", "lgp_mo_adaptive", "lgp_pdmo_adaptive")
+THRESHOLDS = ("fixed", "adaptive", "adaptive_cal", "bound")
+LABELS = {
+    "nominal_mo": "vendor MO",
+    "param_mo": "PC-LS MO",
+    "lgp_mo_static": "static L-GP MO",
+    "lgp_mo_adaptive": "Σ-adapt. L-GP MO",
+    "lgp_pdmo_adaptive": "Σ-adapt. L-GP PD-MO",
+}
+FORCE_BINS = (2.0, 4.0, 8.0, 16.0, 40.0)
+SENSOR_NOISE_VAR = 0.04  # the simulated torque sensor: 0.2 Nm standard deviation
+
+
+@dataclasses.dataclass(frozen=True)
+class DetectionConfig:
+    seed: int = 0
+    small: bool = False
+    run_s: float = 30.0
+    n_free: int = 10
+    n_contact: int = 11
+    speeds: tuple = (1.0, 1.1, 1.2, 1.3)
+    collision_frac: float = 2.0 / 3.0
+    force_N: tuple = (2.0, 40.0)
+    collision_s: tuple = (0.02, 0.1)
+    push_s: tuple = (0.5, 3.0)
+    gap_s: tuple = (0.6, 1.0)
+    first_s: float = 1.0
+    cov_stride: int = 10
+    kappa: float = 5.0
+    margin: float = 1.2
+    debounce: int = 2
+    release: float = 0.8
+    delta: float = 0.01
+    grace_s: float = 0.5
+    startup_s: float = 0.5
+    n_scales: int = 41
+
+    def sized(self) -> DetectionConfig:
+        if not self.small:
+            return self
+        return dataclasses.replace(self, run_s=6.0, n_free=2, n_contact=3, cov_stride=20, n_scales=13)
+
+
+# ----------------------------------------------------------------------------- contacts
+@dataclasses.dataclass(frozen=True)
+class Contact:
+    """One external force: on link ``link`` (1-based joint whose body it touches) at ``point``
+    (3,) in that joint's frame, along the world direction ``direction`` (unit), with profile
+    ``kind`` (``"collision"``: half-sine; ``"push"``: ramp-hold-ramp) from ``onset_s`` for
+    ``duration_s``, peak ``peak_N``; ``ramp_s`` is a push's rise time."""
+
+    link: int
+    point: tuple
+    direction: tuple
+    kind: str
+    onset_s: float
+    duration_s: float
+    peak_N: float
+    ramp_s: float = 0.0
+
+    def force(self, t):
+        """|F(t)| [N] at times t (zero outside the contact)."""
+        t = np.asarray(t, dtype=np.float64) - self.onset_s
+        inside = (t >= 0) & (t <= self.duration_s)
+        if self.kind == "collision":
+            f = np.sin(np.pi * np.clip(t, 0, self.duration_s) / self.duration_s)
+        else:
+            down = 0.1
+            f = np.minimum(np.clip(t / self.ramp_s, 0, 1), np.clip((self.duration_s - t) / down, 0, 1))
+        return np.where(inside, self.peak_N * f, 0.0)
+
+
+def _link_segments(model):
+    """Per joint k (1-based): the segment from its origin to the next joint (the flange for the
+    last), in its own frame."""
+    import pinocchio as pin
+
+    segs = {}
+    for k in range(1, model.njoints):
+        if k + 1 < model.njoints:
+            segs[k] = np.asarray(model.jointPlacements[k + 1].translation, dtype=float)
+        else:
+            fl = [f for f in model.frames if f.parentJoint == k and f.type == pin.FrameType.BODY]
+            z = max([abs(float(f.placement.translation[2])) for f in fl] + [FLANGE_OFFSET])
+            segs[k] = np.array([0.0, 0.0, z + 0.03])
+    return segs
+
+
+def generate_contacts(rng, t_end: float, model, cfg: DetectionConfig, links=(3, 4, 5, 6, 7)) -> list[Contact]:
+    """Contacts one after the other from ``cfg.first_s`` until ``t_end`` (module docstring)."""
+    segs = _link_segments(model)
+    out, t = [], cfg.first_s
+    while True:
+        kind = "collision" if rng.uniform() < cfg.collision_frac else "push"
+        dur = rng.uniform(*(cfg.collision_s if kind == "collision" else cfg.push_s))
+        if t + dur > t_end:
+            break
+        link = int(rng.choice(links))
+        seg = segs[link]
+        axis = seg / max(np.linalg.norm(seg), 1e-12)
+        radial = rng.standard_normal(3)
+        radial -= axis * (radial @ axis)
+        radial /= np.linalg.norm(radial)
+        point = rng.uniform(0.2, 1.0) * seg + 0.06 * radial
+        u = rng.standard_normal(3)
+        u /= np.linalg.norm(u)
+        peak = float(np.exp(rng.uniform(*np.log(cfg.force_N))))
+        ramp = rng.uniform(0.1, 0.3) if kind == "push" else 0.0
+        out.append(Contact(link, tuple(point), tuple(u), kind, float(t), float(dur), peak, float(ramp)))
+        t += dur + rng.uniform(*cfg.gap_s)
+    return out
+
+
+def contact_torques(model, t, q, contacts) -> tuple[np.ndarray, np.ndarray]:
+    """τ_ext (T, n) = Σ J_point(q)ᵀ F(t) of the contacts (pinocchio: the local joint Jacobian,
+    J_p = J_v − [p]× J_ω, and the force in the joint frame) and the label (T,): the link of the
+    active contact, 0 = none."""
+    import pinocchio as pin
+
+    t = np.asarray(t, dtype=np.float64)
+    T, n = q.shape
+    tau = np.zeros((T, n))
+    label = np.zeros(T, dtype=int)
+    data = model.createData()
+    for c in contacts:
+        idx = np.flatnonzero((t >= c.onset_s) & (t <= c.onset_s + c.duration_s))
+        f = c.force(t[idx])
+        p = np.asarray(c.point)
+        px = np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
+        for i, fi in zip(idx, f):
+            pin.forwardKinematics(model, data, q[i])
+            J = pin.computeJointJacobian(model, data, q[i], c.link)  # local frame, rows (v, ω)
+            Jp = J[:3] - px @ J[3:]
+            R = data.oMi[c.link].rotation
+            tau[i] += Jp.T @ (R.T @ (fi * np.asarray(c.direction)))
+        label[idx] = c.link
+    return tau, label
+
+
+# ----------------------------------------------------------------------------- the runs
+def _reference(st, speed: float, phase_s: float, duration_s: float, rate_hz: float):
+    t = np.arange(int(round(duration_s * rate_hz))) / rate_hz
+    q, dq, ddq = st.validation.evaluate(phase_s + speed * t)
+    return t, q, speed * dq, speed**2 * ddq
+
+
+def _trim(L: dict, edge: int = 100) -> dict:
+    """Drop the last 0.1 s: the zero-phase filter's end transient corrupts the derived q̇ there."""
+    T = len(L["t"])
+    return {k: (v[:-edge] if isinstance(v, np.ndarray) and v.shape[:1] == (T,) else v) for k, v in L.items()}
+
+
+@functools.lru_cache(maxsize=2)
+def detection_logs(cfg: DetectionConfig) -> dict:
+    """The simulated runs: ``calibration`` (one log), ``free`` and ``contact`` (lists); each log
+    has the simulator's signals, ``tau_ext``, the ``contact`` label, its ``speed`` and, for the
+    contact runs, its ``contacts``."""
+    cfg = cfg.sized()
+    st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small))
+    rate = st.cfg.rate_hz
+    rng = np.random.default_rng(cfg.seed + 7100)
+    period = st.validation.period
+    cal = dict(_trim(st.logs["val"]))
+    cal["contact"] = np.zeros(len(cal["t"]), dtype=int)
+    cal["speed"] = 1.0
+    logs = {"calibration": cal, "free": [], "contact": []}
+    for kind, n_runs, seed0 in (("free", cfg.n_free, 300), ("contact", cfg.n_contact, 600)):
+        for i in range(n_runs):
+            speed = cfg.speeds[i % len(cfg.speeds)]
+            phase = float(rng.uniform(0, period))
+            t, q, dq, ddq = _reference(st, speed, phase, cfg.run_s, rate)
+            contacts = generate_contacts(rng, cfg.run_s - 0.5, st.sim.model, cfg) if kind == "contact" else []
+            ext, label = contact_torques(st.sim.model, t, q, contacts)
+            L = _trim(st.sim.simulate(t, q, dq, ddq, tau_ext=ext, seed=cfg.seed + seed0 + i))
+            L["contact"], L["speed"], L["contacts"] = label[: len(L["t"])], speed, contacts
+            logs[kind].append(L)
+        progress("detection", f"simulated {n_runs} {kind} runs of {cfg.run_s:g} s", st.t0)
+    return logs
+
+
+def _interp_cov(model, L, stride):
+    """Σ_τ at the logged states every ``stride``-th sample (and the last), linearly interpolated."""
+    T = len(L["t"])
+    k = np.unique(np.r_[np.arange(0, T, stride), T - 1])
+    S = np.asarray(model.torque(L["q"][k], L["dq"][k], L["ddq"][k]).cov)
+    w = np.interp(np.arange(T), k, np.arange(len(k)))
+    i0 = np.minimum(np.floor(w).astype(int), len(k) - 2)
+    a = (w - i0)[:, None, None]
+    return (1 - a) * S[i0] + a * S[i0 + 1]
+
+
+def _observers(st):
+    model = st.lgp
+    return {
+        "nominal_mo": MomentumObserver(st.sim.vendor_chain()),
+        "param_mo": MomentumObserver(st.pcls.to_chain()),
+        "lgp_mo_static": MomentumObserver(model),
+        "lgp_mo_adaptive": MomentumObserver(model, CovarianceAdaptiveGain(measured_acceleration=True)),
+        "lgp_pdmo_adaptive": PDMomentumObserver(model, CovarianceAdaptiveGain(measured_acceleration=True)),
+    }
+
+
+def _observe_log(st, obs, L, cfg):
+    """Every observer's output on one log, sharing the L-GP's terms and one Σ_τ."""
+    Sigma = _interp_cov(st.lgp, L, cfg.cov_stride)
+    args = (L["t"], L["q"], L["dq"], L["tau"])
+    terms = obs["lgp_mo_static"].log_terms(L["q"], L["dq"])
+    outs = {}
+    for name, o in obs.items():
+        kw = {}
+        if o.model is st.lgp:
+            kw["terms"] = terms
+            if o.gain.needs_covariance:
+                kw["gains"] = jax.vmap(o.gain.matrix_from_covariance)(jnp.asarray(Sigma))
+        outs[name] = o.run(*args, L["ddq"], **kw)
+    return outs, Sigma
+
+
+def _window(L, cfg):
+    t = L["t"]
+    return slice(int(np.searchsorted(t, cfg.startup_s)), len(t))
+
+
+@functools.lru_cache(maxsize=2)
+def detection_study(cfg: DetectionConfig) -> dict:
+    """Run every detector over every log; returns per detector and log the residual and the
+    threshold inside the scoring window (float32), plus the logs' references."""
+    cfg = cfg.sized()
+    st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small))
+    logs = detection_logs(cfg)
+    obs = _observers(st)
+    Ts = 1.0 / st.cfg.rate_hz
+    common = dict(sample_time=Ts, debounce=cfg.debounce, release=cfg.release)
+    # calibration: the fixed thresholds, and the per-joint scale of the adaptive ones
+    cal = logs["calibration"]
+    outs, Sigma = _observe_log(st, obs, cal, cfg)
+    dets = {}
+    for name, o in obs.items():
+        lgp = o.model is st.lgp
+        kw = dict(common, measured_acceleration=True) if lgp else common
+        fixed = FixedThreshold.from_residual(np.asarray(outs[name].r)[1:], margin=cfg.margin, debounce=cfg.debounce)
+        dets[(name, "fixed")] = ContactDetector(o, fixed, **kw)
+        adaptive = ContactDetector(o, AdaptiveThreshold(cfg.kappa, 0.0, noise=SENSOR_NOISE_VAR), **kw)
+        dets[(name, "adaptive")] = adaptive
+        dets[(name, "adaptive_cal")] = adaptive.calibrate(cal["t"], cal["q"], cal["dq"], cal["tau"], cal["ddq"], margin=cfg.margin,
+                                                          observer_output=outs[name], covariance=Sigma)
+        if lgp:
+            dets[(name, "bound")] = ContactDetector(o, BoundThreshold(cfg.delta, noise=SENSOR_NOISE_VAR), **kw)
+    progress("detection", "calibrated the fixed thresholds on the calibration log", st.t0)
+    res = {key: {"free": [], "contact": [], "calibration": None} for key in dets}
+    refs = {"free": [], "contact": []}
+    todo = [("calibration", cal, outs, Sigma)] + [(kind, L, None, None) for kind in ("free", "contact") for L in logs[kind]]
+    for i, (kind, L, outs, Sigma) in enumerate(todo):
+        if outs is None:
+            outs, Sigma = _observe_log(st, obs, L, cfg)
+        w = _window(L, cfg)
+        for (name, thr), det in dets.items():
+            d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[name], covariance=Sigma)
+            item = (np.asarray(d.r)[w].astype(np.float32), np.asarray(d.threshold)[w].astype(np.float32))
+            if kind == "calibration":
+                res[(name, thr)]["calibration"] = item
+            else:
+                res[(name, thr)][kind].append(item)
+        if kind != "calibration":
+            refs[kind].append(reference_events(L["t"][w], contact=L["contact"][w], tau_ext=L["tau_ext"][w]))
+        progress("detection", f"{kind} log {i}: {len(dets)} detectors", st.t0)
+    return {"cfg": cfg, "logs": logs, "res": res, "refs": refs, "describe": {k: d.describe() for k, d in dets.items()}, "dt": Ts}
+
+
+# ----------------------------------------------------------------------------- scoring
+def _events(t, r, th, scale, cfg):
+    c, lk = decide(r, th * scale, debounce=cfg.debounce, release=cfg.release)
+    return contact_events(t, c, lk, r)
+
+
+def _zero_fa_scale(items, cfg):
+    """The smallest threshold factor with no alarm on the given logs: the largest ratio that
+    holds for ``debounce`` samples on any joint."""
+    s = 0.0
+    for r, th in items:
+        ratio = np.abs(r.astype(np.float64)) / th.astype(np.float64)
+        win = ratio.copy()
+        for m in range(1, cfg.debounce):
+            win[m:] = np.minimum(win[m:], ratio[:-m])
+        s = max(s, float(win[cfg.debounce - 1 :].max()))
+    return s
+
+
+def _score(study, key, scale):
+    """Scores of detector ``key`` with its threshold × ``scale``: free-run false alarms and the
+    contact runs' per-event outcomes."""
+    cfg, logs, res = study["cfg"], study["logs"], study["res"][key]
+    fa, minutes = 0, 0.0
+    for L, (r, th) in zip(logs["free"], res["free"]):
+        t = L["t"][_window(L, cfg)]
+        ev = _events(t, r, th, scale, cfg)
+        fa += len(ev)
+        minutes += (t[-1] - t[0]) / 60.0
+    per = {"detected": [], "delay_s": [], "link": [], "ref_link": [], "force": [], "kind": []}
+    fa_c, min_c = 0, 0.0
+    for L, (r, th), ref in zip(logs["contact"], res["contact"], study["refs"]["contact"]):
+        t = L["t"][_window(L, cfg)]
+        sc = score_events(t, _events(t, r, th, scale, cfg), ref, grace_s=cfg.grace_s)
+        onsets = {c.onset_s: c for c in L["contacts"]}
+        cs = [min(onsets.values(), key=lambda c: abs(c.onset_s - ts)) for ts in ref.start_s]
+        per["detected"] += sc["detected"].tolist()
+        per["delay_s"] += sc["delay_s"].tolist()
+        per["link"] += sc["link"].tolist()
+        per["ref_link"] += ref.link.tolist()
+        per["force"] += [c.peak_N for c in cs]
+        per["kind"] += [c.kind for c in cs]
+        fa_c += sc["false_alarms"]
+        min_c += sc["free_minutes"]
+    per = {k: np.asarray(v) for k, v in per.items()}
+    return {"fa_free": fa, "free_min": minutes, "fa_contact": fa_c, "contact_free_min": min_c, "per": per}
+
+
+def _force90(force, detected, min_tail: int = 10) -> float:
+    """The smallest F such that ≥ 90 % of the events with peak ≥ F are detected (tails of at
+    least ``min_tail`` events); inf when no such tail."""
+    order = np.argsort(force)
+    f, d = force[order], detected[order].astype(float)
+    tail_rate = np.cumsum(d[::-1])[::-1] / np.arange(len(d), 0, -1)
+    ok = (tail_rate >= 0.9) & (np.arange(len(d), 0, -1) >= min_tail)
+    return float(f[np.argmax(ok)]) if ok.any() else float("inf")
+
+
+def _summary(sc, prefix=""):
+    per = sc["per"]
+    hit = per["detected"].astype(bool)
+    out = {}
+    bins = np.digitize(per["force"], FORCE_BINS[1:-1])
+    out[f"detection_rate_bins{prefix}_1"] = [float(hit[bins == b].mean()) if np.any(bins == b) else float("nan") for b in range(len(FORCE_BINS) - 1)]
+    for kind in ("collision", "push"):
+        sel = per["kind"] == kind
+        out[f"detection_rate_{kind}{prefix}_1"] = float(hit[sel].mean()) if sel.any() else float("nan")
+        out[f"force90_{kind}{prefix}_N"] = _force90(per["force"][sel], hit[sel])
+    out[f"detection_rate_all{prefix}_1"] = float(hit.mean())
+    out[f"force90_all{prefix}_N"] = _force90(per["force"], hit)
+    d = per["delay_s"][hit]
+    out[f"delay_median{prefix}_s"] = float(np.median(d)) if len(d) else float("nan")
+    out[f"delay_p95{prefix}_s"] = float(np.percentile(d, 95)) if len(d) else float("nan")
+    dc = per["delay_s"][hit & (per["kind"] == "collision")]
+    out[f"delay_median_collision{prefix}_s"] = float(np.median(dc)) if len(dc) else float("nan")
+    out[f"isolation_accuracy{prefix}_1"] = float(np.mean(per["link"][hit] == per["ref_link"][hit])) if hit.any() else float("nan")
+    out[f"false_alarms_free{prefix}_per_min"] = sc["fa_free"] / sc["free_min"]
+    out[f"false_alarms_contact{prefix}_per_min"] = sc["fa_contact"] / max(sc["contact_free_min"], 1e-12)
+    return out
+
+
+def detection_markdown(metrics: dict) -> str:
+    """The results table: per detector, at zero false alarms over the free run and at its setting."""
+    lines = [
+        "| detector | F₉₀ collisions [N] | F₉₀ all [N] | rate 2-4 / 4-8 / 8-16 / 16-40 N | delay median / p95 [ms] | isolation | "
+        "false alarms/min at setting (free) | F₉₀ coll. at setting [N] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name in OBSERVERS:
+        for thr in THRESHOLDS:
+            m = metrics[name][thr]
+            if not m.get("applicable", True):
+                continue
+            rates = " / ".join(f"{x:.2f}" for x in m["detection_rate_bins_zero_fa_1"])
+            lines.append(
+                f"| {LABELS[name]}, {thr} | {m['force90_collision_zero_fa_N']:.3g} | {m['force90_all_zero_fa_N']:.3g} | {rates} | "
+                f"{1e3 * m['delay_median_zero_fa_s']:.0f} / {1e3 * m['delay_p95_zero_fa_s']:.0f} | {m['isolation_accuracy_zero_fa_1']:.2f} | "
+                f"{m['false_alarms_free_per_min']:.2f} | {m['force90_collision_N']:.3g} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def run_detection(small: bool = False, seed: int = 0):
+    """``lgp reproduce detection``: every detector at its setting and at zero false alarms over the
+    free run, ROC curves over the threshold scale, and the detection rate against the force."""
+    import matplotlib.pyplot as plt
+
+    t0 = time.perf_counter()
+    cfg = DetectionConfig(seed=seed, small=small)
+    study = detection_study(cfg)
+    c = study["cfg"]
+    metrics, roc, arrays = {}, {}, {}
+    for name in OBSERVERS:
+        metrics[name] = {}
+        for thr in THRESHOLDS:
+            key = (name, thr)
+            if key not in study["res"]:
+                metrics[name][thr] = {"applicable": False, "note": "no posterior covariance: the bound needs an L-GP"}
+                continue
+            m = _summary(_score(study, key, 1.0))
+            s0 = _zero_fa_scale(study["res"][key]["free"], c)
+            m.update(_summary(_score(study, key, s0 * (1 + 1e-9)), "_zero_fa"))
+            m["zero_fa_scale_1"] = s0
+            cal = study["res"][key]["calibration"]
+            m["calibration_alarms_1"] = len(_events(np.arange(len(cal[0])) * study["dt"], *cal, 1.0, c))
+            m["threshold"] = study["describe"][key]["threshold"]
+            m["scale"] = study["describe"][key]["scale"]
+            m["threshold_mean_free_Nm"] = np.mean([th.mean(axis=0) for _, th in study["res"][key]["free"]], axis=0).tolist()
+            scales = s0 * np.logspace(-0.6, 0.4, c.n_scales)
+            pts = [_score(study, key, s) for s in scales]
+            fpm = np.array([p["fa_free"] / p["free_min"] for p in pts])
+            rate = np.array([p["per"]["detected"].mean() for p in pts])
+            rate_c = np.array([p["per"]["detected"][p["per"]["kind"] == "collision"].mean() for p in pts])
+            roc[key] = (fpm, rate, rate_c)
+            arrays[f"roc_{name}_{thr}"] = np.stack([scales, fpm, rate, rate_c], axis=1)
+            per = _score(study, key, s0 * (1 + 1e-9))["per"]
+            arrays[f"events_{name}_{thr}"] = np.stack([per["force"], per["detected"], per["delay_s"], per["link"], per["ref_link"]], axis=1)
+            metrics[name][thr] = m
+    ev = _score(study, (OBSERVERS[0], "fixed"), 1.0)["per"]
+    arrays["event_force_N"], arrays["event_link"] = ev["force"], ev["ref_link"]
+    arrays["event_is_collision"] = (ev["kind"] == "collision").astype(int)
+    ref = metrics["param_mo"]["fixed"]["force90_collision_zero_fa_N"]
+    free_min = sum((L["t"][-1] - L["t"][_window(L, c)][0]) / 60.0 for L in study["logs"]["free"])
+    targets = {"force90_collision_pcls_fixed_zero_fa_N": ref, "force90_collision_ratio_target_1": 0.5, "delay_median_target_s": 0.02}
+    for name in ("lgp_mo_adaptive", "lgp_pdmo_adaptive"):
+        for thr in ("adaptive", "adaptive_cal"):
+            f = metrics[name][thr]["force90_collision_zero_fa_N"]
+            targets[f"force90_collision_ratio_{name}_{thr}_vs_pcls_fixed_1"] = f / ref if np.isfinite(ref) and ref > 0 else float("nan")
+            targets[f"delay_median_{name}_{thr}_zero_fa_s"] = metrics[name][thr]["delay_median_zero_fa_s"]
+    metrics["targets"] = targets
+    metrics["setup"] = {
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(c).items()},
+        "n_events": int(len(ev["force"])),
+        "n_collisions": int(np.sum(ev["kind"] == "collision")),
+        "free_run_min": free_min,
+        "contact_run_min": sum((L["t"][-1] - L["t"][_window(L, c)][0]) / 60.0 for L in study["logs"]["contact"]),
+        "force_bins_N": list(FORCE_BINS),
+        "note": "fixed: calibrated per joint on the contact-free calibration log (1.0x speed, margin); adaptive: "
+        "kappa sqrt(g_inf Sigma_jj + g_2 sigma_n^2) + floor; bound: Lemma 1 + discrete Theorem 1 / PD certificate; "
+        "*_zero_fa_*: threshold scaled to the smallest factor with no alarm over the free run (zero_fa_scale_1); "
+        "force90_*: smallest F with >= 90 % of the events of peak >= F detected (tails of >= 10 events)",
+        "markdown": detection_markdown(metrics),
+        "study_s": round(time.perf_counter() - t0, 1),
+    }
+    figs = {}
+    fig, axes = plt.subplots(1, len(THRESHOLDS), figsize=(18, 4.5), sharey=True)
+    for ax, thr in zip(axes, THRESHOLDS):
+        for name in OBSERVERS:
+            if (name, thr) in roc:
+                fpm, rate, _ = roc[(name, thr)]
+                ax.plot(np.maximum(fpm, 1e-2), rate, ".-", label=LABELS[name])
+        ax.set_xscale("log")
+        ax.set_xlabel("false alarms per minute (free run; 0 plotted at 0.01)")
+        ax.set_title(f"{thr} threshold")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("detection rate (all contacts)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("simulated iiwa: ROC over the threshold scale")
+    fig.tight_layout()
+    figs["detection_roc"] = fig
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    centers = np.sqrt(np.asarray(FORCE_BINS[:-1]) * np.asarray(FORCE_BINS[1:]))
+    for name in OBSERVERS:
+        for thr, ls in (("fixed", "--"), ("adaptive", ":"), ("adaptive_cal", "-")):
+            if not metrics[name][thr].get("applicable", True):
+                continue
+            ax.semilogx(centers, metrics[name][thr]["detection_rate_bins_zero_fa_1"], ls, marker="o", label=f"{LABELS[name]}, {thr}")
+    ax.set_xlabel("peak force [N] (bin centres)")
+    ax.set_ylabel("detection rate at zero false alarms")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    figs["detection_rate_vs_force"] = fig
+    return metrics, figs, arrays

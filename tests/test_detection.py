@@ -1,0 +1,503 @@
+# SPDX-License-Identifier: MIT
+"""Contact detection (`lagrangian_gp.detection`, `lgp detect`): exact delays of the residual
+dynamics, isolation on a chain, calibration, the adaptive and certified thresholds, streaming
+hold-and-flag, events and scores, the log's contact labels, and every CLI error."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import lagrangian_gp as lgp
+from lagrangian_gp.cli import main
+from lagrangian_gp.data.logs import load_log, read_log, write_log
+from lagrangian_gp.detection import _decide_scan  # the scan the detector runs, against the NumPy path
+from lagrangian_gp.detection import (
+    AdaptiveThreshold,
+    BoundThreshold,
+    ContactDetector,
+    FixedThreshold,
+    ResidualFilter,
+    contact_events,
+    decide,
+    reference_events,
+    score_events,
+)
+from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain
+from lagrangian_gp.robots import TwoLinkArm, chain_from_urdf, urdf_path
+
+TS = 1e-3
+
+
+def _exact_tau_m(robot, q, dq, tau_ext, Ts=TS):
+    """The motor torque for which p_k − p_{k−1} = Ts(τ_m,k + τ_ext,k − η_k) exactly: the MO's
+    residual is then r_k = r_{k−1} + Ts K (τ_ext,k − r_{k−1})."""
+    M = np.asarray(jax.vmap(robot.mass_matrix)(q))
+    C = np.asarray(jax.vmap(robot.coriolis_matrix)(q, dq))
+    rest = np.asarray(jax.vmap(robot.gravity)(q)) + np.asarray(jax.vmap(robot.friction)(dq))
+    p = np.einsum("tij,tj->ti", M, dq)
+    eta = rest - np.einsum("tji,tj->ti", C, dq)
+    tau_m = np.zeros_like(q)
+    tau_m[1:] = (p[1:] - p[:-1]) / Ts + eta[1:] - tau_ext[1:]
+    return tau_m
+
+
+def _motion(T, n=2, Ts=TS):
+    t = np.arange(T) * Ts
+    w = np.array([2.0, 3.0, 1.3, 2.2, 1.7, 2.6, 1.1])[:n]
+    a = np.array([0.5, 0.3, 0.4, 0.3, 0.5, 0.4, 0.3])[:n]
+    return t, a * np.sin(w * t[:, None]), a * w * np.cos(w * t[:, None])
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return TwoLinkArm()
+
+
+def _first_exceed(A, theta, a):
+    """The first m ≥ 0 with A(1 − a^{m+1}) > θ (the MO's step response, sample m after onset)."""
+    m = int(np.ceil(np.log(1 - theta / A) / np.log(a))) - 1
+    while A * (1 - a ** (m + 1)) <= theta:
+        m += 1
+    while m > 0 and A * (1 - a**m) > theta:
+        m -= 1
+    return m
+
+
+@pytest.mark.parametrize("debounce", [1, 3])
+def test_step_is_detected_with_the_exact_first_order_delay(arm, debounce):
+    t, q, dq = _motion(1200)
+    k0, A = 500, np.array([2.0, -1.5])
+    tau_ext = np.zeros_like(q)
+    tau_ext[k0:] = A
+    tau_m = _exact_tau_m(arm, q, dq, tau_ext)
+    K = np.array([40.0, 25.0])
+    theta = np.array([1.0, 1.0])
+    det = ContactDetector(MomentumObserver(arm, StaticGain(np.diag(K))), FixedThreshold(theta), debounce=debounce)
+    out = det.run(t, q, dq, tau_m)
+    # residual: r_{k0+m} = A (1 − a^{m+1}), a = 1 − Ts k (closed form of the discrete MO)
+    m = np.arange(200)
+    for j in range(2):
+        a = 1 - TS * K[j]
+        np.testing.assert_allclose(np.asarray(out.r)[k0 + m, j], A[j] * (1 - a ** (m + 1)), atol=1e-9)
+    # alarm: the first joint to exceed its threshold, held for `debounce` samples
+    m_star = min(_first_exceed(abs(A[j]), theta[j], 1 - TS * K[j]) for j in range(2))
+    ev = contact_events(t, out.contact, out.link, out.r)
+    assert len(ev) == 1 and ev.start[0] == k0 + m_star + debounce - 1
+    delay = ev.start_s[0] - t[k0]
+    np.testing.assert_allclose(delay, (m_star + debounce - 1) * TS, atol=1e-12)
+    # the continuous-time delay −ln(1 − θ/A)/k is met within two samples (debounce 1)
+    if debounce == 1:
+        assert abs(delay - (-np.log(1 - 1.0 / 2.0) / 40.0)) <= 2 * TS
+    assert ev.link[0] == 2 and np.all(np.asarray(out.contact)[:k0] == 0)
+
+
+def test_impulse_detected_iff_its_first_sample_exceeds(arm):
+    t, q, dq = _motion(800)
+    for A, expect in ((30.0, True), (20.0, False)):  # r_{k0} = Ts k A: 1.2 Nm or 0.8 Nm against θ = 1
+        tau_ext = np.zeros_like(q)
+        tau_ext[400, 0] = A
+        det = ContactDetector(MomentumObserver(arm), FixedThreshold(1.0))
+        out = det.run(t, q, dq, _exact_tau_m(arm, q, dq, tau_ext))
+        np.testing.assert_allclose(np.asarray(out.r)[400, 0], TS * 40 * A, atol=1e-9)
+        ev = contact_events(t, out.contact, out.link, out.r)
+        assert (len(ev) == 1 and ev.start[0] == 400 and ev.link[0] == 1) if expect else len(ev) == 0
+
+
+def test_pd_mo_detection_follows_its_second_order_recursion(arm):
+    t, q, dq = _motion(1000)
+    k0 = 300
+    tau_ext = np.zeros_like(q)
+    tau_ext[k0:, 1] = 1.5
+    det = ContactDetector(PDMomentumObserver(arm, StaticGain(40.0), K_D=20.0), FixedThreshold(0.8))
+    out = det.run(t, q, dq, _exact_tau_m(arm, q, dq, tau_ext))
+    e, s, r = 0.0, 0.0, []
+    for _ in range(300):  # Δe_k = Ts(τ_ext − r_{k−1})
+        de = TS * (1.5 - e)
+        s = s + 40.0 * de
+        e = e + TS * s + 20.0 * de
+        r.append(e)
+    first = int(np.argmax(np.asarray(r) > 0.8))
+    ev = contact_events(t, out.contact, out.link, out.r)
+    assert ev.start[0] == k0 + first and ev.link[0] == 2
+
+
+def test_contact_on_link_k_leaves_higher_joints_at_zero_and_is_isolated():
+    """The iiwa chain, an exact model: τ_ext = J_kᵀF from a point on link k (pinocchio) is zero on
+    joints > k, the residual there stays zero, and the isolated link is k."""
+    import pinocchio as pin
+
+    from lagrangian_gp.studies.detection import Contact, contact_torques
+
+    chain = chain_from_urdf(urdf_path("iiwa14"), viscous=[0.3] * 7)
+    model = pin.buildModelFromUrdf(urdf_path("iiwa14"))
+    t, q, dq = _motion(400, 7)
+    obs = MomentumObserver(chain)
+    for k in (3, 5, 7):
+        c = Contact(k, (0.02, 0.06, 0.05), tuple(np.array([0.3, -0.5, 0.81]) / np.linalg.norm([0.3, -0.5, 0.81])),
+                    "push", 0.1, 0.25, 30.0, 0.05)
+        tau_ext, label = contact_torques(model, t, q, [c])
+        assert np.all(tau_ext[:, k:] == 0) and np.abs(tau_ext[:, k - 1]).max() > 0.1 and set(np.unique(label)) == {0, k}
+        # J_pᵀF is the virtual work of F at the world point: finite differences of its position
+        i = 200
+        data = model.createData()
+
+        def world_point(qq):
+            pin.forwardKinematics(model, data, qq)
+            return data.oMi[k].act(np.asarray(c.point))
+
+        h = 1e-6
+        F = c.force(t[i]) * np.asarray(c.direction)
+        fd = [F @ (world_point(q[i] + h * np.eye(7)[j]) - world_point(q[i] - h * np.eye(7)[j])) / (2 * h) for j in range(7)]
+        np.testing.assert_allclose(tau_ext[i], fd, atol=1e-6)
+        det = ContactDetector(obs, FixedThreshold(0.05))
+        out = det.run(t, q, dq, _exact_tau_m(chain, q, dq, tau_ext))
+        if k < 7:
+            assert np.max(np.abs(np.asarray(out.r)[:, k:])) < 1e-8
+        ev = contact_events(t, out.contact, out.link, out.r)
+        assert len(ev) == 1 and ev.link[0] == k
+
+
+def _noisy_free_log(arm, T=1500, seed=0, sigma=0.1):
+    t, q, dq = _motion(T)
+    tau_m = _exact_tau_m(arm, q, dq, np.zeros_like(q)) + sigma * np.random.default_rng(seed).standard_normal(q.shape)
+    return t, q, dq, tau_m
+
+
+@pytest.mark.parametrize("debounce", [1, 2])
+def test_calibration_gives_no_alarm_on_its_own_log_and_is_the_smallest(arm, debounce):
+    t, q, dq, tau_m = _noisy_free_log(arm)
+    wrong = TwoLinkArm(m2=1.2, damping=(0.8, 1.3))  # a model error on top of the noise
+    obs = MomentumObserver(wrong)
+    for margin in (1.0, 1.2):
+        fixed = FixedThreshold.calibrate(obs, t, q, dq, tau_m, margin=margin, debounce=debounce)
+        out = ContactDetector(obs, fixed, debounce=debounce).run(t, q, dq, tau_m)
+        assert not np.any(np.asarray(out.contact))
+    lower = FixedThreshold(np.asarray(FixedThreshold.calibrate(obs, t, q, dq, tau_m, margin=1.0, debounce=debounce).per_joint) * 0.999)
+    assert np.any(np.asarray(ContactDetector(obs, lower, debounce=debounce).run(t, q, dq, tau_m).contact))
+    # any threshold kind: per-joint scales from the free log
+    det = ContactDetector(obs, AdaptiveThreshold(3.0, 0.05, noise=0.01), debounce=debounce).calibrate(t, q, dq, tau_m, margin=1.0)
+    assert not np.any(np.asarray(det.run(t, q, dq, tau_m).contact))
+
+
+def test_residual_variance_follows_the_filter_norms(arm):
+    """White torque noise σ² through the observer: Var(r_j) = ‖H‖₂² σ² (docs/theory.md,
+    "Detection thresholds"); the MO's ‖H‖₂² = T k/(2 − T k); ‖H‖∞² = 1 (MO), 1.148 (PD-MO 40/20)."""
+    sigma = 0.3
+    t, q, dq, tau_m = _noisy_free_log(arm, T=40000, seed=3, sigma=sigma)
+    for obs in (MomentumObserver(arm, StaticGain(40.0)), PDMomentumObserver(arm, StaticGain(40.0), K_D=20.0)):
+        f = ResidualFilter.of(obs, TS)
+        g2 = np.asarray(f.h2_squared(np.asarray(obs.gain.K)))
+        r = np.asarray(obs.run(t, q, dq, tau_m).r)[2000:]
+        np.testing.assert_allclose(r.var(axis=0), g2 * sigma**2, rtol=0.12)
+        if isinstance(obs, PDMomentumObserver):
+            np.testing.assert_allclose(np.asarray(f.hinf2), 1.1477, atol=2e-3)
+        else:
+            np.testing.assert_allclose(g2, 0.04 / 1.96, rtol=1e-12)
+            np.testing.assert_allclose(np.asarray(f.hinf2), 1.0)
+
+
+def test_adaptive_threshold_formula(two_link_model):
+    model, _ = two_link_model
+    obs = MomentumObserver(model, CovarianceAdaptiveGain())
+    det = ContactDetector(obs, AdaptiveThreshold([4.0, 5.0], [0.1, 0.2], noise=0.02))
+    S = np.array([[0.3, 0.05], [0.05, 0.2]])
+    K = np.asarray(obs.gain.matrix_from_covariance(S))
+    _, th = det.threshold.value(0.0, S, K)
+    g2 = TS * np.diag(K) / (2 - TS * np.diag(K))
+    np.testing.assert_allclose(th, np.array([4.0, 5.0]) * np.sqrt(np.diag(S) + g2 * 0.02) + np.array([0.1, 0.2]), rtol=1e-12)
+    # the L-GP's own noise variance is the default
+    d2 = ContactDetector(obs, AdaptiveThreshold(3.0))
+    np.testing.assert_allclose(np.asarray(d2.threshold.noise), np.diag(np.asarray(model.noise_tau)))
+
+
+def test_bound_threshold_certificates(two_link_model, arm):
+    model, _ = two_link_model
+    # MO: the discrete Theorem 1 reaches Theorem 1's radius Δ k̄/k̲ for a constant Δ
+    for gain in (StaticGain(40.0), CovarianceAdaptiveGain()):
+        det = ContactDetector(MomentumObserver(model, gain), BoundThreshold(0.01, n_points=1000, noise=0.0))
+        th = det.threshold
+        S = np.diag([0.2, 0.1])
+        v, val = 0.0, None
+        for _ in range(3000):
+            v, val = th.value(v, S, np.eye(2))
+        Delta = float(th.model_error_bound(S))
+        lo, hi = det.observer.gain_bounds()
+        np.testing.assert_allclose(val, Delta * hi / lo, rtol=1e-6)
+        np.testing.assert_allclose(Delta, lgp.bounds.beta_finite(0.01, 1000, 2) * np.sqrt(0.2), rtol=1e-9)
+    # PD-MO: a verified certificate; the bound holds along a free motion of the true arm
+    pd = ContactDetector(PDMomentumObserver(model, CovarianceAdaptiveGain()), BoundThreshold(0.01))
+    assert 0 < pd.threshold.gamma < 1 and pd.threshold.c_in > 0
+    t, q, dq, tau_m = _noisy_free_log(arm, T=600, sigma=0.05)
+    for det in (pd, ContactDetector(MomentumObserver(model), BoundThreshold(0.01))):
+        out = det.run(t, q, dq, tau_m)
+        assert np.all(np.abs(np.asarray(out.r)) <= np.asarray(out.threshold)) and not np.any(np.asarray(out.contact))
+
+
+def test_streaming_equals_run(two_link_model, arm):
+    model, _ = two_link_model
+    t, q, dq = _motion(160)
+    tau_ext = np.zeros_like(q)
+    tau_ext[60:110] = [6.0, -2.0]
+    tau_m = _exact_tau_m(arm, q, dq, tau_ext) + 0.02 * np.random.default_rng(1).standard_normal(q.shape)
+    ddq = np.gradient(dq, TS, axis=0)
+    cases = [
+        ContactDetector(MomentumObserver(model, CovarianceAdaptiveGain()), AdaptiveThreshold(3.0, 0.2), debounce=2, release=0.5),
+        ContactDetector(PDMomentumObserver(model, CovarianceAdaptiveGain(measured_acceleration=True)), BoundThreshold(0.5, floor=0.1)),
+        ContactDetector(MomentumObserver(model), AdaptiveThreshold(3.0, 0.2), measured_acceleration=True, debounce=3),
+        ContactDetector(MomentumObserver(arm), FixedThreshold([0.5, 0.4]), release=0.7),
+    ]
+    for det in cases:
+        out = det.run(t, q, dq, tau_m, ddq)
+        st = det.init(t[0], q[0], dq[0])
+        step = jax.jit(lambda s, *a, _d=det: _d.step(s, *a))
+        rows = []
+        for k in range(1, len(t)):
+            st, o = step(st, t[k], q[k], dq[k], tau_m[k], ddq[k])
+            rows.append(o)
+        for f in ("r", "threshold", "ratio"):
+            np.testing.assert_allclose(np.stack([getattr(o, f) for o in rows]), np.asarray(getattr(out, f))[1:], rtol=1e-7, atol=1e-9)
+        for f in ("contact", "link"):
+            np.testing.assert_array_equal(np.stack([getattr(o, f) for o in rows]), np.asarray(getattr(out, f))[1:])
+        assert np.asarray(out.contact).any()
+
+
+def test_streaming_hold_and_flag(arm):
+    t, q, dq = _motion(60)
+    tau_ext = np.zeros_like(q)
+    tau_ext[5:] = [3.0, 0.0]
+    tau_m = _exact_tau_m(arm, q, dq, tau_ext)
+    det = ContactDetector(MomentumObserver(arm), FixedThreshold(1.0), debounce=4)
+    step = jax.jit(lambda *a: det.step(*a))
+    st = det.init(t[0], q[0], dq[0])
+    outs, states = [], []
+    for k in range(1, 60):
+        qk, tk = q[k].copy(), t[k]
+        if k == 20:
+            qk[1] = np.nan
+        if k == 30:
+            tk = t[29]  # does not increase
+        st, o = step(st, tk, qk, dq[k], tau_m[k])
+        outs.append(o)
+        states.append(st)
+    flags = [bool(o.valid) for o in outs]
+    assert flags.count(False) == 2 and not flags[19] and not flags[29]
+    for k in (19, 29):  # held: the decision state and the residual repeat the previous sample's
+        np.testing.assert_array_equal(np.asarray(states[k].count), np.asarray(states[k - 1].count))
+        assert bool(outs[k].contact) == bool(outs[k - 1].contact)
+        np.testing.assert_array_equal(np.asarray(outs[k].r), np.asarray(outs[k - 1].r))
+    assert all(np.all(np.isfinite(np.asarray(o.r))) for o in outs) and bool(outs[-1].contact)
+
+
+def test_numpy_decision_equals_the_scan():
+    rng = np.random.default_rng(0)
+    T, n = 3000, 3
+    base = np.cumsum(rng.standard_normal((T, n)), axis=0) * 0.05
+    r = base + np.where(rng.uniform(size=(T, 1)) < 0.02, 3.0, 0.0) * rng.standard_normal((T, n))
+    th = 1.0 + 0.3 * np.abs(np.sin(np.arange(T) / 50.0))[:, None] * np.ones(n)
+    r[0] = 0.0
+    for debounce, release in ((1, 1.0), (3, 0.6), (5, 0.3)):
+        c, lk = _decide_scan(jax.numpy.asarray(r), jax.numpy.asarray(th), jax.numpy.ones(T, bool), debounce, release)
+        c2, l2 = decide(r, th, debounce=debounce, release=release)
+        np.testing.assert_array_equal(np.asarray(c), c2)
+        np.testing.assert_array_equal(np.asarray(lk), l2)
+        assert c2.sum() > 10
+
+
+def test_events_references_and_scores():
+    t = np.arange(2000) * 1e-3
+    label = np.zeros(2000, int)
+    label[200:300], label[1000:1020] = 3, 1
+    tau_ext = np.zeros((2000, 4))
+    tau_ext[200:300, :3] = [1.0, 0.5, 2.0]
+    tau_ext[1000:1020, 0] = 4.0
+    ref = reference_events(t, contact=label, tau_ext=tau_ext)
+    assert ref.start.tolist() == [200, 1000] and ref.link.tolist() == [3, 1] and ref.peak_Nm[1] == 4.0
+    ref2 = reference_events(t, tau_ext=tau_ext)
+    assert ref2.start.tolist() == [200, 1000] and ref2.link.tolist() == [3, 1]
+    contact = np.zeros(2000, bool)
+    contact[212:280] = True  # detects the first, 12 ms late, isolates link 3
+    contact[1500:1510] = True  # a false alarm
+    link = np.where(contact, 3, 0)
+    det = contact_events(t, contact, link, np.ones((2000, 4)))
+    sc = score_events(t, det, ref, grace_s=0.1)
+    assert sc["n_reference_detected"] == 1 and sc["detection_rate"] == 0.5 and sc["false_alarms"] == 1
+    np.testing.assert_allclose(sc["delay_median_s"], 0.012)
+    assert sc["isolation_accuracy"] == 1.0 and sc["free_minutes"] > 0
+
+
+def test_contact_labels_in_log_files(tmp_path):
+    t = np.arange(40) * 1e-3
+    q, tau = np.zeros((40, 2)), np.zeros((40, 2))
+    label = np.zeros(40, int)
+    label[10:15] = 2
+    for ext in ("csv", "npz"):
+        write_log(tmp_path / f"l.{ext}", t, q, tau, contact=label)
+        assert read_log(tmp_path / f"l.{ext}")["contact"].tolist() == label.tolist()
+        assert load_log(tmp_path / f"l.{ext}").contact.tolist() == label.tolist()
+    # resampled logs hold the label (no interpolated fractions)
+    tj = t + np.r_[0, np.random.default_rng(0).uniform(-3e-4, 3e-4, 38), 0]
+    write_log(tmp_path / "j.csv", tj, q, tau, contact=label)
+    lg = load_log(tmp_path / "j.csv")
+    assert lg.preprocessing["resampled"] and set(np.unique(lg.contact)) == {0, 2}
+    for bad, match in ((1.5, "1.5 is not a link label"), (3, "integer 0..2"), (-1, "not a link label")):
+        lb = label.astype(float)
+        lb[12] = bad
+        write_log(tmp_path / "b.csv", t, q, tau, contact=lb, overwrite=True)
+        with pytest.raises(ValueError, match=match):
+            read_log(tmp_path / "b.csv")
+
+
+def test_bad_threshold_and_detector_options(arm, two_link_model):
+    model, _ = two_link_model
+    obs = MomentumObserver(arm)
+    with pytest.raises(ValueError, match="kappa must be finite and >= 0"):
+        AdaptiveThreshold(-1.0)
+    with pytest.raises(ValueError, match="kappa"):
+        AdaptiveThreshold([3.0, -0.5])
+    with pytest.raises(ValueError, match="threshold must be a FixedThreshold, AdaptiveThreshold or BoundThreshold"):
+        ContactDetector(obs, "adaptive")
+    with pytest.raises(ValueError, match="threshold must be"):
+        ContactDetector(obs, 3.0)
+    with pytest.raises(ValueError, match="observer must be"):
+        ContactDetector(arm, FixedThreshold(1.0))
+    with pytest.raises(ValueError, match="> 0"):
+        FixedThreshold(0.0)
+    with pytest.raises(ValueError, match=r"one entry per joint \(2,\)"):
+        ContactDetector(obs, FixedThreshold([1.0, 2.0, 3.0]))
+    with pytest.raises(ValueError, match="no noise level"):
+        ContactDetector(obs, AdaptiveThreshold(3.0))
+    with pytest.raises(ValueError, match="posterior covariance"):
+        ContactDetector(obs, BoundThreshold())
+    with pytest.raises(ValueError, match="debounce"):
+        ContactDetector(obs, FixedThreshold(1.0), debounce=0)
+    for rel in (0.0, 1.5):
+        with pytest.raises(ValueError, match="release"):
+            ContactDetector(obs, FixedThreshold(1.0), release=rel)
+    with pytest.raises(ValueError, match="not stable"):
+        ContactDetector(obs, AdaptiveThreshold(3.0, noise=0.1), sample_time=0.05)
+    with pytest.raises(ValueError, match="delta"):
+        BoundThreshold(delta=1.5)
+    with pytest.raises(ValueError, match="margin"):
+        FixedThreshold.from_residual(np.ones((10, 2)), margin=0.5)
+    det = ContactDetector(MomentumObserver(model), AdaptiveThreshold(3.0), measured_acceleration=True)
+    st = det.init(0.0, np.zeros(2), np.zeros(2))
+    with pytest.raises(ValueError, match="measured acceleration"):
+        det.step(st, 1e-3, np.zeros(2), np.zeros(2), np.zeros(2))
+    with pytest.raises(ValueError, match="shape"):
+        ContactDetector(obs, FixedThreshold(1.0)).step(ContactDetector(obs, FixedThreshold(1.0)).init(0.0, np.zeros(2), np.zeros(2)),
+                                                       1e-3, np.zeros(3), np.zeros(2), np.zeros(2))
+
+
+# ----------------------------------------------------------------------------- lgp detect
+RATE = 200.0
+URDF = urdf_path("two_link")
+
+
+def _urdf_log(T, seed, contacts):
+    """The shipped two-link URDF arm (viscous friction), a multi-sine motion, sensor noise and
+    piecewise-constant external torques ``contacts = [(t0, t1, link, torque)]``."""
+    robot = chain_from_urdf(URDF, viscous=[0.5, 0.3])
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(T * RATE)) / RATE
+    w = 2 * np.pi * np.array([[0.2, 0.55, 1.1], [0.3, 0.7, 1.3]])
+    a = np.array([[0.5, 0.25, 0.1], [0.5, 0.25, 0.1]])
+    arg = w[None] * t[:, None, None] + rng.uniform(0, 2 * np.pi, w.shape)[None]
+    q, dq, ddq = np.sum(a * np.sin(arg), -1), np.sum(a * w * np.cos(arg), -1), -np.sum(a * w**2 * np.sin(arg), -1)
+    tau_ext, label = np.zeros_like(q), np.zeros(len(t), int)
+    for t0, t1, link, tq in contacts:
+        sel = (t >= t0) & (t < t1)
+        tau_ext[sel], label[sel] = tq, link
+    tau = np.asarray(jax.vmap(robot.torque)(q, dq, ddq)) - tau_ext + 0.05 * rng.standard_normal(q.shape)
+    return t, q, tau, dq, ddq, tau_ext, label
+
+
+@pytest.fixture(scope="module")
+def cli_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("detect")
+    t, q, tau, dq, ddq, _, _ = _urdf_log(8, 0, [])
+    write_log(d / "train.csv", t, q, tau, dq=dq, ddq=ddq)
+    t, q, tau, dq, ddq, _, _ = _urdf_log(4, 1, [])
+    write_log(d / "free.csv", t, q, tau, dq=dq, ddq=ddq)
+    t, q, tau, dq, ddq, te, lb = _urdf_log(4, 2, [(1.0, 1.6, 2, [3.0, -2.0]), (2.5, 2.7, 1, [6.0, 0.0])])
+    write_log(d / "contact.csv", t, q, tau, dq=dq, ddq=ddq, tau_ext=te, contact=lb)
+    write_log(d / "contact_ext.npz", t, q, tau, dq=dq, ddq=ddq, tau_ext=te)
+    assert main(["fit", str(d / "train.csv"), "--model", "pcls", "--urdf", URDF, "--out", str(d / "pcls.npz")]) == 0
+    # an L-GP with the PC-LS prior on default hyperparameters (no optimisation: quick)
+    pcls = lgp.load(d / "pcls.npz")
+    tr = read_log(d / "train.csv")
+    k = np.linspace(0, len(tr["t"]) - 1, 40).astype(int)
+    m = lgp.fit(tr["q"][k], tr["dq"][k], tr["ddq"][k], tr["tau"][k], prior=pcls.to_chain(), noise_tau=0.05**2, optimize=False)
+    m.save(d / "lgp.npz", extra={"model": "lgp", "n_dof": 2, "cutoff_hz": 20.0})
+    assert main(["fit", str(d / "train.csv"), "--model", "segp", "--samples", "20", "--out", str(d / "segp.npz")]) == 0
+    return d
+
+
+def test_lgp_detect_finds_the_labelled_contacts(cli_files, capsys):
+    d = cli_files
+    runs = [
+        ("pcls", ["--threshold", "fixed", "--calibrate", str(d / "free.csv")]),
+        ("lgp", ["--threshold", "adaptive", "--kappa", "5", "--calibrate", str(d / "free.csv")]),
+        ("lgp", ["--threshold", "bound", "--observer", "pd-mo", "--gain", "adaptive", "--acceleration", "estimate"]),
+    ]
+    for i, (kind, extra) in enumerate(runs):
+        out, js = d / f"ev{i}.csv", d / f"ev{i}.json"
+        assert main(["detect", str(d / f"{kind}.npz"), str(d / "contact.csv"), *extra, "--out", str(out), "--json", str(js)]) == 0
+        assert out.read_text().splitlines()[0] == "start_s,end_s,peak_residual_Nm,link"
+        m = json.loads(js.read_text())
+        assert m["reference"] == "contact column" and m["scores"]["n_reference"] == 2
+        if kind == "pcls" or extra[1] == "adaptive":  # calibrated: both contacts found, isolated, no false alarm
+            assert m["scores"]["detection_rate"] == 1.0 and m["scores"]["false_alarms"] == 0
+            assert m["scores"]["isolation_accuracy"] == 1.0 and m["scores"]["delay_median_s"] < 0.05
+            ev = np.atleast_2d(np.loadtxt(out, delimiter=",", skiprows=1))
+            assert ev.shape == (2, 4) and ev[:, 3].tolist() == [2, 1]
+        else:  # the certified bound is conservative: no false alarm
+            assert m["scores"]["false_alarms"] == 0
+    # a tau_ext reference instead of labels; the same numbers as the Python API
+    from lagrangian_gp import workflow as W
+
+    assert main(["detect", str(d / "pcls.npz"), str(d / "contact_ext.npz"), "--threshold", "fixed", "--calibrate",
+                 str(d / "free.csv"), "--out", str(d / "e.csv"), "--json", str(d / "e.json")]) == 0
+    m = json.loads((d / "e.json").read_text())
+    assert m["reference"].startswith("tau_ext") and m["scores"]["detection_rate"] == 1.0
+    _, model, ex = W.load_model(d / "pcls.npz")
+    ev, _, met = W.detect_log(model, W.load_log_for_model(ex, d / "contact_ext.npz", 2), threshold="fixed",
+                              calibration=W.load_log_for_model(ex, d / "free.csv", 2))
+    assert met["n_events"] == m["n_events"] and np.allclose(ev.start_s, np.loadtxt(d / "e.csv", delimiter=",", skiprows=1)[:, 0])
+    capsys.readouterr()
+
+
+def test_lgp_detect_errors_are_one_line(cli_files, capsys):
+    d = cli_files
+    base = [str(d / "pcls.npz"), str(d / "contact.csv")]
+    cases = [
+        (["detect", *base, "--threshold", "fixed", "--out", str(d / "x.csv")], "--levels"),
+        (["detect", *base, "--threshold", "fixed", "--levels", "1,2,3", "--out", str(d / "x.csv")], "one entry per joint"),
+        (["detect", *base, "--threshold", "fixed", "--levels", "1,a", "--out", str(d / "x.csv")], "comma-separated"),
+        (["detect", *base, "--threshold", "bound", "--out", str(d / "x.csv")], "posterior covariance"),
+        (["detect", *base, "--threshold", "adaptive", "--out", str(d / "x.csv")], "noise"),
+        (["detect", str(d / "lgp.npz"), str(d / "contact.csv"), "--kappa", "-2", "--out", str(d / "x.csv")], "kappa"),
+        (["detect", *base, "--threshold", "fixed", "--calibrate", str(d / "contact.csv"), "--out", str(d / "x.csv")], "contact-free"),
+        (["detect", *base, "--threshold", "fixed", "--calibrate", str(d / "free.csv"), "--margin", "0.5", "--out", str(d / "x.csv")], "margin"),
+        (["detect", *base, "--levels", "1,1", "--threshold", "fixed", "--debounce", "0", "--out", str(d / "x.csv")], "debounce"),
+        (["detect", *base, "--levels", "1,1", "--threshold", "fixed", "--out", str(d / "x.txt")], ".csv"),
+        (["detect", str(d / "missing.npz"), str(d / "contact.csv"), "--out", str(d / "x.csv")], "missing.npz"),
+        (["detect", str(d / "pcls.npz"), str(d / "nope.csv"), "--levels", "1,1", "--threshold", "fixed", "--out", str(d / "x.csv")], "nope.csv"),
+        (["detect", *base, "--gain", "adaptive", "--levels", "1,1", "--threshold", "fixed", "--out", str(d / "x.csv")], "posterior covariance"),
+        (["detect", str(d / "segp.npz"), str(d / "contact.csv"), "--out", str(d / "x.csv")], "no mass matrix"),
+    ]
+    for argv, match in cases:
+        assert main(argv) == 1, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith("lgp detect: error:") and match in err, (argv, err)
+    assert not (d / "x.csv").exists()
+    # never overwritten unless asked
+    keep = d / "keep.csv"
+    keep.write_text("user data")
+    ok = ["detect", *base, "--threshold", "fixed", "--levels", "1,1", "--out", str(keep)]
+    assert main(ok) == 1 and keep.read_text() == "user data" and "exists" in capsys.readouterr().err
+    assert main([*ok, "--overwrite"]) == 0 and keep.read_text().startswith("start_s")
+    with pytest.raises(SystemExit) as ei:
+        main(["detect", "--help"])
+    assert ei.value.code == 0 and "example" in capsys.readouterr().out
