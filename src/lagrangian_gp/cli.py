@@ -219,7 +219,7 @@ def _detect(args) -> int:
 
 
 EPILOG_DEMO = """examples:
-  lgp demo                 # full study (about 5-8 minutes on 2 cores), report in demo/
+  lgp demo                 # full study with contact detection, report in demo/
   lgp demo --quick         # reduced sizes (under 2 minutes)
   lgp demo --out my_demo   # another folder
 

@@ -241,6 +241,9 @@ class FixedThreshold(AbstractThreshold):
     def value(self, tstate, Sigma, K):
         return tstate, jnp.broadcast_to(self.per_joint, K.shape[:1])
 
+    def log_values(self, Sigma, K):
+        return jnp.broadcast_to(self.per_joint, K.shape[:2])
+
     def describe(self):
         return {"kind": "fixed", "per_joint_Nm": np.asarray(self.per_joint, dtype=float).reshape(-1).tolist()}
 
@@ -313,6 +316,12 @@ class AdaptiveThreshold(AbstractThreshold):
         if Sigma is not None:
             var = var + self.filter.hinf2 * jnp.maximum(jnp.diagonal(Sigma), 0.0)
         return tstate, self.kappa * jnp.sqrt(var) + self.floor
+
+    def log_values(self, Sigma, K):
+        """θ (T, n) of a whole log: no state, so one batch."""
+        if Sigma is None:
+            return jax.vmap(lambda k: self.value(0.0, None, k)[1])(K)
+        return jax.vmap(lambda S, k: self.value(0.0, S, k)[1])(Sigma, K)
 
     def describe(self):
         d = {"kind": "adaptive"}

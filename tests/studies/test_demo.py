@@ -25,15 +25,17 @@ def demo(tmp_path_factory):
 
 def test_demo_writes_the_report_folder(demo, capsys):
     report = (demo / "report.md").read_text()
-    for heading in ("Identification (Fig. 9)", "Table I", "Table II", "Figures"):
+    for heading in ("Identification (Fig. 9)", "Table I", "Table II", "Contact detection", "Figures"):
         assert heading in report
-    for png in ("fig9_errors_and_bounds.png", "fig10_components.png", "table1_rms.png", "fig11_gripper.png", "table2_values.png"):
+    for png in ("fig9_errors_and_bounds.png", "fig10_components.png", "table1_rms.png", "fig11_gripper.png", "table2_values.png",
+                "detection_roc.png"):
         assert (demo / "results" / png).exists() and f"results/{png}" in report
-    for name in ("fig9", "fig10", "table2", "table1", "fig11"):
+    for name in ("fig9", "fig10", "table2", "table1", "fig11", "detection"):
         assert (demo / "results" / f"{name}.json").exists() and (demo / "results" / f"{name}.npz").exists()
     assert sorted(p.name for p in (demo / "models").iterdir()) == ["lgp.npz", "ls.npz", "pcls.npz", "segp.npz"]
     head = json.loads((demo / "demo.json").read_text())
     assert head["quick"] and set(head["torque_rms_all_Nm"]) == {"vendor", "ls", "pcls", "segp", "lgp"}
+    assert "force90_collision_ratio_target_1" in head["detection"]
     assert (demo / "results" / "notes.txt").read_text() == "user file"
 
 

@@ -4,7 +4,8 @@
 Stages (each one a reproduction of the registry, sharing one simulation and one set of fits):
 simulate the iiwa and identify/fit all models (``fig9``), the L-GP's components (``fig10``),
 the bound constants (``table2``), the disturbance observers free and with a gripper
-(``table1``), and the gripper estimates (``fig11``). The folder gets ``report.md`` (tables and
+(``table1``), the gripper estimates (``fig11``), and contact detection with fixed,
+uncertainty-adaptive and certified thresholds on the same models (``detection``). The folder gets ``report.md`` (tables and
 every figure), ``demo.json`` (the headline metrics), each reproduction's JSON/PNG/NPZ under
 ``results/``, and the fitted models under ``models/`` (loadable with ``lgp.load`` and usable by
 ``lgp predict / evaluate / observe``). A rerun replaces only the demo's own files.
@@ -28,6 +29,7 @@ STAGES = (
     ("table2", "bound constants, Δ, Δ̃ and the observers' radii and rates"),
     ("table1", "six disturbance observers, free and with a gripper"),
     ("fig11", "gripper disturbance estimates, bands and bounds"),
+    ("detection", "contact detection: fixed, adaptive and certified thresholds, ROC"),
 )
 
 
@@ -62,6 +64,18 @@ def _fig9_markdown(f9: dict) -> str:
         d = f9[m]
         lines.append(f"| {LABELS[m]} | {d['torque_rms_train_Nm']:.3f} | {d['torque_rms_val_Nm']:.3f} | {d['torque_rms_all_Nm']:.3f} |")
     return "\n".join(lines) + "\n"
+
+
+def _detection_text(det: dict) -> str:
+    s, tg = det["setup"], det["targets"]
+    ratio = tg["force90_collision_ratio_lgp_mo_adaptive_adaptive_cal_vs_pcls_fixed_1"]
+    return (
+        f"{s['n_events']} contacts ({s['n_collisions']} collisions) on links 3-7 during the validation motion at 1.0-1.3× "
+        f"speed, {s['free_run_min']:.1f} min of contact-free motion for the false alarms. F₉₀: the smallest peak force "
+        "above which ≥ 90 % of the collisions are detected, with each threshold scaled to zero false alarms over the "
+        f"free run. Σ-adaptive L-GP MO with the calibrated adaptive threshold vs the calibrated fixed-threshold PC-LS MO: "
+        f"F₉₀ ratio {ratio:.2f} (target ≤ 0.5).\n\n" + s["markdown"]
+    )
 
 
 def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
@@ -109,6 +123,9 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
         "## Bounds and observer theory (Table II)",
         "",
         t2_md,
+        "## Contact detection (`detection`)",
+        "",
+        _detection_text(metrics["detection"]),
         "## Figures",
         "",
     ] + [f"![{p}](results/{p})\n" for p in figs]
@@ -120,6 +137,7 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
         "torque_rms_all_Nm": {m: metrics["fig9"][m]["torque_rms_all_Nm"] for m in ("vendor", "ls", "pcls", "segp", "lgp")},
         "table1": {k: v for k, v in metrics["table1"].items() if k not in ("setup",)},
         "table2": metrics["table2"]["lgp"],
+        "detection": metrics["detection"]["targets"],
         "files": {"report": "report.md", "results": sorted(p.name for p in res_dir.iterdir()), "models": sorted(p.name for p in mdl_dir.iterdir())},
     }
     (out / "demo.json").write_text(json.dumps(registry._jsonable(head), indent=2, sort_keys=True))

@@ -15,7 +15,7 @@ Set-up (the demo's simulator, validation trajectory and models:
   (0.1 s) of 0.5-3 s; peak forces log-uniform in 2-40 N; 2/3 collisions; the first at 1 s,
   then gaps of 0.6-1.0 s. The log's ``contact`` label is the link (0 = none).
 * **Runs.** Calibration: the identification study's validation log (1.0×, contact-free).
-  False alarms: a contact-free run of ≥ 5 min (10 runs of 30 s). Detection: 11 contact runs of
+  False alarms: a contact-free run of ≥ 5 min (11 runs of 30 s). Detection: 11 contact runs of
   30 s (≥ 200 events). Small (tests): 2 free runs and 3 contact runs of 6 s.
 * **Detectors** {``nominal_mo`` (vendor model), ``param_mo`` (PC-LS), ``lgp_mo_static``,
   ``lgp_mo_adaptive``, ``lgp_pdmo_adaptive``} × {``fixed`` (calibrated per joint on the
@@ -71,6 +71,11 @@ __all__ = [
     "OBSERVERS",
     "THRESHOLDS",
     "detection_markdown",
+    "score_runs",
+    "summarize",
+    "evaluate_detector",
+    "zero_fa_scale",
+    "force90",
 ]
 
 OBSERVERS = ("nominal_mo", "param_mo", "lgp_mo_static", "lgp_mo_adaptive", "lgp_pdmo_adaptive")
@@ -91,7 +96,7 @@ class DetectionConfig:
     seed: int = 0
     small: bool = False
     run_s: float = 30.0
-    n_free: int = 10
+    n_free: int = 11
     n_contact: int = 11
     speeds: tuple = (1.0, 1.1, 1.2, 1.3)
     collision_frac: float = 2.0 / 3.0
@@ -348,36 +353,32 @@ def _events(t, r, th, scale, cfg):
     return contact_events(t, c, lk, r)
 
 
-def _zero_fa_scale(items, cfg):
-    """The smallest threshold factor with no alarm on the given logs: the largest ratio that
-    holds for ``debounce`` samples on any joint."""
+def zero_fa_scale(items, debounce: int) -> float:
+    """The smallest threshold factor with no alarm on the given ``(r, θ)`` logs: the largest
+    ratio |r_j|/θ_j that holds for ``debounce`` consecutive samples on any joint."""
     s = 0.0
     for r, th in items:
         ratio = np.abs(r.astype(np.float64)) / th.astype(np.float64)
         win = ratio.copy()
-        for m in range(1, cfg.debounce):
+        for m in range(1, debounce):
             win[m:] = np.minimum(win[m:], ratio[:-m])
-        s = max(s, float(win[cfg.debounce - 1 :].max()))
+        s = max(s, float(win[debounce - 1 :].max()))
     return s
 
 
-def _score(study, key, scale):
-    """Scores of detector ``key`` with its threshold × ``scale``: free-run false alarms and the
-    contact runs' per-event outcomes."""
-    cfg, logs, res = study["cfg"], study["logs"], study["res"][key]
+def score_runs(free, contact, scale: float, cfg: DetectionConfig) -> dict:
+    """Scores with every threshold × ``scale``: false alarms on the ``free`` runs, a list of
+    ``(t, r, θ)``, and the per-contact outcomes on the ``contact`` runs, a list of
+    ``(t, r, θ, reference Events, contacts)``."""
     fa, minutes = 0, 0.0
-    for L, (r, th) in zip(logs["free"], res["free"]):
-        t = L["t"][_window(L, cfg)]
-        ev = _events(t, r, th, scale, cfg)
-        fa += len(ev)
+    for t, r, th in free:
+        fa += len(_events(t, r, th, scale, cfg))
         minutes += (t[-1] - t[0]) / 60.0
     per = {"detected": [], "delay_s": [], "link": [], "ref_link": [], "force": [], "kind": []}
     fa_c, min_c = 0, 0.0
-    for L, (r, th), ref in zip(logs["contact"], res["contact"], study["refs"]["contact"]):
-        t = L["t"][_window(L, cfg)]
+    for t, r, th, ref, contacts in contact:
         sc = score_events(t, _events(t, r, th, scale, cfg), ref, grace_s=cfg.grace_s)
-        onsets = {c.onset_s: c for c in L["contacts"]}
-        cs = [min(onsets.values(), key=lambda c: abs(c.onset_s - ts)) for ts in ref.start_s]
+        cs = [min(contacts, key=lambda c: abs(c.onset_s - ts)) for ts in ref.start_s]
         per["detected"] += sc["detected"].tolist()
         per["delay_s"] += sc["delay_s"].tolist()
         per["link"] += sc["link"].tolist()
@@ -390,17 +391,26 @@ def _score(study, key, scale):
     return {"fa_free": fa, "free_min": minutes, "fa_contact": fa_c, "contact_free_min": min_c, "per": per}
 
 
-def _force90(force, detected, min_tail: int = 10) -> float:
+def _runs(study, key):
+    cfg, logs, res = study["cfg"], study["logs"], study["res"][key]
+    free = [(L["t"][_window(L, cfg)], r, th) for L, (r, th) in zip(logs["free"], res["free"])]
+    contact = [(L["t"][_window(L, cfg)], r, th, ref, L["contacts"])
+               for L, (r, th), ref in zip(logs["contact"], res["contact"], study["refs"]["contact"])]
+    return free, contact
+
+
+def force90(force, detected, min_tail: int = 10) -> float:
     """The smallest F such that ≥ 90 % of the events with peak ≥ F are detected (tails of at
     least ``min_tail`` events); inf when no such tail."""
     order = np.argsort(force)
-    f, d = force[order], detected[order].astype(float)
+    f, d = np.asarray(force)[order], np.asarray(detected)[order].astype(float)
     tail_rate = np.cumsum(d[::-1])[::-1] / np.arange(len(d), 0, -1)
     ok = (tail_rate >= 0.9) & (np.arange(len(d), 0, -1) >= min_tail)
     return float(f[np.argmax(ok)]) if ok.any() else float("inf")
 
 
-def _summary(sc, prefix=""):
+def summarize(sc, prefix="") -> dict:
+    """The reported metrics of one :func:`score_runs` result (keys with ``prefix``)."""
     per = sc["per"]
     hit = per["detected"].astype(bool)
     out = {}
@@ -409,36 +419,59 @@ def _summary(sc, prefix=""):
     for kind in ("collision", "push"):
         sel = per["kind"] == kind
         out[f"detection_rate_{kind}{prefix}_1"] = float(hit[sel].mean()) if sel.any() else float("nan")
-        out[f"force90_{kind}{prefix}_N"] = _force90(per["force"][sel], hit[sel])
-    out[f"detection_rate_all{prefix}_1"] = float(hit.mean())
-    out[f"force90_all{prefix}_N"] = _force90(per["force"], hit)
+        out[f"force90_{kind}{prefix}_N"] = force90(per["force"][sel], hit[sel])
+    out[f"detection_rate_all{prefix}_1"] = float(hit.mean()) if len(hit) else float("nan")
+    out[f"force90_all{prefix}_N"] = force90(per["force"], hit)
     d = per["delay_s"][hit]
     out[f"delay_median{prefix}_s"] = float(np.median(d)) if len(d) else float("nan")
     out[f"delay_p95{prefix}_s"] = float(np.percentile(d, 95)) if len(d) else float("nan")
     dc = per["delay_s"][hit & (per["kind"] == "collision")]
     out[f"delay_median_collision{prefix}_s"] = float(np.median(dc)) if len(dc) else float("nan")
-    out[f"isolation_accuracy{prefix}_1"] = float(np.mean(per["link"][hit] == per["ref_link"][hit])) if hit.any() else float("nan")
+    lk, rl = per["link"][hit], per["ref_link"][hit]
+    out[f"isolation_accuracy{prefix}_1"] = float(np.mean(lk == rl)) if hit.any() else float("nan")
+    out[f"isolation_within_one{prefix}_1"] = float(np.mean(np.abs(lk - rl) <= 1)) if hit.any() else float("nan")
+    out[f"isolation_above_true{prefix}_1"] = float(np.mean(lk > rl)) if hit.any() else float("nan")
     out[f"false_alarms_free{prefix}_per_min"] = sc["fa_free"] / sc["free_min"]
     out[f"false_alarms_contact{prefix}_per_min"] = sc["fa_contact"] / max(sc["contact_free_min"], 1e-12)
     return out
 
 
-def detection_markdown(metrics: dict) -> str:
+def evaluate_detector(free, contact, cfg: DetectionConfig) -> tuple[dict, np.ndarray, dict]:
+    """Every reported metric of one detector: at its setting and at zero false alarms over the
+    free runs (keys ``*_zero_fa_*``), its ROC (rows: scale, false alarms per minute, detection
+    rate of all contacts and of the collisions) and the per-event outcomes at zero false alarms."""
+    m = summarize(score_runs(free, contact, 1.0, cfg))
+    s0 = zero_fa_scale([(r, th) for _, r, th in free], cfg.debounce)
+    at0 = score_runs(free, contact, s0 * (1 + 1e-9), cfg)
+    m.update(summarize(at0, "_zero_fa"))
+    m["zero_fa_scale_1"] = s0
+    m["threshold_mean_free_Nm"] = np.mean([th.mean(axis=0) for _, _, th in free], axis=0).tolist()
+    rows = []
+    for s in s0 * np.logspace(-0.6, 0.4, cfg.n_scales):
+        p = score_runs(free, contact, s, cfg)
+        coll = p["per"]["kind"] == "collision"
+        rows.append([s, p["fa_free"] / p["free_min"], p["per"]["detected"].mean(), p["per"]["detected"][coll].mean() if coll.any() else np.nan])
+    return m, np.asarray(rows), at0["per"]
+
+
+def detection_markdown(metrics: dict, observers=OBSERVERS, labels=None) -> str:
     """The results table: per detector, at zero false alarms over the free run and at its setting."""
+    labels = labels or LABELS
     lines = [
-        "| detector | F₉₀ collisions [N] | F₉₀ all [N] | rate 2-4 / 4-8 / 8-16 / 16-40 N | delay median / p95 [ms] | isolation | "
-        "false alarms/min at setting (free) | F₉₀ coll. at setting [N] |",
+        "| detector | F₉₀ collisions [N] | F₉₀ all [N] | rate 2-4 / 4-8 / 8-16 / 16-40 N | delay median / p95 [ms] | "
+        "isolation exact / ±1 | false alarms/min at setting | F₉₀ coll. at setting [N] |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for name in OBSERVERS:
+    for name in observers:
         for thr in THRESHOLDS:
-            m = metrics[name][thr]
+            m = metrics[name].get(thr, {"applicable": False})
             if not m.get("applicable", True):
                 continue
             rates = " / ".join(f"{x:.2f}" for x in m["detection_rate_bins_zero_fa_1"])
             lines.append(
-                f"| {LABELS[name]}, {thr} | {m['force90_collision_zero_fa_N']:.3g} | {m['force90_all_zero_fa_N']:.3g} | {rates} | "
-                f"{1e3 * m['delay_median_zero_fa_s']:.0f} / {1e3 * m['delay_p95_zero_fa_s']:.0f} | {m['isolation_accuracy_zero_fa_1']:.2f} | "
+                f"| {labels[name]}, {thr} | {m['force90_collision_zero_fa_N']:.3g} | {m['force90_all_zero_fa_N']:.3g} | {rates} | "
+                f"{1e3 * m['delay_median_zero_fa_s']:.0f} / {1e3 * m['delay_p95_zero_fa_s']:.0f} | "
+                f"{m['isolation_accuracy_zero_fa_1']:.2f} / {m['isolation_within_one_zero_fa_1']:.2f} | "
                 f"{m['false_alarms_free_per_min']:.2f} | {m['force90_collision_N']:.3g} |"
             )
     return "\n".join(lines) + "\n"
@@ -461,26 +494,17 @@ def run_detection(small: bool = False, seed: int = 0):
             if key not in study["res"]:
                 metrics[name][thr] = {"applicable": False, "note": "no posterior covariance: the bound needs an L-GP"}
                 continue
-            m = _summary(_score(study, key, 1.0))
-            s0 = _zero_fa_scale(study["res"][key]["free"], c)
-            m.update(_summary(_score(study, key, s0 * (1 + 1e-9)), "_zero_fa"))
-            m["zero_fa_scale_1"] = s0
+            free, contact = _runs(study, key)
+            m, roc_rows, per = evaluate_detector(free, contact, c)
             cal = study["res"][key]["calibration"]
             m["calibration_alarms_1"] = len(_events(np.arange(len(cal[0])) * study["dt"], *cal, 1.0, c))
             m["threshold"] = study["describe"][key]["threshold"]
             m["scale"] = study["describe"][key]["scale"]
-            m["threshold_mean_free_Nm"] = np.mean([th.mean(axis=0) for _, th in study["res"][key]["free"]], axis=0).tolist()
-            scales = s0 * np.logspace(-0.6, 0.4, c.n_scales)
-            pts = [_score(study, key, s) for s in scales]
-            fpm = np.array([p["fa_free"] / p["free_min"] for p in pts])
-            rate = np.array([p["per"]["detected"].mean() for p in pts])
-            rate_c = np.array([p["per"]["detected"][p["per"]["kind"] == "collision"].mean() for p in pts])
-            roc[key] = (fpm, rate, rate_c)
-            arrays[f"roc_{name}_{thr}"] = np.stack([scales, fpm, rate, rate_c], axis=1)
-            per = _score(study, key, s0 * (1 + 1e-9))["per"]
+            roc[key] = (roc_rows[:, 1], roc_rows[:, 2], roc_rows[:, 3])
+            arrays[f"roc_{name}_{thr}"] = roc_rows
             arrays[f"events_{name}_{thr}"] = np.stack([per["force"], per["detected"], per["delay_s"], per["link"], per["ref_link"]], axis=1)
             metrics[name][thr] = m
-    ev = _score(study, (OBSERVERS[0], "fixed"), 1.0)["per"]
+    ev = score_runs(*_runs(study, (OBSERVERS[0], "fixed")), 1.0, c)["per"]
     arrays["event_force_N"], arrays["event_link"] = ev["force"], ev["ref_link"]
     arrays["event_is_collision"] = (ev["kind"] == "collision").astype(int)
     ref = metrics["param_mo"]["fixed"]["force90_collision_zero_fa_N"]

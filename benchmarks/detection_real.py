@@ -1,0 +1,231 @@
+# SPDX-License-Identifier: MIT
+"""Contact detection on a real Franka Emika Panda log: false alarms in free motion and
+semi-synthetic contacts (the real log is not part of the repository: pass its folder).
+
+DATA_DIR must hold ``franka_excitation.csv`` (t, q1..q7, dq1..dq7, tau1..tau7; free motion, not
+uniformly stamped) and ``panda_arm.urdf``. Steps:
+
+1. Split at t = 10 s: ``train.csv`` (t < 10 s) and ``val.csv`` (t ≥ 10 s) under the work folder.
+2. Models through the CLI, as a user would: ``lgp fit train.csv --model pcls --urdf …`` and
+   ``--model lgp --urdf …`` (D = 100, defaults); kept between runs (``--refit`` to redo).
+3. Detectors as in ``lgp reproduce detection`` ({nominal MO (the URDF's parameters), PC-LS MO,
+   static L-GP MO, Σ-adaptive L-GP MO, Σ-adaptive L-GP PD-MO} × {fixed, adaptive, adaptive_cal,
+   bound}; the fixed and adaptive_cal thresholds calibrated on the training segment; Σ_τ at the
+   log's filtered q̈ at every sample, noise σ²_n = the L-GP's noise_tau).
+4. False alarms per minute on the validation segment (free motion) at each detector's setting.
+5. Semi-synthetic contacts: ``--passes`` copies of the validation segment, each with seeded
+   contacts of the simulated study's generator (links 3-7 of the Panda, 2-40 N, collisions and
+   pushes) whose torque τ_c = J_link(q)ᵀF(t) (pinocchio, at the logged q) is subtracted from the
+   logged torque: the motion is unchanged, so the observer sees exactly τ_c on top of the real
+   noise and model error. The observers are linear in τ_m given the state, and the thresholds
+   depend on the state only (Σ_τ at the logged q̈): each pass reuses the free segment's model
+   terms, gains and thresholds and reruns only the observers' recursion.
+6. Scores as the simulated study (zero false alarms over the free validation segment, F₉₀,
+   delays, isolation, ROC), and one pass through ``lgp detect`` (written as a CSV with
+   ``tau_ext`` and ``contact`` columns) to check the command on such a log.
+
+Writes ``OUT/detection_real.json``, ``OUT/detection_real_roc.png``; work files under
+``OUT/detection_real/``. Usage: python benchmarks/detection_real.py DATA_DIR [--passes 20]
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import write_json
+
+
+def _cli(*args):
+    r = subprocess.run([sys.executable, "-m", "lagrangian_gp", *map(str, args)], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"lgp {' '.join(map(str, args[:2]))} failed: {r.stderr.strip()[-500:]}")
+    return r
+
+
+def main():
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("data_dir", help="folder with franka_excitation.csv and panda_arm.urdf")
+    ap.add_argument("--out", default="benchmarks/results", help="result folder (default benchmarks/results)")
+    ap.add_argument("--passes", type=int, default=20, help="semi-synthetic copies of the validation segment (default 20)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--refit", action="store_true", help="refit the models even if the work folder has them")
+    args = ap.parse_args()
+    t_start = time.perf_counter()
+    data, out = Path(args.data_dir), Path(args.out)
+    work = out / "detection_real"
+    work.mkdir(parents=True, exist_ok=True)
+    urdf = data / "panda_arm.urdf"
+
+    import jax
+    import jax.numpy as jnp
+    import pinocchio as pin
+
+    from lagrangian_gp import workflow as W
+    from lagrangian_gp.data.logs import read_log, write_log
+    from lagrangian_gp.detection import AdaptiveThreshold, BoundThreshold, ContactDetector, FixedThreshold, reference_events
+    from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
+    from lagrangian_gp.robots import chain_from_urdf
+    from lagrangian_gp.studies import detection as SD
+
+    # 1-2: split, fit through the CLI
+    raw = read_log(data / "franka_excitation.csv")
+    for name, sel in (("train", raw["t"] < 10.0), ("val", raw["t"] >= 10.0)):
+        write_log(work / f"{name}.csv", raw["t"][sel], raw["q"][sel], raw["tau"][sel], dq=raw["dq"][sel], overwrite=True)
+    fit_s = {}
+    for kind in ("pcls", "lgp"):
+        path = work / f"{kind}.npz"
+        if args.refit or not path.exists():
+            t0 = time.perf_counter()
+            _cli("fit", work / "train.csv", "--model", kind, "--urdf", urdf, "--out", path, "--overwrite")
+            fit_s[kind] = time.perf_counter() - t0
+    _, pcls, ex = W.load_model(work / "pcls.npz")
+    _, lgpm, ex_l = W.load_model(work / "lgp.npz")
+    train = W.load_log_for_model(ex_l, work / "train.csv", 7)
+    val = W.load_log_for_model(ex_l, work / "val.csv", 7)
+    ev_val = {k: W.evaluate_log(m, val)["rms_overall_Nm"] for k, m in (("pcls", pcls), ("lgp", lgpm))}
+    print(f"validation torque RMS: PC-LS {ev_val['pcls']:.3f} Nm, L-GP {ev_val['lgp']:.3f} Nm")
+    Ts = val.sample_time
+    cfg = SD.DetectionConfig()
+    noise = float(np.mean(np.diag(np.asarray(lgpm.noise_tau))))
+
+    observers = {
+        "nominal_mo": MomentumObserver(chain_from_urdf(str(urdf))),
+        "param_mo": MomentumObserver(pcls),
+        "lgp_mo_static": MomentumObserver(lgpm),
+        "lgp_mo_adaptive": MomentumObserver(lgpm, CovarianceAdaptiveGain(measured_acceleration=True)),
+        "lgp_pdmo_adaptive": PDMomentumObserver(lgpm, CovarianceAdaptiveGain(measured_acceleration=True)),
+    }
+
+    def observe(log, tau):
+        """Every observer on a log (shared L-GP terms and Σ_τ at the log's q̈); the shared parts."""
+        S = np.asarray(lgpm.torque(log.q, log.dq, log.ddq).cov)
+        terms = {"lgp": observers["lgp_mo_static"].log_terms(log.q, log.dq)}
+        outs, shared = {}, {}
+        for name, o in observers.items():
+            kw = {}
+            if o.model is lgpm:
+                kw["terms"] = terms["lgp"]
+                if o.gain.needs_covariance:
+                    kw["gains"] = jax.vmap(o.gain.matrix_from_covariance)(jnp.asarray(S))
+            else:
+                kw["terms"] = o.log_terms(log.q, log.dq)
+            outs[name] = o.run(log.t, log.q, log.dq, tau, log.ddq, **kw)
+            shared[name] = kw
+        return outs, S, shared
+
+    common = dict(sample_time=Ts, debounce=cfg.debounce, release=cfg.release)
+    outs_tr, S_tr, _ = observe(train, train.tau)
+    dets = {}
+    for name, o in observers.items():
+        lg = o.model is lgpm
+        kw = dict(common, measured_acceleration=True) if lg else common
+        dets[(name, "fixed")] = ContactDetector(o, FixedThreshold.from_residual(np.asarray(outs_tr[name].r)[1:], margin=cfg.margin,
+                                                                                  debounce=cfg.debounce), **kw)
+        ad = ContactDetector(o, AdaptiveThreshold(cfg.kappa, 0.0, noise=None if lg else noise), **kw)
+        dets[(name, "adaptive")] = ad
+        dets[(name, "adaptive_cal")] = ad.calibrate(train.t, train.q, train.dq, train.tau, train.ddq, margin=cfg.margin,
+                                                    observer_output=outs_tr[name], covariance=S_tr)
+        if lg:
+            dets[(name, "bound")] = ContactDetector(o, BoundThreshold(cfg.delta), **kw)
+    print(f"calibrated on the training segment ({time.perf_counter() - t_start:.0f} s)")
+    outs_v, S_v, shared = observe(val, val.tau)
+    w = slice(int(np.searchsorted(val.t, val.t[0] + cfg.startup_s)), len(val.t))
+    th, r_free = {}, {}
+    for key, det in dets.items():
+        d = det.run(val.t, val.q, val.dq, val.tau, val.ddq, observer_output=outs_v[key[0]], covariance=S_v)
+        th[key], r_free[key] = np.asarray(d.threshold)[w], np.asarray(d.r)[w]
+    # 5: semi-synthetic passes
+    model = pin.buildModelFromUrdf(str(urdf))
+    rng = np.random.default_rng(args.seed + 7300)
+    tv = val.t - val.t[0]
+    passes = []
+    for p in range(args.passes):
+        contacts = SD.generate_contacts(rng, tv[-1] - 0.5, model, cfg)
+        tau_c, label = SD.contact_torques(model, tv, val.q, contacts)
+        shifted = [SD.Contact(c.link, c.point, c.direction, c.kind, c.onset_s + val.t[0], c.duration_s, c.peak_N, c.ramp_s) for c in contacts]
+        rs = {name: np.asarray(o.run(val.t, val.q, val.dq, val.tau - tau_c, val.ddq, **shared[name]).r)[w] for name, o in observers.items()}
+        ref = reference_events(val.t[w], contact=label[w], tau_ext=tau_c[w])
+        passes.append((rs, ref, shifted, tau_c, label))
+        if p == 0:
+            write_log(work / "semi_synthetic_0.csv", val.t, val.q, val.tau - tau_c, dq=val.dq, ddq=val.ddq, tau_ext=tau_c, contact=label,
+                      overwrite=True)
+    print(f"{args.passes} semi-synthetic passes, {sum(len(p[1]) for p in passes)} contacts ({time.perf_counter() - t_start:.0f} s)")
+    metrics = {"setup": {"data": "franka_excitation.csv (Gaz et al., RA-L 2019), free motion", "train": "t < 10 s",
+                         "validation": "t >= 10 s", "sample_time_s": Ts, "passes": args.passes,
+                         "validation_torque_rms_Nm": ev_val, "fit_s": fit_s, "noise_var_Nm2": noise,
+                         "config": {k: getattr(cfg, k) for k in ("kappa", "margin", "debounce", "release", "delta", "grace_s", "startup_s")}}}
+    roc = {}
+    for name in observers:
+        metrics[name] = {}
+        for thr in SD.THRESHOLDS:
+            key = (name, thr)
+            if key not in dets:
+                metrics[name][thr] = {"applicable": False}
+                continue
+            free = [(val.t[w], r_free[key], th[key])]
+            contact = [(val.t[w], rs[name], th[key], ref, cs) for rs, ref, cs, _, _ in passes]
+            m, rows, _ = SD.evaluate_detector(free, contact, cfg)
+            m["threshold"] = dets[key].describe()["threshold"]
+            metrics[name][thr] = m
+            roc[key] = rows
+    # 6: the same log through `lgp detect`
+    cli_json = work / "semi_synthetic_0_detect.json"
+    _cli("detect", work / "lgp.npz", work / "semi_synthetic_0.csv", "--threshold", "adaptive", "--gain", "adaptive",
+         "--calibrate", work / "train.csv", "--margin", cfg.margin, "--debounce", cfg.debounce, "--release", cfg.release,
+         "--out", work / "semi_synthetic_0_events.csv", "--json", cli_json, "--overwrite")
+    metrics["lgp_detect_pass0"] = json.loads(cli_json.read_text())["scores"]
+    ref_fixed = metrics["param_mo"]["fixed"]["force90_collision_zero_fa_N"]
+    metrics["targets"] = {"force90_collision_pcls_fixed_zero_fa_N": ref_fixed, "force90_collision_ratio_target_1": 0.8}
+    for name in ("lgp_mo_adaptive", "lgp_pdmo_adaptive"):
+        for thr in ("adaptive", "adaptive_cal"):
+            f = metrics[name][thr]["force90_collision_zero_fa_N"]
+            metrics["targets"][f"force90_collision_ratio_{name}_{thr}_vs_pcls_fixed_1"] = f / ref_fixed if np.isfinite(ref_fixed) else float("nan")
+    labels = dict(SD.LABELS, nominal_mo="nominal MO (URDF)")
+    metrics["setup"]["markdown"] = SD.detection_markdown(metrics, labels=labels)
+    metrics["setup"]["run_s"] = round(time.perf_counter() - t_start, 1)
+    print(metrics["setup"]["markdown"])
+    print(json.dumps(metrics["targets"], indent=1))
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(SD.THRESHOLDS), figsize=(18, 4.5), sharey=True)
+    for ax, thr in zip(axes, SD.THRESHOLDS):
+        for name in observers:
+            if (name, thr) in roc:
+                ax.plot(np.maximum(roc[(name, thr)][:, 1], 1e-1), roc[(name, thr)][:, 2], ".-", label=labels[name])
+        ax.set_xscale("log")
+        ax.set_xlabel("false alarms per minute (free validation; 0 plotted at 0.1)")
+        ax.set_title(f"{thr} threshold")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("detection rate (semi-synthetic contacts)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("real Franka Panda log: ROC over the threshold scale")
+    fig.tight_layout()
+    fig.savefig(out / "detection_real_roc.png", dpi=120)
+
+    def clean(x):
+        if isinstance(x, dict):
+            return {str(k): clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        if isinstance(x, (float, np.floating)):
+            return float(x) if np.isfinite(x) else str(float(x))
+        if isinstance(x, np.integer):
+            return int(x)
+        return x
+
+    write_json(clean(metrics), out / "detection_real.json")
+
+
+if __name__ == "__main__":
+    main()

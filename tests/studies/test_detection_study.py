@@ -1,0 +1,54 @@
+# SPDX-License-Identifier: MIT
+"""`lgp reproduce detection --small`: the contact generator and the reproduction's files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lagrangian_gp.cli import main
+from lagrangian_gp.studies.detection import OBSERVERS, THRESHOLDS, DetectionConfig, detection_logs
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("detection")
+    assert main(["reproduce", "detection", "--small", "--out", str(out)]) == 0
+    return out
+
+
+def test_contact_runs_are_labelled_and_seeded():
+    logs = detection_logs(DetectionConfig(small=True))
+    for L in logs["contact"]:
+        assert len(L["contacts"]) >= 2
+        for c in L["contacts"]:
+            sel = L["contact"] == c.link
+            assert 3 <= c.link <= 7 and 2.0 <= c.peak_N <= 40.0 and c.kind in ("collision", "push")
+            # τ_ext = J_kᵀF: zero on the joints beyond the contact link, labelled where it acts
+            k = (L["t"] >= c.onset_s) & (L["t"] <= c.onset_s + c.duration_s)
+            assert np.all(L["tau_ext"][k][:, c.link:] == 0) and np.all(sel[k])
+    assert all(not np.any(L["tau_ext"]) and not np.any(L["contact"]) for L in logs["free"])
+
+
+def test_detection_reproduction_files_and_checks(result):
+    m = json.loads((result / "detection.json").read_text())
+    for f in ("detection_roc.png", "detection_rate_vs_force.png", "detection.npz", "detection.md"):
+        assert (result / f).exists()
+    assert set(m) >= set(OBSERVERS) | {"setup", "targets"}
+    for name in OBSERVERS:
+        assert set(m[name]) == set(THRESHOLDS)
+        for thr in THRESHOLDS:
+            d = m[name][thr]
+            if not d.get("applicable", True):
+                assert thr == "bound" and name in ("nominal_mo", "param_mo")
+                continue
+            assert {"force90_collision_zero_fa_N", "false_alarms_free_per_min", "delay_median_zero_fa_s", "zero_fa_scale_1",
+                    "isolation_accuracy_zero_fa_1", "detection_rate_bins_zero_fa_1"} <= set(d)
+            assert d["false_alarms_free_zero_fa_per_min"] == 0.0  # by construction of the zero-FA scale
+            if thr in ("fixed", "adaptive_cal"):
+                assert d["calibration_alarms_1"] == 0  # calibration: no alarm on its own log
+    arr = np.load(result / "detection.npz")
+    assert arr["roc_lgp_mo_adaptive_adaptive"].shape[1] == 4 and len(arr["event_force_N"]) == m["setup"]["n_events"] >= 5
+    assert (result / "detection.md").read_text() == m["setup"]["markdown"]
