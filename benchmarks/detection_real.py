@@ -90,6 +90,7 @@ def main():
     train = W.load_log_for_model(ex_l, work / "train.csv", 7)
     val = W.load_log_for_model(ex_l, work / "val.csv", 7)
     ev_val = {k: W.evaluate_log(m, val)["rms_overall_Nm"] for k, m in (("pcls", pcls), ("lgp", lgpm))}
+    lam = np.linalg.eigvalsh(np.asarray(lgpm.mass_matrix(val.q)))[:, 0]  # the L-GP's M̂ along the validation states
     print(f"validation torque RMS: PC-LS {ev_val['pcls']:.3f} Nm, L-GP {ev_val['lgp']:.3f} Nm")
     Ts = val.sample_time
     cfg = SD.DetectionConfig()
@@ -160,6 +161,7 @@ def main():
     metrics = {"setup": {"data": "franka_excitation.csv (Gaz et al., RA-L 2019), free motion", "train": "t < 10 s",
                          "validation": "t >= 10 s", "sample_time_s": Ts, "passes": args.passes,
                          "validation_torque_rms_Nm": ev_val, "fit_s": fit_s, "noise_var_Nm2": noise,
+                         "lgp_mass_matrix_indefinite_frac_val_1": float(np.mean(lam <= 0)), "lgp_mass_matrix_min_eig_val_kgm2": float(lam.min()),
                          "config": {k: getattr(cfg, k) for k in ("kappa", "margin", "debounce", "release", "delta", "grace_s", "startup_s")}}}
     roc = {}
     for name in observers:
@@ -175,6 +177,17 @@ def main():
             m["threshold"] = dets[key].describe()["threshold"]
             metrics[name][thr] = m
             roc[key] = rows
+    # the acceleration for Σ_τ: the observer's estimate lags at a contact's onset (docs/theory.md)
+    rs0, ref0, _, tau_c0, label0 = passes[0]
+    est = ContactDetector(MomentumObserver(lgpm, CovarianceAdaptiveGain()), AdaptiveThreshold(cfg.kappa), **common)
+    d_est = est.run(val.t, val.q, val.dq, val.tau - tau_c0)
+    d_mea = dets[("lgp_mo_adaptive", "adaptive")].run(val.t, val.q, val.dq, val.tau - tau_c0, val.ddq)
+    on = label0 > 0
+    metrics["acceleration_for_sigma"] = {
+        mode: {"threshold_mean_in_contact_Nm": float(np.asarray(d.threshold)[on].mean()),
+               "threshold_mean_free_Nm": float(np.asarray(d.threshold)[~on].mean())}
+        for mode, d in (("estimate", d_est), ("measured", d_mea))
+    }
     # 6: the same log through `lgp detect`
     cli_json = work / "semi_synthetic_0_detect.json"
     _cli("detect", work / "lgp.npz", work / "semi_synthetic_0.csv", "--threshold", "adaptive", "--gain", "adaptive",

@@ -3,7 +3,8 @@
 
 For each pair (observer, threshold) the jitted ``observer.step`` and the jitted
 ``detector.step`` on the same observer are called alternately, sample after sample, over
-``--steps`` samples (interleaved, so that load that drifts over seconds affects both alike);
+``--steps`` samples (interleaved, so that load that drifts over seconds affects both alike, and
+in alternating order);
 reported: the median of each, and the median and p90 of the per-sample difference (target:
 the detector adds ≤ 50 µs). Pairs:
 
@@ -70,17 +71,24 @@ def main():
         jax.block_until_ready(s_obs(st_o, 1e-3, q[1], dq[1], tau[1]))
         jax.block_until_ready(s_det(st_d, 1e-3, q[1], dq[1], tau[1]))
         to, td = [], []
-        for k in range(1, args.steps + 1):
-            i = k % 4095 + 1
+        def call_obs(k, i):
+            nonlocal st_o
             t0 = time.perf_counter()
             st_o, o = s_obs(st_o, k * 1e-3, q[i], dq[i], tau[i])
             jax.block_until_ready(o.r)
-            t1 = time.perf_counter()
+            to.append(time.perf_counter() - t0)
+
+        def call_det(k, i):
+            nonlocal st_d
+            t0 = time.perf_counter()
             st_d, d = s_det(st_d, k * 1e-3, q[i], dq[i], tau[i])
             jax.block_until_ready(d.contact)
-            t2 = time.perf_counter()
-            to.append(t1 - t0)
-            td.append(t2 - t1)
+            td.append(time.perf_counter() - t0)
+
+        for k in range(1, args.steps + 1):  # alternate which goes first: no order bias
+            i = k % 4095 + 1
+            for f in ((call_obs, call_det) if k % 2 else (call_det, call_obs)):
+                f(k, i)
         to, td = np.asarray(to) * 1e6, np.asarray(td) * 1e6
         diff = td - to
         res[name] = {

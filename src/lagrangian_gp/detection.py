@@ -58,6 +58,8 @@ __all__ = [
     "ResidualFilter",
     "Events",
     "decide",
+    "decision_ratios",
+    "decide_ratios",
     "contact_events",
     "reference_events",
     "score_events",
@@ -557,18 +559,26 @@ def _decision(count, active, link, r, theta, debounce, release):
     return count, new_active, jnp.where(new_active, jnp.maximum(jnp.where(active, link, 0), highest), 0).astype(link.dtype)
 
 
-def decide(r, threshold, *, debounce: int = 1, release: float = 1.0):
-    """The decision over a whole log in NumPy, vectorised over events (equal to the detector's
-    own, which the tests check): ``(contact (T,), link (T,))`` from the residual and the
-    threshold (T, n), the first row counted as a sample. A fast path for threshold sweeps."""
-    debounce, release = _check_debounce(debounce), _check_release(release)
+def decision_ratios(r, threshold, *, debounce: int = 1):
+    """``(ratio, held)``, each (T, n): |r_j|/θ_j and its minimum over the last ``debounce``
+    samples (zero before that many): the inputs of :func:`decide_ratios`, computed once for a
+    sweep of threshold scales."""
+    debounce = _check_debounce(debounce)
     r, th = np.abs(np.asarray(r, dtype=np.float64)), np.asarray(threshold, dtype=np.float64)
     if r.ndim != 2 or th.shape != r.shape:
         raise DataError(f"decide: r and threshold must both have shape (T, n), got {r.shape} and {th.shape}.")
-    T, n = r.shape
-    held = _window_min(r / th, debounce) > 1.0  # significant for `debounce` samples
-    highest = np.where(held, np.arange(1, n + 1), 0).max(axis=1)
-    off = ~(r > release * th).any(axis=1)
+    ratio = r / th
+    return ratio, _window_min(ratio, debounce)
+
+
+def decide_ratios(ratio, held, *, scale: float = 1.0, release: float = 1.0):
+    """The decision with the thresholds × ``scale`` from :func:`decision_ratios`:
+    ``(contact (T,), link (T,))``, vectorised over events."""
+    release = _check_release(release)
+    T, n = ratio.shape
+    sig = held > scale  # significant for `debounce` samples
+    highest = np.where(sig, np.arange(1, n + 1), 0).max(axis=1)
+    off = ~(ratio > release * scale).any(axis=1)
     contact, link = np.zeros(T, dtype=bool), np.zeros(T, dtype=int)
     starts, offs = np.flatnonzero(highest > 0), np.flatnonzero(off)
     k = 0
@@ -583,6 +593,15 @@ def decide(r, threshold, *, debounce: int = 1, release: float = 1.0):
         link[s:e] = np.maximum.accumulate(highest[s:e])
         k = e
     return contact, link
+
+
+def decide(r, threshold, *, debounce: int = 1, release: float = 1.0):
+    """The decision over a whole log in NumPy, vectorised over events (equal to the detector's
+    own, which the tests check): ``(contact (T,), link (T,))`` from the residual and the
+    threshold (T, n), the first row counted as a sample. A fast path for threshold sweeps
+    (:func:`decision_ratios` and :func:`decide_ratios` for many scales)."""
+    ratio, held = decision_ratios(r, threshold, debounce=debounce)
+    return decide_ratios(ratio, held, release=release)
 
 
 # ----------------------------------------------------------------------------- the detector
@@ -697,13 +716,15 @@ class ContactDetector(eqx.Module):
         ratio = jnp.max(jnp.abs(out.r) / theta)
         return new, DetectorOutput(out.r, theta, new.active, new.link, ratio, v)
 
-    def run(self, t, q, dq, tau_m, ddq=None, *, observer_output: ObserverOutput | None = None, covariance=None) -> DetectorOutput:
+    def run(self, t, q, dq, tau_m, ddq=None, *, observer_output: ObserverOutput | None = None, covariance=None,
+            terms=None) -> DetectorOutput:
         """Process a whole log: outputs (T, …), equal to :meth:`init` at the first sample and
         :meth:`step` on the rest (the first row shows r = 0 and the threshold there).
 
-        ``observer_output`` (this log's ``observer.run``) and ``covariance`` (Σ_τ (T, n, n) at the
-        detector's accelerations) may be passed when computed already: several detectors on one
-        log then share them. Input errors raise as in the observer's ``run``.
+        ``observer_output`` (this log's ``observer.run``), ``covariance`` (Σ_τ (T, n, n) at the
+        detector's accelerations) and ``terms`` (``observer.log_terms(q, dq)``) may be passed when
+        computed already: several detectors on one log then share them. Input errors raise as in
+        the observer's ``run``.
         """
         obs, model, n = self.observer, self.observer.model, self.n_dof
         if self.measured_acceleration and ddq is None:
@@ -726,14 +747,16 @@ class ContactDetector(eqx.Module):
             gains = None
             if Sigma is not None and self._shares_sigma:
                 gains = jax.vmap(obs.gain.matrix_from_covariance)(jnp.asarray(Sigma))
-            observer_output = obs.run(t, arrs["q"], arrs["dq"], arrs["tau_m"], arrs.get("ddq"), gains=gains)
+            observer_output = obs.run(t, arrs["q"], arrs["dq"], arrs["tau_m"], arrs.get("ddq"), gains=gains, terms=terms)
         out = observer_output
         r = np.asarray(out.r)
         if r.shape != (T, n):
             raise DataError(f"observer_output.r must have shape ({T}, {n}); got {r.shape}.")
         if self.threshold.needs_covariance and Sigma is None:
+            # the step's acceleration estimate M̂⁻¹(τ_m + r_{k−1} − n̂), from the log's model terms
+            M, _, _, n_hat = obs.log_terms(arrs["q"], arrs["dq"]) if terms is None else terms
             r_prev = np.concatenate([np.zeros((1, n)), r[:-1]])
-            ddq_est = model.forward_dynamics(arrs["q"], arrs["dq"], arrs["tau_m"] + r_prev)
+            ddq_est = np.asarray(jnp.linalg.solve(M, (jnp.asarray(arrs["tau_m"] + r_prev) - n_hat)[..., None])[..., 0])
             Sigma = np.asarray(model.torque(arrs["q"], arrs["dq"], ddq_est).cov)
         S = jnp.asarray(Sigma) if self.threshold.needs_covariance else None
         theta = _log_thresholds(self.threshold, S, jnp.asarray(out.gain)) * self.scale[None, :]

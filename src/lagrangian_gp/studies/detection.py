@@ -51,7 +51,8 @@ from ..detection import (
     ContactDetector,
     FixedThreshold,
     contact_events,
-    decide,
+    decide_ratios,
+    decision_ratios,
     reference_events,
     score_events,
 )
@@ -113,7 +114,7 @@ class DetectionConfig:
     delta: float = 0.01
     grace_s: float = 0.5
     startup_s: float = 0.5
-    n_scales: int = 41
+    n_scales: int = 25
 
     def sized(self) -> DetectionConfig:
         if not self.small:
@@ -349,7 +350,9 @@ def detection_study(cfg: DetectionConfig) -> dict:
 
 # ----------------------------------------------------------------------------- scoring
 def _events(t, r, th, scale, cfg):
-    c, lk = decide(r, th * scale, debounce=cfg.debounce, release=cfg.release)
+    """Events with the threshold × ``scale``; ``th`` may be the precomputed ``(ratio, held)``."""
+    ratio, held = th if isinstance(th, tuple) else decision_ratios(r, th, debounce=cfg.debounce)
+    c, lk = decide_ratios(ratio, held, scale=scale, release=cfg.release)
     return contact_events(t, c, lk, r)
 
 
@@ -369,7 +372,8 @@ def zero_fa_scale(items, debounce: int) -> float:
 def score_runs(free, contact, scale: float, cfg: DetectionConfig) -> dict:
     """Scores with every threshold × ``scale``: false alarms on the ``free`` runs, a list of
     ``(t, r, θ)``, and the per-contact outcomes on the ``contact`` runs, a list of
-    ``(t, r, θ, reference Events, contacts)``."""
+    ``(t, r, θ, reference Events, contacts)``; θ may be given as the ``(ratio, held)`` of
+    :func:`lagrangian_gp.detection.decision_ratios`."""
     fa, minutes = 0, 0.0
     for t, r, th in free:
         fa += len(_events(t, r, th, scale, cfg))
@@ -440,18 +444,33 @@ def evaluate_detector(free, contact, cfg: DetectionConfig) -> tuple[dict, np.nda
     """Every reported metric of one detector: at its setting and at zero false alarms over the
     free runs (keys ``*_zero_fa_*``), its ROC (rows: scale, false alarms per minute, detection
     rate of all contacts and of the collisions) and the per-event outcomes at zero false alarms."""
-    m = summarize(score_runs(free, contact, 1.0, cfg))
+    mean_th = np.mean([th.mean(axis=0) for _, _, th in free], axis=0).tolist()
     s0 = zero_fa_scale([(r, th) for _, r, th in free], cfg.debounce)
+    pre = lambda r, th: (r, decision_ratios(r, th, debounce=cfg.debounce))  # noqa: E731 - once per log, for every scale
+    free = [(t, *pre(r, th)) for t, r, th in free]
+    contact = [(t, *pre(r, th), ref, cs) for t, r, th, ref, cs in contact]
+    m = summarize(score_runs(free, contact, 1.0, cfg))
     at0 = score_runs(free, contact, s0 * (1 + 1e-9), cfg)
     m.update(summarize(at0, "_zero_fa"))
     m["zero_fa_scale_1"] = s0
-    m["threshold_mean_free_Nm"] = np.mean([th.mean(axis=0) for _, _, th in free], axis=0).tolist()
+    m["threshold_mean_free_Nm"] = mean_th
     rows = []
     for s in s0 * np.logspace(-0.6, 0.4, cfg.n_scales):
         p = score_runs(free, contact, s, cfg)
         coll = p["per"]["kind"] == "collision"
         rows.append([s, p["fa_free"] / p["free_min"], p["per"]["detected"].mean(), p["per"]["detected"][coll].mean() if coll.any() else np.nan])
     return m, np.asarray(rows), at0["per"]
+
+
+def _threshold_tracking(free) -> dict:
+    """How a state-dependent threshold follows the free-motion residual: per joint, the
+    correlation of θ_j with |r_j| and θ_j's relative variation (std / mean), every 10th sample."""
+    r = np.concatenate([np.abs(r[::10]) for _, r, _ in free]).astype(np.float64)
+    th = np.concatenate([th[::10] for _, _, th in free]).astype(np.float64)
+    corr = [float(np.corrcoef(th[:, j], r[:, j])[0, 1]) if th[:, j].std() > 0 and r[:, j].std() > 0 else float("nan")
+            for j in range(r.shape[1])]
+    return {"threshold_residual_corr_free_1": corr, "threshold_variation_free_1": (th.std(axis=0) / th.mean(axis=0)).tolist(),
+            "residual_to_threshold_max_free_1": (r / th).max(axis=0).tolist()}
 
 
 def detection_markdown(metrics: dict, observers=OBSERVERS, labels=None) -> str:
@@ -500,6 +519,8 @@ def run_detection(small: bool = False, seed: int = 0):
             m["calibration_alarms_1"] = len(_events(np.arange(len(cal[0])) * study["dt"], *cal, 1.0, c))
             m["threshold"] = study["describe"][key]["threshold"]
             m["scale"] = study["describe"][key]["scale"]
+            if thr == "adaptive" and study["describe"][key]["threshold"].get("hinf2"):
+                m.update(_threshold_tracking(free))
             roc[key] = (roc_rows[:, 1], roc_rows[:, 2], roc_rows[:, 3])
             arrays[f"roc_{name}_{thr}"] = roc_rows
             arrays[f"events_{name}_{thr}"] = np.stack([per["force"], per["detected"], per["delay_s"], per["link"], per["ref_link"]], axis=1)
