@@ -175,6 +175,8 @@ def main():
             contact = [(val.t[w], rs[name], th[key], ref, cs) for rs, ref, cs, _, _ in passes]
             m, rows, _ = SD.evaluate_detector(free, contact, cfg)
             m["threshold"] = dets[key].describe()["threshold"]
+            if thr == "adaptive" and dets[key].threshold.needs_covariance:
+                m.update(SD.threshold_tracking(free))
             metrics[name][thr] = m
             roc[key] = rows
     # the acceleration for Σ_τ: the observer's estimate lags at a contact's onset (docs/theory.md)

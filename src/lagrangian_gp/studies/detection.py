@@ -77,6 +77,7 @@ __all__ = [
     "evaluate_detector",
     "zero_fa_scale",
     "force90",
+    "threshold_tracking",
 ]
 
 OBSERVERS = ("nominal_mo", "param_mo", "lgp_mo_static", "lgp_mo_adaptive", "lgp_pdmo_adaptive")
@@ -462,7 +463,7 @@ def evaluate_detector(free, contact, cfg: DetectionConfig) -> tuple[dict, np.nda
     return m, np.asarray(rows), at0["per"]
 
 
-def _threshold_tracking(free) -> dict:
+def threshold_tracking(free) -> dict:
     """How a state-dependent threshold follows the free-motion residual: per joint, the
     correlation of θ_j with |r_j| and θ_j's relative variation (std / mean), every 10th sample."""
     r = np.concatenate([np.abs(r[::10]) for _, r, _ in free]).astype(np.float64)
@@ -520,7 +521,7 @@ def run_detection(small: bool = False, seed: int = 0):
             m["threshold"] = study["describe"][key]["threshold"]
             m["scale"] = study["describe"][key]["scale"]
             if thr == "adaptive" and study["describe"][key]["threshold"].get("hinf2"):
-                m.update(_threshold_tracking(free))
+                m.update(threshold_tracking(free))
             roc[key] = (roc_rows[:, 1], roc_rows[:, 2], roc_rows[:, 3])
             arrays[f"roc_{name}_{thr}"] = roc_rows
             arrays[f"events_{name}_{thr}"] = np.stack([per["force"], per["detected"], per["delay_s"], per["link"], per["ref_link"]], axis=1)
