@@ -424,8 +424,9 @@ def static_joints(q, dq, *, position_tol: float = 1e-3, velocity_tol: float = 1e
     return [j + 1 for j in range(q.shape[1]) if np.ptp(q[:, j]) < position_tol and np.max(np.abs(dq[:, j])) < velocity_tol]
 
 
-def write_log(path, t, q, tau, *, dq=None, ddq=None, tau_ext=None, overwrite: bool = False) -> None:
-    """Write a log as CSV (header ``t, q1.., [dq1..], [ddq1..], tau1.., [tau_ext1..]``) or NPZ."""
+def write_log(path, t, q, tau, *, dq=None, ddq=None, tau_ext=None, contact=None, overwrite: bool = False) -> None:
+    """Write a log as CSV (header ``t, q1.., [dq1..], [ddq1..], tau1.., [tau_ext1..], [contact]``)
+    or NPZ; ``contact`` is the (T,) integer label (0 = no contact, k = contact on link k)."""
     path = Path(path)
     check_output_path(path, overwrite=overwrite)
     if path.suffix.lower() not in (".csv", ".npz"):
@@ -433,11 +434,15 @@ def write_log(path, t, q, tau, *, dq=None, ddq=None, tau_ext=None, overwrite: bo
     sig = {"q": q, "dq": dq, "ddq": ddq, "tau": tau, "tau_ext": tau_ext}
     sig = {k: np.asarray(v, dtype=np.float64) for k, v in sig.items() if v is not None}
     t = np.asarray(t, dtype=np.float64)
+    extra = {} if contact is None else {"contact": np.asarray(contact, dtype=np.float64)}
     if path.suffix.lower() == ".npz":
-        np.savez(path, t=t, **sig)
+        np.savez(path, t=t, **sig, **extra)
         return
     names, cols = ["t"], [t[:, None]]
     for k, a in sig.items():
         names += [f"{k}{j + 1}" for j in range(a.shape[1])]
         cols.append(a)
+    if contact is not None:
+        names.append("contact")
+        cols.append(extra["contact"][:, None])
     np.savetxt(path, np.concatenate(cols, axis=1), delimiter=",", header=",".join(names), comments="", fmt="%.17g")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bounds_study, efficiency, iiwa_identification, iiwa_observers, observer_two_link, payload, soft_robot, two_link
+from . import bounds_study, detection, efficiency, iiwa_identification, iiwa_observers, observer_two_link, payload, soft_robot, two_link
 
 
 def _two_link(fn):
@@ -42,6 +42,7 @@ REGISTRY = {
     "fig11": ("simulated iiwa: gripper disturbance estimates of joints 4-7 with bands and bounds", iiwa_observers.run_fig11),
     "payload": ("simulated iiwa: payload mass, COM and inertia identified from the observers' residuals (issue #19)", payload.run_payload),
     "fig12": ("simulated iiwa: accuracy and timings of LS, SE-GP, L-GP over data sizes, and the sparse L-GP", efficiency.run_fig12),
+    "detection": ("simulated iiwa: contact detection with fixed, uncertainty-adaptive and certified thresholds", detection.run_detection),
 }
 
 
