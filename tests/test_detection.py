@@ -336,12 +336,12 @@ def test_contact_labels_in_log_files(tmp_path):
         write_log(tmp_path / f"l.{ext}", t, q, tau, contact=label)
         assert read_log(tmp_path / f"l.{ext}")["contact"].tolist() == label.tolist()
         assert load_log(tmp_path / f"l.{ext}").contact.tolist() == label.tolist()
-    # resampled logs hold the label (no interpolated fractions)
+    # non-uniform time stamps: the label stays with its recorded sample (nothing interpolated)
     tj = t + np.r_[0, np.random.default_rng(0).uniform(-3e-4, 3e-4, 38), 0]
     write_log(tmp_path / "j.csv", tj, q, tau, contact=label)
     lg = load_log(tmp_path / "j.csv")
-    assert lg.preprocessing["resampled"] and set(np.unique(lg.contact)) == {0, 2}
-    for bad, match in ((1.5, "1.5 is not a link label"), (3, "integer 0..2"), (-1, "not a link label")):
+    assert lg.preprocessing["resampled"] and lg.contact.tolist() == label.tolist()
+    for bad, match in ((1.5, "'contact': 1.5; the contact label is 0"), (3, r"link number 1\.\.2"), (-1, "'contact': -1;")):
         lb = label.astype(float)
         lb[12] = bad
         write_log(tmp_path / "b.csv", t, q, tau, contact=lb, overwrite=True)
@@ -471,16 +471,19 @@ def test_lgp_detect_finds_the_labelled_contacts(cli_files, capsys):
 def test_lgp_detect_errors_are_one_line(cli_files, capsys):
     d = cli_files
     base = [str(d / "pcls.npz"), str(d / "contact.csv")]
+    raw = read_log(d / "contact.csv")
+    t_gap = raw["t"].copy()
+    t_gap[len(t_gap) // 2:] += 1.0  # two recordings in one file
+    write_log(d / "gap.csv", t_gap, raw["q"], raw["tau"], dq=raw.get("dq"), ddq=raw.get("ddq"), overwrite=True)
     cases = [
+        (["detect", str(d / "pcls.npz"), str(d / "gap.csv"), "--threshold", "fixed", "--levels", "1,1", "--out", str(d / "x.csv")],
+         "2 segments"),
         (["detect", *base, "--threshold", "fixed", "--out", str(d / "x.csv")], "--levels"),
         (["detect", *base, "--threshold", "fixed", "--levels", "1,2,3", "--out", str(d / "x.csv")], "one entry per joint"),
-        (["detect", *base, "--threshold", "fixed", "--levels", "1,a", "--out", str(d / "x.csv")], "comma-separated"),
         (["detect", *base, "--threshold", "bound", "--out", str(d / "x.csv")], "posterior covariance"),
         (["detect", *base, "--threshold", "adaptive", "--out", str(d / "x.csv")], "noise"),
-        (["detect", str(d / "lgp.npz"), str(d / "contact.csv"), "--kappa", "-2", "--out", str(d / "x.csv")], "kappa"),
         (["detect", *base, "--threshold", "fixed", "--calibrate", str(d / "contact.csv"), "--out", str(d / "x.csv")], "contact-free"),
         (["detect", *base, "--threshold", "fixed", "--calibrate", str(d / "free.csv"), "--margin", "0.5", "--out", str(d / "x.csv")], "margin"),
-        (["detect", *base, "--levels", "1,1", "--threshold", "fixed", "--debounce", "0", "--out", str(d / "x.csv")], "debounce"),
         (["detect", *base, "--levels", "1,1", "--threshold", "fixed", "--out", str(d / "x.txt")], ".csv"),
         (["detect", str(d / "missing.npz"), str(d / "contact.csv"), "--out", str(d / "x.csv")], "missing.npz"),
         (["detect", str(d / "pcls.npz"), str(d / "nope.csv"), "--levels", "1,1", "--threshold", "fixed", "--out", str(d / "x.csv")], "nope.csv"),
@@ -498,6 +501,20 @@ def test_lgp_detect_errors_are_one_line(cli_files, capsys):
     ok = ["detect", *base, "--threshold", "fixed", "--levels", "1,1", "--out", str(keep)]
     assert main(ok) == 1 and keep.read_text() == "user data" and "exists" in capsys.readouterr().err
     assert main([*ok, "--overwrite"]) == 0 and keep.read_text().startswith("start_s")
+    # malformed option values are refused while parsing: one line, exit status 2
+    capsys.readouterr()
+    for argv, match in (
+        (["detect", *base, "--threshold", "fixed", "--levels", "1,a"], "--levels: must be comma-separated numbers"),
+        (["detect", *base, "--threshold", "fixed", "--levels", "1,-1"], "--levels: must be positive"),
+        (["detect", str(d / "lgp.npz"), str(d / "contact.csv"), "--kappa", "-2"], "--kappa: must be a positive number"),
+        (["detect", *base, "--levels", "1,1", "--threshold", "fixed", "--debounce", "0"], "--debounce: must be an integer >= 1"),
+        (["detect", *base, "--delta", "1.5"], "--delta: must be a probability"),
+    ):
+        with pytest.raises(SystemExit) as ei:
+            main([*argv, "--out", str(d / "x.csv")])
+        err = capsys.readouterr().err.strip()
+        assert ei.value.code == 2 and len(err.splitlines()) == 1 and match in err, (argv, err)
+    assert not (d / "x.csv").exists()
     with pytest.raises(SystemExit) as ei:
         main(["detect", "--help"])
     assert ei.value.code == 0 and "example" in capsys.readouterr().out
