@@ -356,6 +356,17 @@ def _model_and_log(parser, model_help="model file from lgp fit"):
     parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
 
 
+def _observer_gains(parser):
+    """The observer-gain options every command that runs an observer shares (Table II defaults)."""
+    parser.add_argument("--gain", choices=("static", "adaptive"), default="static",
+                        help="static or covariance-adaptive (adaptive needs an lgp model)")
+    parser.add_argument("--k-static", type=_POS_FLOAT, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
+    parser.add_argument("--k1", type=_POS_FLOAT, default=20.0, help="adaptive gain K1 (default 20)")
+    parser.add_argument("--k2", type=_POS_FLOAT, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
+    parser.add_argument("--k3", type=_POS_FLOAT, default=20.0, help="adaptive gain K3 (default 20)")
+    parser.add_argument("--kd", type=_POS_FLOAT, default=20.0, help="PD-MO derivative gain K_D (default 20)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="lgp",
@@ -416,12 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
     ob = sub.add_parser("observe", help="estimate external torques with a momentum observer", epilog=EPILOG_OBSERVE, formatter_class=raw)
     _model_and_log(ob, "model file from lgp fit (lgp, ls or pcls)")
     ob.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="classical/L-GP MO or PD-MO (default mo)")
-    ob.add_argument("--gain", choices=("static", "adaptive"), default="static", help="static or covariance-adaptive (lgp)")
-    ob.add_argument("--k-static", type=_POS_FLOAT, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
-    ob.add_argument("--k1", type=_POS_FLOAT, default=20.0, help="adaptive gain K1 (default 20)")
-    ob.add_argument("--k2", type=_POS_FLOAT, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
-    ob.add_argument("--k3", type=_POS_FLOAT, default=20.0, help="adaptive gain K3 (default 20)")
-    ob.add_argument("--kd", type=_POS_FLOAT, default=20.0, help="PD-MO derivative gain K_D (default 20)")
+    _observer_gains(ob)
     ob.add_argument("--delta", type=_PROBABILITY, default=0.01, help="violation probability of the bound column (default 0.01)")
     ob.add_argument("--out", default="observe.csv", help="CSV to write (default observe.csv)")
     ob.add_argument("--json", help="also write the metrics to this JSON file")
@@ -434,12 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--frame", required=True, help="the frame the payload is fixed to, e.g. the flange")
     pl.add_argument("--observer", choices=("mo", "pd-mo", "none"), default="mo",
                     help="observer whose residual is fitted, or none: model torque minus measured torque (default mo)")
-    pl.add_argument("--gain", choices=("static", "adaptive"), default="static", help="observer gain (adaptive needs an lgp model)")
-    pl.add_argument("--k-static", type=_POS_FLOAT, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
-    pl.add_argument("--k1", type=_POS_FLOAT, default=20.0, help="adaptive gain K1 (default 20)")
-    pl.add_argument("--k2", type=_POS_FLOAT, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
-    pl.add_argument("--k3", type=_POS_FLOAT, default=20.0, help="adaptive gain K3 (default 20)")
-    pl.add_argument("--kd", type=_POS_FLOAT, default=20.0, help="PD-MO derivative gain K_D (default 20)")
+    _observer_gains(pl)
     pl.add_argument("--parameters", choices=("auto", "all", "mass-com"), default="auto",
                     help="what to identify: auto (the inertia only when the motion excites it), all, mass-com")
     pl.add_argument("--unweighted", action="store_true", help="do not weight by the model's covariance")
@@ -466,12 +467,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="Sigma_tau (adaptive gain and threshold) at the log's ddq (default) or at the observer's own "
                          "estimate, which lags at a contact's onset (what an online detector without ddq has)")
     de.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="classical/L-GP MO or PD-MO (default mo)")
-    de.add_argument("--gain", choices=("static", "adaptive"), default="static", help="static or covariance-adaptive (lgp)")
-    de.add_argument("--k-static", type=_POS_FLOAT, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
-    de.add_argument("--k1", type=_POS_FLOAT, default=20.0, help="adaptive gain K1 (default 20)")
-    de.add_argument("--k2", type=_POS_FLOAT, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
-    de.add_argument("--k3", type=_POS_FLOAT, default=20.0, help="adaptive gain K3 (default 20)")
-    de.add_argument("--kd", type=_POS_FLOAT, default=20.0, help="PD-MO derivative gain K_D (default 20)")
+    _observer_gains(de)
     de.add_argument("--grace", type=_NONNEG_FLOAT, default=0.5, help="scores: a detection up to this long after a contact's end counts [s] (default 0.5)")
     de.add_argument("--reference-level", type=_NONNEG_FLOAT, default=0.1,
                     help="scores from tau_ext columns: contact where |tau_ext| exceeds this [Nm] (default 0.1)")

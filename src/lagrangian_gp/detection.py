@@ -684,17 +684,10 @@ class ContactDetector(eqx.Module):
         jittable (``step = jax.jit(lambda *a: det.step(*a))``). Σ_τ is computed once per sample
         and shared by the covariance-adaptive gain and the threshold. Bad samples are held and
         flagged (``valid`` False, the decision state kept)."""
-        obs, n = self.observer, self.n_dof
+        obs = self.observer
         if self.measured_acceleration and ddq is None:
             raise DataError("this detector uses the measured acceleration: pass ddq to step().")
-        for name, a in (("q", q), ("dq", dq), ("tau_m", tau_m)) + ((("ddq", ddq),) if ddq is not None else ()):
-            if jnp.shape(a) != (n,):
-                raise DataError(f"step: {name} must have shape ({n},), got {jnp.shape(a)}.")
-        ok = jnp.isfinite(t) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
-        if ddq is not None:
-            ok = ok & jnp.all(jnp.isfinite(ddq))
-        q_, dq_ = (jnp.where(ok, a, jnp.zeros_like(a)) for a in (q, dq))
-        ddq_ = None if ddq is None else jnp.where(ok, ddq, jnp.zeros_like(ddq))
+        ok, q_, dq_, ddq_ = obs.checked_sample(t, q, dq, tau_m, ddq)
         terms = obs.model.observer_terms(q_, dq_)
         Sigma, K = None, None
         if self._needs_sigma:

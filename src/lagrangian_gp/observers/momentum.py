@@ -135,6 +135,19 @@ class AbstractMomentumObserver(eqx.Module):
         ``output.valid`` is False.
         For online use, jit it once: ``step = jax.jit(lambda *a: observer.step(*a))``.
         """
+        ok, q_, dq_, ddq_ = self.checked_sample(t, q, dq, tau_m, ddq)
+        # the model terms (M̂, p, η̂, n̂); robots and L-GPs share mechanics.observer_terms
+        M, p, eta, n_hat = self.model.observer_terms(q_, dq_) if terms is None else terms
+        return self._update(state, t, tau_m, M, p, eta, n_hat, ok, q_, dq_, ddq_, gain)
+
+    def checked_sample(self, t, q, dq, tau_m, ddq=None):
+        """The shape checks and the hold-and-flag rule of :meth:`step` for one sample:
+        ``(ok, q, dq, ddq)`` with ``ok`` False for a non-finite t, q, dq or ddq, and those replaced
+        by zeros so that the model is evaluated on a safe sample (NaN never reaches the state).
+
+        Raises:
+            DataError: a sample whose arrays do not have shape (n,), or a t that is not a scalar.
+        """
         n = self.n_dof
         for name, a in (("q", q), ("dq", dq), ("tau_m", tau_m)) + ((("ddq", ddq),) if ddq is not None else ()):
             if jnp.shape(a) != (n,):
@@ -144,12 +157,9 @@ class AbstractMomentumObserver(eqx.Module):
         ok = jnp.isfinite(t) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
         if ddq is not None:
             ok = ok & jnp.all(jnp.isfinite(ddq))
-        # evaluate the model on a safe sample, then select: keeps NaN out of the state
         q_, dq_ = (jnp.where(ok, a, jnp.zeros_like(a)) for a in (q, dq))
         ddq_ = None if ddq is None else jnp.where(ok, ddq, jnp.zeros_like(ddq))
-        # the model terms (M̂, p, η̂, n̂); robots and L-GPs share mechanics.observer_terms
-        M, p, eta, n_hat = self.model.observer_terms(q_, dq_) if terms is None else terms
-        return self._update(state, t, tau_m, M, p, eta, n_hat, ok, q_, dq_, ddq_, gain)
+        return ok, q_, dq_, ddq_
 
     def _gain_at(self, q, dq, tau_m, r, M, n_hat, ddq_measured):
         if not self.gain.needs_covariance:
