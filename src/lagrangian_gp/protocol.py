@@ -142,4 +142,6 @@ def query(model, name: str, core: JittedCore, **arrays):
     pad = (-B) % BATCH_CHUNK
     padded = [np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a for a in arrs]
     outs = [core.batched(model, *(a[i : i + BATCH_CHUNK] for a in padded)) for i in range(0, B + pad, BATCH_CHUNK)]
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:B], *outs)
+    # joined on the host: a jnp.concatenate of B / BATCH_CHUNK chunks and the slice [:B] would
+    # each compile one XLA call per batch size
+    return jax.tree.map(lambda *xs: jnp.asarray(np.concatenate([np.asarray(x) for x in xs])[:B]), *outs)

@@ -224,8 +224,9 @@ def _finite(what, a, log):
 
 
 def evaluate_log(model, log: RobotLog) -> dict:
-    """RMS and SMSE (MSE / variance of the measured torque) per joint and overall."""
-    mean, _ = predict_log(model, log)
+    """RMS and SMSE (MSE / variance of the measured torque) per joint and overall, from the
+    posterior-mean torque alone (``model.torque_mean``: no covariance is computed)."""
+    mean = _finite("the predicted torque", np.asarray(model.torque_mean(log.q, log.dq, log.ddq)), log)
     err = mean - log.tau
     mse = np.mean(err**2, axis=0)
     var = np.var(log.tau, axis=0)
