@@ -42,6 +42,7 @@ from .posterior.sparse import (
     SparseLagrangianGP,
     check_inducing,
     condition_sparse,
+    data_devices,
     n_inducing_variables,
     select_inducing,
     sparse_objective,
@@ -358,6 +359,7 @@ def fit_sparse(
     jitter: float = 1e-8,
     progress: bool = False,
     chunk: int = CHUNK,
+    devices=None,
     **kernel_options,
 ) -> SparseLagrangianGP:
     r"""Fit a sparse L-GP to *all* the torque samples (e.g. a whole 1 kHz log).
@@ -385,6 +387,9 @@ def fit_sparse(
             (its cost is linear in them); the posterior always uses all samples.
         progress: print progress to stderr.
         chunk: samples per accumulation step (memory O(chunk·n·m)).
+        devices: the ``jax.Device`` s the sums over the data chunks are sharded across (the
+            objective's and the posterior's; :mod:`lagrangian_gp.posterior.sparse`, "Devices");
+            default every device of JAX's default backend. ``jax.devices()[:1]`` forces one.
 
     Returns:
         :class:`SparseLagrangianGP`; ``model.info`` records the approximation, the inducing
@@ -424,13 +429,14 @@ def fit_sparse(
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hp.items()}
     X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
     tau_j = jnp.asarray(tau)
+    devs = data_devices(devices)
     meta = {"method": "sparse", "approximation": approximation, "n_data": int(D), "inducing_sizes": sizes,
-            "n_inducing": n_inducing_variables(cfg, Zj)}
+            "n_inducing": n_inducing_variables(cfg, Zj), "devices": len(devs)}
     if optimize:
         specs = tuple(param_specs(cfg))
         sub = np.unique(np.linspace(0, D - 1, min(D, int(objective_samples))).round().astype(int))
         Xs = tuple(a[sub] for a in X)
-        args = (cfg, specs, prior, Zj, Xs, tau_j[sub], Sig_tau, Sig_ddq, float(jitter), approximation, chunk)
+        args = (cfg, specs, prior, Zj, Xs, tau_j[sub], Sig_tau, Sig_ddq, float(jitter), approximation, chunk, devs)
         u0 = np.asarray(pack(hp, specs))
         res = lbfgs(lambda u: _sparse_value_and_grad(u, *args), u0, max_iter, progress=progress, label="fit sparse")
         hp = unpack(jnp.asarray(res.x), specs)
@@ -441,15 +447,16 @@ def fit_sparse(
               file=sys.stderr, flush=True)
     t1 = time.perf_counter()
     model = condition_sparse(hp, cfg, X, tau_j, Zj, prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq, jitter=jitter,
-                             approximation=approximation, meta=meta, chunk=chunk)
+                             approximation=approximation, meta=meta, chunk=chunk, devices=devs)
     jax.block_until_ready(model.alpha)
     info = dict(meta, condition_seconds=round(time.perf_counter() - t1, 3), fit_seconds=round(time.perf_counter() - t0, 3))
     return dataclasses.replace(model, meta=json.dumps(info, sort_keys=True))
 
 
-def _unconstrained_sparse_objective(u, cfg, specs, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk):
+def _unconstrained_sparse_objective(u, cfg, specs, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk,
+                                    devices):
     hp = unpack(u, specs)
-    return sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk)
+    return sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk, devices)
 
 
 _sparse_value_and_grad = eqx.filter_jit(jax.value_and_grad(_unconstrained_sparse_objective))

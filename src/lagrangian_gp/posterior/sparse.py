@@ -53,6 +53,15 @@ covariance reduction :math:`K_{Fu}(K_{uu}^{-1} - \Sigma^{-1})K_{uF} = \|K_{Fu} R
 ``chol_inv``) the exact model stores, so every method of :class:`~lagrangian_gp.LagrangianGP`
 works unchanged. The data enter only through sums over samples, accumulated in chunks: memory is
 O(m² + chunk·n·m), time O(D·n·m²) for m inducing variables.
+
+Devices: the per-chunk terms of these sums are independent. With more than one JAX device
+(``jax.devices()``, or the ``devices=`` given) the chunks are sharded along a 1-D
+:class:`jax.sharding.Mesh` (axis :data:`DATA_AXIS`) with :func:`jax.shard_map`: each device
+scans its chunks and one all-reduce adds the per-device sums (A, c and the objective's
+scalars); everything of size O(m²) after it is replicated. On one device the unsharded scan
+runs. The sums are the same up to the order of floating-point additions. Under
+``jax.distributed`` every process runs the same call on the same data, and ``jax.devices()``
+spans all processes' devices.
 """
 
 from __future__ import annotations
@@ -101,6 +110,8 @@ __all__ = [
     "check_inducing",
     "n_inducing_variables",
     "APPROXIMATIONS",
+    "DATA_AXIS",
+    "data_devices",
 ]
 
 APPROXIMATIONS = ("vfe", "fitc")
@@ -294,20 +305,36 @@ def select_inducing(hp, cfg: KernelConfig, q, dq, sizes: InducingSizes) -> dict:
 
 
 # ----------------------------------------------------------------------------- data statistics
-def _chunked(X, tau, chunk):
-    """Pad the samples to a multiple of ``chunk`` (repeating the last) and a 0/1 weight."""
+DATA_AXIS = "data"  # the mesh axis the data chunks are sharded along
+
+
+def data_devices(devices=None) -> tuple:
+    """The devices the data sums are spread over: ``devices`` (a sequence of ``jax.Device``) or,
+    when ``None``, every device of JAX's default backend (``jax.devices()``: with
+    ``jax.distributed`` initialised, the devices of all processes)."""
+    devs = tuple(jax.devices() if devices is None else devices)
+    if not devs or not all(isinstance(d, jax.Device) for d in devs):
+        raise OptionError(f"devices must be a non-empty sequence of jax.Device (e.g. jax.devices()[:1]), got {devices!r}.")
+    return devs
+
+
+def _chunked(X, tau, chunk, multiple=1):
+    """Pad the samples (repeating the last, weight 0) to a multiple of ``chunk·multiple`` and
+    reshape them into (chunks, chunk, ·) with a 0/1 weight per sample."""
     q, dq, ddq = X
     D = q.shape[0]
-    pad = (-D) % chunk
+    pad = (-D) % (chunk * multiple)
     w = jnp.concatenate([jnp.ones((D,)), jnp.zeros((pad,))])
     P = lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]).reshape((D + pad) // chunk, chunk, -1)  # noqa: E731
     return P(q), P(dq), P(ddq), P(tau), w.reshape(-1, chunk)
 
 
-def _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk):
-    """Whitened sums over all samples: A = Σ V_d V_dᵀ, c = Σ V_d Λ̃_d^{-1/2} y_d and the
-    scalars of the objective (Σ log|Λ̃_d|, Σ y_dᵀΛ̃_d⁻¹y_d, Σ tr(Λ_d⁻¹(K_dd − Q_dd))), where
-    V_d = L_u⁻¹ K_ud Λ̃_d^{-1/2} and Λ̃_d = Λ_d (VFE) or Λ_d + K_dd − Q_dd (FITC)."""
+def _chunk_sums(params, cfg, approximation, chunks, axis=None):
+    """The sums of :func:`_statistics` over ``chunks`` (a scan, one chunk per step):
+    (Σ V_d V_dᵀ, Σ V_d Λ̃_d^{-1/2} y_d, Σ log|Λ̃_d|, Σ y_dᵀΛ̃_d⁻¹y_d, Σ tr(Λ_d⁻¹(K_dd − Q_dd))).
+    Inside ``shard_map`` over the mesh axis ``axis`` the zero initial sums are marked as varying
+    along it (they become per-device partial sums)."""
+    hp, Z, Lu, prior, noise_tau, noise_ddq = params
     m = Lu.shape[0]
 
     def per_sample(q, dq, ddq, t, w):
@@ -337,8 +364,42 @@ def _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approxi
 
     dt = Lu.dtype
     init = (jnp.zeros((m, m), dt), jnp.zeros((m,), dt), jnp.zeros((), dt), jnp.zeros((), dt), jnp.zeros((), dt))
-    chunks = _chunked(X, tau, chunk)
-    (A, c, s1, s2, s3), _ = jax.lax.scan(jax.checkpoint(body), init, chunks)
+    if axis is not None:
+        init = jax.tree.map(lambda x: jax.lax.pcast(x, (axis,), to="varying"), init)
+    sums, _ = jax.lax.scan(jax.checkpoint(body), init, chunks)
+    return sums
+
+
+def _sharded_chunk_sums(params, cfg, approximation, chunks, devices):
+    """:func:`_chunk_sums` with the chunks sharded along a 1-D mesh over ``devices``: each device
+    scans its own chunks, one ``psum`` (all-reduce) adds the per-device sums. The chunk count
+    must be a multiple of ``len(devices)``."""
+    mesh = jax.sharding.Mesh(np.asarray(devices, dtype=object), (DATA_AXIS,))
+    dyn, static = eqx.partition(params, eqx.is_array)
+
+    def local(dyn, chunks):
+        sums = _chunk_sums(eqx.combine(dyn, static), cfg, approximation, chunks, DATA_AXIS)
+        return jax.tree.map(lambda x: jax.lax.psum(x, DATA_AXIS), sums)
+
+    P = jax.sharding.PartitionSpec
+    return jax.shard_map(local, mesh=mesh, in_specs=(P(), P(DATA_AXIS)), out_specs=P())(dyn, chunks)
+
+
+def _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk, devices=None):
+    """Whitened sums over all samples: A = Σ V_d V_dᵀ, c = Σ V_d Λ̃_d^{-1/2} y_d and the
+    scalars of the objective (Σ log|Λ̃_d|, Σ y_dᵀΛ̃_d⁻¹y_d, Σ tr(Λ_d⁻¹(K_dd − Q_dd))), where
+    V_d = L_u⁻¹ K_ud Λ̃_d^{-1/2} and Λ̃_d = Λ_d (VFE) or Λ_d + K_dd − Q_dd (FITC).
+
+    The per-chunk terms are independent: with more than one of ``devices`` (default: all,
+    :func:`data_devices`) the chunks are sharded across them (:func:`_sharded_chunk_sums`);
+    with one, the same scan runs unsharded."""
+    devs = data_devices(devices)
+    params = (hp, Z, Lu, prior, noise_tau, noise_ddq)
+    chunks = _chunked(X, tau, chunk, len(devs))
+    if len(devs) == 1:
+        A, c, s1, s2, s3 = _chunk_sums(params, cfg, approximation, chunks)
+    else:
+        A, c, s1, s2, s3 = _sharded_chunk_sums(params, cfg, approximation, chunks, devs)
     if cfg.gravity_constraints:
         # the virtual observations [G(0), ∇G(0)] = 0 with noise `jitter`: they are the last
         # n_virtual inducing variables, so K_vu = the last rows of K_uu and Q_vv = K_vv exactly
@@ -357,11 +418,13 @@ def _kuu_chol(hp, cfg, Z, jitter):
     return jnp.linalg.cholesky(Kuu + (jitter + 1e-10 * scale) * jnp.eye(m, dtype=Kuu.dtype))
 
 
-def sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation="vfe", chunk=CHUNK):
+def sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation="vfe", chunk=CHUNK, devices=None):
     """Negative VFE evidence lower bound or negative FITC log-likelihood per observation (pure,
-    differentiable in the hyperparameters ``hp`` and the inducing inputs ``Z``)."""
+    differentiable in the hyperparameters ``hp`` and the inducing inputs ``Z``). The sums over
+    the data are spread over ``devices`` (default all; :func:`_statistics`)."""
     Lu = _kuu_chol(hp, cfg, Z, jitter)
-    A, c, logdet_lam, yy, tr = _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk)
+    A, c, logdet_lam, yy, tr = _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk,
+                                           devices)
     m = A.shape[0]
     LB = jnp.linalg.cholesky(jnp.eye(m, dtype=A.dtype) + A)
     cb = jax.scipy.linalg.solve_triangular(LB, c, lower=True)
@@ -473,15 +536,18 @@ def condition_sparse(
     approximation: str = "vfe",
     meta: dict | None = None,
     chunk: int = CHUNK,
+    devices=None,
 ) -> SparseLagrangianGP:
     """Condition the sparse L-GP on all samples ``X, tau`` with inducing inputs ``Z`` (no
-    hyperparameter fitting). Raises :class:`~lagrangian_gp.errors.NumericalError` with what to change when K_uu or the
+    hyperparameter fitting); the sums over the samples are sharded across ``devices`` (a
+    sequence of ``jax.Device``; default every device, :func:`data_devices`). Raises :class:`~lagrangian_gp.errors.NumericalError` with what to change when K_uu or the
     per-sample noise is not positive definite."""
     if approximation not in APPROXIMATIONS:
         raise OptionError(f"approximation must be one of {APPROXIMATIONS}, got {approximation!r}.")
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
     Zj = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in Z.items()}
-    alpha, R = _posterior_jit(hp, cfg, prior, Zj, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk)
+    devs = data_devices(devices)
+    alpha, R = _posterior_jit(hp, cfg, prior, Zj, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk, devs)
     if not (bool(jnp.all(jnp.isfinite(alpha))) and bool(jnp.all(jnp.isfinite(R)))):
         raise NumericalError(
             f"the sparse L-GP could not be conditioned ({n_inducing_variables(cfg, Zj)} inducing variables): "
@@ -496,9 +562,9 @@ def condition_sparse(
     )
 
 
-def _posterior(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk):
+def _posterior(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk, devices=None):
     Lu = _kuu_chol(hp, cfg, Z, jitter)
-    A, c, *_ = _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk)
+    A, c, *_ = _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk, devices)
     a, U = jnp.linalg.eigh(A)
     a = jnp.maximum(a, 0.0)
     ut = jax.scipy.linalg.solve_triangular(Lu.T, U, lower=False)  # L_u^{-T} U
