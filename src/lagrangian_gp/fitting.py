@@ -454,7 +454,7 @@ def fit_sparse(
 
 
 def _unconstrained_sparse_objective(u, cfg, specs, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk,
-                                    devices):
+                                    devices=None):
     hp = unpack(u, specs)
     return sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk, devices)
 

@@ -329,11 +329,9 @@ def _chunked(X, tau, chunk, multiple=1):
     return P(q), P(dq), P(ddq), P(tau), w.reshape(-1, chunk)
 
 
-def _chunk_sums(params, cfg, approximation, chunks, axis=None):
+def _chunk_sums(params, cfg, approximation, chunks):
     """The sums of :func:`_statistics` over ``chunks`` (a scan, one chunk per step):
-    (Σ V_d V_dᵀ, Σ V_d Λ̃_d^{-1/2} y_d, Σ log|Λ̃_d|, Σ y_dᵀΛ̃_d⁻¹y_d, Σ tr(Λ_d⁻¹(K_dd − Q_dd))).
-    Inside ``shard_map`` over the mesh axis ``axis`` the zero initial sums are marked as varying
-    along it (they become per-device partial sums)."""
+    (Σ V_d V_dᵀ, Σ V_d Λ̃_d^{-1/2} y_d, Σ log|Λ̃_d|, Σ y_dᵀΛ̃_d⁻¹y_d, Σ tr(Λ_d⁻¹(K_dd − Q_dd)))."""
     hp, Z, Lu, prior, noise_tau, noise_ddq = params
     m = Lu.shape[0]
 
@@ -364,8 +362,6 @@ def _chunk_sums(params, cfg, approximation, chunks, axis=None):
 
     dt = Lu.dtype
     init = (jnp.zeros((m, m), dt), jnp.zeros((m,), dt), jnp.zeros((), dt), jnp.zeros((), dt), jnp.zeros((), dt))
-    if axis is not None:
-        init = jax.tree.map(lambda x: jax.lax.pcast(x, (axis,), to="varying"), init)
     sums, _ = jax.lax.scan(jax.checkpoint(body), init, chunks)
     return sums
 
@@ -373,16 +369,18 @@ def _chunk_sums(params, cfg, approximation, chunks, axis=None):
 def _sharded_chunk_sums(params, cfg, approximation, chunks, devices):
     """:func:`_chunk_sums` with the chunks sharded along a 1-D mesh over ``devices``: each device
     scans its own chunks, one ``psum`` (all-reduce) adds the per-device sums. The chunk count
-    must be a multiple of ``len(devices)``."""
+    must be a multiple of ``len(devices)``. ``check_vma=False``: the priors' own scans (e.g. the
+    rigid-body recursion) start from device-invariant constants; the sums' gradients are checked
+    against the unsharded ones (tests/test_sparse_devices.py)."""
     mesh = jax.sharding.Mesh(np.asarray(devices, dtype=object), (DATA_AXIS,))
     dyn, static = eqx.partition(params, eqx.is_array)
 
     def local(dyn, chunks):
-        sums = _chunk_sums(eqx.combine(dyn, static), cfg, approximation, chunks, DATA_AXIS)
+        sums = _chunk_sums(eqx.combine(dyn, static), cfg, approximation, chunks)
         return jax.tree.map(lambda x: jax.lax.psum(x, DATA_AXIS), sums)
 
     P = jax.sharding.PartitionSpec
-    return jax.shard_map(local, mesh=mesh, in_specs=(P(), P(DATA_AXIS)), out_specs=P())(dyn, chunks)
+    return jax.shard_map(local, mesh=mesh, in_specs=(P(), P(DATA_AXIS)), out_specs=P(), check_vma=False)(dyn, chunks)
 
 
 def _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk, devices=None):
