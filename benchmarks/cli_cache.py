@@ -12,7 +12,8 @@ whole process) in three settings:
 * **off**: ``LAGRANGIAN_GP_CACHE_DIR=off`` (no persistent cache: every process compiles).
 
 Each setting is repeated ``--repeats`` times (cold: a new empty folder each time) and the
-median is reported; also the import time of the package alone (``python -c "import
+medians of the wall time and of the CPU time (user + system of the child, all threads; on a
+loaded machine it grows less than the wall time) are reported; also the import time of the package alone (``python -c "import
 lagrangian_gp"``). Target of issue 21: warm ``lgp evaluate`` of a 10,000-sample log ≤ 5 s.
 Usage: python benchmarks/cli_cache.py [--samples 10000] [--repeats 3] [--model M.npz --log L.npz]
 """
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -65,15 +67,19 @@ def child_env(cache) -> dict:
     return env
 
 
-def run_once(argv, cache, workdir) -> float:
-    """Wall time [s] of one ``python -m lagrangian_gp argv`` with ``LAGRANGIAN_GP_CACHE_DIR=cache``."""
+def run_once(argv, cache, workdir) -> tuple[float, float]:
+    """(wall time, CPU time of the process and its threads, user + system) [s] of one
+    ``python -m lagrangian_gp argv`` with ``LAGRANGIAN_GP_CACHE_DIR=cache``."""
     env = child_env(cache)
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "lagrangian_gp", *argv], env=env, cwd=workdir, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     if p.returncode != 0:
         raise SystemExit(f"lgp {' '.join(argv)} failed (rc {p.returncode}): {p.stderr.strip()[-2000:]}")
-    return wall
+    return wall, cpu
 
 
 def _cache_size(path: Path) -> tuple[int, int]:
@@ -115,22 +121,26 @@ def main():
         res = {"import_s": env_import, "import_median_s": statistics.median(env_import)}
         load0 = os.getloadavg()[0]
         for name in commands:
-            cold, warm, off, size = [], [], [], None
+            cold, warm, off, cpu, size = [], [], [], {"cold": [], "warm": [], "off": []}, None
             for r in range(args.repeats):
                 cache = tmp / f"cache_{name}_{r}"
                 argv = COMMANDS[name](mpath, lpath, tmp)
-                cold.append(run_once(argv, cache, tmp))
-                size = _cache_size(cache)
-                warm.append(run_once(argv, cache, tmp))
-                off.append(run_once(argv, "off", tmp))
-                print(f"lgp {name} [{r + 1}/{args.repeats}]: cold {cold[-1]:.2f} s, warm {warm[-1]:.2f} s, "
-                      f"off {off[-1]:.2f} s", flush=True)
+                for setting, walls, where in (("cold", cold, cache), ("warm", warm, cache), ("off", off, "off")):
+                    w, c = run_once(argv, where, tmp)
+                    walls.append(w)
+                    cpu[setting].append(c)
+                    if setting == "cold":
+                        size = _cache_size(cache)
+                print(f"lgp {name} [{r + 1}/{args.repeats}]: wall (CPU) cold {cold[-1]:.2f} ({cpu['cold'][-1]:.1f}) s, "
+                      f"warm {warm[-1]:.2f} ({cpu['warm'][-1]:.1f}) s, off {off[-1]:.2f} ({cpu['off'][-1]:.1f}) s", flush=True)
             med = {k: statistics.median(v) for k, v in (("cold", cold), ("warm", warm), ("off", off))}
             res[name] = {
                 "cold_s": cold, "warm_s": warm, "off_s": off,
                 "cold_median_s": med["cold"], "warm_median_s": med["warm"], "off_median_s": med["off"],
                 "cold_over_warm": med["cold"] / med["warm"], "off_over_warm": med["off"] / med["warm"],
                 "cache_files": size[0], "cache_bytes": size[1],
+                **{f"{k}_cpu_s": v for k, v in cpu.items()},
+                **{f"{k}_cpu_median_s": statistics.median(v) for k, v in cpu.items()},
             }
             print(f"lgp {name}: median cold {med['cold']:.2f} s, warm {med['warm']:.2f} s, off {med['off']:.2f} s "
                   f"(cold/warm {med['cold'] / med['warm']:.1f}x; cache {size[0]} files, {size[1] / 1e6:.1f} MB)", flush=True)

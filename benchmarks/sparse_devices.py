@@ -40,7 +40,7 @@ def _args():
     ap.add_argument("--host-devices", type=int, default=2, help="forced host devices (0: JAX's own devices; default 2)")
     ap.add_argument("--samples", type=int, default=4096, help="data samples (default 4096)")
     ap.add_argument("--inducing", type=int, default=10, help="inducing inputs per block (default 10)")
-    ap.add_argument("--chunk", type=int, default=256, help="samples per accumulation step (default 256)")
+    ap.add_argument("--chunk", type=int, default=32, help="samples per accumulation step (default 32; see the note on forced host devices in docs/benchmarks.md)")
     ap.add_argument("--repeats", type=int, default=5, help="timed calls per variant (default 5)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--child", action="store_true", help="(internal) time one device in this process and print JSON")
