@@ -59,9 +59,9 @@ Devices: the per-chunk terms of these sums are independent. With more than one J
 :class:`jax.sharding.Mesh` (axis :data:`DATA_AXIS`) with :func:`jax.shard_map`: each device
 scans its chunks and one all-reduce adds the per-device sums (A, c and the objective's
 scalars); everything of size O(m²) after it is replicated. On one device the unsharded scan
-runs. The sums are the same up to the order of floating-point additions. Under
-``jax.distributed`` every process runs the same call on the same data, and ``jax.devices()``
-spans all processes' devices.
+runs. The sums are the same up to the order of floating-point additions. Across hosts the
+intended launch is ``jax.distributed.initialize()`` in every process and the same call on the
+same data there (``jax.devices()`` then spans all processes' devices); that has not been run.
 """
 
 from __future__ import annotations
