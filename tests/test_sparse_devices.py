@@ -69,6 +69,7 @@ def test_sharded_fit_equals_single_device():
 
 def test_devices_argument_is_checked():
     assert len(data_devices()) >= 1
-    for bad in ([], ["cpu"], [0]):
+    dev = data_devices()[0]
+    for bad in ([], ["cpu"], [0], 5, [dev, dev]):
         with pytest.raises(OptionError, match="jax.Device"):
             data_devices(bad)

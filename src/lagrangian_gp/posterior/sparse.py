@@ -312,9 +312,12 @@ def data_devices(devices=None) -> tuple:
     """The devices the data sums are spread over: ``devices`` (a sequence of ``jax.Device``) or,
     when ``None``, every device of JAX's default backend (``jax.devices()``: with
     ``jax.distributed`` initialised, the devices of all processes)."""
-    devs = tuple(jax.devices() if devices is None else devices)
-    if not devs or not all(isinstance(d, jax.Device) for d in devs):
-        raise OptionError(f"devices must be a non-empty sequence of jax.Device (e.g. jax.devices()[:1]), got {devices!r}.")
+    try:
+        devs = tuple(jax.devices() if devices is None else devices)
+    except TypeError:
+        devs = ()
+    if not devs or not all(isinstance(d, jax.Device) for d in devs) or len(set(devs)) != len(devs):
+        raise OptionError(f"devices must be a non-empty sequence of distinct jax.Device (e.g. jax.devices()[:1]), got {devices!r}.")
     return devs
 
 
