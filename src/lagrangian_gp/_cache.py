@@ -9,18 +9,27 @@ else ``$XDG_CACHE_HOME/lagrangian_gp/jax`` (``~/.cache/lagrangian_gp/jax``);
 ``LAGRANGIAN_GP_CACHE_DIR=off`` (or ``0``, ``none``, empty) disables it. Entries are keyed by
 JAX on the computation, the JAX/XLA version and the device: a stale entry is never used. The
 folder may be deleted at any time.
+
+Several processes share the folder (parallel ``lgp`` commands, a test suite): the cache is
+given a size bound (:data:`MAX_SIZE_BYTES`, least-recently-used entries evicted), which makes JAX
+lock the folder (``filelock``) around every read and write. Without the lock JAX writes an entry
+in place, and a process that reads it while another is still writing it can abort while
+deserialising a half-written executable. Without ``filelock`` the cache stays off.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 
 import jax
 
-__all__ = ["cache_dir", "enable_compilation_cache", "DISABLED_VALUES"]
+__all__ = ["cache_dir", "enable_compilation_cache", "DISABLED_VALUES", "MAX_SIZE_BYTES"]
 
 DISABLED_VALUES = ("", "0", "off", "none", "false", "no")
+MAX_SIZE_BYTES = 2 * 1024**3
+"""Size bound of the cache folder; also what turns on JAX's cross-process file lock."""
 
 
 def cache_dir() -> Path | None:
@@ -34,8 +43,8 @@ def cache_dir() -> Path | None:
 
 def enable_compilation_cache() -> Path | None:
     """Point JAX's persistent compilation cache at :func:`cache_dir` (see the module doc);
-    returns the folder, or ``None`` if disabled, already configured by the user, or not
-    writable (then JAX compiles in memory as usual)."""
+    returns the folder, or ``None`` if disabled, already configured by the user, not writable,
+    or ``filelock`` is missing (then JAX compiles in memory as usual)."""
     if os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir:
         return None
     path = cache_dir()
@@ -47,8 +56,33 @@ def enable_compilation_cache() -> Path | None:
         return None
     if not os.access(path, os.W_OK):
         return None
+    if importlib.util.find_spec("filelock") is None:  # no cross-process lock: no shared cache
+        return None
+    try:
+        _adopt_unbounded_entries(path)
+    except Exception:  # noqa: BLE001 - a cache that cannot be prepared is simply not used
+        return None
     jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_compilation_cache_max_size", MAX_SIZE_BYTES)
     # cache every compilation that takes noticeable time; small entries are cheap to keep
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
+
+
+def _adopt_unbounded_entries(path: Path) -> None:
+    """Give entries written by an unbounded cache (no ``KEY-atime`` file beside ``KEY-cache``)
+    their access-time file, from the entry's modification time, so that JAX's bounded cache can
+    order them for eviction instead of failing on them. Done once per folder (marker
+    ``.bounded``), under JAX's own lock file."""
+    marker = path / ".bounded"
+    if marker.exists():
+        return
+    import filelock
+
+    with filelock.FileLock(str(path / ".lockfile"), timeout=10):
+        for entry in path.glob("*-cache"):
+            atime = entry.with_name(entry.name[: -len("-cache")] + "-atime")
+            if not atime.exists():
+                atime.write_bytes(int(entry.stat().st_mtime_ns).to_bytes(8, "little"))
+        marker.write_bytes(b"")

@@ -1,0 +1,45 @@
+# SPDX-License-Identifier: MIT
+"""The persistent compilation cache the package sets up at import (``lagrangian_gp._cache``)."""
+
+import json
+import os
+import subprocess
+import sys
+
+PROBE = """
+import json, jax, jax.numpy as jnp
+import lagrangian_gp
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # cache even this small program
+f = jax.jit(lambda x: jnp.linalg.cholesky(x @ x.T + 3.0 * jnp.eye(x.shape[0])))
+f(jnp.ones((40, 40))).block_until_ready()
+print(json.dumps({"dir": jax.config.jax_compilation_cache_dir, "max_size": jax.config.jax_compilation_cache_max_size}))
+"""
+
+
+def _probe(env_cache):
+    env = dict(os.environ, LAGRANGIAN_GP_CACHE_DIR=str(env_cache), JAX_PLATFORMS="cpu")
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_cache_is_bounded_locked_and_adopts_old_entries(tmp_path):
+    from lagrangian_gp._cache import MAX_SIZE_BYTES
+
+    folder = tmp_path / "jax"
+    folder.mkdir()
+    (folder / "old-entry-cache").write_bytes(b"x" * 10)  # written by an unbounded cache: no -atime
+    got = _probe(folder)
+    assert got == {"dir": str(folder), "max_size": MAX_SIZE_BYTES}
+    # the bounded cache locks the folder, every entry has its access time (eviction order)
+    assert (folder / ".lockfile").exists() and (folder / ".bounded").exists()
+    entries = sorted(p.name[: -len("-cache")] for p in folder.glob("*-cache"))
+    assert len(entries) >= 2  # the old entry and the probe's compilation
+    assert all((folder / f"{k}-atime").exists() for k in entries)
+    # a second process reads the same folder without error
+    assert _probe(folder)["dir"] == str(folder)
+
+
+def test_cache_can_be_disabled(tmp_path):
+    assert _probe("off") == {"dir": None, "max_size": -1}
