@@ -30,7 +30,9 @@ invented between samples:
    same way. Both need uniformly spaced samples: a segment whose steps vary by more than 1 % is
    processed on a uniform grid of its median step (linear interpolation of q or q̇ onto it) and
    the derivatives are interpolated back to the recorded time stamps. A segment too short to
-   filter is dropped with a warning. Columns present in the file are used as they are.
+   filter is dropped with a warning. Columns present in the file are used as they are, unless
+   ``filter_inputs`` asks for every input (q, a logged q̇ or q̈) to be low-passed at the cut-off
+   too (:func:`load_log`).
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ import numpy as np
 
 from ..errors import LogError, OptionError, OutputError
 from ..records import check_output_path
-from .preprocess import differentiate, lowpass
+from .preprocess import UniformGrid, differentiate, filter_segment, lowpass
 
 __all__ = ["RobotLog", "read_log", "load_log", "load_logs", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
            "LogWarning", "static_joints"]
@@ -316,21 +318,22 @@ def _derivatives(t, q, dq, cutoff_hz, order):
     """(dq, ddq) of one segment at its own time stamps: missing ones by filtering and
     differentiating on a uniform grid of the median step, interpolated back when the segment's
     steps are not uniform (within 1 %)."""
-    step = np.diff(t)
-    Ts = float(np.median(step))
-    uniform = np.max(np.abs(step - Ts)) <= 0.01 * Ts
-    grid = t if uniform else t[0] + Ts * np.arange(int(np.floor((t[-1] - t[0]) / Ts + 1e-9)) + 1)
-    on_grid = (lambda a: a) if uniform else (lambda a: np.stack([np.interp(grid, t, a[:, j]) for j in range(a.shape[1])], axis=1))
-    back = (lambda a: a) if uniform else (lambda a: np.stack([np.interp(t, grid, a[:, j]) for j in range(a.shape[1])], axis=1))
+    g = UniformGrid(t)
     if dq is None:
-        dq_g, ddq_g = differentiate(grid, on_grid(q), cutoff_hz=cutoff_hz, order=order)
-        return back(dq_g), back(ddq_g)
-    ddq_g = np.gradient(lowpass(on_grid(dq), Ts, cutoff_hz, order), Ts, axis=0)
-    return dq, back(ddq_g)
+        dq_g, ddq_g = differentiate(g.grid, g.to_grid(q), cutoff_hz=cutoff_hz, order=order)
+        return g.back(dq_g), g.back(ddq_g)
+    ddq_g = np.gradient(lowpass(g.to_grid(dq), g.Ts, cutoff_hz, order), g.Ts, axis=0)
+    return dq, g.back(ddq_g)
 
 
-def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4) -> RobotLog:
+def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inputs: bool = False) -> RobotLog:
     """Read, check and preprocess one log file (see the module docstring).
+
+    ``filter_inputs=True`` low-passes *every* model input at ``cutoff_hz``, per segment: q and
+    a logged q̇ (and a logged q̈) are filtered, a missing q̈ is the central difference of the
+    filtered q̇ (:func:`~lagrangian_gp.data.preprocess.filter_segment`); the torque stays as
+    recorded. This is the preprocessing of the data-derived cut-off (``docs/theory.md``,
+    "Preprocessing and noise rules"). The default filters only what it derives.
 
     Raises:
         LogError for a malformed file; OptionError for a cut-off the log cannot carry (not
@@ -346,7 +349,7 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4) -> RobotLo
     nyquist = 0.5 / Ts
     pre = {"cutoff_hz": float(cutoff_hz), "filter_order": int(filter_order), "sample_time_s": Ts,
            "segments": len(segs), "gap_factor": GAP_FACTOR}
-    need_filter = "dq" not in raw or "ddq" not in raw
+    need_filter = filter_inputs or "dq" not in raw or "ddq" not in raw
     if need_filter and not cutoff_hz < nyquist:
         raise OptionError(f"{path}: the cut-off {cutoff_hz:g} Hz is not below the log's Nyquist frequency {nyquist:g} Hz "
                           f"(median sample time {Ts:g} s); use --cutoff-hz below {nyquist:g}")
@@ -355,8 +358,9 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4) -> RobotLo
     keep = np.ones(len(t), dtype=bool)
     dq = raw.get("dq")
     ddq = raw.get("ddq")
-    dq_out = np.empty_like(raw["q"]) if dq is None else dq
-    ddq_out = np.empty_like(raw["q"]) if ddq is None else ddq
+    q_out = raw["q"].copy() if filter_inputs else raw["q"]
+    dq_out = np.empty_like(raw["q"]) if dq is None else (dq.copy() if filter_inputs else dq)
+    ddq_out = np.empty_like(raw["q"]) if ddq is None else (ddq.copy() if filter_inputs else ddq)
     dropped = []
     if need_filter:
         shortest = _min_filter_samples(filter_order)
@@ -364,6 +368,11 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4) -> RobotLo
             if b - a < shortest:
                 keep[a:b] = False
                 dropped.append((a, b))
+                continue
+            if filter_inputs:
+                q_out[a:b], dq_out[a:b], d2 = filter_segment(t[a:b], raw["q"][a:b], None if dq is None else dq[a:b],
+                                                            cutoff_hz, filter_order)
+                ddq_out[a:b] = d2 if ddq is None else UniformGrid(t[a:b]).lowpass(ddq[a:b], cutoff_hz, filter_order)
                 continue
             d1, d2 = _derivatives(t[a:b], raw["q"][a:b], None if dq is None else dq[a:b], cutoff_hz, filter_order)
             if dq is None:
@@ -375,9 +384,16 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4) -> RobotLo
                            for a, b in segs if b - a >= 2 and keep[a]):
         pre["resampled"] = ("non-uniform time stamps: derivatives computed on a uniform grid of each segment's median "
                             "step and interpolated back to the recorded time stamps")
+    pre["filter_inputs"] = bool(filter_inputs)
+    if filter_inputs:
+        pre["q"] = "low-pass of the file's q"
     if dq is None:
         pre["dq"] = "low-pass + central differences of q"
-        pre["ddq"] = "from the file" if ddq is not None else "low-pass + central differences of q"
+        pre["ddq"] = ("low-pass of the file's ddq" if filter_inputs else "from the file") if ddq is not None \
+            else "low-pass + central differences of q"
+    elif filter_inputs:
+        pre["dq"] = "low-pass of the file's dq"
+        pre["ddq"] = "low-pass of the file's ddq" if ddq is not None else "central differences of the filtered dq"
     else:
         pre["dq"] = "from the file"
         pre["ddq"] = "from the file" if ddq is not None else "low-pass + central differences of dq"
@@ -398,7 +414,7 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4) -> RobotLo
             pos += b - a
     pick = lambda a: None if a is None else a[idx]  # noqa: E731
     contact = raw.get("contact")
-    log = RobotLog(t[idx], raw["q"][idx], dq_out[idx], ddq_out[idx], raw["tau"][idx], pick(raw.get("tau_ext")), str(path), pre,
+    log = RobotLog(t[idx], q_out[idx], dq_out[idx], ddq_out[idx], raw["tau"][idx], pick(raw.get("tau_ext")), str(path), pre,
                    tuple(kept_segs), idx, None if contact is None else contact[idx].astype(int))
     for name in ("dq", "ddq"):
         a = getattr(log, name)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["differentiate", "lowpass"]
+__all__ = ["differentiate", "lowpass", "UniformGrid", "filter_segment"]
 
 
 def _check_uniform(t):
@@ -63,3 +63,59 @@ def differentiate(t, q, *, cutoff_hz: float = 20.0, order: int = 4):
     dq = np.gradient(qf, Ts, axis=0)
     ddq = np.gradient(lowpass(dq, Ts, cutoff_hz, order), Ts, axis=0)
     return dq, ddq
+
+
+class UniformGrid:
+    """A contiguous segment's samples on a uniform grid of its median step.
+
+    Filters and derivatives need uniformly spaced samples. When the segment's steps vary by
+    more than ``tolerance`` (relative to the median step), :meth:`to_grid` interpolates a signal
+    linearly onto ``t[0] + Ts·k`` and :meth:`back` interpolates a result back to the recorded
+    time stamps; otherwise both are the identity.
+    """
+
+    def __init__(self, t, tolerance: float = 0.01):
+        self.t = np.asarray(t, dtype=np.float64)
+        step = np.diff(self.t)
+        self.Ts = float(np.median(step))
+        self.uniform = bool(np.max(np.abs(step - self.Ts)) <= tolerance * self.Ts)
+        self.grid = self.t if self.uniform else self.t[0] + self.Ts * np.arange(int(np.floor((self.t[-1] - self.t[0]) / self.Ts + 1e-9)) + 1)
+
+    @staticmethod
+    def _interp(x_new, x, a):
+        a = np.asarray(a, dtype=np.float64)
+        if a.ndim == 1:
+            return np.interp(x_new, x, a)
+        return np.stack([np.interp(x_new, x, a[:, j]) for j in range(a.shape[1])], axis=1)
+
+    def to_grid(self, a):
+        """A signal (T, …) at the recorded stamps, on the grid."""
+        return np.asarray(a, dtype=np.float64) if self.uniform else self._interp(self.grid, self.t, a)
+
+    def back(self, a):
+        """A signal on the grid, at the recorded stamps."""
+        return np.asarray(a, dtype=np.float64) if self.uniform else self._interp(self.t, self.grid, a)
+
+    def lowpass(self, x, cutoff_hz: float, order: int = 4):
+        """:func:`lowpass` of a signal at the recorded stamps, on the grid and back."""
+        return self.back(lowpass(self.to_grid(x), self.Ts, cutoff_hz, order))
+
+
+def filter_segment(t, q, dq, cutoff_hz: float, order: int = 4):
+    r"""``(q, dq, ddq)`` of one contiguous segment with every input low-passed at ``cutoff_hz``.
+
+    q and a logged dq are low-passed (zero-phase Butterworth of ``order``) and ddq is the central
+    difference of the filtered dq. Without a logged dq (``dq=None``), dq and ddq are
+    :func:`differentiate`'s (filter q, differentiate; filter dq, differentiate). Non-uniform
+    stamps are handled by :class:`UniformGrid`; every output is at the recorded stamps
+    (``docs/theory.md``, "Preprocessing and noise rules").
+    """
+    g = UniformGrid(t)
+    qg = g.to_grid(q)
+    qf = lowpass(qg, g.Ts, cutoff_hz, order)
+    if dq is None:
+        dqf, ddq = differentiate(g.grid, qg, cutoff_hz=cutoff_hz, order=order)
+    else:
+        dqf = lowpass(g.to_grid(dq), g.Ts, cutoff_hz, order)
+        ddq = np.gradient(dqf, g.Ts, axis=0)
+    return g.back(qf), g.back(dqf), g.back(ddq)

@@ -31,6 +31,7 @@ Two families of methods:
 
 
 import abc
+import dataclasses
 import json
 
 import equinox as eqx
@@ -57,11 +58,12 @@ from ..kernels import (
     torque_cross_block,
     virtual_torque_cross,
 )
-from ..errors import ModelFileError
+from ..errors import ModelFileError, OptionError
 from ..protocol import AbstractTorqueModel, Gaussian, QueryMethod, jitted_core, query
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
 from ..robots.serialization import robot_from_record, robot_to_record
+from .noise import prior_torque
 
 __all__ = ["AbstractPosterior", "ClosedFormWeights", "posterior_record", "read_posterior_record"]
 
@@ -155,6 +157,32 @@ class AbstractPosterior(AbstractTorqueModel):
 
     def observer_model(self):
         return self
+
+    @property
+    def correction_scale(self) -> float:
+        """λ of :meth:`shrink` (1.0 for a model that was never shrunk)."""
+        return float(self.info.get("correction_scale", 1.0))
+
+    def shrink(self, lam: float) -> "AbstractPosterior":
+        r"""The model with its GP correction scaled by ``lam`` ∈ [0, 1] (``docs/theory.md``, "Do no harm").
+
+        Every posterior-mean part is linear in the weights α (M̂ = M₀ + M_gp(α), Ĉ, ĝ, τ̂_f, ê
+        likewise), so α ← λα gives the mechanical system prior + λ·correction: ``lam=0`` is
+        the prior mean exactly, ``lam=1`` the GP posterior. It equals the posterior mean of the
+        *same* GP given the training targets shrunk toward the prior,
+        τ_λ = τ̂_prior + λ(τ − τ̂_prior) (α = A⁻¹(y − m) is linear in y, the virtual targets are
+        zero), which is what the model stores, so a saved and loaded model is the shrunk one.
+        The posterior covariance does not depend on the targets: it is that of the GP. M̂ stays
+        positive definite where both M₀ and the unshrunk M̂ are (a convex combination).
+        ``info["correction_scale"]`` records the product of all scales applied.
+        """
+        lam = float(lam)
+        if not (np.isfinite(lam) and 0.0 <= lam <= 1.0):
+            raise OptionError(f"the correction scale must be a number in [0, 1], got {lam!r}.")
+        m = jax.vmap(lambda a, b, c: prior_torque(self.prior, a, b, c))(self.q, self.dq, self.ddq)
+        tau = m + lam * (self.tau - m)
+        info = dict(self.info, correction_scale=self.correction_scale * lam)
+        return dataclasses.replace(self, alpha=lam * self.alpha, tau=tau, meta=json.dumps(info, sort_keys=True))
 
     def functional_mean(self, F: Functional):
         """Posterior mean of the GP part of a functional, (F.size,)."""
