@@ -41,8 +41,12 @@ EPILOG_FIT = """examples:
   lgp fit log.csv --model lgp --urdf robot.urdf --sparse 20 --out arm.npz  # sparse L-GP, all samples
 
 log files: CSV with header t, q1..qN, [dq1..dqN], [ddq1..ddqN], tau1..tauN, [tau_ext1..tau_extN]
-(SI units), or NPZ with arrays t, q, [dq], [ddq], tau, [tau_ext]. Missing dq/ddq are computed
-by zero-phase low-pass filtering (--cutoff-hz) and differentiation.
+(SI units), or NPZ with arrays t, q, [dq], [ddq], tau, [tau_ext]. q and dq are low-passed at
+the cut-off (--cutoff-hz, auto: chosen from the log; --raw-inputs keeps logged ones) and missing
+dq/ddq are computed by filtering and differentiation. lgp: the noise is estimated from the log,
+the hyperparameters are fitted by marginal likelihood and checked on held-out time blocks; the
+fit report (cut-off, noise, held-out RMS of the prior and the L-GP, whether the GP correction was
+kept) is printed to stderr and saved in the model file (extra.fit_report).
 """
 
 EPILOG_PREDICT = """example:
@@ -127,10 +131,12 @@ def _fit(args) -> int:
     _out_path(args.out, args.overwrite, ".npz")  # fail before the (long) fit, not after
     model, extra = W.fit_logs(
         args.data, args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
-        periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb, noise_tau=args.noise_tau, noise_ddq=args.noise_ddq,
-        max_iter=args.max_iter, method=args.method, sparse=args.sparse, approximation=args.approximation, progress=True,
+        filter_inputs=not args.raw_inputs, periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb,
+        noise_tau=args.noise_tau, noise_ddq=args.noise_ddq, max_iter=args.max_iter, method=args.method, guard=args.guard,
+        sparse=args.sparse, approximation=args.approximation, progress=True,
     )
     W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
+    print(W.format_fit_report(extra["fit_report"]), file=sys.stderr)
     print(f"[lgp] fitted a {args.model} model on {', '.join(args.data)}; wrote {args.out}", file=sys.stderr)
     return 0
 
@@ -175,7 +181,8 @@ def _observe(args) -> int:
     if args.json:
         _out_path(args.json, args.overwrite, ".json")
     kind, model, extra = W.load_model(args.model)
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz)
+    # an observer runs on the signals as logged (causal), not on zero-phase filtered inputs
+    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False)
     r, bound, metrics = W.observe_log(
         model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
         K3=args.k3, K_D=args.kd, delta=args.delta,
@@ -244,6 +251,20 @@ _NONNEG_FLOAT = _number(float, lambda v: _finite(v) and v >= 0, "a number >= 0")
 _PROBABILITY = _number(float, lambda v: 0 < v < 1, "a probability in (0, 1)")
 
 
+def _or_auto(parse):
+    """An argparse type: ``auto`` or what ``parse`` accepts."""
+
+    def inner(text):
+        return "auto" if text.strip().lower() == "auto" else parse(text)
+
+    inner.__name__ = f"'auto' or {parse.__name__}"
+    return inner
+
+
+_CUTOFF = _or_auto(_POS_FLOAT)
+_NOISE = _or_auto(_NONNEG_FLOAT)
+
+
 def _joint_list(text):
     """``2,3,4`` -> (2, 3, 4): 1-based joint numbers (checked against the log's joints later)."""
     parts = [p.strip() for p in text.split(",") if p.strip()]
@@ -297,12 +318,22 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--urdf", help="robot description: needed for ls/pcls; gives lgp its PC-LS prior mean")
     f.add_argument("--samples", type=_SAMPLES, default=100, help="training samples D for lgp/segp, equidistant (default 100)")
     f.add_argument("--out", default="model.npz", help="model file to write (default model.npz)")
-    f.add_argument("--cutoff-hz", type=_POS_FLOAT, default=20.0, help="low-pass cut-off for derived dq/ddq (default 20)")
+    f.add_argument("--cutoff-hz", type=_CUTOFF, default="auto",
+                   help="low-pass cut-off [Hz] of q, dq, ddq: auto (default; blocked CV of the URDF's regressor, 20 Hz "
+                        "without a URDF) or a number")
+    f.add_argument("--raw-inputs", action="store_true",
+                   help="keep a logged q and dq as recorded (filter only what is derived; the 0.2 behaviour)")
     f.add_argument("--periodic-joints", type=_joint_list, default=(), help="lgp: 1-based joints with a transmission GP, e.g. 2,3,4")
     f.add_argument("--no-coulomb", action="store_true", help="lgp: no Coulomb-friction GP")
-    f.add_argument("--noise-tau", type=_NONNEG_FLOAT, default=0.1, help="torque-noise variance [Nm^2] (default 0.1)")
-    f.add_argument("--noise-ddq", type=_NONNEG_FLOAT, default=0.1, help="acceleration-noise variance (default 0.1)")
-    f.add_argument("--method", choices=("lsq", "mll"), default="lsq", help="lgp hyperparameters (default lsq)")
+    f.add_argument("--noise-tau", type=_NOISE, default="auto",
+                   help="lgp: torque-noise variance [Nm^2]: auto (default; estimated per joint from the log) or a number")
+    f.add_argument("--noise-ddq", type=_NOISE, default="auto",
+                   help="lgp: acceleration-noise variance [rad^2/s^4]: auto (default) or a number")
+    f.add_argument("--method", choices=("mll", "lsq"), default="mll",
+                   help="lgp hyperparameters: marginal likelihood (default) or held-out torque least squares (the paper's)")
+    f.add_argument("--guard", choices=("shrink", "binary", "off"), default="shrink",
+                   help="lgp do-no-harm check on held-out time blocks: shrink the GP correction by the best scale in [0, 1] "
+                        "(default), keep it or drop it (binary), or no check (off)")
     f.add_argument("--sparse", metavar="M|K,P,F,A",
                    help="lgp: then a sparse L-GP on ALL samples, with M inducing inputs per block or K,P,F,A "
                         "(kinetic, potential, friction, additive), e.g. 20 or 20,5,5,5")

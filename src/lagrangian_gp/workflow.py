@@ -6,16 +6,18 @@ Model kinds (``fit_logs(kind=...)``, the CLI's ``--model``):
 
 * ``lgp``: the L-GP. With a URDF, the robot's physically consistent LS model (LMIs) is
   identified first on all samples and used as the prior mean; without one it is purely
-  data-driven (zero prior mean). Hyperparameters by torque least squares on held-out samples
-  of the same logs (the paper's method): 3 samples in each gap between the D training samples.
+  data-driven (zero prior mean). Noise variances estimated from the logs, hyperparameters by
+  marginal likelihood, and a do-no-harm check on held-out time blocks that shrinks the GP's
+  correction toward the prior when it does not help (:func:`fit_logs`); the paper's
+  held-out torque least squares is ``method="lsq"``.
 * ``segp`` (also ``gp``): the SE-GP, one SE-ARD GP per joint (marginal likelihood).
 * ``ls`` / ``pcls``: unconstrained / physically consistent least squares on the URDF's
   regressor (needs ``urdf``).
 
 Training samples: D equidistant samples over the concatenated logs. A model file stores the
 kind, the source files, the joint count and each log's preprocessing
-(:mod:`lagrangian_gp.data.logs`); predicting on new logs preprocesses them with the model's
-cut-off. Everything after the fit works on any model through its protocol
+(:mod:`lagrangian_gp.data.logs`) and the fit report (:func:`format_fit_report`); predicting
+on new logs preprocesses them with the model's cut-off and input filtering. Everything after the fit works on any model through its protocol
 (:class:`~lagrangian_gp.protocol.AbstractTorqueModel`): ``torque``, ``has_covariance``,
 ``observer_model``.
 """
@@ -24,17 +26,20 @@ from __future__ import annotations
 
 import warnings
 
+import jax
 import numpy as np
 
 from . import bounds
-from .baselines.identification import least_squares, physically_consistent_least_squares, ripple_periods
+from .baselines.identification import least_squares, physically_consistent_least_squares, ripple_periods, stacked_regressor
 from .baselines.segp import fit_segp
-from .data.logs import LogWarning, RobotLog, load_log, load_logs, static_joints
+from .data.logs import LogWarning, RobotLog, load_log, load_logs, raw_segments, static_joints
+from .data.rules import MAX_CUTOFF_FRACTION, estimate_noise, select_cutoff
 from .errors import DataError, NumericalError, OptionError
 from .fitting import fit, fit_sparse
 from .io import load
 from .observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain
 from .observers.theory import theorem1
+from .posterior.noise import noise_blocks, prior_torque
 from .posterior.sparse import InducingSizes, SparseLagrangianGP
 from .records import read_record
 from .robots.pinocchio_robot import PinocchioRobot
@@ -43,6 +48,11 @@ __all__ = [
     "KINDS",
     "KIND_ALIASES",
     "fit_logs",
+    "choose_cutoff",
+    "held_out_check",
+    "guard_scale",
+    "selection_blocks",
+    "format_fit_report",
     "save_fitted",
     "load_model",
     "load_log_for_model",
@@ -56,6 +66,14 @@ __all__ = [
 KINDS = ("lgp", "segp", "ls", "pcls")
 KIND_ALIASES = {"gp": "segp"}
 MAX_ID_SAMPLES = 5000  # samples used by the LS identifications (equidistant)
+METHODS = ("mll", "lsq")
+GUARDS = ("shrink", "binary", "off")
+DEFAULT_CUTOFF_HZ = 20.0
+"""The cut-off of ``--cutoff-hz auto`` without a URDF (and of logs read for a model file without one)."""
+GUARD_BLOCKS = 5
+GUARD_HELD_BLOCKS = (1, 3)
+"""0-based: blocks 2 and 4 of the 5 contiguous time blocks of the training samples are held out."""
+GUARD_CHECK_SAMPLES = 1000
 
 
 def _concat(logs: list[RobotLog]):
@@ -72,13 +90,140 @@ def training_indices(n_total: int, D: int) -> np.ndarray:
     return np.unique(np.linspace(0, n_total - 1, D).round().astype(int))
 
 
-def _identify(method, urdf, q, dq, ddq, tau):
+def _robot(urdf, n):
     robot = PinocchioRobot.from_urdf(urdf)
-    if robot.n_dof != q.shape[1]:
-        raise DataError(f"the URDF {urdf} has {robot.n_dof} joints but the data have {q.shape[1]}")
+    if robot.n_dof != n:
+        raise DataError(f"the URDF {urdf} has {robot.n_dof} joints but the data have {n}")
+    return robot
+
+
+def _identify(method, urdf, q, dq, ddq, tau):
+    robot = _robot(urdf, q.shape[1])
     idx = np.unique(np.linspace(0, len(q) - 1, min(len(q), MAX_ID_SAMPLES)).round().astype(int))
     fn = least_squares if method == "ls" else physically_consistent_least_squares
     return fn(robot, q[idx], dq[idx], ddq[idx], tau[idx])
+
+
+def _auto_or(name, value, check, what):
+    """``"auto"``, or ``value`` as a float that passes ``check`` (else an OptionError naming the option)."""
+    if isinstance(value, str):
+        if value.strip().lower() == "auto":
+            return "auto"
+        try:
+            value = float(value)
+        except ValueError:
+            raise OptionError(f"{name} must be 'auto' or {what}, got {value!r}") from None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not check(float(value)):
+        raise OptionError(f"{name} must be 'auto' or {what}, got {value!r}")
+    return float(value)
+
+
+def choose_cutoff(paths, cutoff_hz="auto", *, urdf=None):
+    """The low-pass cut-off [Hz] of ``lgp fit`` and how it was chosen: ``(fc, info)``.
+
+    ``"auto"`` with a URDF: :func:`~lagrangian_gp.data.rules.select_cutoff` (blocked CV of the
+    URDF's linear regressor with friction and offset columns) on the logs' raw segments; without
+    a URDF the rule has no robot model, and the cut-off is :data:`DEFAULT_CUTOFF_HZ` (or 0.4 f_s
+    when that is lower). A number is used as given (``docs/theory.md``, "Preprocessing and noise
+    rules")."""
+    cutoff_hz = _auto_or("--cutoff-hz", cutoff_hz, lambda v: np.isfinite(v) and v > 0, "a positive number of Hz")
+    if cutoff_hz != "auto":
+        return cutoff_hz, {"rule": "given", "fc_hz": cutoff_hz}
+    segs = [s for p in paths for s in raw_segments(p)]
+    if not segs:
+        raise DataError(f"{', '.join(map(str, paths))}: no segment long enough to filter")
+    if urdf is None:
+        Ts = float(np.median(np.concatenate([np.diff(s[0]) for s in segs])))
+        fc = min(DEFAULT_CUTOFF_HZ, MAX_CUTOFF_FRACTION / Ts)
+        return fc, {"rule": "default", "fc_hz": fc,
+                    "note": f"no URDF: the CV rule needs the robot's regressor; {fc:g} Hz (the default, at most 0.4 f_s)"}
+    n = segs[0][1].shape[1]
+    robot = _robot(urdf, n)
+    fc, info = select_cutoff(segs, lambda q, dq, ddq: stacked_regressor(robot, q, dq, ddq).reshape(len(q), n, -1))
+    return fc, info
+
+
+def _segment_residuals(paths, logs, prior_model):
+    """The raw segments of every log and, with a prior, its torque residual τ − τ̂_prior on the
+    log's (filtered) inputs, paired by their first time stamp."""
+    segs, res = [], []
+    for p, lg in zip(paths, logs):
+        for seg in raw_segments(p):
+            a = int(np.searchsorted(lg.t, seg[0][0]))
+            b = a + len(seg[0])
+            if b > len(lg) or lg.t[a] != seg[0][0]:
+                continue  # a segment load_log kept unfiltered or dropped: not part of the estimate
+            segs.append(seg)
+            if prior_model is not None:
+                res.append(lg.tau[a:b] - np.asarray(prior_model.torque_mean(lg.q[a:b], lg.dq[a:b], lg.ddq[a:b])))
+    if not segs:
+        raise DataError("no segment of the logs can be used for the noise estimate")
+    return segs, (res if prior_model is not None else None)
+
+
+def _rms(e, axis=None):
+    return np.sqrt(np.mean(np.asarray(e) ** 2, axis=axis))
+
+
+def held_out_check(model, prior, q, dq, ddq, tau):
+    r"""The do-no-harm check of an L-GP on held-out samples (``docs/theory.md``, "Do no harm").
+
+    With e = τ − τ̂_prior and d = τ̂_GP − τ̂_prior (the GP's correction) on the samples:
+    λ* = clip(⟨e, d⟩/⟨d, d⟩, 0, 1), the scale of the correction that minimises the held-out
+    MSE. Also the ±2σ coverage, σ² = the posterior variance + the noise (the diagonal of
+    :func:`~lagrangian_gp.posterior.noise_blocks`). Returns a dict (RMS in Nm)."""
+    pm = np.asarray(jax.vmap(lambda a, b, c: prior_torque(prior, a, b, c))(q, dq, ddq))
+    g = model.torque(q, dq, ddq)
+    mu, var = np.asarray(g.mean), np.diagonal(np.asarray(g.cov), axis1=1, axis2=2)
+    nb = np.diagonal(np.asarray(noise_blocks(model.hyperparameters, model.cfg, prior, q, model.noise_tau, model.noise_ddq)),
+                     axis1=1, axis2=2)
+    e, d = tau - pm, mu - pm
+    lam = float(np.clip(np.sum(e * d) / np.sum(d * d), 0.0, 1.0)) if np.sum(d * d) > 0 else 0.0
+    z = np.abs(tau - mu) / np.sqrt(np.maximum(var + nb, 1e-300))
+    return {"samples": int(len(q)), "rms_prior_Nm": float(_rms(e)), "rms_lgp_Nm": float(_rms(e - d)),
+            "rms_prior_joints_Nm": _rms(e, 0).tolist(), "rms_lgp_joints_Nm": _rms(e - d, 0).tolist(),
+            "lambda_star": lam, "rms_shrunk_Nm": float(_rms(e - lam * d)),
+            "within_2sigma": float(np.mean(z <= 2.0)), "within_2sigma_joints": np.mean(z <= 2.0, 0).tolist(),
+            "within_2sigma_nominal": 0.9545}
+
+
+def guard_scale(check: dict, guard: str) -> float:
+    """The correction scale the guard applies: ``"shrink"`` λ*; ``"binary"`` 1 if the GP's
+    held-out RMS is below the prior's, else 0; ``"off"`` 1."""
+    if guard == "off":
+        return 1.0
+    if guard == "binary":
+        return 1.0 if check["rms_lgp_Nm"] < check["rms_prior_Nm"] else 0.0
+    return float(check["lambda_star"])
+
+
+def selection_blocks(n_total: int, blocks: int = GUARD_BLOCKS, held=GUARD_HELD_BLOCKS) -> np.ndarray:
+    """Boolean mask of the held-out selection set: ``held`` (0-based) of ``blocks`` contiguous
+    blocks of the training samples in time order (default blocks 2 and 4 of 5)."""
+    edges = np.linspace(0, n_total, blocks + 1).round().astype(int)
+    blk = np.searchsorted(edges, np.arange(n_total), side="right") - 1
+    return np.isin(blk, held)
+
+
+def _interleaved(idx):
+    """3 samples in each gap between consecutive training samples (gaps up to 1.5x the median)."""
+    a, b = idx[:-1], idx[1:]
+    ok = (b - a) <= 1.5 * np.median(b - a)
+    a, b = a[ok], b[ok]
+    return np.setdiff1d(np.concatenate([a + ((b - a) * k) // 4 for k in (1, 2, 3)]), idx)
+
+
+def _verdict(lam, check, guard):
+    if guard == "off":
+        return "no held-out check (--guard off): the GP correction is used as fitted"
+    pr, gp = check["rms_prior_Nm"], check["rms_lgp_Nm"]
+    if lam >= 1.0 - 1e-9:
+        return f"GP correction kept (lambda = 1): held-out RMS L-GP {gp:.4g} Nm < prior {pr:.4g} Nm"
+    if lam <= 1e-9:
+        return (f"GP correction DROPPED (lambda = 0): the held-out RMS of the L-GP ({gp:.4g} Nm) is not below its prior's "
+                f"({pr:.4g} Nm); the model returns the prior's predictions (with the GP's covariance)")
+    return (f"GP correction SHRUNK to lambda = {lam:.3g} toward the prior: held-out RMS prior {pr:.4g}, L-GP {gp:.4g}, "
+            f"shrunk {check['rms_shrunk_Nm']:.4g} Nm")
 
 
 def fit_logs(
@@ -87,25 +232,40 @@ def fit_logs(
     *,
     urdf=None,
     samples: int = 100,
-    cutoff_hz: float = 20.0,
+    cutoff_hz="auto",
+    filter_inputs: bool = True,
     periodic_joints=(),
     coulomb: bool = True,
-    noise_tau: float = 0.1,
-    noise_ddq: float = 0.1,
+    noise_tau="auto",
+    noise_ddq="auto",
     max_iter: int = 50,
-    method: str = "lsq",
+    method: str = "mll",
+    guard: str = "shrink",
     sparse: int | str | None = None,
     approximation: str = "vfe",
     progress: bool = False,
 ):
     """Fit a model of ``kind`` to the logs at ``paths``; returns ``(model, extra)`` where
-    ``extra`` is the metadata the model file keeps (see :func:`save_fitted`).
+    ``extra`` is the metadata the model file keeps (see :func:`save_fitted`), with the fit
+    report in ``extra["fit_report"]`` (:func:`format_fit_report` prints it).
+
+    Defaults (``docs/cli.md``, "lgp fit"; ``docs/theory.md``, "Preprocessing and noise rules",
+    "Do no harm"): ``cutoff_hz="auto"`` (:func:`choose_cutoff`) with every input low-passed at
+    it (``filter_inputs``); for ``lgp``, ``noise_tau="auto"`` / ``noise_ddq="auto"``
+    (:func:`~lagrangian_gp.data.rules.estimate_noise` on the prior's residual), ``method="mll"``
+    and ``guard="shrink"``: the hyperparameters are fitted on the training samples outside
+    blocks 2 and 4 of 5 contiguous time blocks, the GP is checked against its prior on those
+    blocks (:func:`held_out_check`), the final model is conditioned on all D samples and its
+    correction scaled by the guard's λ (:meth:`~lagrangian_gp.posterior.AbstractPosterior.shrink`;
+    ``"binary"``: λ ∈ {0, 1}; ``"off"``: no check, the hyperparameters fitted on all D samples).
+    Numbers given for the cut-off or the noises are used as they are (noise as variances).
 
     ``sparse=M`` (``lgp`` only): after the exact L-GP on ``samples`` training samples has
     given the hyperparameters, a sparse L-GP with M inducing inputs per block, or
     ``sparse="K,P,F,A"`` inputs per block (:meth:`~lagrangian_gp.posterior.sparse.InducingSizes.parse`;
     :func:`lagrangian_gp.fit_sparse`), is conditioned on *every* sample of the logs and
-    returned instead."""
+    returned instead; the guard checks it the same way (conditioned on the samples outside the
+    held-out blocks) and scales its correction by its own λ."""
     kind = KIND_ALIASES.get(kind, kind)
     if kind not in KINDS:
         raise OptionError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
@@ -120,24 +280,37 @@ def fit_logs(
     if kind in ("ls", "pcls") and urdf is None:
         raise OptionError(f"--model {kind} identifies a robot's parameters: give its URDF with --urdf FILE")
     for name, value, ok in (("--samples", samples, isinstance(samples, int) and samples >= 2),
-                            ("--max-iter", max_iter, isinstance(max_iter, int) and max_iter >= 1),
-                            ("--noise-tau", noise_tau, np.isfinite(noise_tau) and noise_tau >= 0),
-                            ("--noise-ddq", noise_ddq, np.isfinite(noise_ddq) and noise_ddq >= 0)):
+                            ("--max-iter", max_iter, isinstance(max_iter, int) and max_iter >= 1)):
         if not ok:
-            raise OptionError(f"{name} must be {'an integer >= 2' if name == '--samples' else 'an integer >= 1' if name == '--max-iter' else 'a finite variance >= 0'}, got {value!r}")
-    logs = load_logs(paths, cutoff_hz=cutoff_hz)
+            raise OptionError(f"{name} must be {'an integer >= 2' if name == '--samples' else 'an integer >= 1'}, got {value!r}")
+    nonneg = lambda v: np.isfinite(v) and v >= 0  # noqa: E731
+    noise_tau = _auto_or("--noise-tau", noise_tau, nonneg, "a finite variance >= 0")
+    noise_ddq = _auto_or("--noise-ddq", noise_ddq, nonneg, "a finite variance >= 0")
+    if method not in METHODS:
+        raise OptionError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    if guard not in GUARDS:
+        raise OptionError(f"--guard must be one of {', '.join(GUARDS)}, got {guard!r}")
+    if not isinstance(filter_inputs, bool):
+        raise OptionError(f"filter_inputs must be True or False, got {filter_inputs!r}")
+    paths = list(paths)
+    fc, cut_info = choose_cutoff(paths, cutoff_hz, urdf=urdf)
+    logs = load_logs(paths, cutoff_hz=fc, filter_inputs=filter_inputs)
     q, dq, ddq, tau = _concat(logs)
+    n = q.shape[1]
     still = static_joints(q, dq)
     if still:
         warnings.warn(f"joint(s) {still} do not move in the training logs (range of q < 1e-3 rad, |dq| < 1e-3 rad/s): "
                       "no model can learn how their torque depends on the motion; excite every joint", LogWarning, stacklevel=2)
+    report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs}
     extra = {
         "model": kind,
-        "n_dof": int(q.shape[1]),
+        "n_dof": int(n),
         "sources": [lg.source for lg in logs],
         "preprocessing": [lg.preprocessing for lg in logs],
-        "cutoff_hz": float(cutoff_hz),
+        "cutoff_hz": float(fc),
+        "filter_inputs": filter_inputs,
         "urdf": None if urdf is None else str(urdf),
+        "fit_report": report,
     }
     if kind in ("ls", "pcls"):
         model = _identify(kind, urdf, q, dq, ddq, tau)
@@ -145,39 +318,126 @@ def fit_logs(
         return model, extra
     idx = training_indices(len(q), samples)
     extra["samples"] = int(len(idx))
+    report["samples"] = int(len(idx))
     if kind == "segp":
         return fit_segp(q[idx], dq[idx], ddq[idx], tau[idx]), extra
-    prior = None
+    pc, prior = None, None
     if urdf is not None:
         pc = _identify("pcls", urdf, q, dq, ddq, tau)
         prior = pc.to_chain()
         extra["prior"] = pc.summary()
-    n = q.shape[1]
     bad = [j for j in periodic_joints if not 1 <= j <= n]
     if bad:
         raise OptionError(f"--periodic-joints are 1-based joint numbers in 1..{n}, got {bad}")
     per = tuple(j - 1 for j in periodic_joints)
+    # noise
+    if "auto" in (noise_tau, noise_ddq):
+        segs, res = _segment_residuals(paths, logs, pc)
+        s_tau, s_ddq = estimate_noise(segs, fc, residual=res)
+    noise_rule = {}
+    if noise_tau == "auto":
+        noise_tau = s_tau
+        noise_rule["tau"] = "estimated: the " + ("PC-LS prior's training residual" if pc is not None else "torque") + \
+            " above the cut-off, plus its in-band white share"
+    else:
+        noise_rule["tau"] = "given"
+    if noise_ddq == "auto":
+        noise_ddq = s_ddq
+        noise_rule["ddq"] = "estimated: the velocity-noise density above the cut-off, differentiated and band-limited at fc"
+    else:
+        noise_rule["ddq"] = "given"
+    Sig_tau, Sig_ddq = np.broadcast_to(np.asarray(noise_tau, float), (n,)), np.broadcast_to(np.asarray(noise_ddq, float), (n,))
+    report["noise"] = {"rule": noise_rule, "sigma_tau_Nm": np.sqrt(Sig_tau).tolist(), "sigma_ddq_rad_s2": np.sqrt(Sig_ddq).tolist()}
+    T_train = float(sum(lg.t[b - 1] - lg.t[a] for lg in logs for a, b in lg.segments))
+    report["samples_information_limit"] = int(np.ceil(2 * fc * T_train))
+    if len(idx) > report["samples_information_limit"]:
+        warnings.warn(f"--samples {len(idx)} exceeds 2 x cut-off x duration = {report['samples_information_limit']}: samples "
+                      "closer than 1/(2 fc) carry no new information; use --sparse for more", LogWarning, stacklevel=2)
+    # hyperparameters: on the samples outside the held-out blocks (guard) or on all D (guard off)
+    held = selection_blocks(len(q)) if guard != "off" else np.zeros(len(q), bool)
+    idx_fit = idx[~held[idx]]
+    if len(idx_fit) < 2:
+        raise OptionError(f"--samples {len(idx)} leaves {len(idx_fit)} samples outside the held-out blocks; use more samples")
     kw = {}
     if method == "lsq":
-        a, b = idx[:-1], idx[1:]
-        val = np.setdiff1d(np.concatenate([a + ((b - a) * k) // 4 for k in (1, 2, 3)]), idx)
+        val = _interleaved(idx_fit)
         if len(val) < 2:
             raise OptionError("not enough samples between the training samples for the least-squares fit; use --method mll")
         kw["validation"] = (q[val], dq[val], ddq[val], tau[val])
         extra["lsq_samples"] = int(len(val))
     if per and prior is not None:
         stride = max(1, len(q) // MAX_ID_SAMPLES)
-        res = tau[::stride] - pc.torque_mean(q[::stride], dq[::stride], ddq[::stride])
-        kw["hyperparameters"] = {"per_period": ripple_periods(q[::stride], res, per)}
+        r = tau[::stride] - pc.torque_mean(q[::stride], dq[::stride], ddq[::stride])
+        kw["hyperparameters"] = {"per_period": ripple_periods(q[::stride], r, per)}
     model = fit(
-        q[idx], dq[idx], ddq[idx], tau[idx], prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq,
+        q[idx_fit], dq[idx_fit], ddq[idx_fit], tau[idx_fit], prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq,
         coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, **kw,
     )
+    report["hyperparameters"] = {"method": method, "fit_samples": int(len(idx_fit)), "objective": model.info.get("objective"),
+                                 "n_iter": model.info.get("n_iter")}
+    lam, check = 1.0, None
+    if guard != "off":
+        sel = np.flatnonzero(held)
+        chk = sel[np.unique(np.linspace(0, len(sel) - 1, min(len(sel), GUARD_CHECK_SAMPLES)).round().astype(int))]
+        check = held_out_check(model, prior, q[chk], dq[chk], ddq[chk], tau[chk])
+        lam = guard_scale(check, guard)
+        model = model.with_data(q[idx], dq[idx], ddq[idx], tau[idx])
+    report["guard"] = {"mode": guard, "lambda": lam, "check": check, "verdict": _verdict(lam, check, guard),
+                       "held_out": None if guard == "off" else f"blocks {', '.join(str(b + 1) for b in GUARD_HELD_BLOCKS)} "
+                                                               f"of {GUARD_BLOCKS} contiguous time blocks of the training samples"}
+    if guard != "off":
+        model = model.shrink(lam)
     if sizes is not None:
-        model = fit_sparse(q, dq, ddq, tau, inducing=sizes, approximation=approximation, hyperparameters=model, progress=progress)
+        sp_kw = dict(inducing=sizes, approximation=approximation, hyperparameters=model, progress=progress)
+        sp_report = {"inducing": str(sparse), "approximation": approximation, "n_data": int(len(q))}
+        lam_s = 1.0
+        if guard != "off":
+            out = np.flatnonzero(~held)
+            sm = fit_sparse(q[out], dq[out], ddq[out], tau[out], **sp_kw)
+            sp_check = held_out_check(sm, prior, q[chk], dq[chk], ddq[chk], tau[chk])
+            lam_s = guard_scale(sp_check, guard)
+            sp_report.update(check=sp_check, verdict=_verdict(lam_s, sp_check, guard))
+        model = fit_sparse(q, dq, ddq, tau, **sp_kw)
+        if guard != "off":
+            model = model.shrink(lam_s)
+        sp_report.update(inducing_sizes=model.info["inducing_sizes"], n_inducing=model.n_inducing, **{"lambda": lam_s})
+        report["sparse"] = sp_report
         extra["sparse"] = {"inducing": str(sparse), "inducing_sizes": model.info["inducing_sizes"], "approximation": approximation,
                            "n_inducing": model.n_inducing, "n_data": int(len(q))}
     return model, extra
+
+
+def format_fit_report(report: dict) -> str:
+    """The fit report of :func:`fit_logs` as a block of text (what ``lgp fit`` prints to stderr)."""
+    f = lambda xs, k=3: "[" + ", ".join(f"{x:.{k}g}" for x in xs) + "]"  # noqa: E731
+    c = report["cutoff"]
+    how = {"cv": (f"blocked CV of the URDF's linear regressor over {len(c.get('candidates_hz', []))} candidates "
+                  f"{min(c.get('candidates_hz', [0])):.3g}-{max(c.get('candidates_hz', [0])):.3g} Hz "
+                  f"(motion band edge {c.get('band_edge_hz', 0):.3g} Hz)"),
+           "default": c.get("note", "default"), "given": "given"}.get(c.get("rule"), c.get("rule"))
+    lines = [f"[lgp] fit report ({report['model']})",
+             f"  cut-off: {c['fc_hz']:.4g} Hz, {how}; "
+             + ("q, dq and ddq low-passed at it" if report.get("filter_inputs") else "derived signals only")]
+    if "noise" in report:
+        nz = report["noise"]
+        lines.append(f"  noise: sigma_tau {f(nz['sigma_tau_Nm'])} Nm ({nz['rule']['tau']})")
+        lines.append(f"         sigma_ddq {f(nz['sigma_ddq_rad_s2'])} rad/s^2 ({nz['rule']['ddq']})")
+    if "hyperparameters" in report:
+        h = report["hyperparameters"]
+        lines.append(f"  hyperparameters: {h['method']} on {h['fit_samples']} of {report['samples']} samples"
+                     f" (information limit 2 fc T = {report.get('samples_information_limit')})")
+    g = report.get("guard")
+    if g:
+        ch = g.get("check")
+        if ch:
+            lines.append(f"  held-out check ({g['held_out']}, {ch['samples']} samples): RMS prior {ch['rms_prior_Nm']:.4g} Nm, "
+                         f"L-GP {ch['rms_lgp_Nm']:.4g} Nm; +-2 sigma coverage {100 * ch['within_2sigma']:.1f} % (nominal 95.4 %)")
+        lines.append(f"  do no harm ({g['mode']}): {g['verdict']}")
+    sp = report.get("sparse")
+    if sp:
+        lines.append(f"  sparse L-GP on all {sp['n_data']} samples ({sp['n_inducing']} inducing variables)"
+                     + (f": {sp['verdict']}" if "verdict" in sp else ""))
+    return "\n".join(lines)
 
 
 def save_fitted(model, extra: dict, path, *, overwrite: bool = False) -> None:
@@ -192,10 +452,13 @@ def load_model(path):
     return model.kind, model, read_record(path).extra
 
 
-def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = None):
-    """Load a log with the preprocessing a model file recorded (its cut-off, unless
-    ``cutoff_hz`` overrides it); check the joints."""
-    log = load_log(data, cutoff_hz=float(model_extra.get("cutoff_hz", 20.0) if cutoff_hz is None else cutoff_hz))
+def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = None, filter_inputs: bool | None = None):
+    """Load a log with the preprocessing a model file recorded (its cut-off and whether every
+    input was low-passed at it), unless ``cutoff_hz`` or ``filter_inputs`` override them; check
+    the joints. Files written before ``filter_inputs`` existed filter derived signals only."""
+    fc = float(model_extra.get("cutoff_hz", DEFAULT_CUTOFF_HZ) if cutoff_hz is None else cutoff_hz)
+    fi = bool(model_extra.get("filter_inputs", False)) if filter_inputs is None else bool(filter_inputs)
+    log = load_log(data, cutoff_hz=fc, filter_inputs=fi)
     if log.n_dof != n_dof:
         raise DataError(f"{data}: the model has {n_dof} joints but the log has {log.n_dof}")
     return log

@@ -51,7 +51,7 @@ from ..errors import LogError, OptionError, OutputError
 from ..records import check_output_path
 from .preprocess import UniformGrid, differentiate, filter_segment, lowpass
 
-__all__ = ["RobotLog", "read_log", "load_log", "load_logs", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
+__all__ = ["RobotLog", "read_log", "load_log", "load_logs", "raw_segments", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
            "LogWarning", "static_joints"]
 
 MIN_SAMPLES = 16
@@ -421,6 +421,19 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
         if not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_MAGNITUDE):
             raise _err(path, f"the derived {name} is not finite or not physical (|value| > {MAX_MAGNITUDE:g}); check q and its units")
     return log
+
+
+def raw_segments(path, *, filter_order: int = 4) -> list[tuple]:
+    """The log's segments as recorded, ``[(t, q, dq or None, tau), ...]`` (``dq`` ``None`` when
+    the file has none): split at gaps as :func:`load_log` does, with the same segments too short
+    to filter left out, so that they pair with the loaded log's :attr:`RobotLog.segments`. What
+    the data-derived rules (:mod:`lagrangian_gp.data.rules`) start from."""
+    raw = read_log(path)
+    t = raw["t"]
+    shortest = _min_filter_samples(filter_order)
+    dq = raw.get("dq")
+    return [(t[a:b], raw["q"][a:b], None if dq is None else dq[a:b], raw["tau"][a:b])
+            for a, b in _segments(t) if b - a >= shortest]
 
 
 def load_logs(paths, **kwargs) -> list[RobotLog]:
