@@ -255,7 +255,12 @@ def _or_auto(parse):
     """An argparse type: ``auto`` or what ``parse`` accepts."""
 
     def inner(text):
-        return "auto" if text.strip().lower() == "auto" else parse(text)
+        if text.strip().lower() == "auto":
+            return "auto"
+        try:
+            return parse(text)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"must be 'auto' or {parse.__name__}, got {text!r}") from None
 
     inner.__name__ = f"'auto' or {parse.__name__}"
     return inner

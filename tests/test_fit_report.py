@@ -1,0 +1,184 @@
+# SPDX-License-Identifier: MIT
+"""`lgp fit`'s data-derived defaults on a simulated two-link log: the fit report (through
+`workflow.fit_logs` and the CLI, saved in the model file and printed), the do-no-harm guard on
+data from an exactly known parametric model, and one-line errors for bad option values."""
+
+import jax
+import numpy as np
+import pytest
+
+from lagrangian_gp import workflow as W
+from lagrangian_gp.cli import main
+from lagrangian_gp.data.logs import write_log
+from lagrangian_gp.errors import OptionError
+from lagrangian_gp.robots import chain_from_urdf, urdf_path
+
+RATE = 200.0
+URDF = urdf_path("two_link")
+SIGMA_TAU = 0.05
+FIT = dict(urdf=URDF, samples=30, max_iter=4)
+
+
+def _make_log(T, seed):
+    """The shipped two-link URDF with viscous friction (inside PC-LS's model class, so PC-LS
+    can be exact): the torque of a multi-sine motion plus white sensor noise SIGMA_TAU."""
+    robot = chain_from_urdf(URDF, viscous=[0.5, 0.3])
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(T * RATE)) / RATE
+    w = 2 * np.pi * np.array([[0.2, 0.55, 1.1], [0.3, 0.7, 1.3]])
+    a = np.array([[0.5, 0.25, 0.1], [0.5, 0.25, 0.1]])
+    ph = rng.uniform(0, 2 * np.pi, w.shape)
+    arg = w[None] * t[:, None, None] + ph[None]
+    q = np.sum(a * np.sin(arg), -1)
+    dq = np.sum(a * w * np.cos(arg), -1)
+    ddq = -np.sum(a * w**2 * np.sin(arg), -1)
+    tau = np.asarray(jax.vmap(robot.torque)(q, dq, ddq))
+    return t, q, dq, tau + SIGMA_TAU * rng.standard_normal(q.shape), tau
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fitreport")
+    t, q, dq, tau, _ = _make_log(8, 0)
+    write_log(d / "train.csv", t, q, tau, dq=dq + 1e-3 * np.random.default_rng(2).standard_normal(dq.shape))
+    t, q, dq, tau, clean = _make_log(4, 1)
+    write_log(d / "val.csv", t, q, tau, dq=dq)
+    np.save(d / "val_clean.npy", clean)
+    return d
+
+
+@pytest.fixture(scope="module")
+def guarded(logs):
+    """The default L-GP (auto cut-off and noise, MLL, shrink guard) and its PC-LS prior."""
+    model, extra = W.fit_logs([str(logs / "train.csv")], "lgp", **FIT)
+    pc, _ = W.fit_logs([str(logs / "train.csv")], "pcls", urdf=URDF)
+    return model, extra, pc
+
+
+@pytest.fixture(scope="module")
+def overfit(logs):
+    """An L-GP told a torque noise 100x too small: its correction fits the noise. Unguarded and
+    guarded (binary), same hyperparameter fit."""
+    kw = dict(FIT, noise_tau=(SIGMA_TAU / 10) ** 2, noise_ddq=1e-6, method="lsq")
+    off, _ = W.fit_logs([str(logs / "train.csv")], "lgp", guard="off", **kw)
+    on, extra = W.fit_logs([str(logs / "train.csv")], "lgp", guard="binary", **kw)
+    return off, on, extra
+
+
+def _val(logs, extra, model):
+    log = W.load_log_for_model(extra, str(logs / "val.csv"), model.n_dof)
+    return log, W.predict_log(model, log)[0]
+
+
+def test_fit_report_fields(guarded):
+    model, extra, _ = guarded
+    rep = extra["fit_report"]
+    c = rep["cutoff"]
+    assert c["rule"] == "cv" and c["fc_hz"] == extra["cutoff_hz"] and c["fc_hz"] in c["candidates_hz"]
+    assert len(c["cv_rms_Nm"]) == len(c["candidates_hz"]) and 0 < c["band_edge_hz"] <= c["fc_hz"] < 0.4 * RATE
+    assert rep["filter_inputs"] is True and extra["filter_inputs"] is True
+    nz = rep["noise"]
+    assert nz["rule"]["tau"].startswith("estimated") and nz["rule"]["ddq"].startswith("estimated")
+    # the torque noise is estimated from the PC-LS residual: the simulated sensor noise
+    np.testing.assert_allclose(nz["sigma_tau_Nm"], SIGMA_TAU, rtol=0.25)
+    np.testing.assert_allclose(np.diag(np.asarray(model.noise_tau)), np.square(nz["sigma_tau_Nm"]), rtol=1e-12)
+    h = rep["hyperparameters"]
+    assert h["method"] == "mll" and h["fit_samples"] < rep["samples"] == extra["samples"] == 30
+    g = rep["guard"]
+    assert g["mode"] == "shrink" and 0.0 <= g["lambda"] <= 1.0 and "blocks 2, 4" in g["held_out"]
+    ch = g["check"]
+    assert ch["samples"] > 0 and ch["rms_prior_Nm"] > 0 and ch["rms_lgp_Nm"] > 0 and 0 <= ch["within_2sigma"] <= 1
+    assert ch["rms_shrunk_Nm"] <= min(ch["rms_prior_Nm"], ch["rms_lgp_Nm"]) + 1e-12  # λ* minimises the held-out MSE
+    text = W.format_fit_report(rep)
+    for key in ("cut-off", "noise", "hyperparameters: mll", "held-out check", "do no harm (shrink)"):
+        assert key in text, (key, text)
+
+
+def test_guard_returns_the_prior_on_an_exact_parametric_model(logs, guarded):
+    """Data from a model inside PC-LS's class: the guarded L-GP predicts what its prior predicts,
+    within the noise, on a new motion; the fitted PC-LS is itself within noise of the truth."""
+    model, extra, pc = guarded
+    log, mu = _val(logs, extra, model)
+    prior_mu = W.predict_log(pc, log)[0]
+    lam = extra["fit_report"]["guard"]["lambda"]
+    dev = np.sqrt(np.mean((mu - prior_mu) ** 2))
+    assert dev <= lam * 10 * SIGMA_TAU + 0.2 * SIGMA_TAU, (dev, lam)
+    assert dev < 0.5 * SIGMA_TAU
+    clean = np.load(logs / "val_clean.npy")
+    assert np.sqrt(np.mean((prior_mu - clean) ** 2)) < SIGMA_TAU
+
+
+def test_guard_drops_an_overfitted_correction(logs, overfit):
+    off, on, extra = overfit
+    g = extra["fit_report"]["guard"]
+    assert g["mode"] == "binary" and g["lambda"] in (0.0, 1.0)
+    log, mu_off = _val(logs, extra, off)
+    _, mu_on = _val(logs, extra, on)
+    prior_mu = np.asarray(jax.vmap(on.prior.torque)(log.q, log.dq, log.ddq))
+    if g["lambda"] == 0.0:
+        np.testing.assert_allclose(mu_on, prior_mu, atol=1e-9)
+        assert "DROPPED" in g["verdict"]
+    else:  # kept: the held-out check said the GP was better than its prior there
+        assert g["check"]["rms_lgp_Nm"] < g["check"]["rms_prior_Nm"]
+    e_on = np.sqrt(np.mean((mu_on - log.tau) ** 2))
+    e_prior = np.sqrt(np.mean((prior_mu - log.tau) ** 2))
+    assert e_on <= 1.05 * e_prior
+    assert np.sqrt(np.mean((mu_off - prior_mu) ** 2)) > np.sqrt(np.mean((mu_on - prior_mu) ** 2))
+
+
+def test_cli_fit_prints_and_saves_the_report(logs, capsys):
+    out = logs / "cli.npz"
+    args = ["fit", str(logs / "train.csv"), "--model", "lgp", "--urdf", URDF, "--samples", "30", "--max-iter", "4",
+            "--cutoff-hz", "12", "--noise-tau", "0.0025", "--guard", "binary", "--raw-inputs", "--out", str(out)]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "[lgp] fit report (lgp)" in err and "cut-off: 12 Hz, given" in err and "do no harm (binary)" in err
+    kind, model, extra = W.load_model(out)
+    rep = extra["fit_report"]
+    assert kind == "lgp" and rep["cutoff"] == {"rule": "given", "fc_hz": 12.0} and extra["cutoff_hz"] == 12.0
+    assert rep["filter_inputs"] is False and extra["preprocessing"][0]["dq"] == "from the file"
+    assert rep["noise"]["rule"]["tau"] == "given" and rep["noise"]["rule"]["ddq"].startswith("estimated")
+    np.testing.assert_allclose(rep["noise"]["sigma_tau_Nm"], 0.05, rtol=1e-12)
+    assert rep["guard"]["mode"] == "binary" and rep["guard"]["lambda"] in (0.0, 1.0)
+    assert W.format_fit_report(rep).splitlines()[0] in err
+    # pcls: no URDF-free default; the report still says which cut-off and why
+    out2 = logs / "pcls.npz"
+    assert main(["fit", str(logs / "train.csv"), "--model", "pcls", "--urdf", URDF, "--out", str(out2)]) == 0
+    assert "cut-off:" in capsys.readouterr().err
+    assert W.load_model(out2)[2]["fit_report"]["cutoff"]["rule"] == "cv"
+
+
+def test_no_urdf_takes_the_default_cutoff(logs):
+    fc, info = W.choose_cutoff([str(logs / "train.csv")])
+    assert info["rule"] == "default" and fc == W.DEFAULT_CUTOFF_HZ and "no URDF" in info["note"]
+
+
+@pytest.mark.parametrize("option,value,words", [
+    ("--cutoff-hz", "fast", "'auto' or"), ("--cutoff-hz", "-3", "'auto' or"), ("--cutoff-hz", "nan", "'auto' or"),
+    ("--noise-tau", "autox", "'auto' or"), ("--noise-tau", "-1", "'auto' or"), ("--noise-ddq", "inf", "'auto' or"),
+    ("--guard", "maybe", "invalid choice"), ("--method", "lbfgs", "invalid choice"), ("--raw-inputs", "yes", "unrecognized"),
+])
+def test_bad_option_values_are_one_line_usage_errors(logs, capsys, option, value, words):
+    with pytest.raises(SystemExit) as e:
+        main(["fit", str(logs / "train.csv"), "--model", "lgp", option, value])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "Traceback" not in "\n".join(err) and words in err[-1] and err[-1].startswith("lgp")
+
+
+def test_cutoff_above_nyquist_is_a_one_line_error(logs, capsys, tmp_path):
+    assert main(["fit", str(logs / "train.csv"), "--model", "pcls", "--urdf", URDF, "--cutoff-hz", "150",
+                 "--out", str(tmp_path / "m.npz")]) != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Nyquist" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("kw,words", [
+    (dict(cutoff_hz="fast"), "--cutoff-hz must be 'auto' or"), (dict(cutoff_hz=0.0), "--cutoff-hz must be 'auto' or"),
+    (dict(noise_tau=-1.0), "--noise-tau must be 'auto' or"), (dict(noise_ddq="lots"), "--noise-ddq must be 'auto' or"),
+    (dict(guard="maybe"), "--guard must be one of"), (dict(method="adam"), "--method must be one of"),
+    (dict(filter_inputs="yes"), "filter_inputs must be True or False"),
+])
+def test_bad_values_through_the_python_api(logs, kw, words):
+    with pytest.raises(OptionError, match=words):
+        W.fit_logs([str(logs / "train.csv")], "lgp", urdf=URDF, **kw)
