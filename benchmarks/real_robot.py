@@ -121,7 +121,7 @@ def floor(model, val_log, fc):
         n_sum += len(r)
     hi, lo = np.concatenate(hi), np.concatenate(lo)
     white = P_sum / n_sum * fc
-    rms = lambda x, axis=None: np.sqrt(np.mean(x**2, axis=axis))  # noqa: E731
+    rms = lambda x, axis=None: np.sqrt(np.mean(x**2, axis=axis))
     total = float(rms(hi + lo))
     fl = float(np.sqrt(np.mean(hi**2) + np.mean(white)))
     return {"fc_hz": fc, "pcls_rms_grid_Nm": total, "above_fc_rms_Nm": float(rms(hi)), "above_fc_rms_joints_Nm": rms(hi, 0).tolist(),
@@ -205,7 +205,7 @@ def plot(result, path: Path):
     import matplotlib.pyplot as plt
 
     splits = [s for s in SPLITS if s in result["splits"]]
-    fig, axes = plt.subplots(len(splits), 1, figsize=(9, 2.6 * len(splits)), squeeze=False)
+    _fig, axes = plt.subplots(len(splits), 1, figsize=(9, 2.6 * len(splits)), squeeze=False)
     for ax, s in zip(axes[:, 0], splits):
         ms = result["splits"][s]["models"]
         keys = [k for k in ("pcls", "lgp", "lgp_unguarded", "lgp_sparse", "ls", "segp") if k in ms]
@@ -257,7 +257,7 @@ def main(argv=None):
 
     raw = read_log(log_path)
     result = json.loads(args.out.read_text()) if args.out.exists() else {}
-    result.update({"data": {"log": log_path.name, "urdf": urdf.name, "rows": int(len(raw["t"])),
+    result.update({"data": {"log": log_path.name, "urdf": urdf.name, "rows": len(raw["t"]),
                             "duration_s": float(raw["t"][-1] - raw["t"][0])},
                    "library_version": getattr(lagrangian_gp, "__version__", "?"), "jax": jax.__version__,
                    "settings": {"samples": args.samples, "sparse": args.sparse, "observer_gains": "Table II (lgp observe defaults)"}})

@@ -16,7 +16,7 @@ from lagrangian_gp.robots import chain_from_urdf, urdf_path
 RATE = 200.0
 URDF = urdf_path("two_link")
 SIGMA_TAU = 0.05
-FIT = dict(urdf=URDF, samples=30, max_iter=4)
+FIT = {"urdf": URDF, "samples": 30, "max_iter": 4}
 
 
 def _make_log(T, seed):
@@ -133,7 +133,7 @@ def test_cli_fit_prints_and_saves_the_report(logs, capsys):
     assert main(args) == 0
     err = capsys.readouterr().err
     assert "[lgp] fit report (lgp)" in err and "cut-off: 12 Hz, given" in err and "do no harm (binary)" in err
-    kind, model, extra = W.load_model(out)
+    kind, _model, extra = W.load_model(out)
     rep = extra["fit_report"]
     assert kind == "lgp" and rep["cutoff"] == {"rule": "given", "fc_hz": 12.0} and extra["cutoff_hz"] == 12.0
     assert rep["filter_inputs"] is False and extra["preprocessing"][0]["dq"] == "from the file"
@@ -174,10 +174,10 @@ def test_cutoff_above_nyquist_is_a_one_line_error(logs, capsys, tmp_path):
 
 
 @pytest.mark.parametrize("kw,words", [
-    (dict(cutoff_hz="fast"), "--cutoff-hz must be 'auto' or"), (dict(cutoff_hz=0.0), "--cutoff-hz must be 'auto' or"),
-    (dict(noise_tau=-1.0), "--noise-tau must be 'auto' or"), (dict(noise_ddq="lots"), "--noise-ddq must be 'auto' or"),
-    (dict(guard="maybe"), "--guard must be one of"), (dict(method="adam"), "--method must be one of"),
-    (dict(filter_inputs="yes"), "filter_inputs must be True or False"),
+    ({"cutoff_hz": "fast"}, "--cutoff-hz must be 'auto' or"), ({"cutoff_hz": 0.0}, "--cutoff-hz must be 'auto' or"),
+    ({"noise_tau": -1.0}, "--noise-tau must be 'auto' or"), ({"noise_ddq": "lots"}, "--noise-ddq must be 'auto' or"),
+    ({"guard": "maybe"}, "--guard must be one of"), ({"method": "adam"}, "--method must be one of"),
+    ({"filter_inputs": "yes"}, "filter_inputs must be True or False"),
 ])
 def test_bad_values_through_the_python_api(logs, kw, words):
     with pytest.raises(OptionError, match=words):

@@ -76,7 +76,7 @@ def test_noise_estimate_recovers_white_torque_noise(sigma):
     fc = 10.0
     qf, dqf, ddqf = filter_segment(t, q, dq, fc)
     res = tau - (2.0 * ddqf + 0.5 * dqf + 3.0 * np.sin(qf))
-    s_tau, s_ddq = estimate_noise([(t, q, dq, tau)], fc, residual=[res])
+    s_tau, _s_ddq = estimate_noise([(t, q, dq, tau)], fc, residual=[res])
     np.testing.assert_allclose(np.sqrt(s_tau), sigma, rtol=0.1)
     # without a prior the torque itself: its content above fc is the noise too (the motion is below fc)
     s_tau0, _ = estimate_noise([(t, q, dq, tau)], fc)
