@@ -65,7 +65,7 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
     for kind, path in fitted.items():
         k, model, extra = W.load_model(path)
         assert k == kind and extra["n_dof"] == 2 and extra["preprocessing"][0]["dq"].startswith("low-pass")
-        log = load_log(data, cutoff_hz=extra["cutoff_hz"])
+        log = W.load_log_for_model(extra, data, 2)  # the model's preprocessing (cut-off, input filtering)
         # evaluate
         js = logs / f"eval_{kind}.json"
         assert main(["evaluate", str(path), str(data), "--json", str(js)]) == 0
@@ -158,8 +158,8 @@ def test_model_file_loads_in_a_fresh_process(logs, fitted):
     if not pred.exists():
         assert main(["predict", str(fitted["lgp"]), str(data), "--out", str(pred)]) == 0
     code = (
-        "import sys, numpy as np; from lagrangian_gp import workflow as W; from lagrangian_gp.data.logs import load_log;"
-        f"k, m, e = W.load_model({str(fitted['lgp'])!r}); log = load_log({str(data)!r}, cutoff_hz=e['cutoff_hz']);"
+        "import sys, numpy as np; from lagrangian_gp import workflow as W;"
+        f"k, m, e = W.load_model({str(fitted['lgp'])!r}); log = W.load_log_for_model(e, {str(data)!r}, 2);"
         "mu, sd = W.predict_log(m, log); np.save(sys.argv[1], mu)"
     )
     outp = logs / "fresh.npy"

@@ -124,8 +124,8 @@ def choose_cutoff(paths, cutoff_hz="auto", *, urdf=None):
     ``"auto"`` with a URDF: :func:`~lagrangian_gp.data.rules.select_cutoff` (blocked CV of the
     URDF's linear regressor with friction and offset columns) on the logs' raw segments; without
     a URDF the rule has no robot model, and the cut-off is :data:`DEFAULT_CUTOFF_HZ` (or 0.4 f_s
-    when that is lower). A number is used as given (``docs/theory.md``, "Preprocessing and noise
-    rules")."""
+    when that is lower). A number is used as given.
+    See ``docs/theory.md``, "Preprocessing and noise rules"."""
     cutoff_hz = _auto_or("--cutoff-hz", cutoff_hz, lambda v: np.isfinite(v) and v > 0, "a positive number of Hz")
     if cutoff_hz != "auto":
         return cutoff_hz, {"rule": "given", "fc_hz": cutoff_hz}
