@@ -117,8 +117,9 @@ def floor(model, val_log, fc):
         lo.append(low)
         f, P = welch(r, fs=1.0 / g.Ts, nperseg=min(2048, len(r)), axis=0)
         band = (f >= fc) & (f <= 4 * fc)
-        P_sum = P_sum + np.median(P[band], axis=0) * len(r)
-        n_sum += len(r)
+        if band.sum() >= 2:  # a piece too short to resolve [fc, 4fc] (a few samples between gaps) adds no estimate
+            P_sum = P_sum + np.median(P[band], axis=0) * len(r)
+            n_sum += len(r)
     hi, lo = np.concatenate(hi), np.concatenate(lo)
     white = P_sum / n_sum * fc
     rms = lambda x, axis=None: np.sqrt(np.mean(x**2, axis=axis))
@@ -265,8 +266,19 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as work:
         for s in splits:
             t0 = time.perf_counter()
-            result["splits"][s] = run_split(s, raw, urdf, Path(work), args)
-            result["splits"][s]["wall_s"] = time.perf_counter() - t0
+            new = run_split(s, raw, urdf, Path(work), args)
+            old = result["splits"].get(s, {})
+            for part in ("models", "observers", "fit_s", "fit_reports"):  # models skipped in this run keep their results
+                new[part] = {**{k: v for k, v in old.get(part, {}).items() if k in args.skip}, **new.get(part, {})}
+            if "pcls" in args.skip:
+                for part in ("floor", "cutoff_hz"):
+                    if part in old:
+                        new[part] = old[part]
+            p = new["models"].get("pcls", {}).get("rms_overall_Nm")
+            if p:
+                new["ratio_to_pcls"] = {k: v["rms_overall_Nm"] / p for k, v in new["models"].items()}
+            new["wall_s"] = time.perf_counter() - t0 + (old.get("wall_s", 0.0) if args.skip else 0.0)
+            result["splits"][s] = new
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(result, indent=1))
             say(f"split {s} done; wrote {args.out}")
