@@ -7,6 +7,7 @@ import jax
 import numpy as np
 import pytest
 
+import lagrangian_gp as lgp
 from lagrangian_gp import workflow as W
 from lagrangian_gp.cli import main
 from lagrangian_gp.data.logs import write_log
@@ -182,3 +183,21 @@ def test_cutoff_above_nyquist_is_a_one_line_error(logs, capsys, tmp_path):
 def test_bad_values_through_the_python_api(logs, kw, words):
     with pytest.raises(OptionError, match=words):
         W.fit_logs([str(logs / "train.csv")], "lgp", urdf=URDF, **kw)
+
+
+def test_shrink_scales_every_posterior_mean_part(two_link_model, tmp_path):
+    """posterior.shrink(λ): prior + λ·correction in the torque and the mass matrix (zero prior
+    here, so λ times the GP's), the covariance unchanged; λ outside [0, 1] is refused."""
+    model, (q, dq, ddq, _) = two_link_model
+    half = model.shrink(0.5)
+    g, h = model.torque(q[:4], dq[:4], ddq[:4]), half.torque(q[:4], dq[:4], ddq[:4])
+    np.testing.assert_allclose(np.asarray(h.mean), 0.5 * np.asarray(g.mean), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(h.cov), np.asarray(g.cov), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(half.mass_matrix(q[0])), 0.5 * np.asarray(model.mass_matrix(q[0])), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(model.shrink(0.0).torque(q[:4], dq[:4], ddq[:4]).mean), 0.0, atol=1e-12)
+    half.save(tmp_path / "half.npz")  # the file stores the shrunk targets: the loaded model is the shrunk one
+    back = lgp.load(tmp_path / "half.npz")
+    np.testing.assert_allclose(np.asarray(back.torque(q[:4], dq[:4], ddq[:4]).mean), np.asarray(h.mean), rtol=1e-9, atol=1e-12)
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError):
+            model.shrink(bad)
