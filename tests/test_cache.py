@@ -33,12 +33,15 @@ def test_cache_is_bounded_locked_and_adopts_old_entries(tmp_path):
     got = _probe(folder)
     assert got == {"dir": str(folder), "max_size": MAX_SIZE_BYTES}
     # the bounded cache locks the folder, every entry has its access time (eviction order)
-    assert (folder / ".lockfile").exists() and (folder / ".bounded").exists()
+    assert (folder / ".lockfile").exists()
     entries = sorted(p.name[: -len("-cache")] for p in folder.glob("*-cache"))
     assert len(entries) >= 2  # the old entry and the probe's compilation
     assert all((folder / f"{k}-atime").exists() for k in entries)
-    # a second process reads the same folder without error
+    # an entry written later without its access time (an older version sharing the folder) is
+    # adopted by the next process, which reads the same folder without error
+    (folder / "late-entry-cache").write_bytes(b"y" * 10)
     assert _probe(folder)["dir"] == str(folder)
+    assert (folder / "late-entry-atime").exists()
 
 
 def test_cache_can_be_disabled(tmp_path):

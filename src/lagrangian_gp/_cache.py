@@ -71,18 +71,19 @@ def enable_compilation_cache() -> Path | None:
 
 
 def _adopt_unbounded_entries(path: Path) -> None:
-    """Give entries written by an unbounded cache (no ``KEY-atime`` file beside ``KEY-cache``)
-    their access-time file, from the entry's modification time, so that JAX's bounded cache can
-    order them for eviction instead of failing on them. Done once per folder (marker
-    ``.bounded``), under JAX's own lock file."""
-    marker = path / ".bounded"
-    if marker.exists():
+    """Give entries written by an unbounded cache (an older version of the package, or JAX
+    configured without a size bound: no ``KEY-atime`` file beside ``KEY-cache``) their
+    access-time file, from the entry's modification time, so that JAX's bounded cache orders
+    them for eviction instead of failing on them. One directory listing per import; the files
+    are written under JAX's own lock file."""
+    names = {entry.name for entry in path.iterdir()}
+    missing = [n[: -len("-cache")] for n in names if n.endswith("-cache") and n[: -len("-cache")] + "-atime" not in names]
+    if not missing:
         return
     import filelock
 
     with filelock.FileLock(str(path / ".lockfile"), timeout=10):
-        for entry in path.glob("*-cache"):
-            atime = entry.with_name(entry.name[: -len("-cache")] + "-atime")
-            if not atime.exists():
+        for key in missing:
+            entry, atime = path / f"{key}-cache", path / f"{key}-atime"
+            if entry.exists() and not atime.exists():
                 atime.write_bytes(int(entry.stat().st_mtime_ns).to_bytes(8, "little"))
-        marker.write_bytes(b"")
