@@ -17,7 +17,10 @@ print(json.dumps({"dir": jax.config.jax_compilation_cache_dir, "max_size": jax.c
 
 
 def _probe(env_cache):
-    env = dict(os.environ, LAGRANGIAN_GP_CACHE_DIR=str(env_cache), JAX_PLATFORMS="cpu")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("LAGRANGIAN_GP_CACHE_DIR", None)
+    if env_cache is not None:
+        env["LAGRANGIAN_GP_CACHE_DIR"] = str(env_cache)
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -44,5 +47,18 @@ def test_cache_is_bounded_locked_and_adopts_old_entries(tmp_path):
     assert (folder / "late-entry-atime").exists()
 
 
-def test_cache_can_be_disabled(tmp_path):
+def test_cache_is_off_unless_asked_for(tmp_path):
+    assert _probe(None) == {"dir": None, "max_size": -1}
     assert _probe("off") == {"dir": None, "max_size": -1}
+
+
+def test_default_folder(monkeypatch, tmp_path):
+    from lagrangian_gp._cache import cache_dir
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setenv("LAGRANGIAN_GP_CACHE_DIR", "default")
+    assert cache_dir() == tmp_path / "lagrangian_gp" / "jax"
+    monkeypatch.setenv("LAGRANGIAN_GP_CACHE_DIR", "~/x")
+    assert str(cache_dir()).endswith("/x") and "~" not in str(cache_dir())
+    monkeypatch.delenv("LAGRANGIAN_GP_CACHE_DIR")
+    assert cache_dir() is None

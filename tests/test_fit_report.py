@@ -6,34 +6,23 @@ data from an exactly known parametric model, and one-line errors for bad option 
 import jax
 import numpy as np
 import pytest
+from two_link_logs import URDF, multisine_motion
 
 import lagrangian_gp as lgp
 from lagrangian_gp import workflow as W
 from lagrangian_gp.cli import main
 from lagrangian_gp.data.logs import write_log
 from lagrangian_gp.errors import OptionError
-from lagrangian_gp.robots import chain_from_urdf, urdf_path
 
 RATE = 200.0
-URDF = urdf_path("two_link")
 SIGMA_TAU = 0.05
 FIT = {"urdf": URDF, "samples": 30, "max_iter": 4}
 
 
 def _make_log(T, seed):
-    """The shipped two-link URDF with viscous friction (inside PC-LS's model class, so PC-LS
-    can be exact): the torque of a multi-sine motion plus white sensor noise SIGMA_TAU."""
-    robot = chain_from_urdf(URDF, viscous=[0.5, 0.3])
-    rng = np.random.default_rng(seed)
-    t = np.arange(int(T * RATE)) / RATE
-    w = 2 * np.pi * np.array([[0.2, 0.55, 1.1], [0.3, 0.7, 1.3]])
-    a = np.array([[0.5, 0.25, 0.1], [0.5, 0.25, 0.1]])
-    ph = rng.uniform(0, 2 * np.pi, w.shape)
-    arg = w[None] * t[:, None, None] + ph[None]
-    q = np.sum(a * np.sin(arg), -1)
-    dq = np.sum(a * w * np.cos(arg), -1)
-    ddq = -np.sum(a * w**2 * np.sin(arg), -1)
-    tau = np.asarray(jax.vmap(robot.torque)(q, dq, ddq))
+    """The two-link chain's torque of a multi-sine motion (PC-LS can be exact) plus white sensor
+    noise SIGMA_TAU: ``(t, q, dq, noisy tau, exact tau)``."""
+    t, q, dq, _, tau, rng = multisine_motion(T, RATE, seed)
     return t, q, dq, tau + SIGMA_TAU * rng.standard_normal(q.shape), tau
 
 

@@ -6,34 +6,21 @@ import json
 import subprocess
 import sys
 
-import jax
 import numpy as np
 import pytest
+from two_link_logs import URDF, multisine_motion
 
 from lagrangian_gp import workflow as W
 from lagrangian_gp.cli import main
 from lagrangian_gp.data.logs import load_log, read_log, write_log
-from lagrangian_gp.robots import chain_from_urdf, urdf_path
 
 RATE = 200.0
-URDF = urdf_path("two_link")
 
 
 def _make_log(T, seed, ext):
-    """A simulated two-link arm (the shipped URDF, viscous friction): the motor torque that
-    produces a sinusoidal motion while an external torque step acts, plus sensor noise."""
-    robot = chain_from_urdf(URDF, viscous=[0.5, 0.3])
-    rng = np.random.default_rng(seed)
-    t = np.arange(int(T * RATE)) / RATE
-    # a multi-sine per joint (3 frequencies, random phases): q, dq, ddq not collinear
-    w = 2 * np.pi * np.array([[0.2, 0.55, 1.1], [0.3, 0.7, 1.3]])
-    a = np.array([[0.5, 0.25, 0.1], [0.5, 0.25, 0.1]])
-    ph = rng.uniform(0, 2 * np.pi, w.shape)
-    arg = w[None] * t[:, None, None] + ph[None]
-    q = np.sum(a * np.sin(arg), -1)
-    dq = np.sum(a * w * np.cos(arg), -1)
-    ddq = -np.sum(a * w**2 * np.sin(arg), -1)
-    tau_true = np.asarray(jax.vmap(robot.torque)(q, dq, ddq))
+    """The two-link chain's motor torque for a multi-sine motion while an external torque step
+    acts (``ext``), plus sensor noise: ``(t, q, tau_m, tau_ext)``."""
+    t, q, _, _, tau_true, rng = multisine_motion(T, RATE, seed)
     tau_ext = np.where(t[:, None] > T / 2, np.array([1.0, -0.5]), 0.0) if ext else np.zeros_like(q)
     return t, q, tau_true - tau_ext + 0.05 * rng.standard_normal(q.shape), tau_ext
 

@@ -285,8 +285,8 @@ def _detect(args) -> int:
 
 
 EPILOG_DEMO = """examples:
-  lgp demo                 # full study (about 5-8 minutes on 2 cores, plus the payload and detection stages), report in demo/
-  lgp demo --quick         # reduced sizes (under 2 minutes)
+  lgp demo                 # full study, payload and contact detection included (about 15 minutes on 2 cores), report in demo/
+  lgp demo --quick         # reduced sizes (a few minutes)
   lgp demo --out my_demo   # another folder
 
 writes DIR/report.md (tables + figures), DIR/demo.json, DIR/results/*.{json,png,npz} and the
