@@ -18,8 +18,18 @@ import pytest  # noqa: E402
 
 import lagrangian_gp as lgp  # noqa: E402
 from lagrangian_gp.robots import TwoLinkArm  # noqa: E402
+from lagrangian_gp.studies.common import release_compiled_programs  # noqa: E402
 
 N_BATCH = 16  # the one batch size used for batched queries (one compile per method)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """After each test module: drop JAX's compiled programs if the suite's one process nears the
+    kernel's memory-mapping limit (about 20 mappings per XLA:CPU executable; past Linux's default
+    65 530 XLA crashes with a segmentation fault)."""
+    yield
+    release_compiled_programs()
 
 
 def two_link_data(rng, D, *, sigma_tau=0.0, sigma_ddq=0.0, qlim=1.0):

@@ -62,3 +62,21 @@ def test_default_folder(monkeypatch, tmp_path):
     assert str(cache_dir()).endswith("/x") and "~" not in str(cache_dir())
     monkeypatch.delenv("LAGRANGIAN_GP_CACHE_DIR")
     assert cache_dir() is None
+
+
+def test_compiled_programs_are_released_near_the_mapping_limit(monkeypatch):
+    import jax
+    import jax.numpy as jnp
+
+    from lagrangian_gp.studies import common
+
+    f = jax.jit(lambda x: 2.0 * x)
+    f(jnp.ones(3))
+    assert f._cache_size() == 1
+    monkeypatch.setattr(common, "_mapped_regions", lambda: (10, 100))
+    assert not common.release_compiled_programs() and f._cache_size() == 1
+    monkeypatch.setattr(common, "_mapped_regions", lambda: (60, 100))
+    assert common.release_compiled_programs() and f._cache_size() == 0
+    monkeypatch.undo()
+    n, limit = common._mapped_regions()  # on Linux: this process's mappings and the kernel's limit
+    assert (n, limit) == (0, 0) or 0 < n < limit

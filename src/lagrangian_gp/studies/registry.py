@@ -17,7 +17,18 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bounds_study, detection, efficiency, iiwa_identification, iiwa_observers, observer_two_link, payload, soft_robot, two_link
+from . import (
+    bounds_study,
+    detection,
+    efficiency,
+    iiwa_identification,
+    iiwa_observers,
+    observer_two_link,
+    payload,
+    soft_robot,
+    two_link,
+)
+from .common import release_compiled_programs
 
 
 def _two_link(fn):
@@ -73,6 +84,7 @@ def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
     for old in [out / f"{name}.{ext}" for ext in ("json", "npz", "md")] + list(out.glob(f"{name}_*.png")):
         old.unlink(missing_ok=True)
     t0 = time.perf_counter()
+    release_compiled_programs()  # a long run of reproductions stays below the kernel's mapping limit
     metrics, figures, arrays = REGISTRY[name][1](small, seed)
     metrics.setdefault("setup", {})["runtime_s"] = round(time.perf_counter() - t0, 2)
     metrics["setup"]["small"] = small
