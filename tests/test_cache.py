@@ -47,8 +47,7 @@ def test_cache_is_bounded_locked_and_adopts_old_entries(tmp_path):
     assert (folder / "late-entry-atime").exists()
 
 
-def test_cache_is_off_unless_asked_for(tmp_path):
-    assert _probe(None) == {"dir": None, "max_size": -1}
+def test_cache_can_be_disabled(tmp_path):
     assert _probe("off") == {"dir": None, "max_size": -1}
 
 
@@ -61,6 +60,8 @@ def test_default_folder(monkeypatch, tmp_path):
     monkeypatch.setenv("LAGRANGIAN_GP_CACHE_DIR", "~/x")
     assert str(cache_dir()).endswith("/x") and "~" not in str(cache_dir())
     monkeypatch.delenv("LAGRANGIAN_GP_CACHE_DIR")
+    assert cache_dir() == tmp_path / "lagrangian_gp" / "jax"  # on unless disabled
+    monkeypatch.setenv("LAGRANGIAN_GP_CACHE_DIR", "off")
     assert cache_dir() is None
 
 

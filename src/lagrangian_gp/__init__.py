@@ -20,9 +20,9 @@ Read this first (the layers, bottom to top; ``docs/theory.md`` has the mathemati
   the ``lgp`` command for logged data.
 
 Every fitted model follows one protocol (:class:`~lagrangian_gp.protocol.AbstractTorqueModel`).
-JAX runs in float64: importing this package enables ``jax_enable_x64``, and JAX's persistent
-compilation cache when ``LAGRANGIAN_GP_CACHE_DIR`` names a folder (``default``:
-``~/.cache/lagrangian_gp/jax``; off otherwise, :mod:`lagrangian_gp._cache` says why).
+JAX runs in float64: importing this package enables ``jax_enable_x64`` and JAX's persistent
+compilation cache in ``~/.cache/lagrangian_gp/jax`` (``LAGRANGIAN_GP_CACHE_DIR`` moves it, ``=off``
+disables it; :mod:`lagrangian_gp._cache`).
 """
 
 import jax as _jax

@@ -1,21 +1,20 @@
 # SPDX-License-Identifier: MIT
-"""JAX's persistent compilation cache for the package, **opt-in**: compile once per machine, not
-per process.
+"""JAX's persistent compilation cache for the package: compile once per machine, not per process.
 
-Set ``LAGRANGIAN_GP_CACHE_DIR`` to a folder (or to ``default`` for
-``$XDG_CACHE_HOME/lagrangian_gp/jax``, i.e. ``~/.cache/lagrangian_gp/jax``) and every ``lgp``
-command, and every Python process that imports the package, points JAX's persistent cache there,
-unless the user has configured one for JAX already (``JAX_COMPILATION_CACHE_DIR`` or
-``jax.config.jax_compilation_cache_dir``). Unset, or ``off`` (``0``, ``none``, empty), leaves it
-off. It is off by default because loading a cached CPU executable crashed the process in this
-project's test suite (a segmentation fault and an abort inside XLA's executable deserialisation,
-with JAX/jaxlib 0.10.2): a recompilation costs seconds, a crash loses the user's run.
+Every ``lgp`` command (and every Python process that imports the package) would otherwise
+compile its JAX functions from scratch. At import the package points JAX's persistent cache at
+:func:`cache_dir`, unless the user has configured one already (``JAX_COMPILATION_CACHE_DIR`` or
+``jax.config.jax_compilation_cache_dir``). The folder is ``$LAGRANGIAN_GP_CACHE_DIR`` if set
+(``default``: the default folder), else ``$XDG_CACHE_HOME/lagrangian_gp/jax``
+(``~/.cache/lagrangian_gp/jax``); ``LAGRANGIAN_GP_CACHE_DIR=off`` (or ``0``, ``none``, empty)
+disables it. Entries are keyed by JAX on the computation, the JAX/XLA version and the device: a
+stale entry is never used. The folder may be deleted at any time.
 
-Entries are keyed by JAX on the computation, the JAX/XLA version and the device: a stale entry is
-never used. The cache is bounded (:data:`MAX_SIZE_BYTES`, least-recently-used entries evicted),
-which makes JAX lock the folder (``filelock``) around every read and write so that parallel
-processes can share it; entries written without the bound (by another JAX setting or version) get
-their access-time files at import. The folder may be deleted at any time.
+The cache is bounded (:data:`MAX_SIZE_BYTES`, least-recently-used entries evicted), which also
+makes JAX lock the folder (``filelock``) around every read and write, so that parallel processes
+can share it (unbounded, JAX writes entries in place while others may read them). Entries
+written without the bound (by another JAX setting or an older version) get their access-time
+files at import. Without ``filelock`` the cache stays off.
 """
 
 from __future__ import annotations
@@ -34,20 +33,19 @@ MAX_SIZE_BYTES = 2 * 1024**3
 
 
 def cache_dir() -> Path | None:
-    """The compilation cache folder the package uses: ``$LAGRANGIAN_GP_CACHE_DIR``, the default
-    folder for ``default``, or ``None`` (unset or a disabling value: the cache is off)."""
+    """The compilation cache folder the package uses, or ``None`` when it is disabled."""
     value = os.environ.get("LAGRANGIAN_GP_CACHE_DIR")
-    if value is None or value.strip().lower() in DISABLED_VALUES:
+    if value is not None and value.strip().lower() in DISABLED_VALUES:
         return None
-    if value.strip().lower() == "default":
-        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-        return Path(base) / "lagrangian_gp" / "jax"
-    return Path(value).expanduser()
+    if value is not None and value.strip().lower() != "default":
+        return Path(value).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "lagrangian_gp" / "jax"
 
 
 def enable_compilation_cache() -> Path | None:
     """Point JAX's persistent compilation cache at :func:`cache_dir` (see the module doc);
-    returns the folder, or ``None`` if not asked for, already configured by the user, not
+    returns the folder, or ``None`` if disabled, already configured by the user, not
     writable, or ``filelock`` is missing (then JAX compiles in memory as usual)."""
     if os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir:
         return None
