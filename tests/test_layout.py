@@ -130,7 +130,11 @@ def test_models_never_import_the_loader():
 
 
 def test_docs_stand_alone():
-    files = [ROOT / "README.md", *(ROOT / "docs").rglob("*.md"), *SRC.rglob("*.py")]
+    """No shipped file (docs, sources, package data such as the URDFs, benchmarks) points to files
+    users do not have."""
+    text = (".py", ".md", ".urdf", ".txt", ".toml", ".json")
+    files = [ROOT / "README.md", ROOT / "CHANGELOG.md", ROOT / "pyproject.toml", *(ROOT / "docs").rglob("*.md"),
+             *(p for d in (SRC, ROOT / "benchmarks") for p in d.rglob("*") if p.is_file() and p.suffix in text)]
     bad = [f"{p.relative_to(ROOT)}:{i + 1}" for p in files if p.exists()
            for i, line in enumerate(p.read_text().splitlines()) if re.search(r"REFERENCES|\.\./shared", line)]
     assert not bad, bad

@@ -3,7 +3,7 @@
   KUKA LBR iiwa 14 R820, dynamics-only description for lagrangian_gp.
 
   Parameters are Drake's public iiwa14 values, transcribed from RobotLocomotion/drake
-  manipulation/models/iiwa_description/urdf/iiwa14_no_collision.urdf (REFERENCES.md section 7.1):
+  manipulation/models/iiwa_description/urdf/iiwa14_no_collision.urdf:
   joint origins (parent -> child xyz/rpy), link masses, centres of mass and diagonal rotational
   inertias about the COM in the link frame, and joint position/velocity/effort limits.
   Drake notes that its masses of links 2-7 differ from KUKA's CAD values

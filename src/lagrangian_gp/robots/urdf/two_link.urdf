@@ -1,6 +1,7 @@
 <?xml version="1.0"?>
 <!-- SPDX-License-Identifier: MIT
-  Planar two-link elbow arm (Spong-Hutchinson-Vidyasagar p. 164; REFERENCES.md section 6), equal to
+  Planar two-link elbow arm (M. W. Spong, S. Hutchinson, M. Vidyasagar, Robot Modeling and Control, Wiley 2006,
+  p. 164), equal to
   lagrangian_gp.robots.analytic.TwoLinkArm() defaults:
   m1 = m2 = 1 kg, l1 = l2 = 1 m, lc1 = lc2 = 0.5 m, I1 = I2 = 1/3 kg m^2 about the COM about the
   joint axis.
