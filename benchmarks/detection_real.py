@@ -211,21 +211,10 @@ def main():
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(SD.THRESHOLDS), figsize=(18, 4.5), sharey=True)
-    for ax, thr in zip(axes, SD.THRESHOLDS):
-        for name in observers:
-            if (name, thr) in roc:
-                ax.plot(np.maximum(roc[(name, thr)][:, 1], 1e-1), roc[(name, thr)][:, 2], ".-", label=labels[name])
-        ax.set_xscale("log")
-        ax.set_xlabel("false alarms per minute (free validation; 0 plotted at 0.1)")
-        ax.set_title(f"{thr} threshold")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("detection rate (semi-synthetic contacts)")
-    axes[0].legend(fontsize=8)
-    fig.suptitle("real Franka Panda log: ROC over the threshold scale")
-    fig.tight_layout()
+    fig = SD.roc_figure({k: (v[:, 1], v[:, 2]) for k, v in roc.items()}, observers, labels, floor=1e-1,
+                        xlabel="false alarms per minute (free validation; 0 plotted at 0.1)",
+                        ylabel="detection rate (semi-synthetic contacts)", title="real Franka Panda log: ROC over the threshold scale")
     fig.savefig(out / "detection_real_roc.png", dpi=120)
 
     def clean(x):

@@ -45,6 +45,21 @@ def _pairs(model, chain):
     }
 
 
+def _timed(step, state, field, times, log):
+    """``call(k, i)``: one ``step`` on sample i of ``log`` = (q, dq, tau) at t = k ms, from the
+    state the previous call left; its wall time (until ``field`` of the output is ready) is
+    appended to ``times``."""
+    box = [state]
+
+    def call(k, i):
+        t0 = time.perf_counter()
+        box[0], out = step(box[0], k * 1e-3, *(a[i] for a in log))
+        getattr(out, field).block_until_ready()
+        times.append(time.perf_counter() - t0)
+
+    return call
+
+
 def main():
     ap = parser(__doc__, "benchmarks/results/detection_speed.json")
     ap.add_argument("--steps", type=int, default=2000)
@@ -71,19 +86,8 @@ def main():
         jax.block_until_ready(s_obs(st_o, 1e-3, q[1], dq[1], tau[1]))
         jax.block_until_ready(s_det(st_d, 1e-3, q[1], dq[1], tau[1]))
         to, td = [], []
-        def call_obs(k, i):
-            nonlocal st_o
-            t0 = time.perf_counter()
-            st_o, o = s_obs(st_o, k * 1e-3, q[i], dq[i], tau[i])
-            jax.block_until_ready(o.r)
-            to.append(time.perf_counter() - t0)
-
-        def call_det(k, i):
-            nonlocal st_d
-            t0 = time.perf_counter()
-            st_d, d = s_det(st_d, k * 1e-3, q[i], dq[i], tau[i])
-            jax.block_until_ready(d.contact)
-            td.append(time.perf_counter() - t0)
+        call_obs = _timed(s_obs, st_o, "r", to, (q, dq, tau))
+        call_det = _timed(s_det, st_d, "contact", td, (q, dq, tau))
 
         for k in range(1, args.steps + 1):  # alternate which goes first: no order bias
             i = k % 4095 + 1

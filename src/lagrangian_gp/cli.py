@@ -263,7 +263,7 @@ def _detect(args) -> int:
     for p in (args.out, args.json):
         if p:
             _out_path(p, args.overwrite, ".csv" if p == args.out else ".json")
-    kind, model, extra = W.load_model(args.model)
+    _, model, extra = W.load_model(args.model)
     # an observer runs on the signals as logged (causal), not on zero-phase filtered inputs
     log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False)
     cal = W.load_log_for_model(extra, args.calibrate, model.n_dof, cutoff_hz=args.cutoff_hz,

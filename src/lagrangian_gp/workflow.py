@@ -586,6 +586,15 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
     return r, bound, metrics
 
 
+def _require_one_recording(log: RobotLog, what: str) -> None:
+    """DataError unless ``log`` is one contiguous recording (no gaps between its time stamps):
+    ``what`` (an observer run over the whole log) cannot restart at a gap."""
+    if len(log.segments) > 1:
+        gaps = ", ".join(f"after t = {g['after_t_s']:g} s" for g in log.preprocessing.get("gaps", [])[:3])
+        raise DataError(f"{log.source}: {what} needs one contiguous recording, but the log has {len(log.segments)} "
+                        f"segments (gaps {gaps}); split the file at the gaps and use one segment")
+
+
 PAYLOAD_OBSERVERS = ("mo", "pd-mo", "none")
 
 
@@ -618,10 +627,7 @@ def payload_log(model, log: RobotLog, urdf, frame: str, *, observer: str = "mo",
     if parameters not in PARAMETER_CHOICES:
         raise OptionError(f"parameters must be one of {PARAMETER_CHOICES}, got {parameters!r}.")
     frame_placement(robot, frame)  # an unknown frame fails before the observer runs
-    if len(log.segments) > 1:
-        gaps = ", ".join(f"after t = {g['after_t_s']:g} s" for g in log.preprocessing.get("gaps", [])[:3])
-        raise DataError(f"{log.source}: payload identification needs one contiguous recording, but the log has "
-                        f"{len(log.segments)} segments (gaps {gaps}); identify on one segment (split the file)")
+    _require_one_recording(log, "payload identification")
     fit = dict(parameters=parameters, transient_s=transient_s, max_condition=max_condition)
     if observer == "none":
         return identify_payload_from_torques(robot, frame, log.q, log.dq, log.ddq, log.tau, model, t=log.t,
@@ -655,9 +661,8 @@ def create_detector(model, *, threshold: str = "adaptive", levels=None, kappa: f
         raise OptionError(f"threshold must be one of {THRESHOLDS}, got {threshold!r}.")
     obs = create_observer(model, acceleration=acceleration, **observer_options)
     measured = acceleration == "measured"
-    if calibration is not None and len(calibration.segments) > 1:
-        raise DataError(f"{calibration.source}: the calibration log has {len(calibration.segments)} segments (gaps in its "
-                        "time stamps); calibrate on one contiguous recording")
+    if calibration is not None:
+        _require_one_recording(calibration, "calibration")
     if calibration is not None and calibration.contact is not None and np.any(calibration.contact > 0):
         raise DataError(f"{calibration.source}: the calibration log must be contact-free, but its contact column marks "
                         f"{int(np.sum(calibration.contact > 0))} samples.")
@@ -685,10 +690,7 @@ def detect_log(model, log: RobotLog, *, grace_s: float = 0.5, reference_level: f
     of :func:`~lagrangian_gp.detection.score_events` against them (grace ``grace_s`` after each
     contact; a ``tau_ext`` reference marks contact where ‖τ_ext‖ > ``reference_level`` Nm).
     """
-    if len(log.segments) > 1:
-        gaps = ", ".join(f"after t = {g['after_t_s']:g} s" for g in log.preprocessing.get("gaps", [])[:3])
-        raise DataError(f"{log.source}: contact detection runs on one contiguous recording, but the log has "
-                        f"{len(log.segments)} segments (gaps {gaps}); detect on each segment (split the file)")
+    _require_one_recording(log, "contact detection")
     sample_time = detector_options.pop("sample_time", log.sample_time)
     det = create_detector(model, sample_time=sample_time, **detector_options)
     out = det.run(log.t, log.q, log.dq, log.tau, log.ddq)

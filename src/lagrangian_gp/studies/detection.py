@@ -78,6 +78,7 @@ __all__ = [
     "zero_fa_scale",
     "force90",
     "threshold_tracking",
+    "roc_figure",
 ]
 
 OBSERVERS = ("nominal_mo", "param_mo", "lgp_mo_static", "lgp_mo_adaptive", "lgp_pdmo_adaptive")
@@ -497,6 +498,28 @@ def detection_markdown(metrics: dict, observers=OBSERVERS, labels=None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def roc_figure(roc, observers, labels, *, floor, xlabel, ylabel, title):
+    """One panel per threshold kind: detection rate against false alarms per minute (log axis,
+    0 drawn at ``floor``) for every observer in ``roc[(observer, threshold)] = (fpm, rate)``."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(THRESHOLDS), figsize=(18, 4.5), sharey=True)
+    for ax, thr in zip(axes, THRESHOLDS):
+        for name in observers:
+            if (name, thr) in roc:
+                fpm, rate = roc[(name, thr)]
+                ax.plot(np.maximum(fpm, floor), rate, ".-", label=labels[name])
+        ax.set_xscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_title(f"{thr} threshold")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel(ylabel)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
 def run_detection(small: bool = False, seed: int = 0):
     """``lgp reproduce detection``: every detector at its setting and at zero false alarms over the
     free run, ROC curves over the threshold scale, and the detection rate against the force."""
@@ -553,20 +576,9 @@ def run_detection(small: bool = False, seed: int = 0):
         "study_s": round(time.perf_counter() - t0, 1),
     }
     figs = {}
-    fig, axes = plt.subplots(1, len(THRESHOLDS), figsize=(18, 4.5), sharey=True)
-    for ax, thr in zip(axes, THRESHOLDS):
-        for name in OBSERVERS:
-            if (name, thr) in roc:
-                fpm, rate, _ = roc[(name, thr)]
-                ax.plot(np.maximum(fpm, 1e-2), rate, ".-", label=LABELS[name])
-        ax.set_xscale("log")
-        ax.set_xlabel("false alarms per minute (free run; 0 plotted at 0.01)")
-        ax.set_title(f"{thr} threshold")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("detection rate (all contacts)")
-    axes[0].legend(fontsize=8)
-    fig.suptitle("simulated iiwa: ROC over the threshold scale")
-    fig.tight_layout()
+    fig = roc_figure({k: (v[0], v[1]) for k, v in roc.items()}, OBSERVERS, LABELS, floor=1e-2,
+                     xlabel="false alarms per minute (free run; 0 plotted at 0.01)",
+                     ylabel="detection rate (all contacts)", title="simulated iiwa: ROC over the threshold scale")
     figs["detection_roc"] = fig
     fig, ax = plt.subplots(figsize=(8, 4.5))
     centers = np.sqrt(np.asarray(FORCE_BINS[:-1]) * np.asarray(FORCE_BINS[1:]))
