@@ -164,7 +164,9 @@ def test_any_damaged_model_file_loads_or_gets_a_project_error(tmp_path_factory, 
     path = tmp_path_factory.mktemp("m") / "m.npz"
     path.write_bytes(raw)
     try:
-        m = lgp.load(path)
+        with warnings.catch_warnings():  # a damaged stored factorisation is recomputed, with this warning
+            warnings.simplefilter("ignore", lgp.errors.ModelFileWarning)
+            m = lgp.load(path)
     except ALLOWED:
         return
     try:

@@ -173,6 +173,49 @@ def test_save_load_roundtrip(two_link_model, query_states, tmp_path):
         model.save(tmp_path / "model.pkl")
 
 
+def test_saved_model_keeps_its_factorisation_and_a_damaged_one_is_recomputed(two_link_model, query_states, tmp_path, monkeypatch):
+    """A saved exact L-GP stores α and L⁻¹ with a digest: loading reads them (no Gram matrix is
+    built); a file whose factorisation does not match its data warns and is re-conditioned; a
+    file without one (older versions) is re-conditioned silently, to the same predictions."""
+    import json
+    import warnings
+
+    from lagrangian_gp.posterior import exact
+
+    model, _ = two_link_model
+    x = query_states
+    path = tmp_path / "model.npz"
+    model.save(path)
+    with np.load(path) as z:
+        raw = {k: z[k] for k in z.files if k != "header"}
+        header = json.loads(str(z["header"]))
+    N = model.alpha.shape[0]
+    assert raw["chol_inv_tril"].shape == (N * (N + 1) // 2,) and len(header["factor_digest"]) == 64
+    want = model.torque(*x)
+    with monkeypatch.context() as mp:
+        mp.setattr(exact, "_build_jit", lambda *a: pytest.fail("loading built the Gram matrix"))
+        loaded = lgp.load(path)
+    np.testing.assert_array_equal(np.asarray(loaded.chol_inv), np.asarray(model.chol_inv))
+
+    def write(name, arrays, hdr):
+        p = tmp_path / name
+        np.savez(p, header=np.array(json.dumps(hdr)), **arrays)
+        return p
+
+    edited = write("edited.npz", {**raw, "alpha": 2.0 * raw["alpha"]}, header)
+    with pytest.warns(lgp.errors.ModelFileWarning, match="re-conditioned"):
+        fixed = lgp.load(edited)
+    old = write("old.npz", {k: v for k, v in raw.items() if k not in ("alpha", "chol_inv_tril")},
+                {k: v for k, v in header.items() if k != "factor_digest"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        older = lgp.load(old)
+    for m in (fixed, older):
+        got = m.torque(*x)
+        np.testing.assert_allclose(np.asarray(got.mean), np.asarray(want.mean), rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(got.cov), np.asarray(want.cov), rtol=1e-7, atol=1e-10)
+
+
 def test_save_load_with_rigid_body_prior(tmp_path):
     from lagrangian_gp.robots import chain_from_urdf, urdf_path
 

@@ -7,7 +7,7 @@ what was wrong, what was received and what to do. The CLI prints any of them as 
 
 from __future__ import annotations
 
-__all__ = ["LagrangianGPError", "DataError", "LogError", "ModelFileError", "OptionError", "OutputError", "NumericalError"]
+__all__ = ["LagrangianGPError", "DataError", "LogError", "ModelFileError", "OptionError", "OutputError", "NumericalError", "ModelFileWarning"]
 
 
 class LagrangianGPError(ValueError):
@@ -38,3 +38,8 @@ class OutputError(LagrangianGPError):
 class NumericalError(LagrangianGPError):
     """A computation that failed numerically: a Gram matrix that is not positive definite, an
     optimisation that found no valid point, or a result that is not finite."""
+
+
+class ModelFileWarning(UserWarning):
+    """A model file that loads, but not as written: e.g. a stored factorisation that does not
+    match the file's data, which is then recomputed from the data."""

@@ -33,7 +33,7 @@ from .errors import DataError, OptionError
 from .kernels import KernelConfig, param_specs
 from .optimize import lbfgs, pack, unpack
 from .posterior.base import AbstractPosterior
-from .posterior.exact import build_system, condition, cross_observations
+from .posterior.exact import build_system, condition, factorize, weighted_torque
 from .posterior.noise import prior_torque
 from .posterior.sparse import (
     APPROXIMATIONS,
@@ -58,25 +58,60 @@ def objective(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter
     ``method="mll"``: negative log marginal likelihood per observation; ``"lsq"``: mean squared
     posterior-mean torque error on ``validation = (q, dq, ddq, tau)``.
     """
+    return _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation)[0]
+
+
+def _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation):
+    """``(objective, (L, alpha, ratio))``: :func:`objective` and the factorisation behind it
+    (:func:`~lagrangian_gp.posterior.exact.factorize`), which conditioning the fitted model
+    reuses instead of building the observation covariance again."""
     hp = unpack(u, specs)
     A, y = build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
-    L = jnp.linalg.cholesky(A)
-    a = jax.scipy.linalg.cho_solve((L, True), y)
+    L, a, ratio = factorize(A, y)
+    factor = (L, a, ratio)
     if method == "mll":
         n_obs = y.shape[0]
         # GPML eq. (2.30), divided by the number of observations for a well-scaled optimum
         val = 0.5 * y @ a + jnp.sum(jnp.log(jnp.diag(L))) + 0.5 * n_obs * jnp.log(2 * jnp.pi)
-        return val / n_obs
+        return val / n_obs, factor
     vq, vdq, vddq, vtau = validation
-    C = cross_observations(hp, cfg, (vq, vdq, vddq), X)
-    pred = (C @ a).reshape(vtau.shape)
+    pred = jax.vmap(lambda *x: weighted_torque(hp, cfg, x, X, a))(vq, vdq, vddq)
     pred = pred + jax.vmap(lambda a_, b_, c_: prior_torque(prior, a_, b_, c_))(vq, vdq, vddq)
-    return jnp.mean((pred - vtau) ** 2)
+    return jnp.mean((pred - vtau) ** 2), factor
 
 
 # One compiled value-and-gradient per (kernel structure, method, data shapes): repeated fits,
-# restarts and CLI calls on data of the same size reuse it.
-_exact_value_and_grad = eqx.filter_jit(jax.value_and_grad(objective))
+# restarts and CLI calls on data of the same size reuse it. The factorisation comes out as an
+# auxiliary output, with no gradient.
+_exact_value_and_grad = eqx.filter_jit(jax.value_and_grad(_objective_and_factor, has_aux=True))
+
+
+class _KeepFactor:
+    """A value-and-gradient function for :func:`~lagrangian_gp.optimize.lbfgs` that keeps the
+    factorisation of the point with the lowest finite objective seen so far (host copies are
+    not made: the arrays stay where JAX put them)."""
+
+    def __init__(self, args):
+        self.args, self.best, self.best_x, self.factor = args, np.inf, None, None
+
+    def __call__(self, u):
+        (v, factor), g = _exact_value_and_grad(u, *self.args)
+        fv = float(v)
+        if np.isfinite(fv) and fv < self.best:
+            self.best, self.best_x, self.factor = fv, np.asarray(u, dtype=np.float64).copy(), factor
+        return v, g
+
+    def factor_at(self, x):
+        """The kept factorisation if it belongs to ``x``, else a new evaluation's."""
+        if self.best_x is not None and np.array_equal(self.best_x, np.asarray(x, dtype=np.float64)):
+            return self.factor
+        return _exact_value_and_grad(jnp.asarray(x), *self.args)[0][1]
+
+
+@eqx.filter_jit
+def _mass_matrices(prior, q):
+    """The prior's mass matrix at each row of ``q`` (one compiled program, not one per operation)."""
+    return jax.vmap(prior.mass_matrix)(q)
 
 
 def _kinetic_init_from_prior(prior, q, scale: float, specs) -> np.ndarray:
@@ -84,7 +119,7 @@ def _kinetic_init_from_prior(prior, q, scale: float, specs) -> np.ndarray:
     if not (np.isfinite(scale) and scale > 0):
         raise OptionError(f"kinetic_prior_scale must be a positive number or None, got {scale!r}.")
     n = q.shape[1]
-    M0 = np.asarray(jax.vmap(prior.mass_matrix)(jnp.asarray(q)))
+    M0 = np.asarray(_mass_matrices(prior, jnp.asarray(q)))
     d = np.abs(np.mean(np.diagonal(M0, axis1=1, axis2=2), axis=0))
     if not np.all(np.isfinite(d)) or np.all(d == 0):
         raise DataError("the prior's mass matrix is not finite or zero on the training q: check the prior model.")
@@ -267,10 +302,7 @@ def fit(
     hp = init
     if optimize:
         args = (cfg, specs, method, prior, X, tau_j, Sig_tau, Sig_ddq, jnp.asarray(jitter), val)
-
-        def vg(u):
-            return _exact_value_and_grad(u, *args)
-
+        vg = _KeepFactor(args)
         u0 = np.asarray(pack(init, specs))
         rng = np.random.default_rng(seed)
         starts = [u0] + [u0 + rng.normal(0.0, 1.0, u0.shape) for _ in range(restarts)]
@@ -281,6 +313,7 @@ def fit(
             if best is None or res.fun < best.fun:
                 best = res
         hp = unpack(jnp.asarray(best.x), specs)
+        factor = vg.factor_at(best.x)
         meta.update(
             objective=float(best.fun),
             n_iter=int(best.nit),
@@ -288,6 +321,8 @@ def fit(
             fit_seconds=round(time.perf_counter() - t0, 3),
             restarts=restarts,
         )
+    else:
+        factor = None
     return condition(
         hp,
         cfg,
@@ -298,6 +333,7 @@ def fit(
         noise_ddq=Sig_ddq,
         jitter=jitter,
         meta=meta,
+        factor=factor,
     )
 
 

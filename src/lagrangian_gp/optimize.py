@@ -9,8 +9,10 @@ construction. :func:`lbfgs` minimises a value-and-gradient function with SciPy's
 
 from __future__ import annotations
 
+import functools
 import sys
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.optimize
@@ -27,6 +29,18 @@ matrix that is not positive definite): the line search then backtracks."""
 
 def unpack(u, specs: list[ParamSpec]) -> dict:
     """Unconstrained flat vector -> dict of constrained hyperparameters."""
+    return _unpack(u, tuple(specs))
+
+
+def pack(hp: dict, specs: list[ParamSpec]):
+    """Dict of constrained hyperparameters -> unconstrained flat vector."""
+    return _pack({s.name: hp[s.name] for s in specs}, tuple(specs))
+
+
+# One compiled program per set of blocks (inside a traced objective they are inlined): called
+# eagerly, the dozen element-wise operations per block would each be compiled on first use.
+@functools.partial(jax.jit, static_argnums=1)
+def _unpack(u, specs: tuple[ParamSpec, ...]) -> dict:
     out, i = {}, 0
     for s in specs:
         k = int(np.prod(s.shape))
@@ -35,8 +49,8 @@ def unpack(u, specs: list[ParamSpec]) -> dict:
     return out
 
 
-def pack(hp: dict, specs: list[ParamSpec]):
-    """Dict of constrained hyperparameters -> unconstrained flat vector."""
+@functools.partial(jax.jit, static_argnums=1)
+def _pack(hp: dict, specs: tuple[ParamSpec, ...]):
     return jnp.concatenate([jnp.ravel(s.to_unconstrained(hp[s.name])) for s in specs])
 
 

@@ -18,7 +18,14 @@ import jax
 import jax.numpy as jnp
 
 from .config import KernelConfig, tril_from_vector
-from .functionals import cross_covariance, gravity_functional, kinetic_energy_functional, static_functional, torque_functional
+from .functionals import (
+    cross_covariance,
+    gravity_functional,
+    kinetic_energy_functional,
+    mass_functional,
+    static_functional,
+    torque_functional,
+)
 from .latent import additive_kernel, friction_kernel
 
 __all__ = [
@@ -27,6 +34,8 @@ __all__ = [
     "potential_torque_block",
     "kinetic_energy_cross",
     "kinetic_data_mass",
+    "kinetic_mass_moment",
+    "torque_cross_weighted",
 ]
 
 
@@ -98,6 +107,31 @@ def kinetic_data_mass(hp, cfg: KernelConfig, q, X, A):
     return S * P
 
 
+def kinetic_mass_moment(hp, cfg: KernelConfig, q, Z):
+    r"""The prior second moment of the kinetic GP's mass matrix against a covariance ``Z``,
+    :math:`\mathbb E[M Z M^\top]_{ik} = \sum_{jl}\mathrm{cov}(M_{ij}(q), M_{kl}(q))\,Z_{jl}`, (n, n).
+
+    ``q`` is (n,) or a batch (B, n) (result (B, n, n)). For the kinetic kernel of eq. (12),
+    :math:`\mathrm{cov}(M_{ij}(q), M_{kl}(q)) = \tfrac12 S_{ij}(\delta_{ik}\delta_{jl} + \delta_{il}\delta_{jk})`
+    (k_SE(q, q) = 1): the moment is :math:`\tfrac12[\mathrm{diag}(S\,\mathrm{diag}Z) + S\circ Z^\top]`,
+    the same at every q. The definition is the fourth derivative of the kinetic kernel
+    (:func:`~lagrangian_gp.kernels.functionals.mass_functional` on both arguments), which
+    ``closed_forms=False`` evaluates.
+    """
+    n = cfg.n_dof
+    if not cfg.closed_forms:
+        def one(qd):
+            mf = mass_functional(qd)
+            c4 = cross_covariance(hp, cfg, mf, mf).reshape(n, n, n, n)
+            return jnp.einsum("ijkl,jl->ik", c4, Z)
+
+        return jax.vmap(one)(q) if q.ndim > 1 else one(q)
+    L = tril_from_vector(hp["kin_chol"], n)
+    S = L @ L.T
+    m = 0.5 * (jnp.diag(S @ jnp.diagonal(Z)) + S * Z.T)
+    return jnp.broadcast_to(m, q.shape[:-1] + (n, n))
+
+
 def _kinetic_torque_block(hp, cfg: KernelConfig, xa, xb):
     r"""cov(𝓛_{x_a} T, 𝓛_{x_b} T) in closed form for a batch ``xb`` (each (B, n)): (B, n, n).
 
@@ -150,6 +184,48 @@ def torque_cross_block(hp, cfg: KernelConfig, xa, xb):
     if not cfg.closed_forms:
         return _batched(lambda *x: cross_covariance(hp, cfg, torque_functional(*xa), torque_functional(*x)), xb)
     return _as_batch(lambda xb: _kinetic_torque_block(hp, cfg, xa, xb) + static_torque_block(hp, cfg, xa[:2], xb[:2]), xb)
+
+
+def torque_cross_weighted(hp, cfg: KernelConfig, xa, Xb, A):
+    r"""The torque cross-covariance contracted with data-side weights,
+    :math:`\sum_d \mathrm{cov}(\tau(x_a), \tau(x_d))\,a_d`, shape (n,): the GP part of a
+    posterior-mean torque (:math:`a = \alpha`, eq. 13) without forming the (D, n, n) blocks.
+
+    ``Xb`` = (q_d, dq_d, ddq_d), each (D, n); ``A`` (D, n). The kinetic part contracts the
+    closed form of :func:`_kinetic_torque_block` over the data-side joint before any (n, n)
+    product is made: O(D n²) in two matrix products with S and O(D n) otherwise; the
+    gravitational part likewise; friction and additive blocks are contracted as blocks.
+    The definition is ``einsum("dik,dk->i", torque_cross_block(...), A)``, which
+    ``closed_forms=False`` evaluates.
+    """
+    if not cfg.closed_forms:
+        return jnp.einsum("dik,dk->i", torque_cross_block(hp, cfg, xa, Xb), A)
+    q, u, w = (x[:, None] for x in xa)
+    qd, v, ddqd = (x.T for x in Xb)  # (n, D)
+    a = A.T
+    S, lam, h, r, b = _kinetic_parts(hp, cfg, xa[0], qd, v, ddqd)
+    w1 = w - jnp.sum(r * u, axis=0, keepdims=True) * u
+    beta = jnp.sum(lam * u * v, axis=0, keepdims=True) * v
+    P0, P1, s, P3, Sw, Su = jnp.split(
+        S @ jnp.concatenate([b * w1 + beta * u, v * w1, v * u, b * u, w1 * a, u * a], axis=1), 6, axis=1)
+    c = jnp.sum(v * u * s, axis=0, keepdims=True)
+    pi = u * P3 - 0.5 * c * r
+    dot = lambda x, y: jnp.sum(x * y, axis=0, keepdims=True)  # noqa: E731
+    dvec = 0.5 * P0 + 0.25 * c * lam
+    had = 0.5 * (b * Sw + beta * Su)
+    outer = 0.5 * (-(v * P1) * dot(r, a) - (v * s) * dot(lam * u, a) + r * dot(pi, a) - (lam * v) * dot(u * s, a))
+    out = jnp.sum(h * (dvec * a + had + outer), axis=1)
+    rest = jax.vmap(lambda *x: _torque_block_rest(hp, cfg, xa[:2], x))(*Xb[:2])  # (D, n, n): friction, additive
+    out = out + jnp.einsum("dik,dk->i", rest, A)
+    if cfg.gravity and not cfg.elastic:
+        lg = (1.0 / hp["grav_ls"] ** 2)[None]  # (1, n)
+        z = xa[0][None] - Xb[0]  # (D, n)
+        lz = lg * z
+        kg = hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(lz * z, axis=-1, keepdims=True))  # (D, 1)
+        out = out + jnp.sum(kg * (lg * A - lz * jnp.sum(lz * A, axis=-1, keepdims=True)), axis=0)
+    elif cfg.elastic:
+        out = out + jnp.einsum("dik,dk->i", potential_torque_block(hp, cfg, xa[0], Xb[0]), A)
+    return out
 
 
 def static_torque_block(hp, cfg: KernelConfig, xa, xb):

@@ -10,19 +10,23 @@ reduction of a functional with cross-covariance C is (C L⁻ᵀ)(C L⁻ᵀ)ᵀ (
 
 from __future__ import annotations
 
+import hashlib
 import json
+import warnings
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 
-from ..errors import NumericalError
+from ..errors import ModelFileError, ModelFileWarning, NumericalError
 from ..kernels import (
     Functional,
     KernelConfig,
     cross_covariance,
     torque_cross_block,
+    torque_cross_weighted,
     torque_functional,
     virtual_functional,
     virtual_torque_cross,
@@ -32,7 +36,7 @@ from ..robots.base import AbstractRobot
 from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_posterior_record
 from .noise import noise_blocks, prior_torque
 
-__all__ = ["LagrangianGP", "condition", "build_system", "cross_gram", "gram_matrix", "cross_observations", "triangle_blocks"]
+__all__ = ["LagrangianGP", "condition", "factorize", "triangular_inverse", "build_system", "cross_gram", "gram_matrix", "cross_observations", "weighted_torque", "triangle_blocks"]
 
 
 def _cross_torque_data(hp, cfg, F: Functional, X):
@@ -66,6 +70,18 @@ def cross_gram(hp, cfg: KernelConfig, Xa, Xb):
         blocks = blocks.reshape((Da + pad,) + blocks.shape[2:])[:Da]
     n = blocks.shape[-1]
     return jnp.transpose(blocks, (0, 2, 1, 3)).reshape(Da * n, Db * n)
+
+
+def weighted_torque(hp, cfg: KernelConfig, x, X, alpha):
+    r"""The GP part of the posterior-mean torque at one state ``x``, (n,):
+    :math:`\sum_d \mathrm{cov}(\tau(x), \tau(x_d))\,\alpha_d` over the training samples
+    (:func:`~lagrangian_gp.kernels.torque_cross_weighted`) plus the virtual observations' term:
+    ``cross_observations(x) @ alpha`` without the (n, N) cross-covariance."""
+    D, n = X[0].shape
+    out = torque_cross_weighted(hp, cfg, x, X, alpha[: D * n].reshape(D, n))
+    if cfg.gravity_constraints:
+        out = out + virtual_torque_cross(hp, cfg, x) @ alpha[D * n :]
+    return out
 
 
 def gram_matrix(hp, cfg: KernelConfig, X):
@@ -154,6 +170,13 @@ class LagrangianGP(AbstractPosterior):
             C = jnp.concatenate([C, virtual_torque_cross(hp, cfg, x)], axis=1)
         return C
 
+    def torque_mean_at(self, q, dq, ddq):
+        """Posterior-mean torque at one state, (n,): the cross-covariance contracted with α as
+        it is formed (:func:`weighted_torque`), not the (n, N) cross-covariance times α."""
+        x = (q, dq, ddq)
+        return self._plus_prior(weighted_torque(self.hyperparameters, self.cfg, x, (self.q, self.dq, self.ddq), self.alpha),
+                                "torque", q, dq, ddq)
+
     def whiten(self, C):
         """C L⁻ᵀ: by block rows of the triangle when stored (the product is memory-bound, and half
         of L⁻¹ is zeros)."""
@@ -178,15 +201,70 @@ class LagrangianGP(AbstractPosterior):
                          noise_ddq=self.noise_ddq, jitter=self.jitter)
 
     def to_record(self) -> ModelRecord:
+        """The model as data. Up to :data:`FACTOR_STORE_MAX_N` observations the record also
+        holds the factorisation (α and the lower triangle of L⁻¹) with a SHA-256 digest of it
+        and of everything it was computed from, so that loading skips the conditioning."""
         header, arrays = posterior_record(self)
+        Li = np.asarray(self.chol_inv)
+        N = Li.shape[0]
+        if 0 < N <= FACTOR_STORE_MAX_N and Li.shape == (N, N) and self.alpha.shape == (N,):
+            arrays["alpha"] = np.asarray(self.alpha)
+            arrays["chol_inv_tril"] = Li[np.tril_indices(N)]
+            header["factor_digest"] = _factor_digest(header, arrays)
         return ModelRecord(kind="LagrangianGP", header=header, arrays=arrays)
 
     @classmethod
     def from_record(cls, record: ModelRecord) -> "LagrangianGP":
-        """Rebuild a saved model: re-conditioned from the stored data and hyperparameters, which
-        is deterministic (the predictions equal the saved model's)."""
+        """Rebuild a saved model. With a stored factorisation whose digest matches, α and L⁻¹
+        are read (the loaded model is the saved one, bit for bit); otherwise (older files,
+        large models) the model is re-conditioned from the stored data and hyperparameters,
+        which is deterministic. A digest that does not match (an edited or damaged file) gives
+        a :class:`~lagrangian_gp.errors.ModelFileWarning` and re-conditioning."""
         cfg, hp, prior, X, tau, noise_tau, noise_ddq, jitter, meta = read_posterior_record(record)
-        return condition(hp, cfg, X, tau, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, jitter=jitter, meta=meta)
+        factor = _stored_factor(record, X[0].shape[0] * cfg.n_dof + cfg.n_virtual)
+        return condition(hp, cfg, X, tau, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, jitter=jitter, meta=meta,
+                         factor=factor)
+
+
+FACTOR_STORE_MAX_N = 2500
+"""Largest number of observations whose factorisation a saved exact L-GP stores (the lower
+triangle of L⁻¹: 25 MB at the limit); larger models are re-conditioned on load."""
+
+
+def _factor_digest(header: dict, arrays: dict) -> str:
+    """SHA-256 over the conditioning inputs of a record (kernel, jitter, prior description,
+    every array, in name order) and its stored factorisation."""
+    h = hashlib.sha256()
+    fixed = {k: header.get(k) for k in ("kernel", "jitter", "prior", "hyperparameters")}
+    h.update(json.dumps(fixed, sort_keys=True, default=str).encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _stored_factor(record: ModelRecord, n_obs: int):
+    """``(None, alpha, chol_inv)`` from a record whose stored factorisation is complete and
+    matches its digest; ``None`` when the file has none (re-condition)."""
+    digest = record.field("factor_digest", str, optional=True)
+    if digest is None:
+        return None
+    have = {k: record.arrays[k] for k in ("alpha", "chol_inv_tril") if k in record.arrays}
+    ok = len(have) == 2 and digest == _factor_digest(record.header, record.arrays)
+    if ok:
+        try:
+            alpha = record.array("alpha", shape=(n_obs,))
+            tril = record.array("chol_inv_tril", shape=(n_obs * (n_obs + 1) // 2,))
+        except ModelFileError:
+            ok = False
+    if not ok:
+        warnings.warn(f"{record.source}: the stored factorisation does not match the file's data (an edited or damaged "
+                      "file); the model is re-conditioned from its data.", ModelFileWarning, stacklevel=2)
+        return None
+    Li = np.zeros((n_obs, n_obs))
+    Li[np.tril_indices(n_obs)] = tril
+    return None, alpha, Li
 
 
 # The covariance product C L⁻ᵀ reads all of L⁻¹ for one sample: it is memory-bound. Stored as
@@ -205,6 +283,44 @@ def triangle_blocks(L_inv, rows: int = COV_BLOCK_ROWS):
     return tuple(jnp.asarray(np.ascontiguousarray(Ln[a:b, :b].T)) for a, b in zip(edges[:-1], edges[1:]) if b > a)
 
 
+def factorize(A, y):
+    """``(L, alpha, ratio)`` of the observation covariance ``A`` and targets ``y``: the Cholesky
+    factor A = L Lᵀ, α = A⁻¹y and the smallest pivot over the largest diagonal entry
+    (min diag(L)² / max diag(A)), below about 1e-14 when A is singular to working precision.
+    Pure: the exact fit's objective computes the same triple at every evaluation
+    (:mod:`lagrangian_gp.fitting`), and :func:`condition` takes it from there instead of building
+    A again."""
+    L = jnp.linalg.cholesky(A)
+    alpha = jax.scipy.linalg.cho_solve((L, True), y)
+    ratio = jnp.min(jnp.diag(L) ** 2) / jnp.max(jnp.diag(A))
+    ratio = jnp.where(jnp.all(jnp.isfinite(L)) & jnp.isfinite(ratio), ratio, 0.0)
+    return L, alpha, ratio
+
+
+def _check_factor(ratio, A_fn, jitter):
+    """Raise :class:`NumericalError` when the pivot ratio says the factorisation failed or A is
+    singular (e.g. duplicate noise-free samples: the factor "succeeds" but α is meaningless)."""
+    if float(ratio) > 1e-14:
+        return
+    A_np = np.asarray(A_fn())
+    ev = float(np.linalg.eigvalsh(A_np).min()) if np.all(np.isfinite(A_np)) else float("nan")
+    raise NumericalError(
+        f"Cholesky factorisation of the {A_np.shape[0]}x{A_np.shape[0]} Gram matrix failed or is "
+        f"singular to working precision (smallest eigenvalue {ev:.3g}, jitter={jitter:g}). "
+        "Increase `jitter` (e.g. x100), increase the torque noise, or remove duplicate samples."
+    )
+
+
+def triangular_inverse(L) -> np.ndarray:
+    """L⁻¹ of a lower-triangular factor, on the host (LAPACK ``dtrtri``: no XLA program to
+    compile for each size)."""
+    Ln = np.array(L, dtype=np.float64, order="F")
+    inv, info = scipy.linalg.lapack.dtrtri(Ln, lower=1)
+    if info != 0:
+        raise NumericalError(f"the {Ln.shape[0]}x{Ln.shape[0]} Cholesky factor is singular (LAPACK dtrtri info {info}).")
+    return np.tril(inv)
+
+
 def condition(
     hyperparameters: dict,
     cfg: KernelConfig,
@@ -216,30 +332,32 @@ def condition(
     noise_ddq,
     jitter: float,
     meta: dict | None = None,
+    factor=None,
 ) -> LagrangianGP:
     """Condition the L-GP prior on data (no hyperparameter fitting).
+
+    ``factor``: ``(L, alpha, ratio)`` of :func:`factorize` for exactly these hyperparameters and
+    data (a fit's last objective evaluation), or ``(None, alpha, chol_inv)`` read from a model
+    file; ``None`` (default) builds and factorises the observation covariance.
 
     Raises:
         NumericalError: if the Cholesky factorisation of the Gram matrix fails.
     """
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
-    A, y = _build_jit(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
-    L = jnp.linalg.cholesky(A)
-    # A pivot ratio below ~1e-14 means A is singular to working precision (e.g. duplicate
-    # noise-free samples): the factor "succeeds" but alpha would be meaningless.
-    pivots = jnp.diag(L) ** 2
-    ratio = float(jnp.min(pivots) / jnp.max(jnp.diag(A))) if bool(jnp.all(jnp.isfinite(L))) else 0.0
-    if not ratio > 1e-14:
-        A_np = np.asarray(A)
-        ev = float(np.linalg.eigvalsh(A_np).min()) if np.all(np.isfinite(A_np)) else float("nan")
-        raise NumericalError(
-            f"Cholesky factorisation of the {A.shape[0]}x{A.shape[0]} Gram matrix failed or is "
-            f"singular to working precision (smallest eigenvalue {ev:.3g}, jitter={jitter:g}). "
-            "Increase `jitter` (e.g. x100), increase the torque noise, or remove duplicate samples."
-        )
-    eye = jnp.eye(A.shape[0], dtype=A.dtype)
-    L_inv = jax.scipy.linalg.solve_triangular(L, eye, lower=True)
-    alpha = jax.scipy.linalg.cho_solve((L, True), y)
+    build = lambda: _build_jit(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)  # noqa: E731
+    if factor is not None and factor[0] is None:
+        _, alpha, L_inv = factor
+    else:
+        if factor is None:
+            A, y = build()
+            factor = _factorize_jit(A, y)
+            A_fn = lambda: A  # noqa: E731
+        else:
+            A_fn = lambda: build()[0]  # noqa: E731
+        L, alpha, ratio = factor
+        _check_factor(ratio, A_fn, jitter)
+        L_inv = triangular_inverse(L)
+    L_inv = np.asarray(L_inv)
     q, dq, ddq = X
     return LagrangianGP(
         cfg=cfg,
@@ -252,11 +370,12 @@ def condition(
         noise_tau=noise_tau,
         noise_ddq=noise_ddq,
         jitter=float(jitter),
-        alpha=alpha,
-        chol_inv=L_inv,
+        alpha=jnp.asarray(alpha),
+        chol_inv=jnp.asarray(L_inv),
         meta=json.dumps(meta or {}, sort_keys=True),
         cov_blocks=triangle_blocks(L_inv) if L_inv.shape[0] <= COV_BLOCKS_MAX_N else None,
     )
 
 
+_factorize_jit = jax.jit(factorize)
 _build_jit = eqx.filter_jit(build_system)

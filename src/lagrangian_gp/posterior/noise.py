@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..kernels import KernelConfig, cross_covariance, mass_functional
+from ..kernels import KernelConfig, kinetic_mass_moment
 
 __all__ = ["noise_blocks", "prior_torque"]
 
@@ -37,20 +37,14 @@ def noise_blocks(hp, cfg: KernelConfig, prior, q, noise_tau, noise_ddq):
     .. math:: \Sigma_n(x_d) = \Sigma_\tau + M_0 Z M_0^\top + \mathbb E[M_{gp} Z M_{gp}^\top],
               \quad \mathbb E[M_{gp}ZM_{gp}^\top]_{ik} = \sum_{jl}\mathrm{cov}(M_{ij},M_{kl})Z_{jl}
 
-    computed exactly from the kinetic kernel by autodiff. Approximations: the posterior is
+    computed exactly from the kinetic kernel (:func:`~lagrangian_gp.kernels.kinetic_mass_moment`:
+    a closed form, the same at every q). Approximations: the posterior is
     neglected (the prior moment is used), the product :math:`M\zeta` is treated as Gaussian
     and independent of the latent functions, and only diagonal blocks are affected (the
     acceleration noise is white in time).
     """
-    n = cfg.n_dof
-
-    def one(qd):
-        mf = mass_functional(qd)
-        c4 = cross_covariance(hp, cfg, mf, mf).reshape(n, n, n, n)
-        s = jnp.einsum("ijkl,jl->ik", c4, noise_ddq)
-        if prior is not None:
-            M0 = prior.mass_matrix(qd)
-            s = s + M0 @ noise_ddq @ M0.T
-        return noise_tau + 0.5 * (s + s.T)
-
-    return jax.vmap(one)(q)
+    moment = kinetic_mass_moment(hp, cfg, q, noise_ddq)  # (D, n, n)
+    if prior is not None:
+        M0 = jax.vmap(prior.mass_matrix)(q)
+        moment = moment + M0 @ noise_ddq @ jnp.swapaxes(M0, -1, -2)
+    return noise_tau[None] + 0.5 * (moment + jnp.swapaxes(moment, -1, -2))
