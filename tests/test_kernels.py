@@ -130,6 +130,9 @@ def test_closed_form_torque_block_equals_autodiff(name):
 
     want = jax.jit(jax.hessian(T_hat))(xa[1])
     np.testing.assert_allclose(K.kinetic_data_mass(hp, cfg, xa[0], Xb, A), want, atol=1e-13 * np.abs(want).max())
+    # the cross-covariance contracted with data-side weights is the blocks' contraction
+    want = jnp.einsum("dik,dk->i", K.torque_cross_block(hp, cfg, xa, Xb), A)
+    np.testing.assert_allclose(K.torque_cross_weighted(hp, cfg, xa, Xb, A), want, atol=1e-13 * np.abs(want).max())
     # closed_forms=False evaluates the same functions by autodiff
     auto = dataclasses.replace(cfg, closed_forms=False)
     Z = jnp.asarray(RNG.normal(size=(n, n)))
@@ -137,7 +140,7 @@ def test_closed_form_torque_block_equals_autodiff(name):
     for f, args in ((K.torque_cross_block, (xa, Xb)), (K.static_torque_block, (xa[:2], Xb[:2])),
                     (K.potential_torque_block, (xa[0], Xb[0])), (K.kinetic_energy_cross, (xa, Xb[0], Xb[1])),
                     (K.kinetic_data_mass, (xa[0], Xb, A)), (K.kinetic_mass_moment, (Xb[0], Z)),
-                    (K.kinetic_mass_moment, (xa[0], Z))):
+                    (K.kinetic_mass_moment, (xa[0], Z)), (K.torque_cross_weighted, (xa, Xb, A))):
         want = jax.jit(lambda *a, f=f: f(hp, auto, *a))(*args)
         np.testing.assert_allclose(f(hp, cfg, *args), want, atol=1e-13 * max(1.0, np.abs(want).max()), err_msg=f.__name__)
 

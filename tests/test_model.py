@@ -254,6 +254,12 @@ def test_fit_optimises_reproducibly():
     for s in specs:
         v = np.asarray(m3.hyperparameters[s.name])
         assert np.all(v >= s.lo) and np.all(v <= s.hi)
+    # the fitted models are conditioned with the factorisation of the objective's last evaluation
+    # at the optimum: the same posterior as conditioning on the fitted hyperparameters afresh
+    for m in (m1, m3):
+        fresh, x = m.with_data(m.q, m.dq, m.ddq, m.tau), tuple(a[:3] for a in va[:3])
+        np.testing.assert_allclose(np.asarray(m.alpha), np.asarray(fresh.alpha), rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(m.torque(*x).cov), np.asarray(fresh.torque(*x).cov), rtol=1e-8, atol=1e-12)
 
 
 class TestBadInput:
