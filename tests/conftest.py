@@ -18,7 +18,7 @@ import pytest  # noqa: E402
 
 import lagrangian_gp as lgp  # noqa: E402
 from lagrangian_gp.robots import TwoLinkArm  # noqa: E402
-from lagrangian_gp.studies.common import release_compiled_programs  # noqa: E402
+from lagrangian_gp.studies.common import release_compiled_programs, return_freed_memory  # noqa: E402
 
 N_BATCH = 16  # the one batch size used for batched queries (one compile per method)
 
@@ -27,9 +27,12 @@ N_BATCH = 16  # the one batch size used for batched queries (one compile per met
 def _release_compiled_programs():
     """After each test module: drop JAX's compiled programs if the suite's one process nears the
     kernel's memory-mapping limit (about 20 mappings per XLA:CPU executable; past Linux's default
-    65 530 XLA crashes with a segmentation fault)."""
+    65 530 XLA crashes with a segmentation fault) or holds more than 1.5 GB (JAX's caches keep
+    memory alive; the suite's peak target is 3 GB), and return freed heap memory to the system
+    (glibc keeps it otherwise: the suite's resident memory would stay at every module's peak)."""
     yield
-    release_compiled_programs()
+    release_compiled_programs(max_resident_gb=1.5)
+    return_freed_memory()
 
 
 def two_link_data(rng, D, *, sigma_tau=0.0, sigma_ddq=0.0, qlim=1.0):
@@ -77,3 +80,16 @@ def query_states():
     dq = rng.uniform(-1.5, 1.5, (N_BATCH, 2))
     ddq = rng.uniform(-4, 4, (N_BATCH, 2))
     return q, dq, ddq
+
+
+if os.environ.get("LGP_RSS_LOG"):  # diagnostics: peak and current memory after every test
+    import resource
+
+    @pytest.fixture(autouse=True)
+    def _log_rss(request):
+        yield
+        with open("/proc/self/statm") as fh:
+            rss_kb = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+        peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        with open(os.environ["LGP_RSS_LOG"], "a") as fh:
+            fh.write(f"{request.node.nodeid}\t{rss_kb}\t{peak_kb}\n")

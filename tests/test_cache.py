@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 PROBE = """
 import json, jax, jax.numpy as jnp
 import lagrangian_gp
@@ -78,6 +80,39 @@ def test_compiled_programs_are_released_near_the_mapping_limit(monkeypatch):
     assert not common.release_compiled_programs() and f._cache_size() == 1
     monkeypatch.setattr(common, "_mapped_regions", lambda: (60, 100))
     assert common.release_compiled_programs() and f._cache_size() == 0
+    # or above a resident-memory limit (the test suite's 1.5 GB after each module)
+    f(jnp.ones(3))
+    monkeypatch.setattr(common, "_mapped_regions", lambda: (10, 100))
+    monkeypatch.setattr(common, "resident_gb", lambda: 2.0)
+    assert not common.release_compiled_programs(max_resident_gb=2.5) and f._cache_size() == 1
+    assert common.release_compiled_programs(max_resident_gb=1.5) and f._cache_size() == 0
     monkeypatch.undo()
+    assert common.resident_gb() == 0.0 or 0.01 < common.resident_gb() < 1e3
     n, limit = common._mapped_regions()  # on Linux: this process's mappings and the kernel's limit
     assert (n, limit) == (0, 0) or 0 < n < limit
+
+
+def test_freed_heap_memory_goes_back_to_the_system():
+    """return_freed_memory (called between test modules and reproductions) gives freed heap
+    back: 200 MB of heap blocks, 15 of every 16 freed, leave the resident memory high until the
+    trim (glibc keeps freed heap for reuse); run in a fresh process so that the numbers are its own."""
+    code = """
+import gc
+from lagrangian_gp.studies.common import return_freed_memory
+def rss_mb():
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * 4096 / 2**20
+blocks = [bytearray(64 * 1024) for _ in range(3200)]
+keep = blocks[::16]
+del blocks
+gc.collect()
+before = rss_mb()
+ok = return_freed_memory()
+print(ok, before, rss_mb(), len(keep))
+"""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("glibc's malloc_trim and /proc: Linux only")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    ok, before, after = out[0] == "True", float(out[1]), float(out[2])
+    assert ok
+    assert after < before - 100, (before, after)

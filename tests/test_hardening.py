@@ -112,7 +112,8 @@ class TestModelFiles:
         q, dq, ddq = (rng.uniform(-1, 1, (60, 2)) for _ in range(3))
         m = least_squares(robot, q, dq, ddq, robot.torque(q, dq, ddq) + 0.3 * dq)
         m.save(tmp_path / "ls.npz")
-        h = json.loads(str(np.load(tmp_path / "ls.npz")["header"]))
+        with np.load(tmp_path / "ls.npz") as z:
+            h = json.loads(str(z["header"]))
         secret = tmp_path / "secret.urdf"
         secret.write_text(Path(urdf_path("two_link")).read_text())
         h["urdf"] = str(secret)

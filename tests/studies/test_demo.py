@@ -73,7 +73,8 @@ def test_table1_structure_and_observer_checks(demo):
     # every model-based observer beats the vendor-model one under the gripper
     for name in OBSERVERS[1:]:
         assert t1[name]["rms_gripper_Nm"] < t1["nominal_mo"]["rms_gripper_Nm"]
-    arr = np.load(demo / "results" / "table1.npz")
+    with np.load(demo / "results" / "table1.npz") as z:
+        arr = dict(z)
     assert arr["tau_ext_exact"].shape == arr["r_gripper_lgp_pdmo_adaptive"].shape
 
 

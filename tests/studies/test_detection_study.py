@@ -49,6 +49,7 @@ def test_detection_reproduction_files_and_checks(result):
             assert d["false_alarms_free_zero_fa_per_min"] == 0.0  # by construction of the zero-FA scale
             if thr in ("fixed", "adaptive_cal"):
                 assert d["calibration_alarms_1"] == 0  # calibration: no alarm on its own log
-    arr = np.load(result / "detection.npz")
+    with np.load(result / "detection.npz") as z:
+        arr = dict(z)
     assert arr["roc_lgp_mo_adaptive_adaptive"].shape[1] == 4 and len(arr["event_force_N"]) == m["setup"]["n_events"] >= 5
     assert (result / "detection.md").read_text() == m["setup"]["markdown"]

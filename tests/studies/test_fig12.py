@@ -28,5 +28,6 @@ def test_fig12_small(tmp_path, capsys):
         assert a["val"]["rms_Nm"] < b["val"]["rms_Nm"]
     sp = m["sparse_lgp"]
     assert sp["D"] > max(sizes) and sp["n_inducing"] > 0 and np.isfinite(sp["val"]["rms_Nm"])
-    z = np.load(tmp_path / "fig12.npz")
+    with np.load(tmp_path / "fig12.npz") as f:
+        z = dict(f)
     np.testing.assert_array_equal(z["lgp_D"], sizes)

@@ -42,7 +42,8 @@ def test_payload_reproduction_files_and_structure(result):
                 assert d["effective_samples_1"] <= d["n_samples_1"]
     assert m["setup"]["auto_identified"]["gripper"] in (["mass", "com"], ["mass", "com", "inertia"])
     assert set(m["targets"]) >= {"lgp_gripper_mass_err_pct", "lgp_gripper_com_err_mm", "mass_met", "com_met"}
-    arr = np.load(out / "payload.npz")
+    with np.load(out / "payload.npz") as z:
+        arr = dict(z)
     assert arr["gripper_r_lgp_mo"].shape == arr["gripper_tau_ext"].shape
 
 

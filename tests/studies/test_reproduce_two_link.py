@@ -50,7 +50,8 @@ def test_reproduce_two_link_small(tmp_path, capsys):
         assert b["within_rho_lgp_mo_static_1"] and b["within_rho_lgp_mo_adaptive_1"]
         assert b["rho_mo_adaptive_Nm"] == 2 * b["rho_mo_static_Nm"]  # k̄/k̲ = 40/20 for K1=K2=K3=20 I
         assert b["rho_pdmo_adaptive_1"] > b["rho_pdmo_static_1"] > 0
-    arr = np.load(out / "fig4.npz")
+    with np.load(out / "fig4.npz") as z:
+        arr = dict(z)
     assert arr["eig_lgp"].shape == arr["eig_true"].shape
     # a rerun replaces its own files, nothing else
     (out / "keep.txt").write_text("user file")

@@ -101,8 +101,10 @@ def observer_study(cfg: IiwaConfig) -> dict:
     }
     res, gains = {}, {}
     for sc, L in logs.items():
+        # the four L-GP observers share one model: its terms (M̂, p, η̂, n̂) along the log are computed once
+        shared = obs["lgp_mo_static"].log_terms(L["q"], L["dq"])
         for name, o in obs.items():
-            out = o.run(L["t"], L["q"], L["dq"], L["tau"])
+            out = o.run(L["t"], L["q"], L["dq"], L["tau"], terms=shared if name.startswith("lgp_") else None)
             res[(sc, name)] = np.asarray(out.r)
             if o.gain.needs_covariance:
                 ev = np.linalg.eigvalsh(np.asarray(out.gain)[:: c.eval_stride])

@@ -28,7 +28,7 @@ from . import (
     soft_robot,
     two_link,
 )
-from .common import release_compiled_programs
+from .common import release_compiled_programs, return_freed_memory
 
 
 def _two_link(fn):
@@ -84,7 +84,8 @@ def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
     for old in [out / f"{name}.{ext}" for ext in ("json", "npz", "md")] + list(out.glob(f"{name}_*.png")):
         old.unlink(missing_ok=True)
     t0 = time.perf_counter()
-    release_compiled_programs()  # a long run of reproductions stays below the kernel's mapping limit
+    release_compiled_programs(max_resident_gb=2.0)  # below the kernel's mapping limit, and JAX's caches under 2 GB
+    return_freed_memory()  # and its resident memory near what it uses (glibc keeps freed heap)
     metrics, figures, arrays = REGISTRY[name][1](small, seed)
     metrics.setdefault("setup", {})["runtime_s"] = round(time.perf_counter() - t0, 2)
     metrics["setup"]["small"] = small
