@@ -285,7 +285,7 @@ def _detect(args) -> int:
 
 
 EPILOG_DEMO = """examples:
-  lgp demo                 # full study, payload and contact detection included (7-8 min on 2 cores, cache warm), report in demo/
+  lgp demo                 # full study, payload and contact detection included (about 6 min on 2 cores, cache warm), report in demo/
   lgp demo --quick         # reduced sizes (a few minutes)
   lgp demo --out my_demo   # another folder
 
