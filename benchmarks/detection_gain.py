@@ -35,7 +35,7 @@ def main():
         ap.error("--gains must be positive numbers")
     from lagrangian_gp.detection import FixedThreshold, reference_events
     from lagrangian_gp.observers import MomentumObserver, StaticGain
-    from lagrangian_gp.studies.detection import DetectionConfig, detection_logs, evaluate_detector
+    from lagrangian_gp.studies.detection import DetectionConfig, detection_logs, evaluate_detector, scoring_window
     from lagrangian_gp.studies.iiwa_identification import IiwaConfig, iiwa_study
 
     t0 = time.perf_counter()
@@ -45,10 +45,7 @@ def main():
     runs = [("calibration", logs["calibration"])] + [("free", L) for L in logs["free"]] + [("contact", L) for L in logs["contact"]]
     print(f"simulated {len(runs)} runs ({time.perf_counter() - t0:.0f} s)", flush=True)
 
-    def window(L):  # the study's scoring window: after the observers' start-up
-        return slice(int(np.searchsorted(L["t"], cfg.startup_s)), len(L["t"]))
-
-    refs = [reference_events(L["t"][window(L)], contact=L["contact"][window(L)], tau_ext=L["tau_ext"][window(L)])
+    refs = [reference_events(L["t"][scoring_window(L, cfg)], contact=L["contact"][scoring_window(L, cfg)], tau_ext=L["tau_ext"][scoring_window(L, cfg)])
             for kind, L in runs if kind == "contact"]
     keys = ("force90_all_zero_fa_N", "force90_collision_zero_fa_N", "force90_push_zero_fa_N", "delay_median_zero_fa_s",
             "delay_median_collision_zero_fa_s", "delay_p95_zero_fa_s", "detection_rate_all_zero_fa_1", "zero_fa_scale_1")
@@ -62,7 +59,7 @@ def main():
             theta = np.asarray(FixedThreshold.from_residual(r_all[0][1:], margin=cfg.margin, debounce=cfg.debounce).per_joint)
             free, contact, refs_left = [], [], iter(refs)
             for (kind, L), r in zip(runs, r_all):
-                w = window(L)
+                w = scoring_window(L, cfg)
                 item = (L["t"][w], r[w].astype(np.float32), np.broadcast_to(theta, r[w].shape).astype(np.float32))
                 if kind == "free":
                     free.append(item)

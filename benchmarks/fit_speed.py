@@ -18,6 +18,7 @@ Usage: python benchmarks/fit_speed.py [--samples 100,300] [--repeats 1] [--basel
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import statistics
@@ -85,7 +86,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=1, help="measured runs per code and size (default 1)")
     ap.add_argument("--baseline-src", help="the src folder of the baseline checkout (default: no baseline)")
     ap.add_argument("--cache", choices=("off", "warm"), default="off", help="persistent compilation cache (default off)")
-    ap.add_argument("--child", type=int, help=argparse_hidden())
+    ap.add_argument("--child", type=int, help=argparse.SUPPRESS)  # one measured fit, in this process
     args = ap.parse_args()
     if args.child:
         Path(args.out).write_text(json.dumps(child(args.child)))
@@ -125,12 +126,6 @@ def main():
     res["setup"] = {"repeats": args.repeats, "cache": args.cache, "baseline_src": args.baseline_src, "cpu_count": os.cpu_count(),
                     "loadavg_1min_end": os.getloadavg()[0], "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
     write_json(res, args.out)
-
-
-def argparse_hidden():
-    import argparse
-
-    return argparse.SUPPRESS
 
 
 if __name__ == "__main__":

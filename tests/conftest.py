@@ -18,7 +18,7 @@ import pytest  # noqa: E402
 
 import lagrangian_gp as lgp  # noqa: E402
 from lagrangian_gp.robots import TwoLinkArm  # noqa: E402
-from lagrangian_gp.studies.common import release_compiled_programs, return_freed_memory  # noqa: E402
+from lagrangian_gp.studies.common import release_compiled_programs, resident_gb, return_freed_memory  # noqa: E402
 
 N_BATCH = 16  # the one batch size used for batched queries (one compile per method)
 
@@ -88,8 +88,7 @@ if os.environ.get("LGP_RSS_LOG"):  # diagnostics: peak and current memory after 
     @pytest.fixture(autouse=True)
     def _log_rss(request):
         yield
-        with open("/proc/self/statm") as fh:
-            rss_kb = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+        rss_kb = int(resident_gb() * 1e6)
         peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         with open(os.environ["LGP_RSS_LOG"], "a") as fh:
             fh.write(f"{request.node.nodeid}\t{rss_kb}\t{peak_kb}\n")

@@ -67,8 +67,8 @@ def _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise
     reuses instead of building the observation covariance again."""
     hp = unpack(u, specs)
     A, y = build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
-    L, a, ratio = factorize(A, y)
-    factor = (L, a, ratio)
+    factor = factorize(A, y)
+    L, a, _ = factor
     if method == "mll":
         n_obs = y.shape[0]
         # GPML eq. (2.30), divided by the number of observations for a well-scaled optimum

@@ -132,6 +132,24 @@ def kinetic_mass_moment(hp, cfg: KernelConfig, q, Z):
     return jnp.broadcast_to(m, q.shape[:-1] + (n, n))
 
 
+def _kinetic_pair_terms(hp, cfg: KernelConfig, xa, xb, a=None):
+    """The terms both kinetic closed forms share (:func:`_kinetic_torque_block`,
+    :func:`torque_cross_weighted`), features first against a batch ``xb`` (each (B, n)):
+    ``u, v, S, Λ, h, r, b, w', β``, the products of S with b∘w' + β∘u, v∘w', v∘u, b∘u (and with
+    w'∘a, u∘a for data-side weights ``a`` (n, B)) from one GEMM, c = (v∘u)·S(v∘u) and
+    π = u∘S(b∘u) − ½ c r."""
+    u, w = xa[1][:, None], xa[2][:, None]  # (n, 1) against the data
+    qd, v, ddqd = (x.T for x in xb)  # features first: (n, B)
+    S, lam, h, r, b = _kinetic_parts(hp, cfg, xa[0], qd, v, ddqd)
+    w1 = w - jnp.sum(r * u, axis=0, keepdims=True) * u
+    beta = jnp.sum(lam * u * v, axis=0, keepdims=True) * v
+    cols = [b * w1 + beta * u, v * w1, v * u, b * u] + ([] if a is None else [w1 * a, u * a])
+    P = jnp.split(S @ jnp.concatenate(cols, axis=1), len(cols), axis=1)
+    c = jnp.sum(v * u * P[2], axis=0, keepdims=True)
+    pi = u * P[3] - 0.5 * c * r
+    return u, v, S, lam, h, r, b, w1, beta, P, c, pi
+
+
 def _kinetic_torque_block(hp, cfg: KernelConfig, xa, xb):
     r"""cov(𝓛_{x_a} T, 𝓛_{x_b} T) in closed form for a batch ``xb`` (each (B, n)): (B, n, n).
 
@@ -151,15 +169,7 @@ def _kinetic_torque_block(hp, cfg: KernelConfig, xa, xb):
     It works features first, (n, n, B), so that XLA vectorises along the batch, with the
     data-side products as one GEMM with S.
     """
-    q, u, w = (a[:, None] for a in xa)  # (n, 1) against the data
-    qd, v, ddqd = (a.T for a in xb)  # features first: (n, B)
-    S, lam, h, r, b = _kinetic_parts(hp, cfg, xa[0], qd, v, ddqd)
-    w1 = w - jnp.sum(r * u, axis=0, keepdims=True) * u
-    beta = jnp.sum(lam * u * v, axis=0, keepdims=True) * v
-    # the four products with S in one GEMM: b∘w' + β∘u, v∘w', v∘u, b∘u side by side
-    P0, P1, s, P3 = jnp.split(S @ jnp.concatenate([b * w1 + beta * u, v * w1, v * u, b * u], axis=1), 4, axis=1)
-    c = jnp.sum(v * u * s, axis=0, keepdims=True)
-    pi = u * P3 - 0.5 * c * r
+    u, v, S, lam, h, r, b, w1, beta, (P0, P1, s, P3), c, pi = _kinetic_pair_terms(hp, cfg, xa, xb)
     # out[i, k, B]
     outer = 0.5 * (
         -(v * P1)[:, None] * r[None]
@@ -169,7 +179,7 @@ def _kinetic_torque_block(hp, cfg: KernelConfig, xa, xb):
     )
     had = 0.5 * S[:, :, None] * (b[:, None] * w1[None] + beta[:, None] * u[None])
     dvec = 0.5 * P0 + 0.25 * c * lam
-    eye = jnp.eye(cfg.n_dof, dtype=q.dtype)[:, :, None]
+    eye = jnp.eye(cfg.n_dof, dtype=h.dtype)[:, :, None]
     out = h[None] * (eye * dvec[None] + had + outer)
     return jnp.moveaxis(out, 2, 0)  # (B, n, n)
 
@@ -200,16 +210,8 @@ def torque_cross_weighted(hp, cfg: KernelConfig, xa, Xb, A):
     """
     if not cfg.closed_forms:
         return jnp.einsum("dik,dk->i", torque_cross_block(hp, cfg, xa, Xb), A)
-    q, u, w = (x[:, None] for x in xa)
-    qd, v, ddqd = (x.T for x in Xb)  # (n, D)
     a = A.T
-    S, lam, h, r, b = _kinetic_parts(hp, cfg, xa[0], qd, v, ddqd)
-    w1 = w - jnp.sum(r * u, axis=0, keepdims=True) * u
-    beta = jnp.sum(lam * u * v, axis=0, keepdims=True) * v
-    P0, P1, s, P3, Sw, Su = jnp.split(
-        S @ jnp.concatenate([b * w1 + beta * u, v * w1, v * u, b * u, w1 * a, u * a], axis=1), 6, axis=1)
-    c = jnp.sum(v * u * s, axis=0, keepdims=True)
-    pi = u * P3 - 0.5 * c * r
+    u, v, S, lam, h, r, b, w1, beta, (P0, P1, s, P3, Sw, Su), c, pi = _kinetic_pair_terms(hp, cfg, xa, Xb, a)
     dot = lambda x, y: jnp.sum(x * y, axis=0, keepdims=True)  # noqa: E731
     dvec = 0.5 * P0 + 0.25 * c * lam
     had = 0.5 * (b * Sw + beta * Su)
@@ -218,11 +220,8 @@ def torque_cross_weighted(hp, cfg: KernelConfig, xa, Xb, A):
     rest = jax.vmap(lambda *x: _torque_block_rest(hp, cfg, xa[:2], x))(*Xb[:2])  # (D, n, n): friction, additive
     out = out + jnp.einsum("dik,dk->i", rest, A)
     if cfg.gravity and not cfg.elastic:
-        lg = (1.0 / hp["grav_ls"] ** 2)[None]  # (1, n)
-        z = xa[0][None] - Xb[0]  # (D, n)
-        lz = lg * z
-        kg = hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(lz * z, axis=-1, keepdims=True))  # (D, 1)
-        out = out + jnp.sum(kg * (lg * A - lz * jnp.sum(lz * A, axis=-1, keepdims=True)), axis=0)
+        lg, lz, kg = _gravity_se_terms(hp, xa[0], Xb[0])
+        out = out + jnp.sum(kg[:, None] * (lg * A - lz * jnp.sum(lz * A, axis=-1, keepdims=True)), axis=0)
     elif cfg.elastic:
         out = out + jnp.einsum("dik,dk->i", potential_torque_block(hp, cfg, xa[0], Xb[0]), A)
     return out
@@ -245,6 +244,15 @@ def static_torque_block(hp, cfg: KernelConfig, xa, xb):
     return out
 
 
+def _gravity_se_terms(hp, qa, qb):
+    """Λ_g = 1/ℓ_g² (1, n), Λ_g z (B, n) and σ_g² k_SE(q_a, q_b) (B,) for z = q_a − q_b, qb (B, n):
+    the gravitational SE's parts of :func:`potential_torque_block` and :func:`torque_cross_weighted`."""
+    lg = (1.0 / hp["grav_ls"] ** 2)[None]
+    z = qa[None] - qb
+    lz = lg * z
+    return lg, lz, hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(lz * z, axis=-1))
+
+
 def potential_torque_block(hp, cfg: KernelConfig, qa, qb):
     r"""cov(∇V(q_a), ∇V(q_b)), (n, n), or (B, n, n) for a batch ``qb`` (B, n): closed form for
     the gravitational SE, :math:`\sigma_g^2 k_{SE}[\Lambda_g - \Lambda_g z(\Lambda_g z)^\top]`,
@@ -256,9 +264,7 @@ def potential_torque_block(hp, cfg: KernelConfig, qa, qb):
         return jnp.zeros(qb.shape[:-1] + (n, n), dtype=qa.dtype)
 
     def se_hessian(qb):  # (B, n)
-        lg = (1.0 / hp["grav_ls"] ** 2)[None]  # (1, n)
-        lz = lg * (qa[None] - qb)
-        kg = hp["grav_std"][0] ** 2 * jnp.exp(-0.5 * jnp.sum(lz * (qa[None] - qb), axis=-1))
+        lg, lz, kg = _gravity_se_terms(hp, qa, qb)
         return kg[:, None, None] * (jnp.diag(lg[0])[None] - lz[:, :, None] * lz[:, None, :])
 
     return _as_batch(lambda xb: se_hessian(xb[0]), (qb,))

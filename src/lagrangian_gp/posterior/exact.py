@@ -221,9 +221,10 @@ class LagrangianGP(AbstractPosterior):
         which is deterministic. A digest that does not match (an edited or damaged file) gives
         a :class:`~lagrangian_gp.errors.ModelFileWarning` and re-conditioning."""
         cfg, hp, prior, X, tau, noise_tau, noise_ddq, jitter, meta = read_posterior_record(record)
-        factor = _stored_factor(record, X[0].shape[0] * cfg.n_dof + cfg.n_virtual)
-        return condition(hp, cfg, X, tau, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, jitter=jitter, meta=meta,
-                         factor=factor)
+        stored = _stored_factor(record, X[0].shape[0] * cfg.n_dof + cfg.n_virtual)
+        if stored is not None:
+            return _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, *stored)
+        return condition(hp, cfg, X, tau, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, jitter=jitter, meta=meta)
 
 
 FACTOR_STORE_MAX_N = 2500
@@ -245,8 +246,8 @@ def _factor_digest(header: dict, arrays: dict) -> str:
 
 
 def _stored_factor(record: ModelRecord, n_obs: int):
-    """``(None, alpha, chol_inv)`` from a record whose stored factorisation is complete and
-    matches its digest; ``None`` when the file has none (re-condition)."""
+    """``(alpha, chol_inv)`` from a record whose stored factorisation is complete and matches its
+    digest; ``None`` when the file has none (re-condition)."""
     digest = record.field("factor_digest", str, optional=True)
     if digest is None:
         return None
@@ -264,7 +265,7 @@ def _stored_factor(record: ModelRecord, n_obs: int):
         return None
     Li = np.zeros((n_obs, n_obs))
     Li[np.tril_indices(n_obs)] = tril
-    return None, alpha, Li
+    return alpha, Li
 
 
 # The covariance product C L⁻ᵀ reads all of L⁻¹ for one sample: it is memory-bound. Stored as
@@ -337,26 +338,28 @@ def condition(
     """Condition the L-GP prior on data (no hyperparameter fitting).
 
     ``factor``: ``(L, alpha, ratio)`` of :func:`factorize` for exactly these hyperparameters and
-    data (a fit's last objective evaluation), or ``(None, alpha, chol_inv)`` read from a model
-    file; ``None`` (default) builds and factorises the observation covariance.
+    data (a fit's last objective evaluation); ``None`` (default) builds and factorises the
+    observation covariance.
 
     Raises:
         NumericalError: if the Cholesky factorisation of the Gram matrix fails.
     """
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
     build = lambda: _build_jit(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)  # noqa: E731
-    if factor is not None and factor[0] is None:
-        _, alpha, L_inv = factor
+    if factor is None:
+        A, y = build()
+        factor = _factorize_jit(A, y)
+        A_fn = lambda: A  # noqa: E731
     else:
-        if factor is None:
-            A, y = build()
-            factor = _factorize_jit(A, y)
-            A_fn = lambda: A  # noqa: E731
-        else:
-            A_fn = lambda: build()[0]  # noqa: E731
-        L, alpha, ratio = factor
-        _check_factor(ratio, A_fn, jitter)
-        L_inv = triangular_inverse(L)
+        A_fn = lambda: build()[0]  # noqa: E731
+    L, alpha, ratio = factor
+    _check_factor(ratio, A_fn, jitter)
+    return _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha, triangular_inverse(L))
+
+
+def _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha, L_inv) -> LagrangianGP:
+    """The conditioned model from its weights α and L⁻¹ (:func:`condition`, or a model file's
+    stored factorisation); ``hp`` as float64 arrays."""
     L_inv = np.asarray(L_inv)
     q, dq, ddq = X
     return LagrangianGP(

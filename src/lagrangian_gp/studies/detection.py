@@ -67,6 +67,7 @@ __all__ = [
     "generate_contacts",
     "contact_torques",
     "detection_logs",
+    "scoring_window",
     "detection_study",
     "run_detection",
     "OBSERVERS",
@@ -299,7 +300,9 @@ def _observe_log(st, obs, L, cfg):
     return outs, Sigma
 
 
-def _window(L, cfg):
+def scoring_window(L, cfg):
+    """The samples of a run that are scored: from ``cfg.startup_s`` on (after the observers'
+    start-up transient)."""
     t = L["t"]
     return slice(int(np.searchsorted(t, cfg.startup_s)), len(t))
 
@@ -336,7 +339,7 @@ def detection_study(cfg: DetectionConfig) -> dict:
     for i, (kind, L, outs, Sigma) in enumerate(todo):
         if outs is None:
             outs, Sigma = _observe_log(st, obs, L, cfg)
-        w = _window(L, cfg)
+        w = scoring_window(L, cfg)
         for (name, thr), det in dets.items():
             d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[name], covariance=Sigma)
             item = (np.asarray(d.r)[w].astype(np.float32), np.asarray(d.threshold)[w].astype(np.float32))
@@ -399,8 +402,8 @@ def score_runs(free, contact, scale: float, cfg: DetectionConfig) -> dict:
 
 def _runs(study, key):
     cfg, logs, res = study["cfg"], study["logs"], study["res"][key]
-    free = [(L["t"][_window(L, cfg)], r, th) for L, (r, th) in zip(logs["free"], res["free"])]
-    contact = [(L["t"][_window(L, cfg)], r, th, ref, L["contacts"])
+    free = [(L["t"][scoring_window(L, cfg)], r, th) for L, (r, th) in zip(logs["free"], res["free"])]
+    contact = [(L["t"][scoring_window(L, cfg)], r, th, ref, L["contacts"])
                for L, (r, th), ref in zip(logs["contact"], res["contact"], study["refs"]["contact"])]
     return free, contact
 
@@ -553,7 +556,7 @@ def run_detection(small: bool = False, seed: int = 0):
     arrays["event_force_N"], arrays["event_link"] = ev["force"], ev["ref_link"]
     arrays["event_is_collision"] = (ev["kind"] == "collision").astype(int)
     ref = metrics["param_mo"]["fixed"]["force90_collision_zero_fa_N"]
-    free_min = sum((L["t"][-1] - L["t"][_window(L, c)][0]) / 60.0 for L in study["logs"]["free"])
+    free_min = sum((L["t"][-1] - L["t"][scoring_window(L, c)][0]) / 60.0 for L in study["logs"]["free"])
     targets = {"force90_collision_pcls_fixed_zero_fa_N": ref, "force90_collision_ratio_target_1": 0.5, "delay_median_target_s": 0.02}
     for name in ("lgp_mo_adaptive", "lgp_pdmo_adaptive"):
         for thr in ("adaptive", "adaptive_cal"):
@@ -566,7 +569,7 @@ def run_detection(small: bool = False, seed: int = 0):
         "n_events": int(len(ev["force"])),
         "n_collisions": int(np.sum(ev["kind"] == "collision")),
         "free_run_min": free_min,
-        "contact_run_min": sum((L["t"][-1] - L["t"][_window(L, c)][0]) / 60.0 for L in study["logs"]["contact"]),
+        "contact_run_min": sum((L["t"][-1] - L["t"][scoring_window(L, c)][0]) / 60.0 for L in study["logs"]["contact"]),
         "force_bins_N": list(FORCE_BINS),
         "note": "fixed: calibrated per joint on the contact-free calibration log (1.0x speed, margin); adaptive: "
         "kappa sqrt(g_inf Sigma_jj + g_2 sigma_n^2) + floor; bound: Lemma 1 + discrete Theorem 1 / PD certificate; "

@@ -104,7 +104,7 @@ def observer_study(cfg: IiwaConfig) -> dict:
         # the four L-GP observers share one model: its terms (M̂, p, η̂, n̂) along the log are computed once
         shared = obs["lgp_mo_static"].log_terms(L["q"], L["dq"])
         for name, o in obs.items():
-            out = o.run(L["t"], L["q"], L["dq"], L["tau"], terms=shared if name.startswith("lgp_") else None)
+            out = o.run(L["t"], L["q"], L["dq"], L["tau"], terms=shared if o.model is model else None)
             res[(sc, name)] = np.asarray(out.r)
             if o.gain.needs_covariance:
                 ev = np.linalg.eigvalsh(np.asarray(out.gain)[:: c.eval_stride])
