@@ -21,6 +21,9 @@ from lagrangian_gp.detection import (
     ResidualFilter,
     contact_events,
     decide,
+    decide_ratios,
+    decision_ratios,
+    ratio_maxima,
     reference_events,
     score_events,
 )
@@ -303,6 +306,17 @@ def test_numpy_decision_equals_the_scan():
         np.testing.assert_array_equal(np.asarray(c), c2)
         np.testing.assert_array_equal(np.asarray(lk), l2)
         assert c2.sum() > 10
+        # a sweep over threshold scales from inputs computed once (what the studies score with)
+        ratio, held = decision_ratios(r, th, debounce=debounce)
+        maxima = ratio_maxima(ratio, held)
+        for scale in (0.7, 1.6):
+            c, lk = _decide_scan(jax.numpy.asarray(r), jax.numpy.asarray(scale * th), jax.numpy.ones(T, bool), debounce, release)
+            c3, l3 = decide_ratios(ratio, held, scale=scale, release=release, maxima=maxima)
+            np.testing.assert_array_equal(np.asarray(c), c3)
+            np.testing.assert_array_equal(np.asarray(lk), l3)
+            ev = contact_events(np.arange(T) * 1e-3, c3, l3, r)
+            ev2 = contact_events(np.arange(T) * 1e-3, c3, l3, None, r_norm=np.linalg.norm(r, axis=1))
+            assert len(ev) >= 1 and ev.start.tolist() == ev2.start.tolist() and np.array_equal(ev.peak_Nm, ev2.peak_Nm)
 
 
 def test_events_references_and_scores():

@@ -60,6 +60,7 @@ __all__ = [
     "decide",
     "decision_ratios",
     "decide_ratios",
+    "ratio_maxima",
     "contact_events",
     "reference_events",
     "score_events",
@@ -571,16 +572,25 @@ def decision_ratios(r, threshold, *, debounce: int = 1):
     return ratio, _window_min(ratio, debounce)
 
 
-def decide_ratios(ratio, held, *, scale: float = 1.0, release: float = 1.0):
+def ratio_maxima(ratio, held):
+    """``(held_max, ratio_max)``, each (T,): the largest ``held`` and ``ratio`` of each sample
+    over the joints (NaN ignored, as the comparisons of :func:`decide_ratios` ignore it), for
+    ``decide_ratios(..., maxima=...)`` over a sweep of scales."""
+    return np.fmax.reduce(np.asarray(held), axis=1), np.fmax.reduce(np.asarray(ratio), axis=1)
+
+
+def decide_ratios(ratio, held, *, scale: float = 1.0, release: float = 1.0, maxima=None):
     """The decision with the thresholds × ``scale`` from :func:`decision_ratios`:
-    ``(contact (T,), link (T,))``, vectorised over events."""
+    ``(contact (T,), link (T,))``, vectorised over events. ``maxima``: the
+    :func:`ratio_maxima` of ``(ratio, held)`` when computed already (a sweep over scales)."""
     release = _check_release(release)
     T, n = ratio.shape
-    sig = held > scale  # significant for `debounce` samples
-    highest = np.where(sig, np.arange(1, n + 1), 0).max(axis=1)
-    off = ~(ratio > release * scale).any(axis=1)
+    held_max, ratio_max = ratio_maxima(ratio, held) if maxima is None else maxima
+    joints = np.arange(1, n + 1)
+    # a contact starts where some joint is significant for `debounce` samples and is released at
+    # the first later sample where every joint is at or below the release level
+    starts, offs = np.flatnonzero(held_max > scale), np.flatnonzero(~(ratio_max > release * scale))
     contact, link = np.zeros(T, dtype=bool), np.zeros(T, dtype=int)
-    starts, offs = np.flatnonzero(highest > 0), np.flatnonzero(off)
     k = 0
     while True:
         i = np.searchsorted(starts, k)
@@ -590,7 +600,8 @@ def decide_ratios(ratio, held, *, scale: float = 1.0, release: float = 1.0):
         j = np.searchsorted(offs, s + 1)
         e = offs[j] if j < len(offs) else T  # released at sample e (inactive there)
         contact[s:e] = True
-        link[s:e] = np.maximum.accumulate(highest[s:e])
+        highest = np.where(held[s:e] > scale, joints, 0).max(axis=1)  # the highest significant joint
+        link[s:e] = np.maximum.accumulate(highest)
         k = e
     return contact, link
 
@@ -814,10 +825,12 @@ def _segments(flag):
     return np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
 
 
-def contact_events(t, contact, link, r) -> Events:
+def contact_events(t, contact, link, r, *, r_norm=None) -> Events:
     """Events from per-sample detector outputs: each run of ``contact``, its start and end time,
-    the peak ‖r‖ in it and the highest isolated link in it."""
-    t, link, rn = np.asarray(t), np.asarray(link), np.linalg.norm(np.asarray(r), axis=-1)
+    the peak ‖r‖ in it and the highest isolated link in it. ``r_norm``: ‖r‖ per sample (T,) when
+    computed already (then ``r`` is not read)."""
+    t, link = np.asarray(t), np.asarray(link)
+    rn = np.linalg.norm(np.asarray(r), axis=-1) if r_norm is None else np.asarray(r_norm)
     s, e = _segments(contact)
     peak = np.array([rn[a : b + 1].max() for a, b in zip(s, e)]) if len(s) else np.zeros(0)
     lk = np.array([link[a : b + 1].max() for a, b in zip(s, e)], dtype=int) if len(s) else np.zeros(0, int)

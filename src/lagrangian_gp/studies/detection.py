@@ -53,6 +53,7 @@ from ..detection import (
     contact_events,
     decide_ratios,
     decision_ratios,
+    ratio_maxima,
     reference_events,
     score_events,
 )
@@ -354,11 +355,19 @@ def detection_study(cfg: DetectionConfig) -> dict:
 
 
 # ----------------------------------------------------------------------------- scoring
+def _sweep_inputs(r, th, cfg):
+    """What the decision needs at any threshold scale, computed once per log: ``(ratio, held,
+    maxima, ‖r‖)`` (:func:`~lagrangian_gp.detection.decision_ratios`,
+    :func:`~lagrangian_gp.detection.ratio_maxima`)."""
+    ratio, held = decision_ratios(r, th, debounce=cfg.debounce)
+    return ratio, held, ratio_maxima(ratio, held), np.linalg.norm(np.asarray(r), axis=-1)
+
+
 def _events(t, r, th, scale, cfg):
-    """Events with the threshold × ``scale``; ``th`` may be the precomputed ``(ratio, held)``."""
-    ratio, held = th if isinstance(th, tuple) else decision_ratios(r, th, debounce=cfg.debounce)
-    c, lk = decide_ratios(ratio, held, scale=scale, release=cfg.release)
-    return contact_events(t, c, lk, r)
+    """Events with the threshold × ``scale``; ``th`` may be the precomputed :func:`_sweep_inputs`."""
+    ratio, held, maxima, r_norm = th if isinstance(th, tuple) else _sweep_inputs(r, th, cfg)
+    c, lk = decide_ratios(ratio, held, scale=scale, release=cfg.release, maxima=maxima)
+    return contact_events(t, c, lk, r, r_norm=r_norm)
 
 
 def zero_fa_scale(items, debounce: int) -> float:
@@ -377,8 +386,8 @@ def zero_fa_scale(items, debounce: int) -> float:
 def score_runs(free, contact, scale: float, cfg: DetectionConfig) -> dict:
     """Scores with every threshold × ``scale``: false alarms on the ``free`` runs, a list of
     ``(t, r, θ)``, and the per-contact outcomes on the ``contact`` runs, a list of
-    ``(t, r, θ, reference Events, contacts)``; θ may be given as the ``(ratio, held)`` of
-    :func:`lagrangian_gp.detection.decision_ratios`."""
+    ``(t, r, θ, reference Events, contacts)``; θ may be given as its :func:`_sweep_inputs`
+    (computed once per log for a sweep of scales)."""
     fa, minutes = 0, 0.0
     for t, r, th in free:
         fa += len(_events(t, r, th, scale, cfg))
@@ -451,7 +460,7 @@ def evaluate_detector(free, contact, cfg: DetectionConfig) -> tuple[dict, np.nda
     rate of all contacts and of the collisions) and the per-event outcomes at zero false alarms."""
     mean_th = np.mean([th.mean(axis=0) for _, _, th in free], axis=0).tolist()
     s0 = zero_fa_scale([(r, th) for _, r, th in free], cfg.debounce)
-    pre = lambda r, th: (r, decision_ratios(r, th, debounce=cfg.debounce))  # noqa: E731 - once per log, for every scale
+    pre = lambda r, th: (r, _sweep_inputs(r, th, cfg))  # noqa: E731 - once per log, for every scale
     free = [(t, *pre(r, th)) for t, r, th in free]
     contact = [(t, *pre(r, th), ref, cs) for t, r, th, ref, cs in contact]
     m = summarize(score_runs(free, contact, 1.0, cfg))

@@ -133,37 +133,58 @@ def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50):
     accepted when the residual shrinks, and otherwise backtracked on Φ, converge from any start,
     however steep the smoothed Coulomb law.
     """
+    return _FrictionStep(fx).solve(M, dq, rhs, Ts, a0, tol=tol, max_iter=max_iter)
 
-    def phi(a):
-        return 0.5 * a @ M @ a + np.sum(_monotone_friction(dq + Ts * a, fx)[2]) / Ts - rhs @ a
 
-    scale = tol * (1.0 + np.max(np.abs(rhs)))
-    a = a0.copy()
-    f, slope, _ = _monotone_friction(dq + Ts * a, fx)
-    g = M @ a + f - rhs
-    for _ in range(max_iter):
-        gn = np.max(np.abs(g))
-        if gn < scale:
-            return a
-        step = np.linalg.solve(M + Ts * np.diag(slope), g)
-        cand = a - step
-        f, slope, _ = _monotone_friction(dq + Ts * cand, fx)
-        g_c = M @ cand + f - rhs
-        if np.max(np.abs(g_c)) < gn:
-            a, g = cand, g_c
-            continue
-        lam, f0 = 1.0, phi(a)
-        while lam > 1e-10:
-            lam *= 0.5
-            cand = a - lam * step
-            if phi(cand) <= f0 - 1e-4 * lam * (g @ step):
-                break
-        a = cand
-        f, slope, _ = _monotone_friction(dq + Ts * a, fx)
+class _FrictionStep:
+    """:func:`_implicit_acceleration` with the friction coefficients converted once: the
+    simulator calls it at every sample (the same operations in the same order as
+    :func:`_monotone_friction`, so the results are identical)."""
+
+    def __init__(self, fx: IiwaEffects):
+        self.fx = fx
+        self.dv, self.fc, self.eps = np.asarray(fx.viscous), np.asarray(fx.coulomb), fx.sign_smoothing
+        self.diag = np.diag_indices(len(self.dv))
+
+    def _value_slope(self, v):
+        th = np.tanh(v / self.eps)
+        return self.dv * v + self.fc * th, self.dv + self.fc * (1 - th**2) / self.eps
+
+    def solve(self, M, dq, rhs, Ts, a0, tol=1e-9, max_iter=50):
+        fx = self.fx
+
+        def phi(a):
+            return 0.5 * a @ M @ a + np.sum(_monotone_friction(dq + Ts * a, fx)[2]) / Ts - rhs @ a
+
+        scale = tol * (1.0 + np.abs(rhs).max())
+        a = a0.copy()
+        f, slope = self._value_slope(dq + Ts * a)
         g = M @ a + f - rhs
-    if np.max(np.abs(g)) < 1e3 * scale:
-        return a
-    raise FloatingPointError(f"implicit friction step did not converge (residual {np.max(np.abs(g)):.3g} Nm)")
+        for _ in range(max_iter):
+            gn = np.abs(g).max()
+            if gn < scale:
+                return a
+            J = M.copy()
+            J[self.diag] += Ts * slope
+            step = np.linalg.solve(J, g)
+            cand = a - step
+            f, slope = self._value_slope(dq + Ts * cand)
+            g_c = M @ cand + f - rhs
+            if np.abs(g_c).max() < gn:
+                a, g = cand, g_c
+                continue
+            lam, f0 = 1.0, phi(a)
+            while lam > 1e-10:
+                lam *= 0.5
+                cand = a - lam * step
+                if phi(cand) <= f0 - 1e-4 * lam * (g @ step):
+                    break
+            a = cand
+            f, slope = self._value_slope(dq + Ts * a)
+            g = M @ a + f - rhs
+        if np.abs(g).max() < 1e3 * scale:
+            return a
+        raise FloatingPointError(f"implicit friction step did not converge (residual {np.abs(g).max():.3g} Nm)")
 
 
 def ripple_torque(q, dq, fx: IiwaEffects, xp=np):
@@ -328,15 +349,26 @@ class SimulatedIiwa:
         q, dq = q_ref[0].copy(), dq_ref[0].copy()
         a_prev = np.zeros(7)
         Q, DQ, DDQ, DQN, TAU = (np.empty((T, 7)) for _ in range(5))
+        # per-sample constants converted once (the same operations as ripple_torque and
+        # _stribeck_excess, elementwise; the feed-forward depends on the reference only)
+        feed_forward = self.vendor_friction(dq_ref)
+        friction = _FrictionStep(fx)
+        r_idx = np.asarray(fx.ripple_joints)
+        r_a, r_c, r_n, r_ph = (np.asarray(v) for v in (fx.ripple_amplitude, fx.ripple_speed_gain, fx.ripple_frequency, fx.ripple_phase))
+        s_df, s_vs, s_eps = np.asarray(fx.stribeck) - np.asarray(fx.coulomb), fx.stribeck_velocity, fx.sign_smoothing
+        lower = np.tril_indices(7, -1)
         t0 = time.perf_counter()
         for k in range(T):
             a_cmd = ddq_ref[k] + self.kp * (q_ref[k] - q) + self.kd * (dq_ref[k] - dq)
-            tau = pin.rnea(mv, dv, q, dq, a_cmd) + self.vendor_friction(dq_ref[k])
-            M = pin.crba(m, d, q)
-            M = np.triu(M) + np.triu(M, 1).T
+            tau = pin.rnea(mv, dv, q, dq, a_cmd) + feed_forward[k]
+            M = np.array(pin.crba(m, d, q))
+            M[lower] = M.T[lower]  # crba fills the upper triangle
             h = pin.nonLinearEffects(m, d, q, dq)
-            rhs = tau + ext[k] - h - ripple_torque(q, dq, fx) - _stribeck_excess(dq, fx)
-            a = _implicit_acceleration(M, dq, rhs, Ts, fx, a_prev)
+            ripple = np.zeros(7)
+            ripple[r_idx] = r_a * (1 + r_c * np.abs(dq[r_idx])) * np.sin(r_n * q[r_idx] + r_ph)
+            stribeck = s_df * np.exp(-((dq / s_vs) ** 2)) * np.tanh(dq / s_eps)
+            rhs = tau + ext[k] - h - ripple - stribeck
+            a = friction.solve(M, dq, rhs, Ts, a_prev)
             a_prev = a
             Q[k], DQ[k], DDQ[k], TAU[k] = q, dq, a, tau
             dq = dq + Ts * a
