@@ -130,6 +130,19 @@ def test_closed_form_torque_block_equals_autodiff(name):
 
     want = jax.jit(jax.hessian(T_hat))(xa[1])
     np.testing.assert_allclose(K.kinetic_data_mass(hp, cfg, xa[0], Xb, A), want, atol=1e-13 * np.abs(want).max())
+    # its momentum terms (M, ∇_q T, Ṁ q̇) are the derivatives of T = ½ q̇ᵀ M(q) q̇
+    def T_mass(q, dq):
+        return 0.5 * dq @ K.kinetic_data_mass(hp, cfg, q, Xb, A) @ dq
+
+    (dT_dq, _), (_, Mdot_dq) = jax.jit(lambda q, dq: jax.jvp(jax.grad(T_mass, argnums=(0, 1)), (q, dq), (dq, jnp.zeros_like(dq))))(xa[0], xa[1])
+    Mdot = jax.jit(jax.jacfwd(lambda q: K.kinetic_data_mass(hp, cfg, q, Xb, A)))(xa[0]) @ xa[1]  # dM/dt along q̇
+    for got, ref_ in zip(K.kinetic_data_momentum(hp, cfg, xa[0], xa[1], Xb, A),
+                         (K.kinetic_data_mass(hp, cfg, xa[0], Xb, A), dT_dq, Mdot @ xa[1])):
+        np.testing.assert_allclose(got, ref_, atol=1e-13 * max(1.0, np.abs(ref_).max()))
+    np.testing.assert_allclose(Mdot_dq, Mdot @ xa[1], atol=1e-12 * max(1.0, np.abs(Mdot_dq).max()))
+    # the non-inertial blocks contracted with data-side weights
+    want = jnp.einsum("dik,dk->i", K.static_torque_block(hp, cfg, xa[:2], Xb[:2]), A)
+    np.testing.assert_allclose(K.static_torque_weighted(hp, cfg, xa[:2], Xb[:2], A), want, atol=1e-13 * max(1.0, np.abs(want).max()))
     # the cross-covariance contracted with data-side weights is the blocks' contraction
     want = jnp.einsum("dik,dk->i", K.torque_cross_block(hp, cfg, xa, Xb), A)
     np.testing.assert_allclose(K.torque_cross_weighted(hp, cfg, xa, Xb, A), want, atol=1e-13 * np.abs(want).max())
@@ -139,10 +152,13 @@ def test_closed_form_torque_block_equals_autodiff(name):
     Z = Z @ Z.T  # an acceleration-noise covariance
     for f, args in ((K.torque_cross_block, (xa, Xb)), (K.static_torque_block, (xa[:2], Xb[:2])),
                     (K.potential_torque_block, (xa[0], Xb[0])), (K.kinetic_energy_cross, (xa, Xb[0], Xb[1])),
-                    (K.kinetic_data_mass, (xa[0], Xb, A)), (K.kinetic_mass_moment, (Xb[0], Z)),
+                    (K.kinetic_data_mass, (xa[0], Xb, A)), (K.kinetic_data_momentum, (xa[0], xa[1], Xb, A)),
+                    (K.static_torque_weighted, (xa[:2], Xb[:2], A)),
+                    (K.kinetic_mass_moment, (Xb[0], Z)),
                     (K.kinetic_mass_moment, (xa[0], Z)), (K.torque_cross_weighted, (xa, Xb, A))):
         want = jax.jit(lambda *a, f=f: f(hp, auto, *a))(*args)
-        np.testing.assert_allclose(f(hp, cfg, *args), want, atol=1e-13 * max(1.0, np.abs(want).max()), err_msg=f.__name__)
+        for got, ref_ in zip(jax.tree.leaves(f(hp, cfg, *args)), jax.tree.leaves(want)):
+            np.testing.assert_allclose(got, ref_, atol=1e-13 * max(1.0, np.abs(ref_).max()), err_msg=f.__name__)
 
 
 def test_additive_periodic_gp_acts_on_its_joint_only():

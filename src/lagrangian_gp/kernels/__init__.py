@@ -16,10 +16,12 @@ All functions take the hyperparameters ``hp`` (a dict of constrained values) and
 """
 
 from .closed_forms import kinetic_data_mass as kinetic_data_mass
+from .closed_forms import kinetic_data_momentum as kinetic_data_momentum
 from .closed_forms import kinetic_energy_cross as kinetic_energy_cross
 from .closed_forms import kinetic_mass_moment as kinetic_mass_moment
 from .closed_forms import potential_torque_block as potential_torque_block
 from .closed_forms import static_torque_block as static_torque_block
+from .closed_forms import static_torque_weighted as static_torque_weighted
 from .closed_forms import torque_cross_block as torque_cross_block
 from .closed_forms import torque_cross_weighted as torque_cross_weighted
 from .config import KernelConfig as KernelConfig

@@ -26,14 +26,16 @@ from .functionals import (
     static_functional,
     torque_functional,
 )
-from .latent import additive_kernel, friction_kernel
+from .latent import additive_kernel, additive_weighted, friction_kernel, friction_weighted
 
 __all__ = [
     "torque_cross_block",
     "static_torque_block",
+    "static_torque_weighted",
     "potential_torque_block",
     "kinetic_energy_cross",
     "kinetic_data_mass",
+    "kinetic_data_momentum",
     "kinetic_mass_moment",
     "torque_cross_weighted",
 ]
@@ -105,6 +107,58 @@ def kinetic_data_mass(hp, cfg: KernelConfig, q, X, A):
     w = h[0] * jnp.sum(A.T * r, axis=0)
     P = 0.5 * (hab + hab.T) - 0.5 * jnp.einsum("d,id,jd->ij", w, dqd, dqd)
     return S * P
+
+
+def kinetic_data_momentum(hp, cfg: KernelConfig, q, dq, X, A):
+    r"""The kinetic GP's posterior-mean momentum terms from data-side weights, in closed form:
+    ``(M, ∇_q T, Ṁ q̇)`` at one state, (n, n), (n,), (n,), for T = ½ q̇ᵀM(q)q̇ and M the
+    :func:`kinetic_data_mass` sum (what a momentum observer needs: p = M q̇, Cᵀq̇ = ∇_q T,
+    C q̇ = Ṁ q̇ − ∇_q T, :func:`lagrangian_gp.mechanics.momentum_terms`).
+
+    With the notation of :func:`kinetic_data_mass` and :math:`Q = S\circ\dot q\dot q^	op`,
+    :math:`T = 	frac12\sum_d h_d\,(a_d^	op Q b_d - 	frac12(a_d\cdot r_d)\,\dot q_d^	op Q\dot q_d)`.
+    Since :math:`\partial h_d/\partial q = -h_d r_d`, :math:`\partial r_d/\partial q = \Lambda` and
+    :math:`\partial b_d/\partial q = \dot q_d\dot q_d^	op\Lambda`,
+
+    .. math:: 
+abla_q T = 	frac12\sum_d h_dig[-(a_d^	op Q b_d - 	frac12(a_d\cdot r_d)c_d)\,r_d
+              + (a_d^	op Q\dot q_d)\,\Lambda\dot q_d - 	frac12 c_d\,\Lambda a_dig],
+              \quad c_d = \dot q_d^	op Q\dot q_d,
+
+    and the derivative of M along :math:`v = \dot q` is :math:`\dot M = S\circ\dot P` with
+    :math:`\dot P = 	frac12(\dot H + \dot H^	op) - 	frac12\sum_d\dot w_d\,\dot q_d\dot q_d^	op`,
+    :math:`\dot H = \sum_d a_dig(\dot h_d b_d + h_d(\Lambda v\cdot\dot q_d)\dot q_dig)^	op`,
+    :math:`\dot h_d = -h_d(r_d\cdot v)`, :math:`\dot w_d = \dot h_d(a_d\cdot r_d) + h_d(a_d\cdot\Lambda v)`.
+    O(D n²) like the mass matrix, instead of a forward-over-reverse derivative of it. The
+    definition (``cfg.closed_forms`` False) is that derivative of :func:`kinetic_data_mass`.
+    """
+    if not cfg.closed_forms:
+        def T_hat(q_, dq_):
+            return 0.5 * dq_ @ kinetic_data_mass(hp, cfg, q_, X, A) @ dq_
+
+        (dT_dq, _), (_, Mdot_dq) = jax.jvp(jax.grad(T_hat, argnums=(0, 1)), (q, dq), (dq, jnp.zeros_like(dq)))
+        return kinetic_data_mass(hp, cfg, q, X, A), dT_dq, Mdot_dq
+    qd, dqd, ddqd = (a.T for a in X)
+    S, lam, h, r, b = _kinetic_parts(hp, cfg, q, qd, dqd, ddqd)
+    At, h = A.T, h[0]  # (n, D), (D,)
+    ar = jnp.sum(At * r, axis=0)  # a_d · r_d
+    hab = jnp.einsum("d,id,jd->ij", h, At, b)
+    M = S * (0.5 * (hab + hab.T) - 0.5 * jnp.einsum("d,id,jd->ij", h * ar, dqd, dqd))
+    # ∇_q T
+    Q = S * jnp.outer(dq, dq)
+    QA, Qu = Q @ At, Q @ dqd  # (n, D)
+    e = jnp.sum(QA * b, axis=0)  # a_dᵀ Q b_d
+    c = jnp.sum(dqd * Qu, axis=0)  # q̇_dᵀ Q q̇_d
+    au = jnp.sum(QA * dqd, axis=0)  # a_dᵀ Q q̇_d
+    lv = lam[:, 0] * dq  # Λ v
+    dT_dq = 0.5 * (-(r @ (h * (e - 0.5 * ar * c))) + lam[:, 0] * (dqd @ (h * au)) - 0.5 * lam[:, 0] * (At @ (h * c)))
+    # Ṁ q̇
+    dh = -h * (dq @ r)
+    beta = dh[None] * b + (h * (lv @ dqd))[None] * dqd  # (n, D)
+    dH = At @ beta.T
+    dw = dh * ar + h * (lv @ At)
+    dP = 0.5 * (dH + dH.T) - 0.5 * jnp.einsum("d,id,jd->ij", dw, dqd, dqd)
+    return M, dT_dq, (S * dP) @ dq
 
 
 def kinetic_mass_moment(hp, cfg: KernelConfig, q, Z):
@@ -217,8 +271,31 @@ def torque_cross_weighted(hp, cfg: KernelConfig, xa, Xb, A):
     had = 0.5 * (b * Sw + beta * Su)
     outer = 0.5 * (-(v * P1) * dot(r, a) - (v * s) * dot(lam * u, a) + r * dot(pi, a) - (lam * v) * dot(u * s, a))
     out = jnp.sum(h * (dvec * a + had + outer), axis=1)
-    rest = jax.vmap(lambda *x: _torque_block_rest(hp, cfg, xa[:2], x))(*Xb[:2])  # (D, n, n): friction, additive
-    out = out + jnp.einsum("dik,dk->i", rest, A)
+    return out + static_torque_weighted(hp, cfg, xa[:2], Xb[:2], A)
+
+
+def static_torque_weighted(hp, cfg: KernelConfig, xa, Xb, A):
+    r""":func:`static_torque_block` contracted with data-side weights,
+    :math:`\sum_d \mathrm{cov}(
+abla V + 	au_f + e\,|_{x_a}, 	au(x_d))\,a_d`, (n,): the
+    non-inertial GP part of a posterior mean without forming the (D, n, n) blocks.
+
+    ``xa = (q_a, dq_a)``, ``Xb = (q_d, dq_d)`` each (D, n), ``A`` (D, n). Gravitational SE:
+    :math:`\sum_d \sigma_g^2 k_{SE,d}[\Lambda_g a_d - \Lambda_g z_d\,(\Lambda_g z_d\cdot a_d)]`;
+    friction and additive GPs by :func:`~lagrangian_gp.kernels.latent.friction_weighted` and
+    :func:`~lagrangian_gp.kernels.latent.additive_weighted`; the elastic potential as blocks.
+    The definition, ``einsum("dik,dk->i", static_torque_block(...), A)``, is what
+    ``closed_forms=False`` evaluates.
+    """
+    if not cfg.closed_forms:
+        return jnp.einsum("dik,dk->i", static_torque_block(hp, cfg, xa, Xb), A)
+    out = jnp.zeros((cfg.n_dof,), dtype=xa[0].dtype)
+    Kf = friction_weighted(hp, cfg)
+    if Kf is not None:
+        out = out + Kf(xa[1], Xb[1], A)
+    Ke = additive_weighted(hp, cfg)
+    if Ke is not None:
+        out = out + Ke(xa[0], xa[1], Xb[0], Xb[1], A)
     if cfg.gravity and not cfg.elastic:
         lg, lz, kg = _gravity_se_terms(hp, xa[0], Xb[0])
         out = out + jnp.sum(kg[:, None] * (lg * A - lz * jnp.sum(lz * A, axis=-1, keepdims=True)), axis=0)

@@ -23,7 +23,7 @@ import numpy as np
 
 from .config import KernelConfig, tril_from_vector
 
-__all__ = ["kinetic_kernel", "potential_kernel", "friction_kernel", "additive_kernel"]
+__all__ = ["kinetic_kernel", "potential_kernel", "friction_kernel", "additive_kernel", "friction_weighted", "additive_weighted"]
 
 
 def _se(x, x2, ls):
@@ -115,6 +115,65 @@ def friction_kernel(hp, cfg: KernelConfig) -> Callable | None:
 
     def K(dq, dq2):
         return sum(p(dq, dq2) for p in parts)
+
+    return K
+
+
+def _matrix_gp_weighted(hp, cfg, std_name, chol_name, ls_name, feature):
+    """Σ_d K(dq, dq_d) a_d of :func:`_matrix_gp` over data DQ (D, n) with weights A (D, n), (n,):
+    φ(dq) ∘ Σ_d k_d φ(dq_d) ∘ a_d (diagonal) or φ(dq) ∘ S Σ_d k_SE,d φ(dq_d) ∘ a_d (full)."""
+    n = cfg.n_dof
+    ls = hp[ls_name][None]
+    if cfg.friction == "diagonal":
+        var = hp[std_name][None] ** 2
+
+        def K(dq, DQ, A):
+            r = (dq[None] - DQ) / ls
+            return feature(dq) * jnp.sum(var * jnp.exp(-0.5 * r * r) * feature(DQ) * A, axis=0)
+
+    else:
+        L = tril_from_vector(hp[chol_name], n)
+        S = L @ L.T
+
+        def K(dq, DQ, A):
+            r = (dq[None] - DQ) / ls
+            k = jnp.exp(-0.5 * jnp.sum(r * r, axis=-1))
+            return feature(dq) * (S @ jnp.sum(k[:, None] * feature(DQ) * A, axis=0))
+
+    return K
+
+
+def friction_weighted(hp, cfg: KernelConfig) -> Callable | None:
+    """``K(dq, DQ, A) = Σ_d friction_kernel(dq, DQ[d]) @ A[d]``, (n,), without forming the (n, n)
+    blocks: the friction GP's part of a posterior mean (data-side weights A)."""
+    if cfg.friction == "none":
+        return None
+    parts = [_matrix_gp_weighted(hp, cfg, "visc_std", "visc_chol", "visc_ls", lambda dq: dq)]
+    if cfg.coulomb:
+        ds = cfg.coulomb_sharpness
+        parts.append(_matrix_gp_weighted(hp, cfg, "coul_std", "coul_chol", "coul_ls", lambda dq: jnp.arctan(ds * dq)))
+
+    def K(dq, DQ, A):
+        return sum(p(dq, DQ, A) for p in parts)
+
+    return K
+
+
+def additive_weighted(hp, cfg: KernelConfig) -> Callable | None:
+    """``K(q, dq, Q, DQ, A) = Σ_d additive_kernel(q, dq, Q[d], DQ[d]) @ A[d]``, (n,): the
+    additive GPs' part of a posterior mean, one sum per periodic joint."""
+    if not cfg.periodic_joints:
+        return None
+    idx = np.asarray(cfg.periodic_joints)
+    n = cfg.n_dof
+
+    def K(q, dq, Q, DQ, A):
+        s = jnp.sin(jnp.pi * (q[idx][None] - Q[:, idx]) / hp["per_period"][None])
+        kp = jnp.exp(-2.0 * s * s / hp["per_ls"][None] ** 2)
+        rv = (dq[idx][None] - DQ[:, idx]) / hp["per_vel_ls"][None]
+        kv = jnp.exp(-0.5 * rv * rv)
+        vals = jnp.sum(hp["per_std"][None] ** 2 * kp * kv * A[:, idx], axis=0)
+        return jnp.zeros((n,), dtype=q.dtype).at[idx].set(vals)
 
     return K
 

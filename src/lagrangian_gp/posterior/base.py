@@ -49,12 +49,13 @@ from ..kernels import (
     friction_functional,
     gravity_functional,
     kinetic_data_mass,
+    kinetic_data_momentum,
     kinetic_energy_functional,
     mass_functional,
     param_specs,
     potential_energy_functional,
     static_functional,
-    static_torque_block,
+    static_torque_weighted,
     torque_cross_block,
     virtual_torque_cross,
 )
@@ -223,14 +224,13 @@ class AbstractPosterior(AbstractTorqueModel):
         return self.functional_mean(potential_energy_functional(q))[0]
 
     def _non_inertial_gp(self, q, dq):
-        """GP part of ĝ + τ̂_f + ê: the non-inertial blocks
-        (:func:`~lagrangian_gp.kernels.static_torque_block`) over the data and the virtual
-        observations, contracted with the weights - one pass."""
+        """GP part of ĝ + τ̂_f + ê: the non-inertial covariances over the data contracted with
+        the weights as they are formed (:func:`~lagrangian_gp.kernels.static_torque_weighted`),
+        plus the virtual observations' - one pass."""
         hp, cfg, w = self.hyperparameters, self.cfg, self.closed_form_weights
         if w is None:
             return self.functional_mean(static_functional(q, dq))
-        blocks = static_torque_block(hp, cfg, (q, dq), w.X[:2])  # (D, n, n)
-        out = jnp.einsum("dik,dk->i", blocks, w.A)
+        out = static_torque_weighted(hp, cfg, (q, dq), w.X[:2], w.A)
         if cfg.gravity_constraints:
             out = out + virtual_torque_cross(hp, cfg, (q, dq)) @ w.virtual
         return out
@@ -304,8 +304,20 @@ class AbstractPosterior(AbstractTorqueModel):
 
     def observer_terms(self, q, dq):
         """(M̂, p, η̂, n̂) of a momentum-observer update at one state
-        (:func:`lagrangian_gp.mechanics.observer_terms`), from the posterior means."""
-        return mechanics.observer_terms(self.kinetic_energy_at, self.mass_matrix_at(q), self.non_inertial_torque_at(q, dq))(q, dq)
+        (:func:`lagrangian_gp.mechanics.observer_terms`), from the posterior means. With
+        closed-form weights the GP part's momentum terms are
+        :func:`~lagrangian_gp.kernels.kinetic_data_momentum` (the derivatives of T̂ in closed
+        form) and the prior's come from its own kinetic energy; the terms are linear in T̂."""
+        rest = self.non_inertial_torque_at(q, dq)
+        w = self.closed_form_weights
+        if w is None:
+            return mechanics.observer_terms(self.kinetic_energy_at, self.mass_matrix_at(q), rest)(q, dq)
+        M, dT_dq, Mdot_dq = kinetic_data_momentum(self.hyperparameters, self.cfg, q, dq, w.X, w.A)
+        p, c = M @ dq, Mdot_dq - dT_dq
+        if self.prior is not None:
+            p_prior, dT_prior, c_prior = mechanics.momentum_terms(self.prior.kinetic_energy)(q, dq)
+            M, p, dT_dq, c = M + self.prior.mass_matrix(q), p + p_prior, dT_dq + dT_prior, c + c_prior
+        return _mirror_upper(M), p, rest - dT_dq, c + rest
 
     def nonlinear_effects_at(self, q, dq):
         """Ĉ dq + ĝ + τ̂_f + ê (the torque at zero acceleration), from the posterior energies."""
