@@ -167,6 +167,33 @@ def test_adaptive_lgp_observer_runs_with_gain_inside_bounds(two_link_model, log)
     assert np.linalg.norm(np.asarray(out.r[-1]) - tau_ext) < 0.5 * np.linalg.norm(tau_ext)
 
 
+def test_run_many_equals_run_on_each_log(two_link_model, log):
+    """Logs of one length share a batched scan (the adaptive gain per step included), others
+    run alone; every output equals run() on its log; bad lists and logs are named."""
+    from lagrangian_gp.errors import DataError
+
+    model, _ = two_link_model
+    r, q, dq, tau_m, _ = log
+    logs = [(T(q[:150]), q[:150], dq[:150], tau_m[:150]), (T(q[:150]), q[150:300], dq[150:300], tau_m[150:300]),
+            (T(q[:90]), q[:90], dq[:90], tau_m[:90])]
+    for obs in (PDMomentumObserver(model, CovarianceAdaptiveGain()), MomentumObserver(r)):
+        many = obs.run_many(logs)
+        assert len(many) == 3
+        for got, lg in zip(many, logs):
+            want = obs.run(*lg)
+            for a, b in zip(got, want):
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+    obs = MomentumObserver(model)
+    terms = [obs.log_terms(lg[1], lg[2]) for lg in logs]
+    np.testing.assert_allclose(np.asarray(obs.run_many(logs, terms=terms)[2].r), np.asarray(obs.run(*logs[2]).r), atol=1e-12)
+    with pytest.raises(DataError, match="one entry per log"):
+        obs.run_many(logs, terms=terms[:2])
+    with pytest.raises(DataError, match="log 1"):
+        obs.run_many([logs[0], (logs[1][0], logs[1][1][:, :1], logs[1][2], logs[1][3])])
+    with pytest.raises(DataError, match="log 0 must be"):
+        obs.run_many([logs[0][:3]])
+
+
 def test_model_error_residual_stays_inside_theorem1_radius(log):
     """Misspecified model, τ_ext = 0: ‖r(t)‖ ≤ ρ = Δ k̄/k̲ with Δ = max ‖τ − τ̂‖ along the log."""
     from lagrangian_gp.observers.theory import theorem1

@@ -201,6 +201,52 @@ class AbstractMomentumObserver(eqx.Module):
                 increase (offline data are checked up front; use :meth:`step` for the streaming
                 hold-and-flag behaviour).
         """
+        return _scan(self, *self._scan_inputs(t, q, dq, tau_m, ddq, gains, terms))
+
+    def run_many(self, logs, *, gains=None, terms=None) -> list[ObserverOutput]:
+        """:meth:`run` on several logs, the logs of equal length in one batched scan.
+
+        ``logs``: a sequence of ``(t, q, dq, tau_m)`` or ``(t, q, dq, tau_m, ddq)`` tuples;
+        ``gains`` and ``terms``: ``None`` or one entry (or ``None``) per log, as in :meth:`run`.
+        Logs of the same length are stacked and scanned together (``vmap`` over the logs), so a
+        gain evaluated at every step (the covariance-adaptive gain with the observer's own
+        acceleration estimate: one posterior covariance per step, a memory-bound product with
+        L⁻¹) reads the model once per step for all of them. Returns the outputs in the order of
+        ``logs``, equal to :meth:`run` on each to rounding.
+
+        Raises:
+            DataError: as :meth:`run`, naming the log; on a ``gains``/``terms`` list whose
+                length is not the number of logs.
+        """
+        logs = list(logs)
+        for name, extra in (("gains", gains), ("terms", terms)):
+            if extra is not None and len(extra) != len(logs):
+                raise DataError(f"run_many: {name} must have one entry per log ({len(logs)}); got {len(extra)}.")
+        inputs = []
+        for i, log in enumerate(logs):
+            if not isinstance(log, (tuple, list)) or len(log) not in (4, 5):
+                raise DataError(f"run_many: log {i} must be a (t, q, dq, tau_m) or (t, q, dq, tau_m, ddq) tuple.")
+            try:
+                inputs.append(self._scan_inputs(*log, *([None] if len(log) == 4 else []),
+                                                gains[i] if gains is not None else None, terms[i] if terms is not None else None))
+            except DataError as exc:
+                raise DataError(f"run_many: log {i}: {exc}") from None
+        outs = [None] * len(logs)
+        groups = {}
+        for i, x in enumerate(inputs):
+            groups.setdefault((len(x[0]), x[4] is None), []).append(i)
+        for idx in groups.values():
+            if len(idx) == 1:
+                outs[idx[0]] = _scan(self, *inputs[idx[0]])
+                continue
+            stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[inputs[i] for i in idx])
+            batched = _scan_many(self, *stacked)
+            for j, i in enumerate(idx):
+                outs[i] = jax.tree.map(lambda a, j=j: a[j], batched)
+        return outs
+
+    def _scan_inputs(self, t, q, dq, tau_m, ddq, gains, terms):
+        """The checked arguments of the scan: (t, q, dq, τ_m, K_all or None, M̂, p, η̂, n̂)."""
         t, arrs = self._checked_log(t, q, dq, tau_m, ddq, needs_ddq=self.gain.needs_measured_acceleration and gains is None)
         T, n = len(t), self.n_dof
         if gains is not None:
@@ -214,7 +260,7 @@ class AbstractMomentumObserver(eqx.Module):
             terms = _batch_terms(self, q_, dq_)  # state-independent model terms, batched
         elif len(terms) != 4 or any(jnp.shape(a)[:1] != (T,) for a in terms):
             raise DataError(f"terms must be the 4 arrays of log_terms(q, dq) for this log's {T} samples.")
-        return _scan(self, jnp.asarray(t), q_, dq_, tau_, K_all, *terms)
+        return (jnp.asarray(t), q_, dq_, tau_, K_all, *terms)
 
     def _checked_log(self, t, q, dq, tau_m, ddq=None, *, needs_ddq=False):
         """The checks of :meth:`run`: ``(t (T,), {"q", "dq", "tau_m"[, "ddq"]: (T, n)})`` as float64."""
@@ -378,6 +424,12 @@ def _linear_scan(obs, t, u, K_all):
 
     _, r = jax.lax.scan(body, state, (t[1:], u[1:], K_all[1:]))
     return jnp.concatenate([z[None], r])
+
+
+@eqx.filter_jit
+def _scan_many(obs, t, q, dq, tau_m, K_all, M, p, eta, n_hat):
+    """:func:`_scan` over a leading axis of logs of one length (the model is not batched)."""
+    return jax.vmap(lambda *x: _scan(obs, *x))(t, q, dq, tau_m, K_all, M, p, eta, n_hat)
 
 
 @eqx.filter_jit

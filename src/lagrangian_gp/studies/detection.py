@@ -94,6 +94,7 @@ LABELS = {
 }
 FORCE_BINS = (2.0, 4.0, 8.0, 16.0, 40.0)
 SENSOR_NOISE_VAR = 0.04  # the simulated torque sensor: 0.2 Nm standard deviation
+LOG_GROUP = 4  # logs observed in one batched scan per observer (memory: ~0.5 GB per group at full size)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -285,20 +286,23 @@ def _observers(st):
     }
 
 
-def _observe_log(st, obs, L, cfg):
-    """Every observer's output on one log, sharing the L-GP's terms and one Σ_τ."""
-    Sigma = _interp_cov(st.lgp, L, cfg.cov_stride)
-    args = (L["t"], L["q"], L["dq"], L["tau"])
-    terms = obs["lgp_mo_static"].log_terms(L["q"], L["dq"])
-    outs = {}
+def _observe_logs(st, obs, Ls, cfg):
+    """Every observer's output on each of the logs ``Ls``, ``[(outputs by observer, Σ_τ)]``: the
+    L-GP observers share each log's model terms and Σ_τ, and each observer scans the logs of
+    one length together (:meth:`~lagrangian_gp.observers.MomentumObserver.run_many`)."""
+    Sigmas = [_interp_cov(st.lgp, L, cfg.cov_stride) for L in Ls]
+    terms = [obs["lgp_mo_static"].log_terms(L["q"], L["dq"]) for L in Ls]
+    logs = [(L["t"], L["q"], L["dq"], L["tau"], L["ddq"]) for L in Ls]
+    outs = [{} for _ in Ls]
     for name, o in obs.items():
         kw = {}
         if o.model is st.lgp:
             kw["terms"] = terms
             if o.gain.needs_covariance:
-                kw["gains"] = jax.vmap(o.gain.matrix_from_covariance)(jnp.asarray(Sigma))
-        outs[name] = o.run(*args, L["ddq"], **kw)
-    return outs, Sigma
+                kw["gains"] = [jax.vmap(o.gain.matrix_from_covariance)(jnp.asarray(S)) for S in Sigmas]
+        for out, res in zip(outs, o.run_many(logs, **kw)):
+            out[name] = res
+    return list(zip(outs, Sigmas))
 
 
 def scoring_window(L, cfg):
@@ -320,7 +324,7 @@ def detection_study(cfg: DetectionConfig) -> dict:
     common = dict(sample_time=Ts, debounce=cfg.debounce, release=cfg.release)
     # calibration: the fixed thresholds, and the per-joint scale of the adaptive ones
     cal = logs["calibration"]
-    outs, Sigma = _observe_log(st, obs, cal, cfg)
+    (outs, Sigma), = _observe_logs(st, obs, [cal], cfg)
     dets = {}
     for name, o in obs.items():
         lgp = o.model is st.lgp
@@ -336,10 +340,13 @@ def detection_study(cfg: DetectionConfig) -> dict:
     progress("detection", "calibrated the fixed thresholds on the calibration log", st.t0)
     res = {key: {"free": [], "contact": [], "calibration": None} for key in dets}
     refs = {"free": [], "contact": []}
-    todo = [("calibration", cal, outs, Sigma)] + [(kind, L, None, None) for kind in ("free", "contact") for L in logs[kind]]
-    for i, (kind, L, outs, Sigma) in enumerate(todo):
-        if outs is None:
-            outs, Sigma = _observe_log(st, obs, L, cfg)
+    todo = [("calibration", cal)] + [(kind, L) for kind in ("free", "contact") for L in logs[kind]]
+    observed = {0: (outs, Sigma)}
+    for i, (kind, L) in enumerate(todo):
+        if i not in observed:  # the next LOG_GROUP logs, observed together
+            group = list(range(i, min(i + LOG_GROUP, len(todo))))
+            observed = dict(zip(group, _observe_logs(st, obs, [todo[j][1] for j in group], cfg)))
+        outs, Sigma = observed.pop(i)
         w = scoring_window(L, cfg)
         for (name, thr), det in dets.items():
             d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[name], covariance=Sigma)

@@ -100,16 +100,18 @@ def observer_study(cfg: IiwaConfig) -> dict:
         "lgp_pdmo_adaptive": PDMomentumObserver(model, CovarianceAdaptiveGain()),
     }
     res, gains = {}, {}
-    for sc, L in logs.items():
-        # the four L-GP observers share one model: its terms (M̂, p, η̂, n̂) along the log are computed once
-        shared = obs["lgp_mo_static"].log_terms(L["q"], L["dq"])
-        for name, o in obs.items():
-            out = o.run(L["t"], L["q"], L["dq"], L["tau"], terms=shared if o.model is model else None)
+    # the four L-GP observers share one model: its terms (M̂, p, η̂, n̂) along each log are computed once
+    shared = {sc: obs["lgp_mo_static"].log_terms(L["q"], L["dq"]) for sc, L in logs.items()}
+    for name, o in obs.items():
+        # both scenarios in one batched scan (the adaptive gains read the posterior once per step for both)
+        outs = o.run_many([(L["t"], L["q"], L["dq"], L["tau"]) for L in logs.values()],
+                          terms=[shared[sc] if o.model is model else None for sc in logs])
+        for sc, out in zip(logs, outs):
             res[(sc, name)] = np.asarray(out.r)
             if o.gain.needs_covariance:
                 ev = np.linalg.eigvalsh(np.asarray(out.gain)[:: c.eval_stride])
                 gains[(sc, name)] = (float(ev.min()), float(ev.max()))
-            progress("iiwa", f"{sc}: {name}", st.t0)
+        progress("iiwa", f"{' + '.join(logs)}: {name}", st.t0)
     # posterior covariance along both logs at the evaluation rate
     cov = {}
     for sc, L in logs.items():
