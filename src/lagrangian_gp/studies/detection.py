@@ -94,7 +94,6 @@ LABELS = {
 }
 FORCE_BINS = (2.0, 4.0, 8.0, 16.0, 40.0)
 SENSOR_NOISE_VAR = 0.04  # the simulated torque sensor: 0.2 Nm standard deviation
-LOG_GROUP = 4  # logs observed in one batched scan per observer (memory: ~0.5 GB per group at full size)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -288,8 +287,8 @@ def _observers(st):
 
 def _observe_logs(st, obs, Ls, cfg):
     """Every observer's output on each of the logs ``Ls``, ``[(outputs by observer, Σ_τ)]``: the
-    L-GP observers share each log's model terms and Σ_τ, and each observer scans the logs of
-    one length together (:meth:`~lagrangian_gp.observers.MomentumObserver.run_many`)."""
+    L-GP observers share each log's model terms and Σ_τ; each observer scans logs of one length
+    together (:meth:`~lagrangian_gp.observers.MomentumObserver.run_many`)."""
     Sigmas = [_interp_cov(st.lgp, L, cfg.cov_stride) for L in Ls]
     terms = [obs["lgp_mo_static"].log_terms(L["q"], L["dq"]) for L in Ls]
     logs = [(L["t"], L["q"], L["dq"], L["tau"], L["ddq"]) for L in Ls]
@@ -340,13 +339,12 @@ def detection_study(cfg: DetectionConfig) -> dict:
     progress("detection", "calibrated the fixed thresholds on the calibration log", st.t0)
     res = {key: {"free": [], "contact": [], "calibration": None} for key in dets}
     refs = {"free": [], "contact": []}
+    # one log at a time: observing groups of 4 logs in batched scans was not faster here (the
+    # scans are cheap per step when Σ_τ is given) and held 0.5 GB more
     todo = [("calibration", cal)] + [(kind, L) for kind in ("free", "contact") for L in logs[kind]]
-    observed = {0: (outs, Sigma)}
     for i, (kind, L) in enumerate(todo):
-        if i not in observed:  # the next LOG_GROUP logs, observed together
-            group = list(range(i, min(i + LOG_GROUP, len(todo))))
-            observed = dict(zip(group, _observe_logs(st, obs, [todo[j][1] for j in group], cfg)))
-        outs, Sigma = observed.pop(i)
+        if i:
+            (outs, Sigma), = _observe_logs(st, obs, [L], cfg)
         w = scoring_window(L, cfg)
         for (name, thr), det in dets.items():
             d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[name], covariance=Sigma)
