@@ -56,7 +56,9 @@ def main():
         for K in gains:
             obs = MomentumObserver(model, StaticGain(K))
             r_all = [obs.linear_response(L["t"], d) for (_, L), d in zip(runs, signals)]
-            theta = np.asarray(FixedThreshold.from_residual(r_all[0][1:], margin=cfg.margin, debounce=cfg.debounce).per_joint)
+            # calibrated on the calibration run's scored samples (after the start-up), as the study
+            theta = np.asarray(FixedThreshold.from_residual(r_all[0][scoring_window(runs[0][1], cfg)], margin=cfg.margin,
+                                                            debounce=cfg.debounce).per_joint)
             free, contact, refs_left = [], [], iter(refs)
             for (kind, L), r in zip(runs, r_all):
                 w = scoring_window(L, cfg)

@@ -123,16 +123,18 @@ def main():
 
     common = dict(sample_time=Ts, debounce=cfg.debounce, release=cfg.release)
     outs_tr, S_tr, _ = observe(train, train.tau)
+    # calibrated on the samples after the observers' start-up, as the validation segment is scored
+    w_tr = slice(int(np.searchsorted(train.t, train.t[0] + cfg.startup_s)), len(train.t))
     dets = {}
     for name, o in observers.items():
         lg = o.model is lgpm
         kw = dict(common, measured_acceleration=True) if lg else common
-        dets[(name, "fixed")] = ContactDetector(o, FixedThreshold.from_residual(np.asarray(outs_tr[name].r)[1:], margin=cfg.margin,
+        dets[(name, "fixed")] = ContactDetector(o, FixedThreshold.from_residual(np.asarray(outs_tr[name].r)[w_tr], margin=cfg.margin,
                                                                                   debounce=cfg.debounce), **kw)
         ad = ContactDetector(o, AdaptiveThreshold(cfg.kappa, 0.0, noise=None if lg else noise), **kw)
         dets[(name, "adaptive")] = ad
         dets[(name, "adaptive_cal")] = ad.calibrate(train.t, train.q, train.dq, train.tau, train.ddq, margin=cfg.margin,
-                                                    observer_output=outs_tr[name], covariance=S_tr)
+                                                    skip_s=cfg.startup_s, observer_output=outs_tr[name], covariance=S_tr)
         if lg:
             dets[(name, "bound")] = ContactDetector(o, BoundThreshold(cfg.delta), **kw)
     print(f"calibrated on the training segment ({time.perf_counter() - t_start:.0f} s)")

@@ -4,12 +4,14 @@ dynamics, isolation on a chain, calibration, the adaptive and certified threshol
 hold-and-flag, events and scores, the log's contact labels, and every CLI error."""
 
 import json
+import math
 
 import jax
 import numpy as np
 import pytest
 
 import lagrangian_gp as lgp
+from lagrangian_gp.errors import DataError, OptionError
 from lagrangian_gp.cli import main
 from lagrangian_gp.data.logs import load_log, read_log, write_log
 from lagrangian_gp.detection import _decide_scan  # the scan the detector runs, against the NumPy path
@@ -26,6 +28,7 @@ from lagrangian_gp.detection import (
     ratio_maxima,
     reference_events,
     score_events,
+    settling_time,
 )
 from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain
 from lagrangian_gp.robots import TwoLinkArm, chain_from_urdf, urdf_path
@@ -182,6 +185,33 @@ def test_calibration_gives_no_alarm_on_its_own_log_and_is_the_smallest(arm, debo
     # any threshold kind: per-joint scales from the free log
     det = ContactDetector(obs, AdaptiveThreshold(3.0, 0.05, noise=0.01), debounce=debounce).calibrate(t, q, dq, tau_m, margin=1.0)
     assert not np.any(np.asarray(det.run(t, q, dq, tau_m).contact))
+
+
+def test_calibration_skips_the_observer_start_up(arm):
+    """A transient in the first samples (a data edge) does not set the thresholds: calibration
+    starts after the residual filter's settling time (ρᴺ ≤ 1e-3), or after skip_s."""
+    t, q, dq, tau_m = _noisy_free_log(arm)
+    tau_m = tau_m.copy()
+    tau_m[1:8] += np.array([30.0, -20.0])  # a start-up spike, far above the free-motion residual
+    obs = MomentumObserver(arm)
+    assert settling_time(obs) == pytest.approx(math.ceil(math.log(1e-3) / math.log(1 - 1e-3 * 40.0)) * 1e-3)  # 0.170 s
+    pd = PDMomentumObserver(arm)
+    # the PD-MO (K_P = 40, K_D = 20) has a slow mode: λ² + 20λ + 40 = 0, λ ≈ −2.25 /s → ≈ 3.07 s
+    assert settling_time(pd) == pytest.approx(math.log(1e-3) / -2.2540333, rel=0.01)
+    r = np.asarray(obs.run(t, q, dq, tau_m).r)
+    start = int(np.searchsorted(t, t[0] + settling_time(obs) - 1e-12))
+    fixed = FixedThreshold.calibrate(obs, t, q, dq, tau_m, margin=1.0)
+    np.testing.assert_allclose(fixed.per_joint, np.abs(r[start:]).max(axis=0))
+    assert np.all(np.asarray(fixed.per_joint) < 0.2 * np.abs(r[1:]).max(axis=0))
+    whole = FixedThreshold.calibrate(obs, t, q, dq, tau_m, margin=1.0, skip_s=0.0)  # the whole log but r_0 = 0
+    np.testing.assert_allclose(whole.per_joint, np.abs(r[1:]).max(axis=0))
+    det = ContactDetector(obs, AdaptiveThreshold(3.0, 0.05, noise=0.01)).calibrate(t, q, dq, tau_m, margin=1.0, skip_s=0.5)
+    out = det.run(t, q, dq, tau_m)
+    assert not np.any(np.asarray(out.contact)[int(np.searchsorted(t, 0.5)):]) and np.any(np.asarray(out.contact)[:50])
+    with pytest.raises(OptionError, match="skip_s"):
+        FixedThreshold.calibrate(obs, t, q, dq, tau_m, skip_s=-1.0)
+    with pytest.raises(DataError, match="start-up"):
+        FixedThreshold.calibrate(obs, t[:100], q[:100], dq[:100], tau_m[:100])
 
 
 def test_residual_variance_follows_the_filter_norms(arm):

@@ -62,6 +62,7 @@ __all__ = [
     "decide_ratios",
     "ratio_maxima",
     "contact_events",
+    "settling_time",
     "reference_events",
     "score_events",
 ]
@@ -147,6 +148,32 @@ class ResidualFilter(eqx.Module):
     def h2_squared(self, K):
         """Squared H₂ norm per joint (n,) at the gain matrix K (its diagonal), traceable."""
         return _h2_squared(self.form, jnp.diagonal(K), self.kd, self.sample_time)
+
+
+SETTLE_TOLERANCE = 1e-3
+
+
+def settling_time(observer: AbstractMomentumObserver, sample_time: float = 1e-3) -> float:
+    """The time [s] the observer's residual filter takes to forget its start (the residual at
+    zero and any transient of the log's first samples) to ``SETTLE_TOLERANCE``: N·T_s with
+    ρᴺ ≤ 10⁻³, ρ the filter's spectral radius at the slowest gain of its range (0.17 s for the
+    MO at 40/s and 1 kHz). Calibration skips it (:meth:`FixedThreshold.calibrate`,
+    :meth:`ContactDetector.calibrate`): thresholds follow the settled residual, not the start."""
+    filt = ResidualFilter.of(observer, sample_time)
+    n = observer.n_dof
+    lo, hi = observer.gain_bounds()
+    rho = max(_spectral_radius(filt.form, np.full(n, k), np.asarray(filt.kd), float(sample_time)) for k in (lo, hi))
+    return float(math.ceil(math.log(SETTLE_TOLERANCE) / math.log(rho)) * float(sample_time))
+
+
+def _skip_samples(t, skip_s):
+    """The first sample index at or after t[0] + skip_s (at least 1: r = 0 at the first sample)."""
+    t = np.asarray(t, dtype=np.float64)
+    i = int(np.searchsorted(t, t[0] + float(skip_s) - 1e-12))
+    if i >= len(t) - 1:
+        raise DataError(f"the calibration log is {t[-1] - t[0]:.3g} s long, not longer than the observer's start-up "
+                        f"({float(skip_s):.3g} s) that calibration skips; record a longer contact-free log or pass skip_s=0.")
+    return max(i, 1)
 
 
 # ----------------------------------------------------------------------------- thresholds
@@ -265,13 +292,16 @@ class FixedThreshold(AbstractThreshold):
 
     @classmethod
     def calibrate(cls, observer: AbstractMomentumObserver, t, q, dq, tau_m, ddq=None, *, margin: float = 1.2,
-                  debounce: int = 1) -> FixedThreshold:
+                  debounce: int = 1, skip_s: float | None = None, sample_time: float = 1e-3) -> FixedThreshold:
         """Run ``observer`` over a contact-free log and set each joint's threshold to the smallest
-        value with no alarm on it, times ``margin`` (what a careful integrator does)."""
+        value with no alarm on it, times ``margin`` (what a careful integrator does), on the
+        samples after the observer's start-up: ``skip_s`` seconds, default
+        :func:`settling_time` of the observer at ``sample_time``."""
         if not isinstance(observer, AbstractMomentumObserver):
             raise OptionError(f"calibrate needs a momentum observer, got {type(observer).__name__}.")
         out = observer.run(t, q, dq, tau_m, ddq)
-        return cls.from_residual(np.asarray(out.r), margin=margin, debounce=debounce)
+        start = _skip_samples(t, settling_time(observer, sample_time) if skip_s is None else _check_skip(skip_s))
+        return cls.from_residual(np.asarray(out.r)[start:], margin=margin, debounce=debounce)
 
 
 class AdaptiveThreshold(AbstractThreshold):
@@ -500,6 +530,16 @@ def _check_debounce(debounce):
     if int(debounce) != debounce or debounce < 1:
         raise OptionError(f"debounce must be an integer number of samples >= 1, got {debounce!r}.")
     return int(debounce)
+
+
+def _check_skip(skip_s):
+    try:
+        value = float(skip_s)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not (np.isfinite(value) and value >= 0.0):
+        raise OptionError(f"skip_s must be a number of seconds >= 0 (the start-up calibration skips), got {skip_s!r}.")
+    return value
 
 
 def _check_release(release):
@@ -768,16 +808,20 @@ class ContactDetector(eqx.Module):
         ratio = jnp.max(jnp.abs(jnp.asarray(r)) / theta, axis=1)
         return DetectorOutput(out.r, theta, contact, link, ratio, out.valid)
 
-    def calibrate(self, t, q, dq, tau_m, ddq=None, *, margin: float = 1.2, **run_kwargs) -> ContactDetector:
+    def calibrate(self, t, q, dq, tau_m, ddq=None, *, margin: float = 1.2, skip_s: float | None = None,
+                  **run_kwargs) -> ContactDetector:
         """The same detector with per-joint threshold scales set on a contact-free log: each joint's
         threshold becomes the smallest with no alarm on it, times ``margin`` (for any threshold
         kind: θ_j,k · c_j with c_j = margin · max_k of |r_j,k| / θ_j,k held for ``debounce``
-        samples)."""
+        samples), over the samples after the observer's start-up (``skip_s`` seconds, default
+        :func:`settling_time`)."""
         if not (np.isfinite(margin) and margin >= 1.0):
             raise OptionError(f"margin must be >= 1, got {margin!r}.")
+        skip = settling_time(self.observer, self.sample_time) if skip_s is None else _check_skip(skip_s)
         out = self.run(t, q, dq, tau_m, ddq, **run_kwargs)
+        start = _skip_samples(t, skip)
         ratio = np.abs(np.asarray(out.r)) / np.asarray(out.threshold)
-        c = np.maximum(margin * (1.0 + 1e-9) * _window_min(ratio[1:], self.debounce).max(axis=0), 1e-12)
+        c = np.maximum(margin * (1.0 + 1e-9) * _window_min(ratio[start:], self.debounce).max(axis=0), 1e-12)
         return eqx.tree_at(lambda d: d.scale, self, self.scale * jnp.asarray(c))
 
 

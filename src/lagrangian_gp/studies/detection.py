@@ -328,12 +328,13 @@ def detection_study(cfg: DetectionConfig) -> dict:
     for name, o in obs.items():
         lgp = o.model is st.lgp
         kw = dict(common, measured_acceleration=True) if lgp else common
-        fixed = FixedThreshold.from_residual(np.asarray(outs[name].r)[1:], margin=cfg.margin, debounce=cfg.debounce)
+        # calibrated on the samples that are scored (after the observers' start-up, cfg.startup_s)
+        fixed = FixedThreshold.from_residual(np.asarray(outs[name].r)[scoring_window(cal, cfg)], margin=cfg.margin, debounce=cfg.debounce)
         dets[(name, "fixed")] = ContactDetector(o, fixed, **kw)
         adaptive = ContactDetector(o, AdaptiveThreshold(cfg.kappa, 0.0, noise=SENSOR_NOISE_VAR), **kw)
         dets[(name, "adaptive")] = adaptive
         dets[(name, "adaptive_cal")] = adaptive.calibrate(cal["t"], cal["q"], cal["dq"], cal["tau"], cal["ddq"], margin=cfg.margin,
-                                                          observer_output=outs[name], covariance=Sigma)
+                                                          skip_s=cfg.startup_s, observer_output=outs[name], covariance=Sigma)
         if lgp:
             dets[(name, "bound")] = ContactDetector(o, BoundThreshold(cfg.delta, noise=SENSOR_NOISE_VAR), **kw)
     progress("detection", "calibrated the fixed thresholds on the calibration log", st.t0)
