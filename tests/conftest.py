@@ -5,6 +5,9 @@ cost of this suite, so every test that needs a fitted L-GP reuses one of these."
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# reproductions inside the suite drop JAX's caches above 1.5 GB (the CLI's default is 2 GB): the
+# suite's peak is inside test_reproduce_two_link's six reproductions in one call
+os.environ.setdefault("LAGRANGIAN_GP_RELEASE_GB", "1.5")
 
 import jax  # noqa: E402
 

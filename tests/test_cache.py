@@ -116,3 +116,17 @@ print(ok, before, rss_mb(), len(keep))
     ok, before, after = out[0] == "True", float(out[1]), float(out[2])
     assert ok
     assert after < before - 100, (before, after)
+
+
+def test_reproductions_release_limit_from_the_environment(monkeypatch):
+    from lagrangian_gp.errors import OptionError
+    from lagrangian_gp.studies.registry import RELEASE_GB_DEFAULT, release_limit_gb
+
+    monkeypatch.delenv("LAGRANGIAN_GP_RELEASE_GB", raising=False)
+    assert release_limit_gb() == RELEASE_GB_DEFAULT == 2.0
+    monkeypatch.setenv("LAGRANGIAN_GP_RELEASE_GB", "0.75")
+    assert release_limit_gb() == 0.75
+    for bad in ("lots", "-1", "0", "inf", "nan"):
+        monkeypatch.setenv("LAGRANGIAN_GP_RELEASE_GB", bad)
+        with pytest.raises(OptionError, match="LAGRANGIAN_GP_RELEASE_GB"):
+            release_limit_gb()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from . import (
     soft_robot,
     two_link,
 )
+from ..errors import OptionError
 from .common import release_compiled_programs, return_freed_memory
 
 
@@ -70,6 +72,24 @@ def _jsonable(x):
     return x
 
 
+RELEASE_GB_DEFAULT = 2.0
+
+
+def release_limit_gb() -> float:
+    """The resident memory [GB] above which a reproduction starts by dropping JAX's compiled
+    programs: ``LAGRANGIAN_GP_RELEASE_GB`` when set (a positive number), else 2."""
+    value = os.environ.get("LAGRANGIAN_GP_RELEASE_GB")
+    if value is None or value == "":
+        return RELEASE_GB_DEFAULT
+    try:
+        gb = float(value)
+    except ValueError:
+        gb = float("nan")
+    if not (gb > 0 and gb < float("inf")):
+        raise OptionError(f"LAGRANGIAN_GP_RELEASE_GB must be a positive number of GB, got {value!r}; unset it for the default {RELEASE_GB_DEFAULT:g}.")
+    return gb
+
+
 def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
     """Run one experiment and write its files; returns the metrics dict."""
     import matplotlib
@@ -84,7 +104,7 @@ def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
     for old in [out / f"{name}.{ext}" for ext in ("json", "npz", "md")] + list(out.glob(f"{name}_*.png")):
         old.unlink(missing_ok=True)
     t0 = time.perf_counter()
-    release_compiled_programs(max_resident_gb=2.0)  # below the kernel's mapping limit, and JAX's caches under 2 GB
+    release_compiled_programs(max_resident_gb=release_limit_gb())  # below the kernel's mapping limit, JAX's caches under the limit
     return_freed_memory()  # and its resident memory near what it uses (glibc keeps freed heap)
     metrics, figures, arrays = REGISTRY[name][1](small, seed)
     metrics.setdefault("setup", {})["runtime_s"] = round(time.perf_counter() - t0, 2)
