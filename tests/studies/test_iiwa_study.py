@@ -85,3 +85,24 @@ def test_pcls_beats_the_vendor_model_on_the_study(study):
     rms = lambda m: np.sqrt(np.mean((ev[m] - ev["tau"]) ** 2))  # noqa: E731
     assert rms("pcls") < 0.5 * rms("vendor")
     assert study.pcls.physically_consistent
+
+
+def test_simulate_many_in_worker_processes_gives_the_same_logs(sim, monkeypatch):
+    """Runs spread over spawned workers equal the same runs simulated here, bit for bit."""
+    import lagrangian_gp.studies.iiwa_sim as S
+
+    t = np.arange(400) * 1e-3
+    jobs = []
+    for k in range(3):
+        q = 0.3 * np.sin(np.outer(t, np.arange(1, 8)) + k)
+        dq = 0.3 * np.cos(np.outer(t, np.arange(1, 8)) + k) * np.arange(1, 8)
+        ddq = -0.3 * np.sin(np.outer(t, np.arange(1, 8)) + k) * np.arange(1, 8) ** 2
+        jobs.append(((t, q, dq, ddq), {"seed": k, "tau_ext": np.full((400, 7), 0.1 * k)}))
+    here = S.simulate_many(sim, jobs)  # 1,200 samples: below PARALLEL_MIN_STEPS, in this process
+    monkeypatch.setattr(S, "PARALLEL_MIN_STEPS", 0)
+    spread = S.simulate_many(sim, jobs, workers=2)
+    assert len(spread) == 3
+    for a, b in zip(here, spread):
+        assert set(a) == set(b)
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)

@@ -60,7 +60,7 @@ from ..detection import (
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import FLANGE_OFFSET
+from .iiwa_sim import FLANGE_OFFSET, simulate_many
 
 __all__ = [
     "DetectionConfig",
@@ -249,6 +249,7 @@ def detection_logs(cfg: DetectionConfig) -> dict:
     cal["contact"] = np.zeros(len(cal["t"]), dtype=int)
     cal["speed"] = 1.0
     logs = {"calibration": cal, "free": [], "contact": []}
+    runs, jobs = [], []  # every run's set-up first (the seeded draws in order), then all simulations
     for kind, n_runs, seed0 in (("free", cfg.n_free, 300), ("contact", cfg.n_contact, 600)):
         for i in range(n_runs):
             speed = cfg.speeds[i % len(cfg.speeds)]
@@ -256,10 +257,13 @@ def detection_logs(cfg: DetectionConfig) -> dict:
             t, q, dq, ddq = _reference(st, speed, phase, cfg.run_s, rate)
             contacts = generate_contacts(rng, cfg.run_s - 0.5, st.sim.model, cfg) if kind == "contact" else []
             ext, label = contact_torques(st.sim.model, t, q, contacts)
-            L = _trim(st.sim.simulate(t, q, dq, ddq, tau_ext=ext, seed=cfg.seed + seed0 + i))
-            L["contact"], L["speed"], L["contacts"] = label[: len(L["t"])], speed, contacts
-            logs[kind].append(L)
-        progress("detection", f"simulated {n_runs} {kind} runs of {cfg.run_s:g} s", st.t0)
+            runs.append((kind, speed, contacts, label))
+            jobs.append(((t, q, dq, ddq), {"tau_ext": ext, "seed": cfg.seed + seed0 + i}))
+    for (kind, speed, contacts, label), sim_log in zip(runs, simulate_many(st.sim, jobs)):
+        L = _trim(sim_log)
+        L["contact"], L["speed"], L["contacts"] = label[: len(L["t"])], speed, contacts
+        logs[kind].append(L)
+    progress("detection", f"simulated {cfg.n_free} free and {cfg.n_contact} contact runs of {cfg.run_s:g} s", st.t0)
     return logs
 
 

@@ -43,6 +43,7 @@ from the simulator.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 
 import numpy as np
@@ -51,7 +52,7 @@ from ..data.preprocess import differentiate
 from ..robots import PinocchioRobot, chain_from_pinocchio, urdf_path
 from ..robots.pinocchio_robot import load_pinocchio_model
 
-__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
+__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
 
 FLANGE_OFFSET = 0.045  # the flange frame iiwa_link_ee: z + 0.045 m in link 7's frame
 
@@ -397,3 +398,36 @@ class SimulatedIiwa:
             "tau_ext": ext,
             "saturation": float(np.max(np.abs(TAU) / self.effort_limit)),
         }
+
+
+# ----------------------------------------------------------------------------- several runs
+PARALLEL_MIN_STEPS = 200_000  # below this, worker start-up (a fresh interpreter each) costs more than it saves
+_WORKER_SIM: SimulatedIiwa | None = None
+
+
+def _init_worker(effects, kp, kd, payload):
+    global _WORKER_SIM
+    _WORKER_SIM = SimulatedIiwa(effects, kp=kp, kd=kd, payload=payload)
+
+
+def _simulate_job(job):
+    return _WORKER_SIM.simulate(*job[0], **job[1])
+
+
+def simulate_many(sim: SimulatedIiwa, jobs, *, workers: int | None = None) -> list[dict]:
+    """``[sim.simulate(*args, **kwargs) for args, kwargs in jobs]``, the runs spread over worker
+    processes (one per core, at most ``workers``) when they total at least ``PARALLEL_MIN_STEPS``
+    samples. Each run is deterministic (its noise has its own seed), so the logs are the same
+    either way; the workers rebuild the simulator from its parameters (``spawn``: safe beside
+    JAX's threads in this process)."""
+    jobs = [(tuple(a), dict(k)) for a, k in jobs]
+    n_cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    n = min(n_cores, len(jobs), workers or n_cores)
+    if n < 2 or sum(len(a[0]) for a, _ in jobs) < PARALLEL_MIN_STEPS:
+        return [sim.simulate(*a, **k) for a, k in jobs]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                             initargs=(sim.effects, sim.kp, sim.kd, sim.payload)) as pool:
+        return list(pool.map(_simulate_job, jobs))
