@@ -192,10 +192,19 @@ def main():
                "threshold_mean_free_Nm": float(np.asarray(d.threshold)[~on].mean())}
         for mode, d in (("estimate", d_est), ("measured", d_mea))
     }
-    # 6: the same log through `lgp detect`
+    # 6: the same log through `lgp detect`, which takes one contiguous recording: the longest
+    # segment of the first pass and of the training log (the Panda log has gaps in its time stamps)
+    def longest(log):
+        a, b = max(log.segments, key=lambda ab: ab[1] - ab[0])
+        return slice(a, b)
+
+    sv, st_ = longest(val), longest(train)
+    write_log(work / "semi_synthetic_0_segment.csv", val.t[sv], val.q[sv], (val.tau - tau_c0)[sv], dq=val.dq[sv], ddq=val.ddq[sv],
+              tau_ext=tau_c0[sv], contact=label0[sv], overwrite=True)
+    write_log(work / "train_segment.csv", train.t[st_], train.q[st_], train.tau[st_], dq=train.dq[st_], ddq=train.ddq[st_], overwrite=True)
     cli_json = work / "semi_synthetic_0_detect.json"
-    _cli("detect", work / "lgp.npz", work / "semi_synthetic_0.csv", "--threshold", "adaptive", "--gain", "adaptive",
-         "--calibrate", work / "train.csv", "--margin", cfg.margin, "--debounce", cfg.debounce, "--release", cfg.release,
+    _cli("detect", work / "lgp.npz", work / "semi_synthetic_0_segment.csv", "--threshold", "adaptive", "--gain", "adaptive",
+         "--calibrate", work / "train_segment.csv", "--margin", cfg.margin, "--debounce", cfg.debounce, "--release", cfg.release,
          "--out", work / "semi_synthetic_0_events.csv", "--json", cli_json, "--overwrite")
     metrics["lgp_detect_pass0"] = json.loads(cli_json.read_text())["scores"]
     ref_fixed = metrics["param_mo"]["fixed"]["force90_collision_zero_fa_N"]
