@@ -427,7 +427,12 @@ def simulate_many(sim: SimulatedIiwa, jobs, *, workers: int | None = None) -> li
         return [sim.simulate(*a, **k) for a, k in jobs]
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
-    with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                             initargs=(sim.effects, sim.kp, sim.kd, sim.payload)) as pool:
-        return list(pool.map(_simulate_job, jobs))
+    try:
+        with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=(sim.effects, sim.kp, sim.kd, sim.payload)) as pool:
+            return list(pool.map(_simulate_job, jobs))
+    except (OSError, BrokenProcessPool) as exc:  # no worker processes here (a sandbox, no /dev/shm): simulate in this one
+        print(f"  [iiwa sim] worker processes unavailable ({type(exc).__name__}: {exc}); simulating the {len(jobs)} runs here", flush=True)
+        return [sim.simulate(*a, **k) for a, k in jobs]
