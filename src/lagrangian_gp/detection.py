@@ -126,6 +126,8 @@ class ResidualFilter(eqx.Module):
     """The PD-MO's derivative gain per joint (diagonal of K_D; zeros for the MO)."""
     hinf2: jax.Array
     """Squared H∞ norm per joint (the largest over the proportional gain's range)."""
+    spectral_radius: float
+    """The filter's spectral radius, the largest over the proportional gain's range (its slowest decay)."""
 
     @classmethod
     def of(cls, observer: AbstractMomentumObserver, sample_time: float) -> ResidualFilter:
@@ -143,7 +145,7 @@ class ResidualFilter(eqx.Module):
             raise OptionError(f"sample_time {T:g} s is too long for the gains (T·k̄ = {T * hi:.3g}): the residual filter is not stable.")
         ks = np.linspace(lo, hi, 5)
         hinf2 = np.max(np.stack([_hinf_squared(form, np.full(n, k), kd, T) for k in ks]), axis=0)
-        return cls(form=form, sample_time=T, kd=jnp.asarray(kd), hinf2=jnp.asarray(hinf2))
+        return cls(form=form, sample_time=T, kd=jnp.asarray(kd), hinf2=jnp.asarray(hinf2), spectral_radius=rho)
 
     def h2_squared(self, K):
         """Squared H₂ norm per joint (n,) at the gain matrix K (its diagonal), traceable."""
@@ -159,10 +161,7 @@ def settling_time(observer: AbstractMomentumObserver, sample_time: float = 1e-3)
     ρᴺ ≤ 10⁻³, ρ the filter's spectral radius at the slowest gain of its range (0.17 s for the
     MO at 40/s and 1 kHz). Calibration skips it (:meth:`FixedThreshold.calibrate`,
     :meth:`ContactDetector.calibrate`): thresholds follow the settled residual, not the start."""
-    filt = ResidualFilter.of(observer, sample_time)
-    n = observer.n_dof
-    lo, hi = observer.gain_bounds()
-    rho = max(_spectral_radius(filt.form, np.full(n, k), np.asarray(filt.kd), float(sample_time)) for k in (lo, hi))
+    rho = ResidualFilter.of(observer, sample_time).spectral_radius
     return float(math.ceil(math.log(SETTLE_TOLERANCE) / math.log(rho)) * float(sample_time))
 
 

@@ -100,6 +100,12 @@ def test_simulate_many_in_worker_processes_gives_the_same_logs(sim, monkeypatch)
         jobs.append(((t, q, dq, ddq), {"seed": k, "tau_ext": np.full((400, 7), 0.1 * k)}))
     here = S.simulate_many(sim, jobs)  # 1,200 samples: below PARALLEL_MIN_STEPS, in this process
     monkeypatch.setattr(S, "PARALLEL_MIN_STEPS", 0)
+    monkeypatch.setattr(S.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)  # two cores, whatever this machine has
+
+    def not_here(*args, **kwargs):
+        raise AssertionError("simulated in this process, not in the workers")
+
+    monkeypatch.setattr(S.SimulatedIiwa, "simulate", not_here)  # the spawned workers import the real one
     spread = S.simulate_many(sim, jobs, workers=2)
     assert len(spread) == 3
     for a, b in zip(here, spread):

@@ -101,12 +101,19 @@ def kinetic_data_mass(hp, cfg: KernelConfig, q, X, A):
             return jnp.sum(blocks * A)
 
         return jax.hessian(T_hat)(jnp.zeros_like(q))
+    return _data_mass_terms(hp, cfg, q, X, A)[0]
+
+
+def _data_mass_terms(hp, cfg: KernelConfig, q, X, A):
+    """The closed form of :func:`kinetic_data_mass` and the parts :func:`kinetic_data_momentum`
+    differentiates: ``(M, S, Λ, h (D,), r, b, Aᵀ, a·r (D,), q̇_d)``, data features first (n, D)."""
     qd, dqd, ddqd = (a.T for a in X)
-    S, _, h, r, b = _kinetic_parts(hp, cfg, q, qd, dqd, ddqd)
-    hab = jnp.einsum("d,id,jd->ij", h[0], A.T, b)
-    w = h[0] * jnp.sum(A.T * r, axis=0)
-    P = 0.5 * (hab + hab.T) - 0.5 * jnp.einsum("d,id,jd->ij", w, dqd, dqd)
-    return S * P
+    S, lam, h, r, b = _kinetic_parts(hp, cfg, q, qd, dqd, ddqd)
+    At, h = A.T, h[0]
+    ar = jnp.sum(At * r, axis=0)  # a_d · r_d
+    hab = jnp.einsum("d,id,jd->ij", h, At, b)
+    M = S * (0.5 * (hab + hab.T) - 0.5 * jnp.einsum("d,id,jd->ij", h * ar, dqd, dqd))
+    return M, S, lam, h, r, b, At, ar, dqd
 
 
 def kinetic_data_momentum(hp, cfg: KernelConfig, q, dq, X, A):
@@ -138,12 +145,7 @@ abla_q T = 	frac12\sum_d h_dig[-(a_d^	op Q b_d - 	frac12(a_d\cdot r_d)c_d)\,r_d
 
         (dT_dq, _), (_, Mdot_dq) = jax.jvp(jax.grad(T_hat, argnums=(0, 1)), (q, dq), (dq, jnp.zeros_like(dq)))
         return kinetic_data_mass(hp, cfg, q, X, A), dT_dq, Mdot_dq
-    qd, dqd, ddqd = (a.T for a in X)
-    S, lam, h, r, b = _kinetic_parts(hp, cfg, q, qd, dqd, ddqd)
-    At, h = A.T, h[0]  # (n, D), (D,)
-    ar = jnp.sum(At * r, axis=0)  # a_d · r_d
-    hab = jnp.einsum("d,id,jd->ij", h, At, b)
-    M = S * (0.5 * (hab + hab.T) - 0.5 * jnp.einsum("d,id,jd->ij", h * ar, dqd, dqd))
+    M, S, lam, h, r, b, At, ar, dqd = _data_mass_terms(hp, cfg, q, X, A)
     # ∇_q T
     Q = S * jnp.outer(dq, dq)
     QA, Qu = Q @ At, Q @ dqd  # (n, D)

@@ -101,17 +101,22 @@ def _matrix_gp(hp, cfg, std_name, chol_name, ls_name, feature):
     return K
 
 
+def _friction_latents(cfg: KernelConfig):
+    """The friction GP's matrix-valued latents, ``(std, chol, length-scale names, feature φ)``:
+    viscous φ(q̇) = q̇, and with ``cfg.coulomb`` Coulomb φ(q̇) = arctan(d_s q̇)."""
+    latents = [("visc_std", "visc_chol", "visc_ls", lambda dq: dq)]
+    if cfg.coulomb:
+        ds = cfg.coulomb_sharpness
+        latents.append(("coul_std", "coul_chol", "coul_ls", lambda dq: jnp.arctan(ds * dq)))
+    return latents
+
+
 def friction_kernel(hp, cfg: KernelConfig) -> Callable | None:
     r"""Dissipative covariance (eq. 11): viscous :math:`\mathrm{diag}(\dot q)K_v\mathrm{diag}(\dot q')`
     plus Coulomb :math:`\mathrm{diag}(h)K_d\mathrm{diag}(h')`, :math:`h=\arctan(d_s\dot q)`."""
     if cfg.friction == "none":
         return None
-    parts = [_matrix_gp(hp, cfg, "visc_std", "visc_chol", "visc_ls", lambda dq: dq)]
-    if cfg.coulomb:
-        ds = cfg.coulomb_sharpness
-        parts.append(
-            _matrix_gp(hp, cfg, "coul_std", "coul_chol", "coul_ls", lambda dq: jnp.arctan(ds * dq))
-        )
+    parts = [_matrix_gp(hp, cfg, *latent) for latent in _friction_latents(cfg)]
 
     def K(dq, dq2):
         return sum(p(dq, dq2) for p in parts)
@@ -148,10 +153,7 @@ def friction_weighted(hp, cfg: KernelConfig) -> Callable | None:
     blocks: the friction GP's part of a posterior mean (data-side weights A)."""
     if cfg.friction == "none":
         return None
-    parts = [_matrix_gp_weighted(hp, cfg, "visc_std", "visc_chol", "visc_ls", lambda dq: dq)]
-    if cfg.coulomb:
-        ds = cfg.coulomb_sharpness
-        parts.append(_matrix_gp_weighted(hp, cfg, "coul_std", "coul_chol", "coul_ls", lambda dq: jnp.arctan(ds * dq)))
+    parts = [_matrix_gp_weighted(hp, cfg, *latent) for latent in _friction_latents(cfg)]
 
     def K(dq, DQ, A):
         return sum(p(dq, DQ, A) for p in parts)

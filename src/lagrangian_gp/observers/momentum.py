@@ -226,9 +226,10 @@ class AbstractMomentumObserver(eqx.Module):
         for i, log in enumerate(logs):
             if not isinstance(log, (tuple, list)) or len(log) not in (4, 5):
                 raise DataError(f"run_many: log {i} must be a (t, q, dq, tau_m) or (t, q, dq, tau_m, ddq) tuple.")
+            t, q, dq, tau_m, *ddq = log
             try:
-                inputs.append(self._scan_inputs(*log, *([None] if len(log) == 4 else []),
-                                                gains[i] if gains is not None else None, terms[i] if terms is not None else None))
+                inputs.append(self._scan_inputs(t, q, dq, tau_m, ddq[0] if ddq else None,
+                                                None if gains is None else gains[i], None if terms is None else terms[i]))
             except DataError as exc:
                 raise DataError(f"run_many: log {i}: {exc}") from None
         outs = [None] * len(logs)

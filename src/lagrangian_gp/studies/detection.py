@@ -289,23 +289,20 @@ def _observers(st):
     }
 
 
-def _observe_logs(st, obs, Ls, cfg):
-    """Every observer's output on each of the logs ``Ls``, ``[(outputs by observer, Σ_τ)]``: the
-    L-GP observers share each log's model terms and Σ_τ; each observer scans logs of one length
-    together (:meth:`~lagrangian_gp.observers.MomentumObserver.run_many`)."""
-    Sigmas = [_interp_cov(st.lgp, L, cfg.cov_stride) for L in Ls]
-    terms = [obs["lgp_mo_static"].log_terms(L["q"], L["dq"]) for L in Ls]
-    logs = [(L["t"], L["q"], L["dq"], L["tau"], L["ddq"]) for L in Ls]
-    outs = [{} for _ in Ls]
+def _observe_log(st, obs, L, cfg):
+    """Every observer's output on one log, sharing the L-GP's terms and one Σ_τ."""
+    Sigma = _interp_cov(st.lgp, L, cfg.cov_stride)
+    args = (L["t"], L["q"], L["dq"], L["tau"], L["ddq"])
+    terms = obs["lgp_mo_static"].log_terms(L["q"], L["dq"])
+    outs = {}
     for name, o in obs.items():
         kw = {}
         if o.model is st.lgp:
             kw["terms"] = terms
             if o.gain.needs_covariance:
-                kw["gains"] = [jax.vmap(o.gain.matrix_from_covariance)(jnp.asarray(S)) for S in Sigmas]
-        for out, res in zip(outs, o.run_many(logs, **kw)):
-            out[name] = res
-    return list(zip(outs, Sigmas))
+                kw["gains"] = jax.vmap(o.gain.matrix_from_covariance)(jnp.asarray(Sigma))
+        outs[name] = o.run(*args, **kw)
+    return outs, Sigma
 
 
 def scoring_window(L, cfg):
@@ -327,7 +324,7 @@ def detection_study(cfg: DetectionConfig) -> dict:
     common = dict(sample_time=Ts, debounce=cfg.debounce, release=cfg.release)
     # calibration: the fixed thresholds, and the per-joint scale of the adaptive ones
     cal = logs["calibration"]
-    (outs, Sigma), = _observe_logs(st, obs, [cal], cfg)
+    outs, Sigma = _observe_log(st, obs, cal, cfg)
     dets = {}
     for name, o in obs.items():
         lgp = o.model is st.lgp
@@ -344,12 +341,12 @@ def detection_study(cfg: DetectionConfig) -> dict:
     progress("detection", "calibrated the fixed thresholds on the calibration log", st.t0)
     res = {key: {"free": [], "contact": [], "calibration": None} for key in dets}
     refs = {"free": [], "contact": []}
-    # one log at a time: observing groups of 4 logs in batched scans was not faster here (the
-    # scans are cheap per step when Σ_τ is given) and held 0.5 GB more
-    todo = [("calibration", cal)] + [(kind, L) for kind in ("free", "contact") for L in logs[kind]]
-    for i, (kind, L) in enumerate(todo):
-        if i:
-            (outs, Sigma), = _observe_logs(st, obs, [L], cfg)
+    # one log at a time (observing groups of logs in batched scans, run_many, was not faster here:
+    # the scans are cheap per step when Σ_τ is given; it held 0.5 GB more)
+    todo = [("calibration", cal, outs, Sigma)] + [(kind, L, None, None) for kind in ("free", "contact") for L in logs[kind]]
+    for i, (kind, L, outs, Sigma) in enumerate(todo):
+        if outs is None:
+            outs, Sigma = _observe_log(st, obs, L, cfg)
         w = scoring_window(L, cfg)
         for (name, thr), det in dets.items():
             d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[name], covariance=Sigma)

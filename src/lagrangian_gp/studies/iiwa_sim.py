@@ -43,6 +43,7 @@ from the simulator.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 
@@ -103,26 +104,41 @@ class IiwaEffects:
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
 
+    @functools.cached_property
+    def arrays(self) -> dict:
+        """The per-joint coefficients as NumPy arrays, converted once (the simulator evaluates
+        the effects at every sample), and the ripple's joint selector (3, 7)."""
+        a = {k: np.asarray(v) for k, v in dataclasses.asdict(self).items() if isinstance(v, tuple)}
+        sel = np.zeros((len(a["ripple_joints"]), 7))
+        sel[np.arange(len(a["ripple_joints"])), a["ripple_joints"]] = 1.0
+        a["ripple_selector"] = sel
+        return a
+
 
 def friction_torque(dq, fx: IiwaEffects, xp=np):
     """Viscous + Coulomb + Stribeck friction, (…, 7); ``xp`` is ``numpy`` or ``jax.numpy``."""
-    dv, fc = xp.asarray(fx.viscous), xp.asarray(fx.coulomb)
+    dv, fc = xp.asarray(fx.arrays["viscous"]), xp.asarray(fx.arrays["coulomb"])
     return dv * dq + fc * xp.tanh(dq / fx.sign_smoothing) + _stribeck_excess(dq, fx, xp)
+
+
+def _monotone_friction_slope(v, fx: IiwaEffects):
+    """Viscous + Coulomb part (monotone in q̇): value and slope."""
+    dv, fc = fx.arrays["viscous"], fx.arrays["coulomb"]
+    th = np.tanh(v / fx.sign_smoothing)
+    return dv * v + fc * th, dv + fc * (1 - th**2) / fx.sign_smoothing
 
 
 def _monotone_friction(v, fx: IiwaEffects):
     """Viscous + Coulomb part (monotone in q̇): value, slope and its potential Ψ (Ψ' = value)."""
-    dv, fc = np.asarray(fx.viscous), np.asarray(fx.coulomb)
-    eps = fx.sign_smoothing
-    x = v / eps
-    th = np.tanh(x)
-    logcosh = np.abs(x) + np.log1p(np.exp(-2 * np.abs(x))) - np.log(2.0)
-    return dv * v + fc * th, dv + fc * (1 - th**2) / eps, 0.5 * dv * v**2 + fc * eps * logcosh
+    dv, fc, eps = fx.arrays["viscous"], fx.arrays["coulomb"], fx.sign_smoothing
+    x = np.abs(v / eps)
+    logcosh = x + np.log1p(np.exp(-2 * x)) - np.log(2.0)
+    return (*_monotone_friction_slope(v, fx), 0.5 * dv * v**2 + fc * eps * logcosh)
 
 
 def _stribeck_excess(v, fx: IiwaEffects, xp=np):
     """The Stribeck part (f_s − f_c)e^{−(q̇/v_s)²}tanh(q̇/ε), taken explicitly in the step."""
-    fs, fc = xp.asarray(fx.stribeck), xp.asarray(fx.coulomb)
+    fs, fc = xp.asarray(fx.arrays["stribeck"]), xp.asarray(fx.arrays["coulomb"])
     return (fs - fc) * xp.exp(-((v / fx.stribeck_velocity) ** 2)) * xp.tanh(v / fx.sign_smoothing)
 
 
@@ -134,69 +150,46 @@ def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50):
     accepted when the residual shrinks, and otherwise backtracked on Φ, converge from any start,
     however steep the smoothed Coulomb law.
     """
-    return _FrictionStep(fx).solve(M, dq, rhs, Ts, a0, tol=tol, max_iter=max_iter)
 
+    def phi(a):
+        return 0.5 * a @ M @ a + np.sum(_monotone_friction(dq + Ts * a, fx)[2]) / Ts - rhs @ a
 
-class _FrictionStep:
-    """:func:`_implicit_acceleration` with the friction coefficients converted once: the
-    simulator calls it at every sample (the same operations in the same order as
-    :func:`_monotone_friction`, so the results are identical)."""
-
-    def __init__(self, fx: IiwaEffects):
-        self.fx = fx
-        self.dv, self.fc, self.eps = np.asarray(fx.viscous), np.asarray(fx.coulomb), fx.sign_smoothing
-        self.diag = np.diag_indices(len(self.dv))
-
-    def _value_slope(self, v):
-        th = np.tanh(v / self.eps)
-        return self.dv * v + self.fc * th, self.dv + self.fc * (1 - th**2) / self.eps
-
-    def solve(self, M, dq, rhs, Ts, a0, tol=1e-9, max_iter=50):
-        fx = self.fx
-
-        def phi(a):
-            return 0.5 * a @ M @ a + np.sum(_monotone_friction(dq + Ts * a, fx)[2]) / Ts - rhs @ a
-
-        scale = tol * (1.0 + np.abs(rhs).max())
-        a = a0.copy()
-        f, slope = self._value_slope(dq + Ts * a)
-        g = M @ a + f - rhs
-        for _ in range(max_iter):
-            gn = np.abs(g).max()
-            if gn < scale:
-                return a
-            J = M.copy()
-            J[self.diag] += Ts * slope
-            step = np.linalg.solve(J, g)
-            cand = a - step
-            f, slope = self._value_slope(dq + Ts * cand)
-            g_c = M @ cand + f - rhs
-            if np.abs(g_c).max() < gn:
-                a, g = cand, g_c
-                continue
-            lam, f0 = 1.0, phi(a)
-            while lam > 1e-10:
-                lam *= 0.5
-                cand = a - lam * step
-                if phi(cand) <= f0 - 1e-4 * lam * (g @ step):
-                    break
-            a = cand
-            f, slope = self._value_slope(dq + Ts * a)
-            g = M @ a + f - rhs
-        if np.abs(g).max() < 1e3 * scale:
+    scale = tol * (1.0 + np.abs(rhs).max())
+    a = a0.copy()
+    f, slope = _monotone_friction_slope(dq + Ts * a, fx)
+    g = M @ a + f - rhs
+    for _ in range(max_iter):
+        gn = np.abs(g).max()
+        if gn < scale:
             return a
-        raise FloatingPointError(f"implicit friction step did not converge (residual {np.abs(g).max():.3g} Nm)")
+        step = np.linalg.solve(M + Ts * np.diag(slope), g)
+        cand = a - step
+        f, slope = _monotone_friction_slope(dq + Ts * cand, fx)
+        g_c = M @ cand + f - rhs
+        if np.abs(g_c).max() < gn:
+            a, g = cand, g_c
+            continue
+        lam, f0 = 1.0, phi(a)
+        while lam > 1e-10:
+            lam *= 0.5
+            cand = a - lam * step
+            if phi(cand) <= f0 - 1e-4 * lam * (g @ step):
+                break
+        a = cand
+        f, slope = _monotone_friction_slope(dq + Ts * a, fx)
+        g = M @ a + f - rhs
+    if np.abs(g).max() < 1e3 * scale:
+        return a
+    raise FloatingPointError(f"implicit friction step did not converge (residual {np.abs(g).max():.3g} Nm)")
 
 
 def ripple_torque(q, dq, fx: IiwaEffects, xp=np):
     """Transmission ripple a_j(1 + c_j|q̇_j|) sin(N_j q_j + φ_j) on the ripple joints, (…, 7)."""
-    n = q.shape[-1]
-    idx = np.asarray(fx.ripple_joints)
-    a, c, N, ph = (xp.asarray(v) for v in (fx.ripple_amplitude, fx.ripple_speed_gain, fx.ripple_frequency, fx.ripple_phase))
+    arr = fx.arrays
+    idx = arr["ripple_joints"]
+    a, c, N, ph = (xp.asarray(arr[k]) for k in ("ripple_amplitude", "ripple_speed_gain", "ripple_frequency", "ripple_phase"))
     r = a * (1 + c * xp.abs(dq[..., idx])) * xp.sin(N * q[..., idx] + ph)
-    sel = np.zeros((len(idx), n))
-    sel[np.arange(len(idx)), idx] = 1.0
-    return r @ xp.asarray(sel)
+    return r @ xp.asarray(arr["ripple_selector"])
 
 
 def _round_sig(x, sig=1):
@@ -350,13 +343,7 @@ class SimulatedIiwa:
         q, dq = q_ref[0].copy(), dq_ref[0].copy()
         a_prev = np.zeros(7)
         Q, DQ, DDQ, DQN, TAU = (np.empty((T, 7)) for _ in range(5))
-        # per-sample constants converted once (the same operations as ripple_torque and
-        # _stribeck_excess, elementwise; the feed-forward depends on the reference only)
-        feed_forward = self.vendor_friction(dq_ref)
-        friction = _FrictionStep(fx)
-        r_idx = np.asarray(fx.ripple_joints)
-        r_a, r_c, r_n, r_ph = (np.asarray(v) for v in (fx.ripple_amplitude, fx.ripple_speed_gain, fx.ripple_frequency, fx.ripple_phase))
-        s_df, s_vs, s_eps = np.asarray(fx.stribeck) - np.asarray(fx.coulomb), fx.stribeck_velocity, fx.sign_smoothing
+        feed_forward = self.vendor_friction(dq_ref)  # it depends on the reference only
         lower = np.tril_indices(7, -1)
         t0 = time.perf_counter()
         for k in range(T):
@@ -365,11 +352,8 @@ class SimulatedIiwa:
             M = np.array(pin.crba(m, d, q))
             M[lower] = M.T[lower]  # crba fills the upper triangle
             h = pin.nonLinearEffects(m, d, q, dq)
-            ripple = np.zeros(7)
-            ripple[r_idx] = r_a * (1 + r_c * np.abs(dq[r_idx])) * np.sin(r_n * q[r_idx] + r_ph)
-            stribeck = s_df * np.exp(-((dq / s_vs) ** 2)) * np.tanh(dq / s_eps)
-            rhs = tau + ext[k] - h - ripple - stribeck
-            a = friction.solve(M, dq, rhs, Ts, a_prev)
+            rhs = tau + ext[k] - h - ripple_torque(q, dq, fx) - _stribeck_excess(dq, fx)
+            a = _implicit_acceleration(M, dq, rhs, Ts, fx, a_prev)
             a_prev = a
             Q[k], DQ[k], DDQ[k], TAU[k] = q, dq, a, tau
             dq = dq + Ts * a
