@@ -85,7 +85,7 @@ def test_parametric_chain_equals_pinocchio(iiwa):
     pc = ParametricChain(kin.rotation, kin.translation, kin.axis, iiwa.dynamic_parameters().reshape(7, 10), kin.gravity_vector)
     q, dq, ddq = _states(rng, 4)
     np.testing.assert_allclose(np.asarray(jax.vmap(pc.torque)(q, dq, ddq)), iiwa.torque(q, dq, ddq), atol=1e-10)
-    # the Jacobian-form mass matrix is the Hessian of the kinetic energy, and pinocchio's CRBA
+    # the closed-form (composite rigid body) mass matrix is the Hessian of the kinetic energy, and pinocchio's CRBA
     Mj = np.asarray(jax.vmap(pc.mass_matrix)(jnp.asarray(q)))
     np.testing.assert_allclose(Mj, np.asarray(jax.vmap(mechanics.mass_matrix(pc.kinetic_energy))(jnp.asarray(q))), atol=1e-12)
     np.testing.assert_allclose(Mj, iiwa.mass_matrix(q), atol=1e-10)

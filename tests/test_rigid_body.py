@@ -1,5 +1,6 @@
 # SPDX-License-Identifier: MIT
-"""RigidBodyChain (energies + autodiff) against pinocchio and the closed-form two-link arm."""
+"""RigidBodyChain and ParametricChain: the closed-form dynamics against the autodiff definitions
+from the energies, pinocchio and the closed-form two-link arm."""
 
 import functools
 
@@ -11,7 +12,10 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 import pytest  # noqa: E402
 
+from lagrangian_gp import mechanics  # noqa: E402
 from lagrangian_gp.robots.analytic import TwoLinkArm  # noqa: E402
+from lagrangian_gp.robots.base import AbstractRobot  # noqa: E402
+from lagrangian_gp.robots.rigid_body import ParametricChain  # noqa: E402
 from lagrangian_gp.robots import (  # noqa: E402
     PinocchioRobot,
     RigidBodyChain,
@@ -81,6 +85,38 @@ def robot(request):
     q, dq, ddq = _states(ref, seed=len(name))
     out = _evaluate(chain, q, dq, ddq)
     return dict(name=name, chain=chain, ref=ref, q=q, dq=dq, ddq=ddq, out=out)
+
+
+@functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
+def _closed_and_autodiff(chain, q, dq, ddq):
+    """The chain's closed forms (CRBA, recursive Newton-Euler) and the autodiff definitions of
+    the same quantities from its energies (AbstractRobot's methods, mechanics)."""
+    closed = dict(M=chain.mass_matrix(q), momentum=chain.momentum_terms(q, dq), g=chain.gravity(q),
+                  torque=chain.torque(q, dq, ddq), terms=chain.observer_terms(q, dq))
+    M = mechanics.mass_matrix(chain.kinetic_energy)(q)
+    momentum = mechanics.momentum_terms(chain.kinetic_energy)(q, dq)
+    g = jax.grad(chain.potential_energy)(q)
+    rest = g + chain.friction(dq)
+    defined = dict(M=M, momentum=momentum, g=g, torque=AbstractRobot.torque(chain, q, dq, ddq),
+                   terms=(M, momentum[0], rest - momentum[1], momentum[2] + rest))
+    return closed, defined
+
+
+def test_closed_form_dynamics_equal_the_energy_definitions(robot):
+    """M (composite rigid body), p, ∇_qT, Cq̇, g and τ (recursive Newton-Euler) of both chain
+    kinds equal the autodiff derivatives of their energies - also for a ParametricChain with
+    random, physically meaningless parameters (negative masses allowed) and a torque offset."""
+    chain = robot["chain"]
+    rng = np.random.default_rng(11)
+    n = chain.n_dof
+    parametric = ParametricChain(chain.rotation, chain.translation, chain.axis, rng.normal(size=(n, 10)),
+                                 chain.gravity_vector, viscous=0.3, coulomb=0.2, torque_offset=rng.normal(size=n))
+    for model in (chain, parametric):
+        for x, v, a in zip(robot["q"][:3], robot["dq"][:3], robot["ddq"][:3]):
+            closed, defined = _closed_and_autodiff(model, x, v, a)
+            for c, d in zip(jax.tree.leaves(closed), jax.tree.leaves(defined)):
+                c, d = np.asarray(c), np.asarray(d)
+                np.testing.assert_allclose(c, d, rtol=0, atol=1e-12 * max(1.0, np.abs(d).max()))
 
 
 # --- JAX chain vs pinocchio -------------------------------------------------------------------

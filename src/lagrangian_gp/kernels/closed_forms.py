@@ -122,19 +122,18 @@ def kinetic_data_momentum(hp, cfg: KernelConfig, q, dq, X, A):
     :func:`kinetic_data_mass` sum (what a momentum observer needs: p = M q̇, Cᵀq̇ = ∇_q T,
     C q̇ = Ṁ q̇ − ∇_q T, :func:`lagrangian_gp.mechanics.momentum_terms`).
 
-    With the notation of :func:`kinetic_data_mass` and :math:`Q = S\circ\dot q\dot q^	op`,
-    :math:`T = 	frac12\sum_d h_d\,(a_d^	op Q b_d - 	frac12(a_d\cdot r_d)\,\dot q_d^	op Q\dot q_d)`.
+    With the notation of :func:`kinetic_data_mass` and :math:`Q = S\circ\dot q\dot q^\top`,
+    :math:`T = \tfrac12\sum_d h_d\,(a_d^\top Q b_d - \tfrac12(a_d\cdot r_d)\,\dot q_d^\top Q\dot q_d)`.
     Since :math:`\partial h_d/\partial q = -h_d r_d`, :math:`\partial r_d/\partial q = \Lambda` and
-    :math:`\partial b_d/\partial q = \dot q_d\dot q_d^	op\Lambda`,
+    :math:`\partial b_d/\partial q = \dot q_d\dot q_d^\top\Lambda`,
 
-    .. math:: 
-abla_q T = 	frac12\sum_d h_dig[-(a_d^	op Q b_d - 	frac12(a_d\cdot r_d)c_d)\,r_d
-              + (a_d^	op Q\dot q_d)\,\Lambda\dot q_d - 	frac12 c_d\,\Lambda a_dig],
-              \quad c_d = \dot q_d^	op Q\dot q_d,
+    .. math:: \nabla_q T = \tfrac12\sum_d h_d\big[-(a_d^\top Q b_d - \tfrac12(a_d\cdot r_d)c_d)\,r_d
+              + (a_d^\top Q\dot q_d)\,\Lambda\dot q_d - \tfrac12 c_d\,\Lambda a_d\big],
+              \quad c_d = \dot q_d^\top Q\dot q_d,
 
     and the derivative of M along :math:`v = \dot q` is :math:`\dot M = S\circ\dot P` with
-    :math:`\dot P = 	frac12(\dot H + \dot H^	op) - 	frac12\sum_d\dot w_d\,\dot q_d\dot q_d^	op`,
-    :math:`\dot H = \sum_d a_dig(\dot h_d b_d + h_d(\Lambda v\cdot\dot q_d)\dot q_dig)^	op`,
+    :math:`\dot P = \tfrac12(\dot H + \dot H^\top) - \tfrac12\sum_d\dot w_d\,\dot q_d\dot q_d^\top`,
+    :math:`\dot H = \sum_d a_d\big(\dot h_d b_d + h_d(\Lambda v\cdot\dot q_d)\dot q_d\big)^\top`,
     :math:`\dot h_d = -h_d(r_d\cdot v)`, :math:`\dot w_d = \dot h_d(a_d\cdot r_d) + h_d(a_d\cdot\Lambda v)`.
     O(D n²) like the mass matrix, instead of a forward-over-reverse derivative of it. The
     definition (``cfg.closed_forms`` False) is that derivative of :func:`kinetic_data_mass`.
@@ -278,8 +277,7 @@ def torque_cross_weighted(hp, cfg: KernelConfig, xa, Xb, A):
 
 def static_torque_weighted(hp, cfg: KernelConfig, xa, Xb, A):
     r""":func:`static_torque_block` contracted with data-side weights,
-    :math:`\sum_d \mathrm{cov}(
-abla V + 	au_f + e\,|_{x_a}, 	au(x_d))\,a_d`, (n,): the
+    :math:`\sum_d \mathrm{cov}(\nabla V + \tau_f + e\,|_{x_a}, \tau(x_d))\,a_d`, (n,): the
     non-inertial GP part of a posterior mean without forming the (D, n, n) blocks.
 
     ``xa = (q_a, dq_a)``, ``Xb = (q_d, dq_d)`` each (D, n), ``A`` (D, n). Gravitational SE:

@@ -307,7 +307,8 @@ class AbstractPosterior(AbstractTorqueModel):
         (:func:`lagrangian_gp.mechanics.observer_terms`), from the posterior means. With
         closed-form weights the GP part's momentum terms are
         :func:`~lagrangian_gp.kernels.kinetic_data_momentum` (the derivatives of T̂ in closed
-        form) and the prior's come from its own kinetic energy; the terms are linear in T̂."""
+        form) and the prior's from its ``momentum_terms`` (closed form for the serial chains); the
+        terms are linear in T̂."""
         rest = self.non_inertial_torque_at(q, dq)
         w = self.closed_form_weights
         if w is None:
@@ -315,7 +316,7 @@ class AbstractPosterior(AbstractTorqueModel):
         M, dT_dq, Mdot_dq = kinetic_data_momentum(self.hyperparameters, self.cfg, q, dq, w.X, w.A)
         p, c = M @ dq, Mdot_dq - dT_dq
         if self.prior is not None:
-            p_prior, dT_prior, c_prior = mechanics.momentum_terms(self.prior.kinetic_energy)(q, dq)
+            p_prior, dT_prior, c_prior = self.prior.momentum_terms(q, dq)
             M, p, dT_dq, c = M + self.prior.mass_matrix(q), p + p_prior, dT_dq + dT_prior, c + c_prior
         return _mirror_upper(M), p, rest - dT_dq, c + rest
 

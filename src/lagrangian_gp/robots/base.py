@@ -59,10 +59,15 @@ class AbstractRobot(eqx.Module):
         c = self.torque(q, dq, jnp.zeros_like(q))
         return mechanics.forward_dynamics(self.mass_matrix(q), c, tau)
 
+    def momentum_terms(self, q, dq):
+        """``(p, ∇_q T, C q̇)``, see :func:`lagrangian_gp.mechanics.momentum_terms`."""
+        return mechanics.momentum_terms(self.kinetic_energy)(q, dq)
+
     def observer_terms(self, q, dq):
         """(M, p, η, n) of a momentum-observer update, see :func:`lagrangian_gp.mechanics.observer_terms`."""
+        p, dT_dq, c = self.momentum_terms(q, dq)
         rest = self.gravity(q) + self.friction(dq)
-        return mechanics.observer_terms(self.kinetic_energy, self.mass_matrix(q), rest)(q, dq)
+        return self.mass_matrix(q), p, rest - dT_dq, c + rest
 
     def total_energy(self, q, dq):
         """T + V [J]."""

@@ -10,8 +10,13 @@ implements forward kinematics and the two energies,
 
 with the COM velocity :math:`v_{c,i}` and the body-frame angular velocity
 :math:`\omega_{b,i} = \mathrm{vee}(R_i^\top \dot R_i)` obtained by one ``jax.jvp`` of the link
-poses along :math:`\dot q`. ``M``, ``C`` (Christoffel form), ``g`` and the inverse dynamics come
-from :class:`~lagrangian_gp.robots.base.AbstractRobot` by autodiff: nothing is hand-derived.
+poses along :math:`\dot q`. These energies are the definition: ``C`` (Christoffel form) comes
+from :class:`~lagrangian_gp.robots.base.AbstractRobot` by autodiff, and the quantities an
+observer or a fit evaluates at every sample - ``M`` (composite-rigid-body algorithm), the
+momentum terms ``(p, ∇_qT, Cq̇)``, ``g`` and the inverse dynamics (recursive Newton-Euler
+algorithm in world-frame spatial vectors, e.g. R. Featherstone, *Rigid Body Dynamics
+Algorithms*, Springer 2008, ch. 5-6) - are computed in closed form and tested equal to the
+autodiff derivatives of the energies (``tests/test_rigid_body.py``).
 :class:`ParametricChain` is the same chain with energies linear in the inertial parameters.
 Both use the friction law of :class:`~lagrangian_gp.robots.pinocchio_robot.PinocchioRobot`,
 
@@ -78,15 +83,33 @@ def _link_poses(rotation, translation, axis, q):
     return R, p
 
 
-def _jacobian_columns(f, q):
-    """``f(q)`` and its directional derivatives along every unit vector: ``(primal, tangents)``
-    with the tangents stacked on a leading axis (k = joint)."""
-    E = jnp.eye(q.shape[-1], dtype=q.dtype)
-    return jax.vmap(lambda e: jax.jvp(f, (q,), (e,)), out_axes=(None, 0))(E)
-
-
 def _friction_law(dq, viscous, coulomb, sharpness):
     return viscous * dq + coulomb * (2.0 / np.pi) * jnp.arctan(sharpness * dq)
+
+
+# --- spatial (6-vector) algebra, world frame, (angular, linear) order, at the world origin ---
+def _twist_cross(a, b):
+    """ad_a b = a × b of twists (..., 6): (ω_a × ω_b, ω_a × v_b + v_a × ω_b)."""
+    wa, va, wb, vb = a[..., :3], a[..., 3:], b[..., :3], b[..., 3:]
+    return jnp.concatenate([jnp.cross(wa, wb), jnp.cross(wa, vb) + jnp.cross(va, wb)], -1)
+
+
+def _wrench_cross(a, f):
+    """−ad_aᵀ f = a ×* f of a twist a and a wrench f (..., 6): (ω × n + v × f, ω × f)."""
+    wa, va, n, fl = a[..., :3], a[..., 3:], f[..., :3], f[..., 3:]
+    return jnp.concatenate([jnp.cross(wa, n) + jnp.cross(va, fl), jnp.cross(wa, fl)], -1)
+
+
+def _inertia_times(m, h, I, V):
+    """𝕀 V of spatial inertias (m, first moment h, rotational inertia I, all about the world
+    origin) and twists V: (I ω + h × v, m v − h × ω), so that T = ½ Vᵀ𝕀V."""
+    w, v = V[..., :3], V[..., 3:]
+    return jnp.concatenate([jnp.einsum("...ij,...j->...i", I, w) + jnp.cross(h, v), m[..., None] * v - jnp.cross(h, w)], -1)
+
+
+def _reverse_cumsum(x):
+    """Σ_{i ≥ k} x_i along the leading (link) axis."""
+    return jnp.flip(jnp.cumsum(jnp.flip(x, 0), 0), 0)
 
 
 class AbstractSerialChain(AbstractRobot):
@@ -126,6 +149,92 @@ class AbstractSerialChain(AbstractRobot):
 
     def friction(self, dq):
         return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
+
+    # --- closed-form dynamics (spatial vector algebra) ---
+    def _body_inertias(self):
+        """Per link: mass ``(n,)``, first moment ``h = m c`` ``(n, 3)`` and rotational inertia
+        about the link-frame origin ``(n, 3, 3)``, in the link frame."""
+        raise NotImplementedError
+
+    def _spatial_state(self, q):
+        r"""Joint twists and link inertias in the world frame at the world origin.
+
+        Joint ``j`` turns about the world axis :math:`z_j = R_j a_j` through the frame origin
+        :math:`o_j`: twist :math:`S_j = (z_j,\; o_j \times z_j)`. The inertia of link ``i`` about
+        the world origin: mass :math:`m`, first moment :math:`h_0 = R h + m o` and
+        :math:`I_0 = R I_o R^\top - [Rh]_\times[o]_\times - [o]_\times[Rh]_\times - m[o]_\times^2`
+        (the parallel-axis shift written with the first moment, so any π is allowed).
+        """
+        R, o = self.link_poses(q)
+        z = jnp.einsum("nij,nj->ni", R, self.axis)
+        S = jnp.concatenate([z, jnp.cross(o, z)], -1)
+        m, hb, Ib = self._body_inertias()
+        hw = jnp.einsum("nij,nj->ni", R, hb)
+        So, Sh = _skew(o), _skew(hw)
+        I0 = jnp.einsum("nij,njk,nlk->nil", R, Ib, R) - Sh @ So - So @ Sh - m[:, None, None] * (So @ So)
+        return S, m, hw + m[:, None] * o, I0
+
+    def mass_matrix(self, q):
+        r"""M(q) by the composite-rigid-body algorithm: :math:`M_{jk} = S_j^\top \mathbb{I}^c_k S_k`
+        for :math:`j \le k`, with the composite inertia :math:`\mathbb{I}^c_k = \sum_{i \ge k}
+        \mathbb{I}_i` of the links that joint ``k`` moves. Equals the Hessian of
+        :meth:`kinetic_energy` in ``dq`` (tests)."""
+        S, m, h, I = self._spatial_state(q)
+        Y = _inertia_times(_reverse_cumsum(m), _reverse_cumsum(h), _reverse_cumsum(I), S)  # 𝕀ᶜ_k S_k
+        MM = S @ Y.T  # MM[j, k] = S_jᵀ 𝕀ᶜ_k S_k, M_jk for j <= k
+        j = jnp.arange(self.n_dof)
+        return jnp.where(j[:, None] <= j[None, :], MM, MM.T)
+
+    def _recursive_terms(self, q, dq, ddq=None):
+        r"""One pass of the recursive Newton-Euler algorithm in world coordinates.
+
+        Link twists :math:`V_i = \sum_{j \le i} S_j\dot q_j`, accelerations
+        :math:`A_i = \sum_{j \le i} S_j \ddot q_j + (V_j \times S_j)\dot q_j`, momenta
+        :math:`h_i = \mathbb{I}_i V_i`, wrenches :math:`f_i = \mathbb{I}_i A_i + V_i \times^* h_i`
+        and their sums over the links each joint moves, :math:`H_k = \sum_{i \ge k} h_i`,
+        :math:`F_k = \sum_{i \ge k} f_i`. Returns ``(p, ∇_q T, C q̇ + M q̈, g)`` with
+        :math:`p_k = S_k^\top H_k`, :math:`\partial T/\partial q_k = H_k^\top (V_k \times S_k)`
+        (the derivative of the moved links' twists and inertias along joint ``k``),
+        :math:`(C\dot q + M\ddot q)_k = S_k^\top F_k` and the gravity torque
+        :math:`g_k = -S_k^\top \sum_{i \ge k} (h_{0,i} \times g_0,\; m_i g_0) + \text{offset}_k`.
+        """
+        S, m, h0, I0 = self._spatial_state(q)
+        V = jnp.cumsum(S * dq[:, None], axis=0)
+        Sdot = _twist_cross(V, S)  # Ṡ_k = V_k × S_k (V_{k-1} × S_k: S_k × S_k = 0)
+        acc = Sdot * dq[:, None] if ddq is None else Sdot * dq[:, None] + S * ddq[:, None]
+        A = jnp.cumsum(acc, axis=0)
+        hm = _inertia_times(m, h0, I0, V)
+        H = _reverse_cumsum(hm)
+        F = _reverse_cumsum(_inertia_times(m, h0, I0, A) + _wrench_cross(V, hm))
+        g0 = jnp.broadcast_to(self.gravity_vector, h0.shape)
+        Wg = _reverse_cumsum(jnp.concatenate([jnp.cross(h0, g0), m[:, None] * g0], -1))
+        p = jnp.sum(S * H, -1)
+        dT_dq = jnp.sum(Sdot * H, -1)
+        return p, dT_dq, jnp.sum(S * F, -1), self.torque_offset - jnp.sum(S * Wg, -1)
+
+    def momentum_terms(self, q, dq):
+        """``(p, ∇_q T, C q̇)`` in closed form (:meth:`_recursive_terms`); equal to
+        :func:`lagrangian_gp.mechanics.momentum_terms` of :meth:`kinetic_energy` (tests)."""
+        p, dT_dq, c, _ = self._recursive_terms(q, dq)
+        return p, dT_dq, c
+
+    def observer_terms(self, q, dq):
+        """(M, p, η, n) of a momentum-observer update (:func:`lagrangian_gp.mechanics.observer_terms`),
+        from :meth:`mass_matrix` and one :meth:`_recursive_terms` pass."""
+        p, dT_dq, c, g = self._recursive_terms(q, dq)
+        rest = g + self.friction(dq)
+        return self.mass_matrix(q), p, rest - dT_dq, c + rest
+
+    def gravity(self, q):
+        """g(q) = ∂V/∂q [Nm] in closed form (the gravity wrenches of the moved links)."""
+        return self._recursive_terms(q, jnp.zeros_like(q))[3]
+
+    def torque(self, q, dq, ddq):
+        """Inverse dynamics τ = M q̈ + C q̇ + g + τ_f [Nm] by the recursive Newton-Euler algorithm
+        (:meth:`_recursive_terms`); equal to the Euler-Lagrange form of
+        :class:`~lagrangian_gp.robots.base.AbstractRobot` (tests)."""
+        _, _, c, g = self._recursive_terms(q, dq, ddq)
+        return c + g + self.friction(dq)
 
 
 class RigidBodyChain(AbstractSerialChain):
@@ -205,13 +314,10 @@ class RigidBodyChain(AbstractSerialChain):
         rotational = 0.5 * jnp.einsum("ni,nij,nj->", omega, self.inertia, omega)
         return translational + rotational
 
-    def mass_matrix(self, q):
-        """M(q) = Σ_i m_i J_ciᵀJ_ci + J_ωiᵀ I_i J_ωi from the link Jacobians (one forward pass
-        with n tangents); the same numbers as the Hessian of the kinetic energy, and cheaper
-        (``docs/benchmarks.md``)."""
-        (R, _), (dR, v_c) = _jacobian_columns(self._rotations_and_coms, q)  # tangents (k, n, ...)
-        omega = _body_angular_velocity(R, dR)  # per column
-        return jnp.einsum("n,kni,lni->kl", self.mass, v_c, v_c) + jnp.einsum("kni,nij,lnj->kl", omega, self.inertia, omega)
+    def _body_inertias(self):
+        """(m, m c, I_c − m [c]ₓ²): the COM inertia moved to the link-frame origin."""
+        Sc = _skew(self.com)
+        return self.mass, self.mass[:, None] * self.com, self.inertia - self.mass[:, None, None] * (Sc @ Sc)
 
     def potential_energy(self, q):
         c = self.com_positions(q)
@@ -262,16 +368,8 @@ class ParametricChain(AbstractSerialChain):
             0.5 * m * jnp.sum(v * v, -1) + jnp.sum(v * jnp.cross(omega, h), -1) + 0.5 * jnp.einsum("ni,nij,nj->n", omega, I, omega)
         )
 
-    def mass_matrix(self, q):
-        """M(q) from the link Jacobians (bilinear form of :meth:`kinetic_energy`), one forward
-        pass with n tangents; the same numbers as the Hessian of the kinetic energy."""
-        (R, _), (dR, dp) = _jacobian_columns(self.link_poses, q)
-        omega = _body_angular_velocity(R, dR)  # (k, n, 3)
-        v = jnp.einsum("nji,...nj->...ni", R, dp)
-        m, h = self.pi[:, 0], self.pi[:, 1:4]
-        I = self._inertia_about_origin()
-        vwh = jnp.einsum("kni,lni->kl", v, jnp.cross(omega, h[None]))  # v_k · (ω_l × h)
-        return jnp.einsum("n,kni,lni->kl", m, v, v) + vwh + vwh.T + jnp.einsum("kni,nij,lnj->kl", omega, I, omega)
+    def _body_inertias(self):
+        return self.pi[:, 0], self.pi[:, 1:4], self._inertia_about_origin()
 
     def potential_energy(self, q):
         R, p = self.link_poses(q)
