@@ -1,6 +1,7 @@
 # SPDX-License-Identifier: MIT
 """Observer core: exact discrete error dynamics, Remark 4, PD recursion, gain bounds, bad input."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -192,6 +193,37 @@ def test_run_many_equals_run_on_each_log(two_link_model, log):
         obs.run_many([logs[0], (logs[1][0], logs[1][1][:, :1], logs[1][2], logs[1][3])])
     with pytest.raises(DataError, match="log 0 must be"):
         obs.run_many([logs[0][:3]])
+
+
+def test_run_together_equals_run_for_each_observer_and_log(two_link_model, log):
+    """Adaptive MO and PD-MO (different gain parameters) on one model in one scan, over logs of
+    two lengths: every output equals the observer's own run on the log; misuse is refused."""
+    from lagrangian_gp.errors import DataError, OptionError
+    from lagrangian_gp.observers.momentum import run_together
+
+    model, _ = two_link_model
+    r, q, dq, tau_m, _ = log
+    logs = [(T(q[:150]), q[:150], dq[:150], tau_m[:150]), (T(q[:150]), q[150:300], dq[150:300], tau_m[150:300]),
+            (T(q[:90]), q[:90], dq[:90], tau_m[:90])]
+    observers = [MomentumObserver(model, CovarianceAdaptiveGain()), PDMomentumObserver(model, CovarianceAdaptiveGain(10.0, 5.0, 30.0))]
+    outs = run_together(observers, logs)
+    assert [len(o) for o in outs] == [3, 3]
+    for obs, per_log in zip(observers, outs):
+        for got, lg in zip(per_log, logs):
+            for a, b in zip(got, obs.run(*lg)):
+                np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-11, atol=1e-11)
+    assert not np.allclose(np.asarray(outs[0][0].r), np.asarray(outs[1][0].r))  # two different observers
+    with pytest.raises(OptionError, match="same model"):
+        other = eqx.tree_at(lambda m: m.alpha, model, model.alpha * 1.0)  # an equal copy is another model object
+        run_together([observers[0], MomentumObserver(other, CovarianceAdaptiveGain())], logs)
+    with pytest.raises(OptionError, match="covariance-adaptive"):
+        run_together([MomentumObserver(model)], logs)
+    with pytest.raises(OptionError, match="covariance-adaptive"):
+        run_together([MomentumObserver(model, CovarianceAdaptiveGain(measured_acceleration=True))], logs)
+    with pytest.raises(DataError, match="log 1"):
+        run_together(observers, [logs[0], (logs[1][0], logs[1][1][:, :1], logs[1][2], logs[1][3])])
+    with pytest.raises(DataError, match="one entry per log"):
+        run_together(observers, logs, terms=[None])
 
 
 def test_model_error_residual_stays_inside_theorem1_radius(log):

@@ -2,7 +2,8 @@
 """Momentum observers of external torques: the MO and PD-MO on robot models or L-GP posteriors,
 their gains (static or covariance-adaptive), the convergence theory and real-time pinning.
 
-* :class:`MomentumObserver`, :class:`PDMomentumObserver` (:mod:`~lagrangian_gp.observers.momentum`);
+* :class:`MomentumObserver`, :class:`PDMomentumObserver` and :func:`run_together` (several
+  adaptive observers on one model in one scan) (:mod:`~lagrangian_gp.observers.momentum`);
 * :class:`StaticGain`, :class:`CovarianceAdaptiveGain` (:mod:`~lagrangian_gp.observers.gains`);
 * :mod:`~lagrangian_gp.observers.theory`: Lemma 3, Theorems 1-2 and their corrections;
 * :func:`pin_to_cpu` (:mod:`~lagrangian_gp.observers.realtime`).
@@ -18,6 +19,7 @@ from .momentum import MomentumObserver as MomentumObserver
 from .momentum import ObserverOutput as ObserverOutput
 from .momentum import ObserverState as ObserverState
 from .momentum import PDMomentumObserver as PDMomentumObserver
+from .momentum import run_together as run_together
 from .realtime import pin_to_cpu as pin_to_cpu
 
 __all__ = [
@@ -32,4 +34,5 @@ __all__ = [
     "adaptive_gain",
     "check_gain",
     "pin_to_cpu",
+    "run_together",
 ]

@@ -40,7 +40,7 @@ from ..protocol import AbstractTorqueModel
 from ..robots.base import AbstractRobot
 from .gains import AbstractGain, StaticGain, check_gain
 
-__all__ = ["ObserverState", "ObserverOutput", "AbstractMomentumObserver", "MomentumObserver", "PDMomentumObserver"]
+__all__ = ["ObserverState", "ObserverOutput", "AbstractMomentumObserver", "MomentumObserver", "PDMomentumObserver", "run_together"]
 
 
 class ObserverState(NamedTuple):
@@ -167,12 +167,16 @@ class AbstractMomentumObserver(eqx.Module):
         ddq_estimate = jnp.linalg.solve(M, tau_m + r - n_hat)  # remark after eq. (33)
         return self.gain.matrix(self.model, q, dq, ddq_estimate, ddq_measured)
 
-    def _update(self, state, t, tau_m, M, p, eta, n_hat, ok, q, dq, ddq, gain):
-        """The observer recursion given the model terms of the sample (cheap algebra)."""
+    @staticmethod
+    def _accepted(state, t, tau_m, ok):
+        """The hold-and-flag rule of a step: ``(ok, τ_m or zeros, dt or 1)``."""
         dt = t - state.t_prev
         ok = ok & jnp.isfinite(dt) & (dt > 0) & jnp.all(jnp.isfinite(tau_m))
-        tau_ = jnp.where(ok, tau_m, jnp.zeros_like(tau_m))
-        dt_ = jnp.where(ok, dt, 1.0)
+        return ok, jnp.where(ok, tau_m, jnp.zeros_like(tau_m)), jnp.where(ok, dt, 1.0)
+
+    def _update(self, state, t, tau_m, M, p, eta, n_hat, ok, q, dq, ddq, gain):
+        """The observer recursion given the model terms of the sample (cheap algebra)."""
+        ok, tau_, dt_ = self._accepted(state, t, tau_m, ok)
         de = (p - state.p_prev) - dt_ * (tau_ - eta + state.r)  # increment of p − p̂
         K = self._gain_at(q, dq, tau_, state.r, M, n_hat, ddq) if gain is None else gain
         r, s = self.integrate(state, K, de, dt_)
@@ -396,8 +400,17 @@ class PDMomentumObserver(AbstractMomentumObserver):
         return state.r + dt * s + self.K_D @ de, s
 
 
-def _batch_terms(obs, q, dq, chunk: int = 256):
+# samples per vmapped evaluation of the model terms: a robot model's terms are a few microseconds
+# per sample and need large batches to amortise XLA's per-operation cost; a posterior's have
+# (chunk, D, n, n) intermediates, which bound its chunk
+ROBOT_TERMS_CHUNK = 2048
+POSTERIOR_TERMS_CHUNK = 256
+
+
+def _batch_terms(obs, q, dq, chunk: int | None = None):
     """M̂, p, η̂, n̂ of a whole log in padded chunks (they do not depend on the observer state)."""
+    if chunk is None:
+        chunk = POSTERIOR_TERMS_CHUNK if isinstance(obs.model, AbstractPosterior) else ROBOT_TERMS_CHUNK
     T = q.shape[0]
     pad = (-T) % chunk
     qp = jnp.concatenate([q, jnp.repeat(q[-1:], pad, axis=0)]) if pad else q
@@ -431,6 +444,98 @@ def _linear_scan(obs, t, u, K_all):
 def _scan_many(obs, t, q, dq, tau_m, K_all, M, p, eta, n_hat):
     """:func:`_scan` over a leading axis of logs of one length (the model is not batched)."""
     return jax.vmap(lambda *x: _scan(obs, *x))(t, q, dq, tau_m, K_all, M, p, eta, n_hat)
+
+
+def run_together(observers, logs, *, terms=None) -> list[list[ObserverOutput]]:
+    """Several observers with per-step covariance-adaptive gains on one model, over the same
+    logs, in one scan: ``outputs[i][j]`` is ``observers[i].run(*logs[j])`` (equal to rounding).
+
+    At every step each observer's gain needs the posterior covariance at its own acceleration
+    estimate (eq. 20 with the remark after eq. 33); here the covariances of all observers (and,
+    for logs of one length, of all logs) are evaluated as one batch, so the model is read once
+    per step instead of once per observer and log. The observers may differ in form (MO,
+    PD-MO) and gain parameters, not in model or in the kind of gain.
+
+    ``logs``: ``(t, q, dq, tau_m)`` tuples as in :meth:`AbstractMomentumObserver.run_many`;
+    ``terms``: ``None`` or one :meth:`~AbstractMomentumObserver.log_terms` entry per log.
+
+    Raises:
+        OptionError: observers on different models, gains of different kinds, or gains that are
+            not evaluated per step (use ``run`` / ``run_many`` for those).
+        DataError: as :meth:`AbstractMomentumObserver.run_many`.
+    """
+    observers = list(observers)
+    if not observers or not all(isinstance(o, AbstractMomentumObserver) for o in observers):
+        raise OptionError("run_together: observers must be a non-empty sequence of momentum observers.")
+    first = observers[0]
+    if any(o.model is not first.model for o in observers):
+        raise OptionError("run_together: every observer must use the same model object.")
+    treedefs = {jax.tree.structure(o.gain) for o in observers}
+    if len(treedefs) != 1 or not first.gain.needs_covariance or first.gain.needs_measured_acceleration:
+        raise OptionError(
+            "run_together: every observer needs a covariance-adaptive gain of the same kind with the observer's own "
+            "acceleration estimate (measured_acceleration=False); run the others with run or run_many."
+        )
+    logs = list(logs)
+    if terms is not None and len(terms) != len(logs):
+        raise DataError(f"run_together: terms must have one entry per log ({len(logs)}); got {len(terms)}.")
+    inputs = []
+    for i, log in enumerate(logs):
+        if not isinstance(log, (tuple, list)) or len(log) != 4:
+            raise DataError(f"run_together: log {i} must be a (t, q, dq, tau_m) tuple.")
+        try:
+            inputs.append(first._scan_inputs(*log, None, None, None if terms is None else terms[i]))
+        except DataError as exc:
+            raise DataError(f"run_together: log {i}: {exc}") from None
+    gains = jax.tree.map(lambda *xs: jnp.stack(xs), *[o.gain for o in observers])
+    outs = [[None] * len(logs) for _ in observers]
+    groups = {}
+    for j, x in enumerate(inputs):
+        groups.setdefault(len(x[0]), []).append(j)
+    for idx in groups.values():
+        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[inputs[j][:4] + inputs[j][5:] for j in idx])
+        res = _scan_together(tuple(observers), gains, *stacked)
+        for i in range(len(observers)):
+            for b, j in enumerate(idx):
+                outs[i][j] = jax.tree.map(lambda a, i=i, b=b: a[i][b], res)
+    return outs
+
+
+@eqx.filter_jit
+def _scan_together(observers, gains, t, q, dq, tau_m, M, p, eta, n_hat):
+    """The scan of :func:`run_together`, vmapped over a leading axis of logs; the outputs are
+    stacked (observer, log, T, ...)."""
+    model = observers[0].model
+
+    def gains_at(q_, dq_, ests):  # one batched posterior covariance for every observer's estimate
+        return jax.vmap(lambda g, a: g.matrix(model, q_, dq_, a, None))(gains, ests)
+
+    def one_log(t, q, dq, tau_m, M, p, eta, n_hat):
+        n = q.shape[1]
+        ok = jnp.array(True)
+        z = jnp.zeros(n)
+        state = ObserverState(t_prev=t[0], p_prev=p[0], r=z, s=z)
+
+        def body(sts, x):
+            tk, qk, dqk, tmk, Mk, pk, ek, nk = x
+            _, tau_, _ = observers[0]._accepted(sts[0], tk, tmk, ok)  # the same samples for all
+            ests = jnp.stack([jnp.linalg.solve(Mk, tau_ + st.r - nk) for st in sts])  # as in _gain_at
+            K = gains_at(qk, dqk, ests)
+            new, out = zip(*[o._update(st, tk, tmk, Mk, pk, ek, nk, ok, qk, dqk, None, K[i])
+                             for i, (o, st) in enumerate(zip(observers, sts))])
+            return tuple(new), jax.tree.map(lambda *xs: jnp.stack(xs), *out)
+
+        xs = (t[1:], q[1:], dq[1:], tau_m[1:], M[1:], p[1:], eta[1:], n_hat[1:])
+        _, out = jax.lax.scan(body, tuple(state for _ in observers), xs)  # fields (T-1, n_obs, ...)
+        K0 = gains_at(q[0], dq[0], jnp.stack([jnp.linalg.solve(M[0], tau_m[0] - n_hat[0])] * len(observers)))
+        ddq0 = jnp.linalg.solve(M[0], tau_m[0] - n_hat[0])
+        first = ObserverOutput(r=jnp.zeros((len(observers), n)), ddq=jnp.broadcast_to(ddq0, (len(observers), n)),
+                               gain=K0, valid=jnp.ones(len(observers), dtype=bool))
+        full = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)  # (T, n_obs, ...)
+        return jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), full)  # (n_obs, T, ...)
+
+    res = jax.vmap(one_log)(t, q, dq, tau_m, M, p, eta, n_hat)  # (log, n_obs, T, ...)
+    return jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), res)
 
 
 @eqx.filter_jit

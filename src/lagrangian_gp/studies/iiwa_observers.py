@@ -37,7 +37,7 @@ import numpy as np
 
 from .. import bounds as B
 from ..baselines import physically_consistent_least_squares
-from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
+from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, run_together
 from ..observers import theory as th
 from .common import progress
 from .iiwa_identification import IiwaConfig, derivative_bounds, iiwa_study
@@ -102,10 +102,14 @@ def observer_study(cfg: IiwaConfig) -> dict:
     res, gains = {}, {}
     # the four L-GP observers share one model: its terms (M̂, p, η̂, n̂) along each log are computed once
     shared = {sc: obs["lgp_mo_static"].log_terms(L["q"], L["dq"]) for sc, L in logs.items()}
+    log_args = [(L["t"], L["q"], L["dq"], L["tau"]) for L in logs.values()]
+    # the two adaptive observers and both scenarios in one scan: their per-step posterior
+    # covariances are evaluated as one batch (observers.momentum.run_together)
+    adaptive = ("lgp_mo_adaptive", "lgp_pdmo_adaptive")
+    together = dict(zip(adaptive, run_together([obs[k] for k in adaptive], log_args, terms=[shared[sc] for sc in logs])))
     for name, o in obs.items():
-        # both scenarios in one batched scan (the adaptive gains read the posterior once per step for both)
-        outs = o.run_many([(L["t"], L["q"], L["dq"], L["tau"]) for L in logs.values()],
-                          terms=[shared[sc] if o.model is model else None for sc in logs])
+        # both scenarios in one batched scan
+        outs = together[name] if name in together else o.run_many(log_args, terms=[shared[sc] if o.model is model else None for sc in logs])
         for sc, out in zip(logs, outs):
             res[(sc, name)] = np.asarray(out.r)
             if o.gain.needs_covariance:
