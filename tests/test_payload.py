@@ -71,6 +71,24 @@ def test_payload_regressor_is_pinocchio_with_the_payload_added(iiwa, frame, pl):
     np.testing.assert_allclose(P.frame_parameter_map(R, p) @ pi, moved, atol=1e-14)
 
 
+def test_reduced_least_squares_equals_the_full_one():
+    """The fit works on R of one QR of [A | b]: the same minimiser (all columns and the leading
+    mass + first-moment block), AᵀA, singular values, and the same LMI-constrained solution."""
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(3000, 10)) * np.logspace(0, 2, 10)
+    b = A @ rng.normal(size=10) + rng.normal(size=3000)
+    R, z = P._reduced(A, b)
+    for cols in (slice(None), slice(0, 4)):
+        np.testing.assert_allclose(np.linalg.lstsq(R[cols, cols], z[cols], rcond=None)[0],
+                                   np.linalg.lstsq(A[:, cols], b, rcond=None)[0], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(P._cond(R[cols, cols]), np.linalg.cond(A[:, cols]), rtol=1e-10)
+    np.testing.assert_allclose(R.T @ R, A.T @ A, rtol=1e-10, atol=1e-8)
+    b_bad = A @ np.r_[-1.0, np.zeros(9)] + 0.01 * rng.normal(size=3000)  # negative mass: the LMI is active
+    th_full = P.lmi_least_squares(A, b_bad, [0], eps=1e-9)[0]
+    th_red = P._consistent_lsq(*P._reduced(A, b_bad), 1e-9)
+    np.testing.assert_allclose(th_red, th_full, atol=1e-5 * np.abs(th_full).max())
+
+
 @pytest.mark.parametrize("frame, pl", [(FLANGE, GRIPPER), ("tool", ODD), (FLANGE, (0.35, (0.0, -0.08, 0.01), (2e-4, 5e-4, 4e-4)))])
 def test_exact_recovery_from_a_noise_free_residual(iiwa, frame, pl):
     rng = np.random.default_rng(1)

@@ -438,27 +438,45 @@ def identify_payload(
     return _solve(A, b, r[keep], -Y[keep], frame, parameters, length_scale, max_condition, eps, weighted, source)
 
 
-def _consistent_lsq(A, b, eps):
-    """argmin ‖Aθ − b‖² s.t. J(θ) ⪰ εI: the unconstrained minimiser when it satisfies the LMI
-    (then it is the constrained one, the objective being strictly convex), else the cone program
-    of :func:`~lagrangian_gp.baselines.lmi_least_squares`."""
-    th = np.linalg.lstsq(A, b, rcond=None)[0]
+def _reduced(A, b):
+    """``(R, z)`` with ‖Aθ − b‖² = ‖Rθ − z‖² + const (R (p, p) upper triangular): the R factor
+    of one QR of [A | b]. Every least-squares quantity of the fit follows from it: the
+    minimiser, the LMI problem, AᵀA = RᵀR, the condition numbers (A's singular values are R's),
+    and for a leading block of columns the leading blocks of R and z."""
+    p = A.shape[1]
+    Ra = np.linalg.qr(np.column_stack([A, b]), mode="r")
+    return Ra[:p, :p], Ra[:p, p]
+
+
+def _cond(R):
+    s = np.linalg.svd(R, compute_uv=False)
+    return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+
+
+def _consistent_lsq(R, z, eps):
+    """argmin ‖Rθ − z‖² s.t. J(θ) ⪰ εI (the reduced problem of :func:`_reduced`): the
+    unconstrained minimiser when it satisfies the LMI (then it is the constrained one, the
+    objective being strictly convex), else the cone program of
+    :func:`~lagrangian_gp.baselines.lmi_least_squares`."""
+    th = np.linalg.lstsq(R, z, rcond=None)[0]
     if pseudo_inertia_min_eig(th) >= eps:
         return th
-    return lmi_least_squares(A, b, [0], eps=eps, label="payload identification")[0]
+    return lmi_least_squares(R, z, [0], eps=eps, label="payload identification")[0]
 
 
-def _fit(As, bb, S, n, D, mode, eps):
+def _fit(As, bb, S, n, D, mode, eps, reduced=None):
     """One fit on the scaled, whitened rows: θ = D θ̃ (10,) (NaN where not fitted), its
-    covariance (10, 10), τ_int and the physical quantities with their standard errors."""
+    covariance (10, 10), τ_int and the physical quantities with their standard errors.
+    ``reduced``: :func:`_reduced` of (As, bb) when computed already."""
+    R, z = _reduced(As, bb) if reduced is None else reduced
     cols = np.arange(10 if mode == "all" else 4)
     if mode == "all":
-        th_s = _consistent_lsq(As, bb, eps)
+        th_s = _consistent_lsq(R, z, eps)
         lmi_min = pseudo_inertia_min_eig(th_s)
     else:  # mass and first moment: the LMI reduces to m ≥ 0 (a point mass completes any m > 0)
-        th4 = np.linalg.lstsq(As[:, :4], bb, rcond=None)[0]
+        th4 = np.linalg.lstsq(R[:4, :4], z[:4], rcond=None)[0]
         if th4[0] < 0:
-            th4 = lmi_least_squares(As[:, :4], bb, [], nonneg=[0], label="payload identification")[0]
+            th4 = lmi_least_squares(R[:4, :4], z[:4], [], nonneg=[0], label="payload identification")[0]
         th_s = np.concatenate([th4, np.full(6, np.nan)])
         lmi_min = float(th4[0])
     # standard errors on the identified subspace, the samples counted by the residual's correlation time
@@ -467,7 +485,8 @@ def _fit(As, bb, S, n, D, mode, eps):
     sigma2 = float(np.sum(res**2) / max(Ac.shape[0] - len(cols), 1))
     tau_int = _integrated_time(res)
     cov_s = np.full((10, 10), np.nan)
-    cov_s[np.ix_(cols, cols)] = sigma2 * tau_int * np.linalg.pinv(Ac.T @ Ac)
+    Rc = R[:, cols]
+    cov_s[np.ix_(cols, cols)] = sigma2 * tau_int * np.linalg.pinv(Rc.T @ Rc)  # AᵀA = RᵀR
     theta, cov = th_s * D, cov_s * np.outer(D, D)
     m = float(theta[0])
     com = theta[1:4] / m if m > 0 else np.full(3, np.nan)
@@ -492,7 +511,8 @@ def _solve(A, b, r_raw, A_raw, frame, parameters, length_scale, max_condition, e
     D = _scale(length_scale)
     As = (A * D).reshape(-1, 10)
     bb = b.reshape(-1)
-    k_all, k_mc = condition_numbers(A, length_scale=length_scale)
+    red = _reduced(As, bb)
+    k_all, k_mc = _cond(red[0]), _cond(red[0][:4, :4])  # = condition_numbers(A, length_scale=length_scale)
     if parameters == "auto" and k_all > max_condition and k_mc > max_condition:
         raise DataError(
             f"the motion cannot separate the payload's parameters: condition number {k_mc:.3g} of the mass and "
@@ -500,14 +520,14 @@ def _solve(A, b, r_raw, A_raw, frame, parameters, length_scale, max_condition, e
             "through wrist orientations that turn the payload relative to gravity."
         )
     mode = parameters if parameters != "auto" else ("all" if k_all <= max_condition else "mass_com")
-    f = _fit(As, bb, S, n, D, mode, eps)
+    f = _fit(As, bb, S, n, D, mode, eps, red)
     scale_I = f["m"] * length_scale**2  # the inertia of a point mass m at ℓ from the COM
     if mode == "all":
         msg = f"mass, centre of mass and inertia identified (condition number {k_all:.3g}"
         msg += f" > {max_condition:g}: forced by parameters='all', the inertia is poorly determined)" if k_all > max_condition else ")"
         if parameters == "auto" and f["m"] > 0 and np.nanmax(f["inertia_se"]) > scale_I:
             se_I = float(np.nanmax(f["inertia_se"]))
-            mode, f = "mass_com", _fit(As, bb, S, n, D, "mass_com", eps)
+            mode, f = "mass_com", _fit(As, bb, S, n, D, "mass_com", eps, red)
             msg = (f"mass and centre of mass identified, inertia not: it is excited (condition number {k_all:.3g}) but not "
                    f"determined (standard error {se_I:.2g} kg m² > m ℓ² = {scale_I:.2g} kg m²)")
     else:
