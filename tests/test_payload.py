@@ -132,6 +132,15 @@ def test_exact_recovery_through_the_observer_filter(iiwa, form):
     assert est.source == f"observer:{form}"
     lagged = P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, parameters="all", regressor=Y)
     assert abs(lagged.mass - ODD[0]) > 1e3 * abs(est.mass - ODD[0])
+    # the observer's response to the regressor, computed once and passed: the same estimate
+    HY = obs.linear_response(t, Y)
+    shared = P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, observer=obs, parameters="all", filtered_regressor=HY)
+    np.testing.assert_array_equal(shared.parameters, est.parameters)
+    assert shared.source == est.source
+    with pytest.raises(OptionError, match="give the observer"):
+        P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, filtered_regressor=HY)
+    with pytest.raises(DataError, match="filtered_regressor must have shape"):
+        P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, observer=obs, filtered_regressor=HY[:, :, :4])
 
 
 def test_observer_linear_response_is_the_observer_on_an_exact_model():

@@ -359,6 +359,7 @@ def _integrated_time(e):
 def identify_payload(
     robot_or_urdf, frame: str, t, q, dq, ddq, r, Sigma_r=None, *, observer=None, gains=None, parameters: str = "auto",
     transient_s: float = 0.0, length_scale: float = 0.1, max_condition: float = 1000.0, eps: float = 1e-9, regressor=None,
+    filtered_regressor=None,
 ) -> PayloadEstimate:
     r"""Physically consistent least squares of a payload at ``frame`` from an observer's residual.
 
@@ -391,6 +392,10 @@ def identify_payload(
         eps: margin of the LMI, in kg.
         regressor: (T, n, 10) :func:`payload_regressor` of this log and frame, when already
             computed (several fits on one log).
+        filtered_regressor: (T, n, 10) the observer's response to that regressor,
+            ``observer.linear_response(t, regressor, gains)``, when already computed: it depends on
+            the observer's form and gains and on the log, not on the model, so the residuals of
+            several models observed with the same gains share it. Needs ``observer``.
 
     Raises:
         DataError: shapes that do not match the URDF or each other, NaN/inf, a log too short, or
@@ -414,7 +419,15 @@ def identify_payload(
             f"{MIN_SAMPLES} are needed (in practice several seconds of motion)."
         )
     frame_placement(robot, frame)  # the frame error before any work
-    if regressor is None:
+    if filtered_regressor is not None and observer is None:
+        raise OptionError("filtered_regressor is an observer's response to the regressor: give the observer too.")
+    if filtered_regressor is not None:
+        Y = np.asarray(filtered_regressor, dtype=np.float64)
+        if Y.shape != (T, n, 10):
+            raise DataError(f"filtered_regressor must have shape (T, n, 10) = ({T}, {n}, 10), got {Y.shape}.")
+        if not np.all(np.isfinite(Y)):
+            raise DataError("filtered_regressor contains NaN or inf.")
+    elif regressor is None:
         Y = payload_regressor(robot, frame, q, dq, ddq)
     else:
         Y = np.asarray(regressor, dtype=np.float64)
@@ -425,7 +438,8 @@ def identify_payload(
             raise OptionError(f"observer must be a MomentumObserver or PDMomentumObserver, got {type(observer).__name__}.")
         if observer.n_dof != n:
             raise DataError(f"the observer's model has {observer.n_dof} joints but the robot has {n}.")
-        Y = observer.linear_response(t, Y, gains)
+        if filtered_regressor is None:
+            Y = observer.linear_response(t, Y, gains)
         source = "observer:" + ("pd-mo" if hasattr(observer, "K_D") else "mo")
     else:
         source = "residual"

@@ -113,6 +113,9 @@ def payload_study(cfg: IiwaConfig) -> dict:
         L, Lr = logs[name]["motion"], logs[name]["rest"]
         Y = payload_regressor(robot, FRAME, L["q"], L["dq"], L["ddq"])
         fit = dict(transient_s=TRANSIENT_S, parameters="all", regressor=Y)
+        # the observers' response to the regressor depends on the form and the (static, equal)
+        # gains, not on the model: filtered once per form for all models and variants
+        HY = {f: observers["vendor"][f].linear_response(L["t"], Y) for f in FORMS}
         kappa[name] = condition_numbers(Y[L["t"] >= TRANSIENT_S])
         arrays[f"{name}_tau_ext"] = L["tau_ext"]
         for m in MODELS:
@@ -121,23 +124,26 @@ def payload_study(cfg: IiwaConfig) -> dict:
             keep = Lr["t"] >= 2.0
             for f in FORMS:
                 obs = observers[m][f]
-                est[(m, name, f)] = identify_payload(robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], observer=obs, **fit)
+                est[(m, name, f)] = identify_payload(robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], observer=obs,
+                                                     filtered_regressor=HY[f], **fit)
                 if m == "lgp" and f == "mo":  # what the default parameters="auto" identifies
                     est[(m, name, "mo_auto")] = identify_payload(
-                        robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], observer=obs, **dict(fit, parameters="auto")
+                        robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], observer=obs, filtered_regressor=HY[f],
+                        **dict(fit, parameters="auto")
                     )
                 naive[(m, name, f)] = naive_payload_mass(robot, FRAME, Lr["q"][keep], Lr["dq"][keep], rr[f][keep])
                 arrays[f"{name}_r_{m}_{f}"] = r[f]
             if len(bare["t"]) == len(L["t"]):
                 est[(m, name, "mo_tare")] = identify_payload(
-                    robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r["mo"] - r_bare[m], observer=observers[m]["mo"], **fit
+                    robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r["mo"] - r_bare[m], observer=observers[m]["mo"],
+                    filtered_regressor=HY["mo"], **fit
                 )
             if m == "lgp":
                 for f in FORMS:
                     obs = observers[m][f]
                     Sig = residual_covariance(st.lgp, L["q"], L["dq"], L["ddq"], observer=obs, t=L["t"], stride=cov_stride)
                     est[(m, name, f"{f}_weighted")] = identify_payload(
-                        robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], Sig, observer=obs, **fit
+                        robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], Sig, observer=obs, filtered_regressor=HY[f], **fit
                     )
             if m != "vendor":  # the one-shot variant on every TORQUE_STRIDE-th sample (no filter to run)
                 k = np.arange(0, len(L["t"]), TORQUE_STRIDE)
