@@ -121,7 +121,7 @@ def jitted_core(fn) -> JittedCore:
 
 # Batches are evaluated in padded chunks of this many samples: one compile serves every batch
 # size above it, and the per-pair intermediates stay in cache (docs/benchmarks.md).
-BATCH_CHUNK = 256
+BATCH_CHUNK = 128
 
 
 def query(model, name: str, core: JittedCore, **arrays):
