@@ -339,14 +339,33 @@ def test_numpy_decision_equals_the_scan():
         # a sweep over threshold scales from inputs computed once (what the studies score with)
         ratio, held = decision_ratios(r, th, debounce=debounce)
         maxima = ratio_maxima(ratio, held)
-        for scale in (0.7, 1.6):
+        for scale in (0.7, 1.6, 1e3):  # 1e3: no contact at all
             c, lk = _decide_scan(jax.numpy.asarray(r), jax.numpy.asarray(scale * th), jax.numpy.ones(T, bool), debounce, release)
             c3, l3 = decide_ratios(ratio, held, scale=scale, release=release, maxima=maxima)
             np.testing.assert_array_equal(np.asarray(c), c3)
             np.testing.assert_array_equal(np.asarray(lk), l3)
             ev = contact_events(np.arange(T) * 1e-3, c3, l3, r)
             ev2 = contact_events(np.arange(T) * 1e-3, c3, l3, None, r_norm=np.linalg.norm(r, axis=1))
-            assert len(ev) >= 1 and ev.start.tolist() == ev2.start.tolist() and np.array_equal(ev.peak_Nm, ev2.peak_Nm)
+            assert (len(ev) >= 1) == (scale < 100) and ev.start.tolist() == ev2.start.tolist() and np.array_equal(ev.peak_Nm, ev2.peak_Nm)
+
+
+def test_numpy_decision_without_a_release_or_a_start():
+    """A contact that is never released runs to the end of the log; no significant sample, no
+    contact; both equal the scan."""
+    T, n = 400, 2
+    th = np.ones((T, n))
+    r = np.zeros((T, n))
+    r[50:, 1] = 5.0  # joint 2 significant from sample 50 to the end
+    r[120:, 0] = 3.0  # joint 1 as well from sample 120: the link stays the highest joint, 2
+    for rr in (r, np.zeros((T, n)), np.full((T, n), 9.0)):
+        rr = rr.copy()
+        rr[0] = 0.0
+        c, lk = _decide_scan(jax.numpy.asarray(rr), jax.numpy.asarray(th), jax.numpy.ones(T, bool), 3, 0.5)
+        c2, l2 = decide(rr, th, debounce=3, release=0.5)
+        np.testing.assert_array_equal(np.asarray(c), c2)
+        np.testing.assert_array_equal(np.asarray(lk), l2)
+    c2, l2 = decide(r, th, debounce=3, release=0.5)
+    assert c2[52:].all() and not c2[:52].any() and l2[-1] == 2
 
 
 def test_events_references_and_scores():
