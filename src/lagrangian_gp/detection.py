@@ -630,25 +630,18 @@ def decide_ratios(ratio, held, *, scale: float = 1.0, release: float = 1.0, maxi
     # the first later sample where every joint is at or below the release level
     starts, offs = np.flatnonzero(held_max > scale), np.flatnonzero(~(ratio_max > release * scale))
     contact, link = np.zeros(T, dtype=bool), np.zeros(T, dtype=int)
-    if len(starts) == 0:
-        return contact, link
-    j = np.searchsorted(offs, starts + 1)
-    ends = np.append(offs, T)[j]  # released at sample e (inactive there); T: not released in the log
-    # a start inside a contact has that contact's end (no release sample lies between them, and a
-    # start is never a release sample): each contact begins at the first start of its end
-    first = np.r_[True, ends[1:] != ends[:-1]]
-    s_ev, e_ev = starts[first], ends[first]
-    edge = np.zeros(T + 1, dtype=int)
-    edge[s_ev] += 1
-    edge[e_ev] -= 1
-    contact = np.cumsum(edge[:T]) > 0
-    idx = np.flatnonzero(contact)
-    mark = np.zeros(T, dtype=int)
-    mark[s_ev] = 1
-    event = np.cumsum(mark)[idx]  # the contact each active sample belongs to (1, 2, ...)
-    highest = np.where(held[idx] > scale, joints, 0).max(axis=1)  # the highest significant joint
-    # running maximum within each contact: offset every contact above the ones before it
-    link[idx] = np.maximum.accumulate(highest + event * (n + 1)) - event * (n + 1)
+    k = 0
+    while True:
+        i = np.searchsorted(starts, k)
+        if i >= len(starts):
+            break
+        s = starts[i]
+        j = np.searchsorted(offs, s + 1)
+        e = offs[j] if j < len(offs) else T  # released at sample e (inactive there)
+        contact[s:e] = True
+        highest = np.where(held[s:e] > scale, joints, 0).max(axis=1)  # the highest significant joint
+        link[s:e] = np.maximum.accumulate(highest)
+        k = e
     return contact, link
 
 
