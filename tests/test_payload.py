@@ -81,8 +81,10 @@ def test_reduced_least_squares_equals_the_full_one():
     for cols in (slice(None), slice(0, 4)):
         np.testing.assert_allclose(np.linalg.lstsq(R[cols, cols], z[cols], rcond=None)[0],
                                    np.linalg.lstsq(A[:, cols], b, rcond=None)[0], rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(P._cond(R[cols, cols]), np.linalg.cond(A[:, cols]), rtol=1e-10)
     np.testing.assert_allclose(R.T @ R, A.T @ A, rtol=1e-10, atol=1e-8)
+    np.testing.assert_allclose(P._condition_pair(R), (np.linalg.cond(A), np.linalg.cond(A[:, :4])), rtol=1e-10)
+    D = P._scale(0.1)
+    np.testing.assert_allclose(P.condition_numbers((A / D).reshape(300, 10, 10)), (np.linalg.cond(A), np.linalg.cond(A[:, :4])), rtol=1e-10)
     b_bad = A @ np.r_[-1.0, np.zeros(9)] + 0.01 * rng.normal(size=3000)  # negative mass: the LMI is active
     th_full = P.lmi_least_squares(A, b_bad, [0], eps=1e-9)[0]
     th_red = P._consistent_lsq(*P._reduced(A, b_bad), 1e-9)

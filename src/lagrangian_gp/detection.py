@@ -45,6 +45,7 @@ import numpy as np
 from .bounds import BoundConstants, beta_finite, check_probability
 from .errors import DataError, OptionError
 from .observers import AbstractMomentumObserver, MomentumObserver, ObserverOutput, ObserverState, PDMomentumObserver
+from .observers.momentum import acceleration_estimate
 from .posterior.base import AbstractPosterior
 
 __all__ = [
@@ -742,10 +743,8 @@ class ContactDetector(eqx.Module):
         Sigma, K = None, None
         if self._needs_sigma:
             M, _, _, n_hat = terms
-            dt = t - state.observer.t_prev
-            ok_all = ok & jnp.isfinite(dt) & (dt > 0) & jnp.all(jnp.isfinite(tau_m))
-            tau_ = jnp.where(ok_all, tau_m, jnp.zeros_like(tau_m))
-            ddq_sigma = ddq_ if self.measured_acceleration else jnp.linalg.solve(M, tau_ + state.observer.r - n_hat)
+            _, tau_, _ = obs._accepted(state.observer, t, tau_m, ok)  # τ_m as the observer's step takes it
+            ddq_sigma = ddq_ if self.measured_acceleration else acceleration_estimate(M, tau_, state.observer.r, n_hat)
             Sigma = obs.model.torque_covariance_at(q_, dq_, ddq_sigma)
             if self._shares_sigma:
                 K = obs.gain.matrix_from_covariance(Sigma)

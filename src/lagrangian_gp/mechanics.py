@@ -30,6 +30,7 @@ __all__ = [
     "coriolis_from_mass",
     "momentum_terms",
     "observer_terms",
+    "assemble_observer_terms",
     "potential_force",
     "lagrangian_torque",
     "forward_dynamics",
@@ -163,10 +164,17 @@ def observer_terms(kinetic: Callable, mass, rest):
     """
 
     def terms(q, dq):
-        p, dT_dq, c = momentum_terms(kinetic)(q, dq)
-        return mass, p, rest - dT_dq, c + rest
+        return assemble_observer_terms(mass, *momentum_terms(kinetic)(q, dq), rest)
 
     return terms
+
+
+def assemble_observer_terms(M, p, dT_dq, c, rest):
+    r"""``(M, p, η, n)`` of :func:`observer_terms` from the momentum terms ``(p, ∇_qT, Cq̇)``
+    (however computed: autodiff, closed form) and the non-inertial torque ``rest``:
+    :math:`\eta = \text{rest} - \nabla_q T` (:math:`C^\top\dot q = \nabla_q T`) and
+    :math:`n = C\dot q + \text{rest}`."""
+    return M, p, rest - dT_dq, c + rest
 
 
 def potential_force(potential: Callable) -> Callable:

@@ -304,13 +304,17 @@ def condition_numbers(Y, *, length_scale: float = 0.1, Sigma_r=None) -> tuple[fl
     A = np.asarray(Y, dtype=np.float64) * _scale(length_scale)
     if Sigma_r is not None:
         A = _whiten(A, Sigma_r)
-    A = A.reshape(-1, 10)
+    return _condition_pair(np.linalg.qr(A.reshape(-1, 10), mode="r"))
 
+
+def _condition_pair(R):
+    """(κ_all, κ_mass_com) from the R factor of the scaled regressor: its singular values are the
+    regressor's, and the leading 4 × 4 block is the R factor of the first four columns."""
     def cond(B):
         s = np.linalg.svd(B, compute_uv=False)
         return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
 
-    return cond(A), cond(A[:, :4])
+    return cond(R), cond(R[:4, :4])
 
 
 def _sigma_array(Sigma_r, T, n):
@@ -462,11 +466,6 @@ def _reduced(A, b):
     return Ra[:p, :p], Ra[:p, p]
 
 
-def _cond(R):
-    s = np.linalg.svd(R, compute_uv=False)
-    return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
-
-
 def _consistent_lsq(R, z, eps):
     """argmin ‖Rθ − z‖² s.t. J(θ) ⪰ εI (the reduced problem of :func:`_reduced`): the
     unconstrained minimiser when it satisfies the LMI (then it is the constrained one, the
@@ -478,11 +477,11 @@ def _consistent_lsq(R, z, eps):
     return lmi_least_squares(R, z, [0], eps=eps, label="payload identification")[0]
 
 
-def _fit(As, bb, S, n, D, mode, eps, reduced=None):
+def _fit(As, bb, S, n, D, mode, eps, reduced):
     """One fit on the scaled, whitened rows: θ = D θ̃ (10,) (NaN where not fitted), its
-    covariance (10, 10), τ_int and the physical quantities with their standard errors.
-    ``reduced``: :func:`_reduced` of (As, bb) when computed already."""
-    R, z = _reduced(As, bb) if reduced is None else reduced
+    covariance (10, 10), τ_int and the physical quantities with their standard errors;
+    ``reduced`` is :func:`_reduced` of (As, bb)."""
+    R, z = reduced
     cols = np.arange(10 if mode == "all" else 4)
     if mode == "all":
         th_s = _consistent_lsq(R, z, eps)
@@ -526,7 +525,7 @@ def _solve(A, b, r_raw, A_raw, frame, parameters, length_scale, max_condition, e
     As = (A * D).reshape(-1, 10)
     bb = b.reshape(-1)
     red = _reduced(As, bb)
-    k_all, k_mc = _cond(red[0]), _cond(red[0][:4, :4])  # = condition_numbers(A, length_scale=length_scale)
+    k_all, k_mc = _condition_pair(red[0])  # condition_numbers(A, length_scale=length_scale)
     if parameters == "auto" and k_all > max_condition and k_mc > max_condition:
         raise DataError(
             f"the motion cannot separate the payload's parameters: condition number {k_mc:.3g} of the mass and "

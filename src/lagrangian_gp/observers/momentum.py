@@ -43,6 +43,12 @@ from .gains import AbstractGain, StaticGain, check_gain
 __all__ = ["ObserverState", "ObserverOutput", "AbstractMomentumObserver", "MomentumObserver", "PDMomentumObserver", "run_together"]
 
 
+def acceleration_estimate(M, tau_m, r, n_hat):
+    """The observer's acceleration estimate M̂⁻¹(τ_m + r − n̂) (the remark after eq. 33): what the
+    covariance-adaptive gain evaluates Σ_τ at online, and ``ObserverOutput.ddq``."""
+    return jnp.linalg.solve(M, tau_m + r - n_hat)
+
+
 class ObserverState(NamedTuple):
     t_prev: jax.Array
     """Time stamp of the previous accepted sample [s]."""
@@ -164,8 +170,7 @@ class AbstractMomentumObserver(eqx.Module):
     def _gain_at(self, q, dq, tau_m, r, M, n_hat, ddq_measured):
         if not self.gain.needs_covariance:
             return self.gain.matrix(self.model, q, dq, None, ddq_measured)
-        ddq_estimate = jnp.linalg.solve(M, tau_m + r - n_hat)  # remark after eq. (33)
-        return self.gain.matrix(self.model, q, dq, ddq_estimate, ddq_measured)
+        return self.gain.matrix(self.model, q, dq, acceleration_estimate(M, tau_m, r, n_hat), ddq_measured)
 
     @staticmethod
     def _accepted(state, t, tau_m, ok):
@@ -180,7 +185,7 @@ class AbstractMomentumObserver(eqx.Module):
         de = (p - state.p_prev) - dt_ * (tau_ - eta + state.r)  # increment of p − p̂
         K = self._gain_at(q, dq, tau_, state.r, M, n_hat, ddq) if gain is None else gain
         r, s = self.integrate(state, K, de, dt_)
-        ddq_hat = jnp.linalg.solve(M, tau_ + r - n_hat)
+        ddq_hat = acceleration_estimate(M, tau_, r, n_hat)
         new = ObserverState(t_prev=jnp.where(ok, t, state.t_prev), p_prev=p, r=r, s=s)
         new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, state)
         out = ObserverOutput(r=new.r, ddq=jnp.where(ok, ddq_hat, jnp.nan), gain=K, valid=ok)
@@ -222,21 +227,8 @@ class AbstractMomentumObserver(eqx.Module):
             DataError: as :meth:`run`, naming the log; on a ``gains``/``terms`` list whose
                 length is not the number of logs.
         """
-        logs = list(logs)
-        for name, extra in (("gains", gains), ("terms", terms)):
-            if extra is not None and len(extra) != len(logs):
-                raise DataError(f"run_many: {name} must have one entry per log ({len(logs)}); got {len(extra)}.")
-        inputs = []
-        for i, log in enumerate(logs):
-            if not isinstance(log, (tuple, list)) or len(log) not in (4, 5):
-                raise DataError(f"run_many: log {i} must be a (t, q, dq, tau_m) or (t, q, dq, tau_m, ddq) tuple.")
-            t, q, dq, tau_m, *ddq = log
-            try:
-                inputs.append(self._scan_inputs(t, q, dq, tau_m, ddq[0] if ddq else None,
-                                                None if gains is None else gains[i], None if terms is None else terms[i]))
-            except DataError as exc:
-                raise DataError(f"run_many: log {i}: {exc}") from None
-        outs = [None] * len(logs)
+        inputs = self._many_inputs("run_many", logs, gains, terms)
+        outs = [None] * len(inputs)
         groups = {}
         for i, x in enumerate(inputs):
             groups.setdefault((len(x[0]), x[4] is None), []).append(i)
@@ -249,6 +241,26 @@ class AbstractMomentumObserver(eqx.Module):
             for j, i in enumerate(idx):
                 outs[i] = jax.tree.map(lambda a, j=j: a[j], batched)
         return outs
+
+    def _many_inputs(self, who, logs, gains=None, terms=None, *, with_ddq=True):
+        """:meth:`_scan_inputs` of every log of ``logs`` (tuples ``(t, q, dq, tau_m[, ddq])``),
+        with ``gains`` and ``terms`` None or one entry per log; errors name ``who`` and the log."""
+        logs = list(logs)
+        for name, extra in (("gains", gains), ("terms", terms)):
+            if extra is not None and len(extra) != len(logs):
+                raise DataError(f"{who}: {name} must have one entry per log ({len(logs)}); got {len(extra)}.")
+        shapes = "a (t, q, dq, tau_m) or (t, q, dq, tau_m, ddq) tuple" if with_ddq else "a (t, q, dq, tau_m) tuple"
+        inputs = []
+        for i, log in enumerate(logs):
+            if not isinstance(log, (tuple, list)) or len(log) not in ((4, 5) if with_ddq else (4,)):
+                raise DataError(f"{who}: log {i} must be {shapes}.")
+            t, q, dq, tau_m, *ddq = log
+            try:
+                inputs.append(self._scan_inputs(t, q, dq, tau_m, ddq[0] if ddq else None,
+                                                None if gains is None else gains[i], None if terms is None else terms[i]))
+            except DataError as exc:
+                raise DataError(f"{who}: log {i}: {exc}") from None
+        return inputs
 
     def _scan_inputs(self, t, q, dq, tau_m, ddq, gains, terms):
         """The checked arguments of the scan: (t, q, dq, τ_m, K_all or None, M̂, p, η̂, n̂)."""
@@ -476,19 +488,9 @@ def run_together(observers, logs, *, terms=None) -> list[list[ObserverOutput]]:
             "run_together: every observer needs a covariance-adaptive gain of the same kind with the observer's own "
             "acceleration estimate (measured_acceleration=False); run the others with run or run_many."
         )
-    logs = list(logs)
-    if terms is not None and len(terms) != len(logs):
-        raise DataError(f"run_together: terms must have one entry per log ({len(logs)}); got {len(terms)}.")
-    inputs = []
-    for i, log in enumerate(logs):
-        if not isinstance(log, (tuple, list)) or len(log) != 4:
-            raise DataError(f"run_together: log {i} must be a (t, q, dq, tau_m) tuple.")
-        try:
-            inputs.append(first._scan_inputs(*log, None, None, None if terms is None else terms[i]))
-        except DataError as exc:
-            raise DataError(f"run_together: log {i}: {exc}") from None
+    inputs = first._many_inputs("run_together", logs, terms=terms, with_ddq=False)
     gains = jax.tree.map(lambda *xs: jnp.stack(xs), *[o.gain for o in observers])
-    outs = [[None] * len(logs) for _ in observers]
+    outs = [[None] * len(inputs) for _ in observers]
     groups = {}
     for j, x in enumerate(inputs):
         groups.setdefault(len(x[0]), []).append(j)
@@ -519,7 +521,7 @@ def _scan_together(observers, gains, t, q, dq, tau_m, M, p, eta, n_hat):
         def body(sts, x):
             tk, qk, dqk, tmk, Mk, pk, ek, nk = x
             _, tau_, _ = observers[0]._accepted(sts[0], tk, tmk, ok)  # the same samples for all
-            ests = jnp.stack([jnp.linalg.solve(Mk, tau_ + st.r - nk) for st in sts])  # as in _gain_at
+            ests = jnp.stack([acceleration_estimate(Mk, tau_, st.r, nk) for st in sts])
             K = gains_at(qk, dqk, ests)
             new, out = zip(*[o._update(st, tk, tmk, Mk, pk, ek, nk, ok, qk, dqk, None, K[i])
                              for i, (o, st) in enumerate(zip(observers, sts))])
@@ -527,10 +529,9 @@ def _scan_together(observers, gains, t, q, dq, tau_m, M, p, eta, n_hat):
 
         xs = (t[1:], q[1:], dq[1:], tau_m[1:], M[1:], p[1:], eta[1:], n_hat[1:])
         _, out = jax.lax.scan(body, tuple(state for _ in observers), xs)  # fields (T-1, n_obs, ...)
-        K0 = gains_at(q[0], dq[0], jnp.stack([jnp.linalg.solve(M[0], tau_m[0] - n_hat[0])] * len(observers)))
-        ddq0 = jnp.linalg.solve(M[0], tau_m[0] - n_hat[0])
-        first = ObserverOutput(r=jnp.zeros((len(observers), n)), ddq=jnp.broadcast_to(ddq0, (len(observers), n)),
-                               gain=K0, valid=jnp.ones(len(observers), dtype=bool))
+        ddq0 = jnp.broadcast_to(acceleration_estimate(M[0], tau_m[0], z, n_hat[0]), (len(observers), n))  # r_0 = 0
+        first = ObserverOutput(r=jnp.zeros((len(observers), n)), ddq=ddq0, gain=gains_at(q[0], dq[0], ddq0),
+                               valid=jnp.ones(len(observers), dtype=bool))
         full = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)  # (T, n_obs, ...)
         return jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), full)  # (n_obs, T, ...)
 
@@ -552,5 +553,6 @@ def _scan(obs, t, q, dq, tau_m, K_all, M, p, eta, n_hat):
     xs = (t[1:], q[1:], dq[1:], tau_m[1:], M[1:], p[1:], eta[1:], n_hat[1:]) + (() if K_all is None else (K_all[1:],))
     _, out = jax.lax.scan(body, state, xs)
     K0 = obs._gain_at(q[0], dq[0], tau_m[0], jnp.zeros(n), M[0], n_hat[0], None) if K_all is None else K_all[0]
-    first = ObserverOutput(r=jnp.zeros(n), ddq=jnp.linalg.solve(M[0], tau_m[0] - n_hat[0]), gain=K0, valid=jnp.array(True))
+    first = ObserverOutput(r=jnp.zeros(n), ddq=acceleration_estimate(M[0], tau_m[0], jnp.zeros(n), n_hat[0]), gain=K0,
+                           valid=jnp.array(True))
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)

@@ -318,7 +318,7 @@ class AbstractPosterior(AbstractTorqueModel):
         if self.prior is not None:
             p_prior, dT_prior, c_prior = self.prior.momentum_terms(q, dq)
             M, p, dT_dq, c = M + self.prior.mass_matrix(q), p + p_prior, dT_dq + dT_prior, c + c_prior
-        return _mirror_upper(M), p, rest - dT_dq, c + rest
+        return mechanics.assemble_observer_terms(_mirror_upper(M), p, dT_dq, c, rest)
 
     def nonlinear_effects_at(self, q, dq):
         """Ĉ dq + ĝ + τ̂_f + ê (the torque at zero acceleration), from the posterior energies."""

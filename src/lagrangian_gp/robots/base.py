@@ -65,9 +65,8 @@ class AbstractRobot(eqx.Module):
 
     def observer_terms(self, q, dq):
         """(M, p, η, n) of a momentum-observer update, see :func:`lagrangian_gp.mechanics.observer_terms`."""
-        p, dT_dq, c = self.momentum_terms(q, dq)
         rest = self.gravity(q) + self.friction(dq)
-        return self.mass_matrix(q), p, rest - dT_dq, c + rest
+        return mechanics.assemble_observer_terms(self.mass_matrix(q), *self.momentum_terms(q, dq), rest)
 
     def total_energy(self, q, dq):
         """T + V [J]."""

@@ -25,11 +25,14 @@ Both use the friction law of :class:`~lagrangian_gp.robots.pinocchio_robot.Pinoc
 
 from __future__ import annotations
 
+import abc
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import mechanics
 from .base import AbstractRobot
 from .pinocchio_robot import REVOLUTE_AXES, check_serial_revolute, load_pinocchio_model, per_joint_array
 
@@ -151,10 +154,10 @@ class AbstractSerialChain(AbstractRobot):
         return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
 
     # --- closed-form dynamics (spatial vector algebra) ---
+    @abc.abstractmethod
     def _body_inertias(self):
         """Per link: mass ``(n,)``, first moment ``h = m c`` ``(n, 3)`` and rotational inertia
         about the link-frame origin ``(n, 3, 3)``, in the link frame."""
-        raise NotImplementedError
 
     def _spatial_state(self, q):
         r"""Joint twists and link inertias in the world frame at the world origin.
@@ -222,8 +225,7 @@ class AbstractSerialChain(AbstractRobot):
         """(M, p, η, n) of a momentum-observer update (:func:`lagrangian_gp.mechanics.observer_terms`),
         from :meth:`mass_matrix` and one :meth:`_recursive_terms` pass."""
         p, dT_dq, c, g = self._recursive_terms(q, dq)
-        rest = g + self.friction(dq)
-        return self.mass_matrix(q), p, rest - dT_dq, c + rest
+        return mechanics.assemble_observer_terms(self.mass_matrix(q), p, dT_dq, c, g + self.friction(dq))
 
     def gravity(self, q):
         """g(q) = ∂V/∂q [Nm] in closed form (the gravity wrenches of the moved links)."""
