@@ -107,8 +107,48 @@ def test_simulate_many_in_worker_processes_gives_the_same_logs(sim, monkeypatch)
 
     monkeypatch.setattr(S.SimulatedIiwa, "simulate", not_here)  # the spawned workers import the real one
     spread = S.simulate_many(sim, jobs, workers=2)
-    assert len(spread) == 3
-    for a, b in zip(here, spread):
-        assert set(a) == set(b)
-        for key in a:
-            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    streamed = S.iter_simulate_many(sim, jobs)  # one worker: the other core is this process's
+    assert not isinstance(streamed, list)
+    streamed = list(streamed)
+    for logs in (spread, streamed):
+        assert len(logs) == 3
+        for a, b in zip(here, logs):
+            assert set(a) == set(b)
+            for key in a:
+                np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_iter_simulate_many_without_workers_simulates_here(sim, monkeypatch, capsys):
+    """No worker processes (a sandbox): the runs are simulated in this process, the same logs;
+    with one core the iterator simulates each run when it reaches it."""
+    import concurrent.futures
+
+    import lagrangian_gp.studies.iiwa_sim as S
+
+    t = np.arange(300) * 1e-3
+    q = 0.2 * np.sin(np.outer(t, np.arange(1, 8)))
+    dq = 0.2 * np.cos(np.outer(t, np.arange(1, 8))) * np.arange(1, 8)
+    ddq = -0.2 * np.sin(np.outer(t, np.arange(1, 8))) * np.arange(1, 8) ** 2
+    jobs = [((t, q, dq, ddq), {"seed": k}) for k in range(2)]
+    ref = [sim.simulate(*a, **k) for a, k in jobs]
+    monkeypatch.setattr(S, "PARALLEL_MIN_STEPS", 0)
+    monkeypatch.setattr(S.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+
+    def no_pool(*args, **kwargs):
+        raise OSError("no /dev/shm")
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", no_pool)
+    got = list(S.iter_simulate_many(sim, jobs))
+    assert "worker processes unavailable" in capsys.readouterr().out
+    monkeypatch.setattr(S.os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    calls = []
+    real = S.SimulatedIiwa.simulate
+    monkeypatch.setattr(S.SimulatedIiwa, "simulate", lambda self, *a, **k: calls.append(1) or real(self, *a, **k))
+    lazy = S.iter_simulate_many(sim, jobs)
+    assert calls == []  # nothing simulated before the iterator is read
+    first = next(lazy)
+    assert len(calls) == 1
+    for logs in (got, [first, *lazy]):
+        for a, b in zip(ref, logs):
+            for key in a:
+                np.testing.assert_array_equal(a[key], b[key], err_msg=key)

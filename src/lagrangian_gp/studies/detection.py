@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import time
 
 import jax
@@ -60,7 +61,7 @@ from ..detection import (
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import FLANGE_OFFSET, simulate_many
+from .iiwa_sim import FLANGE_OFFSET, iter_simulate_many
 
 __all__ = [
     "DetectionConfig",
@@ -240,6 +241,18 @@ def detection_logs(cfg: DetectionConfig) -> dict:
     """The simulated runs: ``calibration`` (one log), ``free`` and ``contact`` (lists); each log
     has the simulator's signals, ``tau_ext``, the ``contact`` label, its ``speed`` and, for the
     contact runs, its ``contacts``."""
+    cal, runs = _detection_runs(cfg)
+    logs = {"calibration": cal, "free": [], "contact": []}
+    for kind, L in runs:
+        logs[kind].append(L)
+    return logs
+
+
+def _detection_runs(cfg: DetectionConfig):
+    """``(calibration log, iterator of (kind, log))`` of :func:`detection_logs`, the free runs
+    first. Every run's set-up (the seeded draws) is made here, in order, and the simulations
+    start in worker processes (:func:`~lagrangian_gp.studies.iiwa_sim.iter_simulate_many`): the
+    caller works on the calibration log and the first runs while the rest are simulated."""
     cfg = cfg.sized()
     st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small))
     rate = st.cfg.rate_hz
@@ -248,7 +261,6 @@ def detection_logs(cfg: DetectionConfig) -> dict:
     cal = dict(_trim(st.logs["val"]))
     cal["contact"] = np.zeros(len(cal["t"]), dtype=int)
     cal["speed"] = 1.0
-    logs = {"calibration": cal, "free": [], "contact": []}
     runs, jobs = [], []  # every run's set-up first (the seeded draws in order), then all simulations
     for kind, n_runs, seed0 in (("free", cfg.n_free, 300), ("contact", cfg.n_contact, 600)):
         for i in range(n_runs):
@@ -259,12 +271,16 @@ def detection_logs(cfg: DetectionConfig) -> dict:
             ext, label = contact_torques(st.sim.model, t, q, contacts)
             runs.append((kind, speed, contacts, label))
             jobs.append(((t, q, dq, ddq), {"tau_ext": ext, "seed": cfg.seed + seed0 + i}))
-    for (kind, speed, contacts, label), sim_log in zip(runs, simulate_many(st.sim, jobs)):
-        L = _trim(sim_log)
-        L["contact"], L["speed"], L["contacts"] = label[: len(L["t"])], speed, contacts
-        logs[kind].append(L)
-    progress("detection", f"simulated {cfg.n_free} free and {cfg.n_contact} contact runs of {cfg.run_s:g} s", st.t0)
-    return logs
+    sims = iter_simulate_many(st.sim, jobs)
+
+    def labelled():
+        for (kind, speed, contacts, label), sim_log in zip(runs, sims):
+            L = _trim(sim_log)
+            L["contact"], L["speed"], L["contacts"] = label[: len(L["t"])], speed, contacts
+            yield kind, L
+        progress("detection", f"simulated {cfg.n_free} free and {cfg.n_contact} contact runs of {cfg.run_s:g} s", st.t0)
+
+    return cal, labelled()
 
 
 def _interp_cov(model, L, stride):
@@ -318,12 +334,12 @@ def detection_study(cfg: DetectionConfig) -> dict:
     threshold inside the scoring window (float32), plus the logs' references."""
     cfg = cfg.sized()
     st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small))
-    logs = detection_logs(cfg)
+    cal, runs = _detection_runs(cfg)  # the runs are simulated in worker processes while this one works
+    logs = {"calibration": cal, "free": [], "contact": []}
     obs = _observers(st)
     Ts = 1.0 / st.cfg.rate_hz
     common = dict(sample_time=Ts, debounce=cfg.debounce, release=cfg.release)
     # calibration: the fixed thresholds, and the per-joint scale of the adaptive ones
-    cal = logs["calibration"]
     outs, Sigma = _observe_log(st, obs, cal, cfg)
     dets = {}
     for name, o in obs.items():
@@ -341,11 +357,13 @@ def detection_study(cfg: DetectionConfig) -> dict:
     progress("detection", "calibrated the fixed thresholds on the calibration log", st.t0)
     res = {key: {"free": [], "contact": [], "calibration": None} for key in dets}
     refs = {"free": [], "contact": []}
-    # one log at a time (observing groups of logs in batched scans, run_many, was not faster here:
-    # the scans are cheap per step when Σ_τ is given; it held 0.5 GB more)
-    todo = [("calibration", cal, outs, Sigma)] + [(kind, L, None, None) for kind in ("free", "contact") for L in logs[kind]]
+    # one log at a time, each as soon as it is simulated (observing groups of logs in batched
+    # scans, run_many, was not faster here: the scans are cheap per step when Σ_τ is given; it
+    # held 0.5 GB more)
+    todo = itertools.chain([("calibration", cal, outs, Sigma)], ((kind, L, None, None) for kind, L in runs))
     for i, (kind, L, outs, Sigma) in enumerate(todo):
         if outs is None:
+            logs[kind].append(L)
             outs, Sigma = _observe_log(st, obs, L, cfg)
         w = scoring_window(L, cfg)
         for (name, thr), det in dets.items():

@@ -46,6 +46,7 @@ import dataclasses
 import functools
 import os
 import time
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -53,7 +54,7 @@ from ..data.preprocess import differentiate
 from ..robots import PinocchioRobot, chain_from_pinocchio, urdf_path
 from ..robots.pinocchio_robot import load_pinocchio_model
 
-__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
+__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
 
 FLANGE_OFFSET = 0.045  # the flange frame iiwa_link_ee: z + 0.045 m in link 7's frame
 
@@ -398,6 +399,10 @@ def _simulate_job(job):
     return _WORKER_SIM.simulate(*job[0], **job[1])
 
 
+def _n_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def simulate_many(sim: SimulatedIiwa, jobs, *, workers: int | None = None) -> list[dict]:
     """``[sim.simulate(*args, **kwargs) for args, kwargs in jobs]``, the runs spread over worker
     processes (one per core, at most ``workers``) when they total at least ``PARALLEL_MIN_STEPS``
@@ -405,18 +410,62 @@ def simulate_many(sim: SimulatedIiwa, jobs, *, workers: int | None = None) -> li
     either way; the workers rebuild the simulator from its parameters (``spawn``: safe beside
     JAX's threads in this process)."""
     jobs = [(tuple(a), dict(k)) for a, k in jobs]
-    n_cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    n = min(n_cores, len(jobs), workers or n_cores)
+    n = min(_n_cores(), len(jobs), workers or _n_cores())
     if n < 2 or sum(len(a[0]) for a, _ in jobs) < PARALLEL_MIN_STEPS:
         return [sim.simulate(*a, **k) for a, k in jobs]
+    return list(_in_workers(sim, jobs, n))
+
+
+def iter_simulate_many(sim: SimulatedIiwa, jobs, *, workers: int | None = None) -> Iterator[dict]:
+    """The logs of :func:`simulate_many` as an iterator, in the order of ``jobs``, for a caller
+    that works on each log as it arrives: the worker processes start and every run is submitted
+    when this is called, and by default there is one worker fewer than cores (the caller's
+    process keeps one; at most ``workers``). With one core, or below ``PARALLEL_MIN_STEPS``
+    samples, each run is simulated here when the iterator reaches it. The logs are the same
+    either way."""
+    jobs = [(tuple(a), dict(k)) for a, k in jobs]
+    n = min(_n_cores() - 1, len(jobs), workers or _n_cores() - 1)
+    if n < 1 or sum(len(a[0]) for a, _ in jobs) < PARALLEL_MIN_STEPS:
+        return (sim.simulate(*a, **k) for a, k in jobs)
+    return _in_workers(sim, jobs, n)
+
+
+def _in_workers(sim, jobs, n):
+    """Submit every job to ``n`` spawned workers now; iterate over the logs in job order. Without
+    worker processes (a sandbox without ``/dev/shm``), or when they fail, the runs not delivered
+    yet are simulated in this process."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
-    from concurrent.futures.process import BrokenProcessPool
 
     try:
-        with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(sim.effects, sim.kp, sim.kd, sim.payload)) as pool:
-            return list(pool.map(_simulate_job, jobs))
-    except (OSError, BrokenProcessPool) as exc:  # no worker processes here (a sandbox, no /dev/shm): simulate in this one
-        print(f"  [iiwa sim] worker processes unavailable ({type(exc).__name__}: {exc}); simulating the {len(jobs)} runs here", flush=True)
-        return [sim.simulate(*a, **k) for a, k in jobs]
+        pool = ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                   initargs=(sim.effects, sim.kp, sim.kd, sim.payload))
+        futures = [pool.submit(_simulate_job, job) for job in jobs]
+    except OSError as exc:
+        return _here(sim, jobs, exc)
+    return _collect(pool, futures, sim, jobs)
+
+
+def _here(sim, jobs, exc):
+    print(f"  [iiwa sim] worker processes unavailable ({type(exc).__name__}: {exc}); simulating the {len(jobs)} runs here", flush=True)
+    for a, k in jobs:
+        yield sim.simulate(*a, **k)
+
+
+def _collect(pool, futures, sim, jobs):
+    """The workers' logs in job order; the pool is shut down when the iterator ends or is
+    dropped. A broken pool (a worker killed) leaves the remaining runs to this process."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    done = 0
+    try:
+        for f in futures:
+            try:
+                log = f.result()
+            except (OSError, BrokenProcessPool) as exc:
+                yield from _here(sim, jobs[done:], exc)
+                return
+            done += 1
+            yield log
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
