@@ -53,3 +53,25 @@ def test_detection_reproduction_files_and_checks(result):
         arr = dict(z)
     assert arr["roc_lgp_mo_adaptive_adaptive"].shape[1] == 4 and len(arr["event_force_N"]) == m["setup"]["n_events"] >= 5
     assert (result / "detection.md").read_text() == m["setup"]["markdown"]
+
+
+def test_runs_started_ahead_are_the_same_logs():
+    """`lgp demo` starts the detection runs after its first stage; the study then takes those,
+    and they equal the runs it simulates itself. Started runs not taken are cancelled."""
+    import lagrangian_gp.studies.detection as D
+
+    cfg = DetectionConfig(small=True)
+    D.start_detection_runs(cfg)
+    D.start_detection_runs(cfg)  # once per configuration
+    assert len(D._STARTED) == 1
+    ahead = detection_logs.__wrapped__(cfg)  # not the cached logs
+    assert D._STARTED == {}
+    fresh = detection_logs(cfg)
+    for kind in ("free", "contact"):
+        assert len(ahead[kind]) == len(fresh[kind]) > 0
+        for a, b in zip(ahead[kind], fresh[kind]):
+            for key in ("t", "q", "dq", "ddq", "tau", "tau_ext", "contact"):
+                np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    D.start_detection_runs(cfg)
+    D.stop_started_runs()
+    assert D._STARTED == {}

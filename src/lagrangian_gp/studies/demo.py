@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from . import registry
+from .detection import DetectionConfig, start_detection_runs, stop_started_runs
 from .iiwa_identification import LABELS, MODELS, IiwaConfig, iiwa_study
 
 __all__ = ["run_demo", "STAGES"]
@@ -90,9 +91,14 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
     mdl_dir.mkdir(parents=True, exist_ok=True)
     n = len(STAGES) + 1
     metrics = {}
-    for k, (name, label) in enumerate(STAGES):
-        _bar(k, n, f"{name}: {label}", t0)
-        metrics[name] = registry.run(name, res_dir, small=quick, seed=seed)
+    try:
+        for k, (name, label) in enumerate(STAGES):
+            _bar(k, n, f"{name}: {label}", t0)
+            metrics[name] = registry.run(name, res_dir, small=quick, seed=seed)
+            if name == "fig9":  # the simulator exists now: the detection runs are simulated during the next stages
+                start_detection_runs(DetectionConfig(seed=seed, small=quick))
+    finally:
+        stop_started_runs()
     _bar(len(STAGES), n, "saving the fitted models and the report", t0)
     st = iiwa_study(IiwaConfig(seed=seed, small=quick))
     for fname in ("lgp.npz", "pcls.npz", "ls.npz", "segp.npz"):

@@ -69,6 +69,8 @@ __all__ = [
     "generate_contacts",
     "contact_torques",
     "detection_logs",
+    "start_detection_runs",
+    "stop_started_runs",
     "scoring_window",
     "detection_study",
     "run_detection",
@@ -248,12 +250,39 @@ def detection_logs(cfg: DetectionConfig) -> dict:
     return logs
 
 
+# runs started ahead of the study (start_detection_runs), by configuration
+_STARTED: dict = {}
+
+
+def start_detection_runs(cfg: DetectionConfig) -> None:
+    """Start the detection study's simulations now, in worker processes, for a later
+    :func:`detection_study` (or :func:`detection_logs`) with the same configuration: ``lgp demo``
+    calls it after its first stage, so that the runs are simulated while the other stages work.
+    The logs are the same as when the study starts them itself."""
+    cfg = cfg.sized()
+    if cfg not in _STARTED:
+        _STARTED[cfg] = _start_runs(cfg)
+
+
+def stop_started_runs() -> None:
+    """Cancel the simulations of :func:`start_detection_runs` not taken by a study (their worker
+    processes stop)."""
+    while _STARTED:
+        _, (_, runs) = _STARTED.popitem()
+        runs.close()
+
+
 def _detection_runs(cfg: DetectionConfig):
     """``(calibration log, iterator of (kind, log))`` of :func:`detection_logs`, the free runs
-    first. Every run's set-up (the seeded draws) is made here, in order, and the simulations
-    start in worker processes (:func:`~lagrangian_gp.studies.iiwa_sim.iter_simulate_many`): the
-    caller works on the calibration log and the first runs while the rest are simulated."""
+    first: those of :func:`start_detection_runs` when started, else started now."""
     cfg = cfg.sized()
+    return _STARTED.pop(cfg) if cfg in _STARTED else _start_runs(cfg)
+
+
+def _start_runs(cfg: DetectionConfig):
+    """Every run's set-up (the seeded draws), in order, and the simulations started in worker
+    processes (:func:`~lagrangian_gp.studies.iiwa_sim.iter_simulate_many`): the caller works on
+    the calibration log and the first runs while the rest are simulated."""
     st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small))
     rate = st.cfg.rate_hz
     rng = np.random.default_rng(cfg.seed + 7100)
@@ -274,10 +303,14 @@ def _detection_runs(cfg: DetectionConfig):
     sims = iter_simulate_many(st.sim, jobs)
 
     def labelled():
-        for (kind, speed, contacts, label), sim_log in zip(runs, sims):
-            L = _trim(sim_log)
-            L["contact"], L["speed"], L["contacts"] = label[: len(L["t"])], speed, contacts
-            yield kind, L
+        try:
+            for (kind, speed, contacts, label), sim_log in zip(runs, sims):
+                L = _trim(sim_log)
+                L["contact"], L["speed"], L["contacts"] = label[: len(L["t"])], speed, contacts
+                yield kind, L
+        finally:
+            if hasattr(sims, "close"):
+                sims.close()  # the workers stop when the runs are not all taken
         progress("detection", f"simulated {cfg.n_free} free and {cfg.n_contact} contact runs of {cfg.run_s:g} s", st.t0)
 
     return cal, labelled()
