@@ -7,6 +7,7 @@ import json
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -266,6 +267,39 @@ def test_bound_threshold_certificates(two_link_model, arm):
     for det in (pd, ContactDetector(MomentumObserver(model), BoundThreshold(0.01))):
         out = det.run(t, q, dq, tau_m)
         assert np.all(np.abs(np.asarray(out.r)) <= np.asarray(out.threshold)) and not np.any(np.asarray(out.contact))
+
+
+def test_bound_thresholds_share_one_error_bound(two_link_model, arm):
+    """A bound threshold's log values are its per-sample recursion (the generic definition); a
+    precomputed Δ along the log gives the same thresholds, and is shared only between thresholds
+    with the same constants."""
+    from lagrangian_gp.detection import AbstractThreshold
+
+    model, _ = two_link_model
+    t, q, dq, tau_m = _noisy_free_log(arm, T=300, sigma=0.05)
+    ddq = np.gradient(dq, TS, axis=0)
+    dets = [ContactDetector(MomentumObserver(model, CovarianceAdaptiveGain(measured_acceleration=True)), BoundThreshold(0.01, floor=0.05)),
+            ContactDetector(PDMomentumObserver(model, CovarianceAdaptiveGain(measured_acceleration=True)), BoundThreshold(0.01))]
+    Sigma = jnp.asarray(model.torque(q, dq, ddq).cov)
+    th0, th1 = dets[0].threshold, dets[1].threshold
+    assert th0.same_error_bound(th1) and th1.same_error_bound(th0)
+    assert th0.gamma != th1.gamma  # different observers: only Δ is shared
+    other = ContactDetector(dets[0].observer, BoundThreshold(0.01, noise=0.3)).threshold
+    assert not th0.same_error_bound(other) and not th0.same_error_bound(FixedThreshold(1.0))
+    Delta = np.asarray(th0.error_bounds(Sigma))
+    np.testing.assert_allclose(Delta, [float(th0.model_error_bound(S)) for S in Sigma], rtol=1e-13)
+    for det in dets:
+        K = jnp.asarray(det.observer.run(t, q, dq, tau_m, ddq).gain)
+        np.testing.assert_allclose(np.asarray(det.threshold.log_values(Sigma, K)),
+                                   np.asarray(AbstractThreshold.log_values(det.threshold, Sigma, K)), rtol=1e-13)
+        a = det.run(t, q, dq, tau_m, ddq, covariance=Sigma)
+        b = det.run(t, q, dq, tau_m, ddq, covariance=Sigma, error_bound=Delta)
+        for f in ("threshold", "contact", "link", "ratio"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)))
+    with pytest.raises(DataError, match="error_bound must be a finite"):
+        dets[0].run(t, q, dq, tau_m, ddq, covariance=Sigma, error_bound=Delta[:-1])
+    with pytest.raises(OptionError, match="error_bound is for a BoundThreshold"):
+        ContactDetector(dets[0].observer, FixedThreshold(1.0)).run(t, q, dq, tau_m, ddq, error_bound=Delta)
 
 
 def test_streaming_equals_run(two_link_model, arm):

@@ -512,9 +512,35 @@ class BoundThreshold(AbstractThreshold):
         lam = jnp.linalg.eigvalsh(Sigma + jnp.diag(self.noise))[-1]
         return self.beta * jnp.sqrt(jnp.maximum(lam, 0.0) + self.s_d) + self.L_d
 
+    def error_bounds(self, Sigma):
+        """Δ(x_k) along a log, (T,), from Σ_τ (T, n, n): what :meth:`log_values` takes. Bound
+        thresholds with the same constants (β, s, d and noise: one model, e.g. on several of its
+        observers) give the same Δ; :meth:`ContactDetector.run` takes it precomputed
+        (``error_bound=``) so that the eigenvalues are solved once."""
+        return jax.vmap(self.model_error_bound)(Sigma)
+
+    def same_error_bound(self, other) -> bool:
+        """Whether ``other`` (a resolved BoundThreshold) gives the same Δ(x) as this one."""
+        return (isinstance(other, BoundThreshold) and (self.beta, self.s_d, self.L_d) == (other.beta, other.s_d, other.L_d)
+                and np.array_equal(np.asarray(self.noise), np.asarray(other.noise)))
+
     def value(self, tstate, Sigma, K):
         v = self.gamma * tstate + self.c_in * self.model_error_bound(Sigma)
         return v, v + self.floor
+
+    def log_values(self, Sigma, K, error_bound=None):
+        """θ (T, n) of a whole log, as :meth:`AbstractThreshold.log_values`: the recursion
+        v_k = γ v_{k−1} + c Δ_k over Δ (:meth:`error_bounds`, or ``error_bound`` when given)."""
+        d = self.error_bounds(Sigma) if error_bound is None else error_bound
+        s0 = self.init_state()
+
+        def body(s, dk):
+            v = self.gamma * s + self.c_in * dk
+            return v, v
+
+        _, rest = jax.lax.scan(body, s0, d[1:])
+        v = jnp.concatenate([(self.gamma * s0 + self.c_in * d[0])[None], rest])
+        return v[:, None] + jnp.broadcast_to(self.floor, K.shape[1:2])[None, :]
 
     def describe(self):
         d = {"kind": "bound", "delta": self.delta, "n_points": self.n_points, "lemma": 1 if self.constants is None else 2}
@@ -759,14 +785,17 @@ class ContactDetector(eqx.Module):
         return new, DetectorOutput(out.r, theta, new.active, new.link, ratio, v)
 
     def run(self, t, q, dq, tau_m, ddq=None, *, observer_output: ObserverOutput | None = None, covariance=None,
-            terms=None) -> DetectorOutput:
+            terms=None, error_bound=None) -> DetectorOutput:
         """Process a whole log: outputs (T, …), equal to :meth:`init` at the first sample and
         :meth:`step` on the rest (the first row shows r = 0 and the threshold there).
 
         ``observer_output`` (this log's ``observer.run``), ``covariance`` (Σ_τ (T, n, n) at the
         detector's accelerations) and ``terms`` (``observer.log_terms(q, dq)``) may be passed when
-        computed already: several detectors on one log then share them. Input errors raise as in
-        the observer's ``run``.
+        computed already: several detectors on one log then share them. For a
+        :class:`BoundThreshold`, ``error_bound`` (T,) is Δ(x_k) along the log
+        (``detector.threshold.error_bounds(covariance)``), which bound detectors with the same
+        constants (:meth:`BoundThreshold.same_error_bound`) share. Input errors raise as in the
+        observer's ``run``.
         """
         obs, model, n = self.observer, self.observer.model, self.n_dof
         if self.measured_acceleration and ddq is None:
@@ -801,7 +830,16 @@ class ContactDetector(eqx.Module):
             ddq_est = np.asarray(jnp.linalg.solve(M, (jnp.asarray(arrs["tau_m"] + r_prev) - n_hat)[..., None])[..., 0])
             Sigma = np.asarray(model.torque(arrs["q"], arrs["dq"], ddq_est).cov)
         S = jnp.asarray(Sigma) if self.threshold.needs_covariance else None
-        theta = _log_thresholds(self.threshold, S, jnp.asarray(out.gain)) * self.scale[None, :]
+        if error_bound is None:
+            theta = _log_thresholds(self.threshold, S, jnp.asarray(out.gain))
+        else:
+            if not isinstance(self.threshold, BoundThreshold):
+                raise OptionError(f"error_bound is for a BoundThreshold; this detector's threshold is a {type(self.threshold).__name__}.")
+            d = np.asarray(error_bound, dtype=np.float64)
+            if d.shape != (T,) or not np.all(np.isfinite(d)):
+                raise DataError(f"error_bound must be a finite (T,) = ({T},) array of Δ(x_k); got shape {d.shape}.")
+            theta = _bound_thresholds(self.threshold, S, jnp.asarray(out.gain), jnp.asarray(d))
+        theta = theta * self.scale[None, :]
         contact, link = _decide_scan(jnp.asarray(r), theta, jnp.asarray(out.valid), self.debounce, self.release)
         ratio = jnp.max(jnp.abs(jnp.asarray(r)) / theta, axis=1)
         return DetectorOutput(out.r, theta, contact, link, ratio, out.valid)
@@ -826,6 +864,11 @@ class ContactDetector(eqx.Module):
 @eqx.filter_jit
 def _log_thresholds(threshold, Sigma, K):
     return threshold.log_values(Sigma, K)
+
+
+@eqx.filter_jit
+def _bound_thresholds(threshold, Sigma, K, error_bound):
+    return threshold.log_values(Sigma, K, error_bound)
 
 
 @eqx.filter_jit

@@ -42,6 +42,7 @@ import functools
 import itertools
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -354,6 +355,11 @@ def _observe_log(st, obs, L, cfg):
     return outs, Sigma
 
 
+@eqx.filter_jit
+def _error_bounds(threshold, Sigma):
+    return threshold.error_bounds(Sigma)
+
+
 def scoring_window(L, cfg):
     """The samples of a run that are scored: from ``cfg.startup_s`` on (after the observers'
     start-up transient)."""
@@ -399,8 +405,16 @@ def detection_study(cfg: DetectionConfig) -> dict:
             logs[kind].append(L)
             outs, Sigma = _observe_log(st, obs, L, cfg)
         w = scoring_window(L, cfg)
+        shared = []  # (threshold, Δ along the log): the bound detectors on the L-GP share one Δ
         for (name, thr), det in dets.items():
-            d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[name], covariance=Sigma)
+            kw = {}
+            if isinstance(det.threshold, BoundThreshold):
+                hit = [d for th, d in shared if th.same_error_bound(det.threshold)]
+                if not hit:
+                    hit = [np.asarray(_error_bounds(det.threshold, jnp.asarray(Sigma)))]
+                    shared.append((det.threshold, hit[0]))
+                kw["error_bound"] = hit[0]
+            d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[name], covariance=Sigma, **kw)
             item = (np.asarray(d.r)[w].astype(np.float32), np.asarray(d.threshold)[w].astype(np.float32))
             if kind == "calibration":
                 res[(name, thr)]["calibration"] = item
