@@ -152,3 +152,40 @@ def test_iter_simulate_many_without_workers_simulates_here(sim, monkeypatch, cap
         for a, b in zip(ref, logs):
             for key in a:
                 np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_simulation_stream_gives_the_same_logs(sim, monkeypatch):
+    """Runs prefetched into the open stream (one per simulator, two payloads) are the logs the
+    simulators give here; a group not prefetched is submitted when asked for; closing cancels
+    the groups not taken."""
+    import lagrangian_gp.studies.iiwa_sim as S
+
+    t = np.arange(300) * 1e-3
+    q = 0.2 * np.sin(np.outer(t, np.arange(1, 8)))
+    dq = 0.2 * np.cos(np.outer(t, np.arange(1, 8))) * np.arange(1, 8)
+    ddq = -0.2 * np.sin(np.outer(t, np.arange(1, 8))) * np.arange(1, 8) ** 2
+    sims = [S.SimulatedIiwa(payload=S.GRIPPER), sim]
+    jobs = [((t, q, dq, ddq), {"seed": 1}), ((t, q, dq, ddq), {"seed": 2, "tau_ext": np.full((300, 7), 0.2)})]
+    ref = [s.simulate(*a, **k) for s, (a, k) in zip(sims, jobs)]
+    monkeypatch.setattr(S.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+
+    def not_here(*args, **kwargs):
+        raise AssertionError("simulated in this process, not in the worker")
+
+    monkeypatch.setattr(S.SimulatedIiwa, "simulate", not_here)
+    stream = S.open_stream()
+    try:
+        assert stream.workers == 1
+        S.prefetch("a", sims, jobs)
+        S.prefetch("unused", sim, jobs[:1])
+        got = list(S.simulations("a", sims, jobs))
+        asked = list(S.simulations("b", sims[1], jobs[1:]))  # not prefetched: submitted now
+        assert "a" not in stream and "unused" in stream
+    finally:
+        S.close_stream()
+    assert S._STREAM is None and "unused" not in stream
+    for a, b in zip(ref + ref[1:], got + asked):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    with pytest.raises(ValueError, match="2 simulators for 1 jobs"):
+        S.simulate_many(sims, jobs[:1])

@@ -22,6 +22,9 @@ from pathlib import Path
 
 from . import registry
 from .detection import DetectionConfig, start_detection_runs, stop_started_runs
+from .iiwa_observers import prefetch_gripper_runs
+from .iiwa_sim import close_stream, open_stream
+from .payload import prefetch_payload_runs
 from .iiwa_identification import LABELS, MODELS, IiwaConfig, iiwa_study
 
 __all__ = ["run_demo", "STAGES"]
@@ -95,10 +98,15 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
         for k, (name, label) in enumerate(STAGES):
             _bar(k, n, f"{name}: {label}", t0)
             metrics[name] = registry.run(name, res_dir, small=quick, seed=seed)
-            if name == "fig9":  # the simulator exists now: the detection runs are simulated during the next stages
+            if name == "fig9":  # the simulator exists now: the later stages' runs are simulated in a worker meanwhile
+                open_stream()
+                cfg = IiwaConfig(seed=seed, small=quick)
+                prefetch_gripper_runs(cfg)
+                prefetch_payload_runs(cfg)
                 start_detection_runs(DetectionConfig(seed=seed, small=quick))
     finally:
         stop_started_runs()
+        close_stream()
     _bar(len(STAGES), n, "saving the fitted models and the report", t0)
     st = iiwa_study(IiwaConfig(seed=seed, small=quick))
     for fname in ("lgp.npz", "pcls.npz", "ls.npz", "segp.npz"):

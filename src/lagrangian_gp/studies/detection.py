@@ -62,7 +62,7 @@ from ..detection import (
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import FLANGE_OFFSET, iter_simulate_many
+from .iiwa_sim import FLANGE_OFFSET, simulations
 
 __all__ = [
     "DetectionConfig",
@@ -282,7 +282,7 @@ def _detection_runs(cfg: DetectionConfig):
 
 def _start_runs(cfg: DetectionConfig):
     """Every run's set-up (the seeded draws), in order, and the simulations started in worker
-    processes (:func:`~lagrangian_gp.studies.iiwa_sim.iter_simulate_many`): the caller works on
+    processes (:func:`~lagrangian_gp.studies.iiwa_sim.simulations`): the caller works on
     the calibration log and the first runs while the rest are simulated."""
     st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small))
     rate = st.cfg.rate_hz
@@ -301,7 +301,7 @@ def _start_runs(cfg: DetectionConfig):
             ext, label = contact_torques(st.sim.model, t, q, contacts)
             runs.append((kind, speed, contacts, label))
             jobs.append(((t, q, dq, ddq), {"tau_ext": ext, "seed": cfg.seed + seed0 + i}))
-    sims = iter_simulate_many(st.sim, jobs)
+    sims = simulations("detection", st.sim, jobs)
 
     def labelled():
         try:

@@ -41,9 +41,9 @@ from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObse
 from ..observers import theory as th
 from .common import progress
 from .iiwa_identification import IiwaConfig, derivative_bounds, iiwa_study
-from .iiwa_sim import GRIPPER, SimulatedIiwa
+from .iiwa_sim import GRIPPER, SimulatedIiwa, prefetch, simulations
 
-__all__ = ["observer_study", "run_table1", "run_fig11", "OBSERVERS", "table1_markdown"]
+__all__ = ["observer_study", "prefetch_gripper_runs", "run_table1", "run_fig11", "OBSERVERS", "table1_markdown"]
 
 OBSERVERS = ("nominal_mo", "param_mo", "lgp_mo_static", "lgp_pdmo_static", "lgp_mo_adaptive", "lgp_pdmo_adaptive")
 LABELS = {
@@ -65,20 +65,34 @@ PAPER_TABLE1 = {  # real iiwa, STD / RMS free, STD / RMS disturbed
 TRANSIENT_S = 0.5
 
 
+def _gripper_jobs(st):
+    """The two runs with the gripper: the excitation (for the paper's PC-LS reference) and the
+    validation motion; ``(simulator, jobs)`` of :func:`~lagrangian_gp.studies.iiwa_sim.simulations`."""
+    c = st.cfg
+    t = np.arange(int(round(c.excitation_s * c.rate_hz))) / c.rate_hz
+    tv = np.arange(int(round(c.validation_s * c.rate_hz))) / c.rate_hz
+    jobs = [((t, *st.excitation.evaluate(t)), {"seed": c.seed + 2}), ((tv, *st.validation.evaluate(tv)), {"seed": c.seed + 3})]
+    return SimulatedIiwa(payload=GRIPPER), jobs
+
+
+def prefetch_gripper_runs(cfg: IiwaConfig) -> None:
+    """Submit Table I's gripper runs to the open simulation stream (``lgp demo``)."""
+    st = iiwa_study(cfg)
+    prefetch(f"table1 {st.cfg!r}", *_gripper_jobs(st))
+
+
 @functools.lru_cache(maxsize=2)
 def observer_study(cfg: IiwaConfig) -> dict:
     st = iiwa_study(cfg)
     c = st.cfg
     t0 = time.perf_counter()
-    sim_g = SimulatedIiwa(payload=GRIPPER)
+    sim_g, jobs = _gripper_jobs(st)
+    log_exc, log_val = simulations(f"table1 {c!r}", sim_g, jobs)
     # the paper's reference: PC-LS identified with the gripper on the same excitation
-    t = np.arange(int(round(c.excitation_s * c.rate_hz))) / c.rate_hz
-    log_exc = sim_g.simulate(t, *st.excitation.evaluate(t), seed=c.seed + 2)
     edge = 100
-    idx = np.arange(edge, len(t) - edge, c.id_stride)
+    idx = np.arange(edge, len(log_exc["t"]) - edge, c.id_stride)
     pcls_g = physically_consistent_least_squares(st.vendor, *(log_exc[k][idx] for k in ("q", "dq", "ddq", "tau")))
-    tv = np.arange(int(round(c.validation_s * c.rate_hz))) / c.rate_hz
-    logs = {"free": st.logs["val"], "gripper": sim_g.simulate(tv, *st.validation.evaluate(tv), seed=c.seed + 3)}
+    logs = {"free": st.logs["val"], "gripper": log_val}
     # drop the last 0.1 s: the zero-phase filter's end transient corrupts the derived dq there
     logs = {sc: {k: (v[:-edge] if isinstance(v, np.ndarray) and v.shape[:1] == L["t"].shape else v) for k, v in L.items()} for sc, L in logs.items()}
     progress("iiwa", "simulated the gripper runs and identified PC-LS with the gripper", st.t0)

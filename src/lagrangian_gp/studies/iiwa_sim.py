@@ -54,7 +54,7 @@ from ..data.preprocess import differentiate
 from ..robots import PinocchioRobot, chain_from_pinocchio, urdf_path
 from ..robots.pinocchio_robot import load_pinocchio_model
 
-__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
+__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "SimulationStream", "open_stream", "close_stream", "prefetch", "simulations", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
 
 FLANGE_OFFSET = 0.045  # the flange frame iiwa_link_ee: z + 0.045 m in link 7's frame
 
@@ -387,36 +387,51 @@ class SimulatedIiwa:
 
 # ----------------------------------------------------------------------------- several runs
 PARALLEL_MIN_STEPS = 200_000  # below this, worker start-up (a fresh interpreter each) costs more than it saves
-_WORKER_SIM: SimulatedIiwa | None = None
+_WORKER_SIMS: dict = {}  # in a worker process: the simulators built so far, by their parameters
 
 
-def _init_worker(effects, kp, kd, payload):
-    global _WORKER_SIM
-    _WORKER_SIM = SimulatedIiwa(effects, kp=kp, kd=kd, payload=payload)
+def _params(sim: SimulatedIiwa) -> tuple:
+    """What a worker rebuilds a simulator from."""
+    return (sim.effects, sim.kp, sim.kd, sim.payload)
 
 
 def _simulate_job(job):
-    return _WORKER_SIM.simulate(*job[0], **job[1])
+    params, args, kwargs = job
+    key = repr(params)
+    if key not in _WORKER_SIMS:
+        effects, kp, kd, payload = params
+        _WORKER_SIMS[key] = SimulatedIiwa(effects, kp=kp, kd=kd, payload=payload)
+    return _WORKER_SIMS[key].simulate(*args, **kwargs)
 
 
 def _n_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
-def simulate_many(sim: SimulatedIiwa, jobs, *, workers: int | None = None) -> list[dict]:
+def _sims_for(sim, jobs) -> list:
+    """One simulator per job: ``sim`` for all, or a list of them."""
+    sims = list(sim) if isinstance(sim, (list, tuple)) else [sim] * len(jobs)
+    if len(sims) != len(jobs):
+        raise ValueError(f"{len(sims)} simulators for {len(jobs)} jobs.")
+    return sims
+
+
+def simulate_many(sim, jobs, *, workers: int | None = None) -> list[dict]:
     """``[sim.simulate(*args, **kwargs) for args, kwargs in jobs]``, the runs spread over worker
     processes (one per core, at most ``workers``) when they total at least ``PARALLEL_MIN_STEPS``
-    samples. Each run is deterministic (its noise has its own seed), so the logs are the same
-    either way; the workers rebuild the simulator from its parameters (``spawn``: safe beside
-    JAX's threads in this process)."""
+    samples. ``sim`` is one :class:`SimulatedIiwa` or a list of them, one per job. Each run is
+    deterministic (its noise has its own seed), so the logs are the same either way; the workers
+    rebuild the simulators from their parameters (``spawn``: safe beside JAX's threads in this
+    process)."""
     jobs = [(tuple(a), dict(k)) for a, k in jobs]
+    sims = _sims_for(sim, jobs)
     n = min(_n_cores(), len(jobs), workers or _n_cores())
     if n < 2 or sum(len(a[0]) for a, _ in jobs) < PARALLEL_MIN_STEPS:
-        return [sim.simulate(*a, **k) for a, k in jobs]
-    return list(_in_workers(sim, jobs, n))
+        return [s.simulate(*a, **k) for s, (a, k) in zip(sims, jobs)]
+    return list(_in_workers(_start_pool(n), sims, jobs, own_pool=True))
 
 
-def iter_simulate_many(sim: SimulatedIiwa, jobs, *, workers: int | None = None) -> Iterator[dict]:
+def iter_simulate_many(sim, jobs, *, workers: int | None = None) -> Iterator[dict]:
     """The logs of :func:`simulate_many` as an iterator, in the order of ``jobs``, for a caller
     that works on each log as it arrives: the worker processes start and every run is submitted
     when this is called, and by default there is one worker fewer than cores (the caller's
@@ -424,37 +439,48 @@ def iter_simulate_many(sim: SimulatedIiwa, jobs, *, workers: int | None = None) 
     samples, each run is simulated here when the iterator reaches it. The logs are the same
     either way."""
     jobs = [(tuple(a), dict(k)) for a, k in jobs]
+    sims = _sims_for(sim, jobs)
     n = min(_n_cores() - 1, len(jobs), workers or _n_cores() - 1)
     if n < 1 or sum(len(a[0]) for a, _ in jobs) < PARALLEL_MIN_STEPS:
-        return (sim.simulate(*a, **k) for a, k in jobs)
-    return _in_workers(sim, jobs, n)
+        return (s.simulate(*a, **k) for s, (a, k) in zip(sims, jobs))
+    return _in_workers(_start_pool(n), sims, jobs, own_pool=True)
 
 
-def _in_workers(sim, jobs, n):
-    """Submit every job to ``n`` spawned workers now; iterate over the logs in job order. Without
-    worker processes (a sandbox without ``/dev/shm``), or when they fail, the runs not delivered
-    yet are simulated in this process."""
+def _start_pool(n):
+    """A pool of ``n`` spawned workers, or the OSError that prevents one."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     try:
-        pool = ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                   initargs=(sim.effects, sim.kp, sim.kd, sim.payload))
-        futures = [pool.submit(_simulate_job, job) for job in jobs]
+        return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"))
     except OSError as exc:
-        return _here(sim, jobs, exc)
-    return _collect(pool, futures, sim, jobs)
+        return exc
 
 
-def _here(sim, jobs, exc):
+def _in_workers(pool, sims, jobs, *, own_pool: bool):
+    """Submit every job to ``pool`` now; iterate over the logs in job order. Without worker
+    processes (``pool`` is the OSError: a sandbox without ``/dev/shm``), or when they fail, the
+    runs not delivered yet are simulated in this process. ``own_pool``: shut the pool down at
+    the end (else it is a :class:`SimulationStream`'s)."""
+    if isinstance(pool, OSError):
+        return _here(sims, jobs, pool)
+    try:
+        futures = [pool.submit(_simulate_job, (_params(s), a, k)) for s, (a, k) in zip(sims, jobs)]
+    except (OSError, RuntimeError) as exc:  # RuntimeError: a pool already shut down
+        return _here(sims, jobs, exc)
+    return _collect(pool if own_pool else None, futures, sims, jobs)
+
+
+def _here(sims, jobs, exc):
     print(f"  [iiwa sim] worker processes unavailable ({type(exc).__name__}: {exc}); simulating the {len(jobs)} runs here", flush=True)
-    for a, k in jobs:
-        yield sim.simulate(*a, **k)
+    for s, (a, k) in zip(sims, jobs):
+        yield s.simulate(*a, **k)
 
 
-def _collect(pool, futures, sim, jobs):
-    """The workers' logs in job order; the pool is shut down when the iterator ends or is
-    dropped. A broken pool (a worker killed) leaves the remaining runs to this process."""
+def _collect(pool, futures, sims, jobs):
+    """The workers' logs in job order; an own pool is shut down when the iterator ends or is
+    dropped (and the runs not taken are cancelled). A broken pool (a worker killed) leaves the
+    remaining runs to this process."""
     from concurrent.futures.process import BrokenProcessPool
 
     done = 0
@@ -463,9 +489,85 @@ def _collect(pool, futures, sim, jobs):
             try:
                 log = f.result()
             except (OSError, BrokenProcessPool) as exc:
-                yield from _here(sim, jobs[done:], exc)
+                yield from _here(sims[done:], jobs[done:], exc)
                 return
             done += 1
             yield log
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        for f in futures[done:]:
+            f.cancel()
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+class SimulationStream:
+    """Worker processes (one fewer than cores) that simulate runs submitted ahead of the code that
+    uses them: :meth:`add` submits a named group of runs now, :meth:`take` returns their logs in
+    order as they arrive. ``lgp demo`` opens one after its first stage, so that the later
+    stages' runs are simulated while the stages before them work. The logs equal
+    ``sim.simulate``'s."""
+
+    def __init__(self, workers: int | None = None):
+        self.workers = max(1, min(_n_cores() - 1, workers or _n_cores() - 1))
+        self._pool = None
+        self._groups: dict = {}
+
+    def add(self, key: str, sim, jobs) -> None:
+        """Submit the runs ``jobs`` (``(args, kwargs)`` of ``sim.simulate``; ``sim`` one simulator
+        or one per job) under ``key``."""
+        jobs = [(tuple(a), dict(k)) for a, k in jobs]
+        sims = _sims_for(sim, jobs)
+        if self._pool is None:
+            self._pool = _start_pool(self.workers)
+        self._groups[key] = _in_workers(self._pool, sims, jobs, own_pool=False)
+
+    def __contains__(self, key) -> bool:
+        return key in self._groups
+
+    def take(self, key: str) -> Iterator[dict]:
+        """The logs of the runs added under ``key``, in order (each waits for its run)."""
+        return self._groups.pop(key)
+
+    def close(self) -> None:
+        """Cancel the runs not taken and stop the workers."""
+        while self._groups:
+            self._groups.popitem()[1].close()
+        if self._pool is not None and not isinstance(self._pool, OSError):
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool = None
+
+
+_STREAM: SimulationStream | None = None
+
+
+def open_stream(workers: int | None = None) -> SimulationStream:
+    """Open the module's :class:`SimulationStream` (the one :func:`prefetch` and :func:`simulations`
+    use) and return it; close it with :func:`close_stream`."""
+    global _STREAM
+    close_stream()
+    _STREAM = SimulationStream(workers)
+    return _STREAM
+
+
+def close_stream() -> None:
+    global _STREAM
+    if _STREAM is not None:
+        _STREAM.close()
+    _STREAM = None
+
+
+def prefetch(key: str, sim, jobs) -> None:
+    """Submit runs to the open stream under ``key`` for a later :func:`simulations` (nothing
+    without an open stream)."""
+    if _STREAM is not None and key not in _STREAM:
+        _STREAM.add(key, sim, jobs)
+
+
+def simulations(key: str, sim, jobs) -> Iterator[dict]:
+    """The logs of ``jobs`` in order: with an open stream, those prefetched under ``key`` (or
+    submitted to it now); else :func:`iter_simulate_many` (worker processes for large groups,
+    else here)."""
+    if _STREAM is not None:
+        prefetch(key, sim, jobs)
+        return _STREAM.take(key)
+    return iter_simulate_many(sim, jobs)

@@ -52,9 +52,9 @@ from ..payload import (
 )
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import GRIPPER, Payload, SimulatedIiwa
+from .iiwa_sim import GRIPPER, Payload, SimulatedIiwa, prefetch, simulations
 
-__all__ = ["PAYLOADS", "FRAME", "payload_study", "run_payload", "payload_markdown"]
+__all__ = ["PAYLOADS", "FRAME", "payload_study", "prefetch_payload_runs", "run_payload", "payload_markdown"]
 
 FRAME = "iiwa_link_ee"
 PAYLOADS = {
@@ -77,24 +77,37 @@ def _trim(L):
     return {k: (v[:-EDGE] if isinstance(v, np.ndarray) and v.shape[:1] == (n,) else v) for k, v in L.items()}
 
 
+def _payload_jobs(st):
+    """Per payload, the validation motion and a rest at its first pose: ``(simulators, jobs)`` of
+    :func:`~lagrangian_gp.studies.iiwa_sim.simulations`, two per payload in ``PAYLOADS`` order."""
+    c = st.cfg
+    tv = np.arange(int(round(c.validation_s * c.rate_hz))) / c.rate_hz
+    ref = st.validation.evaluate(tv)
+    tr = np.arange(int(round(REST_S * c.rate_hz))) / c.rate_hz
+    q0 = ref[0][0]
+    rest_ref = (np.broadcast_to(q0, (len(tr), 7)).copy(), np.zeros((len(tr), 7)), np.zeros((len(tr), 7)))
+    sims, jobs = [], []
+    for i, pl in enumerate(PAYLOADS.values()):
+        sim = SimulatedIiwa(payload=pl)
+        sims += [sim, sim]
+        jobs += [((tv, *ref), {"seed": c.seed + 10 + i}), ((tr, *rest_ref), {"seed": c.seed + 20 + i})]
+    return sims, jobs
+
+
+def prefetch_payload_runs(cfg: IiwaConfig) -> None:
+    """Submit the payload runs to the open simulation stream (``lgp demo``)."""
+    st = iiwa_study(cfg)
+    prefetch(f"payload {st.cfg!r}", *_payload_jobs(st))
+
+
 @functools.lru_cache(maxsize=2)
 def payload_study(cfg: IiwaConfig) -> dict:
     """Simulate the payload logs, run the observers and identify (cached per configuration)."""
     st = iiwa_study(cfg)
     c = st.cfg
     t0 = time.perf_counter()
-    tv = np.arange(int(round(c.validation_s * c.rate_hz))) / c.rate_hz
-    ref = st.validation.evaluate(tv)
-    tr = np.arange(int(round(REST_S * c.rate_hz))) / c.rate_hz
-    q0 = ref[0][0]
-    rest_ref = (np.broadcast_to(q0, (len(tr), 7)).copy(), np.zeros((len(tr), 7)), np.zeros((len(tr), 7)))
-    logs = {}
-    for i, (name, pl) in enumerate(PAYLOADS.items()):
-        sim = SimulatedIiwa(payload=pl)
-        logs[name] = {
-            "motion": _trim(sim.simulate(tv, *ref, seed=c.seed + 10 + i)),
-            "rest": _trim(sim.simulate(tr, *rest_ref, seed=c.seed + 20 + i)),
-        }
+    runs = [_trim(L) for L in simulations(f"payload {c!r}", *_payload_jobs(st))]
+    logs = {name: {"motion": runs[2 * i], "rest": runs[2 * i + 1]} for i, name in enumerate(PAYLOADS)}
     bare = _trim(st.logs["val"])
     progress("payload", f"simulated {len(PAYLOADS)} payloads ({c.validation_s:g} s motion + {REST_S:g} s rest each)", t0)
     robot = st.vendor  # kinematics only: the payload regressor needs no inertial parameters
