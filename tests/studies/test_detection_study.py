@@ -75,3 +75,34 @@ def test_runs_started_ahead_are_the_same_logs():
     D.start_detection_runs(cfg)
     D.stop_started_runs()
     assert D._STARTED == {}
+
+
+def test_logs_and_scores_in_the_worker_are_the_same(monkeypatch):
+    """With an open simulation stream the study gives logs to its worker whenever that is idle,
+    and scores half of the detectors there: the residuals, thresholds and scores are the ones
+    this process computes alone."""
+    import lagrangian_gp.studies.detection as D
+    import lagrangian_gp.studies.iiwa_sim as S
+
+    cfg = DetectionConfig(small=True)
+    here = D.detection_study.__wrapped__(cfg)
+    monkeypatch.setattr(S.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    submitted = []
+    stream = S.open_stream()
+    real_submit = stream.submit
+    monkeypatch.setattr(stream, "submit", lambda fn, *a: submitted.append(fn.__name__) or real_submit(fn, *a))
+    try:
+        spread = D.detection_study.__wrapped__(cfg)
+        keys = sorted(spread["res"])
+        s_here, s_spread = D._evaluate_all(here, keys), None
+        s_spread = D._evaluate_all(spread, keys)
+    finally:
+        S.close_stream()
+    assert "_detect_log" in submitted and "evaluate_detector" in submitted
+    for key in keys:
+        for kind in ("free", "contact"):
+            for (r1, t1), (r2, t2) in zip(here["res"][key][kind], spread["res"][key][kind]):
+                np.testing.assert_array_equal(r1, r2)
+                np.testing.assert_array_equal(t1, t2)
+        np.testing.assert_array_equal(s_here[key][1], s_spread[key][1])  # the ROC rows
+        assert json.dumps(s_here[key][0], sort_keys=True, default=str) == json.dumps(s_spread[key][0], sort_keys=True, default=str)

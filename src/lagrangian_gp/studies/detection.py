@@ -41,6 +41,7 @@ import dataclasses
 import functools
 import itertools
 import time
+from concurrent.futures.process import BrokenProcessPool
 
 import equinox as eqx
 import jax
@@ -62,7 +63,7 @@ from ..detection import (
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import FLANGE_OFFSET, simulations
+from .iiwa_sim import FLANGE_OFFSET, close_stream, n_cores, open_stream, open_stream_or_none, simulations
 
 __all__ = [
     "DetectionConfig",
@@ -339,15 +340,15 @@ def _observers(st):
     }
 
 
-def _observe_log(st, obs, L, cfg):
+def _observe_log(lgp, obs, L, cfg):
     """Every observer's output on one log, sharing the L-GP's terms and one Σ_τ."""
-    Sigma = _interp_cov(st.lgp, L, cfg.cov_stride)
+    Sigma = _interp_cov(lgp, L, cfg.cov_stride)
     args = (L["t"], L["q"], L["dq"], L["tau"], L["ddq"])
     terms = obs["lgp_mo_static"].log_terms(L["q"], L["dq"])
     outs = {}
     for name, o in obs.items():
         kw = {}
-        if o.model is st.lgp:
+        if o.model is lgp:
             kw["terms"] = terms
             if o.gain.needs_covariance:
                 kw["gains"] = jax.vmap(o.gain.matrix_from_covariance)(jnp.asarray(Sigma))
@@ -358,6 +359,29 @@ def _observe_log(st, obs, L, cfg):
 @eqx.filter_jit
 def _error_bounds(threshold, Sigma):
     return threshold.error_bounds(Sigma)
+
+
+def _detect_log(lgp, obs, dets, L, cfg, outs=None, Sigma=None) -> dict:
+    """Every detector's ``(r, θ)`` inside the scoring window of one log (float32), from the
+    observers' outputs (computed here unless given). A module-level function of its arguments
+    alone, so that a worker process can run it (the arguments are pickled together: the
+    observers' models stay the L-GP ``lgp`` itself)."""
+    if outs is None:
+        outs, Sigma = _observe_log(lgp, obs, L, cfg)
+    w = scoring_window(L, cfg)
+    shared = []  # (threshold, Δ along the log): the bound detectors on the L-GP share one Δ
+    items = {}
+    for key, det in dets.items():
+        kw = {}
+        if isinstance(det.threshold, BoundThreshold):
+            hit = [d for th, d in shared if th.same_error_bound(det.threshold)]
+            if not hit:
+                hit = [np.asarray(_error_bounds(det.threshold, jnp.asarray(Sigma)))]
+                shared.append((det.threshold, hit[0]))
+            kw["error_bound"] = hit[0]
+        d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[key[0]], covariance=Sigma, **kw)
+        items[key] = (np.asarray(d.r)[w].astype(np.float32), np.asarray(d.threshold)[w].astype(np.float32))
+    return items
 
 
 def scoring_window(L, cfg):
@@ -379,7 +403,7 @@ def detection_study(cfg: DetectionConfig) -> dict:
     Ts = 1.0 / st.cfg.rate_hz
     common = dict(sample_time=Ts, debounce=cfg.debounce, release=cfg.release)
     # calibration: the fixed thresholds, and the per-joint scale of the adaptive ones
-    outs, Sigma = _observe_log(st, obs, cal, cfg)
+    outs, Sigma = _observe_log(st.lgp, obs, cal, cfg)
     dets = {}
     for name, o in obs.items():
         lgp = o.model is st.lgp
@@ -396,33 +420,39 @@ def detection_study(cfg: DetectionConfig) -> dict:
     progress("detection", "calibrated the fixed thresholds on the calibration log", st.t0)
     res = {key: {"free": [], "contact": [], "calibration": None} for key in dets}
     refs = {"free": [], "contact": []}
-    # one log at a time, each as soon as it is simulated (observing groups of logs in batched
-    # scans, run_many, was not faster here: the scans are cheap per step when Σ_τ is given; it
-    # held 0.5 GB more)
+    # one log at a time, each as soon as it is simulated; with an open simulation stream, a log
+    # goes to its worker whenever that is idle (observing groups of logs in batched scans, run_many, was not
+    # faster here: the scans are cheap per step when Σ_τ is given; it held 0.5 GB more)
+    stream = open_stream_or_none()
     todo = itertools.chain([("calibration", cal, outs, Sigma)], ((kind, L, None, None) for kind, L in runs))
+    pending = []
+
+    def record(block):
+        while pending and (block or not hasattr(pending[0][3], "done") or pending[0][3].done()):
+            i, kind, L, items = pending.pop(0)
+            if hasattr(items, "result"):
+                try:
+                    items = items.result()
+                except (OSError, BrokenProcessPool):  # the worker failed: this log here
+                    items = _detect_log(st.lgp, obs, dets, L, cfg)
+            for key, item in items.items():
+                if kind == "calibration":
+                    res[key]["calibration"] = item
+                else:
+                    res[key][kind].append(item)
+            progress("detection", f"{kind} log {i}: {len(dets)} detectors", st.t0)
+
     for i, (kind, L, outs, Sigma) in enumerate(todo):
-        if outs is None:
-            logs[kind].append(L)
-            outs, Sigma = _observe_log(st, obs, L, cfg)
-        w = scoring_window(L, cfg)
-        shared = []  # (threshold, Δ along the log): the bound detectors on the L-GP share one Δ
-        for (name, thr), det in dets.items():
-            kw = {}
-            if isinstance(det.threshold, BoundThreshold):
-                hit = [d for th, d in shared if th.same_error_bound(det.threshold)]
-                if not hit:
-                    hit = [np.asarray(_error_bounds(det.threshold, jnp.asarray(Sigma)))]
-                    shared.append((det.threshold, hit[0]))
-                kw["error_bound"] = hit[0]
-            d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[name], covariance=Sigma, **kw)
-            item = (np.asarray(d.r)[w].astype(np.float32), np.asarray(d.threshold)[w].astype(np.float32))
-            if kind == "calibration":
-                res[(name, thr)]["calibration"] = item
-            else:
-                res[(name, thr)][kind].append(item)
+        job = None
         if kind != "calibration":
+            logs[kind].append(L)
+            w = scoring_window(L, cfg)
             refs[kind].append(reference_events(L["t"][w], contact=L["contact"][w], tau_ext=L["tau_ext"][w]))
-        progress("detection", f"{kind} log {i}: {len(dets)} detectors", st.t0)
+            if stream is not None and stream.idle():  # the worker has finished its runs and logs
+                job = stream.submit(_detect_log, st.lgp, obs, dets, {k: L[k] for k in ("t", "q", "dq", "tau", "ddq")}, cfg)
+        pending.append((i, kind, L, job if job is not None else _detect_log(st.lgp, obs, dets, L, cfg, outs, Sigma)))
+        record(block=False)
+    record(block=True)
     return {"cfg": cfg, "logs": logs, "res": res, "refs": refs, "describe": {k: d.describe() for k, d in dets.items()}, "dt": Ts}
 
 
@@ -548,6 +578,27 @@ def evaluate_detector(free, contact, cfg: DetectionConfig) -> tuple[dict, np.nda
     return m, np.asarray(rows), at0["per"]
 
 
+def _evaluate_all(study, keys) -> dict:
+    """:func:`evaluate_detector` of every detector in ``keys``. With an open simulation stream,
+    every other one is scored in its worker while this process scores the rest; the scores are
+    the same."""
+    c = study["cfg"]
+    stream = open_stream_or_none()
+    futures = {}
+    if stream is not None:
+        for key in keys[::2]:
+            f = stream.submit(evaluate_detector, *_runs(study, key), c)
+            if f is not None:
+                futures[key] = f
+    out = {key: evaluate_detector(*_runs(study, key), c) for key in keys if key not in futures}
+    for key, f in futures.items():
+        try:
+            out[key] = f.result()
+        except (OSError, BrokenProcessPool):  # the worker failed: score it here
+            out[key] = evaluate_detector(*_runs(study, key), c)
+    return out
+
+
 def threshold_tracking(free) -> dict:
     """How a state-dependent threshold follows the free-motion residual: per joint, the
     correlation of θ_j with |r_j| and θ_j's relative variation (std / mean), every 10th sample."""
@@ -611,7 +662,14 @@ def run_detection(small: bool = False, seed: int = 0):
 
     t0 = time.perf_counter()
     cfg = DetectionConfig(seed=seed, small=small)
-    study = detection_study(cfg)
+    # at full size, a worker simulates the runs and takes half of the logs and of the scoring
+    own = open_stream() if open_stream_or_none() is None and not small and n_cores() > 1 else None
+    try:
+        study = detection_study(cfg)
+        scores = _evaluate_all(study, [(name, thr) for name in OBSERVERS for thr in THRESHOLDS if (name, thr) in study["res"]])
+    finally:
+        if own is not None:
+            close_stream()
     c = study["cfg"]
     metrics, roc, arrays = {}, {}, {}
     for name in OBSERVERS:
@@ -622,7 +680,7 @@ def run_detection(small: bool = False, seed: int = 0):
                 metrics[name][thr] = {"applicable": False, "note": "no posterior covariance: the bound needs an L-GP"}
                 continue
             free, contact = _runs(study, key)
-            m, roc_rows, per = evaluate_detector(free, contact, c)
+            m, roc_rows, per = scores[key]
             cal = study["res"][key]["calibration"]
             m["calibration_alarms_1"] = len(_events(np.arange(len(cal[0])) * study["dt"], *cal, 1.0, c))
             m["threshold"] = study["describe"][key]["threshold"]

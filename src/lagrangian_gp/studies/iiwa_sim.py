@@ -404,7 +404,8 @@ def _simulate_job(job):
     return _WORKER_SIMS[key].simulate(*args, **kwargs)
 
 
-def _n_cores() -> int:
+def n_cores() -> int:
+    """The cores this process may run on."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
@@ -425,7 +426,7 @@ def simulate_many(sim, jobs, *, workers: int | None = None) -> list[dict]:
     process)."""
     jobs = [(tuple(a), dict(k)) for a, k in jobs]
     sims = _sims_for(sim, jobs)
-    n = min(_n_cores(), len(jobs), workers or _n_cores())
+    n = min(n_cores(), len(jobs), workers or n_cores())
     if n < 2 or sum(len(a[0]) for a, _ in jobs) < PARALLEL_MIN_STEPS:
         return [s.simulate(*a, **k) for s, (a, k) in zip(sims, jobs)]
     return list(_in_workers(_start_pool(n), sims, jobs, own_pool=True))
@@ -440,7 +441,7 @@ def iter_simulate_many(sim, jobs, *, workers: int | None = None) -> Iterator[dic
     either way."""
     jobs = [(tuple(a), dict(k)) for a, k in jobs]
     sims = _sims_for(sim, jobs)
-    n = min(_n_cores() - 1, len(jobs), workers or _n_cores() - 1)
+    n = min(n_cores() - 1, len(jobs), workers or n_cores() - 1)
     if n < 1 or sum(len(a[0]) for a, _ in jobs) < PARALLEL_MIN_STEPS:
         return (s.simulate(*a, **k) for s, (a, k) in zip(sims, jobs))
     return _in_workers(_start_pool(n), sims, jobs, own_pool=True)
@@ -462,13 +463,20 @@ def _in_workers(pool, sims, jobs, *, own_pool: bool):
     processes (``pool`` is the OSError: a sandbox without ``/dev/shm``), or when they fail, the
     runs not delivered yet are simulated in this process. ``own_pool``: shut the pool down at
     the end (else it is a :class:`SimulationStream`'s)."""
-    if isinstance(pool, OSError):
-        return _here(sims, jobs, pool)
-    try:
-        futures = [pool.submit(_simulate_job, (_params(s), a, k)) for s, (a, k) in zip(sims, jobs)]
-    except (OSError, RuntimeError) as exc:  # RuntimeError: a pool already shut down
-        return _here(sims, jobs, exc)
+    futures = _submit(pool, sims, jobs)
+    if not isinstance(futures, list):
+        return _here(sims, jobs, futures)
     return _collect(pool if own_pool else None, futures, sims, jobs)
+
+
+def _submit(pool, sims, jobs):
+    """The futures of the runs submitted to ``pool``, or the exception that prevented it."""
+    if isinstance(pool, OSError):
+        return pool
+    try:
+        return [pool.submit(_simulate_job, (_params(s), a, k)) for s, (a, k) in zip(sims, jobs)]
+    except (OSError, RuntimeError) as exc:  # RuntimeError: a pool already shut down
+        return exc
 
 
 def _here(sims, jobs, exc):
@@ -508,9 +516,10 @@ class SimulationStream:
     ``sim.simulate``'s."""
 
     def __init__(self, workers: int | None = None):
-        self.workers = max(1, min(_n_cores() - 1, workers or _n_cores() - 1))
+        self.workers = max(1, min(n_cores() - 1, workers or n_cores() - 1))
         self._pool = None
         self._groups: dict = {}
+        self._futures: list = []  # everything submitted, for idle()
 
     def add(self, key: str, sim, jobs) -> None:
         """Submit the runs ``jobs`` (``(args, kwargs)`` of ``sim.simulate``; ``sim`` one simulator
@@ -519,10 +528,34 @@ class SimulationStream:
         sims = _sims_for(sim, jobs)
         if self._pool is None:
             self._pool = _start_pool(self.workers)
-        self._groups[key] = _in_workers(self._pool, sims, jobs, own_pool=False)
+        futures = _submit(self._pool, sims, jobs)
+        if isinstance(futures, list):
+            self._futures += futures
+            self._groups[key] = _collect(None, futures, sims, jobs)
+        else:
+            self._groups[key] = _here(sims, jobs, futures)
+
+    def idle(self) -> bool:
+        """Whether the workers exist and have finished everything submitted so far."""
+        self._futures = [f for f in self._futures if not f.done()]
+        return self._pool is not None and not isinstance(self._pool, OSError) and not self._futures
 
     def __contains__(self, key) -> bool:
         return key in self._groups
+
+    def submit(self, fn, *args):
+        """Other picklable work for the workers (queued after the runs submitted before it): a
+        ``concurrent.futures.Future``, or ``None`` without worker processes."""
+        if self._pool is None:
+            self._pool = _start_pool(self.workers)
+        if isinstance(self._pool, OSError):
+            return None
+        try:
+            f = self._pool.submit(fn, *args)
+        except (OSError, RuntimeError):
+            return None
+        self._futures.append(f)
+        return f
 
     def take(self, key: str) -> Iterator[dict]:
         """The logs of the runs added under ``key``, in order (each waits for its run)."""
@@ -554,6 +587,11 @@ def close_stream() -> None:
     if _STREAM is not None:
         _STREAM.close()
     _STREAM = None
+
+
+def open_stream_or_none() -> SimulationStream | None:
+    """The open :class:`SimulationStream`, or ``None``."""
+    return _STREAM
 
 
 def prefetch(key: str, sim, jobs) -> None:
