@@ -41,6 +41,7 @@ import dataclasses
 import functools
 import itertools
 import time
+from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
 
 import equinox as eqx
@@ -63,7 +64,7 @@ from ..detection import (
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import FLANGE_OFFSET, close_stream, n_cores, open_stream, open_stream_or_none, simulations
+from .iiwa_sim import FLANGE_OFFSET, close_stream, current_stream, n_cores, open_stream, simulations
 
 __all__ = [
     "DetectionConfig",
@@ -421,16 +422,18 @@ def detection_study(cfg: DetectionConfig) -> dict:
     res = {key: {"free": [], "contact": [], "calibration": None} for key in dets}
     refs = {"free": [], "contact": []}
     # one log at a time, each as soon as it is simulated; with an open simulation stream, a log
-    # goes to its worker whenever that is idle (observing groups of logs in batched scans, run_many, was not
-    # faster here: the scans are cheap per step when Σ_τ is given; it held 0.5 GB more)
-    stream = open_stream_or_none()
+    # goes to its worker whenever that is idle (observing groups of logs in batched scans,
+    # run_many, was not faster here: the scans are cheap per step when Σ_τ is given; it held
+    # 0.5 GB more)
+    stream = current_stream()
     todo = itertools.chain([("calibration", cal, outs, Sigma)], ((kind, L, None, None) for kind, L in runs))
     pending = []
 
     def record(block):
-        while pending and (block or not hasattr(pending[0][3], "done") or pending[0][3].done()):
+        """Store the finished logs' items in log order (``block``: wait for the worker's)."""
+        while pending and (block or not isinstance(pending[0][3], Future) or pending[0][3].done()):
             i, kind, L, items = pending.pop(0)
-            if hasattr(items, "result"):
+            if isinstance(items, Future):
                 try:
                     items = items.result()
                 except (OSError, BrokenProcessPool):  # the worker failed: this log here
@@ -583,7 +586,7 @@ def _evaluate_all(study, keys) -> dict:
     every other one is scored in its worker while this process scores the rest; the scores are
     the same."""
     c = study["cfg"]
-    stream = open_stream_or_none()
+    stream = current_stream()
     futures = {}
     if stream is not None:
         for key in keys[::2]:
@@ -663,7 +666,7 @@ def run_detection(small: bool = False, seed: int = 0):
     t0 = time.perf_counter()
     cfg = DetectionConfig(seed=seed, small=small)
     # at full size, a worker simulates the runs and takes half of the logs and of the scoring
-    own = open_stream() if open_stream_or_none() is None and not small and n_cores() > 1 else None
+    own = open_stream() if current_stream() is None and not small and n_cores() > 1 else None
     try:
         study = detection_study(cfg)
         scores = _evaluate_all(study, [(name, thr) for name in OBSERVERS for thr in THRESHOLDS if (name, thr) in study["res"]])

@@ -54,7 +54,7 @@ from ..data.preprocess import differentiate
 from ..robots import PinocchioRobot, chain_from_pinocchio, urdf_path
 from ..robots.pinocchio_robot import load_pinocchio_model
 
-__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "SimulationStream", "open_stream", "close_stream", "prefetch", "simulations", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
+__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "SimulationStream", "open_stream", "close_stream", "prefetch", "simulations", "current_stream", "n_cores", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
 
 FLANGE_OFFSET = 0.045  # the flange frame iiwa_link_ee: z + 0.045 m in link 7's frame
 
@@ -589,8 +589,8 @@ def close_stream() -> None:
     _STREAM = None
 
 
-def open_stream_or_none() -> SimulationStream | None:
-    """The open :class:`SimulationStream`, or ``None``."""
+def current_stream() -> SimulationStream | None:
+    """The open :class:`SimulationStream` (:func:`open_stream`), or ``None``."""
     return _STREAM
 
 
