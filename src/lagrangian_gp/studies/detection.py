@@ -64,7 +64,7 @@ from ..detection import (
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import FLANGE_OFFSET, close_stream, current_stream, n_cores, open_stream, simulations
+from .iiwa_sim import FLANGE_OFFSET, close_stream, current_stream, n_cores, open_stream, simulate_many, simulations
 
 __all__ = [
     "DetectionConfig",
@@ -246,7 +246,7 @@ def detection_logs(cfg: DetectionConfig) -> dict:
     """The simulated runs: ``calibration`` (one log), ``free`` and ``contact`` (lists); each log
     has the simulator's signals, ``tau_ext``, the ``contact`` label, its ``speed`` and, for the
     contact runs, its ``contacts``."""
-    cal, runs = _detection_runs(cfg)
+    cal, runs = _detection_runs(cfg, streamed=False)
     logs = {"calibration": cal, "free": [], "contact": []}
     for kind, L in runs:
         logs[kind].append(L)
@@ -275,17 +275,19 @@ def stop_started_runs() -> None:
         runs.close()
 
 
-def _detection_runs(cfg: DetectionConfig):
+def _detection_runs(cfg: DetectionConfig, streamed: bool = True):
     """``(calibration log, iterator of (kind, log))`` of :func:`detection_logs`, the free runs
     first: those of :func:`start_detection_runs` when started, else started now."""
     cfg = cfg.sized()
-    return _STARTED.pop(cfg) if cfg in _STARTED else _start_runs(cfg)
+    return _STARTED.pop(cfg) if cfg in _STARTED else _start_runs(cfg, streamed)
 
 
-def _start_runs(cfg: DetectionConfig):
+def _start_runs(cfg: DetectionConfig, streamed: bool = True):
     """Every run's set-up (the seeded draws), in order, and the simulations started in worker
     processes (:func:`~lagrangian_gp.studies.iiwa_sim.simulations`): the caller works on
-    the calibration log and the first runs while the rest are simulated."""
+    the calibration log and the first runs while the rest are simulated. Not ``streamed`` (a
+    caller that waits for all logs) and without an open stream: on every core
+    (:func:`~lagrangian_gp.studies.iiwa_sim.simulate_many`)."""
     st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small))
     rate = st.cfg.rate_hz
     rng = np.random.default_rng(cfg.seed + 7100)
@@ -303,7 +305,10 @@ def _start_runs(cfg: DetectionConfig):
             ext, label = contact_torques(st.sim.model, t, q, contacts)
             runs.append((kind, speed, contacts, label))
             jobs.append(((t, q, dq, ddq), {"tau_ext": ext, "seed": cfg.seed + seed0 + i}))
-    sims = simulations("detection", st.sim, jobs)
+    if streamed or current_stream() is not None:
+        sims = simulations("detection", st.sim, jobs)
+    else:
+        sims = iter(simulate_many(st.sim, jobs))
 
     def labelled():
         try:
