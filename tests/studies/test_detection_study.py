@@ -85,7 +85,7 @@ def test_logs_and_scores_in_the_worker_are_the_same(monkeypatch):
     import lagrangian_gp.studies.iiwa_sim as S
 
     cfg = DetectionConfig(small=True)
-    here = D.detection_study.__wrapped__(cfg)
+    here = D.detection_study(cfg)  # one process alone (cached from the reproduction above when it ran)
     monkeypatch.setattr(S.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
     submitted = []
     stream = S.open_stream()
@@ -94,10 +94,10 @@ def test_logs_and_scores_in_the_worker_are_the_same(monkeypatch):
     try:
         spread = D.detection_study.__wrapped__(cfg)
         keys = sorted(spread["res"])
-        s_here, s_spread = D._evaluate_all(here, keys), None
         s_spread = D._evaluate_all(spread, keys)
     finally:
         S.close_stream()
+    s_here = D._evaluate_all(here, keys)  # no stream: all here
     assert "_detect_log" in submitted and "evaluate_detector" in submitted
     for key in keys:
         for kind in ("free", "contact"):
