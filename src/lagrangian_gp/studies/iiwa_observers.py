@@ -41,7 +41,7 @@ from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObse
 from ..observers import theory as th
 from .common import progress
 from .iiwa_identification import IiwaConfig, derivative_bounds, iiwa_study
-from .iiwa_sim import GRIPPER, SimulatedIiwa, prefetch, simulations
+from .iiwa_sim import GRIPPER, SimulatedIiwa, prefetch_study_runs, study_simulations
 
 __all__ = ["observer_study", "prefetch_gripper_runs", "run_table1", "run_fig11", "OBSERVERS", "table1_markdown"]
 
@@ -78,7 +78,7 @@ def _gripper_jobs(st):
 def prefetch_gripper_runs(cfg: IiwaConfig) -> None:
     """Submit Table I's gripper runs to the open simulation stream (``lgp demo``)."""
     st = iiwa_study(cfg)
-    prefetch(f"table1 {st.cfg!r}", *_gripper_jobs(st))
+    prefetch_study_runs("table1", st, *_gripper_jobs(st))
 
 
 @functools.lru_cache(maxsize=2)
@@ -87,7 +87,7 @@ def observer_study(cfg: IiwaConfig) -> dict:
     c = st.cfg
     t0 = time.perf_counter()
     sim_g, jobs = _gripper_jobs(st)
-    log_exc, log_val = simulations(f"table1 {c!r}", sim_g, jobs)
+    log_exc, log_val = study_simulations("table1", st, sim_g, jobs)
     # the paper's reference: PC-LS identified with the gripper on the same excitation
     edge = 100
     idx = np.arange(edge, len(log_exc["t"]) - edge, c.id_stride)

@@ -54,7 +54,7 @@ from ..data.preprocess import differentiate
 from ..robots import PinocchioRobot, chain_from_pinocchio, urdf_path
 from ..robots.pinocchio_robot import load_pinocchio_model
 
-__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "SimulationStream", "open_stream", "close_stream", "prefetch", "simulations", "current_stream", "n_cores", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
+__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "SimulationStream", "open_stream", "close_stream", "prefetch", "simulations", "prefetch_study_runs", "study_simulations", "current_stream", "n_cores", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
 
 FLANGE_OFFSET = 0.045  # the flange frame iiwa_link_ee: z + 0.045 m in link 7's frame
 
@@ -609,3 +609,19 @@ def simulations(key: str, sim, jobs) -> Iterator[dict]:
         prefetch(key, sim, jobs)
         return _STREAM.take(key)
     return iter_simulate_many(sim, jobs)
+
+
+def _study_key(name: str, st) -> str:
+    return f"{name} {st.cfg!r}"
+
+
+def prefetch_study_runs(name: str, st, sim, jobs) -> None:
+    """:func:`prefetch` of a study's runs, keyed by ``name`` and the configuration of ``st`` (an
+    :func:`~lagrangian_gp.studies.iiwa_identification.iiwa_study`), as :func:`study_simulations`
+    takes them."""
+    prefetch(_study_key(name, st), sim, jobs)
+
+
+def study_simulations(name: str, st, sim, jobs) -> Iterator[dict]:
+    """:func:`simulations` of a study's runs (those of :func:`prefetch_study_runs` when prefetched)."""
+    return simulations(_study_key(name, st), sim, jobs)

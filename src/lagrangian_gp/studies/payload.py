@@ -52,7 +52,7 @@ from ..payload import (
 )
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import GRIPPER, Payload, SimulatedIiwa, prefetch, simulations
+from .iiwa_sim import GRIPPER, Payload, SimulatedIiwa, prefetch_study_runs, study_simulations
 
 __all__ = ["PAYLOADS", "FRAME", "payload_study", "prefetch_payload_runs", "run_payload", "payload_markdown"]
 
@@ -97,7 +97,7 @@ def _payload_jobs(st):
 def prefetch_payload_runs(cfg: IiwaConfig) -> None:
     """Submit the payload runs to the open simulation stream (``lgp demo``)."""
     st = iiwa_study(cfg)
-    prefetch(f"payload {st.cfg!r}", *_payload_jobs(st))
+    prefetch_study_runs("payload", st, *_payload_jobs(st))
 
 
 @functools.lru_cache(maxsize=2)
@@ -106,7 +106,7 @@ def payload_study(cfg: IiwaConfig) -> dict:
     st = iiwa_study(cfg)
     c = st.cfg
     t0 = time.perf_counter()
-    runs = [_trim(L) for L in simulations(f"payload {c!r}", *_payload_jobs(st))]
+    runs = [_trim(L) for L in study_simulations("payload", st, *_payload_jobs(st))]
     logs = {name: {"motion": runs[2 * i], "rest": runs[2 * i + 1]} for i, name in enumerate(PAYLOADS)}
     bare = _trim(st.logs["val"])
     progress("payload", f"simulated {len(PAYLOADS)} payloads ({c.validation_s:g} s motion + {REST_S:g} s rest each)", t0)
