@@ -73,6 +73,7 @@ def test_objective_gradient_matches_finite_differences(method):
     n = cfg.n_dof
     u0 = pack(hp, specs)
 
+    @jax.jit  # one compile for every evaluation check_grads makes (eager: about 4x slower)
     def f(u):
         return objective(u, cfg, specs, method, None, X, tau, 0.05 * jnp.eye(n), 0.01 * jnp.eye(n), 1e-8, validation)
 

@@ -285,8 +285,8 @@ def _detect(args) -> int:
 
 
 EPILOG_DEMO = """examples:
-  lgp demo                 # full study, payload and contact detection included (about 6 min on 2 cores, cache warm), report in demo/
-  lgp demo --quick         # reduced sizes (a few minutes)
+  lgp demo                 # full study, payload and contact detection included (about 3 min on 2 cores), report in demo/
+  lgp demo --quick         # reduced sizes (under a minute)
   lgp demo --out my_demo   # another folder
 
 writes DIR/report.md (tables + figures), DIR/demo.json, DIR/results/*.{json,png,npz} and the
@@ -419,7 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     raw = argparse.RawDescriptionHelpFormatter
     d = sub.add_parser("demo", help="the main job: the simulated-iiwa study end to end, as a report", epilog=EPILOG_DEMO, formatter_class=raw)
-    d.add_argument("--quick", action="store_true", help="reduced problem sizes (under 2 minutes)")
+    d.add_argument("--quick", action="store_true", help="reduced problem sizes (under a minute on 2 cores)")
     d.add_argument("--out", default="demo", help="report folder (default demo)")
     d.add_argument("--seed", type=_NONNEG_INT, default=0, help="random seed (default 0)")
     d.set_defaults(func=_demo)

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import as_data, as_noise
+from ._compile import FAST_COMPILE_CPU, jit_with_options
 from .errors import DataError, OptionError
 from .kernels import KernelConfig, param_specs
 from .optimize import lbfgs, pack, unpack
@@ -82,8 +83,13 @@ def _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise
 
 # One compiled value-and-gradient per (kernel structure, method, data shapes): repeated fits,
 # restarts and CLI calls on data of the same size reuse it. The factorisation comes out as an
-# auxiliary output, with no gradient.
-_exact_value_and_grad = eqx.filter_jit(jax.value_and_grad(_objective_and_factor, has_aux=True))
+# auxiliary output, with no gradient. Up to FAST_COMPILE_MAX_OBSERVATIONS training observations
+# it is compiled with FAST_COMPILE_CPU (:mod:`lagrangian_gp._compile`): there the compile is most
+# of a fit, and it is shorter for slightly slower evaluations; above, the evaluations dominate.
+_vg = jax.value_and_grad(_objective_and_factor, has_aux=True)
+_exact_value_and_grad = eqx.filter_jit(_vg)
+_exact_value_and_grad_fast_compile = jit_with_options(_vg, FAST_COMPILE_CPU)
+FAST_COMPILE_MAX_OBSERVATIONS = 1200
 
 
 class _KeepFactor:
@@ -93,9 +99,12 @@ class _KeepFactor:
 
     def __init__(self, args):
         self.args, self.best, self.best_x, self.factor = args, np.inf, None, None
+        q = args[4][0]  # (cfg, specs, method, prior, X, ...): the training q, (D, n)
+        small = q.shape[0] * q.shape[1] <= FAST_COMPILE_MAX_OBSERVATIONS
+        self.value_and_grad = _exact_value_and_grad_fast_compile if small else _exact_value_and_grad
 
     def __call__(self, u):
-        (v, factor), g = _exact_value_and_grad(u, *self.args)
+        (v, factor), g = self.value_and_grad(u, *self.args)
         fv = float(v)
         if np.isfinite(fv) and fv < self.best:
             self.best, self.best_x, self.factor = fv, np.asarray(u, dtype=np.float64).copy(), factor
@@ -105,7 +114,7 @@ class _KeepFactor:
         """The kept factorisation if it belongs to ``x``, else a new evaluation's."""
         if self.best_x is not None and np.array_equal(self.best_x, np.asarray(x, dtype=np.float64)):
             return self.factor
-        return _exact_value_and_grad(jnp.asarray(x), *self.args)[0][1]
+        return self.value_and_grad(jnp.asarray(x), *self.args)[0][1]
 
 
 @eqx.filter_jit

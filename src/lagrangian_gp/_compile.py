@@ -1,0 +1,68 @@
+# SPDX-License-Identifier: MIT
+"""``filter_jit`` with XLA compiler options for one function, and the options the package uses.
+
+XLA:CPU compiles the exact fit's value-and-gradient (:mod:`lagrangian_gp.fitting`) markedly
+faster with its older loop-fusion emitters (``xla_cpu_use_fusion_emitters=False``), for slightly
+slower evaluations: a net gain for a program evaluated a few dozen times, a loss for the long
+observer scans. So the option is set on that one function, not through ``XLA_FLAGS`` for the
+process; ``docs/benchmarks.md`` ("Fit speed") has the measurements.
+
+An option this jaxlib does not know (an older or newer XLA) is dropped at the first call: the
+function is then compiled with XLA's defaults, with the same results.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+
+__all__ = ["FAST_COMPILE_CPU", "jit_with_options"]
+
+FAST_COMPILE_CPU = {"xla_cpu_use_fusion_emitters": False}
+"""Compiler options for large programs evaluated a few dozen times (the fit objectives)."""
+
+
+class _Static:
+    """The non-array part of the arguments, hashable by identity of its tree structure and
+    leaves (what ``eqx.filter_jit`` keys its compiled programs on)."""
+
+    __slots__ = ("tree", "_key")
+
+    def __init__(self, tree):
+        leaves, treedef = jax.tree.flatten(tree, is_leaf=lambda x: x is None)
+        self.tree, self._key = tree, (treedef, tuple(leaves))
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, _Static) and self._key == other._key
+
+
+def jit_with_options(fun, compiler_options: dict):
+    """Like ``eqx.filter_jit(fun)`` (arrays traced, everything else static), compiled with
+    ``compiler_options``; without them if this XLA rejects one."""
+
+    def call(dyn, static):
+        return fun(*eqx.combine(dyn, static.tree))
+
+    plain = jax.jit(call, static_argnums=1)
+    try:
+        tuned = jax.jit(call, static_argnums=1, compiler_options=dict(compiler_options))
+    except TypeError:  # a JAX without per-function compiler options
+        tuned = None
+    state = {"jit": tuned or plain}
+
+    def wrapped(*args):
+        dyn, static = eqx.partition(args, eqx.is_array)
+        static = _Static(static)
+        try:
+            return state["jit"](dyn, static)
+        except Exception as exc:  # noqa: BLE001 - only XLA's unknown-option error is handled
+            if state["jit"] is plain or "compile option" not in str(exc):
+                raise
+            state["jit"] = plain  # this XLA does not know an option: its defaults from now on
+            return plain(dyn, static)
+
+    wrapped.__wrapped__ = fun
+    return wrapped
