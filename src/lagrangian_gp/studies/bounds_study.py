@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -177,17 +178,20 @@ def run_bounds_two_link(small: bool = False, seed: int = 0):
     return metrics, {"bounds-two-link_errors": fig}, arrays
 
 
+@eqx.filter_jit
+def _joint_posterior(model, Xs):
+    """Joint posterior mean (S n,) and covariance (S n, S n) of the latent torque at the states
+    Xs: one compiled program per set size (eagerly, every operation compiles on its own)."""
+    hp, cfg = model.hyperparameters, model.cfg
+    C = cross_observations(hp, cfg, Xs, (model.q, model.dq, model.ddq))
+    Bm = C @ model.chol_inv.T
+    return C @ model.alpha, cross_gram(hp, cfg, Xs, Xs) - Bm @ Bm.T
+
+
 def sample_posterior(model, Xs, n_draws, rng):
     """Joint posterior draws of the latent torque at the states Xs = (q, dq, ddq), (draws, S, n)."""
-    hp, cfg = model.hyperparameters, model.cfg
-    X = (model.q, model.dq, model.ddq)
-    Xs = tuple(jnp.asarray(a) for a in Xs)
-    Kss = cross_gram(hp, cfg, Xs, Xs)
-    C = cross_observations(hp, cfg, Xs, X)
-    Bm = C @ model.chol_inv.T
-    cov = np.asarray(Kss - Bm @ Bm.T)
+    mean, cov = (np.asarray(a) for a in _joint_posterior(model, tuple(jnp.asarray(a) for a in Xs)))
     cov = 0.5 * (cov + cov.T)
-    mean = np.asarray(C @ model.alpha)
     w, V = np.linalg.eigh(cov)
     Lc = V * np.sqrt(np.maximum(w, 0.0))
     z = rng.standard_normal((n_draws, len(w)))
