@@ -19,12 +19,12 @@ import jax
 __all__ = ["FAST_COMPILE_CPU", "jit_with_options"]
 
 FAST_COMPILE_CPU = {"xla_cpu_use_fusion_emitters": False}
-"""Compiler options for large programs evaluated a few dozen times (the fit objectives)."""
+"""Compiler options for a large program evaluated a few dozen times (the exact fit's objective)."""
 
 
 class _Static:
-    """The non-array part of the arguments, hashable by identity of its tree structure and
-    leaves (what ``eqx.filter_jit`` keys its compiled programs on)."""
+    """The non-array part of the arguments as a ``jax.jit`` static argument: equal and hashed
+    by its tree structure and leaves (what ``eqx.filter_jit`` keys its compiled programs on)."""
 
     __slots__ = ("tree", "_key")
 
