@@ -38,6 +38,15 @@ def _release_compiled_programs():
     return_freed_memory()
 
 
+@pytest.fixture(autouse=True)
+def _bound_resident_memory():
+    """After each test: the same release above 2.4 GB, so that one heavy module (test_detection
+    grows by 1.3 GB) does not carry the process past the suite's 3 GB target before its end."""
+    yield
+    if release_compiled_programs(fraction=0.9, max_resident_gb=2.4):
+        return_freed_memory()
+
+
 def two_link_data(rng, D, *, sigma_tau=0.0, sigma_ddq=0.0, qlim=1.0):
     robot = TwoLinkArm()
     q = rng.uniform(-qlim, qlim, (D, 2))
