@@ -40,10 +40,11 @@ def _release_compiled_programs():
 
 @pytest.fixture(autouse=True)
 def _bound_resident_memory():
-    """After each test: the same release above 2.4 GB, so that one heavy module (test_detection
-    grows by 1.3 GB) does not carry the process past the suite's 3 GB target before its end."""
+    """After each test: the same release above 2.6 GB, so that one heavy module (test_detection
+    grows by 1.3 GB) does not carry the process past the suite's 3 GB target before its end
+    (high enough not to fire in the other modules, which would then recompile shared programs)."""
     yield
-    if release_compiled_programs(fraction=0.9, max_resident_gb=2.4):
+    if release_compiled_programs(fraction=0.9, max_resident_gb=2.6):
         return_freed_memory()
 
 
