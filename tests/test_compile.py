@@ -32,6 +32,7 @@ def test_an_unknown_option_falls_back_to_the_defaults():
     g = jit_with_options(lambda x: 2.0 * x, {"xla_cpu_option_that_does_not_exist": True})
     np.testing.assert_array_equal(g(jnp.ones(3)), 2.0 * np.ones(3))
     np.testing.assert_array_equal(g(jnp.arange(3.0)), 2.0 * np.arange(3.0))  # and stays there
+    assert not g.options_in_use()
 
 
 def test_other_errors_are_not_swallowed():
@@ -58,6 +59,8 @@ def test_the_exact_fit_objective_is_the_filter_jit_one():
     (v, (L, a, ratio)), g = vg.value_and_grad(*args)
     (v0, (L0, a0, _)), g0 = fitting._exact_value_and_grad(*args)
     assert np.isfinite(float(v)) and float(ratio) > 0
+    if tuple(int(p) for p in jax.__version__.split(".")[:2]) >= (0, 10):  # the JAX it was measured on
+        assert vg.value_and_grad.options_in_use(), "this XLA rejected FAST_COMPILE_CPU: the fit compiles with its defaults"
     np.testing.assert_allclose(v, v0, rtol=1e-12)
     np.testing.assert_allclose(g, g0, rtol=1e-9, atol=1e-12 * float(np.abs(g0).max()))
     np.testing.assert_allclose(a, a0, rtol=1e-9, atol=1e-12 * float(np.abs(a0).max()))

@@ -65,4 +65,5 @@ def jit_with_options(fun, compiler_options: dict):
             return plain(dyn, static)
 
     wrapped.__wrapped__ = fun
+    wrapped.options_in_use = lambda: state["jit"] is not plain  # False once this XLA rejected one
     return wrapped

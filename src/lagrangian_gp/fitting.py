@@ -99,8 +99,8 @@ class _KeepFactor:
 
     def __init__(self, args):
         self.args, self.best, self.best_x, self.factor = args, np.inf, None, None
-        q = args[4][0]  # (cfg, specs, method, prior, X, ...): the training q, (D, n)
-        small = q.shape[0] * q.shape[1] <= FAST_COMPILE_MAX_OBSERVATIONS
+        _cfg, _specs, _method, _prior, (q, *_), *_ = args
+        small = q.size <= FAST_COMPILE_MAX_OBSERVATIONS  # D n torque observations
         self.value_and_grad = _exact_value_and_grad_fast_compile if small else _exact_value_and_grad
 
     def __call__(self, u):

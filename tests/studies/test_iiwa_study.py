@@ -189,3 +189,21 @@ def test_simulation_stream_gives_the_same_logs(sim, monkeypatch):
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     with pytest.raises(ValueError, match="2 simulators for 1 jobs"):
         S.simulate_many(sims, jobs[:1])
+
+
+def test_result_or_here_falls_back_to_this_process():
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    from lagrangian_gp.studies.iiwa_sim import result_or_here
+
+    done, broken = Future(), Future()
+    done.set_result("worker")
+    broken.set_exception(BrokenProcessPool("killed"))
+    assert result_or_here(done, lambda: "here") == "worker"
+    assert result_or_here(broken, lambda x: f"here {x}", 1) == "here 1"
+    assert result_or_here(None, lambda: "here") == "here"  # no worker processes
+    failed = Future()
+    failed.set_exception(ValueError("a bug in the work itself"))
+    with pytest.raises(ValueError):  # not hidden by a rerun
+        result_or_here(failed, lambda: "here")

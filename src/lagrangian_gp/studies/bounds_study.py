@@ -184,7 +184,7 @@ def _joint_posterior(model, Xs):
     Xs: one compiled program per set size (eagerly, every operation compiles on its own)."""
     hp, cfg = model.hyperparameters, model.cfg
     C = cross_observations(hp, cfg, Xs, (model.q, model.dq, model.ddq))
-    Bm = C @ model.chol_inv.T
+    Bm = model.whiten(C)  # C L⁻ᵀ
     return C @ model.alpha, cross_gram(hp, cfg, Xs, Xs) - Bm @ Bm.T
 
 

@@ -42,7 +42,6 @@ import functools
 import itertools
 import time
 from concurrent.futures import Future
-from concurrent.futures.process import BrokenProcessPool
 
 import equinox as eqx
 import jax
@@ -64,7 +63,7 @@ from ..detection import (
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import FLANGE_OFFSET, close_stream, current_stream, n_cores, open_stream, simulate_many, simulations
+from .iiwa_sim import FLANGE_OFFSET, close_stream, current_stream, n_cores, open_stream, result_or_here, simulations
 
 __all__ = [
     "DetectionConfig",
@@ -305,10 +304,7 @@ def _start_runs(cfg: DetectionConfig, streamed: bool = True):
             ext, label = contact_torques(st.sim.model, t, q, contacts)
             runs.append((kind, speed, contacts, label))
             jobs.append(((t, q, dq, ddq), {"tau_ext": ext, "seed": cfg.seed + seed0 + i}))
-    if streamed or current_stream() is not None:
-        sims = simulations("detection", st.sim, jobs)
-    else:
-        sims = iter(simulate_many(st.sim, jobs))
+    sims = simulations("detection", st.sim, jobs, all_cores=not streamed)
 
     def labelled():
         try:
@@ -438,11 +434,8 @@ def detection_study(cfg: DetectionConfig) -> dict:
         """Store the finished logs' items in log order (``block``: wait for the worker's)."""
         while pending and (block or not isinstance(pending[0][3], Future) or pending[0][3].done()):
             i, kind, L, items = pending.pop(0)
-            if isinstance(items, Future):
-                try:
-                    items = items.result()
-                except (OSError, BrokenProcessPool):  # the worker failed: this log here
-                    items = _detect_log(st.lgp, obs, dets, L, cfg)
+            if isinstance(items, Future):  # the worker's (this process's if it failed)
+                items = result_or_here(items, _detect_log, st.lgp, obs, dets, L, cfg)
             for key, item in items.items():
                 if kind == "calibration":
                     res[key]["calibration"] = item
@@ -592,18 +585,11 @@ def _evaluate_all(study, keys) -> dict:
     the same."""
     c = study["cfg"]
     stream = current_stream()
-    futures = {}
-    if stream is not None:
-        for key in keys[::2]:
-            f = stream.submit(evaluate_detector, *_runs(study, key), c)
-            if f is not None:
-                futures[key] = f
+    futures = {key: stream.submit(evaluate_detector, *_runs(study, key), c) for key in keys[::2]} if stream else {}
+    futures = {key: f for key, f in futures.items() if f is not None}  # None: no worker processes
     out = {key: evaluate_detector(*_runs(study, key), c) for key in keys if key not in futures}
-    for key, f in futures.items():
-        try:
-            out[key] = f.result()
-        except (OSError, BrokenProcessPool):  # the worker failed: score it here
-            out[key] = evaluate_detector(*_runs(study, key), c)
+    for key, f in futures.items():  # a failed worker's are scored here
+        out[key] = result_or_here(f, evaluate_detector, *_runs(study, key), c)
     return out
 
 

@@ -54,7 +54,7 @@ from ..data.preprocess import differentiate
 from ..robots import PinocchioRobot, chain_from_pinocchio, urdf_path
 from ..robots.pinocchio_robot import load_pinocchio_model
 
-__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "SimulationStream", "open_stream", "close_stream", "prefetch", "simulations", "prefetch_study_runs", "study_simulations", "current_stream", "n_cores", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
+__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "SimulationStream", "open_stream", "close_stream", "prefetch", "simulations", "prefetch_study_runs", "study_simulations", "current_stream", "n_cores", "result_or_here", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
 
 FLANGE_OFFSET = 0.045  # the flange frame iiwa_link_ee: z + 0.045 m in link 7's frame
 
@@ -526,14 +526,18 @@ class SimulationStream:
         or one per job) under ``key``."""
         jobs = [(tuple(a), dict(k)) for a, k in jobs]
         sims = _sims_for(sim, jobs)
-        if self._pool is None:
-            self._pool = _start_pool(self.workers)
-        futures = _submit(self._pool, sims, jobs)
+        futures = _submit(self._started_pool(), sims, jobs)
         if isinstance(futures, list):
             self._futures += futures
             self._groups[key] = _collect(None, futures, sims, jobs)
         else:
             self._groups[key] = _here(sims, jobs, futures)
+
+    def _started_pool(self):
+        """The worker pool, started on first use (or the OSError that prevented it)."""
+        if self._pool is None:
+            self._pool = _start_pool(self.workers)
+        return self._pool
 
     def idle(self) -> bool:
         """Whether the workers exist and have finished everything submitted so far."""
@@ -545,13 +549,13 @@ class SimulationStream:
 
     def submit(self, fn, *args):
         """Other picklable work for the workers (queued after the runs submitted before it): a
-        ``concurrent.futures.Future``, or ``None`` without worker processes."""
-        if self._pool is None:
-            self._pool = _start_pool(self.workers)
-        if isinstance(self._pool, OSError):
+        ``concurrent.futures.Future``, or ``None`` without worker processes (take its result
+        with :func:`result_or_here`)."""
+        pool = self._started_pool()
+        if isinstance(pool, OSError):
             return None
         try:
-            f = self._pool.submit(fn, *args)
+            f = pool.submit(fn, *args)
         except (OSError, RuntimeError):
             return None
         self._futures.append(f)
@@ -601,14 +605,29 @@ def prefetch(key: str, sim, jobs) -> None:
         _STREAM.add(key, sim, jobs)
 
 
-def simulations(key: str, sim, jobs) -> Iterator[dict]:
+def simulations(key: str, sim, jobs, *, all_cores: bool = False) -> Iterator[dict]:
     """The logs of ``jobs`` in order: with an open stream, those prefetched under ``key`` (or
     submitted to it now); else :func:`iter_simulate_many` (worker processes for large groups,
-    else here)."""
+    else here), or with ``all_cores`` (a caller that waits for every log) :func:`simulate_many`
+    on every core."""
     if _STREAM is not None:
         prefetch(key, sim, jobs)
         return _STREAM.take(key)
-    return iter_simulate_many(sim, jobs)
+    return iter(simulate_many(sim, jobs)) if all_cores else iter_simulate_many(sim, jobs)
+
+
+def result_or_here(future, fn, *args):
+    """``future.result()`` of work given to a :meth:`SimulationStream.submit` as ``fn(*args)``;
+    ``fn(*args)`` in this process when the worker failed (or there was no worker: ``future``
+    ``None``)."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    if future is not None:
+        try:
+            return future.result()
+        except (OSError, BrokenProcessPool):
+            pass
+    return fn(*args)
 
 
 def _study_key(name: str, st) -> str:
