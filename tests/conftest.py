@@ -5,9 +5,47 @@ cost of this suite, so every test that needs a fitted L-GP reuses one of these."
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
-# reproductions inside the suite drop JAX's caches above 1.5 GB (the CLI's default is 2 GB): the
-# suite's peak is inside test_reproduce_two_link's six reproductions in one call
-os.environ.setdefault("LAGRANGIAN_GP_RELEASE_GB", "1.5")
+# The suite's memory budget, 2.6 GB summed over its processes (target 3 GB), is shared by the
+# pytest-xdist workers (the README's command runs two). Each worker drops JAX's caches when it
+# holds more than its share after a test, and above 0.75 of that after a module; the
+# reproductions it runs drop them above the module limit (the CLI's default is 2 GB).
+SUITE_BUDGET_GB = 2.6
+_WORKERS = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+TEST_LIMIT_GB = SUITE_BUDGET_GB / _WORKERS
+MODULE_LIMIT_GB = min(1.5, 0.75 * TEST_LIMIT_GB)
+os.environ.setdefault("LAGRANGIAN_GP_RELEASE_GB", f"{MODULE_LIMIT_GB:.2f}")
+# The suite compiles as on a fresh machine: its own, empty JAX compilation cache for this run
+# (shared by its processes: the xdist workers and the CLI subprocesses inherit the variable),
+# removed at the end. LAGRANGIAN_GP_CACHE_DIR set before pytest starts wins (``default``: the
+# user's cache, for a faster inner loop; ``off``: no persistent cache).
+_OWN_CACHE = None
+if "LAGRANGIAN_GP_CACHE_DIR" not in os.environ:
+    import tempfile
+
+    _OWN_CACHE = tempfile.mkdtemp(prefix="lagrangian-gp-test-cache-")
+    os.environ["LAGRANGIAN_GP_CACHE_DIR"] = _OWN_CACHE
+
+# XLA:CPU compiles this suite's many small programs about a fifth faster with its older
+# loop-fusion emitters (the suite is compile-bound; docs/benchmarks.md, "Test suite"). The
+# library itself sets the option only on the exact fit's objective (lagrangian_gp._compile),
+# and test_compile compares that program with XLA's default code generation. A jaxlib that no
+# longer knows the flag would abort at start-up, so it is probed once, in a subprocess.
+SUITE_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _with_suite_flag(flags: str) -> str:
+    if "xla_cpu_use_fusion_emitters" in flags:
+        return flags
+    import subprocess
+    import sys
+
+    probe = [sys.executable, "-c", "import jax.numpy as jnp; jnp.ones(2).block_until_ready()"]
+    env = dict(os.environ, XLA_FLAGS=f"{flags} {SUITE_XLA_FLAG}".strip(), JAX_PLATFORMS="cpu")
+    ok = subprocess.run(probe, env=env, capture_output=True, timeout=120).returncode == 0
+    return env["XLA_FLAGS"] if ok else flags
+
+
+os.environ["XLA_FLAGS"] = _with_suite_flag(os.environ.get("XLA_FLAGS", ""))
 
 import jax  # noqa: E402
 
@@ -34,7 +72,7 @@ def _release_compiled_programs():
     memory alive; the suite's peak target is 3 GB), and return freed heap memory to the system
     (glibc keeps it otherwise: the suite's resident memory would stay at every module's peak)."""
     yield
-    release_compiled_programs(max_resident_gb=1.5)
+    release_compiled_programs(max_resident_gb=MODULE_LIMIT_GB)
     return_freed_memory()
 
 
@@ -44,7 +82,7 @@ def _bound_resident_memory():
     grows by 1.3 GB) does not carry the process past the suite's 3 GB target before its end
     (high enough not to fire in the other modules, which would then recompile shared programs)."""
     yield
-    if release_compiled_programs(fraction=0.9, max_resident_gb=2.6):
+    if release_compiled_programs(fraction=0.9, max_resident_gb=TEST_LIMIT_GB):
         return_freed_memory()
 
 
@@ -105,3 +143,11 @@ if os.environ.get("LGP_RSS_LOG"):  # diagnostics: peak and current memory after 
         peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         with open(os.environ["LGP_RSS_LOG"], "a") as fh:
             fh.write(f"{request.node.nodeid}\t{rss_kb}\t{peak_kb}\n")
+
+
+def pytest_unconfigure(config):
+    """Remove the run's own compilation cache (only the process that made it does)."""
+    if _OWN_CACHE is not None:
+        import shutil
+
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)

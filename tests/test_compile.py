@@ -57,7 +57,10 @@ def test_the_exact_fit_objective_is_the_filter_jit_one():
     vg = fitting._KeepFactor(args[1:])
     assert vg.value_and_grad is fitting._exact_value_and_grad_fast_compile  # 6 observations
     (v, (L, a, ratio)), g = vg.value_and_grad(*args)
-    (v0, (L0, a0, _)), g0 = fitting._exact_value_and_grad(*args)
+    # the reference: XLA's default code generation, whatever XLA_FLAGS the suite runs with
+    default_codegen = jit_with_options(fitting._vg, {"xla_cpu_use_fusion_emitters": True})
+    (v0, (L0, a0, _)), g0 = default_codegen(*args)
+    assert default_codegen.options_in_use()
     assert np.isfinite(float(v)) and float(ratio) > 0
     if tuple(int(p) for p in jax.__version__.split(".")[:2]) >= (0, 10):  # the JAX it was measured on
         assert vg.value_and_grad.options_in_use(), "this XLA rejected FAST_COMPILE_CPU: the fit compiles with its defaults"

@@ -10,6 +10,10 @@ import pytest
 from lagrangian_gp.cli import main
 
 
+# one xdist worker runs every module on the small iiwa study: they share its cached fit
+pytestmark = pytest.mark.xdist_group("iiwa_study")
+
+
 @pytest.mark.slow
 def test_fig12_small(tmp_path, capsys):
     assert main(["reproduce", "fig12", "--small", "--out", str(tmp_path)]) == 0

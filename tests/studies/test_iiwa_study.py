@@ -15,6 +15,10 @@ from lagrangian_gp.studies.iiwa_sim import (
 )
 
 
+# one xdist worker runs every module on the small iiwa study: they share its cached fit
+pytestmark = pytest.mark.xdist_group("iiwa_study")
+
+
 @pytest.fixture(scope="session")
 def study():
     """The small iiwa study (shared with the CLI and demo tests through iiwa_study's cache)."""

@@ -11,7 +11,8 @@ import pytest
 from lagrangian_gp.cli import main
 from lagrangian_gp.studies.payload import MODELS, PAYLOADS
 
-pytestmark = pytest.mark.slow
+# one xdist worker runs every module on the small iiwa study: they share its cached fit
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("iiwa_study")]
 
 
 @pytest.fixture(scope="module")
