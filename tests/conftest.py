@@ -5,11 +5,13 @@ cost of this suite, so every test that needs a fitted L-GP reuses one of these."
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
-# The suite's memory budget, 2.6 GB summed over its processes (target 3 GB), is shared by the
-# pytest-xdist workers (the README's command runs two). Each worker drops JAX's caches when it
-# holds more than its share after a test, and above 0.75 of that after a module; the
-# reproductions it runs drop them above the module limit (the CLI's default is 2 GB).
-SUITE_BUDGET_GB = 2.6
+# The suite's memory budget, 2.2 GB summed over its processes (target 3 GB; a test's own peak
+# comes on top), is shared by the pytest-xdist workers (the README's command runs two). Each
+# worker drops JAX's caches when it holds more than its share after a test, and above 0.75 of
+# that after a module; the reproductions it runs drop them above the module limit (the CLI's
+# default is 2 GB). With the suite's own compilation cache a dropped program is reloaded, not
+# recompiled. One process (no -n) keeps the limits of 2.2 and 1.5 GB.
+SUITE_BUDGET_GB = 2.2
 _WORKERS = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
 TEST_LIMIT_GB = SUITE_BUDGET_GB / _WORKERS
 MODULE_LIMIT_GB = min(1.5, 0.75 * TEST_LIMIT_GB)
@@ -66,11 +68,11 @@ N_BATCH = 16  # the one batch size used for batched queries (one compile per met
 
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
-    """After each test module: drop JAX's compiled programs if the suite's one process nears the
-    kernel's memory-mapping limit (about 20 mappings per XLA:CPU executable; past Linux's default
-    65 530 XLA crashes with a segmentation fault) or holds more than 1.5 GB (JAX's caches keep
+    """After each test module: drop JAX's compiled programs if this process nears the kernel's
+    memory-mapping limit (about 20 mappings per XLA:CPU executable; past Linux's default 65 530
+    XLA crashes with a segmentation fault) or holds more than MODULE_LIMIT_GB (JAX's caches keep
     memory alive; the suite's peak target is 3 GB), and return freed heap memory to the system
-    (glibc keeps it otherwise: the suite's resident memory would stay at every module's peak)."""
+    (glibc keeps it otherwise: the resident memory would stay at every module's peak)."""
     yield
     release_compiled_programs(max_resident_gb=MODULE_LIMIT_GB)
     return_freed_memory()
@@ -78,9 +80,9 @@ def _release_compiled_programs():
 
 @pytest.fixture(autouse=True)
 def _bound_resident_memory():
-    """After each test: the same release above 2.6 GB, so that one heavy module (test_detection
-    grows by 1.3 GB) does not carry the process past the suite's 3 GB target before its end
-    (high enough not to fire in the other modules, which would then recompile shared programs)."""
+    """After each test: the same release above TEST_LIMIT_GB (this process's share of the
+    suite's budget), so that one heavy module (test_detection grows by 1.3 GB) does not carry
+    the processes past the suite's 3 GB target before its end."""
     yield
     if release_compiled_programs(fraction=0.9, max_resident_gb=TEST_LIMIT_GB):
         return_freed_memory()
