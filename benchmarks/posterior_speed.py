@@ -252,7 +252,8 @@ _BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS
 
 def numpy_gemm(n, N, calls, seed, Li=None, L=None):
     """Median per-call times of the covariance step's products with NumPy/BLAS:
-    (n x N) @ (N x N)ᵀ as in ``C @ chol_inv.T``, (N x N) @ (N x n), and the trsm alternative."""
+    (n x N) @ (N x N)ᵀ as in ``C @ chol_inv.T``, (N x N) @ (N x n), the trsm alternative and
+    BLAS trmm on the triangle of L⁻¹ (the product the covariance step needs, at BLAS speed)."""
     import scipy.linalg
 
     rng = np.random.default_rng(seed + 2)
@@ -267,12 +268,19 @@ def numpy_gemm(n, N, calls, seed, Li=None, L=None):
     g2 = time_calls(lambda: Li @ Ct, calls, warmup=20, block=False, max_s=8.0)
     g3 = time_calls(lambda: scipy.linalg.solve_triangular(Lf, C.T, lower=True, check_finite=False),
                     calls, warmup=20, block=False, max_s=8.0)
+    from scipy.linalg.blas import dtrmm
+
+    Lif, Ctf = np.asfortranarray(Li), np.asfortranarray(C.T)
+    g4 = time_calls(lambda: dtrmm(1.0, Lif, Ctf, side=0, lower=1), calls, warmup=20, block=False, max_s=8.0)
     return {
         "row_block_at_square": {"shape": f"({n} x {N}) @ ({N} x {N})", **stats(g1, "us")},
         "square_at_col_block": {"shape": f"({N} x {N}) @ ({N} x {n})", **stats(g2, "us")},
         "trsm_alternative": {"shape": f"solve_triangular(L ({N} x {N}), ({N} x {n}))",
                              "note": "LAPACK trsm on the Cholesky factor: same (C L^-T)^T, "
                                      "half the flops of the dense product", **stats(g3, "us")},
+        "trmm_triangle": {"shape": f"dtrmm(L^-1 ({N} x {N}) lower, ({N} x {n}))",
+                          "note": "BLAS trmm: the product that reads only the triangle of L^-1, "
+                                  "the covariance step's own product at BLAS speed", **stats(g4, "us")},
     }
 
 
@@ -550,6 +558,17 @@ def run(args):
     if "median_us" in one.get("core_filter_jit", {}):
         ratios["api_overhead_us"] = api - one["core_filter_jit"]["median_us"]
     ratios["batched_us_per_sample_over_gemm_floor"] = T["posterior_batched"]["us_per_sample"] / floor
+    # What this algorithm cannot go below when its steps run one after the other (the product
+    # needs C): its cross-covariance block (as compiled here) plus its triangle product at BLAS
+    # speed (the fastest trmm measured), with nothing else counted.
+    trmm = [gemm[w]["trmm_triangle"]["median_us"] for w in ("in_process", "subprocess_default_threads", "subprocess_1_thread")
+            if "median_us" in gemm[w].get("trmm_triangle", {})]
+    if trmm and "median_us" in one.get("cross_block_only", {}):
+        bound = one["cross_block_only"]["median_us"] + min(trmm)
+        ratios["design_bound"] = {"cross_block_us": one["cross_block_only"]["median_us"], "trmm_us": min(trmm),
+                                  "sum_us": bound, "over_gemm_floor": bound / floor,
+                                  "note": "cross-covariance block + BLAS trmm alone: a lower bound of "
+                                          "the one-sample call with this algorithm, its steps in sequence"}
 
     T["total_benchmark_s"] = time.perf_counter() - t_start
     return {
@@ -629,7 +648,7 @@ def print_table(res):
         if "error" in gm[where]:
             print(f"    unavailable: {gm[where]['error'][:80]}")
             continue
-        for k in ("row_block_at_square", "square_at_col_block", "trsm_alternative"):
+        for k in ("row_block_at_square", "square_at_col_block", "trsm_alternative", "trmm_triangle"):
             print(_row("  " + gm[where][k]["shape"], gm[where][k], "us", first=False))
     print(f"  floor = {gm['floor_us']:.1f} us ({gm['floor_variant']})")
     la, lb = T["load_average_start"], T["load_average_end"]
@@ -648,6 +667,10 @@ def print_table(res):
                   f"{r['over_paper']:5.2f}x paper")
     if "api_overhead_us" in R:
         print(f"  API layer overhead (api - filter_jit core): {R['api_overhead_us']:.1f} us")
+    if "design_bound" in R:
+        d = R["design_bound"]
+        print(f"  lower bound of this algorithm: cross block {d['cross_block_us']:.1f} us + BLAS trmm "
+              f"{d['trmm_us']:.1f} us = {d['sum_us']:.1f} us = {d['over_gemm_floor']:.2f}x floor")
     print(f"\nTotal benchmark time {T['total_benchmark_s']:.1f} s")
 
 
