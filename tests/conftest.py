@@ -8,14 +8,14 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # The suite's memory budget, 2.2 GB summed over its processes (target 3 GB; a test's own peak
 # comes on top), is shared by the pytest-xdist workers (the README's command runs two). Each
 # worker drops JAX's caches when it holds more than its share after a test, and above 0.75 of
-# that after a module; the reproductions it runs drop them above the module limit (the CLI's
-# default is 2 GB). With the suite's own compilation cache a dropped program is reloaded, not
-# recompiled. One process (no -n) keeps the limits of 2.2 and 1.5 GB.
+# that after a module. With the suite's own compilation cache a dropped program is reloaded, not
+# recompiled. One process (no -n) has the limits 2.2 and 1.5 GB. The reproductions the tests run
+# drop the caches above 1.5 GB before each reproduction (the CLI's default is 2 GB).
 SUITE_BUDGET_GB = 2.2
 _WORKERS = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
 TEST_LIMIT_GB = SUITE_BUDGET_GB / _WORKERS
 MODULE_LIMIT_GB = min(1.5, 0.75 * TEST_LIMIT_GB)
-os.environ.setdefault("LAGRANGIAN_GP_RELEASE_GB", f"{MODULE_LIMIT_GB:.2f}")
+os.environ.setdefault("LAGRANGIAN_GP_RELEASE_GB", "1.5")
 # The suite compiles as on a fresh machine: its own, empty JAX compilation cache for this run
 # (shared by its processes: the xdist workers and the CLI subprocesses inherit the variable),
 # removed at the end. LAGRANGIAN_GP_CACHE_DIR set before pytest starts wins (``default``: the
@@ -28,7 +28,7 @@ if "LAGRANGIAN_GP_CACHE_DIR" not in os.environ:
     os.environ["LAGRANGIAN_GP_CACHE_DIR"] = _OWN_CACHE
 
 # XLA:CPU compiles this suite's many small programs about a fifth faster with its older
-# loop-fusion emitters (the suite is compile-bound; docs/benchmarks.md, "Test suite"). The
+# loop-fusion emitters (the suite is compile-bound; docs/benchmarks.md, "The test suite"). The
 # library itself sets the option only on the exact fit's objective (lagrangian_gp._compile),
 # and test_compile compares that program with XLA's default code generation. A jaxlib that no
 # longer knows the flag would abort at start-up, so it is probed once, in a subprocess.
@@ -43,7 +43,10 @@ def _with_suite_flag(flags: str) -> str:
 
     probe = [sys.executable, "-c", "import jax.numpy as jnp; jnp.ones(2).block_until_ready()"]
     env = dict(os.environ, XLA_FLAGS=f"{flags} {SUITE_XLA_FLAG}".strip(), JAX_PLATFORMS="cpu")
-    ok = subprocess.run(probe, env=env, capture_output=True, timeout=120).returncode == 0
+    try:
+        ok = subprocess.run(probe, env=env, capture_output=True, timeout=120).returncode == 0
+    except (OSError, subprocess.SubprocessError):  # no probe, no flag: XLA's defaults
+        ok = False
     return env["XLA_FLAGS"] if ok else flags
 
 
