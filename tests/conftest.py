@@ -27,22 +27,26 @@ if "LAGRANGIAN_GP_CACHE_DIR" not in os.environ:
     _OWN_CACHE = tempfile.mkdtemp(prefix="lagrangian-gp-test-cache-")
     os.environ["LAGRANGIAN_GP_CACHE_DIR"] = _OWN_CACHE
 
-# XLA:CPU compiles this suite's many small programs about a fifth faster with its older
-# loop-fusion emitters (the suite is compile-bound; docs/benchmarks.md, "The test suite"). The
-# library itself sets the option only on the exact fit's objective (lagrangian_gp._compile),
-# and test_compile compares that program with XLA's default code generation. A jaxlib that no
-# longer knows the flag would abort at start-up, so it is probed once, in a subprocess.
-SUITE_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+# XLA:CPU compiles this suite's many small programs about a fifth faster with the library's
+# fast-compile options (lagrangian_gp._compile.FAST_COMPILE_CPU, its older loop-fusion emitters;
+# the suite is compile-bound: docs/benchmarks.md, "The test suite"), so the suite sets them for
+# the whole process. The library itself sets them only on the exact fit's objective, and
+# test_compile compares that program with XLA's default code generation. A jaxlib that no longer
+# knows a flag would abort at start-up, so they are probed once, in a subprocess. (Importing the
+# package starts no JAX backend: XLA_FLAGS still counts.)
+from lagrangian_gp._compile import FAST_COMPILE_CPU  # noqa: E402
+
+SUITE_XLA_FLAGS = " ".join(f"--{name}={str(value).lower()}" for name, value in FAST_COMPILE_CPU.items())
 
 
 def _with_suite_flag(flags: str) -> str:
-    if "xla_cpu_use_fusion_emitters" in flags:
+    if any(name in flags for name in FAST_COMPILE_CPU):
         return flags
     import subprocess
     import sys
 
     probe = [sys.executable, "-c", "import jax.numpy as jnp; jnp.ones(2).block_until_ready()"]
-    env = dict(os.environ, XLA_FLAGS=f"{flags} {SUITE_XLA_FLAG}".strip(), JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS=f"{flags} {SUITE_XLA_FLAGS}".strip(), JAX_PLATFORMS="cpu")
     try:
         ok = subprocess.run(probe, env=env, capture_output=True, timeout=120).returncode == 0
     except (OSError, subprocess.SubprocessError):  # no probe, no flag: XLA's defaults

@@ -41,9 +41,10 @@ def test_other_errors_are_not_swallowed():
         g(jnp.ones((2, 3)))
 
 
-def test_the_exact_fit_objective_is_the_filter_jit_one():
+def test_the_exact_fit_objective_equals_xla_default_code_generation():
     """The fit's value-and-gradient compiled with FAST_COMPILE_CPU (used up to
-    FAST_COMPILE_MAX_OBSERVATIONS training observations) against the filter_jit one."""
+    FAST_COMPILE_MAX_OBSERVATIONS training observations) against the same function compiled
+    with XLA's default code generation."""
     from lagrangian_gp import kernels as K
     from lagrangian_gp.optimize import pack
 

@@ -51,7 +51,7 @@ def jit_with_options(fun, compiler_options: dict):
         tuned = jax.jit(call, static_argnums=1, compiler_options=dict(compiler_options))
     except TypeError:  # a JAX without per-function compiler options
         tuned = None
-    state = {"jit": tuned or plain}
+    state = {"jit": plain if tuned is None else tuned}
 
     def wrapped(*args):
         dyn, static = eqx.partition(args, eqx.is_array)

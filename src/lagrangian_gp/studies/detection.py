@@ -586,9 +586,8 @@ def _evaluate_all(study, keys) -> dict:
     c = study["cfg"]
     stream = current_stream()
     futures = {key: stream.submit(evaluate_detector, *_runs(study, key), c) for key in keys[::2]} if stream else {}
-    futures = {key: f for key, f in futures.items() if f is not None}  # None: no worker processes
     out = {key: evaluate_detector(*_runs(study, key), c) for key in keys if key not in futures}
-    for key, f in futures.items():  # a failed worker's are scored here
+    for key, f in futures.items():  # a failed worker's (or, f None, without workers) are scored here
         out[key] = result_or_here(f, evaluate_detector, *_runs(study, key), c)
     return out
 

@@ -47,6 +47,7 @@ import functools
 import os
 import time
 from collections.abc import Iterator
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
@@ -489,8 +490,6 @@ def _collect(pool, futures, sims, jobs):
     """The workers' logs in job order; an own pool is shut down when the iterator ends or is
     dropped (and the runs not taken are cancelled). A broken pool (a worker killed) leaves the
     remaining runs to this process."""
-    from concurrent.futures.process import BrokenProcessPool
-
     done = 0
     try:
         for f in futures:
@@ -620,8 +619,6 @@ def result_or_here(future, fn, *args):
     """``future.result()`` of work given to a :meth:`SimulationStream.submit` as ``fn(*args)``;
     ``fn(*args)`` in this process when the worker failed (or there was no worker: ``future``
     ``None``)."""
-    from concurrent.futures.process import BrokenProcessPool
-
     if future is not None:
         try:
             return future.result()
