@@ -18,11 +18,29 @@ def parser(doc: str, out: str):
     return ap
 
 
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def portable(x):
+    """``x`` with every absolute path in it made machine-independent: relative to the repository
+    when it lies inside it, otherwise its file name (a result file never names a folder of the
+    machine that wrote it)."""
+    if isinstance(x, dict):
+        return {k: portable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [portable(v) for v in x]
+    if isinstance(x, str) and len(x) > 1 and Path(x).is_absolute() and "\n" not in x:
+        p = Path(x)
+        return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else p.name
+    return x
+
+
 def write_json(result: dict, path) -> None:
-    """Write a benchmark's result dict as JSON (creating the folder) and say where."""
+    """Write a benchmark's result dict as JSON (creating the folder; paths made
+    :func:`portable`) and say where."""
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
+    out.write_text(json.dumps(portable(result), indent=2))
     print(f"wrote {out}")
 
 

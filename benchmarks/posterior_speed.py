@@ -41,6 +41,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import portable
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "posterior_speed.json"
 TARGET_US = 150.0
@@ -704,7 +705,7 @@ def main(argv=None):
     res = run(args)
     print_table(res)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(res, indent=2, default=str) + "\n")
+    args.out.write_text(json.dumps(portable(res), indent=2, default=str) + "\n")
     print(f"JSON written to {args.out}")
 
 

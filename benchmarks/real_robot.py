@@ -40,6 +40,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from _common import portable
 
 SPLITS = ("A", "B", "F1", "F2", "F3", "F4", "F5")
 SPLIT_AT_S = 10.0
@@ -280,7 +281,7 @@ def main(argv=None):
             new["wall_s"] = time.perf_counter() - t0 + (old.get("wall_s", 0.0) if args.skip else 0.0)
             result["splits"][s] = new
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(result, indent=1))
+            args.out.write_text(json.dumps(portable(result), indent=1))
             say(f"split {s} done; wrote {args.out}")
     plot(result, args.png or args.out.with_suffix(".png"))
 

@@ -6,6 +6,7 @@ data from an exactly known parametric model, and one-line errors for bad option 
 import jax
 import numpy as np
 import pytest
+from tolerances import assert_same_posterior, prior_torque_cov
 from two_link_logs import URDF, multisine_motion
 
 import lagrangian_gp as lgp
@@ -186,7 +187,7 @@ def test_shrink_scales_every_posterior_mean_part(two_link_model, tmp_path):
     np.testing.assert_allclose(np.asarray(model.shrink(0.0).torque(q[:4], dq[:4], ddq[:4]).mean), 0.0, atol=1e-12)
     half.save(tmp_path / "half.npz")  # the file stores the shrunk targets: the loaded model is the shrunk one
     back = lgp.load(tmp_path / "half.npz")
-    np.testing.assert_allclose(np.asarray(back.torque(q[:4], dq[:4], ddq[:4]).mean), np.asarray(h.mean), rtol=1e-9, atol=1e-12)
+    assert_same_posterior(back.torque(q[:4], dq[:4], ddq[:4]), h, back, prior_cov=prior_torque_cov(back, q[:4], dq[:4], ddq[:4]))
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(ValueError):
             model.shrink(bad)

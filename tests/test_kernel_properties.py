@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.test_util import check_grads
+from tolerances import assert_same_posterior, prior_torque_cov
 
 from lagrangian_gp import kernels as K
 from lagrangian_gp.fitting import objective
@@ -59,8 +60,7 @@ def test_posterior_is_a_pytree_through_jit(name):
     x = tuple(a[2] for a in X)
     eager = model.torque_at(*x)
     through = jax.jit(lambda m, x: m.torque_at(*x))(rebuilt, x)
-    np.testing.assert_allclose(through.mean, eager.mean, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(through.cov, eager.cov, rtol=1e-10, atol=1e-12)
+    assert_same_posterior(through, eager, model, prior_cov=prior_torque_cov(model, *x))
 
 
 @pytest.mark.parametrize("method", ["mll", "lsq"])

@@ -148,3 +148,89 @@ def test_docstrings_cite_sections_that_exist():
     cited = {m.group(1) for p in SRC.rglob("*.py") for m in re.finditer(r'docs/theory\.md``?, "([^"]+)"', p.read_text())}
     missing = sorted(c for c in cited if not any(h == c or h.startswith(c) for h in headings))
     assert not missing, f"docs/theory.md has no section {missing}"
+
+
+def _names_defined_in(tree) -> set:
+    """Every name a module defines or binds: functions, classes, assignments (also ``self._x =``),
+    arguments and import aliases."""
+    defined = set()
+    for n in ast.walk(tree):
+        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            defined.add(n.name)
+        elif isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store):
+            defined.add(n.id)
+        elif isinstance(n, ast.Attribute) and isinstance(n.ctx, ast.Store):
+            defined.add(n.attr)
+        elif isinstance(n, ast.alias):
+            defined.add(n.asname or n.name.split(".")[0])
+        elif isinstance(n, ast.arg):
+            defined.add(n.arg)
+    return defined
+
+
+def test_no_private_attribute_of_another_module_is_used():
+    """``obj._name`` only where this module defines ``_name``: a private method, field or function
+    of another module (or another package) is not read from outside it, not even through ``self``
+    of a subclass defined elsewhere."""
+    bad = []
+    for name, path in MODULES.items():
+        tree = ast.parse(path.read_text())
+        defined = _names_defined_in(tree)
+        bad += [f"{name}:{n.lineno} {ast.unparse(n)}" for n in ast.walk(tree)
+                if isinstance(n, ast.Attribute) and n.attr.startswith("_") and not n.attr.startswith("__")
+                and n.attr not in defined]
+    assert not bad, bad
+
+
+MAX_FUNCTION_LINES = 80
+
+
+def _code_lines(fn) -> int:
+    """A function's lines from ``def`` to its end, less its docstring."""
+    lines = fn.end_lineno - fn.lineno + 1
+    first = fn.body[0]
+    if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+        lines -= first.end_lineno - first.lineno + 1
+    return lines
+
+
+def test_no_library_function_is_longer_than_80_lines():
+    """Library functions (the studies excepted: they are scripts of the paper's experiments) fit on
+    a screen: at most 80 lines of code, the docstring not counted."""
+    studies = f"{PKG}.studies"
+    bad = [f"{name}.{n.name}: {_code_lines(n)} lines" for name, path in MODULES.items()
+           if not (name == studies or name.startswith(studies + "."))
+           for n in ast.walk(ast.parse(path.read_text())) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+           and _code_lines(n) > MAX_FUNCTION_LINES]
+    assert not bad, bad
+
+
+# absolute paths of a machine: a temporary folder, a home, a work tree, a mount (a URL's path is
+# preceded by its host, a relative path by a dot or a name: neither matches)
+MACHINE_PATH = re.compile(r"(?<![\w.:/~-])(/(tmp|home|root|work|Users|mnt|private|var/folders|opt)/[\w.-]+|[A-Za-z]:\\Users\\)")
+
+
+def _committed_files():
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True, timeout=60).stdout
+        return [ROOT / p for p in out.decode().split("\0") if p]
+    except (OSError, subprocess.SubprocessError):  # not a git checkout (an sdist): every file
+        return [p for p in ROOT.rglob("*") if p.is_file() and ".git" not in p.parts]
+
+
+def test_no_machine_path_in_a_committed_file():
+    """No committed file (sources, docs, benchmark results) names a folder of the machine it was
+    written on: the benchmarks record paths relative to the repository, or file names."""
+    bad = []
+    for p in _committed_files():
+        if p.suffix not in {".py", ".md", ".json", ".toml", ".txt", ".urdf", ".yaml", ".yml", ".cfg", ".csv", ""} or not p.is_file():
+            continue
+        try:
+            text = p.read_text()
+        except UnicodeDecodeError:
+            continue
+        bad += [f"{p.relative_to(ROOT)}:{i + 1}: {m.group(0)}" for i, line in enumerate(text.splitlines())
+                for m in [MACHINE_PATH.search(line)] if m]
+    assert not bad, bad

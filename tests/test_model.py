@@ -6,8 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import N_BATCH, TWO_LINK_HP, two_link_data
+from tolerances import assert_same_posterior, posterior_tolerance, prior_torque_cov
 
 import lagrangian_gp as lgp
+from lagrangian_gp import Gaussian
 from lagrangian_gp.robots import TwoLinkArm
 
 
@@ -123,10 +125,10 @@ def test_batch_equals_single(two_link_model, query_states):
     model, _ = two_link_model
     q, dq, ddq = query_states
     batched = model.torque(q, dq, ddq)
+    prior = prior_torque_cov(model, q, dq, ddq)
     for i in (0, 5):
         one = model.torque(q[i], dq[i], ddq[i])
-        np.testing.assert_allclose(one.mean, batched.mean[i], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(one.cov, batched.cov[i], rtol=1e-10, atol=1e-12)
+        assert_same_posterior(one, Gaussian(batched.mean[i], batched.cov[i]), model, prior_cov=prior[i])
 
 
 def test_noise_free_interpolation_at_the_data():
@@ -210,10 +212,8 @@ def test_saved_model_keeps_its_factorisation_and_a_damaged_one_is_recomputed(two
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         older = lgp.load(old)
-    for m in (fixed, older):
-        got = m.torque(*x)
-        np.testing.assert_allclose(np.asarray(got.mean), np.asarray(want.mean), rtol=1e-9, atol=1e-10)
-        np.testing.assert_allclose(np.asarray(got.cov), np.asarray(want.cov), rtol=1e-7, atol=1e-10)
+    for m in (fixed, older):  # re-conditioned at load: the same posterior, factorised again
+        assert_same_posterior(m.torque(*x), want, m, prior_cov=prior_torque_cov(m, *x))
 
 
 def test_save_load_with_rigid_body_prior(tmp_path):
@@ -258,8 +258,10 @@ def test_fit_optimises_reproducibly():
     # at the optimum: the same posterior as conditioning on the fitted hyperparameters afresh
     for m in (m1, m3):
         fresh, x = m.with_data(m.q, m.dq, m.ddq, m.tau), tuple(a[:3] for a in va[:3])
-        np.testing.assert_allclose(np.asarray(m.alpha), np.asarray(fresh.alpha), rtol=1e-8, atol=1e-10)
-        np.testing.assert_allclose(np.asarray(m.torque(*x).cov), np.asarray(fresh.torque(*x).cov), rtol=1e-8, atol=1e-12)
+        tol = posterior_tolerance(fresh)  # the objective's factorisation and a fresh one: two orders
+        np.testing.assert_allclose(np.asarray(m.alpha), np.asarray(fresh.alpha), rtol=0,
+                                   atol=tol * float(np.abs(np.asarray(fresh.alpha)).max()))
+        assert_same_posterior(m.torque(*x), fresh.torque(*x), fresh, prior_cov=prior_torque_cov(fresh, *x))
 
 
 class TestBadInput:
@@ -324,8 +326,8 @@ def test_large_batches_are_chunked_consistently(two_link_model, query_states):
     big = model.torque(q, dq, ddq)
     assert big.mean.shape == (q.shape[0], 2) and big.cov.shape == (q.shape[0], 2, 2)
     small = model.torque(*query_states)
-    np.testing.assert_allclose(big.mean[-N_BATCH:], small.mean, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(big.cov[:N_BATCH], small.cov, rtol=1e-10, atol=1e-12)
+    prior = prior_torque_cov(model, *query_states)
+    assert_same_posterior(Gaussian(big.mean[-N_BATCH:], big.cov[:N_BATCH]), small, model, prior_cov=prior)
 
 
 def test_gram_matrix_in_row_chunks_equals_one_vmap(two_link_model, monkeypatch):

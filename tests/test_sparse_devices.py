@@ -1,7 +1,13 @@
 # SPDX-License-Identifier: MIT
 """The sparse L-GP's sums over data chunks sharded across devices: with two (forced) host
 devices the fit and the posterior equal the single-device ones, and the program really is split
-over both devices. Runs in a child process, because the device count is fixed when JAX starts."""
+over both devices. Runs in a child process, because the device count is fixed when JAX starts.
+
+"Equal" is the float64 forward-error bound of the problem (tests/tolerances.py): the sharded
+program adds the N·n torque observations in another order and compiles its blocks apart, so its
+results may differ by γ_{N·n + m} κ, with κ the larger condition number of the two matrices the
+objective factorises (K_uu + jitter and I + A, m × m). The bound is checked to be discriminating:
+the same objective without the last chunk of data lies far outside it."""
 
 import json
 import os
@@ -10,6 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from tolerances import rounding
 
 from lagrangian_gp.errors import OptionError
 from lagrangian_gp.posterior.sparse import data_devices
@@ -40,10 +47,23 @@ v2, d2 = vg(sharded.hyperparameters, *args, devices=tuple(devs))
 v1, d1 = vg(sharded.hyperparameters, *args, devices=tuple(devs[:1]))
 flat = lambda d: np.concatenate([np.ravel(np.asarray(d[k])) for k in sorted(d)])
 grad = rel(flat(d2), flat(d1))  # relative to the largest gradient entry
+dropped = list(args)
+dropped[3] = tuple(a[:-32] for a in X)
+dropped[4] = jnp.asarray(data[3])[:-32]
+v_drop, _ = vg(sharded.hyperparameters, *dropped, devices=tuple(devs[:1]))
+hp = sharded.hyperparameters
+Lu = S._kuu_chol(hp, sharded.cfg, sharded.inducing, sharded.jitter)
+A = S._statistics(hp, sharded.cfg, None, sharded.inducing, X, jnp.asarray(data[3]), sharded.noise_tau, sharded.noise_ddq,
+                  sharded.jitter, "vfe", Lu, 32, devs[:1])[0]
+m = A.shape[0]
+Lu = np.asarray(Lu)
+kappa = max(np.linalg.cond(Lu @ Lu.T), np.linalg.cond(np.eye(m) + np.asarray(A)))
 jaxpr = str(jax.make_jaxpr(lambda hp: S.sparse_objective(hp, *args))(sharded.hyperparameters))
 print(json.dumps({
     "n_devices": len(devs), "info_devices": [sharded.info["devices"], single.info["devices"]],
     "objective_rel": abs(float(v2 - v1)) / abs(float(v1)), "grad_rel": grad,
+    "dropped_chunk_objective_rel": abs(float(v_drop - v1)) / abs(float(v1)),
+    "n_terms": int(X[0].shape[0] * X[0].shape[1] + m), "kappa": float(kappa),
     "mean_rel": rel(g2.mean, g1.mean), "cov_rel": rel(g2.cov, g1.cov),
     "reorder_mean_rel": rel(g0.mean, g1.mean), "reorder_cov_rel": rel(g0.cov, g1.cov),
     "shard_map": "shard_map" in jaxpr, "psum": "psum" in jaxpr, "mesh_2": "'data': 2" in jaxpr or "data=2" in jaxpr,
@@ -59,12 +79,12 @@ def test_sharded_fit_equals_single_device():
     r = json.loads(p.stdout.strip().splitlines()[-1])
     assert r["n_devices"] == 2 and r["info_devices"] == [2, 1]
     assert r["shard_map"] and r["psum"] and r["mesh_2"], r  # the objective is split over a 2-device mesh
-    # the objective and gradient of the fit: equal to 1e-10
-    assert r["objective_rel"] <= 1e-10 and r["grad_rel"] <= 1e-10, r
-    # the posterior: as close as one device with the chunks added in another order (its eigen-
-    # decomposition amplifies rounding; measured ~1e-10 for both) and within 1e-9
-    assert r["mean_rel"] <= max(1e-12, 10 * r["reorder_mean_rel"]) and r["mean_rel"] <= 1e-9, r
-    assert r["cov_rel"] <= max(1e-12, 10 * r["reorder_cov_rel"]) and r["cov_rel"] <= 1e-9, r
+    tol = rounding(r["n_terms"], r["kappa"])
+    # the bound tells a sum that lost data from one that was only reordered
+    assert r["dropped_chunk_objective_rel"] > 100 * tol, (tol, r)
+    # the objective and gradient of the fit, the posterior mean and covariance: within the bound
+    for key in ("objective_rel", "grad_rel", "mean_rel", "cov_rel", "reorder_mean_rel", "reorder_cov_rel"):
+        assert r[key] <= tol, (key, tol, r)
 
 
 def test_devices_argument_is_checked():

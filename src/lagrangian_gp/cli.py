@@ -397,13 +397,7 @@ def _observer_gains(parser):
     parser.add_argument("--kd", type=_POS_FLOAT, default=20.0, help="PD-MO derivative gain K_D (default 20)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
-        prog="lgp",
-        description="Physically consistent Lagrangian-GP robot models and momentum observers.",
-    )
-    p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+def _add_reproduce(sub):
     r = sub.add_parser(
         "reproduce",
         help="reproduce a figure or table of the paper",
@@ -417,6 +411,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--list", action="store_true", help="list the experiments")
     r.set_defaults(func=_reproduce)
 
+
+def _add_demo(sub):
     raw = argparse.RawDescriptionHelpFormatter
     d = sub.add_parser("demo", help="the main job: the simulated-iiwa study end to end, as a report", epilog=EPILOG_DEMO, formatter_class=raw)
     d.add_argument("--quick", action="store_true", help="reduced problem sizes (under a minute on 2 cores)")
@@ -424,6 +420,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=_NONNEG_INT, default=0, help="random seed (default 0)")
     d.set_defaults(func=_demo)
 
+
+def _add_fit(sub):
+    raw = argparse.RawDescriptionHelpFormatter
     f = sub.add_parser("fit", help="fit a model to logged robot data", epilog=EPILOG_FIT, formatter_class=raw)
     f.add_argument("data", nargs="+", help="log files (.csv or .npz)")
     f.add_argument("--model", required=True, choices=("lgp", "segp", "gp", "ls", "pcls"), help="model kind (gp = segp)")
@@ -454,6 +453,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=_fit)
 
+
+def _add_model_commands(sub):
+    """predict, evaluate and observe: a fitted model on a log."""
+    raw = argparse.RawDescriptionHelpFormatter
     pr = sub.add_parser("predict", help="predict joint torques on a log", epilog=EPILOG_PREDICT, formatter_class=raw)
     _model_and_log(pr)
     pr.add_argument("--out", default="predict.csv", help="CSV to write (default predict.csv)")
@@ -473,6 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
     ob.add_argument("--json", help="also write the metrics to this JSON file")
     ob.set_defaults(func=_observe)
 
+
+def _add_payload(sub):
+    raw = argparse.RawDescriptionHelpFormatter
     pl = sub.add_parser("payload", help="identify a payload's mass, centre of mass and inertia from a log", epilog=EPILOG_PAYLOAD,
                         formatter_class=raw)
     _model_and_log(pl, "model file of the bare arm (lgp, pcls or ls)")
@@ -489,6 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--json", help="also write the estimate to this JSON file")
     pl.set_defaults(func=_payload)
 
+
+def _add_detect(sub):
+    raw = argparse.RawDescriptionHelpFormatter
     de = sub.add_parser("detect", help="detect contacts and collisions from a momentum observer's residual", epilog=EPILOG_DETECT,
                         formatter_class=raw)
     _model_and_log(de, "model file from lgp fit (lgp, ls or pcls)")
@@ -514,6 +523,17 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--out", default="events.csv", help="events CSV to write (default events.csv)")
     de.add_argument("--json", help="also write the metrics to this JSON file")
     de.set_defaults(func=_detect)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="lgp",
+        description="Physically consistent Lagrangian-GP robot models and momentum observers.",
+    )
+    p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (_add_reproduce, _add_demo, _add_fit, _add_model_commands, _add_payload, _add_detect):
+        add(sub)
     return p
 
 

@@ -769,7 +769,7 @@ class ContactDetector(eqx.Module):
         Sigma, K = None, None
         if self._needs_sigma:
             M, _, _, n_hat = terms
-            _, tau_, _ = obs._accepted(state.observer, t, tau_m, ok)  # τ_m as the observer's step takes it
+            _, tau_, _ = obs.accepted_sample(state.observer, t, tau_m, ok)  # τ_m as the observer's step takes it
             ddq_sigma = ddq_ if self.measured_acceleration else acceleration_estimate(M, tau_, state.observer.r, n_hat)
             Sigma = obs.model.torque_covariance_at(q_, dq_, ddq_sigma)
             if self._shares_sigma:

@@ -295,55 +295,47 @@ def fit(
         return _fit_trajectory(q, dq, ddq, tau, cfg, prior, Sig_tau, Sig_ddq, jitter, trajectory, trajectory_options,
                                hyperparameters=hyperparameters, kinetic_prior_scale=kinetic_prior_scale,
                                max_iter=max_iter, restarts=restarts, seed=seed, progress=progress)
-    if method == "lsq":
-        if validation is None:
-            raise OptionError("method='lsq' needs validation=(q, dq, ddq, tau) held-out samples.")
-        val = tuple(jnp.asarray(a) for a in as_data(*validation, what="validation data"))
-        if val[0].shape[1] != n:
-            raise DataError(f"validation data have {val[0].shape[1]} joints, training data {n}.")
-    else:
-        val = None
-
+    val = _validation_data(validation, n) if method == "lsq" else None
     specs, init = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
     X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
     tau_j = jnp.asarray(tau)
     meta = {"method": method if optimize else "none", "n_data": int(q.shape[0]), "seed": seed}
     hp = init
+    factor = None
     if optimize:
         args = (cfg, specs, method, prior, X, tau_j, Sig_tau, Sig_ddq, jnp.asarray(jitter), val)
-        vg = _KeepFactor(args)
-        u0 = np.asarray(pack(init, specs))
-        rng = np.random.default_rng(seed)
-        starts = [u0] + [u0 + rng.normal(0.0, 1.0, u0.shape) for _ in range(restarts)]
-        best = None
-        t0 = time.perf_counter()
-        for k, us in enumerate(starts):
-            res = lbfgs(vg, us, max_iter, progress=progress, label=f"fit start {k + 1}/{len(starts)}")
-            if best is None or res.fun < best.fun:
-                best = res
-        hp = unpack(jnp.asarray(best.x), specs)
-        factor = vg.factor_at(best.x)
-        meta.update(
-            objective=float(best.fun),
-            n_iter=int(best.nit),
-            converged=bool(best.success),
-            fit_seconds=round(time.perf_counter() - t0, 3),
-            restarts=restarts,
-        )
-    else:
-        factor = None
-    return condition(
-        hp,
-        cfg,
-        X,
-        tau_j,
-        prior=prior,
-        noise_tau=Sig_tau,
-        noise_ddq=Sig_ddq,
-        jitter=jitter,
-        meta=meta,
-        factor=factor,
-    )
+        hp, factor, found = _minimise_from_starts(_KeepFactor(args), init, specs, max_iter, restarts, seed, progress)
+        meta.update(found)
+    return condition(hp, cfg, X, tau_j, prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq, jitter=jitter, meta=meta,
+                     factor=factor)
+
+
+def _validation_data(validation, n: int) -> tuple:
+    """The held-out samples of ``method="lsq"``, checked: ``(q, dq, ddq, tau)`` with ``n`` joints."""
+    if validation is None:
+        raise OptionError("method='lsq' needs validation=(q, dq, ddq, tau) held-out samples.")
+    val = tuple(jnp.asarray(a) for a in as_data(*validation, what="validation data"))
+    if val[0].shape[1] != n:
+        raise DataError(f"validation data have {val[0].shape[1]} joints, training data {n}.")
+    return val
+
+
+def _minimise_from_starts(vg, init: dict, specs, max_iter: int, restarts: int, seed: int, progress: bool):
+    """L-BFGS from ``init`` and ``restarts`` random perturbations of it (drawn from ``seed``) on
+    the objective ``vg`` (a :class:`_KeepFactor`): ``(hyperparameters, factor, record)`` of the
+    best start."""
+    u0 = np.asarray(pack(init, specs))
+    rng = np.random.default_rng(seed)
+    starts = [u0] + [u0 + rng.normal(0.0, 1.0, u0.shape) for _ in range(restarts)]
+    best = None
+    t0 = time.perf_counter()
+    for k, us in enumerate(starts):
+        res = lbfgs(vg, us, max_iter, progress=progress, label=f"fit start {k + 1}/{len(starts)}")
+        if best is None or res.fun < best.fun:
+            best = res
+    record = dict(objective=float(best.fun), n_iter=int(best.nit), converged=bool(best.success),
+                  fit_seconds=round(time.perf_counter() - t0, 3), restarts=restarts)
+    return unpack(jnp.asarray(best.x), specs), vg.factor_at(best.x), record
 
 
 def _fit_trajectory(q, dq, ddq, tau, cfg, prior, Sig_tau, Sig_ddq, jitter, trajectory, options, *, hyperparameters,

@@ -630,6 +630,80 @@ class TrajectoryProblem:
 
 
 # ----------------------------------------------------------------------------- the search
+class _Search:
+    """The bookkeeping of one trajectory search: evaluations, iterations and the best point
+    seen (each search method may end on a worse point than the best it visited)."""
+
+    def __init__(self, prob, opt, value, best, t_start):
+        self.prob, self.opt, self.value, self.best, self.t_start = prob, opt, value, best, t_start
+        self.nfev, self.it = 1, 0
+        self.lo = np.array([b[0] for b in prob.bounds])
+        self.hi = np.array([b[1] for b in prob.bounds])
+
+    def keep(self, v, w):
+        if v < self.best[0]:
+            self.best = (v, np.array(w, dtype=np.float64))
+
+    def f(self, w):
+        w = np.clip(w, self.lo, self.hi)
+        self.nfev += 1
+        v, _ = self.value(w)
+        if not np.isfinite(v):
+            return REJECTED
+        self.keep(v, w)
+        return v
+
+    def fg(self, w):
+        self.nfev += 1
+        w = np.clip(np.asarray(w, dtype=np.float64), self.lo, self.hi)
+        v, g, r = self.prob.value_and_grad(w)
+        if not (np.isfinite(v) and r <= self.opt.newton_tol and np.all(np.isfinite(g))):
+            return np.inf, g  # rejected by lbfgs (REJECTED: its line search backtracks)
+        self.keep(v, w)
+        return v, g
+
+    def callback(self, *_):
+        self.it += 1
+        if self.opt.progress:
+            print(f"  [lgp fit trajectory] iter {self.it:4d}  RMS {np.degrees(self.best[0]):.4g} deg  "
+                  f"({self.nfev} evaluations, {time.perf_counter() - self.t_start:.1f} s)", file=sys.stderr, flush=True)
+
+    def run(self, w0, max_iter: int) -> str:
+        """Run the options' search method from ``w0``; returns the optimiser's message."""
+        opt, bounds = self.opt, self.prob.bounds
+        if max_iter <= 0:
+            return "no search (max_iter = 0)"
+        if opt.search == "lbfgs":
+            res = lbfgs(self.fg, w0, max_iter, progress=opt.progress, label="fit trajectory", bounds=bounds)
+            self.it = int(res.nit)
+        elif opt.search == "powell":
+            # max_iter sweeps of SciPy's bounded Powell, each restarted from the best point seen:
+            # its golden-section line search over the whole box explores, but can end a sweep on
+            # a worse point than it started from and then stop; the restart keeps every gain
+            for _ in range(max_iter):
+                res = scipy.optimize.minimize(self.f, self.best[1], method="Powell", bounds=bounds, callback=self.callback,
+                                              options={"maxiter": 1, "xtol": 1e-3, "ftol": 1e-6})
+        else:  # Nelder-Mead; SciPy's default simplex moves a zero coordinate by 2.5e-4 only
+            simplex = np.clip(np.vstack([w0, w0 + 0.5 * np.eye(len(w0))]), self.lo, self.hi)
+            res = scipy.optimize.minimize(self.f, w0, method="Nelder-Mead", bounds=bounds, callback=self.callback,
+                                          options={"maxiter": max_iter, "xatol": 1e-4, "fatol": 1e-10,
+                                                   "initial_simplex": simplex})
+        return str(res.message)
+
+
+def _resolved_half_step_value(prob, opt, w_best, v_best) -> float:
+    """The a-posteriori accuracy check: the objective at ``w_best`` with every solver step
+    halved, which must agree with ``v_best`` to ``opt.step_tol`` (else NumericalError)."""
+    v_half, r_half = prob.half_step_value(w_best)
+    v_half = v_half if r_half <= opt.newton_tol else np.inf
+    if not (np.isfinite(v_half) and abs(v_half - v_best) <= opt.step_tol * max(v_best, 1e-12) + 1e-9):
+        raise NumericalError(
+            f"trajectory fit: the simulation of the selected model is not resolved by the solver step (RMS "
+            f"{v_best:.4g} rad at max_step, {v_half:.4g} rad at half of it, step_tol {opt.step_tol:g}); give a smaller max_step."
+        )
+    return v_half
+
+
 def fit_trajectory(trajectory, hp0: dict, specs, cfg: KernelConfig, prior, X, tau, noise_tau, noise_ddq,
                    jitter: float, options=None) -> tuple[dict, dict]:
     """Search the hyperparameters that minimise the trajectory error, from the constrained
@@ -676,66 +750,11 @@ def fit_trajectory(trajectory, hp0: dict, specs, cfg: KernelConfig, prior, X, ta
             f"{opt.newton_tol:g}): the model diverges, its Gram matrix is not positive definite, or its dynamics are too "
             "sharp for the step; start from other hyperparameters or give a smaller max_step."
         )
-    state = {"nfev": 1, "best": (v0, w0.copy()), "it": 0}
-    lo_b, hi_b = np.array([b[0] for b in prob.bounds]), np.array([b[1] for b in prob.bounds])
-
-    def keep(v, w):
-        if v < state["best"][0]:
-            state["best"] = (v, np.array(w, dtype=np.float64))
-
-    def f(w):
-        w = np.clip(w, lo_b, hi_b)
-        state["nfev"] += 1
-        v, _ = value(w)
-        if not np.isfinite(v):
-            return REJECTED
-        keep(v, w)
-        return v
-
-    def fg(w):
-        state["nfev"] += 1
-        w = np.clip(np.asarray(w, dtype=np.float64), lo_b, hi_b)
-        v, g, r = prob.value_and_grad(w)
-        if not (np.isfinite(v) and r <= opt.newton_tol and np.all(np.isfinite(g))):
-            return np.inf, g  # rejected by lbfgs (REJECTED: its line search backtracks)
-        keep(v, w)
-        return v, g
-
-    def cb(*_):
-        state["it"] += 1
-        if opt.progress:
-            print(f"  [lgp fit trajectory] iter {state['it']:4d}  RMS {np.degrees(state['best'][0]):.4g} deg  "
-                  f"({state['nfev']} evaluations, {time.perf_counter() - t_start:.1f} s)", file=sys.stderr, flush=True)
-
-    message = "no search (max_iter = 0)"
-    if max_iter > 0:
-        if opt.search == "lbfgs":
-            res = lbfgs(fg, w0, max_iter, progress=opt.progress, label="fit trajectory", bounds=prob.bounds)
-            state["it"] = int(res.nit)
-        elif opt.search == "powell":
-            # max_iter sweeps of SciPy's bounded Powell, each restarted from the best point seen:
-            # its golden-section line search over the whole box explores, but can end a sweep on
-            # a worse point than it started from and then stop; the restart keeps every gain
-            for _ in range(max_iter):
-                res = scipy.optimize.minimize(f, state["best"][1], method="Powell", bounds=prob.bounds, callback=cb,
-                                              options={"maxiter": 1, "xtol": 1e-3, "ftol": 1e-6})
-        else:  # Nelder-Mead; SciPy's default simplex moves a zero coordinate by 2.5e-4 only
-            simplex = np.vstack([w0, w0 + 0.5 * np.eye(len(w0))])
-            simplex = np.clip(simplex, lo_b, hi_b)
-            res = scipy.optimize.minimize(f, w0, method="Nelder-Mead", bounds=prob.bounds, callback=cb,
-                                          options={"maxiter": max_iter, "xatol": 1e-4, "fatol": 1e-10,
-                                                   "initial_simplex": simplex})
-        message = str(res.message)
-    v_best, w_best = state["best"]
+    search = _Search(prob, opt, value, (v0, w0.copy()), t_start)
+    message = search.run(w0, max_iter)
+    v_best, w_best = search.best
     _, r_best = value(w_best)
-    # a-posteriori accuracy: the same objective with every step halved
-    v_half, r_half = prob.half_step_value(w_best)
-    v_half = v_half if r_half <= opt.newton_tol else np.inf
-    if not (np.isfinite(v_half) and abs(v_half - v_best) <= opt.step_tol * max(v_best, 1e-12) + 1e-9):
-        raise NumericalError(
-            f"trajectory fit: the simulation of the selected model is not resolved by the solver step (RMS "
-            f"{v_best:.4g} rad at max_step, {v_half:.4g} rad at half of it, step_tol {opt.step_tol:g}); give a smaller max_step."
-        )
+    v_half = _resolved_half_step_value(prob, opt, w_best, v_best)
     meta = {
         "trajectory_rms_start": v0,
         "trajectory_rms": v_best,
@@ -744,8 +763,8 @@ def fit_trajectory(trajectory, hp0: dict, specs, cfg: KernelConfig, prior, X, ta
         "trajectory_coordinates": opt.coordinates,
         "trajectory_params": list(params),
         "trajectory_w": np.asarray(w_best).tolist(),
-        "trajectory_evaluations": state["nfev"],
-        "trajectory_iterations": state["it"],
+        "trajectory_evaluations": search.nfev,
+        "trajectory_iterations": search.it,
         "trajectory_message": message,
         "trajectory_newton_residual": r_best,
         "trajectory_steps": int(len(prob.prepared.h)),

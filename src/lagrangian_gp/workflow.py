@@ -239,6 +239,120 @@ def _verdict(lam, check, guard):
             f"shrunk {check['rms_shrunk_Nm']:.4g} Nm")
 
 
+def _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard, sparse, filter_inputs):
+    """:func:`fit_logs`' options, checked: ``(kind, inducing sizes or None, noise_tau, noise_ddq)``."""
+    kind = KIND_ALIASES.get(kind, kind)
+    if kind not in KINDS:
+        raise OptionError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
+    if sparse is not None and kind != "lgp":
+        raise OptionError(f"--sparse needs --model lgp (got --model {kind})")
+    sizes = None
+    if sparse is not None:
+        try:
+            sizes = InducingSizes.parse(sparse)
+        except ValueError as exc:
+            raise OptionError(f"--sparse: {exc}") from None
+    if kind in ("ls", "pcls") and urdf is None:
+        raise OptionError(f"--model {kind} identifies a robot's parameters: give its URDF with --urdf FILE")
+    for name, value, ok in (("--samples", samples, isinstance(samples, int) and samples >= 2),
+                            ("--max-iter", max_iter, isinstance(max_iter, int) and max_iter >= 1)):
+        if not ok:
+            raise OptionError(f"{name} must be {'an integer >= 2' if name == '--samples' else 'an integer >= 1'}, got {value!r}")
+    nonneg = lambda v: np.isfinite(v) and v >= 0  # noqa: E731
+    noise_tau = _auto_or("--noise-tau", noise_tau, nonneg, "a finite variance >= 0")
+    noise_ddq = _auto_or("--noise-ddq", noise_ddq, nonneg, "a finite variance >= 0")
+    if method not in METHODS:
+        raise OptionError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    if guard not in GUARDS:
+        raise OptionError(f"--guard must be one of {', '.join(GUARDS)}, got {guard!r}")
+    if not isinstance(filter_inputs, bool):
+        raise OptionError(f"filter_inputs must be True or False, got {filter_inputs!r}")
+    return kind, sizes, noise_tau, noise_ddq
+
+
+def _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq):
+    """The noise variances of an L-GP fit, per joint: given, or ``"auto"`` (estimated from the
+    logs, :func:`~lagrangian_gp.data.rules.estimate_noise`); ``(Σ_τ, Σ_q̈, report)``."""
+    n = logs[0].q.shape[1]
+    if "auto" in (noise_tau, noise_ddq):
+        segs, res = _segment_residuals(paths, logs, pc)
+        s_tau, s_ddq = estimate_noise(segs, fc, residual=res)
+    noise_rule = {}
+    if noise_tau == "auto":
+        noise_tau = s_tau
+        noise_rule["tau"] = "estimated: the " + ("PC-LS prior's training residual" if pc is not None else "torque") + \
+            " above the cut-off, plus its in-band white share"
+    else:
+        noise_rule["tau"] = "given"
+    if noise_ddq == "auto":
+        noise_ddq = s_ddq
+        noise_rule["ddq"] = "estimated: the velocity-noise density above the cut-off, differentiated and band-limited at fc"
+    else:
+        noise_rule["ddq"] = "given"
+    Sig_tau, Sig_ddq = np.broadcast_to(np.asarray(noise_tau, float), (n,)), np.broadcast_to(np.asarray(noise_ddq, float), (n,))
+    return Sig_tau, Sig_ddq, {"rule": noise_rule, "sigma_tau_Nm": np.sqrt(Sig_tau).tolist(),
+                              "sigma_ddq_rad_s2": np.sqrt(Sig_ddq).tolist()}
+
+
+def _fit_extras(data, idx_fit, method, per, pc, extra) -> dict:
+    """The extra keywords of the L-GP fit: ``--method lsq``'s validation samples (between the
+    training samples) and, with periodic joints and a prior, the ripple periods of its residual."""
+    q, dq, ddq, tau = data
+    kw = {}
+    if method == "lsq":
+        val = _interleaved(idx_fit)
+        if len(val) < 2:
+            raise OptionError("not enough samples between the training samples for the least-squares fit; use --method mll")
+        kw["validation"] = (q[val], dq[val], ddq[val], tau[val])
+        extra["lsq_samples"] = int(len(val))
+    if per and pc is not None:
+        stride = max(1, len(q) // MAX_ID_SAMPLES)
+        r = tau[::stride] - pc.torque_mean(q[::stride], dq[::stride], ddq[::stride])
+        kw["hyperparameters"] = {"per_period": ripple_periods(q[::stride], r, per)}
+    return kw
+
+
+def _guarded(model, data, idx, held, guard, prior):
+    """The do-no-harm guard: the model fitted outside the held-out blocks ``held`` checked against
+    its prior on (at most GUARD_CHECK_SAMPLES of) them, re-conditioned on all training samples
+    ``idx`` and its correction scaled by the guard's λ; ``(model, report, checked samples)``."""
+    q, dq, ddq, tau = data
+    lam, check, chk = 1.0, None, None
+    if guard != "off":
+        sel = np.flatnonzero(held)
+        chk = sel[np.unique(np.linspace(0, len(sel) - 1, min(len(sel), GUARD_CHECK_SAMPLES)).round().astype(int))]
+        check = held_out_check(model, prior, q[chk], dq[chk], ddq[chk], tau[chk])
+        lam = guard_scale(check, guard)
+        model = model.with_data(q[idx], dq[idx], ddq[idx], tau[idx]).shrink(lam)
+    report = {"mode": guard, "lambda": lam, "check": check, "verdict": _verdict(lam, check, guard),
+              "held_out": None if guard == "off" else f"blocks {', '.join(str(b + 1) for b in GUARD_HELD_BLOCKS)} "
+                                                      f"of {GUARD_BLOCKS} contiguous time blocks of the training samples"}
+    return model, report, chk
+
+
+def _guarded_sparse(model, data, sizes, sparse, approximation, guard, held, chk, prior, progress):
+    """``--sparse``: the sparse L-GP on every sample with the exact fit's hyperparameters, its
+    correction scaled by its own guard λ (checked on the held-out samples ``chk`` after a fit
+    outside the held-out blocks ``held``); ``(model, report, model-file record)``."""
+    q, dq, ddq, tau = data
+    sp_kw = dict(inducing=sizes, approximation=approximation, hyperparameters=model, progress=progress)
+    sp_report = {"inducing": str(sparse), "approximation": approximation, "n_data": int(len(q))}
+    lam_s = 1.0
+    if guard != "off":
+        out = np.flatnonzero(~held)
+        sm = fit_sparse(q[out], dq[out], ddq[out], tau[out], **sp_kw)
+        sp_check = held_out_check(sm, prior, q[chk], dq[chk], ddq[chk], tau[chk])
+        lam_s = guard_scale(sp_check, guard)
+        sp_report.update(check=sp_check, verdict=_verdict(lam_s, sp_check, guard))
+    model = fit_sparse(q, dq, ddq, tau, **sp_kw)
+    if guard != "off":
+        model = model.shrink(lam_s)
+    sp_report.update(inducing_sizes=model.info["inducing_sizes"], n_inducing=model.n_inducing, **{"lambda": lam_s})
+    record = {"inducing": str(sparse), "inducing_sizes": model.info["inducing_sizes"], "approximation": approximation,
+              "n_inducing": model.n_inducing, "n_data": int(len(q))}
+    return model, sp_report, record
+
+
 def fit_logs(
     paths,
     kind: str,
@@ -279,32 +393,8 @@ def fit_logs(
     :func:`lagrangian_gp.fit_sparse`), is conditioned on *every* sample of the logs and
     returned instead; the guard checks it the same way (conditioned on the samples outside the
     held-out blocks) and scales its correction by its own λ."""
-    kind = KIND_ALIASES.get(kind, kind)
-    if kind not in KINDS:
-        raise OptionError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
-    if sparse is not None and kind != "lgp":
-        raise OptionError(f"--sparse needs --model lgp (got --model {kind})")
-    sizes = None
-    if sparse is not None:
-        try:
-            sizes = InducingSizes.parse(sparse)
-        except ValueError as exc:
-            raise OptionError(f"--sparse: {exc}") from None
-    if kind in ("ls", "pcls") and urdf is None:
-        raise OptionError(f"--model {kind} identifies a robot's parameters: give its URDF with --urdf FILE")
-    for name, value, ok in (("--samples", samples, isinstance(samples, int) and samples >= 2),
-                            ("--max-iter", max_iter, isinstance(max_iter, int) and max_iter >= 1)):
-        if not ok:
-            raise OptionError(f"{name} must be {'an integer >= 2' if name == '--samples' else 'an integer >= 1'}, got {value!r}")
-    nonneg = lambda v: np.isfinite(v) and v >= 0  # noqa: E731
-    noise_tau = _auto_or("--noise-tau", noise_tau, nonneg, "a finite variance >= 0")
-    noise_ddq = _auto_or("--noise-ddq", noise_ddq, nonneg, "a finite variance >= 0")
-    if method not in METHODS:
-        raise OptionError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
-    if guard not in GUARDS:
-        raise OptionError(f"--guard must be one of {', '.join(GUARDS)}, got {guard!r}")
-    if not isinstance(filter_inputs, bool):
-        raise OptionError(f"filter_inputs must be True or False, got {filter_inputs!r}")
+    kind, sizes, noise_tau, noise_ddq = _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard,
+                                                             sparse, filter_inputs)
     paths = list(paths)
     fc, cut_info = choose_cutoff(paths, cutoff_hz, urdf=urdf)
     logs = load_logs(paths, cutoff_hz=fc, filter_inputs=filter_inputs)
@@ -315,16 +405,8 @@ def fit_logs(
         warnings.warn(f"joint(s) {still} do not move in the training logs (range of q < 1e-3 rad, |dq| < 1e-3 rad/s): "
                       "no model can learn how their torque depends on the motion; excite every joint", LogWarning, stacklevel=2)
     report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs}
-    extra = {
-        "model": kind,
-        "n_dof": int(n),
-        "sources": [lg.source for lg in logs],
-        "preprocessing": [lg.preprocessing for lg in logs],
-        "cutoff_hz": float(fc),
-        "filter_inputs": filter_inputs,
-        "urdf": None if urdf is None else str(urdf),
-        "fit_report": report,
-    }
+    extra = {"model": kind, "n_dof": int(n), "sources": [lg.source for lg in logs], "preprocessing": [lg.preprocessing for lg in logs],
+             "cutoff_hz": float(fc), "filter_inputs": filter_inputs, "urdf": None if urdf is None else str(urdf), "fit_report": report}
     if kind in ("ls", "pcls"):
         model = _identify(kind, urdf, q, dq, ddq, tau)
         extra["summary"] = model.summary()
@@ -343,24 +425,7 @@ def fit_logs(
     if bad:
         raise OptionError(f"--periodic-joints are 1-based joint numbers in 1..{n}, got {bad}")
     per = tuple(j - 1 for j in periodic_joints)
-    # noise
-    if "auto" in (noise_tau, noise_ddq):
-        segs, res = _segment_residuals(paths, logs, pc)
-        s_tau, s_ddq = estimate_noise(segs, fc, residual=res)
-    noise_rule = {}
-    if noise_tau == "auto":
-        noise_tau = s_tau
-        noise_rule["tau"] = "estimated: the " + ("PC-LS prior's training residual" if pc is not None else "torque") + \
-            " above the cut-off, plus its in-band white share"
-    else:
-        noise_rule["tau"] = "given"
-    if noise_ddq == "auto":
-        noise_ddq = s_ddq
-        noise_rule["ddq"] = "estimated: the velocity-noise density above the cut-off, differentiated and band-limited at fc"
-    else:
-        noise_rule["ddq"] = "given"
-    Sig_tau, Sig_ddq = np.broadcast_to(np.asarray(noise_tau, float), (n,)), np.broadcast_to(np.asarray(noise_ddq, float), (n,))
-    report["noise"] = {"rule": noise_rule, "sigma_tau_Nm": np.sqrt(Sig_tau).tolist(), "sigma_ddq_rad_s2": np.sqrt(Sig_ddq).tolist()}
+    Sig_tau, Sig_ddq, report["noise"] = _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq)
     T_train = float(sum(lg.t[b - 1] - lg.t[a] for lg in logs for a, b in lg.segments))
     report["samples_information_limit"] = int(np.ceil(2 * fc * T_train))
     if len(idx) > report["samples_information_limit"]:
@@ -371,52 +436,17 @@ def fit_logs(
     idx_fit = idx[~held[idx]]
     if len(idx_fit) < 2:
         raise OptionError(f"--samples {len(idx)} leaves {len(idx_fit)} samples outside the held-out blocks; use more samples")
-    kw = {}
-    if method == "lsq":
-        val = _interleaved(idx_fit)
-        if len(val) < 2:
-            raise OptionError("not enough samples between the training samples for the least-squares fit; use --method mll")
-        kw["validation"] = (q[val], dq[val], ddq[val], tau[val])
-        extra["lsq_samples"] = int(len(val))
-    if per and prior is not None:
-        stride = max(1, len(q) // MAX_ID_SAMPLES)
-        r = tau[::stride] - pc.torque_mean(q[::stride], dq[::stride], ddq[::stride])
-        kw["hyperparameters"] = {"per_period": ripple_periods(q[::stride], r, per)}
+    kw = _fit_extras((q, dq, ddq, tau), idx_fit, method, per, pc, extra)
     model = fit(
         q[idx_fit], dq[idx_fit], ddq[idx_fit], tau[idx_fit], prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq,
         coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, **kw,
     )
     report["hyperparameters"] = {"method": method, "fit_samples": int(len(idx_fit)), "objective": model.info.get("objective"),
                                  "n_iter": model.info.get("n_iter")}
-    lam, check = 1.0, None
-    if guard != "off":
-        sel = np.flatnonzero(held)
-        chk = sel[np.unique(np.linspace(0, len(sel) - 1, min(len(sel), GUARD_CHECK_SAMPLES)).round().astype(int))]
-        check = held_out_check(model, prior, q[chk], dq[chk], ddq[chk], tau[chk])
-        lam = guard_scale(check, guard)
-        model = model.with_data(q[idx], dq[idx], ddq[idx], tau[idx])
-    report["guard"] = {"mode": guard, "lambda": lam, "check": check, "verdict": _verdict(lam, check, guard),
-                       "held_out": None if guard == "off" else f"blocks {', '.join(str(b + 1) for b in GUARD_HELD_BLOCKS)} "
-                                                               f"of {GUARD_BLOCKS} contiguous time blocks of the training samples"}
-    if guard != "off":
-        model = model.shrink(lam)
+    model, report["guard"], chk = _guarded(model, (q, dq, ddq, tau), idx, held, guard, prior)
     if sizes is not None:
-        sp_kw = dict(inducing=sizes, approximation=approximation, hyperparameters=model, progress=progress)
-        sp_report = {"inducing": str(sparse), "approximation": approximation, "n_data": int(len(q))}
-        lam_s = 1.0
-        if guard != "off":
-            out = np.flatnonzero(~held)
-            sm = fit_sparse(q[out], dq[out], ddq[out], tau[out], **sp_kw)
-            sp_check = held_out_check(sm, prior, q[chk], dq[chk], ddq[chk], tau[chk])
-            lam_s = guard_scale(sp_check, guard)
-            sp_report.update(check=sp_check, verdict=_verdict(lam_s, sp_check, guard))
-        model = fit_sparse(q, dq, ddq, tau, **sp_kw)
-        if guard != "off":
-            model = model.shrink(lam_s)
-        sp_report.update(inducing_sizes=model.info["inducing_sizes"], n_inducing=model.n_inducing, **{"lambda": lam_s})
-        report["sparse"] = sp_report
-        extra["sparse"] = {"inducing": str(sparse), "inducing_sizes": model.info["inducing_sizes"], "approximation": approximation,
-                           "n_inducing": model.n_inducing, "n_data": int(len(q))}
+        model, report["sparse"], extra["sparse"] = _guarded_sparse(model, (q, dq, ddq, tau), sizes, sparse, approximation, guard,
+                                                                   held, chk, prior, progress)
     return model, extra
 
 

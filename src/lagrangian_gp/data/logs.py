@@ -326,6 +326,35 @@ def _derivatives(t, q, dq, cutoff_hz, order):
     return dq, g.back(ddq_g)
 
 
+def _provenance(has_dq: bool, has_ddq: bool, filter_inputs: bool) -> dict:
+    """Where each model input of a loaded log comes from (the preprocessing record's words)."""
+    pre = {"filter_inputs": bool(filter_inputs)}
+    if filter_inputs:
+        pre["q"] = "low-pass of the file's q"
+    if not has_dq:
+        pre["dq"] = "low-pass + central differences of q"
+        pre["ddq"] = ("low-pass of the file's ddq" if filter_inputs else "from the file") if has_ddq \
+            else "low-pass + central differences of q"
+    elif filter_inputs:
+        pre["dq"] = "low-pass of the file's dq"
+        pre["ddq"] = "low-pass of the file's ddq" if has_ddq else "central differences of the filtered dq"
+    else:
+        pre["dq"] = "from the file"
+        pre["ddq"] = "from the file" if has_ddq else "low-pass + central differences of dq"
+    return pre
+
+
+def _kept_segments(segs, keep) -> tuple:
+    """The ``(start, stop)`` segments of the samples that ``keep`` keeps (whole segments are kept
+    or dropped), as indices into the kept samples."""
+    out, pos = [], 0
+    for a, b in segs:
+        if keep[a]:
+            out.append((pos, pos + b - a))
+            pos += b - a
+    return tuple(out)
+
+
 def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inputs: bool = False) -> RobotLog:
     """Read, check and preprocess one log file (see the module docstring).
 
@@ -384,19 +413,7 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
                            for a, b in segs if b - a >= 2 and keep[a]):
         pre["resampled"] = ("non-uniform time stamps: derivatives computed on a uniform grid of each segment's median "
                             "step and interpolated back to the recorded time stamps")
-    pre["filter_inputs"] = bool(filter_inputs)
-    if filter_inputs:
-        pre["q"] = "low-pass of the file's q"
-    if dq is None:
-        pre["dq"] = "low-pass + central differences of q"
-        pre["ddq"] = ("low-pass of the file's ddq" if filter_inputs else "from the file") if ddq is not None \
-            else "low-pass + central differences of q"
-    elif filter_inputs:
-        pre["dq"] = "low-pass of the file's dq"
-        pre["ddq"] = "low-pass of the file's ddq" if ddq is not None else "central differences of the filtered dq"
-    else:
-        pre["dq"] = "from the file"
-        pre["ddq"] = "from the file" if ddq is not None else "low-pass + central differences of dq"
+    pre.update(_provenance(dq is not None, ddq is not None, filter_inputs))
     pre["dropped_samples"] = int(np.sum(~keep))
     if dropped:
         spans = ", ".join(f"t = {t[a]:g}-{t[b - 1]:g} s ({b - a} samples)" for a, b in dropped[:5])
@@ -406,16 +423,11 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
     if len(idx) < MIN_SAMPLES:
         raise _err(path, f"only {len(idx)} samples remain after dropping segments too short to filter "
                          f"(need at least {MIN_SAMPLES}); the log is cut into short pieces by gaps")
-    # segments in the kept samples
-    kept_segs, pos = [], 0
-    for a, b in segs:
-        if keep[a]:
-            kept_segs.append((pos, pos + b - a))
-            pos += b - a
+    kept_segs = _kept_segments(segs, keep)
     pick = lambda a: None if a is None else a[idx]  # noqa: E731
     contact = raw.get("contact")
     log = RobotLog(t[idx], q_out[idx], dq_out[idx], ddq_out[idx], raw["tau"][idx], pick(raw.get("tau_ext")), str(path), pre,
-                   tuple(kept_segs), idx, None if contact is None else contact[idx].astype(int))
+                   kept_segs, idx, None if contact is None else contact[idx].astype(int))
     for name in ("dq", "ddq"):
         a = getattr(log, name)
         if not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_MAGNITUDE):

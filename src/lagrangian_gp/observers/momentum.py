@@ -173,7 +173,7 @@ class AbstractMomentumObserver(eqx.Module):
         return self.gain.matrix(self.model, q, dq, acceleration_estimate(M, tau_m, r, n_hat), ddq_measured)
 
     @staticmethod
-    def _accepted(state, t, tau_m, ok):
+    def accepted_sample(state, t, tau_m, ok):
         """The hold-and-flag rule of a step: ``(ok, τ_m or zeros, dt or 1)``."""
         dt = t - state.t_prev
         ok = ok & jnp.isfinite(dt) & (dt > 0) & jnp.all(jnp.isfinite(tau_m))
@@ -181,7 +181,7 @@ class AbstractMomentumObserver(eqx.Module):
 
     def _update(self, state, t, tau_m, M, p, eta, n_hat, ok, q, dq, ddq, gain):
         """The observer recursion given the model terms of the sample (cheap algebra)."""
-        ok, tau_, dt_ = self._accepted(state, t, tau_m, ok)
+        ok, tau_, dt_ = self.accepted_sample(state, t, tau_m, ok)
         de = (p - state.p_prev) - dt_ * (tau_ - eta + state.r)  # increment of p − p̂
         K = self._gain_at(q, dq, tau_, state.r, M, n_hat, ddq) if gain is None else gain
         r, s = self.integrate(state, K, de, dt_)
@@ -520,7 +520,7 @@ def _scan_together(observers, gains, t, q, dq, tau_m, M, p, eta, n_hat):
 
         def body(sts, x):
             tk, qk, dqk, tmk, Mk, pk, ek, nk = x
-            _, tau_, _ = observers[0]._accepted(sts[0], tk, tmk, ok)  # the same samples for all
+            _, tau_, _ = observers[0].accepted_sample(sts[0], tk, tmk, ok)  # the same samples for all
             ests = jnp.stack([acceleration_estimate(Mk, tau_, st.r, nk) for st in sts])
             K = gains_at(qk, dqk, ests)
             new, out = zip(*[o._update(st, tk, tmk, Mk, pk, ek, nk, ok, qk, dqk, None, K[i])

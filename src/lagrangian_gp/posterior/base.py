@@ -200,7 +200,7 @@ class AbstractPosterior(AbstractTorqueModel):
         C = self.observation_cross(F)
         return C @ self.alpha, self._reduced_covariance(C, cross_covariance(self.hyperparameters, self.cfg, F, F))
 
-    def _plus_prior(self, value, name, *args):
+    def plus_prior(self, value, name, *args):
         """value + prior.<name>(*args) (the GP models the residual about the prior)."""
         return value if self.prior is None else value + getattr(self.prior, name)(*args)
 
@@ -248,11 +248,11 @@ class AbstractPosterior(AbstractTorqueModel):
     def torque_at(self, q, dq, ddq) -> Gaussian:
         """Posterior of the latent torque at one state (see :meth:`torque`)."""
         C, cov = self._torque_cross_and_covariance(q, dq, ddq)
-        return Gaussian(self._plus_prior(C @ self.alpha, "torque", q, dq, ddq), cov)
+        return Gaussian(self.plus_prior(C @ self.alpha, "torque", q, dq, ddq), cov)
 
     def torque_mean_at(self, q, dq, ddq):
         """Posterior-mean torque at one state, (n,)."""
-        return self._plus_prior(self.torque_observation_cross(q, dq, ddq) @ self.alpha, "torque", q, dq, ddq)
+        return self.plus_prior(self.torque_observation_cross(q, dq, ddq) @ self.alpha, "torque", q, dq, ddq)
 
     def mass_matrix_at(self, q):
         """M̂(q) at one configuration, (n, n).
@@ -260,40 +260,40 @@ class AbstractPosterior(AbstractTorqueModel):
         The Hessian of the posterior kinetic energy; its upper triangle is mirrored so that M̂
         is exactly symmetric whatever XLA fuses (0.5 (m + mᵀ) is not, under vmap: m_ij and m_ji
         come from different instruction sequences)."""
-        return _mirror_upper(self._plus_prior(self._mass_matrix_gp(q), "mass_matrix", q))
+        return _mirror_upper(self.plus_prior(self._mass_matrix_gp(q), "mass_matrix", q))
 
     def mass_matrix_distribution_at(self, q) -> Gaussian:
         n = self.n_dof
         m, c = self.functional_distribution(mass_functional(q))
-        m = self._plus_prior(m.reshape(n, n), "mass_matrix", q)
+        m = self.plus_prior(m.reshape(n, n), "mass_matrix", q)
         return Gaussian(0.5 * (m + m.T), c)
 
     def coriolis_matrix_at(self, q, dq):
-        return self._plus_prior(mechanics.coriolis_matrix(self._kinetic_energy_gp)(q, dq), "coriolis_matrix", q, dq)
+        return self.plus_prior(mechanics.coriolis_matrix(self._kinetic_energy_gp)(q, dq), "coriolis_matrix", q, dq)
 
     def gravity_distribution_at(self, q) -> Gaussian:
         m, c = self.functional_distribution(gravity_functional(q))
-        return Gaussian(self._plus_prior(m, "gravity", q), c)
+        return Gaussian(self.plus_prior(m, "gravity", q), c)
 
     def gravity_at(self, q):
         # zero (and cheap) when the kernel has no potential latent
-        return self._plus_prior(jax.grad(self._potential_energy_gp)(q), "gravity", q)
+        return self.plus_prior(jax.grad(self._potential_energy_gp)(q), "gravity", q)
 
     def friction_distribution_at(self, dq) -> Gaussian:
         m, c = self.functional_distribution(friction_functional(dq))
-        return Gaussian(self._plus_prior(m, "friction", dq), c)
+        return Gaussian(self.plus_prior(m, "friction", dq), c)
 
     def friction_at(self, dq):
-        return self._plus_prior(self.functional_mean(friction_functional(dq)), "friction", dq)
+        return self.plus_prior(self.functional_mean(friction_functional(dq)), "friction", dq)
 
     def additive_distribution_at(self, q, dq) -> Gaussian:
         return Gaussian(*self.functional_distribution(additive_functional(q, dq)))
 
     def kinetic_energy_at(self, q, dq):
-        return self._plus_prior(self._kinetic_energy_gp(q, dq), "kinetic_energy", q, dq)
+        return self.plus_prior(self._kinetic_energy_gp(q, dq), "kinetic_energy", q, dq)
 
     def potential_energy_at(self, q):
-        return self._plus_prior(self._potential_energy_gp(q), "potential_energy", q)
+        return self.plus_prior(self._potential_energy_gp(q), "potential_energy", q)
 
     def non_inertial_torque_at(self, q, dq):
         """ĝ + τ̂_f + ê at one state: every non-inertial torque but the Coriolis one."""

@@ -174,7 +174,7 @@ class LagrangianGP(AbstractPosterior):
         """Posterior-mean torque at one state, (n,): the cross-covariance contracted with α as
         it is formed (:func:`weighted_torque`), not the (n, N) cross-covariance times α."""
         x = (q, dq, ddq)
-        return self._plus_prior(weighted_torque(self.hyperparameters, self.cfg, x, (self.q, self.dq, self.ddq), self.alpha),
+        return self.plus_prior(weighted_torque(self.hyperparameters, self.cfg, x, (self.q, self.dq, self.ddq), self.alpha),
                                 "torque", q, dq, ddq)
 
     def whiten(self, C):

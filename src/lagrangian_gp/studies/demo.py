@@ -169,7 +169,7 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
         "detection": metrics["detection"]["targets"],
         "files": {"report": "report.md", "results": sorted(p.name for p in res_dir.iterdir()), "models": sorted(p.name for p in mdl_dir.iterdir())},
     }
-    (out / "demo.json").write_text(json.dumps(registry._jsonable(head), indent=2, sort_keys=True))
+    (out / "demo.json").write_text(json.dumps(registry.jsonable(head), indent=2, sort_keys=True))
     _bar(n, n, f"done: {out / 'report.md'}", t0)
     print("\nTable I (simulated iiwa; STD / RMS of r − τ_ext in Nm):\n" + t1_md)
     print("Table II (simulated iiwa vs paper):\n" + t2_md)

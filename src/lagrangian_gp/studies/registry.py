@@ -59,11 +59,11 @@ REGISTRY = {
 }
 
 
-def _jsonable(x):
+def jsonable(x):
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, (np.floating, float)):
         x = float(x)
         return x if math.isfinite(x) else str(x)
@@ -122,5 +122,5 @@ def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
         (out / f"{name}.md").write_text(metrics["setup"]["markdown"])
         files.append(f"{name}.md")
     metrics["setup"]["files"] = files + [f"{name}.json"]
-    (out / f"{name}.json").write_text(json.dumps(_jsonable(metrics), indent=2, sort_keys=True))
+    (out / f"{name}.json").write_text(json.dumps(jsonable(metrics), indent=2, sort_keys=True))
     return metrics
