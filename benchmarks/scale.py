@@ -202,7 +202,7 @@ def main():
     names = ["exact100"]
     for spec, sz in zip(args.inducing, sizes):
         t = time.perf_counter()
-        sp = lgp.fit_sparse(*(tr[k][all_idx] for k in ("q", "dq", "ddq", "tau")), inducing=sz, hyperparameters=ref)
+        sp = lgp.fit_sparse(*(tr[k][all_idx] for k in ("q", "dq", "ddq", "tau")), inducing=sz, prior=lgp.LagrangianPrior.of(ref))
         fit_s = time.perf_counter() - t
         s = {"inducing": spec, "inducing_sizes": sp.info["inducing_sizes"], "n_data": int(len(all_idx)),
              "n_inducing": sp.n_inducing, "fit_s": fit_s, "val_rms_Nm": _rms(sp.torque_mean(vq, vdq, vddq), vtau),

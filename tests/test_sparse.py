@@ -46,7 +46,7 @@ def test_converges_to_the_exact_posterior(query_states, approximation):
     mu, cov = np.asarray(g_ex.mean), np.asarray(g_ex.cov)
     errs = []
     for M in (16, 64):
-        sp = lgp.fit_sparse(*data, inducing=_near_data_inducing(data[0], data[1], M), hyperparameters=exact,
+        sp = lgp.fit_sparse(*data, inducing=_near_data_inducing(data[0], data[1], M), prior=lgp.LagrangianPrior.of(exact),
                             approximation=approximation)
         g = sp.torque(*query_states)
         errs.append((np.abs(np.asarray(g.mean) - mu).max() / np.abs(mu).max(),
@@ -157,15 +157,15 @@ class TestBadInput:
     def test_inducing_shapes_and_blocks(self, sparse_model):
         model, data = sparse_model
         with pytest.raises(ValueError, match=r"block 'kinetic' must have shape \(M, 4\)"):
-            lgp.fit_sparse(*data, inducing={"kinetic": np.zeros((3, 2))}, hyperparameters=model)
+            lgp.fit_sparse(*data, inducing={"kinetic": np.zeros((3, 2))}, prior=lgp.LagrangianPrior.of(model))
         with pytest.raises(ValueError, match="not part of this kernel"):
-            lgp.fit_sparse(*data, inducing={"additive": np.zeros((3, 4))}, hyperparameters=model)
+            lgp.fit_sparse(*data, inducing={"additive": np.zeros((3, 4))}, prior=lgp.LagrangianPrior.of(model))
         with pytest.raises(ValueError, match="NaN"):
-            lgp.fit_sparse(*data, inducing={"potential": np.full((3, 2), np.nan)}, hyperparameters=model)
+            lgp.fit_sparse(*data, inducing={"potential": np.full((3, 2), np.nan)}, prior=lgp.LagrangianPrior.of(model))
         with pytest.raises(ValueError, match=">= 1"):
-            lgp.fit_sparse(*data, inducing=0, hyperparameters=model)
+            lgp.fit_sparse(*data, inducing=0, prior=lgp.LagrangianPrior.of(model))
         with pytest.raises(ValueError, match="approximation"):
-            lgp.fit_sparse(*data, approximation="dtc", hyperparameters=model)
+            lgp.fit_sparse(*data, approximation="dtc", prior=lgp.LagrangianPrior.of(model))
 
     def test_exact_only_bounds_refuse(self, sparse_model):
         from lagrangian_gp import bounds

@@ -53,8 +53,8 @@ dropped[4] = jnp.asarray(data[3])[:-32]
 v_drop, _ = vg(sharded.hyperparameters, *dropped, devices=tuple(devs[:1]))
 hp = sharded.hyperparameters
 Lu = S._kuu_chol(hp, sharded.cfg, sharded.inducing, sharded.jitter)
-A = S._statistics(hp, sharded.cfg, None, sharded.inducing, X, jnp.asarray(data[3]), sharded.noise_tau, sharded.noise_ddq,
-                  sharded.jitter, "vfe", Lu, 32, devs[:1])[0]
+A = S._statistics(hp, sharded.cfg, None, sharded.inducing, X, jnp.asarray(data[3]), sharded.noise, sharded.jitter, "vfe", Lu,
+                  32, devs[:1])[0]
 m = A.shape[0]
 Lu = np.asarray(Lu)
 kappa = max(np.linalg.cond(Lu @ Lu.T), np.linalg.cond(np.eye(m) + np.asarray(A)))

@@ -68,8 +68,13 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
         mean, std = W.predict_log(model, log)
         np.testing.assert_allclose(P[:, 1:3], mean, rtol=1e-8, atol=1e-8)
         if model.has_covariance:
-            assert header == ["t", "tau_hat1", "tau_hat2", "tau_std1", "tau_std2"]
+            assert header == ["t", "tau_hat1", "tau_hat2", "tau_std1", "tau_std2", "tau_pred_std1", "tau_pred_std2"]
             np.testing.assert_allclose(P[:, 3:5], std, rtol=1e-8, atol=1e-8)
+            # the predictive standard deviation: the posterior's plus the noise, as predictive_torque gives it
+            pred = model.predictive_torque(log.q, log.dq, log.ddq)
+            want = np.sqrt(np.diagonal(np.asarray(pred.cov), axis1=1, axis2=2))
+            np.testing.assert_allclose(P[:, 5:7], want, rtol=1e-8, atol=1e-8)
+            assert np.all(P[:, 5:7] > P[:, 3:5])
         else:
             assert header == ["t", "tau_hat1", "tau_hat2"]
     capsys.readouterr()

@@ -40,7 +40,9 @@ from .fitting import fit_sparse as fit_sparse  # noqa: E402
 from .io import load as load  # noqa: E402
 from .kernels import KernelConfig as KernelConfig  # noqa: E402
 from .posterior import AbstractPosterior as AbstractPosterior  # noqa: E402
+from .posterior import ConstantNoise as ConstantNoise  # noqa: E402
 from .posterior import LagrangianGP as LagrangianGP  # noqa: E402
+from .posterior import LagrangianPrior as LagrangianPrior  # noqa: E402
 from .posterior import SparseLagrangianGP as SparseLagrangianGP  # noqa: E402
 from .posterior import condition as condition  # noqa: E402
 from .protocol import AbstractTorqueModel as AbstractTorqueModel  # noqa: E402
@@ -50,9 +52,11 @@ from .protocol import Gaussian as Gaussian  # noqa: E402
 __all__ = [
     "AbstractPosterior",
     "AbstractTorqueModel",
+    "ConstantNoise",
     "Gaussian",
     "KernelConfig",
     "LagrangianGP",
+    "LagrangianPrior",
     "SparseLagrangianGP",
     "condition",
     "errors",

@@ -50,7 +50,7 @@ kept) is printed to stderr and saved in the model file (extra.fit_report).
 """
 
 EPILOG_PREDICT = """example:
-  lgp predict arm.npz val.csv --out pred.csv   # columns t, tau_hat1..N, tau_std1..N (models with a covariance)
+  lgp predict arm.npz val.csv --out pred.csv   # columns t, tau_hat1..N, tau_std1..N, tau_pred_std1..N (models with a covariance)
 """
 
 EPILOG_EVALUATE = """example:
@@ -147,13 +147,14 @@ def _predict(args) -> int:
     _out_path(args.out, args.overwrite, ".csv")
     kind, model, extra = W.load_model(args.model)
     log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz)
-    mean, std = W.predict_log(model, log)
+    pred = W.predict_columns(model, log)
     n = log.n_dof
     names = ["t"] + [f"tau_hat{j + 1}" for j in range(n)]
-    cols = [log.t, mean]
-    if std is not None:
-        names += [f"tau_std{j + 1}" for j in range(n)]
-        cols.append(std)
+    cols = [log.t, pred["mean"]]
+    for key, col in (("std", "tau_std"), ("pred_std", "tau_pred_std")):
+        if pred[key] is not None:
+            names += [f"{col}{j + 1}" for j in range(n)]
+            cols.append(pred[key])
     names, cols = _row_columns(log, names, cols)
     _write_csv(args.out, names, cols, args.overwrite)
     print(f"[lgp] predicted {len(log)} samples with a {kind} model; wrote {args.out}", file=sys.stderr)

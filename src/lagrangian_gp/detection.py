@@ -210,7 +210,7 @@ def _noise_of(noise, observer, n):
         return _per_joint("noise", noise, n)
     model = observer.model
     if isinstance(model, AbstractPosterior):
-        return np.diag(np.asarray(model.noise_tau))
+        return np.diag(np.asarray(model.noise.tau))  # the noise model's torque part (white)
     raise OptionError(
         f"the observer's model ({type(model).__name__}) has no noise level: give the torque-noise variance, noise=... [Nm²]."
     )

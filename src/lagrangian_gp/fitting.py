@@ -22,6 +22,7 @@ import dataclasses
 import json
 import sys
 import time
+import warnings
 
 import equinox as eqx
 import jax
@@ -34,8 +35,9 @@ from .errors import DataError, OptionError
 from .kernels import KernelConfig, param_specs
 from .optimize import lbfgs, pack, unpack
 from .posterior.base import AbstractPosterior
-from .posterior.exact import build_system, condition, factorize, weighted_torque
-from .posterior.noise import prior_torque
+from .posterior.exact import factorize, weighted_torque
+from .posterior.noise import AbstractNoise, ConstantNoise, prior_torque
+from .posterior.prior import LagrangianPrior
 from .posterior.sparse import (
     APPROXIMATIONS,
     CHUNK,
@@ -50,7 +52,15 @@ from .posterior.sparse import (
 )
 from .trajectory_fit import Trajectory, TrajectorySearch, fit_trajectory, prepare
 
-__all__ = ["fit", "fit_sparse", "initial_hyperparameters", "objective"]
+__all__ = ["build_prior", "fit", "fit_sparse", "initial_hyperparameters", "objective"]
+
+
+def build_prior(params: dict, cfg: KernelConfig, *, mean=None, noise: AbstractNoise | None = None, jitter=1e-8) -> LagrangianPrior:
+    """The L-GP prior of the constrained hyperparameters ``params`` (``{name: array}``; names from
+    :func:`~lagrangian_gp.kernels.param_specs`): what the fit's objectives evaluate at each step
+    (``build_prior(unpack(u, specs), ...)``, the pattern of tinygp's ``build_gp``). ``mean``: the
+    parametric mean robot or ``None``; ``noise``: the observation-noise model; ``jitter`` [Nm²]."""
+    return LagrangianPrior.build(params, cfg, mean=mean, noise=noise, jitter=jitter)
 
 
 def objective(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation):
@@ -66,8 +76,9 @@ def _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise
     """``(objective, (L, alpha, ratio))``: :func:`objective` and the factorisation behind it
     (:func:`~lagrangian_gp.posterior.exact.factorize`), which conditioning the fitted model
     reuses instead of building the observation covariance again."""
-    hp = unpack(u, specs)
-    A, y = build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
+    lp = build_prior(unpack(u, specs), cfg, mean=prior, noise=ConstantNoise(noise_tau, noise_ddq), jitter=jitter)
+    hp = lp.hyperparameters
+    A, y = lp.observation_system((*X, tau))
     factor = factorize(A, y)
     L, a, _ = factor
     if method == "mll":
@@ -269,16 +280,10 @@ def fit(
     """
     q, dq, ddq, tau = as_data(q, dq, ddq, tau)
     n = q.shape[1]
-    cfg = kernel or KernelConfig(
-        n_dof=n,
-        kinetic_ard=kinetic_ard,
-        gravity=gravity,
-        gravity_constraints=gravity_constraints,
-        elastic=elastic,
-        friction=friction,
-        coulomb=coulomb,
-        periodic_joints=tuple(periodic_joints),
-    )
+    options = dict(kinetic_ard=kinetic_ard, gravity=gravity, gravity_constraints=gravity_constraints, elastic=elastic,
+                   friction=friction, coulomb=coulomb, periodic_joints=tuple(periodic_joints))
+    _check_kernel_options(kernel, options)
+    cfg = kernel or KernelConfig(n_dof=n, **options)
     if cfg.n_dof != n:
         raise DataError(f"kernel.n_dof={cfg.n_dof} but the data have {n} joints.")
     if prior is not None and getattr(prior, "n_dof", n) != n:
@@ -306,8 +311,26 @@ def fit(
         args = (cfg, specs, method, prior, X, tau_j, Sig_tau, Sig_ddq, jnp.asarray(jitter), val)
         hp, factor, found = _minimise_from_starts(_KeepFactor(args), init, specs, max_iter, restarts, seed, progress)
         meta.update(found)
-    return condition(hp, cfg, X, tau_j, prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq, jitter=jitter, meta=meta,
-                     factor=factor)
+    fitted = build_prior(hp, cfg, mean=prior, noise=ConstantNoise(Sig_tau, Sig_ddq), jitter=jitter)
+    return fitted.condition((*X, tau_j), meta=meta, factor=factor)
+
+
+# the keyword kernel options of fit() and their defaults: with kernel= given they must keep them
+KERNEL_OPTION_DEFAULTS = dict(kinetic_ard=False, gravity=True, gravity_constraints=True, elastic=False, friction="diagonal",
+                              coulomb=False, periodic_joints=())
+
+
+def _check_kernel_options(kernel, options: dict) -> None:
+    """A whole ``kernel=`` configuration and keyword kernel options together are ambiguous: the
+    keywords must then keep their defaults (they used to be ignored without a word)."""
+    if kernel is None:
+        return
+    if not isinstance(kernel, KernelConfig):
+        raise OptionError(f"kernel must be a KernelConfig, got {type(kernel).__name__}.")
+    given = sorted(k for k, v in options.items() if v != KERNEL_OPTION_DEFAULTS[k])
+    if given:
+        raise OptionError(f"kernel= is a whole KernelConfig; the keyword option(s) {', '.join(given)} would be ignored: "
+                          "set them in the KernelConfig (dataclasses.replace(kernel, ...)) instead.")
 
 
 def _validation_data(validation, n: int) -> tuple:
@@ -372,8 +395,8 @@ def _fit_trajectory(q, dq, ddq, tau, cfg, prior, Sig_tau, Sig_ddq, jitter, traje
     hp, tmeta = fit_trajectory(trajectory, hp0, specs, cfg, prior, X, jnp.asarray(tau), Sig_tau, Sig_ddq, jitter, search)
     meta.update(tmeta, method="trajectory", trajectory_start=start, objective=tmeta["trajectory_rms"],
                 fit_seconds=round(time.perf_counter() - t0, 3))
-    return condition(hp, cfg, X, jnp.asarray(tau), prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq, jitter=jitter,
-                     meta=meta)
+    fitted = build_prior(hp, cfg, mean=prior, noise=ConstantNoise(Sig_tau, Sig_ddq), jitter=jitter)
+    return fitted.condition((*X, jnp.asarray(tau)), meta=meta)
 
 
 def fit_sparse(
@@ -408,16 +431,21 @@ def fit_sparse(
             (:meth:`InducingSizes.parse`), or a dict ``{block: array}``
             of explicit inputs (kinetic/additive rows ``[q, dq]``, potential ``q``, friction ``dq``).
         approximation: ``"vfe"`` (default; Titsias' variational posterior and bound) or ``"fitc"``.
-        hyperparameters: a fitted L-GP, exact or sparse (its kernel,
-            hyperparameters, prior, noise and jitter are reused - the recommended route:
-            hyperparameters from a D ≈ 100 exact fit, the posterior from every sample), a dict
-            of initial hyperparameters, or ``None`` for the defaults of
-            :func:`~lagrangian_gp.kernels.param_specs`.
-        prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, ``**kernel_options``:
-            as in :func:`lagrangian_gp.fit` (ignored when ``hyperparameters`` is a fitted model).
+        hyperparameters: a dict of initial hyperparameters, or ``None`` for the defaults of
+            :func:`~lagrangian_gp.kernels.param_specs`. (A fitted L-GP here is deprecated: it
+            is read as ``prior=LagrangianPrior.of(model)``, with a DeprecationWarning.)
+        prior: a :class:`~lagrangian_gp.posterior.prior.LagrangianPrior` (the kernel, its
+            hyperparameters, the mean robot, the noise and the jitter in one object; the
+            recommended route: ``LagrangianPrior.of(model)`` of a D ≈ 100 exact fit, the
+            posterior from every sample); then ``hyperparameters``, the noises, ``kernel``,
+            ``kinetic_prior_scale``, ``jitter`` and ``**kernel_options`` must keep their
+            defaults (an OptionError otherwise). Or the mean robot alone, as in
+            :func:`lagrangian_gp.fit`, with:
+        noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, ``**kernel_options``:
+            as in :func:`lagrangian_gp.fit`.
         optimize: minimise the sparse objective (negative ELBO / FITC likelihood) over the
-            hyperparameters with L-BFGS before conditioning; default: only when
-            ``hyperparameters`` is not a fitted model. The inducing inputs stay at the rule's
+            hyperparameters with L-BFGS before conditioning; default: only when no
+            LagrangianPrior is given. The inducing inputs stay at the rule's
             places for the initial hyperparameters.
         max_iter: L-BFGS iterations.
         objective_samples: the objective is evaluated on at most this many equidistant samples
@@ -437,23 +465,8 @@ def fit_sparse(
     if approximation not in APPROXIMATIONS:
         raise OptionError(f"approximation must be one of {APPROXIMATIONS}, got {approximation!r}.")
     t0 = time.perf_counter()
-    if isinstance(hyperparameters, AbstractPosterior):
-        src = hyperparameters
-        if src.n_dof != n:
-            raise DataError(f"the model given as hyperparameters has {src.n_dof} joints but the data have {n}.")
-        cfg, hp, prior = src.cfg, dict(src.hyperparameters), src.prior
-        Sig_tau, Sig_ddq, jitter = src.noise_tau, src.noise_ddq, src.jitter
-        optimize = False if optimize is None else optimize
-    else:
-        cfg = kernel or KernelConfig(n_dof=n, **kernel_options)
-        if cfg.n_dof != n:
-            raise DataError(f"kernel.n_dof={cfg.n_dof} but the data have {n} joints.")
-        if prior is not None and getattr(prior, "n_dof", n) != n:
-            raise DataError(f"prior has n_dof={prior.n_dof} but the data have {n} joints.")
-        _, hp = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
-        Sig_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
-        Sig_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
-        optimize = True if optimize is None else optimize
+    cfg, hp, prior, Sig_tau, Sig_ddq, jitter, optimize = _sparse_setup(
+        q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, optimize, kernel_options)
     if not (np.isfinite(jitter) and jitter > 0):
         raise OptionError(f"jitter must be a finite number > 0 for the sparse L-GP, got {jitter!r}.")
     if isinstance(inducing, dict):
@@ -488,6 +501,50 @@ def fit_sparse(
     jax.block_until_ready(model.alpha)
     info = dict(meta, condition_seconds=round(time.perf_counter() - t1, 3), fit_seconds=round(time.perf_counter() - t0, 3))
     return dataclasses.replace(model, meta=json.dumps(info, sort_keys=True))
+
+
+def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, optimize, kernel_options):
+    """What :func:`fit_sparse` starts from: ``(cfg, hp, mean robot, Σ_τ, Σ_q̈, jitter, optimize)``
+    from a :class:`LagrangianPrior` (or, deprecated, a fitted model) or from the keywords."""
+    n = q.shape[1]
+    if isinstance(hyperparameters, AbstractPosterior):
+        warnings.warn("fit_sparse(hyperparameters=<fitted model>) is deprecated: pass the model's prior, "
+                      "fit_sparse(..., prior=LagrangianPrior.of(model))", DeprecationWarning, stacklevel=3)
+        prior, hyperparameters = LagrangianPrior.of(hyperparameters), None
+    if isinstance(prior, LagrangianPrior):
+        _check_prior_given(prior, n, hyperparameters, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, kernel_options)
+        cfg, hp, mean, jitter = prior.cfg, dict(prior.hyperparameters), prior.mean, float(prior.jitter)
+        white = prior.white_noise("fit_sparse")
+        Sig_tau, Sig_ddq = white.tau, white.ddq
+        prior = mean
+        optimize = False if optimize is None else optimize
+    else:
+        cfg = kernel or KernelConfig(n_dof=n, **kernel_options)
+        if cfg.n_dof != n:
+            raise DataError(f"kernel.n_dof={cfg.n_dof} but the data have {n} joints.")
+        if prior is not None and getattr(prior, "n_dof", n) != n:
+            raise DataError(f"prior has n_dof={prior.n_dof} but the data have {n} joints.")
+        _, hp = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
+        Sig_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
+        Sig_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
+        optimize = True if optimize is None else optimize
+    return cfg, hp, prior, Sig_tau, Sig_ddq, jitter, optimize
+
+
+def _check_prior_given(prior: LagrangianPrior, n: int, hyperparameters, noise_tau, noise_ddq, kernel, kinetic_prior_scale,
+                       jitter, kernel_options) -> None:
+    """With ``prior=LagrangianPrior``, the prior holds the kernel, hyperparameters, noise and
+    jitter: the arguments that would otherwise set them must keep their defaults."""
+    if prior.n_dof != n:
+        raise DataError(f"the prior has {prior.n_dof} joints but the data have {n}.")
+    given = [name for name, value, default in (("hyperparameters", hyperparameters, None), ("noise_tau", noise_tau, 0.1),
+                                               ("noise_ddq", noise_ddq, 0.1), ("kernel", kernel, None),
+                                               ("kinetic_prior_scale", kinetic_prior_scale, 0.01), ("jitter", jitter, 1e-8))
+             if not (value is default or (isinstance(value, float) and value == default))]
+    given += sorted(kernel_options)
+    if given:
+        raise OptionError(f"fit_sparse: the prior (a LagrangianPrior) sets the kernel, its hyperparameters, the noise and the "
+                          f"jitter; {', '.join(given)} would be ignored: build the prior with them instead.")
 
 
 def _unconstrained_sparse_objective(u, cfg, specs, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk,

@@ -602,7 +602,8 @@ def residual_covariance(model, q, dq, ddq, *, observer=None, gains=None, t=None,
     k = np.arange(0, T, stride)
     cov = np.asarray(model.torque(q[k], dq[k], ddq[k]).cov)
     Sig = cov[np.arange(T) // stride]
-    Sn = np.asarray(getattr(model, "noise_tau", np.zeros((n, n))), dtype=np.float64)
+    noise = getattr(model, "noise", None)  # an L-GP's noise model: its torque part (white)
+    Sn = np.zeros((n, n)) if noise is None else np.asarray(noise.tau, dtype=np.float64)
     if observer is not None:
         if t is None:
             raise OptionError("residual_covariance: give the time stamps t with an observer (its noise response depends on the sample time).")

@@ -51,7 +51,9 @@ from .errors import DataError, NumericalError, OptionError
 from .kernels import KernelConfig, ParamSpec
 from .optimize import REJECTED, lbfgs
 from .posterior.base import AbstractPosterior
-from .posterior.exact import LagrangianGP, build_system
+from .posterior.exact import LagrangianGP
+from .posterior.noise import ConstantNoise
+from .posterior.prior import LagrangianPrior
 from .robots.base import AbstractRobot
 
 __all__ = [
@@ -431,16 +433,11 @@ def simulate(model, trajectory, *, max_step=None, newton_iter: int = 6, newton_t
 # ----------------------------------------------------------------------------- the objective
 def conditioned_mean_model(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter) -> LagrangianGP:
     """The L-GP conditioned on ``(X, tau)`` with hyperparameters ``hp`` as a traceable function
-    of ``hp`` (posterior means only): the observation covariance of
-    :func:`~lagrangian_gp.posterior.exact.build_system`, its Cholesky factor and α; the
-    covariance factor is left empty, so the model's covariances must not be queried."""
-    A, y = build_system(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)
-    L = jnp.linalg.cholesky(A)
-    alpha = jax.scipy.linalg.cho_solve((L, True), y)
-    q, dq, ddq = X
-    return LagrangianGP(cfg=cfg, hyperparameters=hp, prior=prior, q=q, dq=dq, ddq=ddq, tau=tau, noise_tau=noise_tau,
-                        noise_ddq=noise_ddq, jitter=jitter, alpha=alpha, chol_inv=jnp.zeros((0, 0), dtype=A.dtype),
-                        meta="{}", cov_blocks=None)
+    of ``hp`` (posterior means only): :meth:`LagrangianPrior.condition_mean
+    <lagrangian_gp.posterior.prior.LagrangianPrior.condition_mean>` of the prior with mean robot
+    ``prior`` and white noise; its covariance queries raise."""
+    lp = LagrangianPrior.build(hp, cfg, mean=prior, noise=ConstantNoise(noise_tau, noise_ddq), jitter=jitter)
+    return lp.condition_mean((*X, tau))
 
 
 def search_layout(specs, params, coordinates: str = "scales") -> tuple:

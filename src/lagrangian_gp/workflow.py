@@ -49,7 +49,8 @@ from .io import load
 from .observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain
 from .observers.theory import theorem1
 from .payload import PARAMETER_CHOICES, frame_placement, identify_payload, identify_payload_from_torques, residual_covariance
-from .posterior.noise import noise_blocks, prior_torque
+from .posterior.noise import prior_torque
+from .posterior.prior import LagrangianPrior
 from .posterior.sparse import InducingSizes, SparseLagrangianGP
 from .records import read_record
 from .robots.pinocchio_robot import PinocchioRobot
@@ -183,16 +184,16 @@ def held_out_check(model, prior, q, dq, ddq, tau):
 
     With e = τ − τ̂_prior and d = τ̂_GP − τ̂_prior (the GP's correction) on the samples:
     λ* = clip(⟨e, d⟩/⟨d, d⟩, 0, 1), the scale of the correction that minimises the held-out
-    MSE. Also the ±2σ coverage, σ² = the posterior variance + the noise (the diagonal of
-    :func:`~lagrangian_gp.posterior.noise_blocks`). Returns a dict (RMS in Nm)."""
+    MSE. Also the ±2σ coverage, σ² = the predictive variance (the posterior variance plus the
+    noise: :meth:`~lagrangian_gp.posterior.AbstractPosterior.predictive_torque`). ``prior``: the
+    mean robot the correction is measured from (the model's own, ``model.prior``). Returns a
+    dict (RMS in Nm)."""
     pm = np.asarray(jax.vmap(lambda a, b, c: prior_torque(prior, a, b, c))(q, dq, ddq))
-    g = model.torque(q, dq, ddq)
+    g = model.predictive_torque(q, dq, ddq)
     mu, var = np.asarray(g.mean), np.diagonal(np.asarray(g.cov), axis1=1, axis2=2)
-    nb = np.diagonal(np.asarray(noise_blocks(model.hyperparameters, model.cfg, prior, q, model.noise_tau, model.noise_ddq)),
-                     axis1=1, axis2=2)
     e, d = tau - pm, mu - pm
     lam = float(np.clip(np.sum(e * d) / np.sum(d * d), 0.0, 1.0)) if np.sum(d * d) > 0 else 0.0
-    z = np.abs(tau - mu) / np.sqrt(np.maximum(var + nb, 1e-300))
+    z = np.abs(tau - mu) / np.sqrt(np.maximum(var, 1e-300))
     return {"samples": int(len(q)), "rms_prior_Nm": float(_rms(e)), "rms_lgp_Nm": float(_rms(e - d)),
             "rms_prior_joints_Nm": _rms(e, 0).tolist(), "rms_lgp_joints_Nm": _rms(e - d, 0).tolist(),
             "lambda_star": lam, "rms_shrunk_Nm": float(_rms(e - lam * d)),
@@ -335,7 +336,7 @@ def _guarded_sparse(model, data, sizes, sparse, approximation, guard, held, chk,
     correction scaled by its own guard λ (checked on the held-out samples ``chk`` after a fit
     outside the held-out blocks ``held``); ``(model, report, model-file record)``."""
     q, dq, ddq, tau = data
-    sp_kw = dict(inducing=sizes, approximation=approximation, hyperparameters=model, progress=progress)
+    sp_kw = dict(inducing=sizes, approximation=approximation, prior=LagrangianPrior.of(model), progress=progress)
     sp_report = {"inducing": str(sparse), "approximation": approximation, "n_data": int(len(q))}
     lam_s = 1.0
     if guard != "off":
@@ -515,6 +516,19 @@ def predict_log(model, log: RobotLog):
     if not model.has_covariance:
         return mean, None
     return mean, _finite("the predicted standard deviation", np.sqrt(np.maximum(np.diagonal(np.asarray(g.cov), axis1=1, axis2=2), 0.0)), log)
+
+
+def predict_columns(model, log: RobotLog) -> dict:
+    """The columns of ``lgp predict``: ``mean`` (T, n) and, for a model with a covariance,
+    ``std`` (the posterior standard deviation of the latent torque, :meth:`torque`) and
+    ``pred_std`` (the predictive one of a measured torque, noise included:
+    ``predictive_torque``), else ``None`` for both."""
+    mean, std = predict_log(model, log)
+    pred = None
+    if std is not None and hasattr(model, "observation_noise"):
+        noise = np.diagonal(np.asarray(model.observation_noise(log.q, log.dq, log.ddq)), axis1=1, axis2=2)
+        pred = _finite("the predictive standard deviation", np.sqrt(np.maximum(std**2 + noise, 0.0)), log)
+    return {"mean": mean, "std": std, "pred_std": pred}
 
 
 def _finite(what, a, log):

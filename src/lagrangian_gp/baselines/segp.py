@@ -86,6 +86,17 @@ class SEGP(AbstractTorqueModel):
         """Posterior-mean joint torque [Nm], (…, n)."""
         return query(self, "torque", _TORQUE, q=q, dq=dq, ddq=ddq).mean
 
+    def observation_noise(self, q, dq, ddq):
+        """The noise of a torque measurement at the states, (…, n, n) [Nm²]: the fitted
+        per-joint noise variances, the same at every state."""
+        shape = np.shape(q)[:-1] + (self.n_dof, self.n_dof)
+        return np.broadcast_to(np.diag(np.square(np.asarray(self.noise_std))), shape)
+
+    def predictive_torque(self, q, dq, ddq) -> Gaussian:
+        """Predictive distribution of a measured torque: :meth:`torque` plus the noise."""
+        g = self.torque(q, dq, ddq)
+        return Gaussian(g.mean, g.cov + self.observation_noise(q, dq, ddq))
+
     def observer_model(self):
         raise ValueError(
             "an SE-GP predicts torques only: it has no mass matrix, so no momentum observer can run on it. "

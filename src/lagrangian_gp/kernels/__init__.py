@@ -41,6 +41,11 @@ from .functionals import static_functional as static_functional
 from .functionals import torque_functional as torque_functional
 from .functionals import virtual_functional as virtual_functional
 from .functionals import virtual_torque_cross as virtual_torque_cross
+from .latent import AbstractLatent as AbstractLatent
+from .latent import AdditiveLatent as AdditiveLatent
+from .latent import FrictionLatent as FrictionLatent
+from .latent import KineticLatent as KineticLatent
+from .latent import PotentialLatent as PotentialLatent
 from .latent import additive_kernel as additive_kernel
 from .latent import friction_kernel as friction_kernel
 from .latent import kinetic_kernel as kinetic_kernel

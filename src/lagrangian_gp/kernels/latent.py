@@ -16,14 +16,19 @@ functionals of these latents (:mod:`lagrangian_gp.kernels.functionals`).
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
+from typing import ClassVar
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .config import KernelConfig, tril_from_vector
 
-__all__ = ["kinetic_kernel", "potential_kernel", "friction_kernel", "additive_kernel", "friction_weighted", "additive_weighted"]
+__all__ = ["kinetic_kernel", "potential_kernel", "friction_kernel", "additive_kernel", "friction_weighted", "additive_weighted",
+           "AbstractLatent", "KineticLatent", "PotentialLatent", "FrictionLatent", "AdditiveLatent"]
 
 
 def _se(x, x2, ls):
@@ -199,3 +204,88 @@ def additive_kernel(hp, cfg: KernelConfig) -> Callable | None:
     return K
 
 
+
+
+# ----------------------------------------------------------------------------- latents as modules
+class AbstractLatent(eqx.Module):
+    """One latent GP of the L-GP prior as a module: its hyperparameters are its fields (constrained,
+    physical values, ``None`` where the configuration has no such block) and :meth:`evaluate` is
+    its covariance function at one pair of points. ``NAMES`` maps each field to the name of its
+    block in the flat hyperparameter dict (:func:`~lagrangian_gp.kernels.param_specs`)."""
+
+    cfg: eqx.AbstractVar[KernelConfig]
+    NAMES: ClassVar[dict] = {}
+
+    @classmethod
+    def from_hyperparameters(cls, hp: dict, cfg: KernelConfig):
+        """The latent with its blocks taken from the flat dict ``hp`` (absent blocks: ``None``)."""
+        return cls(cfg=cfg, **{field: (None if name not in hp else jnp.asarray(hp[name])) for field, name in cls.NAMES.items()})
+
+    def hyperparameters(self) -> dict:
+        """The latent's blocks as a flat ``{name: array}`` dict (the fields that are set)."""
+        return {name: getattr(self, field) for field, name in self.NAMES.items() if getattr(self, field) is not None}
+
+    @abc.abstractmethod
+    def evaluate(self, x, x2):
+        """The latent's covariance function at one pair of points."""
+
+
+class KineticLatent(AbstractLatent):
+    """The kinetic-energy GP (eq. 12): S = L Lᵀ from ``chol`` and the SE length scale(s) ``ls``;
+    :meth:`evaluate` at ``x = (q, dq)``, ``x2 = (q', dq')`` is :func:`kinetic_kernel`."""
+
+    cfg: KernelConfig = eqx.field(static=True)
+    chol: jax.Array | None = None
+    ls: jax.Array | None = None
+    NAMES: ClassVar[dict] = {"chol": "kin_chol", "ls": "kin_ls"}
+
+    def evaluate(self, x, x2):
+        return kinetic_kernel(self.hyperparameters(), self.cfg)(*x, *x2)
+
+
+class PotentialLatent(AbstractLatent):
+    """The potential-energy GP V = G + U (gravitational SE, elastic quadratic form);
+    :meth:`evaluate` at ``q``, ``q'`` is :func:`potential_kernel`."""
+
+    cfg: KernelConfig = eqx.field(static=True)
+    grav_std: jax.Array | None = None
+    grav_ls: jax.Array | None = None
+    elast_chol: jax.Array | None = None
+    elast_ls: jax.Array | None = None
+    NAMES: ClassVar[dict] = {"grav_std": "grav_std", "grav_ls": "grav_ls", "elast_chol": "elast_chol", "elast_ls": "elast_ls"}
+
+    def evaluate(self, x, x2):
+        return potential_kernel(self.hyperparameters(), self.cfg)(x, x2)
+
+
+class FrictionLatent(AbstractLatent):
+    """The dissipative friction GP (eqs. 9-11): viscous and, with ``cfg.coulomb``, Coulomb parts;
+    :meth:`evaluate` at ``dq``, ``dq'`` is :func:`friction_kernel`, an (n, n) block."""
+
+    cfg: KernelConfig = eqx.field(static=True)
+    visc_std: jax.Array | None = None
+    visc_chol: jax.Array | None = None
+    visc_ls: jax.Array | None = None
+    coul_std: jax.Array | None = None
+    coul_chol: jax.Array | None = None
+    coul_ls: jax.Array | None = None
+    NAMES: ClassVar[dict] = {"visc_std": "visc_std", "visc_chol": "visc_chol", "visc_ls": "visc_ls", "coul_std": "coul_std",
+                             "coul_chol": "coul_chol", "coul_ls": "coul_ls"}
+
+    def evaluate(self, x, x2):
+        return friction_kernel(self.hyperparameters(), self.cfg)(x, x2)
+
+
+class AdditiveLatent(AbstractLatent):
+    """The additive transmission GPs of the periodic joints; :meth:`evaluate` at ``x = (q, dq)``,
+    ``x2 = (q', dq')`` is :func:`additive_kernel`, an (n, n) diagonal block."""
+
+    cfg: KernelConfig = eqx.field(static=True)
+    per_std: jax.Array | None = None
+    per_period: jax.Array | None = None
+    per_ls: jax.Array | None = None
+    per_vel_ls: jax.Array | None = None
+    NAMES: ClassVar[dict] = {"per_std": "per_std", "per_period": "per_period", "per_ls": "per_ls", "per_vel_ls": "per_vel_ls"}
+
+    def evaluate(self, x, x2):
+        return additive_kernel(self.hyperparameters(), self.cfg)(*x, *x2)

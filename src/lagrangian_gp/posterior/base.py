@@ -64,7 +64,7 @@ from ..protocol import AbstractTorqueModel, Gaussian, QueryMethod, jitted_core, 
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
 from ..robots.serialization import robot_from_record, robot_to_record
-from .noise import prior_torque
+from .noise import AbstractNoise, ConstantNoise, prior_torque
 
 __all__ = ["AbstractPosterior", "ClosedFormWeights", "posterior_record", "read_posterior_record"]
 
@@ -250,6 +250,20 @@ class AbstractPosterior(AbstractTorqueModel):
         C, cov = self._torque_cross_and_covariance(q, dq, ddq)
         return Gaussian(self.plus_prior(C @ self.alpha, "torque", q, dq, ddq), cov)
 
+    @property
+    def noise(self) -> AbstractNoise:
+        """The observation-noise model of the prior this posterior was conditioned with: white
+        torque noise ``noise_tau`` and acceleration noise ``noise_ddq``
+        (:class:`~lagrangian_gp.posterior.noise.ConstantNoise`)."""
+        return ConstantNoise(jnp.asarray(self.noise_tau), jnp.asarray(self.noise_ddq))
+
+    def predictive_torque_at(self, q, dq, ddq) -> Gaussian:
+        """Predictive distribution of a torque *measurement* at one state (see
+        :meth:`predictive_torque`)."""
+        g = self.torque_at(q, dq, ddq)
+        noise = self.noise.blocks(self.hyperparameters, self.cfg, self.prior, q[None], dq[None], ddq[None])[0]
+        return Gaussian(g.mean, g.cov + noise)
+
     def torque_mean_at(self, q, dq, ddq):
         """Posterior-mean torque at one state, (n,)."""
         return self.plus_prior(self.torque_observation_cross(q, dq, ddq) @ self.alpha, "torque", q, dq, ddq)
@@ -337,6 +351,35 @@ class AbstractPosterior(AbstractTorqueModel):
             the full torque covariance Σ_τ(x) used by the adaptive observers.
         """
         return query(self, "torque", _TORQUE, q=q, dq=dq, ddq=ddq)
+
+    @QueryMethod
+    def predictive_torque(self, q, dq, ddq) -> Gaussian:
+        """Predictive distribution of a measured joint torque at (q, dq, ddq) [Nm]: the posterior
+        torque of :meth:`torque` (mean, Σ_τ) plus the observation noise of the model's prior there
+        (:attr:`noise`: the torque noise and the acceleration noise through the prior's inertia,
+        as in conditioning). What a held-out torque sample scatters with: its ±2σ band is the one
+        to compare measured torques with.
+
+        Returns:
+            ``Gaussian(mean (…, n), cov (…, n, n))``; the mean is :meth:`torque`'s.
+        """
+        return query(self, "predictive_torque", _PREDICTIVE, q=q, dq=dq, ddq=ddq)
+
+    def observation_noise(self, q, dq, ddq):
+        """The noise of a torque measurement at the states, (…, n, n) [Nm²]: the noise model's
+        blocks (torque noise plus the acceleration noise through the prior's inertia), what
+        :meth:`predictive_torque` adds to Σ_τ."""
+        arrs = [jnp.atleast_2d(jnp.asarray(np.asarray(a, dtype=np.float64))) for a in (q, dq, ddq)]
+        out = np.asarray(_noise_blocks(self, *arrs))
+        return out if np.ndim(q) > 1 else out[0]
+
+    def torque_noise(self, q, dq, ddq):
+        """Covariance of the torque measurement's own noise at the states, (…, n, n) [Nm²] (the
+        noise model's torque part: what passes through a momentum observer, which does not
+        use q̈)."""
+        arrs = [np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, dq, ddq)]
+        out = np.asarray(self.noise.torque(*arrs))
+        return out if np.ndim(q) > 1 else out[0]
 
     @QueryMethod
     def torque_mean(self, q, dq, ddq):
@@ -427,6 +470,8 @@ class AbstractPosterior(AbstractTorqueModel):
 
 _TORQUE = jitted_core(lambda m, q, dq, ddq: m.torque_at(q, dq, ddq))
 _TORQUE_MEAN = jitted_core(lambda m, q, dq, ddq: m.torque_mean_at(q, dq, ddq))
+_noise_blocks = eqx.filter_jit(lambda m, q, dq, ddq: m.noise.blocks(m.hyperparameters, m.cfg, m.prior, q, dq, ddq))
+_PREDICTIVE = jitted_core(lambda m, q, dq, ddq: m.predictive_torque_at(q, dq, ddq))
 _MASS = jitted_core(lambda m, q: m.mass_matrix_at(q))
 _MASS_DIST = jitted_core(lambda m, q: m.mass_matrix_distribution_at(q))
 _CORIOLIS = jitted_core(lambda m, q, dq: m.coriolis_matrix_at(q, dq))

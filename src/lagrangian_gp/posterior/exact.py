@@ -34,9 +34,9 @@ from ..kernels import (
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
 from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_posterior_record
-from .noise import noise_blocks, prior_torque
+from .noise import AbstractNoise, ConstantNoise, prior_torque
 
-__all__ = ["LagrangianGP", "condition", "factorize", "triangular_inverse", "build_system", "cross_gram", "gram_matrix", "cross_observations", "weighted_torque", "triangle_blocks"]
+__all__ = ["LagrangianGP", "condition", "factorize", "triangular_inverse", "build_system", "observation_system", "cross_gram", "gram_matrix", "cross_observations", "weighted_torque", "triangle_blocks"]
 
 
 def _cross_torque_data(hp, cfg, F: Functional, X):
@@ -100,11 +100,19 @@ def cross_observations(hp, cfg: KernelConfig, Xq, X):
 
 
 def build_system(hp, cfg: KernelConfig, prior, X, tau, noise_tau, noise_ddq, jitter):
-    """The full covariance A of all observations (torques + virtual) and the residual targets."""
+    """The full covariance A of all observations (torques + virtual) and the residual targets,
+    with white torque and acceleration noise (:class:`~lagrangian_gp.posterior.noise.ConstantNoise`)."""
+    return observation_system(hp, cfg, prior, ConstantNoise(noise_tau, noise_ddq), X, tau, jitter)
+
+
+def observation_system(hp, cfg: KernelConfig, prior, noise: AbstractNoise, X, tau, jitter):
+    """``(A, y)``: the covariance of all observations (torque samples, then the virtual ones) for
+    the kernel ``(hp, cfg)``, the mean robot ``prior`` and the noise model ``noise``, plus
+    ``jitter`` on the diagonal; and the targets y (the torques less the prior mean, then zeros)."""
     q, dq, ddq = X
     D, n = q.shape
     G = gram_matrix(hp, cfg, X)
-    Nb = noise_blocks(hp, cfg, prior, q, noise_tau, noise_ddq)
+    Nb = noise.blocks(hp, cfg, prior, q, dq, ddq)
     idx = jnp.arange(D)
     G = G.reshape(D, n, D, n).at[idx, :, idx, :].add(Nb).reshape(D * n, D * n)
     resid = tau - jax.vmap(lambda a, b, c: prior_torque(prior, a, b, c))(q, dq, ddq)
@@ -179,7 +187,14 @@ class LagrangianGP(AbstractPosterior):
 
     def whiten(self, C):
         """C L⁻ᵀ: by block rows of the triangle when stored (the product is memory-bound, and half
-        of L⁻¹ is zeros)."""
+        of L⁻¹ is zeros). A posterior conditioned for its mean only
+        (:meth:`~lagrangian_gp.posterior.prior.LagrangianPrior.condition_mean`) has no factor and
+        refuses."""
+        if self.chol_inv.shape[0] != C.shape[-1]:
+            raise NumericalError(
+                "this L-GP was conditioned for its posterior mean only (no covariance factor: "
+                "LagrangianPrior.condition_mean); condition it with LagrangianPrior.condition for covariances"
+            )
         if self.cov_blocks is None:
             return C @ self.chol_inv.T
         # materialise C once: otherwise XLA re-fuses its producer into every block's operand

@@ -7,17 +7,21 @@ For each training sample d (paper eqs. 4, 10),
           + \epsilon_d,
 
 with :math:`m_\tau` the parametric prior mean (a robot model, or zero) and
-:math:`\epsilon_d \sim \mathcal N(0, \Sigma_n(x_d))` (:func:`noise_blocks`).
+:math:`\epsilon_d \sim \mathcal N(0, \Sigma_n(x_d))`: a noise model (:class:`AbstractNoise`;
+:class:`ConstantNoise` with :func:`noise_blocks`) gives these blocks.
 """
 
 from __future__ import annotations
 
+import abc
+
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from ..kernels import KernelConfig, kinetic_mass_moment
 
-__all__ = ["noise_blocks", "prior_torque"]
+__all__ = ["AbstractNoise", "ConstantNoise", "noise_blocks", "prior_torque"]
 
 
 def prior_torque(prior, q, dq, ddq):
@@ -48,3 +52,38 @@ def noise_blocks(hp, cfg: KernelConfig, prior, q, noise_tau, noise_ddq):
         M0 = jax.vmap(prior.mass_matrix)(q)
         moment = moment + M0 @ noise_ddq @ jnp.swapaxes(M0, -1, -2)
     return noise_tau[None] + 0.5 * (moment + jnp.swapaxes(moment, -1, -2))
+
+
+class AbstractNoise(eqx.Module):
+    """The observation noise of an L-GP: what a torque sample adds to the latent dynamics.
+
+    A noise model gives, for a batch of states ``x = (q, q̇, q̈)``, the covariance blocks of the
+    torque observations there (:meth:`blocks`: what conditioning and the marginal likelihood add
+    to the Gram matrix) and the torque-sensor part alone (:meth:`torque`: what reaches a momentum
+    observer, which does not use q̈). It may use the prior's mean robot (its mass matrix, its
+    torque at the states), never the posterior: the noise is part of the prior. Subclasses are
+    final; a state-dependent noise is another subclass."""
+
+    @abc.abstractmethod
+    def blocks(self, hp, cfg: KernelConfig, mean, q, dq, ddq):
+        """The (D, n, n) noise covariance of the torque observations at the states (each (D, n))
+        for the kernel ``(hp, cfg)`` and the prior's mean robot ``mean`` (or ``None``)."""
+
+    @abc.abstractmethod
+    def torque(self, q, dq, ddq):
+        """The (D, n, n) covariance of the torque measurement's own noise at the states."""
+
+
+class ConstantNoise(AbstractNoise):
+    r"""White torque noise Σ_τ and acceleration noise Σ_q̈, the same at every state (variances,
+    (n, n) each): :meth:`blocks` is :func:`noise_blocks` (Σ_τ plus the acceleration noise through
+    the prior's second moment of M), :meth:`torque` is Σ_τ."""
+
+    tau: jax.Array
+    ddq: jax.Array
+
+    def blocks(self, hp, cfg: KernelConfig, mean, q, dq, ddq):
+        return noise_blocks(hp, cfg, mean, q, self.tau, self.ddq)
+
+    def torque(self, q, dq, ddq):
+        return jnp.broadcast_to(self.tau, (q.shape[0],) + self.tau.shape)

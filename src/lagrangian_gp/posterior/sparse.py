@@ -96,7 +96,7 @@ from ..kernels import (
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
 from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_posterior_record
-from .noise import noise_blocks, prior_torque
+from .noise import AbstractNoise, ConstantNoise, prior_torque
 
 __all__ = [
     "SparseLagrangianGP",
@@ -335,13 +335,13 @@ def _chunked(X, tau, chunk, multiple=1):
 def _chunk_sums(params, cfg, approximation, chunks):
     """The sums of :func:`_statistics` over ``chunks`` (a scan, one chunk per step):
     (Σ V_d V_dᵀ, Σ V_d Λ̃_d^{-1/2} y_d, Σ log|Λ̃_d|, Σ y_dᵀΛ̃_d⁻¹y_d, Σ tr(Λ_d⁻¹(K_dd − Q_dd)))."""
-    hp, Z, Lu, prior, noise_tau, noise_ddq = params
+    hp, Z, Lu, prior, noise = params
     m = Lu.shape[0]
 
     def per_sample(q, dq, ddq, t, w):
         Kdu = inducing_torque_cross(hp, cfg, (q, dq, ddq), Z)  # (n, m)
         V = jax.scipy.linalg.solve_triangular(Lu, Kdu.T, lower=True)  # (m, n)
-        Lam = noise_blocks(hp, cfg, prior, q[None], noise_tau, noise_ddq)[0]
+        Lam = noise.blocks(hp, cfg, prior, q[None], dq[None], ddq[None])[0]
         y = t - prior_torque(prior, q, dq, ddq)
         Kdd = torque_cross_block(hp, cfg, (q, dq, ddq), (q, dq, ddq))
         diff = Kdd - V.T @ V  # K_dd - Q_dd
@@ -386,7 +386,7 @@ def _sharded_chunk_sums(params, cfg, approximation, chunks, devices):
     return jax.shard_map(local, mesh=mesh, in_specs=(P(), P(DATA_AXIS)), out_specs=P(), check_vma=False)(dyn, chunks)
 
 
-def _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk, devices=None):
+def _statistics(hp, cfg, prior, Z, X, tau, noise: AbstractNoise, jitter, approximation, Lu, chunk, devices=None):
     """Whitened sums over all samples: A = Σ V_d V_dᵀ, c = Σ V_d Λ̃_d^{-1/2} y_d and the
     scalars of the objective (Σ log|Λ̃_d|, Σ y_dᵀΛ̃_d⁻¹y_d, Σ tr(Λ_d⁻¹(K_dd − Q_dd))), where
     V_d = L_u⁻¹ K_ud Λ̃_d^{-1/2} and Λ̃_d = Λ_d (VFE) or Λ_d + K_dd − Q_dd (FITC).
@@ -395,7 +395,7 @@ def _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approxi
     :func:`data_devices`) the chunks are sharded across them (:func:`_sharded_chunk_sums`);
     with one, the same scan runs unsharded."""
     devs = data_devices(devices)
-    params = (hp, Z, Lu, prior, noise_tau, noise_ddq)
+    params = (hp, Z, Lu, prior, noise)
     chunks = _chunked(X, tau, chunk, len(devs))
     if len(devs) == 1:
         A, c, s1, s2, s3 = _chunk_sums(params, cfg, approximation, chunks)
@@ -419,13 +419,15 @@ def _kuu_chol(hp, cfg, Z, jitter):
     return jnp.linalg.cholesky(Kuu + (jitter + 1e-10 * scale) * jnp.eye(m, dtype=Kuu.dtype))
 
 
-def sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation="vfe", chunk=CHUNK, devices=None):
+def sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation="vfe", chunk=CHUNK, devices=None,
+                     noise: AbstractNoise | None = None):
     """Negative VFE evidence lower bound or negative FITC log-likelihood per observation (pure,
     differentiable in the hyperparameters ``hp`` and the inducing inputs ``Z``). The sums over
-    the data are spread over ``devices`` (default all; :func:`_statistics`)."""
+    the data are spread over ``devices`` (default all; :func:`_statistics`). ``noise``: a noise
+    model in place of the white ``noise_tau`` / ``noise_ddq`` (which are then ignored)."""
+    noise = ConstantNoise(noise_tau, noise_ddq) if noise is None else noise
     Lu = _kuu_chol(hp, cfg, Z, jitter)
-    A, c, logdet_lam, yy, tr = _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk,
-                                           devices)
+    A, c, logdet_lam, yy, tr = _statistics(hp, cfg, prior, Z, X, tau, noise, jitter, approximation, Lu, chunk, devices)
     m = A.shape[0]
     LB = jnp.linalg.cholesky(jnp.eye(m, dtype=A.dtype) + A)
     cb = jax.scipy.linalg.solve_triangular(LB, c, lower=True)
@@ -538,17 +540,21 @@ def condition_sparse(
     meta: dict | None = None,
     chunk: int = CHUNK,
     devices=None,
+    noise: AbstractNoise | None = None,
 ) -> SparseLagrangianGP:
     """Condition the sparse L-GP on all samples ``X, tau`` with inducing inputs ``Z`` (no
     hyperparameter fitting); the sums over the samples are sharded across ``devices`` (a
-    sequence of ``jax.Device``; default every device, :func:`data_devices`). Raises :class:`~lagrangian_gp.errors.NumericalError` with what to change when K_uu or the
+    sequence of ``jax.Device``; default every device, :func:`data_devices`). ``noise``: a noise
+    model for the per-sample blocks in place of the white ``noise_tau`` / ``noise_ddq`` (which
+    the model still records). Raises :class:`~lagrangian_gp.errors.NumericalError` with what to change when K_uu or the
     per-sample noise is not positive definite."""
     if approximation not in APPROXIMATIONS:
         raise OptionError(f"approximation must be one of {APPROXIMATIONS}, got {approximation!r}.")
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
     Zj = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in Z.items()}
     devs = data_devices(devices)
-    alpha, R = _posterior_jit(hp, cfg, prior, Zj, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk, devs)
+    noise = ConstantNoise(jnp.asarray(noise_tau), jnp.asarray(noise_ddq)) if noise is None else noise
+    alpha, R = _posterior_jit(hp, cfg, prior, Zj, X, tau, noise, jitter, approximation, chunk, devs)
     if not (bool(jnp.all(jnp.isfinite(alpha))) and bool(jnp.all(jnp.isfinite(R)))):
         raise NumericalError(
             f"the sparse L-GP could not be conditioned ({n_inducing_variables(cfg, Zj)} inducing variables): "
@@ -563,9 +569,9 @@ def condition_sparse(
     )
 
 
-def _posterior(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk, devices=None):
+def _posterior(hp, cfg, prior, Z, X, tau, noise, jitter, approximation, chunk, devices=None):
     Lu = _kuu_chol(hp, cfg, Z, jitter)
-    A, c, *_ = _statistics(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, Lu, chunk, devices)
+    A, c, *_ = _statistics(hp, cfg, prior, Z, X, tau, noise, jitter, approximation, Lu, chunk, devices)
     a, U = jnp.linalg.eigh(A)
     a = jnp.maximum(a, 0.0)
     ut = jax.scipy.linalg.solve_triangular(Lu.T, U, lower=False)  # L_u^{-T} U

@@ -34,6 +34,7 @@ import numpy as np
 
 from ..baselines import condition_segp, least_squares
 from ..fitting import fit_sparse
+from ..posterior.prior import LagrangianPrior
 from .common import time_call
 from .iiwa_identification import IiwaConfig, iiwa_study
 
@@ -118,7 +119,7 @@ def run_fig12(small: bool = False, seed: int = 0):
     all_idx = np.arange(edge, N - edge)
     M = 4 if small else 20
     t = time.perf_counter()
-    sp = fit_sparse(*get(tr, all_idx), inducing=M, hyperparameters=ref)
+    sp = fit_sparse(*get(tr, all_idx), inducing=M, prior=LagrangianPrior.of(ref))
     sparse = {"D": int(len(all_idx)), "inducing_per_block": M, "n_inducing": sp.n_inducing, "fit_s": time.perf_counter() - t}
     for seg, d in ev.items():
         sparse[seg] = _errors(sp.torque_mean(*d[:3]), d[3])
