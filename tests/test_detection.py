@@ -10,12 +10,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import rounding
 
 import lagrangian_gp as lgp
 from lagrangian_gp.errors import DataError, OptionError
 from lagrangian_gp.cli import main
 from lagrangian_gp.data.logs import load_log, read_log, write_log
-from lagrangian_gp.detection import _decide_scan  # the scan the detector runs, against the NumPy path
+from lagrangian_gp.detection.decision import decide_scan as _decide_scan  # the scan the detector runs, against the NumPy path
 from lagrangian_gp.detection import (
     AdaptiveThreshold,
     BoundThreshold,
@@ -273,7 +274,7 @@ def test_bound_thresholds_share_one_error_bound(two_link_model, arm):
     """A bound threshold's log values are its per-sample recursion (the generic definition); a
     precomputed Δ along the log gives the same thresholds, and is shared only between thresholds
     with the same constants."""
-    from lagrangian_gp.detection import AbstractThreshold
+    from lagrangian_gp.detection.thresholds import scan_log_values
 
     model, _ = two_link_model
     t, q, dq, tau_m = _noisy_free_log(arm, T=300, sigma=0.05)
@@ -290,8 +291,10 @@ def test_bound_thresholds_share_one_error_bound(two_link_model, arm):
     np.testing.assert_allclose(Delta, [float(th0.model_error_bound(S)) for S in Sigma], rtol=1e-13)
     for det in dets:
         K = jnp.asarray(det.observer.run(t, q, dq, tau_m, ddq).gain)
+        # the same recursion in two programs: γ_T rounding, amplified by the recursion's gain 1/(1 − γ)
+        tol = rounding(len(t), 1.0 / (1.0 - det.threshold.gamma))
         np.testing.assert_allclose(np.asarray(det.threshold.log_values(Sigma, K)),
-                                   np.asarray(AbstractThreshold.log_values(det.threshold, Sigma, K)), rtol=1e-13)
+                                   np.asarray(scan_log_values(det.threshold, Sigma, K)), rtol=tol)
         a = det.run(t, q, dq, tau_m, ddq, covariance=Sigma)
         b = det.run(t, q, dq, tau_m, ddq, covariance=Sigma, error_bound=Delta)
         for f in ("threshold", "contact", "link", "ratio"):

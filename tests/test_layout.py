@@ -234,3 +234,34 @@ def test_no_machine_path_in_a_committed_file():
         bad += [f"{p.relative_to(ROOT)}:{i + 1}: {m.group(0)}" for i, line in enumerate(text.splitlines())
                 for m in [MACHINE_PATH.search(line)] if m]
     assert not bad, bad
+
+
+ABSTRACT_OR_FINAL = (f"{PKG}.detection", f"{PKG}.observers.residual_filter", f"{PKG}.posterior.prior", f"{PKG}.posterior.noise")
+
+
+def test_abstract_or_final_classes():
+    """In the modules that follow equinox's pattern strictly (detection, the residual filter, the
+    prior and its noise): a class never overrides a concrete method of a base class; what a
+    subclass defines is abstract in its base."""
+    import importlib
+    import inspect
+
+    bad = []
+    for name in sorted(MODULES):
+        if not name.startswith(ABSTRACT_OR_FINAL):
+            continue
+        mod = importlib.import_module(name)
+        for _, cls in inspect.getmembers(mod, inspect.isclass):
+            if cls.__module__ != name:
+                continue
+            for base in cls.__mro__[1:]:
+                if not base.__module__.startswith(PKG):
+                    continue
+                for attr, value in vars(cls).items():
+                    if attr.startswith("__") or attr not in vars(base):
+                        continue
+                    inherited = vars(base)[attr]
+                    target = inherited.fget if isinstance(inherited, property) else inherited
+                    if callable(target) and not getattr(target, "__isabstractmethod__", False):
+                        bad.append(f"{name}.{cls.__name__}.{attr} overrides the concrete {base.__name__}.{attr}")
+    assert not bad, bad

@@ -10,7 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import TWO_LINK_HP, two_link_data
-from tolerances import assert_same_posterior, posterior_tolerance, prior_torque_cov, rounding
+from tolerances import (
+    assert_same_posterior,
+    posterior_tolerance,
+    prior_torque_cov,
+    rounding,
+)
 
 import lagrangian_gp as lgp
 from lagrangian_gp import kernels as K

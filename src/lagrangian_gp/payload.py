@@ -37,6 +37,7 @@ import numpy as np
 from .baselines.identification import lmi_least_squares, pseudo_inertia
 from .errors import DataError, OptionError
 from .observers.momentum import AbstractMomentumObserver
+from .observers.residual_filter import stationary_noise_covariance
 from .protocol import AbstractTorqueModel
 from .robots.pinocchio_robot import PinocchioRobot
 
@@ -567,18 +568,13 @@ def _solve(A, b, r_raw, A_raw, frame, parameters, length_scale, max_condition, e
 
 def observer_noise_covariance(observer, Sigma_n, dt: float, *, gains=None, window_s: float = 10.0) -> np.ndarray:
     """Stationary covariance (n, n) of the observer's residual driven by white torque noise of
-    covariance Σ_n per sample: Σ_l H_l Σ_n H_lᵀ over the impulse response H of
-    :meth:`~lagrangian_gp.observers.AbstractMomentumObserver.linear_response` at the sample time
-    ``dt``, with the static gain or the mean of ``gains`` (T, n, n)."""
-    n = observer.n_dof
-    L = max(int(round(window_s / dt)), 10)
-    tt = np.arange(L + 1) * dt
-    u = np.zeros((L + 1, n, n))
-    u[1] = np.eye(n)
-    K = None if gains is None else np.broadcast_to(np.mean(np.asarray(gains), axis=0), (L + 1, n, n))
-    H = observer.linear_response(tt, u, K)[1:]
-    Sn = np.asarray(Sigma_n, dtype=np.float64)
-    return np.einsum("lij,jk,lmk->im", H, Sn, H)
+    covariance Σ_n per sample, at the sample time ``dt``, with the static gain or the mean of
+    ``gains`` (T, n, n): the residual filter's noise response,
+    :func:`~lagrangian_gp.observers.residual_filter.stationary_noise_covariance` (the discrete
+    Lyapunov equation of the observer's recursion). ``window_s`` is no longer used (the response
+    was a truncated impulse-response sum; the Lyapunov solution is its limit)."""
+    K = None if gains is None else np.mean(np.asarray(gains, dtype=np.float64), axis=0)
+    return stationary_noise_covariance(observer, Sigma_n, dt, K)
 
 
 def residual_covariance(model, q, dq, ddq, *, observer=None, gains=None, t=None, stride: int = 10) -> np.ndarray:

@@ -26,7 +26,13 @@ import jax
 import jax.numpy as jnp
 
 from ..errors import OptionError
-from ..kernels import AdditiveLatent, FrictionLatent, KernelConfig, KineticLatent, PotentialLatent
+from ..kernels import (
+    AdditiveLatent,
+    FrictionLatent,
+    KernelConfig,
+    KineticLatent,
+    PotentialLatent,
+)
 from ..robots.base import AbstractRobot
 from .base import AbstractPosterior
 from .exact import LagrangianGP, condition, factorize, observation_system

@@ -1,0 +1,118 @@
+# SPDX-License-Identifier: MIT
+"""The contact decision: joint j is significant when |r_j| > θ_j; a contact starts when a joint
+has been significant for ``debounce`` consecutive samples and ends when no joint exceeds
+``release``·θ_j; the isolated link is the highest joint significant during the contact. One
+step (:func:`decision_step`, traceable), its scan over a log (:func:`decide_scan`, what the
+detector runs) and the NumPy form over whole logs for threshold sweeps (:func:`decide`,
+:func:`decide_ratios`; equal to the scan, which the tests check)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import DataError
+from .checks import check_debounce, check_release
+
+__all__ = ["decision_step", "decide_scan", "decision_ratios", "ratio_maxima", "decide_ratios", "decide", "window_min"]
+
+
+def window_min(a, n):
+    """Running minimum over the last n samples along axis 0; zero where fewer than n samples
+    precede (no n consecutive significant samples yet). For non-negative a."""
+    out = a.copy()
+    for m in range(1, n):
+        out[m:] = np.minimum(out[m:], a[:-m])
+    out[: n - 1] = 0.0
+    return out
+
+
+
+def decision_step(count, active, link, r, theta, debounce, release):
+    """One sample of the decision (traceable): the new (count, active, link). The link is the
+    highest joint significant for ``debounce`` samples so far in the contact."""
+    a = jnp.abs(r)
+    sig = a > theta
+    count = jnp.where(sig, count + 1, 0)
+    held = count >= debounce
+    onset = jnp.any(held)
+    new_active = jnp.where(active, jnp.any(a > release * theta), onset)
+    n = r.shape[-1]
+    highest = jnp.max(jnp.where(held, jnp.arange(1, n + 1), 0)).astype(link.dtype)
+    return count, new_active, jnp.where(new_active, jnp.maximum(jnp.where(active, link, 0), highest), 0).astype(link.dtype)
+
+
+def decision_ratios(r, threshold, *, debounce: int = 1):
+    """``(ratio, held)``, each (T, n): |r_j|/θ_j and its minimum over the last ``debounce``
+    samples (zero before that many): the inputs of :func:`decide_ratios`, computed once for a
+    sweep of threshold scales."""
+    debounce = check_debounce(debounce)
+    r, th = np.abs(np.asarray(r, dtype=np.float64)), np.asarray(threshold, dtype=np.float64)
+    if r.ndim != 2 or th.shape != r.shape:
+        raise DataError(f"decide: r and threshold must both have shape (T, n), got {r.shape} and {th.shape}.")
+    ratio = r / th
+    return ratio, window_min(ratio, debounce)
+
+
+def ratio_maxima(ratio, held):
+    """``(held_max, ratio_max)``, each (T,): the largest ``held`` and ``ratio`` of each sample
+    over the joints (NaN ignored, as the comparisons of :func:`decide_ratios` ignore it), for
+    ``decide_ratios(..., maxima=...)`` over a sweep of scales."""
+    return np.fmax.reduce(np.asarray(held), axis=1), np.fmax.reduce(np.asarray(ratio), axis=1)
+
+
+def decide_ratios(ratio, held, *, scale: float = 1.0, release: float = 1.0, maxima=None):
+    """The decision with the thresholds × ``scale`` from :func:`decision_ratios`:
+    ``(contact (T,), link (T,))``, vectorised over events. ``maxima``: the
+    :func:`ratio_maxima` of ``(ratio, held)`` when computed already (a sweep over scales)."""
+    release = check_release(release)
+    T, n = ratio.shape
+    held_max, ratio_max = ratio_maxima(ratio, held) if maxima is None else maxima
+    joints = np.arange(1, n + 1)
+    # a contact starts where some joint is significant for `debounce` samples and is released at
+    # the first later sample where every joint is at or below the release level
+    starts, offs = np.flatnonzero(held_max > scale), np.flatnonzero(~(ratio_max > release * scale))
+    contact, link = np.zeros(T, dtype=bool), np.zeros(T, dtype=int)
+    k = 0
+    while True:
+        i = np.searchsorted(starts, k)
+        if i >= len(starts):
+            break
+        s = starts[i]
+        j = np.searchsorted(offs, s + 1)
+        e = offs[j] if j < len(offs) else T  # released at sample e (inactive there)
+        contact[s:e] = True
+        highest = np.where(held[s:e] > scale, joints, 0).max(axis=1)  # the highest significant joint
+        link[s:e] = np.maximum.accumulate(highest)
+        k = e
+    return contact, link
+
+
+def decide(r, threshold, *, debounce: int = 1, release: float = 1.0):
+    """The decision over a whole log in NumPy, vectorised over events (equal to the detector's
+    own, which the tests check): ``(contact (T,), link (T,))`` from the residual and the
+    threshold (T, n), the first row counted as a sample. A fast path for threshold sweeps
+    (:func:`decision_ratios` and :func:`decide_ratios` for many scales)."""
+    ratio, held = decision_ratios(r, threshold, debounce=debounce)
+    return decide_ratios(ratio, held, release=release)
+
+
+
+@eqx.filter_jit
+def decide_scan(r, theta, valid, debounce, release):
+    n = r.shape[1]
+
+    def body(st, x):
+        rk, thk, vk = x
+        count, active, link = st
+        new = decision_step(count, active, link, rk, thk, debounce, release)
+        new = tuple(jnp.where(vk, a, b) for a, b in zip(new, st))
+        return new, (new[1], new[2])
+
+    st0 = (jnp.zeros(n, jnp.int32), jnp.array(False), jnp.array(0, jnp.int32))
+    _, (c, lk) = jax.lax.scan(body, st0, (r[1:], theta[1:], valid[1:]))
+    return jnp.concatenate([jnp.zeros(1, bool), c]), jnp.concatenate([jnp.zeros(1, jnp.int32), lk])
+
+

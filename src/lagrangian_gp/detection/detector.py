@@ -1,0 +1,242 @@
+# SPDX-License-Identifier: MIT
+"""The contact detector: a momentum observer, a threshold and the decision, streaming
+(``init`` / ``step``) or over a whole log (``run``)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import DataError, OptionError
+from ..observers import AbstractMomentumObserver, ObserverOutput, ObserverState
+from ..observers.momentum import acceleration_estimate
+from ..observers.residual_filter import settling_time
+from .checks import check_debounce, check_release, check_skip, per_joint, skip_samples
+from .decision import decide_scan, decision_step, window_min
+from .thresholds import AbstractThreshold, BoundThreshold
+
+__all__ = ["ContactDetector", "DetectorState", "DetectorOutput"]
+
+
+class DetectorState(NamedTuple):
+    observer: ObserverState
+    """The observer's state."""
+    threshold: jax.Array
+    """The threshold's own state (the bound's filter v; zero otherwise)."""
+    count: jax.Array
+    """Consecutive significant samples per joint (n,)."""
+    active: jax.Array
+    """Whether a contact is being signalled."""
+    link: jax.Array
+    """The isolated link of the current contact (1-based; 0 = none)."""
+
+
+class DetectorOutput(NamedTuple):
+    r: jax.Array
+    """The observer's residual (external-torque estimate) [Nm], (…, n)."""
+    threshold: jax.Array
+    """The per-joint threshold used [Nm], (…, n)."""
+    contact: jax.Array
+    """The contact flag (debounced, with hysteresis)."""
+    link: jax.Array
+    """The isolated link (1-based: the highest joint significant so far in the contact); 0 = none."""
+    ratio: jax.Array
+    """max_j |r_j| / θ_j: above 1 at a significant sample."""
+    valid: jax.Array
+    """False for a held (rejected) sample, as the observer flags it."""
+
+
+
+class ContactDetector(eqx.Module):
+    """Contact detection on a momentum observer's residual (module docstring).
+
+    Args:
+        observer: a :class:`~lagrangian_gp.observers.MomentumObserver` or
+            :class:`~lagrangian_gp.observers.PDMomentumObserver` on any model.
+        threshold: a :class:`FixedThreshold`, :class:`AdaptiveThreshold` or :class:`BoundThreshold`.
+        sample_time: the nominal sample time [s] the thresholds' filter factors use.
+        debounce: consecutive significant samples before a contact is signalled (≥ 1).
+        release: a contact ends when every |r_j| ≤ release·θ_j (hysteresis; 1 = none).
+        scale: per-joint factors on the threshold (:meth:`calibrate` sets them).
+        measured_acceleration: Σ_τ(q, q̇, q̈) at the measured q̈ given to ``step``/``run``
+            (offline) instead of the observer's estimate M̂⁻¹(τ_m + r_{k−1} − n̂) (online);
+            default: as the observer's covariance-adaptive gain, else the estimate.
+    """
+
+    observer: AbstractMomentumObserver
+    threshold: AbstractThreshold
+    sample_time: float
+    release: float
+    scale: jax.Array
+    debounce: int = eqx.field(static=True)
+    measured_acceleration: bool = eqx.field(static=True)
+
+    def __init__(self, observer, threshold, *, sample_time: float = 1e-3, debounce: int = 1, release: float = 1.0,
+                 scale=1.0, measured_acceleration: bool | None = None):
+        if not isinstance(observer, AbstractMomentumObserver):
+            raise OptionError(f"observer must be a MomentumObserver or PDMomentumObserver, got {type(observer).__name__}.")
+        if not isinstance(threshold, AbstractThreshold):
+            raise OptionError(
+                f"threshold must be a FixedThreshold, AdaptiveThreshold or BoundThreshold object, got {type(threshold).__name__} ({threshold!r:.40})."
+            )
+        if not (np.isfinite(sample_time) and sample_time > 0):
+            raise OptionError(f"sample_time must be a positive number of seconds, got {sample_time!r}.")
+        self.observer = observer
+        self.sample_time = float(sample_time)
+        self.debounce = check_debounce(debounce)
+        self.release = check_release(release)
+        self.scale = jnp.asarray(per_joint("scale", scale, observer.n_dof, positive=True))
+        gain = observer.gain
+        if measured_acceleration is None:
+            measured_acceleration = bool(gain.needs_covariance and gain.needs_measured_acceleration)
+        self.measured_acceleration = bool(measured_acceleration)
+        self.threshold = threshold.resolve(observer, self.sample_time)
+
+    @property
+    def n_dof(self) -> int:
+        return self.observer.n_dof
+
+    @property
+    def _needs_sigma(self) -> bool:
+        return self.threshold.needs_covariance or self.observer.gain.needs_covariance
+
+    @property
+    def _shares_sigma(self) -> bool:
+        """Whether the gain's Σ_τ is the threshold's (same acceleration), computed once."""
+        g = self.observer.gain
+        return g.needs_covariance and g.needs_measured_acceleration == self.measured_acceleration
+
+    def describe(self) -> dict:
+        """The detector's settings as a JSON-able dict."""
+        return {
+            "observer": type(self.observer).__name__, "model": type(self.observer.model).__name__,
+            "gain": type(self.observer.gain).__name__, "threshold": self.threshold.describe(),
+            "scale": np.asarray(self.scale).tolist(), "sample_time_s": self.sample_time, "debounce": self.debounce,
+            "release": self.release, "acceleration": "measured" if self.measured_acceleration else "estimate",
+        }
+
+    def init(self, t0, q0, dq0) -> DetectorState:
+        """Detector state at the first sample (the observer's :meth:`init`; no contact)."""
+        n = self.n_dof
+        return DetectorState(self.observer.init(t0, q0, dq0), self.threshold.init_state(), jnp.zeros(n, jnp.int32),
+                             jnp.array(False), jnp.array(0, jnp.int32))
+
+    def step(self, state: DetectorState, t, q, dq, tau_m, ddq=None):
+        """One sample: ``(state, t, q, dq, tau_m[, ddq]) -> (state, DetectorOutput)``, pure and
+        jittable (``step = jax.jit(lambda *a: det.step(*a))``). Σ_τ is computed once per sample
+        and shared by the covariance-adaptive gain and the threshold. Bad samples are held and
+        flagged (``valid`` False, the decision state kept)."""
+        obs = self.observer
+        if self.measured_acceleration and ddq is None:
+            raise DataError("this detector uses the measured acceleration: pass ddq to step().")
+        ok, q_, dq_, ddq_ = obs.checked_sample(t, q, dq, tau_m, ddq)
+        terms = obs.model.observer_terms(q_, dq_)
+        Sigma, K = None, None
+        if self._needs_sigma:
+            M, _, _, n_hat = terms
+            _, tau_, _ = obs.accepted_sample(state.observer, t, tau_m, ok)  # τ_m as the observer's step takes it
+            ddq_sigma = ddq_ if self.measured_acceleration else acceleration_estimate(M, tau_, state.observer.r, n_hat)
+            Sigma = obs.model.torque_covariance_at(q_, dq_, ddq_sigma)
+            if self._shares_sigma:
+                K = obs.gain.matrix_from_covariance(Sigma)
+        obs_state, out = obs.step(state.observer, t, q, dq, tau_m, ddq=ddq, gain=K, terms=terms)
+        tstate, theta = self.threshold.value(state.threshold, Sigma if self.threshold.needs_covariance else None, out.gain)
+        theta = theta * self.scale
+        count, active, link = decision_step(state.count, state.active, state.link, out.r, theta, self.debounce, self.release)
+        new = DetectorState(obs_state, tstate, count, active, link)
+        v = out.valid
+        new = DetectorState(obs_state, *(jnp.where(v, a, b) for a, b in zip(new[1:], state[1:])))
+        ratio = jnp.max(jnp.abs(out.r) / theta)
+        return new, DetectorOutput(out.r, theta, new.active, new.link, ratio, v)
+
+    def run(self, t, q, dq, tau_m, ddq=None, *, observer_output: ObserverOutput | None = None, covariance=None,
+            terms=None, error_bound=None) -> DetectorOutput:
+        """Process a whole log: outputs (T, …), equal to :meth:`init` at the first sample and
+        :meth:`step` on the rest (the first row shows r = 0 and the threshold there).
+
+        ``observer_output`` (this log's ``observer.run``), ``covariance`` (Σ_τ (T, n, n) at the
+        detector's accelerations) and ``terms`` (``observer.log_terms(q, dq)``) may be passed when
+        computed already: several detectors on one log then share them. For a
+        :class:`BoundThreshold`, ``error_bound`` (T,) is Δ(x_k) along the log
+        (``detector.threshold.error_bounds(covariance)``), which bound detectors with the same
+        constants (:meth:`BoundThreshold.same_error_bound`) share. Input errors raise as in the
+        observer's ``run``.
+        """
+        obs, model, n = self.observer, self.observer.model, self.n_dof
+        if self.measured_acceleration and ddq is None:
+            raise DataError("this detector uses the measured acceleration: pass the log's ddq to run().")
+        arrs = {}
+        for k, v in (("q", q), ("dq", dq), ("tau_m", tau_m)) + ((("ddq", ddq),) if ddq is not None else ()):
+            try:
+                arrs[k] = np.asarray(v, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise DataError(f"run: {k} must be a numeric array ({exc}).") from None
+        T = len(np.asarray(t))
+        Sigma = None
+        if covariance is not None:
+            Sigma = np.asarray(covariance, dtype=np.float64)
+            if Sigma.shape != (T, n, n):
+                raise DataError(f"covariance must have shape (T, n, n) = ({T}, {n}, {n}); got {Sigma.shape}.")
+        elif self._needs_sigma and self.measured_acceleration:
+            Sigma = np.asarray(model.torque(arrs["q"], arrs["dq"], arrs["ddq"]).cov)
+        if observer_output is None:
+            gains = None
+            if Sigma is not None and self._shares_sigma:
+                gains = jax.vmap(obs.gain.matrix_from_covariance)(jnp.asarray(Sigma))
+            observer_output = obs.run(t, arrs["q"], arrs["dq"], arrs["tau_m"], arrs.get("ddq"), gains=gains, terms=terms)
+        out = observer_output
+        r = np.asarray(out.r)
+        if r.shape != (T, n):
+            raise DataError(f"observer_output.r must have shape ({T}, {n}); got {r.shape}.")
+        if self.threshold.needs_covariance and Sigma is None:
+            # the step's acceleration estimate M̂⁻¹(τ_m + r_{k−1} − n̂), from the log's model terms
+            M, _, _, n_hat = obs.log_terms(arrs["q"], arrs["dq"]) if terms is None else terms
+            r_prev = np.concatenate([np.zeros((1, n)), r[:-1]])
+            ddq_est = np.asarray(jnp.linalg.solve(M, (jnp.asarray(arrs["tau_m"] + r_prev) - n_hat)[..., None])[..., 0])
+            Sigma = np.asarray(model.torque(arrs["q"], arrs["dq"], ddq_est).cov)
+        S = jnp.asarray(Sigma) if self.threshold.needs_covariance else None
+        if error_bound is None:
+            theta = _log_thresholds(self.threshold, S, jnp.asarray(out.gain))
+        else:
+            if not isinstance(self.threshold, BoundThreshold):
+                raise OptionError(f"error_bound is for a BoundThreshold; this detector's threshold is a {type(self.threshold).__name__}.")
+            d = np.asarray(error_bound, dtype=np.float64)
+            if d.shape != (T,) or not np.all(np.isfinite(d)):
+                raise DataError(f"error_bound must be a finite (T,) = ({T},) array of Δ(x_k); got shape {d.shape}.")
+            theta = _bound_thresholds(self.threshold, S, jnp.asarray(out.gain), jnp.asarray(d))
+        theta = theta * self.scale[None, :]
+        contact, link = decide_scan(jnp.asarray(r), theta, jnp.asarray(out.valid), self.debounce, self.release)
+        ratio = jnp.max(jnp.abs(jnp.asarray(r)) / theta, axis=1)
+        return DetectorOutput(out.r, theta, contact, link, ratio, out.valid)
+
+    def calibrate(self, t, q, dq, tau_m, ddq=None, *, margin: float = 1.2, skip_s: float | None = None,
+                  **run_kwargs) -> ContactDetector:
+        """The same detector with per-joint threshold scales set on a contact-free log: each joint's
+        threshold becomes the smallest with no alarm on it, times ``margin`` (for any threshold
+        kind: θ_j,k · c_j with c_j = margin · max_k of |r_j,k| / θ_j,k held for ``debounce``
+        samples), over the samples after the observer's start-up (``skip_s`` seconds, default
+        :func:`settling_time`)."""
+        if not (np.isfinite(margin) and margin >= 1.0):
+            raise OptionError(f"margin must be >= 1, got {margin!r}.")
+        skip = settling_time(self.observer, self.sample_time) if skip_s is None else check_skip(skip_s)
+        out = self.run(t, q, dq, tau_m, ddq, **run_kwargs)
+        start = skip_samples(t, skip)
+        ratio = np.abs(np.asarray(out.r)) / np.asarray(out.threshold)
+        c = np.maximum(margin * (1.0 + 1e-9) * window_min(ratio[start:], self.debounce).max(axis=0), 1e-12)
+        return eqx.tree_at(lambda d: d.scale, self, self.scale * jnp.asarray(c))
+
+
+@eqx.filter_jit
+def _log_thresholds(threshold, Sigma, K):
+    return threshold.log_values(Sigma, K)
+
+
+@eqx.filter_jit
+def _bound_thresholds(threshold, Sigma, K, error_bound):
+    return threshold.log_values(Sigma, K, error_bound)
+
+
