@@ -30,9 +30,22 @@ import jax
 import numpy as np
 
 from . import bounds
-from .baselines.identification import least_squares, physically_consistent_least_squares, ripple_periods, stacked_regressor
+from .baselines.identification import (
+    least_squares,
+    physically_consistent_least_squares,
+    ripple_periods,
+    stacked_regressor,
+)
 from .baselines.segp import fit_segp
-from .data.logs import LogWarning, RobotLog, load_log, load_logs, raw_segments, static_joints
+from .consistency import KEEP, check_states, consistent_scale, mass_matrix_check
+from .data.logs import (
+    LogWarning,
+    RobotLog,
+    load_log,
+    load_logs,
+    raw_segments,
+    static_joints,
+)
 from .data.rules import MAX_CUTOFF_FRACTION, estimate_noise, select_cutoff
 from .detection import (
     AdaptiveThreshold,
@@ -46,13 +59,25 @@ from .detection import (
 from .errors import DataError, NumericalError, OptionError
 from .fitting import fit, fit_sparse
 from .io import load
-from .observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain
+from .observers import (
+    CovarianceAdaptiveGain,
+    MomentumObserver,
+    PDMomentumObserver,
+    StaticGain,
+)
 from .observers.theory import theorem1
-from .payload import PARAMETER_CHOICES, frame_placement, identify_payload, identify_payload_from_torques, residual_covariance
+from .payload import (
+    PARAMETER_CHOICES,
+    frame_placement,
+    identify_payload,
+    identify_payload_from_torques,
+    residual_covariance,
+)
 from .posterior.noise import prior_torque
 from .posterior.prior import LagrangianPrior
 from .posterior.sparse import InducingSizes, SparseLagrangianGP
 from .records import read_record
+from .robots.lumped import fit_lumped
 from .robots.pinocchio_robot import PinocchioRobot
 
 __all__ = [
@@ -240,6 +265,49 @@ def _verdict(lam, check, guard):
             f"shrunk {check['rms_shrunk_Nm']:.4g} Nm")
 
 
+MEANS = ("auto", "none")
+
+
+def _prior_mean(urdf, mean, q, dq, ddq, tau, extra):
+    """The L-GP's parametric mean: the PC-LS model with a URDF; without one, for ``mean="auto"``,
+    the lumped model fitted to the logs (:func:`~lagrangian_gp.robots.fit_lumped`), for
+    ``"none"`` a zero mean. Returns ``(fit, robot)`` (both ``None`` for a zero mean)."""
+    if mean not in MEANS:
+        raise OptionError(f"--mean must be one of {', '.join(MEANS)}, got {mean!r}")
+    if urdf is not None:
+        pc = _identify("pcls", urdf, q, dq, ddq, tau)
+    elif mean == "auto":
+        idx = np.unique(np.linspace(0, len(q) - 1, min(len(q), MAX_ID_SAMPLES)).round().astype(int))
+        pc = fit_lumped(q[idx], dq[idx], ddq[idx], tau[idx])
+    else:
+        return None, None
+    extra["prior"] = pc.summary()
+    return pc, pc.to_chain()
+
+
+def _positive_inertia(model, q):
+    """M̂ ≻ 0 where the model is used (:mod:`lagrangian_gp.consistency`): checked on every 100th
+    training row and 1000 states of the logs' bounding box; where the correction makes M̂
+    indefinite (or removes more than 90 % of the prior mean's inertia) it is scaled down to the
+    largest scale that keeps it, and the report says so. A model without a prior mean cannot fall
+    back: it is reported (and warned about) as it is."""
+    states = check_states({"training": q})
+    before = mass_matrix_check(model, states)
+    scale = consistent_scale(model, states)
+    report = {"checked": before, "keep": KEEP, "scale": 1.0 if scale is None else scale,
+              "fallback": None if scale is None else "prior mean"}
+    if scale is not None and scale < 1.0:
+        model = model.shrink(scale)
+        report["after"] = mass_matrix_check(model, states)
+    final = report.get("after", before)
+    report["min_eig"], report["positive_definite"] = final["min_eig"], final["positive_definite"]
+    if not final["positive_definite"]:
+        warnings.warn(f"the fitted model's mass matrix is not positive definite (smallest eigenvalue {final['min_eig']:.3g} "
+                      f"at {final['where']['set']} state {final['where']['index']}) and it has no prior mean to fall back to: "
+                      "fit with a URDF or with the default lumped mean (--mean auto)", LogWarning, stacklevel=3)
+    return model, report
+
+
 def _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard, sparse, filter_inputs):
     """:func:`fit_logs`' options, checked: ``(kind, inducing sizes or None, noise_tau, noise_ddq)``."""
     kind = KIND_ALIASES.get(kind, kind)
@@ -271,6 +339,11 @@ def _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, me
     return kind, sizes, noise_tau, noise_ddq
 
 
+def _mean_name(pc) -> str:
+    """How the fit report names the prior mean: the PC-LS model (a URDF) or the lumped model."""
+    return "lumped mean" if pc.summary().get("method") == "lumped" else "PC-LS prior"
+
+
 def _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq):
     """The noise variances of an L-GP fit, per joint: given, or ``"auto"`` (estimated from the
     logs, :func:`~lagrangian_gp.data.rules.estimate_noise`); ``(Σ_τ, Σ_q̈, report)``."""
@@ -281,7 +354,7 @@ def _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq):
     noise_rule = {}
     if noise_tau == "auto":
         noise_tau = s_tau
-        noise_rule["tau"] = "estimated: the " + ("PC-LS prior's training residual" if pc is not None else "torque") + \
+        noise_rule["tau"] = "estimated: the " + (f"{_mean_name(pc)}'s training residual" if pc is not None else "torque") + \
             " above the cut-off, plus its in-band white share"
     else:
         noise_rule["tau"] = "given"
@@ -372,6 +445,7 @@ def fit_logs(
     sparse: int | str | None = None,
     approximation: str = "vfe",
     progress: bool = False,
+    mean: str = "auto",
 ):
     """Fit a model of ``kind`` to the logs at ``paths``; returns ``(model, extra)`` where
     ``extra`` is the metadata the model file keeps (see :func:`save_fitted`), with the fit
@@ -417,11 +491,7 @@ def fit_logs(
     report["samples"] = int(len(idx))
     if kind == "segp":
         return fit_segp(q[idx], dq[idx], ddq[idx], tau[idx]), extra
-    pc, prior = None, None
-    if urdf is not None:
-        pc = _identify("pcls", urdf, q, dq, ddq, tau)
-        prior = pc.to_chain()
-        extra["prior"] = pc.summary()
+    pc, prior = _prior_mean(urdf, mean, q, dq, ddq, tau, extra)
     bad = [j for j in periodic_joints if not 1 <= j <= n]
     if bad:
         raise OptionError(f"--periodic-joints are 1-based joint numbers in 1..{n}, got {bad}")
@@ -448,6 +518,7 @@ def fit_logs(
     if sizes is not None:
         model, report["sparse"], extra["sparse"] = _guarded_sparse(model, (q, dq, ddq, tau), sizes, sparse, approximation, guard,
                                                                    held, chk, prior, progress)
+    model, report["mass_matrix"] = _positive_inertia(model, q)
     return model, extra
 
 
@@ -481,6 +552,15 @@ def format_fit_report(report: dict) -> str:
     if sp:
         lines.append(f"  sparse L-GP on all {sp['n_data']} samples ({sp['n_inducing']} inducing variables)"
                      + (f": {sp['verdict']}" if "verdict" in sp else ""))
+    mm = report.get("mass_matrix")
+    if mm:
+        w = mm["checked"]["where"]
+        lines.append(f"  mass matrix: smallest eigenvalue {mm['min_eig']:.4g} over {mm['checked']['states']} states "
+                     f"(every 100th training row, 1000 in the data's box); "
+                     + ("positive definite" if mm["positive_definite"] else "NOT positive definite")
+                     + (f"; the GP's inertia correction made it {mm['checked']['min_eig']:.3g} at the {w['set']} state "
+                        f"{w['index']}, so the correction is scaled by {mm['scale']:.3g} (the prior mean keeps >= "
+                        f"{1 - mm['keep']:.0%} of its inertia)" if mm["scale"] < 1 else ""))
     return "\n".join(lines)
 
 

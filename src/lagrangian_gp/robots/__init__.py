@@ -5,6 +5,8 @@ chains built from a URDF, the PCC soft arm, and a pinocchio wrapper (NumPy groun
 from .analytic import Pendulum as Pendulum
 from .analytic import TwoLinkArm as TwoLinkArm
 from .base import AbstractRobot as AbstractRobot
+from .lumped import LumpedArm as LumpedArm
+from .lumped import fit_lumped as fit_lumped
 from .pcc import PCCSoftArm as PCCSoftArm
 from .pinocchio_robot import SHIPPED_URDFS as SHIPPED_URDFS
 from .pinocchio_robot import PinocchioRobot as PinocchioRobot
@@ -16,6 +18,8 @@ from .rigid_body import chain_from_pinocchio as chain_from_pinocchio
 from .rigid_body import chain_from_urdf as chain_from_urdf
 
 __all__ = [
+    "LumpedArm",
+    "fit_lumped",
     "AbstractRobot",
     "AbstractSerialChain",
     "ParametricChain",

@@ -15,12 +15,13 @@ import numpy as np
 
 from ..errors import ModelFileError
 from .analytic import Pendulum, TwoLinkArm
+from .lumped import LumpedArm
 from .pcc import PCCSoftArm
 from .rigid_body import ParametricChain, RigidBodyChain
 
 __all__ = ["STORABLE", "robot_to_record", "robot_from_record"]
 
-STORABLE = {c.__name__: c for c in (Pendulum, TwoLinkArm, RigidBodyChain, ParametricChain, PCCSoftArm)}
+STORABLE = {c.__name__: c for c in (Pendulum, TwoLinkArm, RigidBodyChain, ParametricChain, PCCSoftArm, LumpedArm)}
 
 
 def robot_to_record(robot, prefix: str):

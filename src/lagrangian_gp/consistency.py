@@ -1,0 +1,90 @@
+# SPDX-License-Identifier: MIT
+r"""Is a fitted model a mechanical system where it will be used?
+(``docs/theory.md``, "Positive inertia, checked").
+
+An L-GP's posterior-mean inertia M̂(q) = M₀(q) + ΔM(q) is the prior mean's plus the GP's
+correction. The prior mean's is positive definite by construction (a physically consistent
+rigid-body model, or the lumped model of :mod:`lagrangian_gp.robots.lumped`); the correction's is
+not constrained, and a GP fitted to one trajectory can make M̂ indefinite. This module checks M̂
+on the states a model is used on — every ``stride``-th row of the training and validation logs
+and ``box`` quasi-random states (a scrambled Sobol set) in the bounding box of the logs' q — and
+gives the largest scale s ∈ [0, 1] of the correction with M₀ + s ΔM ⪰ (1 − ``KEEP``)·M₀ at every
+checked state: the correction may remove at most the fraction ``KEEP`` of the prior's inertia in
+any direction. (M₀ + s ΔM is linear in s, so the largest s is exact: 1 / the largest generalized
+eigenvalue of (−ΔM, KEEP·M₀) over the states.)
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+from scipy.stats import qmc
+
+from .errors import OptionError
+
+__all__ = ["CHECK_STRIDE", "BOX_STATES", "KEEP", "check_states", "mass_matrix_check", "consistent_scale"]
+
+CHECK_STRIDE = 100  # every 100th row of each log
+BOX_STATES = 1000  # quasi-random states in the logs' bounding box of q
+KEEP = 0.9  # the correction may remove at most 90 % of the prior's inertia in any direction
+
+
+def check_states(sets: dict, *, box: int = BOX_STATES, stride: int = CHECK_STRIDE, seed: int = 0) -> dict:
+    """``{name: (S, n) q}``: every ``stride``-th row of each named q array of ``sets`` (the training
+    and validation logs) and, under ``"box"``, ``box`` scrambled-Sobol states in the bounding box
+    of all of them (seeded: the same states for the same logs)."""
+    out = {name: np.asarray(q, dtype=np.float64)[::stride] for name, q in sets.items() if len(q)}
+    if not out:
+        raise OptionError("check_states needs at least one non-empty set of joint positions")
+    allq = np.concatenate([np.asarray(q, dtype=np.float64) for q in sets.values() if len(q)])
+    lo, hi = allq.min(axis=0), allq.max(axis=0)
+    if box > 0:
+        n = allq.shape[1]
+        pts = qmc.Sobol(d=n, scramble=True, seed=seed).random_base2(int(np.ceil(np.log2(box))))[:box]
+        out["box"] = lo + pts * np.where(hi > lo, hi - lo, 0.0)
+    return out
+
+
+def _mass_matrices(model, q):
+    return np.asarray(model.mass_matrix(q))
+
+
+def _prior_mass_matrices(model, q):
+    if getattr(model, "prior", None) is None:
+        return None
+    return np.asarray(jax.jit(jax.vmap(model.prior.mass_matrix))(q))
+
+
+def mass_matrix_check(model, states: dict) -> dict:
+    """The smallest eigenvalue of M̂ over each set of ``states`` (:func:`check_states`) and where it
+    is: ``{"min_eig", "where": {"set", "index", "q"}, "positive_definite", "sets": {name: min},
+    "states": count}``."""
+    per, best = {}, (np.inf, None, None, None)
+    for name, q in states.items():
+        ev = np.linalg.eigvalsh(_mass_matrices(model, q))[:, 0]
+        i = int(np.argmin(ev))
+        per[name] = float(ev[i])
+        if ev[i] < best[0]:
+            best = (float(ev[i]), name, i, q[i])
+    m, name, i, q = best
+    return {"min_eig": m, "positive_definite": bool(m > 0), "sets": per, "states": int(sum(len(q) for q in states.values())),
+            "where": {"set": name, "index": i, "q": np.asarray(q).tolist()}}
+
+
+def consistent_scale(model, states: dict, keep: float = KEEP) -> float | None:
+    """The largest s ∈ [0, 1] with M₀ + s·ΔM ⪰ (1 − keep)·M₀ at every state of ``states``
+    (module docstring); ``None`` for a model without a prior mean (no positive definite M₀ to
+    fall back to)."""
+    s = 1.0
+    for q in states.values():
+        M0 = _prior_mass_matrices(model, q)
+        if M0 is None:
+            return None
+        dM = _mass_matrices(model, q) - M0
+        L = np.linalg.cholesky(keep * M0)  # M₀ ≻ 0 by construction of the prior mean
+        X = np.linalg.solve(L, -dM)
+        Y = np.linalg.solve(L, np.swapaxes(X, 1, 2))  # L⁻¹(−ΔM)L⁻ᵀ
+        top = np.linalg.eigvalsh(0.5 * (Y + np.swapaxes(Y, 1, 2)))[:, -1]  # s·top ≤ 1 needed
+        if np.any(top > 0):
+            s = min(s, float(1.0 / top.max()))
+    return s

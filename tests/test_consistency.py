@@ -1,0 +1,141 @@
+# SPDX-License-Identifier: MIT
+"""A mechanical system through the defaults: the lumped mean of a robot without a URDF, and the
+positive-inertia check every `lgp fit` model passes (with its fallback), on logged trajectories
+of an analytic arm (q only, noise, one excitation)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from tolerances import rounding
+
+import lagrangian_gp as lgp
+from lagrangian_gp import workflow as W
+from lagrangian_gp.consistency import KEEP, check_states, consistent_scale, mass_matrix_check
+from lagrangian_gp.data.logs import LogWarning, write_log
+from lagrangian_gp.robots import LumpedArm, TwoLinkArm, fit_lumped
+from lagrangian_gp.robots.lumped import potential_features
+
+ARM = TwoLinkArm(m1=1.5, m2=0.7, l1=0.8, l2=0.6, lc1=0.4, lc2=0.3, I1=0.08, I2=0.021, damping=(0.4, 0.2))
+
+
+def _excitation(T, rate, seed):
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(T * rate)) / rate
+    w = 2 * np.pi * rng.uniform(0.2, 1.2, (2, 3))
+    a = rng.uniform(0.15, 0.45, (2, 3))
+    arg = w[None] * t[:, None, None] + rng.uniform(0, 2 * np.pi, (2, 3))[None]
+    q, dq, ddq = np.sum(a * np.sin(arg), -1), np.sum(a * w * np.cos(arg), -1), -np.sum(a * w**2 * np.sin(arg), -1)
+    tau = np.asarray(jax.vmap(ARM.torque)(q, dq, ddq)) + 0.05 * rng.standard_normal(q.shape)
+    return t, q, dq, ddq, tau
+
+
+@pytest.fixture(scope="module")
+def logged(tmp_path_factory):
+    """A q-only log of one excitation (4 s at 100 Hz, 0.05 Nm noise) and the L-GP `lgp fit`'s
+    pipeline gives it without a URDF (small: 30 samples, 8 iterations)."""
+    folder = tmp_path_factory.mktemp("arm")
+    t, q, dq, ddq, tau = _excitation(4.0, 100.0, 0)
+    path = folder / "train.csv"
+    write_log(path, t, q, tau)
+    model, extra = W.fit_logs([str(path)], "lgp", samples=30, max_iter=8)
+    return (t, q, dq, ddq, tau), path, model, extra
+
+
+def test_the_lumped_model_is_a_mechanical_system_fitted_by_least_squares():
+    _, q, dq, ddq, tau = _excitation(4.0, 100.0, 1)
+    fit = fit_lumped(q, dq, ddq, tau)
+    robot = fit.robot
+    assert isinstance(robot, LumpedArm) and fit.summary()["method"] == "lumped"
+    M0 = np.asarray(robot.inertia)
+    np.testing.assert_array_equal(M0, M0.T)
+    assert np.linalg.eigvalsh(M0).min() >= fit.info["inertia_floor"] * (1 - 1e-6) > 0  # M₀ ⪰ ε I
+    assert np.all(np.asarray(robot.viscous) >= 0) and np.all(np.asarray(robot.coulomb) >= 0)  # dissipative
+    # the regression and the robot's own autodiff inverse dynamics are one model (a sum of 15 terms)
+    x = tuple(jnp.asarray(a[:20]) for a in (q, dq, ddq))
+    auto = np.asarray(jax.vmap(robot.torque)(*x))
+    np.testing.assert_allclose(auto, fit.torque_mean(q[:20], dq[:20], ddq[:20]), rtol=0,
+                               atol=rounding(64) * float(np.abs(auto).max()))
+    # its constant inertia is the arm's average one (the true M varies by ±7 % along this motion)
+    M_true = np.asarray(jax.vmap(ARM.mass_matrix)(jnp.asarray(q)))
+    assert np.linalg.norm(M0 - M_true.mean(0)) / np.linalg.norm(M_true.mean(0)) < 0.1
+    assert fit.info["rms_fit_Nm"] < 0.2 * float(np.sqrt(np.mean(tau**2)))
+    # V is the features' linear form: g = ∇V by autodiff equals the features' derivative
+    g = jax.grad(lambda qq: potential_features(qq, jnp) @ robot.potential)(jnp.asarray(q[3]))
+    np.testing.assert_allclose(np.asarray(robot.gravity(jnp.asarray(q[3]))), np.asarray(g), rtol=rounding(16))
+
+
+def test_the_lumped_regression_is_the_robots_own_dynamics_for_more_joints():
+    """Four joints (six pairs in the potential): the regression's design and the robot's autodiff
+    inverse dynamics order the potential's features alike."""
+    rng = np.random.default_rng(4)
+    q, dq, ddq = (rng.uniform(-1.5, 1.5, (300, 4)) for _ in range(3))
+    tau = np.column_stack([np.cos(q[:, 0] + q[:, 2]) * 3, np.sin(q[:, 1] - q[:, 3]), ddq[:, 2], dq[:, 3]]) + ddq
+    fit = fit_lumped(q, dq, ddq, tau)
+    auto = np.asarray(jax.vmap(fit.robot.torque)(*(jnp.asarray(a[:30]) for a in (q, dq, ddq))))
+    np.testing.assert_allclose(auto, fit.torque_mean(q[:30], dq[:30], ddq[:30]), rtol=0,
+                               atol=rounding(256) * float(np.abs(auto).max()))
+
+
+def test_too_few_samples_for_the_lumped_model_are_refused():
+    _, q, dq, ddq, tau = _excitation(0.05, 100.0, 2)
+    with pytest.raises(lgp.errors.DataError, match="parameters"):
+        fit_lumped(q, dq, ddq, tau)
+
+
+def test_lgp_fit_without_a_urdf_has_a_lumped_mean_and_positive_inertia(logged, tmp_path):
+    (t, q, *_), path, model, extra = logged
+    assert isinstance(model.prior, LumpedArm) and extra["prior"]["method"] == "lumped"
+    mm = extra["fit_report"]["mass_matrix"]
+    assert mm["positive_definite"] and mm["min_eig"] > 0
+    assert mm["checked"]["states"] == len(q[::100]) + 1000 and set(mm["checked"]["sets"]) == {"training", "box"}
+    assert "mass matrix: smallest eigenvalue" in W.format_fit_report(extra["fit_report"])
+    # positive definite away from the data too: 1000 states of another box, 1.2 times as wide
+    wide = check_states({"q": 1.2 * q}, seed=5)
+    assert mass_matrix_check(model, wide)["positive_definite"]
+    # the model file keeps its lumped mean
+    W.save_fitted(model, extra, tmp_path / "m.npz")
+    back = lgp.load(tmp_path / "m.npz")
+    assert isinstance(back.prior, LumpedArm)
+    np.testing.assert_array_equal(np.asarray(back.mass_matrix(q[:5])), np.asarray(model.mass_matrix(q[:5])))
+
+
+def test_a_correction_that_breaks_the_inertia_is_scaled_back(logged):
+    """The fallback: a correction made 400 times larger (an over-fitted GP) makes M̂ indefinite;
+    the check scales it to the largest scale that keeps 10 % of the prior's inertia, exactly."""
+    (t, q, *_), _, model, _ = logged
+    bad = dataclasses.replace(model, alpha=400.0 * model.alpha)
+    states = check_states({"training": q})
+    assert not mass_matrix_check(bad, states)["positive_definite"]
+    fixed, report = W._positive_inertia(bad, q)
+    assert 0 < report["scale"] < 1 and report["fallback"] == "prior mean"
+    assert report["positive_definite"] and report["after"]["min_eig"] > 0
+    # at the scale, M₀ + s ΔM ⪰ (1 − KEEP) M₀ holds at every state and is tight at one
+    worst = np.inf
+    for qs in states.values():
+        M0 = np.asarray(jax.vmap(bad.prior.mass_matrix)(jnp.asarray(qs)))
+        Ms = np.asarray(fixed.mass_matrix(qs))
+        L = np.linalg.cholesky((1 - KEEP) * M0)
+        X = np.linalg.solve(L, np.swapaxes(np.linalg.solve(L, Ms), 1, 2))
+        worst = min(worst, float(np.linalg.eigvalsh(0.5 * (X + np.swapaxes(X, 1, 2)))[:, 0].min()))
+    assert worst == pytest.approx(1.0, abs=1e-6)
+    assert consistent_scale(fixed, states) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_without_a_mean_an_indefinite_inertia_is_reported_not_hidden(logged):
+    (t, q, *_), _, model, _ = logged
+    zero_mean = dataclasses.replace(model, prior=None, alpha=400.0 * model.alpha)
+    assert consistent_scale(zero_mean, check_states({"training": q})) is None
+    with pytest.warns(LogWarning, match="not positive definite"):
+        same, report = W._positive_inertia(zero_mean, q)
+    assert same is zero_mean and not report["positive_definite"] and report["fallback"] is None
+
+
+def test_check_states_cover_the_logs_and_their_box():
+    q = np.random.default_rng(0).uniform(-1, 2, (450, 3))
+    s = check_states({"a": q, "b": q[:120]}, box=64, stride=100)
+    assert [len(s[k]) for k in ("a", "b", "box")] == [5, 2, 64]
+    assert np.all(s["box"] >= q.min(0)) and np.all(s["box"] <= q.max(0))
+    np.testing.assert_array_equal(s["box"], check_states({"a": q, "b": q[:120]}, box=64)["box"])  # seeded
