@@ -139,3 +139,44 @@ def test_check_states_cover_the_logs_and_their_box():
     assert [len(s[k]) for k in ("a", "b", "box")] == [5, 2, 64]
     assert np.all(s["box"] >= q.min(0)) and np.all(s["box"] <= q.max(0))
     np.testing.assert_array_equal(s["box"], check_states({"a": q, "b": q[:120]}, box=64)["box"])  # seeded
+
+
+def test_rows_that_are_not_a_time_series_are_detected_and_used_as_given(tmp_path):
+    """Independent inverse-dynamics samples (q, q̇, q̈ given, rows in random order) are not
+    low-passed: the check sees that the position change between rows does not follow q̇; a true
+    log passes. Without q̈ such rows are refused."""
+    from lagrangian_gp.data.rules import time_series_check
+
+    t, q, dq, ddq, tau = _excitation(4.0, 100.0, 3)
+    true_log = time_series_check(t, q, dq, ddq)
+    assert true_log["time_series"] and true_log["mismatch_q"] < 0.05
+    perm = np.random.default_rng(0).permutation(len(t))
+    shuffled = time_series_check(t, q[perm], dq[perm], ddq[perm])
+    assert not shuffled["time_series"] and shuffled["mismatch_q"] > 0.5
+    path = tmp_path / "samples.csv"
+    write_log(path, t, q[perm], tau[perm], dq=dq[perm], ddq=ddq[perm])
+    with pytest.warns(LogWarning, match="not a time series"):
+        model, extra = W.fit_logs([str(path)], "segp", samples=30)
+    rows = extra["fit_report"]["rows"]
+    assert extra["filter_inputs"] is False and not rows["time_series"] and "used as given" in rows["note"]
+    # the model's inputs are the logged ones exactly (nothing was filtered)
+    log = W.load_log_for_model(extra, str(path), 2)
+    np.testing.assert_array_equal(log.q, q[perm])
+    np.testing.assert_array_equal(log.ddq, ddq[perm])
+    no_ddq = tmp_path / "no_ddq.csv"
+    write_log(no_ddq, t, q[perm], tau[perm], dq=dq[perm])
+    with pytest.raises(lgp.errors.DataError, match="not a time series"):
+        W.fit_logs([str(no_ddq)], "segp", samples=30)
+
+
+def test_a_log_too_sparse_for_the_models_low_pass_is_used_as_given(logged, tmp_path):
+    """A test log whose rows are 0.25 s apart (Nyquist 2 Hz, below the model's 20 Hz cut-off)
+    with q̇ and q̈ logged: evaluated on its inputs as given, with a warning, instead of refused."""
+    _, _, model, extra = logged
+    t, q, dq, ddq, tau = _excitation(40.0, 4.0, 6)
+    path = tmp_path / "sparse_rows.csv"
+    write_log(path, t, q, tau, dq=dq, ddq=ddq)
+    with pytest.warns(LogWarning, match="too far apart"):
+        log = W.load_log_for_model(extra, str(path), 2)
+    np.testing.assert_array_equal(log.dq, dq)
+    assert np.isfinite(W.evaluate_log(model, log)["rms_overall_Nm"])

@@ -41,12 +41,14 @@ from .consistency import KEEP, check_states, consistent_scale, mass_matrix_check
 from .data.logs import (
     LogWarning,
     RobotLog,
+    gap_segments,
     load_log,
     load_logs,
     raw_segments,
+    read_log,
     static_joints,
 )
-from .data.rules import MAX_CUTOFF_FRACTION, estimate_noise, select_cutoff
+from .data.rules import MAX_CUTOFF_FRACTION, estimate_noise, select_cutoff, time_series_check
 from .detection import (
     AdaptiveThreshold,
     BoundThreshold,
@@ -308,6 +310,34 @@ def _positive_inertia(model, q):
     return model, report
 
 
+def _input_pipeline(paths, filter_inputs: bool):
+    """Which preprocessing the logs can take: rows that are not a time series (Δq does not follow
+    the logged q̇: independent inverse-dynamics samples, or stamps that are not the rows' own;
+    :func:`~lagrangian_gp.data.rules.time_series_check`) must not be low-passed, so their q, q̇, q̈
+    are used as given, and they need all three. Returns ``(filter_inputs, report)``."""
+    checks = {}
+    for p in paths:
+        raw = read_log(p)
+        chk = time_series_check(raw["t"], raw["q"], raw.get("dq"), raw.get("ddq"), segments=gap_segments(raw["t"]))
+        chk["has_ddq"] = "ddq" in raw
+        checks[str(p)] = chk
+    bad = [p for p, c in checks.items() if not c["time_series"]]
+    report = {"time_series": not bad, "checks": {p: {k: c[k] for k in ("mismatch_q", "mismatch_dq")} for p, c in checks.items()}}
+    if not bad:
+        return filter_inputs, report
+    missing = [p for p in bad if not checks[p]["has_ddq"]]
+    if missing:
+        raise DataError(f"{missing[0]}: its rows are not a time series (the position change between rows does not follow the "
+                        f"logged velocity: mismatch {checks[missing[0]]['mismatch_q']:.2f}), so q's derivatives cannot be "
+                        "computed from it; give dq and ddq columns")
+    if filter_inputs:
+        warnings.warn(f"{bad[0]}: its rows are not a time series (mismatch of the position change against the logged velocity "
+                      f"{checks[bad[0]]['mismatch_q']:.2f}): q, dq and ddq are used as given, without low-pass filtering",
+                      LogWarning, stacklevel=3)
+    report["note"] = "rows are not a time series: q, dq, ddq used as given (no low-pass)"
+    return False, report
+
+
 def _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard, sparse, filter_inputs):
     """:func:`fit_logs`' options, checked: ``(kind, inducing sizes or None, noise_tau, noise_ddq)``."""
     kind = KIND_ALIASES.get(kind, kind)
@@ -471,6 +501,7 @@ def fit_logs(
     kind, sizes, noise_tau, noise_ddq = _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard,
                                                              sparse, filter_inputs)
     paths = list(paths)
+    filter_inputs, rows = _input_pipeline(paths, filter_inputs)
     fc, cut_info = choose_cutoff(paths, cutoff_hz, urdf=urdf)
     logs = load_logs(paths, cutoff_hz=fc, filter_inputs=filter_inputs)
     q, dq, ddq, tau = _concat(logs)
@@ -479,7 +510,7 @@ def fit_logs(
     if still:
         warnings.warn(f"joint(s) {still} do not move in the training logs (range of q < 1e-3 rad, |dq| < 1e-3 rad/s): "
                       "no model can learn how their torque depends on the motion; excite every joint", LogWarning, stacklevel=2)
-    report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs}
+    report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs, "rows": rows}
     extra = {"model": kind, "n_dof": int(n), "sources": [lg.source for lg in logs], "preprocessing": [lg.preprocessing for lg in logs],
              "cutoff_hz": float(fc), "filter_inputs": filter_inputs, "urdf": None if urdf is None else str(urdf), "fit_report": report}
     if kind in ("ls", "pcls"):
@@ -533,6 +564,8 @@ def format_fit_report(report: dict) -> str:
     lines = [f"[lgp] fit report ({report['model']})",
              f"  cut-off: {c['fc_hz']:.4g} Hz, {how}; "
              + ("q, dq and ddq low-passed at it" if report.get("filter_inputs") else "derived signals only")]
+    if report.get("rows", {}).get("note"):
+        lines.append(f"  rows: {report['rows']['note']}")
     if "noise" in report:
         nz = report["noise"]
         lines.append(f"  noise: sigma_tau {f(nz['sigma_tau_Nm'])} Nm ({nz['rule']['tau']})")
@@ -582,10 +615,33 @@ def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = No
     the joints. Files written before ``filter_inputs`` existed filter derived signals only."""
     fc = float(model_extra.get("cutoff_hz", DEFAULT_CUTOFF_HZ) if cutoff_hz is None else cutoff_hz)
     fi = bool(model_extra.get("filter_inputs", False)) if filter_inputs is None else bool(filter_inputs)
+    if fi and filter_inputs is None:
+        fi = _as_given_if_needed(data, fc)
     log = load_log(data, cutoff_hz=fc, filter_inputs=fi)
     if log.n_dof != n_dof:
         raise DataError(f"{data}: the model has {n_dof} joints but the log has {log.n_dof}")
     return log
+
+
+def _as_given_if_needed(path, fc: float) -> bool:
+    """Whether a log can take the model's low-pass of every input (``True``), or must be used as
+    given (``False``, with a warning): its rows are not a time series, or they are too far apart
+    for the cut-off (the model's fc at or above the log's Nyquist frequency), and it logs q̇ and
+    q̈ itself. A log without them keeps the model's preprocessing (and its errors)."""
+    raw = read_log(path)
+    if "dq" not in raw or "ddq" not in raw:
+        return True
+    t = raw["t"]
+    segs = gap_segments(t)
+    chk = time_series_check(t, raw["q"], raw["dq"], raw["ddq"], segments=segs)
+    steps = np.concatenate([np.diff(t[a:b]) for a, b in segs if b - a > 1] or [np.diff(t)])
+    nyquist = 0.5 / float(np.median(steps))
+    if chk["time_series"] and fc < nyquist:
+        return True
+    why = ("its rows are not a time series" if not chk["time_series"]
+           else f"its rows are too far apart for the model's {fc:g} Hz low-pass (Nyquist {nyquist:g} Hz)")
+    warnings.warn(f"{path}: {why}: its logged q, dq and ddq are used as given", LogWarning, stacklevel=3)
+    return False
 
 
 def predict_log(model, log: RobotLog):

@@ -51,7 +51,7 @@ from ..errors import LogError, OptionError, OutputError
 from ..records import check_output_path
 from .preprocess import UniformGrid, differentiate, filter_segment, lowpass
 
-__all__ = ["RobotLog", "read_log", "load_log", "load_logs", "raw_segments", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
+__all__ = ["RobotLog", "read_log", "load_log", "load_logs", "raw_segments", "gap_segments", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
            "LogWarning", "static_joints"]
 
 MIN_SAMPLES = 16
@@ -300,7 +300,7 @@ def read_log(path) -> dict:
     return raw
 
 
-def _segments(t) -> list[tuple[int, int]]:
+def gap_segments(t) -> list[tuple[int, int]]:
     """``(start, stop)`` of the runs of samples whose steps are at most GAP_FACTOR median steps."""
     dt = np.diff(t)
     gap = np.flatnonzero(dt > GAP_FACTOR * np.median(dt))
@@ -372,7 +372,7 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
         raise OptionError(f"the cut-off frequency must be a positive number of Hz, got {cutoff_hz!r}")
     raw = read_log(path)
     t = raw["t"]
-    segs = _segments(t)
+    segs = gap_segments(t)
     step = np.concatenate([np.diff(t[a:b]) for a, b in segs if b - a > 1] or [np.diff(t)])
     Ts = float(np.median(step))
     nyquist = 0.5 / Ts
@@ -445,7 +445,7 @@ def raw_segments(path, *, filter_order: int = 4) -> list[tuple]:
     shortest = _min_filter_samples(filter_order)
     dq = raw.get("dq")
     return [(t[a:b], raw["q"][a:b], None if dq is None else dq[a:b], raw["tau"][a:b])
-            for a, b in _segments(t) if b - a >= shortest]
+            for a, b in gap_segments(t) if b - a >= shortest]
 
 
 def load_logs(paths, **kwargs) -> list[RobotLog]:

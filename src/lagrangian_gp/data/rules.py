@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import DataError, OptionError
 from .preprocess import UniformGrid, filter_segment, lowpass
 
-__all__ = ["motion_band_edge", "select_cutoff", "estimate_noise", "check_segments", "BAND_FRACTION", "CV_FOLDS",
+__all__ = ["motion_band_edge", "select_cutoff", "estimate_noise", "check_segments", "time_series_check", "TIME_SERIES_MISMATCH", "BAND_FRACTION", "CV_FOLDS",
            "CV_MAX_SAMPLES", "CV_STEP", "MAX_CUTOFF_FRACTION"]
 
 BAND_FRACTION = 0.999
@@ -33,6 +33,47 @@ CV_MAX_SAMPLES = 2500
 CV_STEP = 2**0.5
 MAX_CUTOFF_FRACTION = 0.4
 """Candidate cut-offs stay below this fraction of the sampling rate."""
+
+
+TIME_SERIES_MISMATCH = 0.5
+"""Above this relative mismatch of Δq against the logged q̇ (:func:`time_series_check`) the rows
+are not a time series."""
+
+
+def time_series_check(t, q, dq=None, ddq=None, *, segments=None) -> dict:
+    r"""Do the rows form a time series whose logged derivatives belong to it?
+
+    Within each gap-free segment (``segments``: ``(start, stop)`` index pairs, default the whole
+    log), the position change between consecutive rows is compared with the logged velocity
+    integrated over the step by the trapezoid rule, and the velocity change with the logged
+    acceleration likewise:
+
+    .. math:: e_q = \frac{\lVert \Delta q - \tfrac12(\dot q_k + \dot q_{k+1})\Delta t\rVert}{\lVert\Delta q\rVert}
+
+    For a sampled trajectory e_q is of order (ω Δt)² (small); for rows that are independent
+    samples (an inverse-dynamics set), or time stamps that are not the rows' own, it is of order
+    one or more. Returns ``{"mismatch_q", "mismatch_dq" (or None), "time_series": bool}`` with the
+    verdict e_q ≤ :data:`TIME_SERIES_MISMATCH` (and e_q̇ too when q̈ is logged). Without a logged
+    q̇ the rows are taken as a time series (nothing to check them against)."""
+    t = np.asarray(t, dtype=np.float64)
+    if dq is None:
+        return {"mismatch_q": None, "mismatch_dq": None, "time_series": True}
+    segs = [(0, len(t))] if segments is None else list(segments)
+
+    def mismatch(x, dx):
+        num = den = 0.0
+        for a, b in segs:
+            if b - a < 2:
+                continue
+            d = np.diff(x[a:b], axis=0)
+            pred = 0.5 * (dx[a + 1 : b] + dx[a : b - 1]) * np.diff(t[a:b])[:, None]
+            num, den = num + float(np.sum((d - pred) ** 2)), den + float(np.sum(d**2))
+        return float(np.sqrt(num / den)) if den > 0 else 0.0
+
+    eq = mismatch(np.asarray(q, dtype=np.float64), np.asarray(dq, dtype=np.float64))
+    edq = None if ddq is None else mismatch(np.asarray(dq, dtype=np.float64), np.asarray(ddq, dtype=np.float64))
+    ok = eq <= TIME_SERIES_MISMATCH and (edq is None or edq <= TIME_SERIES_MISMATCH)
+    return {"mismatch_q": eq, "mismatch_dq": edq, "time_series": bool(ok)}
 
 
 def check_segments(segments) -> list:
