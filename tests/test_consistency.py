@@ -180,3 +180,37 @@ def test_a_log_too_sparse_for_the_models_low_pass_is_used_as_given(logged, tmp_p
         log = W.load_log_for_model(extra, str(path), 2)
     np.testing.assert_array_equal(log.dq, dq)
     assert np.isfinite(W.evaluate_log(model, log)["rms_overall_Nm"])
+
+
+def test_validate_checks_on_other_motion(logged, tmp_path):
+    """`--validate`: the guard's check is the new-motion estimate on another log, the fit uses
+    every training sample, and the inertia check covers the other log's states too."""
+    _, path, _, _ = logged
+    t, q, dq, ddq, tau = _excitation(3.0, 100.0, 9)
+    other = tmp_path / "other.csv"
+    write_log(other, t, q, tau)
+    model, extra = W.fit_logs([str(path)], "lgp", samples=30, max_iter=8, validate=[str(other)])
+    rep = extra["fit_report"]
+    assert rep["guard"]["new_motion"] and "other.csv" in rep["guard"]["held_out"]
+    assert rep["hyperparameters"]["fit_samples"] == 30  # nothing held out of the training samples
+    assert rep["guard"]["check"]["samples"] == len(q)
+    assert set(rep["mass_matrix"]["checked"]["sets"]) == {"training", "validation", "box"}
+    assert rep["mass_matrix"]["positive_definite"]
+    with pytest.raises(lgp.errors.DataError, match="joints"):
+        bad = tmp_path / "three.csv"
+        write_log(bad, t, np.column_stack([q, q[:, :1]]), np.column_stack([tau, tau[:, :1]]))
+        W.fit_logs([str(path)], "lgp", samples=30, max_iter=2, validate=[str(bad)])
+
+
+def test_passive_along_a_simulated_free_motion(logged):
+    """The fitted model is passive: without input its energy T̂ + V̂ never rises along its own
+    simulated motion, and its friction takes power at every state of the logs' velocity box."""
+    (t, q, dq, *_), _, model, _ = logged
+    for k in (0, 150):
+        qs, dqs = (np.asarray(a) for a in model.simulate(q[k], dq[k], dt=1e-3, n_steps=1000))
+        E = np.asarray(model.kinetic_energy(qs, dqs)) + np.asarray(model.potential_energy(qs))
+        # RK4's energy error per step is O(dt^5) relative to the energy's scale: far below 1e-9 of it
+        assert np.max(np.diff(E)) <= 1e-9 * float(np.max(np.abs(E)))
+        assert E[-1] < E[0]  # the friction dissipated energy
+    v = check_states({"dq": dq})["box"]
+    assert np.min(np.sum(v * np.asarray(model.friction(v)), axis=1)) >= 0.0

@@ -133,7 +133,7 @@ def _fit(args) -> int:
         args.data, args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
         filter_inputs=not args.raw_inputs, periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb,
         noise_tau=args.noise_tau, noise_ddq=args.noise_ddq, max_iter=args.max_iter, method=args.method, guard=args.guard,
-        sparse=args.sparse, approximation=args.approximation, progress=True, mean=args.mean,
+        sparse=args.sparse, approximation=args.approximation, progress=True, mean=args.mean, validate=args.validate,
     )
     W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
     print(W.format_fit_report(extra["fit_report"]), file=sys.stderr)
@@ -450,6 +450,9 @@ def _add_fit(sub):
                    help="lgp: then a sparse L-GP on ALL samples, with M inducing inputs per block or K,P,F,A "
                         "(kinetic, potential, friction, additive), e.g. 20 or 20,5,5,5")
     f.add_argument("--approximation", choices=("vfe", "fitc"), default="vfe", help="sparse L-GP approximation (default vfe)")
+    f.add_argument("--validate", action="append", default=[], metavar="LOG",
+                   help="lgp: a log of other motion for the do-no-harm check and the new-motion estimate (repeatable); "
+                        "then the hyperparameters use every training sample")
     f.add_argument("--mean", choices=("auto", "none"), default="auto",
                    help="lgp without --urdf: its parametric mean, auto (default; a lumped model fitted first: constant "
                         "inertia, trigonometric potential, friction) or none (zero)")

@@ -287,13 +287,13 @@ def _prior_mean(urdf, mean, q, dq, ddq, tau, extra):
     return pc, pc.to_chain()
 
 
-def _positive_inertia(model, q):
+def _positive_inertia(model, q, q_validation=None):
     """M̂ ≻ 0 where the model is used (:mod:`lagrangian_gp.consistency`): checked on every 100th
     training row and 1000 states of the logs' bounding box; where the correction makes M̂
     indefinite (or removes more than 90 % of the prior mean's inertia) it is scaled down to the
     largest scale that keeps it, and the report says so. A model without a prior mean cannot fall
     back: it is reported (and warned about) as it is."""
-    states = check_states({"training": q})
+    states = check_states({"training": q} if q_validation is None else {"training": q, "validation": q_validation})
     before = mass_matrix_check(model, states)
     scale = consistent_scale(model, states)
     report = {"checked": before, "keep": KEEP, "scale": 1.0 if scale is None else scale,
@@ -416,25 +416,44 @@ def _fit_extras(data, idx_fit, method, per, pc, extra) -> dict:
     return kw
 
 
-def _guarded(model, data, idx, held, guard, prior):
+def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: int, data):
+    """``(held, check_data)``: the training samples held out of the hyperparameter fit (blocks 2
+    and 4 of 5, or none with ``--guard off`` or other logs to check on) and the samples the guard
+    checks on (``None``: the held-out blocks; else the ``validate`` logs, preprocessed as the
+    training logs)."""
+    validate = [str(v) for v in (validate or ())]
+    if not validate:
+        return (selection_blocks(T) if guard != "off" else np.zeros(T, bool)), None
+    vlogs = load_logs(validate, cutoff_hz=fc, filter_inputs=filter_inputs)
+    if vlogs[0].n_dof != n:
+        raise DataError(f"{validate[0]}: the validation log has {vlogs[0].n_dof} joints, the training logs {n}")
+    return np.zeros(T, bool), _concat(vlogs)
+
+
+def _guarded(model, data, idx, held, guard, prior, check_data=None, validate=()):
     """The do-no-harm guard: the model fitted outside the held-out blocks ``held`` checked against
     its prior on (at most GUARD_CHECK_SAMPLES of) them, re-conditioned on all training samples
-    ``idx`` and its correction scaled by the guard's λ; ``(model, report, checked samples)``."""
-    q, dq, ddq, tau = data
+    ``idx`` and its correction scaled by the guard's λ; with ``check_data`` (other logs), the model
+    fitted on every training sample is checked on them instead. ``(model, report, checked samples)``."""
+    q, dq, ddq, tau = data if check_data is None else check_data
     lam, check, chk = 1.0, None, None
     if guard != "off":
-        sel = np.flatnonzero(held)
+        sel = np.flatnonzero(held) if check_data is None else np.arange(len(q))
         chk = sel[np.unique(np.linspace(0, len(sel) - 1, min(len(sel), GUARD_CHECK_SAMPLES)).round().astype(int))]
         check = held_out_check(model, prior, q[chk], dq[chk], ddq[chk], tau[chk])
         lam = guard_scale(check, guard)
-        model = model.with_data(q[idx], dq[idx], ddq[idx], tau[idx]).shrink(lam)
+        if check_data is None:
+            model = model.with_data(*(a[idx] for a in data))
+        model = model.shrink(lam)
+    where = (f"the validation log(s) {', '.join(str(v) for v in validate)} (other motion)" if check_data is not None else
+             f"blocks {', '.join(str(b + 1) for b in GUARD_HELD_BLOCKS)} of {GUARD_BLOCKS} contiguous time blocks of the "
+             "training samples")
     report = {"mode": guard, "lambda": lam, "check": check, "verdict": _verdict(lam, check, guard),
-              "held_out": None if guard == "off" else f"blocks {', '.join(str(b + 1) for b in GUARD_HELD_BLOCKS)} "
-                                                      f"of {GUARD_BLOCKS} contiguous time blocks of the training samples"}
+              "held_out": None if guard == "off" else where, "new_motion": check_data is not None}
     return model, report, chk
 
 
-def _guarded_sparse(model, data, sizes, sparse, approximation, guard, held, chk, prior, progress):
+def _guarded_sparse(model, data, sizes, sparse, approximation, guard, held, chk, prior, progress, check_data=None):
     """``--sparse``: the sparse L-GP on every sample with the exact fit's hyperparameters, its
     correction scaled by its own guard λ (checked on the held-out samples ``chk`` after a fit
     outside the held-out blocks ``held``); ``(model, report, model-file record)``."""
@@ -445,7 +464,8 @@ def _guarded_sparse(model, data, sizes, sparse, approximation, guard, held, chk,
     if guard != "off":
         out = np.flatnonzero(~held)
         sm = fit_sparse(q[out], dq[out], ddq[out], tau[out], **sp_kw)
-        sp_check = held_out_check(sm, prior, q[chk], dq[chk], ddq[chk], tau[chk])
+        cq, cdq, cddq, ctau = data if check_data is None else check_data
+        sp_check = held_out_check(sm, prior, cq[chk], cdq[chk], cddq[chk], ctau[chk])
         lam_s = guard_scale(sp_check, guard)
         sp_report.update(check=sp_check, verdict=_verdict(lam_s, sp_check, guard))
     model = fit_sparse(q, dq, ddq, tau, **sp_kw)
@@ -476,6 +496,7 @@ def fit_logs(
     approximation: str = "vfe",
     progress: bool = False,
     mean: str = "auto",
+    validate=(),
 ):
     """Fit a model of ``kind`` to the logs at ``paths``; returns ``(model, extra)`` where
     ``extra`` is the metadata the model file keeps (see :func:`save_fitted`), with the fit
@@ -497,7 +518,11 @@ def fit_logs(
     ``sparse="K,P,F,A"`` inputs per block (:meth:`~lagrangian_gp.posterior.sparse.InducingSizes.parse`;
     :func:`lagrangian_gp.fit_sparse`), is conditioned on *every* sample of the logs and
     returned instead; the guard checks it the same way (conditioned on the samples outside the
-    held-out blocks) and scales its correction by its own λ."""
+    held-out blocks) and scales its correction by its own λ.
+
+    ``validate``: logs of *other* motion (``--validate``). Then the guard checks on them instead
+    of on held-out time blocks (the hyperparameters are fitted on every training sample), and the
+    positive-inertia check covers their states too: the fit report's new-motion estimate."""
     kind, sizes, noise_tau, noise_ddq = _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard,
                                                              sparse, filter_inputs)
     paths = list(paths)
@@ -533,8 +558,8 @@ def fit_logs(
     if len(idx) > report["samples_information_limit"]:
         warnings.warn(f"--samples {len(idx)} exceeds 2 x cut-off x duration = {report['samples_information_limit']}: samples "
                       "closer than 1/(2 fc) carry no new information; use --sparse for more", LogWarning, stacklevel=2)
-    # hyperparameters: on the samples outside the held-out blocks (guard) or on all D (guard off)
-    held = selection_blocks(len(q)) if guard != "off" else np.zeros(len(q), bool)
+    # hyperparameters: on the samples outside the held-out blocks (guard), or on all D (guard off, or other logs to check on)
+    held, check_data = _held_out(validate, len(q), guard, fc, filter_inputs, n, (q, dq, ddq, tau))
     idx_fit = idx[~held[idx]]
     if len(idx_fit) < 2:
         raise OptionError(f"--samples {len(idx)} leaves {len(idx_fit)} samples outside the held-out blocks; use more samples")
@@ -545,11 +570,11 @@ def fit_logs(
     )
     report["hyperparameters"] = {"method": method, "fit_samples": int(len(idx_fit)), "objective": model.info.get("objective"),
                                  "n_iter": model.info.get("n_iter")}
-    model, report["guard"], chk = _guarded(model, (q, dq, ddq, tau), idx, held, guard, prior)
+    model, report["guard"], chk = _guarded(model, (q, dq, ddq, tau), idx, held, guard, prior, check_data, validate)
     if sizes is not None:
         model, report["sparse"], extra["sparse"] = _guarded_sparse(model, (q, dq, ddq, tau), sizes, sparse, approximation, guard,
-                                                                   held, chk, prior, progress)
-    model, report["mass_matrix"] = _positive_inertia(model, q)
+                                                                   held, chk, prior, progress, check_data)
+    model, report["mass_matrix"] = _positive_inertia(model, q, None if check_data is None else check_data[0])
     return model, extra
 
 
