@@ -214,3 +214,19 @@ def test_passive_along_a_simulated_free_motion(logged):
         assert E[-1] < E[0]  # the friction dissipated energy
     v = check_states({"dq": dq})["box"]
     assert np.min(np.sum(v * np.asarray(model.friction(v)), axis=1)) >= 0.0
+
+
+def test_several_logs_hold_out_the_one_farthest_in_state_space(tmp_path):
+    """With two training logs the guard holds out the one whose motion is farthest from the other's."""
+    t, q, dq, ddq, tau = _excitation(3.0, 100.0, 11)
+    near, far = tmp_path / "near.csv", tmp_path / "far.csv"
+    write_log(near, t, q, tau)
+    t2, q2, dq2, ddq2, tau2 = _excitation(3.0, 100.0, 12)
+    q2 = q2 + 0.6  # another part of the workspace
+    tau2 = np.asarray(jax.vmap(ARM.torque)(q2, dq2, ddq2))
+    write_log(far, t2, q2, tau2)
+    held, source = W.held_out_log([W.load_log_for_model({"cutoff_hz": 20.0}, str(p), 2) for p in (near, near, far)])
+    assert source.endswith("far.csv") and held.sum() == len(q2)
+    model, extra = W.fit_logs([str(near), str(far)], "lgp", samples=40, max_iter=4)
+    g = extra["fit_report"]["guard"]
+    assert g["new_motion"] and "held out whole" in g["held_out"] and extra["fit_report"]["held_out_log"].endswith(".csv")

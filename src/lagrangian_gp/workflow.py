@@ -416,6 +416,23 @@ def _fit_extras(data, idx_fit, method, per, pc, extra) -> dict:
     return kw
 
 
+def held_out_log(logs) -> tuple[np.ndarray, str]:
+    """With several training logs, the guard holds out a whole log: the one farthest from the
+    others in state space (the distance of its mean (q, q̇, q̈) from theirs, in units of the
+    training data's spread), so that its check is on other motion. Returns ``(held mask over the
+    concatenated samples, the log's source)``."""
+    X = [np.column_stack([lg.q, lg.dq, lg.ddq]) for lg in logs]
+    spread = np.std(np.concatenate(X), axis=0)
+    spread = np.where(spread > 0, spread, 1.0)
+    dist = []
+    for i, Xi in enumerate(X):
+        rest = np.concatenate([Xj for j, Xj in enumerate(X) if j != i])
+        dist.append(float(np.linalg.norm((Xi.mean(0) - rest.mean(0)) / spread)))
+    k = int(np.argmax(dist))
+    held = np.concatenate([np.full(len(lg), i == k) for i, lg in enumerate(logs)])
+    return held, logs[k].source
+
+
 def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: int, data):
     """``(held, check_data)``: the training samples held out of the hyperparameter fit (blocks 2
     and 4 of 5, or none with ``--guard off`` or other logs to check on) and the samples the guard
@@ -428,6 +445,16 @@ def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: i
     if vlogs[0].n_dof != n:
         raise DataError(f"{validate[0]}: the validation log has {vlogs[0].n_dof} joints, the training logs {n}")
     return np.zeros(T, bool), _concat(vlogs)
+
+
+def _held_out_words(validate, check_data) -> str:
+    """What the guard checked on, in the fit report's words."""
+    if isinstance(validate, str):  # a training log held out whole (several logs given)
+        return f"the training log {validate}, held out whole (the farthest in state space)"
+    if check_data is not None:
+        return f"the validation log(s) {', '.join(str(v) for v in validate)} (other motion)"
+    return (f"blocks {', '.join(str(b + 1) for b in GUARD_HELD_BLOCKS)} of {GUARD_BLOCKS} contiguous time blocks of the "
+            "training samples")
 
 
 def _guarded(model, data, idx, held, guard, prior, check_data=None, validate=()):
@@ -445,11 +472,9 @@ def _guarded(model, data, idx, held, guard, prior, check_data=None, validate=())
         if check_data is None:
             model = model.with_data(*(a[idx] for a in data))
         model = model.shrink(lam)
-    where = (f"the validation log(s) {', '.join(str(v) for v in validate)} (other motion)" if check_data is not None else
-             f"blocks {', '.join(str(b + 1) for b in GUARD_HELD_BLOCKS)} of {GUARD_BLOCKS} contiguous time blocks of the "
-             "training samples")
+    where = _held_out_words(validate, check_data)
     report = {"mode": guard, "lambda": lam, "check": check, "verdict": _verdict(lam, check, guard),
-              "held_out": None if guard == "off" else where, "new_motion": check_data is not None}
+              "held_out": None if guard == "off" else where, "new_motion": check_data is not None or isinstance(validate, str)}
     return model, report, chk
 
 
@@ -560,6 +585,8 @@ def fit_logs(
                       "closer than 1/(2 fc) carry no new information; use --sparse for more", LogWarning, stacklevel=2)
     # hyperparameters: on the samples outside the held-out blocks (guard), or on all D (guard off, or other logs to check on)
     held, check_data = _held_out(validate, len(q), guard, fc, filter_inputs, n, (q, dq, ddq, tau))
+    if check_data is None and guard != "off" and len(logs) > 1:
+        held, report["held_out_log"] = held_out_log(logs)
     idx_fit = idx[~held[idx]]
     if len(idx_fit) < 2:
         raise OptionError(f"--samples {len(idx)} leaves {len(idx_fit)} samples outside the held-out blocks; use more samples")
@@ -570,7 +597,8 @@ def fit_logs(
     )
     report["hyperparameters"] = {"method": method, "fit_samples": int(len(idx_fit)), "objective": model.info.get("objective"),
                                  "n_iter": model.info.get("n_iter")}
-    model, report["guard"], chk = _guarded(model, (q, dq, ddq, tau), idx, held, guard, prior, check_data, validate)
+    model, report["guard"], chk = _guarded(model, (q, dq, ddq, tau), idx, held, guard, prior, check_data,
+                                           validate or report.get("held_out_log"))
     if sizes is not None:
         model, report["sparse"], extra["sparse"] = _guarded_sparse(model, (q, dq, ddq, tau), sizes, sparse, approximation, guard,
                                                                    held, chk, prior, progress, check_data)
