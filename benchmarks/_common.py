@@ -8,6 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+import lagrangian_gp
+
+lagrangian_gp.configure()  # float64 and the compilation cache for every benchmark (and its child processes)
+
 
 def parser(doc: str, out: str):
     """The benchmarks' argument parser: ``doc`` as its help text and ``--out`` (the JSON file)."""

@@ -67,6 +67,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import lagrangian_gp as lgp  # noqa: E402
+
+lgp.configure()  # float64 (set above as well) and the suite's own compilation cache
 from lagrangian_gp.robots import TwoLinkArm  # noqa: E402
 from lagrangian_gp.studies.common import release_compiled_programs, resident_gb, return_freed_memory  # noqa: E402
 

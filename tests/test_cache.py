@@ -1,5 +1,6 @@
 # SPDX-License-Identifier: MIT
-"""The persistent compilation cache the package sets up at import (``lagrangian_gp._cache``)."""
+"""The persistent compilation cache ``lagrangian_gp.configure()`` sets up (``lagrangian_gp._cache``),
+and an import that changes nothing."""
 
 import json
 import os
@@ -11,6 +12,7 @@ import pytest
 PROBE = """
 import json, jax, jax.numpy as jnp
 import lagrangian_gp
+lagrangian_gp.configure()
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # cache even this small program
 f = jax.jit(lambda x: jnp.linalg.cholesky(x @ x.T + 3.0 * jnp.eye(x.shape[0])))
 f(jnp.ones((40, 40))).block_until_ready()
@@ -47,6 +49,35 @@ def test_cache_is_bounded_locked_and_adopts_old_entries(tmp_path):
     (folder / "late-entry-cache").write_bytes(b"y" * 10)
     assert _probe(folder)["dir"] == str(folder)
     assert (folder / "late-entry-atime").exists()
+
+
+def test_import_changes_nothing_and_the_calls_say_what_to_do():
+    """Importing the package leaves JAX as it was (float32, no cache); fit, load and the
+    observers then refuse with the call to make; configure() turns on both."""
+    code = """
+import json, jax, numpy as np
+import lagrangian_gp as lgp
+from lagrangian_gp.robots import TwoLinkArm
+from lagrangian_gp.observers import MomentumObserver
+state = {"x64": bool(jax.config.jax_enable_x64), "cache": jax.config.jax_compilation_cache_dir}
+errors = []
+for call in (lambda: lgp.fit(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2))),
+             lambda: lgp.load("missing.npz"),
+             lambda: MomentumObserver(TwoLinkArm()).init(0.0, np.zeros(2), np.zeros(2))):
+    try:
+        call()
+    except lgp.errors.ConfigurationError as exc:
+        errors.append(str(exc))
+lgp.configure()
+state.update(after=bool(jax.config.jax_enable_x64), errors=errors)
+print(json.dumps(state))
+"""
+    env = dict(os.environ, JAX_PLATFORMS="cpu", LAGRANGIAN_GP_CACHE_DIR="off")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["x64"] is False and got["cache"] is None and got["after"] is True
+    assert len(got["errors"]) == 3 and all("lagrangian_gp.configure()" in e for e in got["errors"])
 
 
 def test_cache_can_be_disabled(tmp_path):

@@ -275,7 +275,8 @@ def test_pin_to_cpu_pins_every_thread_and_refuses_other_cores():
     with pytest.raises(ValueError, match="not available"):
         pin_to_cpu(10_000)
     code = (
-        "import os, jax.numpy as jnp\n"
+        "import os, jax.numpy as jnp, lagrangian_gp\n"
+        "lagrangian_gp.configure(compilation_cache=False)\n"
         "from lagrangian_gp.observers import pin_to_cpu\n"
         "c = pin_to_cpu()\n"
         "float(jnp.ones(3).sum())  # start JAX on the pinned core\n"

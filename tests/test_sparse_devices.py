@@ -27,6 +27,7 @@ import jax, jax.numpy as jnp, numpy as np
 sys.path.insert(0, sys.argv[1])
 from conftest import TWO_LINK_HP, two_link_data
 import lagrangian_gp as lgp
+lgp.configure()
 from lagrangian_gp.posterior import sparse as S
 
 devs = jax.devices()

@@ -150,7 +150,7 @@ def test_model_file_loads_in_a_fresh_process(logs, fitted):
     if not pred.exists():
         assert main(["predict", str(fitted["lgp"]), str(data), "--out", str(pred)]) == 0
     code = (
-        "import sys, numpy as np; from lagrangian_gp import workflow as W;"
+        "import sys, numpy as np, lagrangian_gp; lagrangian_gp.configure(); from lagrangian_gp import workflow as W;"
         f"k, m, e = W.load_model({str(fitted['lgp'])!r}); log = W.load_log_for_model(e, {str(data)!r}, 2);"
         "mu, sd = W.predict_log(m, log); np.save(sys.argv[1], mu)"
     )

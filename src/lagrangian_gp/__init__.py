@@ -20,18 +20,12 @@ Read this first (the layers, bottom to top; ``docs/theory.md`` has the mathemati
   the ``lgp`` command for logged data.
 
 Every fitted model follows one protocol (:class:`~lagrangian_gp.protocol.AbstractTorqueModel`).
-JAX runs in float64: importing this package enables ``jax_enable_x64`` and JAX's persistent
-compilation cache in ``~/.cache/lagrangian_gp/jax`` (``LAGRANGIAN_GP_CACHE_DIR`` moves it, ``=off``
-disables it; :mod:`lagrangian_gp._cache`).
+JAX must run in float64: call :func:`configure` once after importing the package (it enables
+``jax_enable_x64`` and JAX's persistent compilation cache in ``~/.cache/lagrangian_gp/jax``;
+``LAGRANGIAN_GP_CACHE_DIR`` moves it, ``=off`` disables it). Importing changes nothing.
 """
 
-import jax as _jax
-
-_jax.config.update("jax_enable_x64", True)
-
-from ._cache import enable_compilation_cache as _enable_compilation_cache  # noqa: E402
-
-_enable_compilation_cache()
+from ._config import configure as configure  # noqa: E402
 
 from . import errors as errors  # noqa: E402
 from ._version import __version__ as __version__  # noqa: E402
@@ -50,6 +44,7 @@ from .protocol import Gaussian as Gaussian  # noqa: E402
 
 
 __all__ = [
+    "configure",
     "AbstractPosterior",
     "AbstractTorqueModel",
     "ConstantNoise",

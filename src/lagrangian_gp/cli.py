@@ -550,6 +550,9 @@ def main(argv=None) -> int:
     import warnings
 
     args = build_parser().parse_args(argv)
+    from ._config import configure
+
+    configure()  # float64 and the compilation cache, for every command
 
     def one_line(message, category, *_args, **_kw):
         print(f"lgp {args.command}: warning: {' '.join(str(message).split())}", file=sys.stderr)

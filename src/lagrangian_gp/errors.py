@@ -7,7 +7,7 @@ what was wrong, what was received and what to do. The CLI prints any of them as 
 
 from __future__ import annotations
 
-__all__ = ["LagrangianGPError", "DataError", "LogError", "ModelFileError", "OptionError", "OutputError", "NumericalError", "ModelFileWarning"]
+__all__ = ["LagrangianGPError", "DataError", "LogError", "ModelFileError", "OptionError", "OutputError", "NumericalError", "ConfigurationError", "ModelFileWarning"]
 
 
 class LagrangianGPError(ValueError):
@@ -38,6 +38,11 @@ class OutputError(LagrangianGPError):
 class NumericalError(LagrangianGPError):
     """A computation that failed numerically: a Gram matrix that is not positive definite, an
     optimisation that found no valid point, or a result that is not finite."""
+
+
+class ConfigurationError(LagrangianGPError):
+    """JAX is not set up as the package needs: float64 is off (call
+    :func:`lagrangian_gp.configure` once, before any JAX array is made)."""
 
 
 class ModelFileWarning(UserWarning):

@@ -31,6 +31,7 @@ import numpy as np
 
 from ._checks import as_data, as_noise
 from ._compile import FAST_COMPILE_CPU, jit_with_options
+from ._config import check_float64
 from .errors import DataError, OptionError
 from .kernels import KernelConfig, param_specs
 from .optimize import lbfgs, pack, unpack
@@ -278,6 +279,7 @@ def fit(
             of the selected model fails (the message names the Newton correction or the
             half-step change).
     """
+    check_float64("lagrangian_gp.fit")
     q, dq, ddq, tau = as_data(q, dq, ddq, tau)
     n = q.shape[1]
     options = dict(kinetic_ard=kinetic_ard, gravity=gravity, gravity_constraints=gravity_constraints, elastic=elastic,
@@ -460,6 +462,7 @@ def fit_sparse(
         :class:`SparseLagrangianGP`; ``model.info`` records the approximation, the inducing
         sizes, the objective and the timings.
     """
+    check_float64("lagrangian_gp.fit_sparse")
     q, dq, ddq, tau = as_data(q, dq, ddq, tau)
     D, n = q.shape
     if approximation not in APPROXIMATIONS:

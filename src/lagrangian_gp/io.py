@@ -16,6 +16,7 @@ from .errors import ModelFileError
 from .posterior.exact import LagrangianGP
 from .posterior.sparse import SparseLagrangianGP
 from .records import ModelRecord, read_record, write_record
+from ._config import check_float64
 
 __all__ = ["CODECS", "load", "save", "read_header"]
 
@@ -37,6 +38,7 @@ def load(path):
     Raises:
         FileNotFoundError, or ModelFileError naming the file and the problem.
     """
+    check_float64("lagrangian_gp.load")
     record = read_record(path)
     cls = CODECS.get(record.kind)
     if cls is None:

@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._config import check_float64
 from ..errors import DataError, OptionError
 from ..posterior.base import AbstractPosterior
 from ..protocol import AbstractTorqueModel
@@ -118,6 +119,7 @@ class AbstractMomentumObserver(eqx.Module):
         Raises:
             DataError: for a time stamp or state that is not finite, or a wrong shape.
         """
+        check_float64(f"{type(self).__name__}.init")
         n = self.n_dof
         q0, dq0 = (jnp.asarray(a) for a in (q0, dq0))
         if q0.shape != (n,) or dq0.shape != (n,):
@@ -210,6 +212,7 @@ class AbstractMomentumObserver(eqx.Module):
                 increase (offline data are checked up front; use :meth:`step` for the streaming
                 hold-and-flag behaviour).
         """
+        check_float64(f"{type(self).__name__}.run")
         return _scan(self, *self._scan_inputs(t, q, dq, tau_m, ddq, gains, terms))
 
     def run_many(self, logs, *, gains=None, terms=None) -> list[ObserverOutput]:

@@ -51,6 +51,7 @@ from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
+from .._config import configure
 from ..data.preprocess import differentiate
 from ..robots import PinocchioRobot, chain_from_pinocchio, urdf_path
 from ..robots.pinocchio_robot import load_pinocchio_model
@@ -454,7 +455,7 @@ def _start_pool(n):
     from concurrent.futures import ProcessPoolExecutor
 
     try:
-        return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"))
+        return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=configure)  # float64 in every worker
     except OSError as exc:
         return exc
 
