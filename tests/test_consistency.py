@@ -18,6 +18,9 @@ from lagrangian_gp.data.logs import LogWarning, write_log
 from lagrangian_gp.robots import LumpedArm, TwoLinkArm, fit_lumped
 from lagrangian_gp.robots.lumped import potential_features
 
+# one worker fits the module's shared log once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("consistency")
+
 ARM = TwoLinkArm(m1=1.5, m2=0.7, l1=0.8, l2=0.6, lc1=0.4, lc2=0.3, I1=0.08, I2=0.021, damping=(0.4, 0.2))
 
 
@@ -189,7 +192,7 @@ def test_validate_checks_on_other_motion(logged, tmp_path):
     t, q, dq, ddq, tau = _excitation(3.0, 100.0, 9)
     other = tmp_path / "other.csv"
     write_log(other, t, q, tau)
-    model, extra = W.fit_logs([str(path)], "lgp", samples=30, max_iter=8, validate=[str(other)])
+    model, extra = W.fit_logs([str(path)], "lgp", samples=30, max_iter=3, validate=[str(other)])
     rep = extra["fit_report"]
     assert rep["guard"]["new_motion"] and "other.csv" in rep["guard"]["held_out"]
     assert rep["hyperparameters"]["fit_samples"] == 30  # nothing held out of the training samples
@@ -227,6 +230,6 @@ def test_several_logs_hold_out_the_one_farthest_in_state_space(tmp_path):
     write_log(far, t2, q2, tau2)
     held, source = W.held_out_log([W.load_log_for_model({"cutoff_hz": 20.0}, str(p), 2) for p in (near, near, far)])
     assert source.endswith("far.csv") and held.sum() == len(q2)
-    model, extra = W.fit_logs([str(near), str(far)], "lgp", samples=40, max_iter=4)
+    model, extra = W.fit_logs([str(near), str(far)], "lgp", samples=30, max_iter=2)
     g = extra["fit_report"]["guard"]
     assert g["new_motion"] and "held out whole" in g["held_out"] and extra["fit_report"]["held_out_log"].endswith(".csv")

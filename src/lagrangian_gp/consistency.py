@@ -16,7 +16,9 @@ eigenvalue of (−ΔM, KEEP·M₀) over the states.)
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 from scipy.stats import qmc
 
@@ -49,10 +51,26 @@ def _mass_matrices(model, q):
     return np.asarray(model.mass_matrix(q))
 
 
+PRIOR_CHUNK = 256  # states per evaluation of the prior's inertia: one compiled program serves every check
+
+
+@eqx.filter_jit
+def _prior_mass_chunk(prior, q):
+    return jax.vmap(prior.mass_matrix)(q)
+
+
 def _prior_mass_matrices(model, q):
-    if getattr(model, "prior", None) is None:
+    """The prior mean's M₀ at each state (S, n, n), ``None`` without a prior mean; evaluated in
+    padded chunks of PRIOR_CHUNK states (one compile per prior, whatever the number of states)."""
+    prior = getattr(model, "prior", None)
+    if prior is None:
         return None
-    return np.asarray(jax.jit(jax.vmap(model.prior.mass_matrix))(q))
+    q = np.asarray(q, dtype=np.float64)
+    S = len(q)
+    pad = (-S) % PRIOR_CHUNK
+    qp = np.concatenate([q, np.repeat(q[-1:], pad, axis=0)]) if pad else q
+    out = [np.asarray(_prior_mass_chunk(prior, jnp.asarray(qp[i : i + PRIOR_CHUNK]))) for i in range(0, S + pad, PRIOR_CHUNK)]
+    return np.concatenate(out)[:S]
 
 
 def mass_matrix_check(model, states: dict) -> dict:
