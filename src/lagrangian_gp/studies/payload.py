@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: MIT
-r"""Payload identification on the simulated iiwa (``lgp reproduce payload``; issue #19).
+r"""Payload identification on the simulated iiwa (``lgp reproduce payload``).
 
 The Table I gripper turned into an identification. Three payloads at the flange frame
 ``iiwa_link_ee`` (:data:`PAYLOADS`: the 1.2 kg gripper of Table I, a light 0.5 kg tool and a heavy
@@ -22,7 +22,7 @@ Bare-arm models of the identification study (:func:`~lagrangian_gp.studies.iiwa_
   sample (200 Hz: no observer filter to run at the log's rate).
 * ``mo_auto``: the L-GP's MO with the default ``parameters="auto"`` (what ``lgp payload`` does).
 * ``mo_tare``: the MO residual minus the MO residual of the same motion without payload (the
-  identification study's validation log): the bare model's error cancels; beyond the issue, it
+  identification study's validation log): the bare model's error cancels; beyond that, it
   shows how much of the error is the bare model's.
 * ``naive_<form>``: :func:`~lagrangian_gp.payload.naive_payload_mass` on the rest log's residual
   (t ≥ 2 s), the mass at the flange from the static gravity torque.
@@ -274,7 +274,7 @@ def run_payload(small: bool = False, seed: int = 0):
             "mo_auto": "the same with the default parameters='auto' (the L-GP's MO)",
             "*_weighted": "weighted by Sigma_r = Sigma_tau(x) of the L-GP + the sensor noise through the observer",
             "torques": "identify_payload_from_torques: r = model torque - measured torque (no observer)",
-            "mo_tare": "MO residual minus the MO residual of the same motion without payload (beyond the issue)",
+            "mo_tare": "MO residual minus the MO residual of the same motion without payload",
             "naive_*": "mass at the flange from the rest log's residual (static gravity torque)",
         },
         "markdown": payload_markdown(metrics),

@@ -53,7 +53,7 @@ REGISTRY = {
     "fig7": ("soft robot: bending angles re-simulated by L-GP and LS vs FEM", soft_robot.run_fig7),
     "fig8": ("soft robot: validation step responses for other amplitudes", soft_robot.run_fig8),
     "fig11": ("simulated iiwa: gripper disturbance estimates of joints 4-7 with bands and bounds", iiwa_observers.run_fig11),
-    "payload": ("simulated iiwa: payload mass, COM and inertia identified from the observers' residuals (issue #19)", payload.run_payload),
+    "payload": ("simulated iiwa: payload mass, COM and inertia identified from the observers' residuals", payload.run_payload),
     "fig12": ("simulated iiwa: accuracy and timings of LS, SE-GP, L-GP over data sizes, and the sparse L-GP", efficiency.run_fig12),
     "detection": ("simulated iiwa: contact detection with fixed, uncertainty-adaptive and certified thresholds", detection.run_detection),
 }
