@@ -115,6 +115,8 @@ def test_a_correction_that_breaks_the_inertia_is_scaled_back(logged):
     fixed, report = W._positive_inertia(bad, q)
     assert 0 < report["scale"] < 1 and report["fallback"] == "prior mean"
     assert report["positive_definite"] and report["after"]["min_eig"] > 0
+    # the report's after-check (derived as M₀ + s ΔM) is the scaled model's own, to rounding
+    assert report["after"]["min_eig"] == pytest.approx(mass_matrix_check(fixed, states)["min_eig"], rel=1e-8, abs=1e-12)
     # at the scale, M₀ + s ΔM ⪰ (1 − KEEP) M₀ holds at every state and is tight at one
     worst = np.inf
     for qs in states.values():

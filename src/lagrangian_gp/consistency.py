@@ -24,7 +24,7 @@ from scipy.stats import qmc
 
 from .errors import OptionError
 
-__all__ = ["CHECK_STRIDE", "BOX_STATES", "KEEP", "check_states", "mass_matrix_check", "consistent_scale"]
+__all__ = ["CHECK_STRIDE", "BOX_STATES", "KEEP", "check_states", "mass_matrix_check", "consistent_scale", "make_consistent"]
 
 CHECK_STRIDE = 100  # every 100th row of each log
 BOX_STATES = 1000  # quasi-random states in the logs' bounding box of q
@@ -45,10 +45,6 @@ def check_states(sets: dict, *, box: int = BOX_STATES, stride: int = CHECK_STRID
         pts = qmc.Sobol(d=n, scramble=True, seed=seed).random_base2(int(np.ceil(np.log2(box))))[:box]
         out["box"] = lo + pts * np.where(hi > lo, hi - lo, 0.0)
     return out
-
-
-def _mass_matrices(model, q):
-    return np.asarray(model.mass_matrix(q))
 
 
 PRIOR_CHUNK = 256  # states per evaluation of the prior's inertia: one compiled program serves every check
@@ -73,36 +69,65 @@ def _prior_mass_matrices(model, q):
     return np.concatenate(out)[:S]
 
 
+def _report(M: dict, states: dict) -> dict:
+    """The smallest eigenvalue of the inertias ``M`` ({set: (S, n, n)}) over every set, and where."""
+    per, best = {}, (np.inf, None, None)
+    for name, Ms in M.items():
+        ev = np.linalg.eigvalsh(Ms)[:, 0]
+        i = int(np.argmin(ev))
+        per[name] = float(ev[i])
+        if ev[i] < best[0]:
+            best = (float(ev[i]), name, i)
+    m, name, i = best
+    return {"min_eig": m, "positive_definite": bool(m > 0), "sets": per, "states": int(sum(len(q) for q in states.values())),
+            "where": {"set": name, "index": i, "q": np.asarray(states[name][i]).tolist()}}
+
+
+def _largest_scale(M: dict, M0: dict, keep: float) -> float:
+    """The largest s ∈ [0, 1] with M₀ + s (M − M₀) ⪰ (1 − keep) M₀ for every state of every set."""
+    s = 1.0
+    for name, Ms in M.items():
+        L = np.linalg.cholesky(keep * M0[name])  # M₀ ≻ 0 by construction of the prior mean
+        X = np.linalg.solve(L, -(Ms - M0[name]))
+        Y = np.linalg.solve(L, np.swapaxes(X, 1, 2))  # L⁻¹(−ΔM)L⁻ᵀ
+        top = np.linalg.eigvalsh(0.5 * (Y + np.swapaxes(Y, 1, 2)))[:, -1]  # s·top ≤ 1 needed
+        if np.any(top > 0):
+            s = min(s, float(1.0 / top.max()))
+    return s
+
+
 def mass_matrix_check(model, states: dict) -> dict:
     """The smallest eigenvalue of M̂ over each set of ``states`` (:func:`check_states`) and where it
     is: ``{"min_eig", "where": {"set", "index", "q"}, "positive_definite", "sets": {name: min},
     "states": count}``."""
-    per, best = {}, (np.inf, None, None, None)
-    for name, q in states.items():
-        ev = np.linalg.eigvalsh(_mass_matrices(model, q))[:, 0]
-        i = int(np.argmin(ev))
-        per[name] = float(ev[i])
-        if ev[i] < best[0]:
-            best = (float(ev[i]), name, i, q[i])
-    m, name, i, q = best
-    return {"min_eig": m, "positive_definite": bool(m > 0), "sets": per, "states": int(sum(len(q) for q in states.values())),
-            "where": {"set": name, "index": i, "q": np.asarray(q).tolist()}}
+    return _report({name: np.asarray(model.mass_matrix(q)) for name, q in states.items()}, states)
 
 
 def consistent_scale(model, states: dict, keep: float = KEEP) -> float | None:
     """The largest s ∈ [0, 1] with M₀ + s·ΔM ⪰ (1 − keep)·M₀ at every state of ``states``
     (module docstring); ``None`` for a model without a prior mean (no positive definite M₀ to
     fall back to)."""
-    s = 1.0
-    for q in states.values():
-        M0 = _prior_mass_matrices(model, q)
-        if M0 is None:
-            return None
-        dM = _mass_matrices(model, q) - M0
-        L = np.linalg.cholesky(keep * M0)  # M₀ ≻ 0 by construction of the prior mean
-        X = np.linalg.solve(L, -dM)
-        Y = np.linalg.solve(L, np.swapaxes(X, 1, 2))  # L⁻¹(−ΔM)L⁻ᵀ
-        top = np.linalg.eigvalsh(0.5 * (Y + np.swapaxes(Y, 1, 2)))[:, -1]  # s·top ≤ 1 needed
-        if np.any(top > 0):
-            s = min(s, float(1.0 / top.max()))
-    return s
+    if getattr(model, "prior", None) is None:
+        return None
+    M = {name: np.asarray(model.mass_matrix(q)) for name, q in states.items()}
+    return _largest_scale(M, {name: _prior_mass_matrices(model, q) for name, q in states.items()}, keep)
+
+
+def make_consistent(model, states: dict, keep: float = KEEP):
+    """``(model, report)``: the model with its correction scaled by :func:`consistent_scale` (when
+    below 1) and the check before (``checked``) and after (``after``, from M₀ + s ΔM: the
+    correction is linear in the scale, so nothing is evaluated twice). ``report``: ``checked``,
+    ``keep``, ``scale``, ``fallback`` (``"prior mean"``, or ``None`` without one), ``after`` when
+    scaled, and the final ``min_eig`` / ``positive_definite``."""
+    M = {name: np.asarray(model.mass_matrix(q)) for name, q in states.items()}
+    report = {"checked": _report(M, states), "keep": keep, "scale": 1.0, "fallback": None}
+    if getattr(model, "prior", None) is not None:
+        M0 = {name: _prior_mass_matrices(model, q) for name, q in states.items()}
+        scale = _largest_scale(M, M0, keep)
+        report.update(scale=scale, fallback="prior mean")
+        if scale < 1.0:
+            model = model.shrink(scale)
+            report["after"] = _report({k: M0[k] + scale * (M[k] - M0[k]) for k in M}, states)
+    final = report.get("after", report["checked"])
+    report["min_eig"], report["positive_definite"] = final["min_eig"], final["positive_definite"]
+    return model, report

@@ -37,7 +37,7 @@ from .kernels import KernelConfig, param_specs
 from .optimize import lbfgs, pack, unpack
 from .posterior.base import AbstractPosterior
 from .posterior.exact import factorize, weighted_torque
-from .posterior.noise import AbstractNoise, ConstantNoise, prior_torque
+from .posterior.noise import ConstantNoise, prior_torque
 from .posterior.prior import LagrangianPrior
 from .posterior.sparse import (
     APPROXIMATIONS,
@@ -56,12 +56,10 @@ from .trajectory_fit import Trajectory, TrajectorySearch, fit_trajectory, prepar
 __all__ = ["build_prior", "fit", "fit_sparse", "initial_hyperparameters", "objective"]
 
 
-def build_prior(params: dict, cfg: KernelConfig, *, mean=None, noise: AbstractNoise | None = None, jitter=1e-8) -> LagrangianPrior:
-    """The L-GP prior of the constrained hyperparameters ``params`` (``{name: array}``; names from
-    :func:`~lagrangian_gp.kernels.param_specs`): what the fit's objectives evaluate at each step
-    (``build_prior(unpack(u, specs), ...)``, the pattern of tinygp's ``build_gp``). ``mean``: the
-    parametric mean robot or ``None``; ``noise``: the observation-noise model; ``jitter`` [Nm²]."""
-    return LagrangianPrior.build(params, cfg, mean=mean, noise=noise, jitter=jitter)
+# The L-GP prior of constrained hyperparameters ``{name: array}``: what the fit's objectives evaluate
+# at each step, ``build_prior(unpack(u, specs), cfg, mean=..., noise=..., jitter=...)`` (the pattern
+# of tinygp's ``build_gp``); it is LagrangianPrior.build itself.
+build_prior = LagrangianPrior.build
 
 
 def objective(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation):

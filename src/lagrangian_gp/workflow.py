@@ -37,7 +37,7 @@ from .baselines.identification import (
     stacked_regressor,
 )
 from .baselines.segp import fit_segp
-from .consistency import KEEP, check_states, consistent_scale, mass_matrix_check
+from .consistency import check_states, make_consistent
 from .data.logs import (
     LogWarning,
     RobotLog,
@@ -294,15 +294,8 @@ def _positive_inertia(model, q, q_validation=None):
     largest scale that keeps it, and the report says so. A model without a prior mean cannot fall
     back: it is reported (and warned about) as it is."""
     states = check_states({"training": q} if q_validation is None else {"training": q, "validation": q_validation})
-    before = mass_matrix_check(model, states)
-    scale = consistent_scale(model, states)
-    report = {"checked": before, "keep": KEEP, "scale": 1.0 if scale is None else scale,
-              "fallback": None if scale is None else "prior mean"}
-    if scale is not None and scale < 1.0:
-        model = model.shrink(scale)
-        report["after"] = mass_matrix_check(model, states)
-    final = report.get("after", before)
-    report["min_eig"], report["positive_definite"] = final["min_eig"], final["positive_definite"]
+    model, report = make_consistent(model, states)
+    final = report.get("after", report["checked"])
     if not final["positive_definite"]:
         warnings.warn(f"the fitted model's mass matrix is not positive definite (smallest eigenvalue {final['min_eig']:.3g} "
                       f"at {final['where']['set']} state {final['where']['index']}) and it has no prior mean to fall back to: "
@@ -486,15 +479,14 @@ def _guarded_sparse(model, data, sizes, sparse, approximation, guard, held, chk,
     sp_kw = dict(inducing=sizes, approximation=approximation, prior=LagrangianPrior.of(model), progress=progress)
     sp_report = {"inducing": str(sparse), "approximation": approximation, "n_data": int(len(q))}
     lam_s = 1.0
+    model = fit_sparse(q, dq, ddq, tau, **sp_kw)
     if guard != "off":
-        out = np.flatnonzero(~held)
-        sm = fit_sparse(q[out], dq[out], ddq[out], tau[out], **sp_kw)
+        # checked outside the held-out blocks (a fit without them), or on other logs (the final fit itself)
+        sm = model if check_data is not None else fit_sparse(*(a[~held] for a in data), **sp_kw)
         cq, cdq, cddq, ctau = data if check_data is None else check_data
         sp_check = held_out_check(sm, prior, cq[chk], cdq[chk], cddq[chk], ctau[chk])
         lam_s = guard_scale(sp_check, guard)
         sp_report.update(check=sp_check, verdict=_verdict(lam_s, sp_check, guard))
-    model = fit_sparse(q, dq, ddq, tau, **sp_kw)
-    if guard != "off":
         model = model.shrink(lam_s)
     sp_report.update(inducing_sizes=model.info["inducing_sizes"], n_inducing=model.n_inducing, **{"lambda": lam_s})
     record = {"inducing": str(sparse), "inducing_sizes": model.info["inducing_sizes"], "approximation": approximation,

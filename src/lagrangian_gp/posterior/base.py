@@ -261,8 +261,7 @@ class AbstractPosterior(AbstractTorqueModel):
         """Predictive distribution of a torque *measurement* at one state (see
         :meth:`predictive_torque`)."""
         g = self.torque_at(q, dq, ddq)
-        noise = self.noise.blocks(self.hyperparameters, self.cfg, self.prior, q[None], dq[None], ddq[None])[0]
-        return Gaussian(g.mean, g.cov + noise)
+        return Gaussian(g.mean, g.cov + _noise_blocks_of(self, q[None], dq[None], ddq[None])[0])
 
     def torque_mean_at(self, q, dq, ddq):
         """Posterior-mean torque at one state, (n,)."""
@@ -470,7 +469,12 @@ class AbstractPosterior(AbstractTorqueModel):
 
 _TORQUE = jitted_core(lambda m, q, dq, ddq: m.torque_at(q, dq, ddq))
 _TORQUE_MEAN = jitted_core(lambda m, q, dq, ddq: m.torque_mean_at(q, dq, ddq))
-_noise_blocks = eqx.filter_jit(lambda m, q, dq, ddq: m.noise.blocks(m.hyperparameters, m.cfg, m.prior, q, dq, ddq))
+def _noise_blocks_of(m, q, dq, ddq):
+    """The noise model's observation blocks (D, n, n) at the states, for the model's kernel and mean."""
+    return m.noise.blocks(m.hyperparameters, m.cfg, m.prior, q, dq, ddq)
+
+
+_noise_blocks = eqx.filter_jit(_noise_blocks_of)
 _PREDICTIVE = jitted_core(lambda m, q, dq, ddq: m.predictive_torque_at(q, dq, ddq))
 _MASS = jitted_core(lambda m, q: m.mass_matrix_at(q))
 _MASS_DIST = jitted_core(lambda m, q: m.mass_matrix_distribution_at(q))

@@ -150,8 +150,7 @@ class LagrangianPrior(eqx.Module):
         raise (what the trajectory search differentiates needs the mean dynamics alone)."""
         X, tau = _as_data(data)
         A, y = self.observation_system(data)
-        L = jnp.linalg.cholesky(A)
-        alpha = jax.scipy.linalg.cho_solve((L, True), y)
+        _, alpha, _ = factorize(A, y)
         noise = self.white_noise("LagrangianPrior.condition_mean")
         q, dq, ddq = X
         return LagrangianGP(cfg=self.cfg, hyperparameters=self.hyperparameters, prior=self.mean, q=q, dq=dq, ddq=ddq, tau=tau,
