@@ -456,7 +456,7 @@ def test_bad_threshold_and_detector_options(arm, two_link_model):
         AdaptiveThreshold(-1.0)
     with pytest.raises(ValueError, match="kappa"):
         AdaptiveThreshold([3.0, -0.5])
-    with pytest.raises(ValueError, match="threshold must be a FixedThreshold, AdaptiveThreshold or BoundThreshold"):
+    with pytest.raises(ValueError, match="threshold must be a FixedThreshold, AdaptiveThreshold, BoundThreshold or RateThreshold"):
         ContactDetector(obs, "adaptive")
     with pytest.raises(ValueError, match="threshold must be"):
         ContactDetector(obs, 3.0)
@@ -544,14 +544,14 @@ def test_lgp_detect_finds_the_labelled_contacts(cli_files, capsys):
     for i, (kind, extra) in enumerate(runs):
         out, js = d / f"ev{i}.csv", d / f"ev{i}.json"
         assert main(["detect", str(d / f"{kind}.npz"), str(d / "contact.csv"), *extra, "--out", str(out), "--json", str(js)]) == 0
-        assert out.read_text().splitlines()[0] == "start_s,end_s,peak_residual_Nm,link"
+        assert out.read_text().splitlines()[0] == "start_s,end_s,peak_residual_Nm,link,segment"
         m = json.loads(js.read_text())
         assert m["reference"] == "contact column" and m["scores"]["n_reference"] == 2
         if kind == "pcls" or extra[1] == "adaptive":  # calibrated: both contacts found, isolated, no false alarm
             assert m["scores"]["detection_rate"] == 1.0 and m["scores"]["false_alarms"] == 0
             assert m["scores"]["isolation_accuracy"] == 1.0 and m["scores"]["delay_median_s"] < 0.05
             ev = np.atleast_2d(np.loadtxt(out, delimiter=",", skiprows=1))
-            assert ev.shape == (2, 4) and ev[:, 3].tolist() == [2, 1]
+            assert ev.shape == (2, 5) and ev[:, 3].tolist() == [2, 1] and ev[:, 4].tolist() == [0, 0]
         else:  # the certified bound is conservative: no false alarm
             assert m["scores"]["false_alarms"] == 0
     # a tau_ext reference instead of labels; the same numbers as the Python API
@@ -576,8 +576,11 @@ def test_lgp_detect_errors_are_one_line(cli_files, capsys):
     t_gap[len(t_gap) // 2:] += 1.0  # two recordings in one file
     write_log(d / "gap.csv", t_gap, raw["q"], raw["tau"], dq=raw.get("dq"), ddq=raw.get("ddq"), overwrite=True)
     cases = [
-        (["detect", str(d / "pcls.npz"), str(d / "gap.csv"), "--threshold", "fixed", "--levels", "1,1", "--out", str(d / "x.csv")],
-         "2 segments"),
+        (["detect", *base, "--out", str(d / "x.csv")], "--calibrate FREE_LOG"),  # safe by default: no uncalibrated run
+        (["detect", *base, "--calibrate", str(d / "free.csv"), "--calibrate-first", "1", "--out", str(d / "x.csv")], "not both"),
+        (["detect", *base, "--calibrate", str(d / "free.csv"), "--out", str(d / "x.csv")], "needs at least 59 windows"),
+        (["detect", *base, "--calibrate-first", "9", "--out", str(d / "x.csv")], "nothing to score"),
+        (["detect", *base, "--calibrate-first", "2", "--false-alarm-rate", "30", "--out", str(d / "x.csv")], "contact-free"),
         (["detect", *base, "--threshold", "fixed", "--out", str(d / "x.csv")], "--levels"),
         (["detect", *base, "--threshold", "fixed", "--levels", "1,2,3", "--out", str(d / "x.csv")], "one entry per joint"),
         (["detect", *base, "--threshold", "bound", "--out", str(d / "x.csv")], "posterior covariance"),
@@ -609,6 +612,9 @@ def test_lgp_detect_errors_are_one_line(cli_files, capsys):
         (["detect", str(d / "lgp.npz"), str(d / "contact.csv"), "--kappa", "-2"], "--kappa: must be a positive number"),
         (["detect", *base, "--levels", "1,1", "--threshold", "fixed", "--debounce", "0"], "--debounce: must be an integer >= 1"),
         (["detect", *base, "--delta", "1.5"], "--delta: must be a probability"),
+        (["detect", *base, "--calibrate", str(d / "free.csv"), "--false-alarm-rate", "0"], "--false-alarm-rate: must be a positive"),
+        (["detect", *base, "--calibrate", str(d / "free.csv"), "--gap-factor", "1"], "--gap-factor: must be a number > 1"),
+        (["detect", *base, "--calibrate-first", "-3"], "--calibrate-first: must be a positive"),
     ):
         with pytest.raises(SystemExit) as ei:
             main([*argv, "--out", str(d / "x.csv")])
@@ -618,3 +624,35 @@ def test_lgp_detect_errors_are_one_line(cli_files, capsys):
     with pytest.raises(SystemExit) as ei:
         main(["detect", "--help"])
     assert ei.value.code == 0 and "example" in capsys.readouterr().out
+
+
+def test_lgp_detect_at_a_rate_on_a_log_with_gaps(cli_files, capsys):
+    """The default rate threshold: calibrated on the log's own first seconds (only the rest
+    scored) or on a free log; a log with a gap runs per segment, events say their segment."""
+    d = cli_files
+    js = d / "rate.json"
+    argv = ["detect", str(d / "pcls.npz"), str(d / "contact.csv"), "--calibrate-first", "0.9", "--false-alarm-rate", "120",
+            "--window", "0.1", "--out", str(d / "rate.csv"), "--json", str(js)]
+    assert main(argv) == 0
+    m = json.loads(js.read_text())
+    assert m["detector"]["threshold"]["kind"] == "rate" and m["false_alarm_rate_per_min"] == 120.0
+    assert m["calibration"] == {"source": "first seconds of the log", "first_s": 0.9, "free_minutes": pytest.approx(0.7 / 60),
+                                "windows": 7}
+    assert m["scored_from_s"] >= 0.9 and m["scores"]["detection_rate"] == 1.0 and m["level"] > 0
+    raw = read_log(d / "contact.csv")
+    t_gap = raw["t"].copy()
+    t_gap[len(t_gap) // 2:] += 1.0  # two recordings in one file: contacts at 1.0 s and 2.5 + 1 s
+    write_log(d / "gap2.csv", t_gap, raw["q"], raw["tau"], dq=raw["dq"], ddq=raw["ddq"], contact=raw["contact"])
+    assert main(["detect", str(d / "pcls.npz"), str(d / "gap2.csv"), "--calibrate", str(d / "free.csv"), "--false-alarm-rate",
+                 "30", "--out", str(d / "gap.csv.out.csv"), "--json", str(d / "gap.json")]) == 0
+    m = json.loads((d / "gap.json").read_text())
+    assert len(m["segments"]) == 2 and all(s["n_events"] >= 1 for s in m["segments"])
+    ev = np.atleast_2d(np.loadtxt(d / "gap.csv.out.csv", delimiter=",", skiprows=1))
+    assert ev[:, 4].tolist() == sorted(ev[:, 4].tolist()) and set(ev[:, 4].tolist()) == {0, 1}
+    assert m["scores"]["detection_rate"] == 1.0 and m["scores"]["false_alarms"] == 0
+    # one gap rule, one option: a large factor joins the two recordings into one segment
+    assert main(["detect", str(d / "pcls.npz"), str(d / "gap2.csv"), "--calibrate", str(d / "free.csv"), "--false-alarm-rate",
+                 "30", "--gap-factor", "5000", "--out", str(d / "gap1.csv"), "--json", str(d / "gap1.json")]) == 0
+    assert len(json.loads((d / "gap1.json").read_text())["segments"]) == 1
+    capsys.readouterr()
+

@@ -18,7 +18,7 @@ from lagrangian_gp import payload as P
 from lagrangian_gp.baselines import IdentifiedModel, pseudo_inertia
 from lagrangian_gp.cli import main
 from lagrangian_gp.data import FourierTrajectory
-from lagrangian_gp.data.logs import write_log
+from lagrangian_gp.data.logs import read_log, write_log
 from lagrangian_gp.errors import DataError, OptionError
 from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain
 from lagrangian_gp.robots import PinocchioRobot, TwoLinkArm, chain_from_pinocchio, urdf_path
@@ -387,3 +387,30 @@ def test_workflow_payload_with_an_observer(payload_files):
         W.payload_log(model, log, d / "robot.urdf", FLANGE, observer="kalman")
     with pytest.raises(OptionError, match="unknown frame"):
         W.payload_log(model, log, d / "robot.urdf", "hand")
+
+
+def test_payload_on_a_log_with_gaps_fits_every_segment(payload_files, capsys):
+    """Two recordings in one file: each segment is observed on its own (the observer restarted),
+    its own fit equals the fit on the segment cut by hand, and one fit combines them."""
+    from lagrangian_gp import workflow as W
+
+    d = payload_files
+    raw = read_log(d / "tool.npz")
+    t = raw["t"].copy()
+    t[800:] += 2.0
+    write_log(d / "tool_gap.npz", t, raw["q"], raw["tau"], dq=raw["dq"], ddq=raw["ddq"])
+    _, model, extra = W.load_model(d / "bare.npz")
+    log = W.load_log_for_model(extra, d / "tool_gap.npz", 7)
+    assert len(log.segments) == 2
+    est, each = W.payload_log(model, log, d / "robot.urdf", FLANGE, observer="mo", parameters="mass_com", per_segment=True)
+    assert len(each) == 2 and abs(est.mass - 1.2) < 0.01
+    for (a, b), e in zip(log.segments, each):
+        alone = W.payload_log(model, log.take(np.arange(a, b)), d / "robot.urdf", FLANGE, observer="mo", parameters="mass_com")
+        # the same operations on the same samples
+        np.testing.assert_allclose([e.mass, *e.com], [alone.mass, *alone.com], rtol=1e-10)
+    args = ["payload", str(d / "bare.npz"), str(d / "tool_gap.npz"), "--urdf", str(d / "robot.urdf"), "--frame", FLANGE,
+            "--parameters", "mass-com", "--json", str(d / "gap.json")]
+    assert main(args) == 0
+    assert "per segment (2 gap-free segments" in capsys.readouterr().out
+    res = json.loads((d / "gap.json").read_text())
+    assert len(res["segments"]) == 2 and res["mass_kg"] == pytest.approx(est.mass, rel=1e-10)

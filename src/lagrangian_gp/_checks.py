@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["as_state_array", "as_data", "as_noise"]
+from .errors import DataError
+
+__all__ = ["as_state_array", "as_data", "as_noise", "check_segments"]
 
 
 def as_state_array(name: str, x, n_dof: int | None, *, allow_batch: bool = True) -> np.ndarray:
@@ -79,3 +81,20 @@ def as_noise(name: str, value, n_dof: int) -> np.ndarray:
             "standard deviations."
         )
     return arr
+
+
+def check_segments(segments, T):
+    """``[(start, stop), ...]`` checked against a log of T samples: increasing, non-overlapping,
+    non-empty index ranges inside it."""
+    try:
+        segs = [(int(a), int(b)) for a, b in segments]
+    except (TypeError, ValueError):
+        raise DataError(f"segments must be (start, stop) index pairs, got {segments!r:.80}.") from None
+    prev = 0
+    for a, b in segs:
+        if not (prev <= a < b <= T):
+            raise DataError(f"segments must be increasing, non-overlapping (start, stop) ranges within the log's {T} samples; got {segs[:6]}.")
+        prev = b
+    if not segs:
+        raise DataError("segments is empty: give at least one (start, stop) range.")
+    return segs

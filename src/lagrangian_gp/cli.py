@@ -134,6 +134,7 @@ def _fit(args) -> int:
         filter_inputs=not args.raw_inputs, periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb,
         noise_tau=args.noise_tau, noise_ddq=args.noise_ddq, max_iter=args.max_iter, method=args.method, guard=args.guard,
         sparse=args.sparse, approximation=args.approximation, progress=True, mean=args.mean, validate=args.validate,
+        gap_factor=args.gap_factor,
     )
     W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
     print(W.format_fit_report(extra["fit_report"]), file=sys.stderr)
@@ -146,7 +147,7 @@ def _predict(args) -> int:
 
     _out_path(args.out, args.overwrite, ".csv")
     kind, model, extra = W.load_model(args.model)
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz)
+    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, gap_factor=args.gap_factor)
     pred = W.predict_columns(model, log)
     n = log.n_dof
     names = ["t"] + [f"tau_hat{j + 1}" for j in range(n)]
@@ -167,7 +168,7 @@ def _evaluate(args) -> int:
     if args.json:
         _out_path(args.json, args.overwrite, ".json")
     kind, model, extra = W.load_model(args.model)
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz)
+    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, gap_factor=args.gap_factor)
     res = {"model": kind, "model_file": args.model, "data": args.data, **W.evaluate_log(model, log)}
     print(json.dumps(res, indent=2))
     if args.json:
@@ -183,7 +184,8 @@ def _observe(args) -> int:
         _out_path(args.json, args.overwrite, ".json")
     kind, model, extra = W.load_model(args.model)
     # an observer runs on the signals as logged (causal), not on zero-phase filtered inputs
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False)
+    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
+                               gap_factor=args.gap_factor)
     r, bound, metrics = W.observe_log(
         model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
         K3=args.k3, K_D=args.kd, delta=args.delta,
@@ -219,29 +221,42 @@ def _payload(args) -> int:
     kind, model, extra = W.load_model(args.model)
     # observers run on the signals as logged (causal); the torque difference (--observer none) on the model's inputs
     log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz,
-                                 filter_inputs=None if args.observer == "none" else False)
-    est = W.payload_log(
+                                 filter_inputs=None if args.observer == "none" else False, gap_factor=args.gap_factor)
+    est, each = W.payload_log(
         model, log, args.urdf, args.frame, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1,
         K2=args.k2, K3=args.k3, K_D=args.kd, weighted=not args.unweighted, parameters=args.parameters.replace("-", "_"),
-        transient_s=args.transient_s, max_condition=args.max_condition,
+        transient_s=args.transient_s, max_condition=args.max_condition, per_segment=True,
     )
     print(est.summary(), flush=True)
+    if len(each) > 1:
+        print(f"per segment ({len(each)} gap-free segments, each fitted on its own):")
+        for k, e in enumerate(each):
+            print(f"  segment {k}: " + (f"mass {e.mass:.4g} kg ± {e.mass_se:.2g}" if not isinstance(e, str) else e))
     if args.json:
         res = {"model": kind, "model_file": args.model, "data": args.data, "urdf": args.urdf, "observer": args.observer,
                "gain": args.gain, **est.to_dict()}
+        if len(each) > 1:
+            res["segments"] = [{"error": e} if isinstance(e, str) else e.to_dict() for e in each]
         _write_json(args.json, res, args.overwrite)
         print(f"[lgp] wrote {args.json}", file=sys.stderr)
     return 0
 
 
 EPILOG_DETECT = """examples:
-  lgp detect arm.npz run.csv --threshold adaptive --kappa 5 --out events.csv --json detect.json
-  lgp detect arm.npz run.csv --threshold adaptive --calibrate free.csv --out events.csv  # per-joint scales from a free log
-  lgp detect pcls.npz run.csv --threshold fixed --calibrate free.csv --margin 1.2 --out events.csv
+  lgp detect arm.npz run.csv --calibrate free.csv --false-alarm-rate 1 --out events.csv --json detect.json
+  lgp detect arm.npz run.csv --calibrate-first 60 --false-alarm-rate 0.5 --out events.csv  # first minute is free motion
+  lgp detect pcls.npz run.csv --levels 5,5,4,3,2,2,1 --out events.csv          # fixed vendor-style limits [Nm]
   lgp detect arm.npz run.csv --threshold bound --delta 0.01 --observer pd-mo --gain adaptive --out events.csv
+  lgp detect pcls.npz run.csv --threshold fixed --calibrate free.csv --margin 1.2 --out events.csv
+
+By default the threshold is calibrated on contact-free motion (--calibrate or --calibrate-first) so
+that free motion raises --false-alarm-rate alarms per minute; without calibration data the command
+refuses, unless fixed --levels or the certified --threshold bound are given. A log with gaps is run
+segment by segment (the observer restarted after each gap; --gap-factor says what a gap is).
 
 output: one row per detected contact: start_s, end_s, peak_residual_Nm (largest |r| in it), link (the
-isolated link: the highest joint whose residual was significant; contact on link k excites joints <= k).
+isolated link: the highest joint whose residual was significant; contact on link k excites joints <= k),
+segment (0-based, of the log's gap-free segments).
 With a 'contact' label column (0 = none, k = link) or tau_ext columns in the log, the JSON (and the
 printed metrics) score the detections: detection rate, false alarms per minute, delay, isolation.
 """
@@ -260,23 +275,29 @@ def _json_safe(x):
 
 def _detect(args) -> int:
     from . import workflow as W
+    from .errors import OptionError
 
     for p in (args.out, args.json):
         if p:
             _out_path(p, args.overwrite, ".csv" if p == args.out else ".json")
     _, model, extra = W.load_model(args.model)
     # an observer runs on the signals as logged (causal), not on zero-phase filtered inputs
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False)
-    cal = W.load_log_for_model(extra, args.calibrate, model.n_dof, cutoff_hz=args.cutoff_hz,
-                                 filter_inputs=False) if args.calibrate else None
+    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
+                               gap_factor=args.gap_factor)
+    if args.calibrate and args.calibrate_first is not None:
+        raise OptionError("give one source of calibration data: --calibrate FREE_LOG or --calibrate-first SECONDS, not both")
+    cal = W.load_log_for_model(extra, args.calibrate, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
+                               gap_factor=args.gap_factor) if args.calibrate else None
     events, out, metrics = W.detect_log(
         model, log, threshold=args.threshold, levels=args.levels, kappa=args.kappa, floor=args.floor, noise=args.noise,
         delta=args.delta, calibration=cal, margin=args.margin, debounce=args.debounce, release=args.release,
+        false_alarm_rate=args.false_alarm_rate, window_s=args.window, rate_method=args.rate_method,
+        calibrate_first_s=args.calibrate_first,
         acceleration=args.acceleration, grace_s=args.grace, reference_level=args.reference_level,
         observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3, K_D=args.kd,
     )
-    _write_csv(args.out, ["start_s", "end_s", "peak_residual_Nm", "link"],
-               [events.start_s, events.end_s, events.peak_Nm, events.link], args.overwrite)
+    _write_csv(args.out, ["start_s", "end_s", "peak_residual_Nm", "link", "segment"],
+               [events.start_s, events.end_s, events.peak_Nm, events.link, W.event_segments(log, events)], args.overwrite)
     res = _json_safe({"model_file": args.model, "data": args.data, "calibration_log": args.calibrate, **metrics})
     print(json.dumps(res, indent=2))
     if args.json:
@@ -335,6 +356,7 @@ _SAMPLES = _number(int, lambda v: v >= 2, "an integer >= 2")
 _POS_FLOAT = _number(float, lambda v: _finite(v) and v > 0, "a positive number")
 _NONNEG_FLOAT = _number(float, lambda v: _finite(v) and v >= 0, "a number >= 0")
 _PROBABILITY = _number(float, lambda v: 0 < v < 1, "a probability in (0, 1)")
+_GAP_FACTOR = _number(float, lambda v: _finite(v) and v > 1, "a number > 1")
 
 
 def _or_auto(parse):
@@ -384,7 +406,17 @@ def _model_and_log(parser, model_help="model file from lgp fit"):
     parser.add_argument("model", help=model_help)
     parser.add_argument("data", help="log file (.csv or .npz)")
     parser.add_argument("--cutoff-hz", type=_POS_FLOAT, help="low-pass cut-off for derived dq/ddq (default: the model's)")
+    _gap_option(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
+
+
+def _gap_option(parser):
+    """The one gap rule every command that reads a log takes."""
+    from .data.logs import GAP_FACTOR
+
+    parser.add_argument("--gap-factor", type=_GAP_FACTOR, default=GAP_FACTOR,
+                        help=f"a time step longer than this many median steps splits a log into segments, each "
+                             f"processed on its own (default {GAP_FACTOR:g})")
 
 
 def _observer_gains(parser):
@@ -449,6 +481,7 @@ def _add_fit(sub):
     f.add_argument("--sparse", metavar="M|K,P,F,A",
                    help="lgp: then a sparse L-GP on ALL samples, with M inducing inputs per block or K,P,F,A "
                         "(kinetic, potential, friction, additive), e.g. 20 or 20,5,5,5")
+    _gap_option(f)
     f.add_argument("--approximation", choices=("vfe", "fitc"), default="vfe", help="sparse L-GP approximation (default vfe)")
     f.add_argument("--validate", action="append", default=[], metavar="LOG",
                    help="lgp: a log of other motion for the do-no-harm check and the new-motion estimate (repeatable); "
@@ -508,14 +541,27 @@ def _add_detect(sub):
     de = sub.add_parser("detect", help="detect contacts and collisions from a momentum observer's residual", epilog=EPILOG_DETECT,
                         formatter_class=raw)
     _model_and_log(de, "model file from lgp fit (lgp, ls or pcls)")
-    de.add_argument("--threshold", choices=("fixed", "adaptive", "bound"), default="adaptive",
-                    help="fixed (--levels or --calibrate), adaptive (kappa sqrt(Sigma_tau + noise) + floor; default) or bound (Theorem 1 / Lemma 1)")
+    de.add_argument("--threshold", choices=("rate", "fixed", "adaptive", "bound"),
+                    help="rate (default: calibrated on contact-free motion to --false-alarm-rate), fixed (--levels, the default "
+                         "when given, or --calibrate), adaptive (kappa sqrt(Sigma_tau + noise) + floor; uncalibrated is "
+                         "deprecated) or bound (certified, Theorem 1 / Lemma 1)")
+    de.add_argument("--false-alarm-rate", type=_POS_FLOAT, default=1.0, metavar="R",
+                    help="rate: false alarms per minute of contact-free motion the threshold is calibrated to (default 1)")
+    de.add_argument("--window", type=_POS_FLOAT, default=1.0, metavar="S",
+                    help="rate: window [s] of the calibration's maxima; alarms starting within it of the previous one are "
+                         "one alarm (default 1)")
+    de.add_argument("--rate-method", choices=("conformal", "evt"), default="conformal",
+                    help="rate: split-conformal quantile of the window maxima (default) or a Gumbel fit to them (rates "
+                         "beyond what the calibration data can measure, up to 10x)")
+    de.add_argument("--calibrate-first", type=_POS_FLOAT, metavar="S",
+                    help="the log's first S seconds are contact-free motion to calibrate on; only the rest is scored")
     de.add_argument("--levels", type=_float_list, help="fixed thresholds per joint [Nm], e.g. 5,5,4,3,2,2,1")
     de.add_argument("--kappa", type=_POS_FLOAT, default=5.0, help="adaptive: standard deviations kappa (default 5)")
     de.add_argument("--floor", type=_NONNEG_FLOAT, default=0.0, help="adaptive / bound: added to every joint's threshold [Nm] (default 0)")
     de.add_argument("--noise", type=_NONNEG_FLOAT, help="torque-noise variance [Nm^2] (default: the L-GP's noise_tau; needed for adaptive on ls/pcls)")
     de.add_argument("--delta", type=_PROBABILITY, default=0.01, help="bound: violation probability (default 0.01)")
-    de.add_argument("--calibrate", metavar="FREE_LOG", help="a contact-free log: fixed levels, or per-joint scales, from it")
+    de.add_argument("--calibrate", metavar="FREE_LOG", help="a contact-free log to calibrate on (the rate threshold's level; "
+                                                              "fixed levels or per-joint scales)")
     de.add_argument("--margin", type=_POS_FLOAT, default=1.2, help="calibration margin over the largest free-motion level (default 1.2)")
     de.add_argument("--debounce", type=_POS_INT, default=1, help="consecutive significant samples before a contact (default 1)")
     de.add_argument("--release", type=_POS_FLOAT, default=1.0, help="a contact ends below release x threshold (hysteresis; default 1)")

@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._checks import check_segments
 from .baselines.identification import lmi_least_squares, pseudo_inertia
 from .errors import DataError, OptionError
 from .observers.momentum import AbstractMomentumObserver
@@ -364,7 +365,7 @@ def _integrated_time(e):
 def identify_payload(
     robot_or_urdf, frame: str, t, q, dq, ddq, r, Sigma_r=None, *, observer=None, gains=None, parameters: str = "auto",
     transient_s: float = 0.0, length_scale: float = 0.1, max_condition: float = 1000.0, eps: float = 1e-9, regressor=None,
-    filtered_regressor=None,
+    filtered_regressor=None, segments=None,
 ) -> PayloadEstimate:
     r"""Physically consistent least squares of a payload at ``frame`` from an observer's residual.
 
@@ -401,6 +402,10 @@ def identify_payload(
             ``observer.linear_response(t, regressor, gains)``, when already computed: it depends on
             the observer's form and gains and on the log, not on the model, so the residuals of
             several models observed with the same gains share it. Needs ``observer``.
+        segments: ``(start, stop)`` index ranges of a log's contiguous pieces (a log with gaps,
+            observed piece by piece with the observer restarted at each): the regressor is
+            filtered per piece and ``transient_s`` is left out at the start of each; one fit
+            over all of them. Default: one piece.
 
     Raises:
         DataError: shapes that do not match the URDF or each other, NaN/inf, a log too short, or
@@ -417,7 +422,10 @@ def identify_payload(
         raise DataError(f"t has {t.size} time stamps but q has {T} samples.")
     if T < 2 or not np.all(np.diff(t) > 0):
         raise DataError("t must hold strictly increasing time stamps.")
-    keep = t >= t[0] + float(transient_s)
+    segs = [(0, T)] if segments is None else check_segments(segments, T)
+    keep = np.zeros(T, dtype=bool)
+    for a, b in segs:
+        keep[a:b] = t[a:b] >= t[a] + float(transient_s)
     if int(keep.sum()) < MIN_SAMPLES:
         raise DataError(
             f"the log is too short: {int(keep.sum())} samples after the first {transient_s:g} s, at least "
@@ -444,7 +452,8 @@ def identify_payload(
         if observer.n_dof != n:
             raise DataError(f"the observer's model has {observer.n_dof} joints but the robot has {n}.")
         if filtered_regressor is None:
-            Y = observer.linear_response(t, Y, gains)
+            cut = (lambda x, a, b: None if x is None else np.asarray(x)[a:b])  # noqa: E731
+            Y = np.concatenate([np.asarray(observer.linear_response(t[a:b], Y[a:b], cut(gains, a, b))) for a, b in segs])
         source = "observer:" + ("pd-mo" if hasattr(observer, "K_D") else "mo")
     else:
         source = "residual"

@@ -39,6 +39,7 @@ from .baselines.identification import (
 from .baselines.segp import fit_segp
 from .consistency import check_states, make_consistent
 from .data.logs import (
+    GAP_FACTOR,
     LogWarning,
     RobotLog,
     gap_segments,
@@ -54,6 +55,7 @@ from .detection import (
     BoundThreshold,
     ContactDetector,
     FixedThreshold,
+    RateThreshold,
     contact_events,
     reference_events,
     score_events,
@@ -73,6 +75,7 @@ from .payload import (
     frame_placement,
     identify_payload,
     identify_payload_from_torques,
+    payload_regressor,
     residual_covariance,
 )
 from .posterior.noise import prior_torque
@@ -159,7 +162,7 @@ def _auto_or(name, value, check, what):
     return float(value)
 
 
-def choose_cutoff(paths, cutoff_hz="auto", *, urdf=None):
+def choose_cutoff(paths, cutoff_hz="auto", *, urdf=None, gap_factor: float = GAP_FACTOR):
     """The low-pass cut-off [Hz] of ``lgp fit`` and how it was chosen: ``(fc, info)``.
 
     ``"auto"`` with a URDF: :func:`~lagrangian_gp.data.rules.select_cutoff` (blocked CV of the
@@ -170,7 +173,7 @@ def choose_cutoff(paths, cutoff_hz="auto", *, urdf=None):
     cutoff_hz = _auto_or("--cutoff-hz", cutoff_hz, lambda v: np.isfinite(v) and v > 0, "a positive number of Hz")
     if cutoff_hz != "auto":
         return cutoff_hz, {"rule": "given", "fc_hz": cutoff_hz}
-    segs = [s for p in paths for s in raw_segments(p)]
+    segs = [s for p in paths for s in raw_segments(p, gap_factor=gap_factor)]
     if not segs:
         raise DataError(f"{', '.join(map(str, paths))}: no segment long enough to filter")
     if urdf is None:
@@ -184,12 +187,12 @@ def choose_cutoff(paths, cutoff_hz="auto", *, urdf=None):
     return fc, info
 
 
-def _segment_residuals(paths, logs, prior_model):
+def _segment_residuals(paths, logs, prior_model, gap_factor: float = GAP_FACTOR):
     """The raw segments of every log and, with a prior, its torque residual τ − τ̂_prior on the
     log's (filtered) inputs, paired by their first time stamp."""
     segs, res = [], []
     for p, lg in zip(paths, logs):
-        for seg in raw_segments(p):
+        for seg in raw_segments(p, gap_factor=gap_factor):
             a = int(np.searchsorted(lg.t, seg[0][0]))
             b = a + len(seg[0])
             if b > len(lg) or lg.t[a] != seg[0][0]:
@@ -303,7 +306,7 @@ def _positive_inertia(model, q, q_validation=None):
     return model, report
 
 
-def _input_pipeline(paths, filter_inputs: bool):
+def _input_pipeline(paths, filter_inputs: bool, gap_factor: float = GAP_FACTOR):
     """Which preprocessing the logs can take: rows that are not a time series (Δq does not follow
     the logged q̇: independent inverse-dynamics samples, or stamps that are not the rows' own;
     :func:`~lagrangian_gp.data.rules.time_series_check`) must not be low-passed, so their q, q̇, q̈
@@ -311,7 +314,7 @@ def _input_pipeline(paths, filter_inputs: bool):
     checks = {}
     for p in paths:
         raw = read_log(p)
-        chk = time_series_check(raw["t"], raw["q"], raw.get("dq"), raw.get("ddq"), segments=gap_segments(raw["t"]))
+        chk = time_series_check(raw["t"], raw["q"], raw.get("dq"), raw.get("ddq"), segments=gap_segments(raw["t"], gap_factor))
         chk["has_ddq"] = "ddq" in raw
         checks[str(p)] = chk
     bad = [p for p, c in checks.items() if not c["time_series"]]
@@ -367,12 +370,12 @@ def _mean_name(pc) -> str:
     return "lumped mean" if pc.summary().get("method") == "lumped" else "PC-LS prior"
 
 
-def _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq):
+def _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor: float = GAP_FACTOR):
     """The noise variances of an L-GP fit, per joint: given, or ``"auto"`` (estimated from the
     logs, :func:`~lagrangian_gp.data.rules.estimate_noise`); ``(Σ_τ, Σ_q̈, report)``."""
     n = logs[0].q.shape[1]
     if "auto" in (noise_tau, noise_ddq):
-        segs, res = _segment_residuals(paths, logs, pc)
+        segs, res = _segment_residuals(paths, logs, pc, gap_factor)
         s_tau, s_ddq = estimate_noise(segs, fc, residual=res)
     noise_rule = {}
     if noise_tau == "auto":
@@ -426,7 +429,7 @@ def held_out_log(logs) -> tuple[np.ndarray, str]:
     return held, logs[k].source
 
 
-def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: int, data):
+def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: int, data, gap_factor: float = GAP_FACTOR):
     """``(held, check_data)``: the training samples held out of the hyperparameter fit (blocks 2
     and 4 of 5, or none with ``--guard off`` or other logs to check on) and the samples the guard
     checks on (``None``: the held-out blocks; else the ``validate`` logs, preprocessed as the
@@ -434,7 +437,7 @@ def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: i
     validate = [str(v) for v in (validate or ())]
     if not validate:
         return (selection_blocks(T) if guard != "off" else np.zeros(T, bool)), None
-    vlogs = load_logs(validate, cutoff_hz=fc, filter_inputs=filter_inputs)
+    vlogs = load_logs(validate, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
     if vlogs[0].n_dof != n:
         raise DataError(f"{validate[0]}: the validation log has {vlogs[0].n_dof} joints, the training logs {n}")
     return np.zeros(T, bool), _concat(vlogs)
@@ -514,6 +517,7 @@ def fit_logs(
     progress: bool = False,
     mean: str = "auto",
     validate=(),
+    gap_factor: float = GAP_FACTOR,
 ):
     """Fit a model of ``kind`` to the logs at ``paths``; returns ``(model, extra)`` where
     ``extra`` is the metadata the model file keeps (see :func:`save_fitted`), with the fit
@@ -539,13 +543,16 @@ def fit_logs(
 
     ``validate``: logs of *other* motion (``--validate``). Then the guard checks on them instead
     of on held-out time blocks (the hyperparameters are fitted on every training sample), and the
-    positive-inertia check covers their states too: the fit report's new-motion estimate."""
+    positive-inertia check covers their states too: the fit report's new-motion estimate.
+
+    ``gap_factor``: a step longer than this many median steps splits a log into segments
+    (:func:`~lagrangian_gp.data.logs.gap_segments`), for every log read."""
     kind, sizes, noise_tau, noise_ddq = _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard,
                                                              sparse, filter_inputs)
     paths = list(paths)
-    filter_inputs, rows = _input_pipeline(paths, filter_inputs)
-    fc, cut_info = choose_cutoff(paths, cutoff_hz, urdf=urdf)
-    logs = load_logs(paths, cutoff_hz=fc, filter_inputs=filter_inputs)
+    filter_inputs, rows = _input_pipeline(paths, filter_inputs, gap_factor)
+    fc, cut_info = choose_cutoff(paths, cutoff_hz, urdf=urdf, gap_factor=gap_factor)
+    logs = load_logs(paths, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
     q, dq, ddq, tau = _concat(logs)
     n = q.shape[1]
     still = static_joints(q, dq)
@@ -569,14 +576,14 @@ def fit_logs(
     if bad:
         raise OptionError(f"--periodic-joints are 1-based joint numbers in 1..{n}, got {bad}")
     per = tuple(j - 1 for j in periodic_joints)
-    Sig_tau, Sig_ddq, report["noise"] = _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq)
+    Sig_tau, Sig_ddq, report["noise"] = _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
     T_train = float(sum(lg.t[b - 1] - lg.t[a] for lg in logs for a, b in lg.segments))
     report["samples_information_limit"] = int(np.ceil(2 * fc * T_train))
     if len(idx) > report["samples_information_limit"]:
         warnings.warn(f"--samples {len(idx)} exceeds 2 x cut-off x duration = {report['samples_information_limit']}: samples "
                       "closer than 1/(2 fc) carry no new information; use --sparse for more", LogWarning, stacklevel=2)
     # hyperparameters: on the samples outside the held-out blocks (guard), or on all D (guard off, or other logs to check on)
-    held, check_data = _held_out(validate, len(q), guard, fc, filter_inputs, n, (q, dq, ddq, tau))
+    held, check_data = _held_out(validate, len(q), guard, fc, filter_inputs, n, (q, dq, ddq, tau), gap_factor)
     if check_data is None and guard != "off" and len(logs) > 1:
         held, report["held_out_log"] = held_out_log(logs)
     idx_fit = idx[~held[idx]]
@@ -654,21 +661,22 @@ def load_model(path):
     return model.kind, model, read_record(path).extra
 
 
-def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = None, filter_inputs: bool | None = None):
+def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = None, filter_inputs: bool | None = None,
+                       gap_factor: float = GAP_FACTOR):
     """Load a log with the preprocessing a model file recorded (its cut-off and whether every
     input was low-passed at it), unless ``cutoff_hz`` or ``filter_inputs`` override them; check
     the joints. Files written before ``filter_inputs`` existed filter derived signals only."""
     fc = float(model_extra.get("cutoff_hz", DEFAULT_CUTOFF_HZ) if cutoff_hz is None else cutoff_hz)
     fi = bool(model_extra.get("filter_inputs", False)) if filter_inputs is None else bool(filter_inputs)
     if fi and filter_inputs is None:
-        fi = _as_given_if_needed(data, fc)
-    log = load_log(data, cutoff_hz=fc, filter_inputs=fi)
+        fi = _as_given_if_needed(data, fc, gap_factor)
+    log = load_log(data, cutoff_hz=fc, filter_inputs=fi, gap_factor=gap_factor)
     if log.n_dof != n_dof:
         raise DataError(f"{data}: the model has {n_dof} joints but the log has {log.n_dof}")
     return log
 
 
-def _as_given_if_needed(path, fc: float) -> bool:
+def _as_given_if_needed(path, fc: float, gap_factor: float = GAP_FACTOR) -> bool:
     """Whether a log can take the model's low-pass of every input (``True``), or must be used as
     given (``False``, with a warning): its rows are not a time series, or they are too far apart
     for the cut-off (the model's fc at or above the log's Nyquist frequency), and it logs q̇ and
@@ -677,7 +685,7 @@ def _as_given_if_needed(path, fc: float) -> bool:
     if "dq" not in raw or "ddq" not in raw:
         return True
     t = raw["t"]
-    segs = gap_segments(t)
+    segs = gap_segments(t, gap_factor)
     chk = time_series_check(t, raw["q"], raw["dq"], raw["ddq"], segments=segs)
     steps = np.concatenate([np.diff(t[a:b]) for a, b in segs if b - a > 1] or [np.diff(t)])
     nyquist = 0.5 / float(np.median(steps))
@@ -811,21 +819,12 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
     return r, bound, metrics
 
 
-def _require_one_recording(log: RobotLog, what: str) -> None:
-    """DataError unless ``log`` is one contiguous recording (no gaps between its time stamps):
-    ``what`` (an observer run over the whole log) cannot restart at a gap."""
-    if len(log.segments) > 1:
-        gaps = ", ".join(f"after t = {g['after_t_s']:g} s" for g in log.preprocessing.get("gaps", [])[:3])
-        raise DataError(f"{log.source}: {what} needs one contiguous recording, but the log has {len(log.segments)} "
-                        f"segments (gaps {gaps}); split the file at the gaps and use one segment")
-
-
 PAYLOAD_OBSERVERS = ("mo", "pd-mo", "none")
 
 
 def payload_log(model, log: RobotLog, urdf, frame: str, *, observer: str = "mo", gain: str = "static", K=40.0, K1=20.0,
                 K2=20.0, K3=20.0, K_D=20.0, weighted: bool = True, parameters: str = "auto", transient_s: float = 0.5,
-                stride: int = 10, max_condition: float = 1000.0):
+                stride: int = 10, max_condition: float = 1000.0, per_segment: bool = False):
     """Identify the payload at ``frame`` from a log recorded with it and a model of the bare arm
     (``lgp payload``): a :class:`~lagrangian_gp.payload.PayloadEstimate`.
 
@@ -835,6 +834,11 @@ def payload_log(model, log: RobotLog, urdf, frame: str, *, observer: str = "mo",
     a covariance and ``weighted``, Σ_τ evaluated at every ``stride``-th sample). ``"none"``: the
     one-shot :func:`~lagrangian_gp.payload.identify_payload_from_torques` (model torque minus
     measured torque). The first ``transient_s`` seconds are left out of the fit.
+
+    A log with gaps is observed segment by segment (the observer restarted at each, its first
+    ``transient_s`` left out) and fitted once over all segments. ``per_segment``: return
+    ``(estimate, per-segment estimates)``, each segment also fitted on its own (the error
+    message in its place when it cannot identify the payload alone).
 
     Raises:
         DataError: the URDF's joints do not match the log, or the log cannot identify the payload.
@@ -852,87 +856,203 @@ def payload_log(model, log: RobotLog, urdf, frame: str, *, observer: str = "mo",
     if parameters not in PARAMETER_CHOICES:
         raise OptionError(f"parameters must be one of {PARAMETER_CHOICES}, got {parameters!r}.")
     frame_placement(robot, frame)  # an unknown frame fails before the observer runs
-    _require_one_recording(log, "payload identification")
     fit = dict(parameters=parameters, transient_s=transient_s, max_condition=max_condition)
     if observer == "none":
-        return identify_payload_from_torques(robot, frame, log.q, log.dq, log.ddq, log.tau, model, t=log.t,
-                                             weighted=weighted, stride=stride, **fit)
+        est = identify_payload_from_torques(robot, frame, log.q, log.dq, log.ddq, log.tau, model, t=log.t,
+                                            weighted=weighted, stride=stride, **fit)
+        return (est, []) if per_segment else est
     obs = create_observer(model, observer=observer, gain=gain, K=K, K1=K1, K2=K2, K3=K3, K_D=K_D)
-    out = obs.run(log.t, log.q, log.dq, log.tau)
-    gains = np.asarray(out.gain) if obs.gain.needs_covariance else None
-    Sig = None
-    if weighted and model.has_covariance:
-        Sig = residual_covariance(model, log.q, log.dq, log.ddq, observer=obs, gains=gains, t=log.t, stride=stride)
-    return identify_payload(robot, frame, log.t, log.q, log.dq, log.ddq, np.asarray(out.r), Sig, observer=obs,
-                            gains=gains, **fit)
+    segs = [(a, b) for a, b in log.segments if b - a >= 2]  # the observer restarts at every gap
+    Y = payload_regressor(robot, frame, log.q, log.dq, log.ddq)
+    parts = []
+    for a, b in segs:
+        out = obs.run(log.t[a:b], log.q[a:b], log.dq[a:b], log.tau[a:b])
+        g = np.asarray(out.gain) if obs.gain.needs_covariance else None
+        Sig = None
+        if weighted and model.has_covariance:
+            Sig = residual_covariance(model, log.q[a:b], log.dq[a:b], log.ddq[a:b], observer=obs, gains=g, t=log.t[a:b], stride=stride)
+        parts.append((np.asarray(out.r), g, Sig, np.asarray(obs.linear_response(log.t[a:b], Y[a:b], g))))
+    idx = np.concatenate([np.arange(a, b) for a, b in segs])
+    cat = lambda k: None if parts[0][k] is None else np.concatenate([p[k] for p in parts])  # noqa: E731
+    bounds_ = np.cumsum([0] + [b - a for a, b in segs])
+    est = identify_payload(robot, frame, log.t[idx], log.q[idx], log.dq[idx], log.ddq[idx], cat(0), cat(2), observer=obs,
+                           gains=cat(1), filtered_regressor=cat(3), segments=list(zip(bounds_[:-1], bounds_[1:])), **fit)
+    if not per_segment or len(segs) == 1:
+        return (est, [est]) if per_segment else est
+    each = []
+    for (a, b), (r, g, Sig, Yf) in zip(segs, parts):
+        try:
+            each.append(identify_payload(robot, frame, log.t[a:b], log.q[a:b], log.dq[a:b], log.ddq[a:b], r, Sig, observer=obs,
+                                         gains=g, filtered_regressor=Yf, **fit))
+        except DataError as exc:  # a segment too short or too poorly excited on its own
+            each.append(str(exc))
+    return est, each
 
 
-THRESHOLDS = ("fixed", "adaptive", "bound")
+THRESHOLDS = ("rate", "fixed", "adaptive", "bound")
+
+NO_CALIBRATION = (
+    "contact detection needs contact-free motion to calibrate its threshold to the false-alarm rate you choose: give a "
+    "contact-free log (lgp detect --calibrate FREE_LOG; calibration= in Python) or the length of contact-free motion at "
+    "the log's start (--calibrate-first SECONDS; calibrate_first_s=), or use fixed limits (--levels L1,..,LN) or the "
+    "certified bound (--threshold bound), which need none.")
 
 
-def create_detector(model, *, threshold: str = "adaptive", levels=None, kappa: float = 5.0, floor: float = 0.0, noise=None,
+def create_detector(model, *, threshold: str | None = None, levels=None, kappa: float = 5.0, floor: float = 0.0, noise=None,
                     delta: float = 0.01, calibration: RobotLog | None = None, margin: float = 1.2, debounce: int = 1,
-                    release: float = 1.0, sample_time: float = 1e-3, acceleration: str = "measured", **observer_options):
-    """The contact detector the CLI's options name (``lagrangian_gp.detection``): ``threshold``
-    ``"fixed"`` (:class:`FixedThreshold`: ``levels`` [Nm], or calibrated on ``calibration``),
-    ``"adaptive"`` (:class:`AdaptiveThreshold` κ = ``kappa``, ``floor``, ``noise``) or ``"bound"``
-    (:class:`BoundThreshold`, ``delta``), on the observer of :func:`create_observer`
-    (``observer_options``). With a ``calibration`` log (contact-free), a fixed threshold is set
-    from it and an adaptive or bound threshold gets per-joint scales from it, ``margin`` above
-    the largest free-motion level. ``acceleration``: where Σ_τ is evaluated, for the adaptive
-    gain and the threshold alike: ``"estimate"`` (the observer's, online) or ``"measured"``
-    (the log's q̈)."""
+                    release: float = 1.0, sample_time: float = 1e-3, acceleration: str = "measured",
+                    false_alarm_rate: float = 1.0, window_s: float = 1.0, rate_method: str = "conformal",
+                    **observer_options):
+    """The contact detector the CLI's options name (``lagrangian_gp.detection``), on the observer of
+    :func:`create_observer` (``observer_options``). ``threshold``:
+
+    * ``"rate"`` (the default unless ``levels`` are given): :class:`RateThreshold` calibrated on
+      the contact-free ``calibration`` log to ``false_alarm_rate`` alarms per minute
+      (``window_s``, ``rate_method``); without calibration data an OptionError says how to
+      give it;
+    * ``"fixed"``: :class:`FixedThreshold` with ``levels`` [Nm] (vendor-style limits, the default
+      when given), or calibrated on ``calibration`` with ``margin``;
+    * ``"bound"``: :class:`BoundThreshold` (``delta``), certified, needs no calibration;
+    * ``"adaptive"``: :class:`AdaptiveThreshold` (κ = ``kappa``, ``floor``, ``noise``); with a
+      ``calibration`` log, per-joint scales ``margin`` above its largest free-motion level;
+      without one it has no stated false-alarm rate (deprecated: a DeprecationWarning).
+
+    ``acceleration``: where Σ_τ is evaluated, for the adaptive gain and the threshold alike:
+    ``"estimate"`` (the observer's, online) or ``"measured"`` (the log's q̈). A calibration log
+    with gaps is calibrated per segment."""
+    if threshold is None:
+        threshold = "fixed" if levels is not None else "rate"
     if threshold not in THRESHOLDS:
         raise OptionError(f"threshold must be one of {THRESHOLDS}, got {threshold!r}.")
     obs = create_observer(model, acceleration=acceleration, **observer_options)
+    if threshold == "rate" and calibration is None:
+        raise OptionError(NO_CALIBRATION)
     measured = acceleration == "measured"
-    if calibration is not None:
-        _require_one_recording(calibration, "calibration")
     if calibration is not None and calibration.contact is not None and np.any(calibration.contact > 0):
         raise DataError(f"{calibration.source}: the calibration log must be contact-free, but its contact column marks "
                         f"{int(np.sum(calibration.contact > 0))} samples.")
+    if calibration is not None and calibration.n_dof != obs.n_dof:
+        raise DataError(f"{calibration.source}: the calibration log has {calibration.n_dof} joints but the model has {obs.n_dof}.")
     kw = dict(sample_time=sample_time, debounce=debounce, release=release, measured_acceleration=measured)
-    cal_args = () if calibration is None else (calibration.t, calibration.q, calibration.dq, calibration.tau)
+    cal_args = () if calibration is None else (calibration.t, calibration.q, calibration.dq, calibration.tau, calibration.ddq)
+    cal_segments = None if calibration is None else calibration.segments
     if threshold == "fixed":
         if levels is None and calibration is None:
             raise OptionError("the fixed threshold needs its levels (--levels L1,..,LN [Nm]) or a contact-free log to calibrate them on (--calibrate FREE_LOG).")
-        thr = (FixedThreshold(levels) if calibration is None
-               else FixedThreshold.calibrate(obs, *cal_args, calibration.ddq, margin=margin, debounce=debounce))
-        return ContactDetector(obs, thr, **kw)
-    thr = AdaptiveThreshold(kappa, floor, noise=noise) if threshold == "adaptive" else BoundThreshold(delta, noise=noise, floor=floor)
+        if calibration is None:
+            return ContactDetector(obs, FixedThreshold(levels), **kw)
+        unit = ContactDetector(obs, FixedThreshold(1.0), **kw).calibrate(*cal_args, margin=margin, segments=cal_segments)
+        return ContactDetector(obs, FixedThreshold(np.asarray(unit.scale)), **kw)
+    if threshold == "rate":
+        thr = RateThreshold(false_alarm_rate, window_s, rate_method, noise=noise)
+    elif threshold == "adaptive":
+        thr = AdaptiveThreshold(kappa, floor, noise=noise)
+    else:
+        thr = BoundThreshold(delta, noise=noise, floor=floor)
     det = ContactDetector(obs, thr, **kw)
+    if threshold == "adaptive" and calibration is None:
+        warnings.warn("an uncalibrated adaptive threshold has no stated false-alarm rate (on real arms it raised hundreds "
+                      "of alarms per minute); it is deprecated and goes in the next release: calibrate it on "
+                      "contact-free motion, or use the default rate-calibrated threshold.", DeprecationWarning, stacklevel=3)
     if calibration is not None:
-        det = det.calibrate(*cal_args, calibration.ddq, margin=margin)
+        det = det.calibrate(*cal_args, margin=margin, segments=cal_segments)
     return det
 
 
-def detect_log(model, log: RobotLog, *, grace_s: float = 0.5, reference_level: float = 0.1, **detector_options):
-    """Run a contact detector (:func:`create_detector`) over a log.
+def split_calibration(log: RobotLog, first_s: float) -> tuple[RobotLog, RobotLog]:
+    """``(calibration, rest)``: the samples of the log's first ``first_s`` seconds (contact-free
+    motion to calibrate on) and the samples after them (what is scored). DataError when either
+    part is empty or the first part has contact labels."""
+    try:
+        first = float(first_s)
+    except (TypeError, ValueError):
+        first = float("nan")
+    if not (np.isfinite(first) and first > 0):
+        raise OptionError(f"--calibrate-first must be a positive number of seconds, got {first_s!r}.")
+    cut = int(np.searchsorted(log.t, log.t[0] + first, side="left"))
+    if cut < 2 or cut > len(log) - 2:
+        raise DataError(f"{log.source}: --calibrate-first {first:g} s leaves {'no calibration' if cut < 2 else 'nothing to score'}: "
+                        f"the log spans {log.t[-1] - log.t[0]:.3g} s; give a length between its first samples and its end.")
+    cal, rest = log.take(np.arange(cut)), log.take(np.arange(cut, len(log)))
+    if cal.contact is not None and np.any(cal.contact > 0):
+        raise DataError(f"{log.source}: the first {first:g} s must be contact-free to calibrate on, but the contact column marks "
+                        f"{int(np.sum(cal.contact > 0))} samples there.")
+    return cal, rest
 
-    Returns ``(events, output, metrics)``: the detected :class:`~lagrangian_gp.detection.Events`,
-    the per-sample :class:`~lagrangian_gp.detection.DetectorOutput`, and the metrics: event
-    counts and rates and, when the log has a ``contact`` label or ``tau_ext`` columns, the scores
-    of :func:`~lagrangian_gp.detection.score_events` against them (grace ``grace_s`` after each
+
+def detect_log(model, log: RobotLog, *, grace_s: float = 0.5, reference_level: float = 0.1, calibrate_first_s: float | None = None,
+               **detector_options):
+    """Run a contact detector (:func:`create_detector`) over a log, restarted at every gap (each
+    contiguous segment from the observer's initial state).
+
+    ``calibrate_first_s``: the log's first seconds are the contact-free calibration data and only
+    the rest is scored (instead of a ``calibration`` log).
+
+    Returns ``(events, output, metrics)``: the detected :class:`~lagrangian_gp.detection.Events`
+    (a rate threshold's alarms starting within its window of the previous one merged into it),
+    the per-sample :class:`~lagrangian_gp.detection.DetectorOutput` of the scored samples, and the
+    metrics: event counts and rates, per segment and combined, what the threshold was calibrated
+    on and, when the log has a ``contact`` label or ``tau_ext`` columns, the scores of
+    :func:`~lagrangian_gp.detection.score_events` against them (grace ``grace_s`` after each
     contact; a ``tau_ext`` reference marks contact where ‖τ_ext‖ > ``reference_level`` Nm).
+    The scored log is ``metrics["scored_log"]``'s samples of ``log`` (all of it without
+    ``calibrate_first_s``).
     """
-    _require_one_recording(log, "contact detection")
+    cal_info = None
+    if calibrate_first_s is not None:
+        if detector_options.get("calibration") is not None:
+            raise OptionError("give one source of calibration data: a calibration log or the log's first seconds, not both.")
+        cal, log = split_calibration(log, calibrate_first_s)
+        detector_options["calibration"] = cal
+        cal_info = {"source": "first seconds of the log", "first_s": float(calibrate_first_s)}
+    elif detector_options.get("calibration") is not None:
+        cal_info = {"source": detector_options["calibration"].source}
     sample_time = detector_options.pop("sample_time", log.sample_time)
     det = create_detector(model, sample_time=sample_time, **detector_options)
-    out = det.run(log.t, log.q, log.dq, log.tau, log.ddq)
-    events = contact_events(log.t, out.contact, out.link, out.r)
-    minutes = float(log.t[-1] - log.t[0]) / 60.0
-    metrics = {
-        "model": model.kind,
-        "detector": det.describe(),
-        "n_samples": int(len(log)),
-        "duration_s": float(log.t[-1] - log.t[0]),
-        "n_events": int(len(events)),
-        "events_per_min": len(events) / minutes if minutes > 0 else float("nan"),
-        "invalid_samples": int(np.sum(~np.asarray(out.valid))),
-    }
+    out = det.run(log.t, log.q, log.dq, log.tau, log.ddq, segments=log.segments)
+    merge = det.threshold.window_s if isinstance(det.threshold, RateThreshold) else None
+    events = contact_events(log.t, out.contact, out.link, out.r, merge_s=merge)
+    metrics = _detection_metrics(model, det, log, out, events, cal_info)
     if log.contact is not None or log.tau_ext is not None:
         ref = reference_events(log.t, contact=log.contact, tau_ext=log.tau_ext, level=reference_level)
         sc = score_events(log.t, events, ref, grace_s=grace_s)
         metrics["reference"] = "contact column" if log.contact is not None else f"tau_ext (contact where |tau_ext| > {reference_level:g} Nm)"
         metrics["scores"] = {k: v for k, v in sc.items() if not isinstance(v, np.ndarray)}
     return events, out, metrics
+
+
+def event_segments(log: RobotLog, events) -> np.ndarray:
+    """The 0-based segment of the log each event starts in."""
+    starts = np.array([a for a, _ in log.segments])
+    return np.searchsorted(starts, np.asarray(events.start), side="right") - 1
+
+
+def _detection_metrics(model, det, log, out, events, cal_info) -> dict:
+    seg_of = event_segments(log, events)
+    per_seg = []
+    for k, (a, b) in enumerate(log.segments):
+        dur = float(log.t[b - 1] - log.t[a])
+        n_ev = int(np.sum(seg_of == k))
+        per_seg.append({"start_s": float(log.t[a]), "end_s": float(log.t[b - 1]), "n_samples": int(b - a), "n_events": n_ev,
+                        "events_per_min": n_ev / (dur / 60.0) if dur > 0 else float("nan")})
+    minutes = sum(float(log.t[b - 1] - log.t[a]) for a, b in log.segments) / 60.0
+    metrics = {
+        "model": getattr(model, "kind", type(model).__name__),
+        "detector": det.describe(),
+        "n_samples": int(len(log)),
+        "duration_s": 60.0 * minutes,
+        "n_events": int(len(events)),
+        "events_per_min": len(events) / minutes if minutes > 0 else float("nan"),
+        "invalid_samples": int(np.sum(~np.asarray(out.valid))),
+        "segments": per_seg,
+        "scored_from_s": float(log.t[0]),
+    }
+    thr = det.threshold
+    if isinstance(thr, RateThreshold):
+        metrics["false_alarm_rate_per_min"] = thr.rate_per_min
+        metrics["level"] = thr.level
+    if cal_info is not None:
+        if isinstance(thr, RateThreshold):
+            cal_info = cal_info | {"free_minutes": thr.calibration.free_minutes, "windows": thr.calibration.n_windows}
+        metrics["calibration"] = cal_info
+    return metrics

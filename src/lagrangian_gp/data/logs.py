@@ -51,7 +51,7 @@ from ..errors import LogError, OptionError, OutputError
 from ..records import check_output_path
 from .preprocess import UniformGrid, differentiate, filter_segment, lowpass
 
-__all__ = ["RobotLog", "read_log", "load_log", "load_logs", "raw_segments", "gap_segments", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
+__all__ = ["RobotLog", "read_log", "load_log", "load_logs", "raw_segments", "gap_segments", "check_gap_factor", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
            "LogWarning", "static_joints"]
 
 MIN_SAMPLES = 16
@@ -300,10 +300,23 @@ def read_log(path) -> dict:
     return raw
 
 
-def gap_segments(t) -> list[tuple[int, int]]:
-    """``(start, stop)`` of the runs of samples whose steps are at most GAP_FACTOR median steps."""
+def check_gap_factor(gap_factor) -> float:
+    """The gap rule's factor, checked: a number > 1 (a step longer than this many median steps is a gap)."""
+    try:
+        f = float(gap_factor)
+    except (TypeError, ValueError):
+        f = float("nan")
+    if not (np.isfinite(f) and f > 1.0):
+        raise OptionError(f"the gap factor must be a number > 1 (a step longer than this many median steps splits the log), "
+                          f"got {gap_factor!r}.")
+    return f
+
+
+def gap_segments(t, gap_factor: float = GAP_FACTOR) -> list[tuple[int, int]]:
+    """``(start, stop)`` of the runs of samples whose steps are at most ``gap_factor`` median
+    steps (default :data:`GAP_FACTOR`): the one gap rule of every command."""
     dt = np.diff(t)
-    gap = np.flatnonzero(dt > GAP_FACTOR * np.median(dt))
+    gap = np.flatnonzero(dt > check_gap_factor(gap_factor) * np.median(dt))
     edges = [0] + [int(i) + 1 for i in gap] + [len(t)]
     return list(zip(edges[:-1], edges[1:]))
 
@@ -355,14 +368,16 @@ def _kept_segments(segs, keep) -> tuple:
     return tuple(out)
 
 
-def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inputs: bool = False) -> RobotLog:
+def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inputs: bool = False,
+             gap_factor: float = GAP_FACTOR) -> RobotLog:
     """Read, check and preprocess one log file (see the module docstring).
 
     ``filter_inputs=True`` low-passes *every* model input at ``cutoff_hz``, per segment: q and
     a logged q̇ (and a logged q̈) are filtered, a missing q̈ is the central difference of the
     filtered q̇ (:func:`~lagrangian_gp.data.preprocess.filter_segment`); the torque stays as
     recorded. This is the preprocessing of the data-derived cut-off (``docs/theory.md``,
-    "Preprocessing and noise rules"). The default filters only what it derives.
+    "Preprocessing and noise rules"). The default filters only what it derives. ``gap_factor``:
+    a step longer than this many median steps splits the log (:func:`gap_segments`).
 
     Raises:
         LogError for a malformed file; OptionError for a cut-off the log cannot carry (not
@@ -372,12 +387,12 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
         raise OptionError(f"the cut-off frequency must be a positive number of Hz, got {cutoff_hz!r}")
     raw = read_log(path)
     t = raw["t"]
-    segs = gap_segments(t)
+    segs = gap_segments(t, gap_factor)
     step = np.concatenate([np.diff(t[a:b]) for a, b in segs if b - a > 1] or [np.diff(t)])
     Ts = float(np.median(step))
     nyquist = 0.5 / Ts
     pre = {"cutoff_hz": float(cutoff_hz), "filter_order": int(filter_order), "sample_time_s": Ts,
-           "segments": len(segs), "gap_factor": GAP_FACTOR}
+           "segments": len(segs), "gap_factor": float(gap_factor)}
     need_filter = filter_inputs or "dq" not in raw or "ddq" not in raw
     if need_filter and not cutoff_hz < nyquist:
         raise OptionError(f"{path}: the cut-off {cutoff_hz:g} Hz is not below the log's Nyquist frequency {nyquist:g} Hz "
@@ -435,7 +450,7 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
     return log
 
 
-def raw_segments(path, *, filter_order: int = 4) -> list[tuple]:
+def raw_segments(path, *, filter_order: int = 4, gap_factor: float = GAP_FACTOR) -> list[tuple]:
     """The log's segments as recorded, ``[(t, q, dq or None, tau), ...]`` (``dq`` ``None`` when
     the file has none): split at gaps as :func:`load_log` does, with the same segments too short
     to filter left out, so that they pair with the loaded log's :attr:`RobotLog.segments`. What
@@ -445,7 +460,7 @@ def raw_segments(path, *, filter_order: int = 4) -> list[tuple]:
     shortest = _min_filter_samples(filter_order)
     dq = raw.get("dq")
     return [(t[a:b], raw["q"][a:b], None if dq is None else dq[a:b], raw["tau"][a:b])
-            for a, b in gap_segments(t) if b - a >= shortest]
+            for a, b in gap_segments(t, gap_factor) if b - a >= shortest]
 
 
 def load_logs(paths, **kwargs) -> list[RobotLog]:

@@ -13,6 +13,10 @@ compares the residual r_k, the observer's estimate of τ_ext, with a per-joint t
   floor_j, the residual's steady-state standard deviation under the L-GP's posterior Σ_τ(x_k)
   and the torque noise σ²_n: g∞ and g₂ are the squared H∞ and H₂ norms of the observer's
   per-joint residual filter (model error and white sensor noise pass it differently);
+* :class:`RateThreshold` ``(rate_per_min, window_s)``: θ_j,k = λ c_j σ_j(K_k), the residual in
+  units of its noise response, with the per-joint scales c_j and the level λ calibrated on
+  contact-free motion (split-conformal quantile or a Gumbel fit of window maxima) so that free
+  motion alarms at the chosen rate; :meth:`ContactDetector.calibrate` sets them;
 * :class:`BoundThreshold`: a certified bound on ‖r_k‖ when τ_ext = 0, the discrete-time
   Theorem 1 (MO) or a common quadratic Lyapunov certificate (PD-MO) driven by Lemma 1's local
   model-error bound Δ(x_k) = β √λ_max(Σ_τ(x_k) + Σ_n) (or Lemma 2's with the model's bound
@@ -31,7 +35,8 @@ flags into events, :func:`reference_events` reads a log's labels and :func:`scor
 scores detections against them.
 
 Modules: :mod:`~lagrangian_gp.detection.thresholds`, :mod:`~lagrangian_gp.detection.decision`,
-:mod:`~lagrangian_gp.detection.detector`, :mod:`~lagrangian_gp.detection.events` (the residual
+:mod:`~lagrangian_gp.detection.rate`, :mod:`~lagrangian_gp.detection.detector`,
+:mod:`~lagrangian_gp.detection.events` (the residual
 filter they share with payload identification: :mod:`lagrangian_gp.observers.residual_filter`).
 """
 
@@ -48,6 +53,9 @@ from .events import Events as Events
 from .events import contact_events as contact_events
 from .events import reference_events as reference_events
 from .events import score_events as score_events
+from .rate import RateCalibration as RateCalibration
+from .rate import RateThreshold as RateThreshold
+from .rate import required_windows as required_windows
 from .thresholds import AbstractThreshold as AbstractThreshold
 from .thresholds import AdaptiveThreshold as AdaptiveThreshold
 from .thresholds import BoundThreshold as BoundThreshold
@@ -58,6 +66,9 @@ __all__ = [
     "FixedThreshold",
     "AdaptiveThreshold",
     "BoundThreshold",
+    "RateThreshold",
+    "RateCalibration",
+    "required_windows",
     "ContactDetector",
     "DetectorState",
     "DetectorOutput",

@@ -11,12 +11,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import check_segments
 from ..errors import DataError, OptionError
 from ..observers import AbstractMomentumObserver, ObserverOutput, ObserverState
 from ..observers.momentum import acceleration_estimate
 from ..observers.residual_filter import settling_time
 from .checks import check_debounce, check_release, check_skip, per_joint, skip_samples
 from .decision import decide_scan, decision_step, window_min
+from .rate import RateThreshold
 from .thresholds import AbstractThreshold, BoundThreshold
 
 __all__ = ["ContactDetector", "DetectorState", "DetectorOutput"]
@@ -81,7 +83,7 @@ class ContactDetector(eqx.Module):
             raise OptionError(f"observer must be a MomentumObserver or PDMomentumObserver, got {type(observer).__name__}.")
         if not isinstance(threshold, AbstractThreshold):
             raise OptionError(
-                f"threshold must be a FixedThreshold, AdaptiveThreshold or BoundThreshold object, got {type(threshold).__name__} ({threshold!r:.40})."
+                f"threshold must be a FixedThreshold, AdaptiveThreshold, BoundThreshold or RateThreshold object, got {type(threshold).__name__} ({threshold!r:.40})."
             )
         if not (np.isfinite(sample_time) and sample_time > 0):
             raise OptionError(f"sample_time must be a positive number of seconds, got {sample_time!r}.")
@@ -121,6 +123,7 @@ class ContactDetector(eqx.Module):
 
     def init(self, t0, q0, dq0) -> DetectorState:
         """Detector state at the first sample (the observer's :meth:`init`; no contact)."""
+        self._check_ready()
         n = self.n_dof
         return DetectorState(self.observer.init(t0, q0, dq0), self.threshold.init_state(), jnp.zeros(n, jnp.int32),
                              jnp.array(False), jnp.array(0, jnp.int32))
@@ -154,7 +157,7 @@ class ContactDetector(eqx.Module):
         return new, DetectorOutput(out.r, theta, new.active, new.link, ratio, v)
 
     def run(self, t, q, dq, tau_m, ddq=None, *, observer_output: ObserverOutput | None = None, covariance=None,
-            terms=None, error_bound=None) -> DetectorOutput:
+            terms=None, error_bound=None, segments=None) -> DetectorOutput:
         """Process a whole log: outputs (T, …), equal to :meth:`init` at the first sample and
         :meth:`step` on the rest (the first row shows r = 0 and the threshold there).
 
@@ -165,7 +168,41 @@ class ContactDetector(eqx.Module):
         (``detector.threshold.error_bounds(covariance)``), which bound detectors with the same
         constants (:meth:`BoundThreshold.same_error_bound`) share. Input errors raise as in the
         observer's ``run``.
+
+        ``segments``: ``(start, stop)`` index ranges of a log's contiguous pieces (a log with
+        gaps, :attr:`lagrangian_gp.data.RobotLog.segments`): the detector restarts at each
+        (observer and decision from their initial state), exactly as runs on the pieces cut by
+        hand, and the outputs are concatenated; a piece of one sample is flagged invalid.
         """
+        self._check_ready()
+        if segments is not None:
+            return self._run_segments(t, q, dq, tau_m, ddq, segments)
+        return self._run(t, q, dq, tau_m, ddq, observer_output=observer_output, covariance=covariance, terms=terms,
+                         error_bound=error_bound)
+
+    def _check_ready(self):
+        if isinstance(self.threshold, RateThreshold) and not self.threshold.calibrated:
+            raise OptionError(
+                "this detector's threshold is set by a false-alarm rate and is not calibrated yet: call "
+                "detector.calibrate(t, q, dq, tau_m) on contact-free motion first (lgp detect: --calibrate FREE_LOG or "
+                "--calibrate-first SECONDS).")
+
+    def _run_segments(self, t, q, dq, tau_m, ddq, segments):
+        t = np.asarray(t)
+        segs = check_segments(segments, len(t))
+        outs = []
+        for a, b in segs:
+            if b - a < 2:  # nothing to integrate: r = 0, flagged invalid
+                n = self.n_dof
+                z = jnp.zeros((b - a, n))
+                outs.append(DetectorOutput(z, z + jnp.inf, jnp.zeros(b - a, bool), jnp.zeros(b - a, jnp.int32),
+                                           jnp.zeros(b - a), jnp.zeros(b - a, bool)))
+                continue
+            cut = (lambda x: None if x is None else np.asarray(x)[a:b])  # noqa: E731
+            outs.append(self._run(t[a:b], cut(q), cut(dq), cut(tau_m), cut(ddq)))
+        return DetectorOutput(*(jnp.concatenate([jnp.asarray(o[i]) for o in outs]) for i in range(len(outs[0]))))
+
+    def _run(self, t, q, dq, tau_m, ddq=None, *, observer_output=None, covariance=None, terms=None, error_bound=None):
         obs, model, n = self.observer, self.observer.model, self.n_dof
         if self.measured_acceleration and ddq is None:
             raise DataError("this detector uses the measured acceleration: pass the log's ddq to run().")
@@ -213,20 +250,42 @@ class ContactDetector(eqx.Module):
         ratio = jnp.max(jnp.abs(jnp.asarray(r)) / theta, axis=1)
         return DetectorOutput(out.r, theta, contact, link, ratio, out.valid)
 
-    def calibrate(self, t, q, dq, tau_m, ddq=None, *, margin: float = 1.2, skip_s: float | None = None,
+    def calibrate(self, t, q, dq, tau_m, ddq=None, *, margin: float = 1.2, skip_s: float | None = None, segments=None,
                   **run_kwargs) -> ContactDetector:
-        """The same detector with per-joint threshold scales set on a contact-free log: each joint's
-        threshold becomes the smallest with no alarm on it, times ``margin`` (for any threshold
-        kind: θ_j,k · c_j with c_j = margin · max_k of |r_j,k| / θ_j,k held for ``debounce``
-        samples), over the samples after the observer's start-up (``skip_s`` seconds, default
-        :func:`settling_time`)."""
+        """The same detector calibrated on contact-free motion, over the samples after the
+        observer's start-up in each segment (``skip_s`` seconds, default :func:`settling_time`;
+        ``segments`` as in :meth:`run`, default the whole log):
+
+        * a :class:`~lagrangian_gp.detection.RateThreshold`: its per-joint scales and level for
+          the threshold's false-alarm rate (:meth:`RateThreshold.calibrate_scores`; ``margin``
+          is not used). DataError when there is too little free motion for the rate.
+        * any other threshold: per-joint scales, each joint's threshold the smallest with no
+          alarm on the log, times ``margin`` (θ_j,k · c_j with c_j = margin · max_k of
+          |r_j,k| / θ_j,k held for ``debounce`` samples).
+        """
         if not (np.isfinite(margin) and margin >= 1.0):
             raise OptionError(f"margin must be >= 1, got {margin!r}.")
         skip = settling_time(self.observer, self.sample_time) if skip_s is None else check_skip(skip_s)
-        out = self.run(t, q, dq, tau_m, ddq, **run_kwargs)
-        start = skip_samples(t, skip)
-        ratio = np.abs(np.asarray(out.r)) / np.asarray(out.threshold)
-        c = np.maximum(margin * (1.0 + 1e-9) * window_min(ratio[start:], self.debounce).max(axis=0), 1e-12)
+        t = np.asarray(t)
+        segs = check_segments([(0, len(t))] if segments is None else segments, len(t))
+        ratios = []
+        for a, b in segs:
+            if b - a < 2 or t[b - 1] - t[a] <= skip:
+                continue
+            cut = (lambda x: None if x is None else np.asarray(x)[a:b])  # noqa: E731
+            out = self._run(t[a:b], cut(q), cut(dq), cut(tau_m), cut(ddq), **run_kwargs)
+            start = skip_samples(t[a:b], skip)
+            ratios.append((np.abs(np.asarray(out.r)) / np.asarray(out.threshold))[start:])
+        if not ratios:
+            raise DataError(f"the calibration log has no piece longer than the observer's start-up ({skip:.3g} s) that "
+                            "calibration skips; record a longer contact-free log or pass skip_s=0.")
+        if isinstance(self.threshold, RateThreshold):
+            thr = self.threshold
+            if thr.calibrated:  # recalibration: ratios to the uncalibrated spread
+                ratios = [r * (thr.level * np.asarray(thr.joint_scale)) for r in ratios]
+            thr = thr.calibrate_scores(ratios, self.sample_time, debounce=self.debounce)
+            return eqx.tree_at(lambda d: d.threshold, self, thr)
+        c = np.maximum(margin * (1.0 + 1e-9) * np.max([window_min(r, self.debounce).max(axis=0) for r in ratios], axis=0), 1e-12)
         return eqx.tree_at(lambda d: d.scale, self, self.scale * jnp.asarray(c))
 
 

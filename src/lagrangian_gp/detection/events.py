@@ -10,7 +10,7 @@ import numpy as np
 
 from ..errors import DataError
 
-__all__ = ["Events", "contact_events", "reference_events", "score_events"]
+__all__ = ["Events", "merge_runs", "contact_events", "reference_events", "score_events"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,13 +35,33 @@ def _segments(flag):
     return np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
 
 
-def contact_events(t, contact, link, r, *, r_norm=None) -> Events:
+def merge_runs(t, s, e, merge_s: float):
+    """The runs ``(s, e)`` (start and end indices) with every run that starts less than
+    ``merge_s`` seconds after the start of the alarm it follows joined into that alarm: alarm
+    starts are at least ``merge_s`` apart (one alarm per rate window)."""
+    if not len(s):
+        return s, e
+    keep_s, keep_e = [int(s[0])], [int(e[0])]
+    for a, b in zip(s[1:], e[1:]):
+        if t[a] - t[keep_s[-1]] < merge_s:
+            keep_e[-1] = int(b)
+        else:
+            keep_s.append(int(a))
+            keep_e.append(int(b))
+    return np.asarray(keep_s, dtype=int), np.asarray(keep_e, dtype=int)
+
+
+def contact_events(t, contact, link, r, *, r_norm=None, merge_s: float | None = None) -> Events:
     """Events from per-sample detector outputs: each run of ``contact``, its start and end time,
     the peak ‖r‖ in it and the highest isolated link in it. ``r_norm``: ‖r‖ per sample (T,) when
-    computed already (then ``r`` is not read)."""
+    computed already (then ``r`` is not read). ``merge_s``: a run that starts less than this
+    many seconds after the start of the event before it belongs to that event (the rate
+    threshold's window: :class:`~lagrangian_gp.detection.RateThreshold`)."""
     t, link = np.asarray(t), np.asarray(link)
     rn = np.linalg.norm(np.asarray(r), axis=-1) if r_norm is None else np.asarray(r_norm)
     s, e = _segments(contact)
+    if merge_s is not None:
+        s, e = merge_runs(t, s, e, float(merge_s))
     peak = np.array([rn[a : b + 1].max() for a, b in zip(s, e)]) if len(s) else np.zeros(0)
     lk = np.array([link[a : b + 1].max() for a, b in zip(s, e)], dtype=int) if len(s) else np.zeros(0, int)
     return Events(s, e, t[s], t[e], peak, lk)
