@@ -13,7 +13,10 @@ the detector adds ≤ 50 µs). Pairs:
 * ``lgp_pdmo_adaptive + bound``: Σ-adaptive L-GP PD-MO, BoundThreshold (λ_max of a 7 × 7 matrix);
 * ``chain_mo + fixed``: the classical MO on a rigid-body chain, FixedThreshold;
 * ``lgp_mo_static + adaptive``: a static-gain L-GP MO, whose step has no Σ_τ: here the
-  threshold needs its own (the extra cost of a posterior covariance).
+  threshold needs its own (the extra cost of a posterior covariance);
+* ``lgp_mo_static + rate``, ``lgp_mo_adaptive + rate``, ``chain_mo + rate``: the
+  rate-calibrated threshold (``RateThreshold``, the residual in units of its noise response:
+  no Σ_τ of its own) on the static and Σ-adaptive L-GP MO and on the chain MO.
 
 ``--pin`` pins this process to one core before JAX starts (``observers.pin_to_cpu``), as a
 real-time loop runs.
@@ -30,18 +33,23 @@ from _common import iiwa_lgp, parser, sinusoid_log, write_json
 
 
 def _pairs(model, chain):
-    from lagrangian_gp.detection import AdaptiveThreshold, BoundThreshold, ContactDetector, FixedThreshold
+    from lagrangian_gp.detection import AdaptiveThreshold, BoundThreshold, ContactDetector, FixedThreshold, RateThreshold
     from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 
     mo_a = MomentumObserver(model, CovarianceAdaptiveGain())
     pd_a = PDMomentumObserver(model, CovarianceAdaptiveGain())
     mo_c = MomentumObserver(chain)
     mo_s = MomentumObserver(model)
+    rate = RateThreshold(1.0, 1.0, noise=0.04, level=4.0, joint_scale=np.ones(model.n_dof))
     return {
         "lgp_mo_adaptive+adaptive": (mo_a, ContactDetector(mo_a, AdaptiveThreshold(5.0), debounce=2, release=0.8)),
         "lgp_pdmo_adaptive+bound": (pd_a, ContactDetector(pd_a, BoundThreshold(0.01), debounce=2, release=0.8)),
         "chain_mo+fixed": (mo_c, ContactDetector(mo_c, FixedThreshold(2.0), debounce=2, release=0.8)),
         "lgp_mo_static+adaptive": (mo_s, ContactDetector(mo_s, AdaptiveThreshold(5.0), debounce=2, release=0.8)),
+        # a calibrated rate threshold's step (its level and scales as calibration sets them)
+        "lgp_mo_static+rate": (mo_s, ContactDetector(mo_s, rate, debounce=2, release=0.8)),
+        "lgp_mo_adaptive+rate": (mo_a, ContactDetector(mo_a, rate, debounce=2, release=0.8)),
+        "chain_mo+rate": (mo_c, ContactDetector(mo_c, rate, debounce=2, release=0.8)),
     }
 
 

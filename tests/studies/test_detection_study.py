@@ -39,7 +39,11 @@ def test_detection_reproduction_files_and_checks(result):
         assert (result / f).exists()
     assert set(m) >= set(OBSERVERS) | {"setup", "targets"}
     for name in OBSERVERS:
-        assert set(m[name]) == set(THRESHOLDS)
+        assert set(m[name]) == set(THRESHOLDS) | {"rate"}  # the small study: no EVT rate (too little free motion)
+        r = m[name]["rate"]
+        assert r["rate_per_min"] == 30.0 and r["calibration"]["n_windows"] >= r["calibration"]["required_windows"]
+        assert r["held_out_poisson95"][0] <= r["held_out_expected"] <= r["held_out_poisson95"][1]
+        assert {"force90_collision_N", "detection_rate_bins_1", "delay_median_s", "fixed_same_runs"} <= set(r)
         for thr in THRESHOLDS:
             d = m[name][thr]
             if not d.get("applicable", True):

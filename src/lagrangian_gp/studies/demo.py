@@ -73,15 +73,20 @@ def _fig9_markdown(f9: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+LABELS_DET = {"nominal_mo": "vendor MO", "param_mo": "PC-LS MO", "lgp_mo_static": "L-GP MO", "lgp_mo_adaptive": "Σ-adaptive L-GP MO"}
+
+
 def _detection_text(det: dict) -> str:
-    s, tg = det["setup"], det["targets"]
-    ratio = tg["force90_collision_ratio_lgp_mo_adaptive_adaptive_cal_vs_pcls_fixed_1"]
+    s, c = det["setup"], det["setup"]["config"]
+    rate = c["rate_per_min"]
+    rows = ", ".join(f"{LABELS_DET[name]} {det[name]['rate']['force90_collision_N']:.3g} N" for name in LABELS_DET)
     return (
         f"{s['n_events']} contacts ({s['n_collisions']} collisions) on links 3-7 during the validation motion at 1.0-1.3× "
-        f"speed, {s['free_run_min']:.1f} min of contact-free motion for the false alarms. F₉₀: the smallest peak force "
-        "above which ≥ 90 % of the collisions are detected, with each threshold scaled to zero false alarms over the "
-        f"free run. Σ-adaptive L-GP MO with the calibrated adaptive threshold vs the calibrated fixed-threshold PC-LS MO: "
-        f"F₉₀ ratio {ratio:.2f} (target ≤ 0.5).\n\n" + s["markdown"]
+        f"speed, {s['free_run_min']:.1f} min of contact-free motion. Each detector's threshold is calibrated on half of "
+        f"the contact-free runs to {rate:g} false alarm(s) per minute (the default of `lgp detect`) and its alarms are "
+        "counted on the other half. F₉₀, the smallest peak force above which ≥ 90 % of the collisions are detected at "
+        f"that rate: {rows}. The second table scales each threshold to zero false alarms over all free runs.\n\n"
+        + s["markdown"]
     )
 
 

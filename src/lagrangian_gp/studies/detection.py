@@ -53,6 +53,7 @@ from ..detection import (
     BoundThreshold,
     ContactDetector,
     FixedThreshold,
+    RateThreshold,
     contact_events,
     decide_ratios,
     decision_ratios,
@@ -82,6 +83,9 @@ __all__ = [
     "score_runs",
     "summarize",
     "evaluate_detector",
+    "rate_scores",
+    "rate_markdown",
+    "rate_force_figure",
     "zero_fa_scale",
     "force90",
     "threshold_tracking",
@@ -90,6 +94,11 @@ __all__ = [
 
 OBSERVERS = ("nominal_mo", "param_mo", "lgp_mo_static", "lgp_mo_adaptive", "lgp_pdmo_adaptive")
 THRESHOLDS = ("fixed", "adaptive", "adaptive_cal", "bound")
+RATE_UNIT = "rate_spread"
+"""The detectors whose threshold is the rate threshold's spread σ_j(K_k) alone (level 1): what
+:func:`rate_scores` calibrates on free runs."""
+RATE_CURVES = ("nominal_mo", "param_mo", "lgp_mo_static", "lgp_mo_adaptive")
+"""The observers of the detection-rate-against-force figure at the stated rate."""
 LABELS = {
     "nominal_mo": "vendor MO",
     "param_mo": "PC-LS MO",
@@ -124,11 +133,15 @@ class DetectionConfig:
     grace_s: float = 0.5
     startup_s: float = 0.5
     n_scales: int = 25
+    rate_per_min: float = 1.0
+    rate_window_s: float = 1.0
+    rate_long_per_min: float | None = 0.1
 
     def sized(self) -> DetectionConfig:
         if not self.small:
             return self
-        return dataclasses.replace(self, run_s=6.0, n_free=2, n_contact=3, cov_stride=20, n_scales=13)
+        return dataclasses.replace(self, run_s=6.0, n_free=2, n_contact=3, cov_stride=20, n_scales=13, rate_per_min=30.0,
+                                   rate_long_per_min=None)
 
 
 # ----------------------------------------------------------------------------- contacts
@@ -419,6 +432,9 @@ def detection_study(cfg: DetectionConfig) -> dict:
                                                           skip_s=cfg.startup_s, observer_output=outs[name], covariance=Sigma)
         if lgp:
             dets[(name, "bound")] = ContactDetector(o, BoundThreshold(cfg.delta, noise=SENSOR_NOISE_VAR), **kw)
+        # the rate threshold's spread σ_j(K_k) (level 1, unit scales): calibrated on free runs in rate_scores
+        unit = RateThreshold(cfg.rate_per_min, cfg.rate_window_s, noise=SENSOR_NOISE_VAR, level=1.0, joint_scale=np.ones(o.n_dof))
+        dets[(name, RATE_UNIT)] = ContactDetector(o, unit, **kw)
     progress("detection", "calibrated the fixed thresholds on the calibration log", st.t0)
     res = {key: {"free": [], "contact": [], "calibration": None} for key in dets}
     refs = {"free": [], "contact": []}
@@ -466,11 +482,12 @@ def _sweep_inputs(r, th, cfg):
     return ratio, held, ratio_maxima(ratio, held), np.linalg.norm(np.asarray(r), axis=-1)
 
 
-def _events(t, r, th, scale, cfg):
-    """Events with the threshold × ``scale``; ``th`` may be the precomputed :func:`_sweep_inputs`."""
+def _events(t, r, th, scale, cfg, merge_s=None):
+    """Events with the threshold × ``scale``; ``th`` may be the precomputed :func:`_sweep_inputs`;
+    ``merge_s``: alarms starting within it of the previous one's start are one (a rate threshold)."""
     ratio, held, maxima, r_norm = th if isinstance(th, tuple) else _sweep_inputs(r, th, cfg)
     c, lk = decide_ratios(ratio, held, scale=scale, release=cfg.release, maxima=maxima)
-    return contact_events(t, c, lk, r, r_norm=r_norm)
+    return contact_events(t, c, lk, r, r_norm=r_norm, merge_s=merge_s)
 
 
 def zero_fa_scale(items, debounce: int) -> float:
@@ -486,19 +503,19 @@ def zero_fa_scale(items, debounce: int) -> float:
     return s
 
 
-def score_runs(free, contact, scale: float, cfg: DetectionConfig) -> dict:
+def score_runs(free, contact, scale: float, cfg: DetectionConfig, merge_s=None) -> dict:
     """Scores with every threshold × ``scale``: false alarms on the ``free`` runs, a list of
     ``(t, r, θ)``, and the per-contact outcomes on the ``contact`` runs, a list of
     ``(t, r, θ, reference Events, contacts)``; θ may be given as its :func:`_sweep_inputs`
     (computed once per log for a sweep of scales)."""
     fa, minutes = 0, 0.0
     for t, r, th in free:
-        fa += len(_events(t, r, th, scale, cfg))
+        fa += len(_events(t, r, th, scale, cfg, merge_s))
         minutes += (t[-1] - t[0]) / 60.0
     per = {"detected": [], "delay_s": [], "link": [], "ref_link": [], "force": [], "kind": []}
     fa_c, min_c = 0, 0.0
     for t, r, th, ref, contacts in contact:
-        sc = score_events(t, _events(t, r, th, scale, cfg), ref, grace_s=cfg.grace_s)
+        sc = score_events(t, _events(t, r, th, scale, cfg, merge_s), ref, grace_s=cfg.grace_s)
         cs = [min(contacts, key=lambda c: abs(c.onset_s - ts)) for ts in ref.start_s]
         per["detected"] += sc["detected"].tolist()
         per["delay_s"] += sc["delay_s"].tolist()
@@ -518,6 +535,35 @@ def _runs(study, key):
     contact = [(L["t"][scoring_window(L, cfg)], r, th, ref, L["contacts"])
                for L, (r, th), ref in zip(logs["contact"], res["contact"], study["refs"]["contact"])]
     return free, contact
+
+
+def rate_scores(study, name: str, rate_per_min: float, method: str = "conformal") -> tuple[dict, dict]:
+    """The rate threshold on observer ``name``: calibrated on the first half of the free runs
+    (:meth:`~lagrangian_gp.detection.RateThreshold.calibrate_scores` on |r|/σ(K) of the
+    :data:`RATE_UNIT` detector), its alarms on the other half against the Poisson 95 % interval of
+    R × minutes, and the contacts' scores at that level (alarms merged within the window).
+    Returns ``(metrics, per-contact outcomes)``."""
+    from scipy import stats
+
+    cfg = study["cfg"]
+    free, contact = _runs(study, (name, RATE_UNIT))
+    n_cal = max(len(free) // 2, 1)
+    ratios = [np.abs(r.astype(np.float64)) / th.astype(np.float64) for _, r, th in free[:n_cal]]
+    thr = RateThreshold(rate_per_min, cfg.rate_window_s, method).calibrate_scores(ratios, study["dt"], debounce=cfg.debounce)
+    s = thr.level * np.asarray(thr.joint_scale)
+    held_out = [(t, r, th * s) for t, r, th in free[n_cal:]] or [(t, r, th * s) for t, r, th in free]
+    scaled = [(t, r, th * s, ref, cs) for t, r, th, ref, cs in contact]
+    sc = score_runs(held_out, scaled, 1.0, cfg, merge_s=cfg.rate_window_s)
+    m = summarize(sc)
+    minutes = sc["free_min"]
+    lo, hi = (int(stats.poisson.ppf(q, rate_per_min * minutes)) for q in (0.025, 0.975))
+    m.update(detected=int(sc["per"]["detected"].sum()), n_contacts=int(len(sc["per"]["detected"])),
+             contact_false_alarms=int(sc["fa_contact"]), rate_per_min=rate_per_min, method=method, window_s=cfg.rate_window_s, level=thr.level,
+             joint_scale=np.asarray(thr.joint_scale).tolist(), calibration=thr.calibration.to_dict(),
+             calibration_runs=n_cal, held_out_alarms=int(sc["fa_free"]), held_out_minutes=minutes,
+             held_out_expected=rate_per_min * minutes, held_out_poisson95=[lo, hi],
+             rate_held=bool(lo <= sc["fa_free"] <= hi), held_out_is_calibration=len(free) == n_cal)
+    return m, sc["per"]
 
 
 def force90(force, detected, min_tail: int = 10) -> float:
@@ -603,6 +649,26 @@ def threshold_tracking(free) -> dict:
             "residual_to_threshold_max_free_1": (r / th).max(axis=0).tolist()}
 
 
+def rate_markdown(metrics: dict, observers=OBSERVERS, labels=None) -> str:
+    """The table at the stated false-alarm rate: per observer, the held-out alarms against their
+    Poisson interval, F₉₀ and the delay; beside it the calibrated fixed threshold on the same runs."""
+    labels = labels or LABELS
+    lines = ["| detector | rate [1/min] (method) | held-out alarms (95 % interval) | F₉₀ collisions / all [N] | "
+             "detected | delay median [ms] | fixed, same runs: alarms / detected |", "|---|---|---|---|---|---|---|"]
+    for name in observers:
+        for key in ("rate", "rate_long"):
+            m = metrics[name].get(key)
+            if m is None:
+                continue
+            f = m.get("fixed_same_runs", {})
+            lines.append(
+                f"| {labels[name]} | {m['rate_per_min']:g} ({m['method']}) | {m['held_out_alarms']} in {m['held_out_minutes']:.1f} min "
+                f"({m['held_out_poisson95'][0]}-{m['held_out_poisson95'][1]}) | {m['force90_collision_N']:.3g} / {m['force90_all_N']:.3g} | "
+                f"{m['detected']}/{m['n_contacts']} | {1e3 * m['delay_median_s']:.0f} | "
+                f"{f.get('held_out_alarms', '-')} / {f.get('detected', '-')} |")
+    return "\n".join(lines) + "\n"
+
+
 def detection_markdown(metrics: dict, observers=OBSERVERS, labels=None) -> str:
     """The results table: per detector, at zero false alarms over the free run and at its setting."""
     labels = labels or LABELS
@@ -648,6 +714,26 @@ def roc_figure(roc, observers, labels, *, floor, xlabel, ylabel, title):
     return fig
 
 
+def rate_force_figure(metrics, cfg):
+    """Detection rate against peak force at the stated false-alarm rate: one curve per observer
+    of :data:`RATE_CURVES`, the contacts in the force bins, both kinds together."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    centers = np.sqrt(np.asarray(FORCE_BINS[:-1]) * np.asarray(FORCE_BINS[1:]))
+    for name in RATE_CURVES:
+        m = metrics[name]["rate"]
+        ax.semilogx(centers, m["detection_rate_bins_1"], marker="o", label=f"{LABELS[name]} (F₉₀ {m['force90_collision_N']:.3g} N)")
+    ax.set_xlabel("peak contact force [N] (bin centres)")
+    ax.set_ylabel("fraction of contacts detected")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"at {cfg.rate_per_min:g} false alarm(s) per minute of free motion (calibrated on free runs)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
 def run_detection(small: bool = False, seed: int = 0):
     """``lgp reproduce detection``: every detector at its setting and at zero false alarms over the
     free run, ROC curves over the threshold scale, and the detection rate against the force."""
@@ -684,6 +770,15 @@ def run_detection(small: bool = False, seed: int = 0):
             arrays[f"roc_{name}_{thr}"] = roc_rows
             arrays[f"events_{name}_{thr}"] = np.stack([per["force"], per["detected"], per["delay_s"], per["link"], per["ref_link"]], axis=1)
             metrics[name][thr] = m
+    for name in OBSERVERS:  # at the stated false-alarm rate, and the fixed threshold on the same runs
+        metrics[name]["rate"], per = rate_scores(study, name, c.rate_per_min)
+        arrays[f"events_{name}_rate"] = np.stack([per["force"], per["detected"], per["delay_s"], per["link"], per["ref_link"]], axis=1)
+        if c.rate_long_per_min is not None:
+            metrics[name]["rate_long"], _ = rate_scores(study, name, c.rate_long_per_min, "evt")
+        free, contact = _runs(study, (name, "fixed"))
+        sc_f = score_runs(free[max(len(free) // 2, 1):] or free, contact, 1.0, c)
+        metrics[name]["rate"]["fixed_same_runs"] = {"held_out_alarms": int(sc_f["fa_free"]), "detected": int(sc_f["per"]["detected"].sum()),
+                                                    "contact_false_alarms": int(sc_f["fa_contact"])}
     ev = score_runs(*_runs(study, (OBSERVERS[0], "fixed")), 1.0, c)["per"]
     arrays["event_force_N"], arrays["event_link"] = ev["force"], ev["ref_link"]
     arrays["event_is_collision"] = (ev["kind"] == "collision").astype(int)
@@ -695,6 +790,12 @@ def run_detection(small: bool = False, seed: int = 0):
             f = metrics[name][thr]["force90_collision_zero_fa_N"]
             targets[f"force90_collision_ratio_{name}_{thr}_vs_pcls_fixed_1"] = f / ref if np.isfinite(ref) and ref > 0 else float("nan")
             targets[f"delay_median_{name}_{thr}_zero_fa_s"] = metrics[name][thr]["delay_median_zero_fa_s"]
+    f_p = metrics["param_mo"]["rate"]["force90_collision_N"]
+    for name in ("lgp_mo_static", "lgp_mo_adaptive", "lgp_pdmo_adaptive"):
+        f = metrics[name]["rate"]["force90_collision_N"]
+        targets[f"force90_collision_ratio_{name}_vs_pcls_at_rate_1"] = f / f_p if np.isfinite(f_p) and f_p > 0 else float("nan")
+    targets["force90_collision_ratio_at_rate_target_1"] = 0.8
+    targets["rate_held"] = {name: metrics[name]["rate"]["rate_held"] for name in OBSERVERS}
     metrics["targets"] = targets
     metrics["setup"] = {
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(c).items()},
@@ -707,7 +808,7 @@ def run_detection(small: bool = False, seed: int = 0):
         "kappa sqrt(g_inf Sigma_jj + g_2 sigma_n^2) + floor; bound: Lemma 1 + discrete Theorem 1 / PD certificate; "
         "*_zero_fa_*: threshold scaled to the smallest factor with no alarm over the free run (zero_fa_scale_1); "
         "force90_*: smallest F with >= 90 % of the events of peak >= F detected (tails of >= 10 events)",
-        "markdown": detection_markdown(metrics),
+        "markdown": rate_markdown(metrics) + "\n" + detection_markdown(metrics),
         "study_s": round(time.perf_counter() - t0, 1),
     }
     figs = {}
@@ -715,17 +816,5 @@ def run_detection(small: bool = False, seed: int = 0):
                      xlabel="false alarms per minute (free run; 0 plotted at 0.01)",
                      ylabel="detection rate (all contacts)", title="simulated iiwa: ROC over the threshold scale")
     figs["detection_roc"] = fig
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    centers = np.sqrt(np.asarray(FORCE_BINS[:-1]) * np.asarray(FORCE_BINS[1:]))
-    for name in OBSERVERS:
-        for thr, ls in (("fixed", "--"), ("adaptive", ":"), ("adaptive_cal", "-")):
-            if not metrics[name][thr].get("applicable", True):
-                continue
-            ax.semilogx(centers, metrics[name][thr]["detection_rate_bins_zero_fa_1"], ls, marker="o", label=f"{LABELS[name]}, {thr}")
-    ax.set_xlabel("peak force [N] (bin centres)")
-    ax.set_ylabel("detection rate at zero false alarms")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    figs["detection_rate_vs_force"] = fig
+    figs["detection_rate_vs_force"] = rate_force_figure(metrics, c)
     return metrics, figs, arrays
