@@ -723,11 +723,15 @@ def rate_force_figure(metrics, cfg):
     centers = np.sqrt(np.asarray(FORCE_BINS[:-1]) * np.asarray(FORCE_BINS[1:]))
     for name in RATE_CURVES:
         m = metrics[name]["rate"]
-        ax.semilogx(centers, m["detection_rate_bins_1"], marker="o", label=f"{LABELS[name]} (F₉₀ {m['force90_collision_N']:.3g} N)")
-    ax.set_xlabel("peak contact force [N] (bin centres)")
+        f = m["force90_collision_N"]
+        f90 = f"{f:.3g} N" if np.isfinite(f) else f"> {FORCE_BINS[-1]:g} N"
+        ax.semilogx(centers, m["detection_rate_bins_1"], marker="o", label=f"{LABELS[name]} (collisions: F₉₀ {f90})")
+    ax.set_xticks(FORCE_BINS, [f"{b:g}" for b in FORCE_BINS])
+    ax.set_xticks([], minor=True)
+    ax.set_xlabel("peak contact force [N] (bins 2-4, 4-8, 8-16, 16-40 N)")
     ax.set_ylabel("fraction of contacts detected")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"at {cfg.rate_per_min:g} false alarm(s) per minute of free motion (calibrated on free runs)")
+    ax.set_title(f"detection at {cfg.rate_per_min:g} false alarm{'' if cfg.rate_per_min == 1 else 's'} per minute of free motion")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
