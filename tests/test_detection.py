@@ -656,3 +656,34 @@ def test_lgp_detect_at_a_rate_on_a_log_with_gaps(cli_files, capsys):
     assert len(json.loads((d / "gap1.json").read_text())["segments"]) == 1
     capsys.readouterr()
 
+
+
+def test_plots_and_trace_of_a_users_log(cli_files, capsys):
+    """--plot on evaluate, observe and detect writes a PNG that reads back with one panel per
+    joint (and the ratio panel for detect); --trace has one row per scored sample."""
+    import matplotlib.image as mpimg
+
+    d = cli_files
+    m, log = str(d / "pcls.npz"), str(d / "contact.csv")
+    runs = [
+        ["evaluate", m, log, "--plot", str(d / "ev.png")],
+        ["observe", str(d / "lgp.npz"), log, "--out", str(d / "ob.csv"), "--plot", str(d / "ob.png")],
+        ["detect", m, log, "--calibrate", str(d / "free.csv"), "--false-alarm-rate", "30", "--out", str(d / "ev_p.csv"),
+         "--plot", str(d / "det.png"), "--trace", str(d / "trace.csv")],
+    ]
+    for argv in runs:
+        assert main(argv) == 0, argv
+    for name, rows in (("ev.png", 2), ("ob.png", 2), ("det.png", 3)):
+        img = mpimg.imread(d / name)
+        assert img.ndim == 3 and img.shape[0] >= 110 * (1.6 * rows + 1.0) - 2 and img.shape[1] == 1100
+        assert img[..., :3].std() > 0.05  # not blank
+    tr = np.loadtxt(d / "trace.csv", delimiter=",", skiprows=1)
+    header = (d / "trace.csv").read_text().splitlines()[0].split(",")
+    assert header == ["t", "r1", "r2", "threshold1", "threshold2", "ratio", "contact", "link", "valid", "segment"]
+    assert tr.shape == (len(read_log(d / "contact.csv")["t"]), 10)
+    ratio = np.max(np.abs(tr[:, 1:3]) / tr[:, 3:5], axis=1)
+    np.testing.assert_allclose(tr[1:, 5], ratio[1:], rtol=1e-9)  # the ratio column is what it says
+    assert set(np.unique(tr[:, 6])) <= {0, 1} and tr[:, 6].sum() > 0
+    # a plot path with the wrong suffix is refused before any work
+    assert main(["evaluate", m, log, "--plot", str(d / "ev.jpg")]) == 1
+    assert ".png" in capsys.readouterr().err

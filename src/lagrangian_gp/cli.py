@@ -130,10 +130,11 @@ def _fit(args) -> int:
 
     _out_path(args.out, args.overwrite, ".npz")  # fail before the (long) fit, not after
     model, extra = W.fit_logs(
-        args.data, args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
+        [_src(args, p) for p in args.data], args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
         filter_inputs=not args.raw_inputs, periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb,
         noise_tau=args.noise_tau, noise_ddq=args.noise_ddq, max_iter=args.max_iter, method=args.method, guard=args.guard,
-        sparse=args.sparse, approximation=args.approximation, progress=True, mean=args.mean, validate=args.validate,
+        sparse=args.sparse, approximation=args.approximation, progress=True, mean=args.mean,
+        validate=[_src(args, p) for p in args.validate],
         gap_factor=args.gap_factor,
     )
     W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
@@ -147,7 +148,7 @@ def _predict(args) -> int:
 
     _out_path(args.out, args.overwrite, ".csv")
     kind, model, extra = W.load_model(args.model)
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, gap_factor=args.gap_factor)
+    log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz, gap_factor=args.gap_factor)
     pred = W.predict_columns(model, log)
     n = log.n_dof
     names = ["t"] + [f"tau_hat{j + 1}" for j in range(n)]
@@ -167,12 +168,20 @@ def _evaluate(args) -> int:
 
     if args.json:
         _out_path(args.json, args.overwrite, ".json")
+    if args.plot:
+        _out_path(args.plot, args.overwrite, ".png")
     kind, model, extra = W.load_model(args.model)
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, gap_factor=args.gap_factor)
+    log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz, gap_factor=args.gap_factor)
     res = {"model": kind, "model_file": args.model, "data": args.data, **W.evaluate_log(model, log)}
     print(json.dumps(res, indent=2))
     if args.json:
         _write_json(args.json, res, args.overwrite)
+    if args.plot:
+        from .plots import plot_evaluation
+
+        pred = W.predict_columns(model, log)
+        plot_evaluation(log, pred["mean"], pred["pred_std"], args.plot)
+        print(f"[lgp] wrote {args.plot}", file=sys.stderr)
     return 0
 
 
@@ -182,9 +191,11 @@ def _observe(args) -> int:
     _out_path(args.out, args.overwrite, ".csv")
     if args.json:
         _out_path(args.json, args.overwrite, ".json")
+    if args.plot:
+        _out_path(args.plot, args.overwrite, ".png")
     kind, model, extra = W.load_model(args.model)
     # an observer runs on the signals as logged (causal), not on zero-phase filtered inputs
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
+    log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
                                gap_factor=args.gap_factor)
     r, bound, metrics = W.observe_log(
         model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
@@ -198,7 +209,11 @@ def _observe(args) -> int:
     print(json.dumps(res, indent=2))
     if args.json:
         _write_json(args.json, res, args.overwrite)
-    print(f"[lgp] observed {len(log)} samples; wrote {args.out}", file=sys.stderr)
+    if args.plot:
+        from .plots import plot_observer
+
+        plot_observer(log, r, bound, args.plot)
+    print(f"[lgp] observed {len(log)} samples; wrote {args.out}" + (f" and {args.plot}" if args.plot else ""), file=sys.stderr)
     return 0
 
 
@@ -220,7 +235,7 @@ def _payload(args) -> int:
         _out_path(args.json, args.overwrite, ".json")
     kind, model, extra = W.load_model(args.model)
     # observers run on the signals as logged (causal); the torque difference (--observer none) on the model's inputs
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz,
+    log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz,
                                  filter_inputs=None if args.observer == "none" else False, gap_factor=args.gap_factor)
     est, each = W.payload_log(
         model, log, args.urdf, args.frame, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1,
@@ -277,16 +292,16 @@ def _detect(args) -> int:
     from . import workflow as W
     from .errors import OptionError
 
-    for p in (args.out, args.json):
+    for p, suffix in ((args.out, ".csv"), (args.json, ".json"), (args.plot, ".png"), (args.trace, ".csv")):
         if p:
-            _out_path(p, args.overwrite, ".csv" if p == args.out else ".json")
+            _out_path(p, args.overwrite, suffix)
     _, model, extra = W.load_model(args.model)
     # an observer runs on the signals as logged (causal), not on zero-phase filtered inputs
-    log = W.load_log_for_model(extra, args.data, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
+    log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
                                gap_factor=args.gap_factor)
     if args.calibrate and args.calibrate_first is not None:
         raise OptionError("give one source of calibration data: --calibrate FREE_LOG or --calibrate-first SECONDS, not both")
-    cal = W.load_log_for_model(extra, args.calibrate, model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
+    cal = W.load_log_for_model(extra, _src(args, args.calibrate), model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
                                gap_factor=args.gap_factor) if args.calibrate else None
     events, out, metrics = W.detect_log(
         model, log, threshold=args.threshold, levels=args.levels, kappa=args.kappa, floor=args.floor, noise=args.noise,
@@ -296,14 +311,36 @@ def _detect(args) -> int:
         acceleration=args.acceleration, grace_s=args.grace, reference_level=args.reference_level,
         observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3, K_D=args.kd,
     )
+    if args.calibrate_first is not None:  # the samples scored: after the calibration seconds
+        log = W.split_calibration(log, args.calibrate_first)[1]
     _write_csv(args.out, ["start_s", "end_s", "peak_residual_Nm", "link", "segment"],
                [events.start_s, events.end_s, events.peak_Nm, events.link, W.event_segments(log, events)], args.overwrite)
     res = _json_safe({"model_file": args.model, "data": args.data, "calibration_log": args.calibrate, **metrics})
     print(json.dumps(res, indent=2))
     if args.json:
         _write_json(args.json, res, args.overwrite)
+    _detect_files(args, W, log, out, events, metrics)
     print(f"[lgp] {len(events)} contact event(s) in {len(log)} samples; wrote {args.out}", file=sys.stderr)
     return 0
+
+
+def _detect_files(args, W, log, out, events, metrics) -> None:
+    """``lgp detect``'s --trace CSV and --plot PNG, of the scored samples."""
+    import numpy as np
+
+    if args.trace:
+        n = log.n_dof
+        seg = np.zeros(len(log), dtype=int)
+        for k, (a, b) in enumerate(log.segments):
+            seg[a:b] = k
+        _write_csv(args.trace, ["t"] + [f"r{j + 1}" for j in range(n)] + [f"threshold{j + 1}" for j in range(n)]
+                   + ["ratio", "contact", "link", "valid", "segment"],
+                   [log.t, np.asarray(out.r), np.nan_to_num(np.asarray(out.threshold), posinf=0.0), np.asarray(out.ratio),
+                    np.asarray(out.contact).astype(int), np.asarray(out.link), np.asarray(out.valid).astype(int), seg], args.overwrite)
+    if args.plot:
+        from .plots import plot_detection
+
+        plot_detection(log, out, events, args.plot, title=f"{log.source}: contact detection ({metrics['n_events']} events)")
 
 
 EPILOG_DEMO = """examples:
@@ -404,10 +441,34 @@ def _float_list(text):
 def _model_and_log(parser, model_help="model file from lgp fit"):
     """The arguments every command on a fitted model and a log shares."""
     parser.add_argument("model", help=model_help)
-    parser.add_argument("data", help="log file (.csv or .npz)")
+    parser.add_argument("data", help="log file (.csv, .npz, or a ROS bag: .bag, .db3, .mcap or a bag folder)")
     parser.add_argument("--cutoff-hz", type=_POS_FLOAT, help="low-pass cut-off for derived dq/ddq (default: the model's)")
-    _gap_option(parser)
+    _log_options(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
+
+
+def _src(args, path):
+    """A log path with the command's --topic and --joints (a plain path when neither is given)."""
+    if path is None or (args.topic is None and args.joints is None):
+        return path
+    from .data.logs import LogSource
+
+    return LogSource(str(path), topic=args.topic, joints=None if args.joints is None else tuple(args.joints))
+
+
+def _log_options(parser):
+    """How a command reads its logs: the gap rule, a bag's topic, the names of numbered joint columns."""
+    _gap_option(parser)
+    parser.add_argument("--topic", help="ROS bag: the sensor_msgs/JointState topic (default: the bag's only one)")
+    parser.add_argument("--joints", type=_name_list, metavar="NAME,NAME,...",
+                        help="the robot-description joint names of numbered columns (q1..qN), in column order")
+
+
+def _name_list(text):
+    names = [x.strip() for x in text.split(",")]
+    if not names or not all(names):
+        raise argparse.ArgumentTypeError(f"must be comma-separated joint names such as joint1,joint2, got {text!r}")
+    return names
 
 
 def _gap_option(parser):
@@ -457,7 +518,7 @@ def _add_demo(sub):
 def _add_fit(sub):
     raw = argparse.RawDescriptionHelpFormatter
     f = sub.add_parser("fit", help="fit a model to logged robot data", epilog=EPILOG_FIT, formatter_class=raw)
-    f.add_argument("data", nargs="+", help="log files (.csv or .npz)")
+    f.add_argument("data", nargs="+", help="log files (.csv, .npz, or ROS bags: .bag, .db3, .mcap or a bag folder)")
     f.add_argument("--model", required=True, choices=("lgp", "segp", "gp", "ls", "pcls"), help="model kind (gp = segp)")
     f.add_argument("--urdf", help="robot description: needed for ls/pcls; gives lgp its PC-LS prior mean")
     f.add_argument("--samples", type=_SAMPLES, default=100, help="training samples D for lgp/segp, equidistant (default 100)")
@@ -481,7 +542,7 @@ def _add_fit(sub):
     f.add_argument("--sparse", metavar="M|K,P,F,A",
                    help="lgp: then a sparse L-GP on ALL samples, with M inducing inputs per block or K,P,F,A "
                         "(kinetic, potential, friction, additive), e.g. 20 or 20,5,5,5")
-    _gap_option(f)
+    _log_options(f)
     f.add_argument("--approximation", choices=("vfe", "fitc"), default="vfe", help="sparse L-GP approximation (default vfe)")
     f.add_argument("--validate", action="append", default=[], metavar="LOG",
                    help="lgp: a log of other motion for the do-no-harm check and the new-motion estimate (repeatable); "
@@ -505,6 +566,7 @@ def _add_model_commands(sub):
     ev = sub.add_parser("evaluate", help="RMS and SMSE of a model on a log", epilog=EPILOG_EVALUATE, formatter_class=raw)
     _model_and_log(ev)
     ev.add_argument("--json", help="also write the result to this JSON file")
+    ev.add_argument("--plot", metavar="FILE.png", help="also draw measured vs predicted torque per joint (±2 sigma, RMS) to this PNG")
     ev.set_defaults(func=_evaluate)
 
     ob = sub.add_parser("observe", help="estimate external torques with a momentum observer", epilog=EPILOG_OBSERVE, formatter_class=raw)
@@ -514,6 +576,7 @@ def _add_model_commands(sub):
     ob.add_argument("--delta", type=_PROBABILITY, default=0.01, help="violation probability of the bound column (default 0.01)")
     ob.add_argument("--out", default="observe.csv", help="CSV to write (default observe.csv)")
     ob.add_argument("--json", help="also write the metrics to this JSON file")
+    ob.add_argument("--plot", metavar="FILE.png", help="also draw r per joint with its error bound (and tau_ext when logged) to this PNG")
     ob.set_defaults(func=_observe)
 
 
@@ -575,7 +638,62 @@ def _add_detect(sub):
                     help="scores from tau_ext columns: contact where |tau_ext| exceeds this [Nm] (default 0.1)")
     de.add_argument("--out", default="events.csv", help="events CSV to write (default events.csv)")
     de.add_argument("--json", help="also write the metrics to this JSON file")
+    de.add_argument("--plot", metavar="FILE.png", help="also draw the residual against its threshold with the events shaded to this PNG")
+    de.add_argument("--trace", metavar="FILE.csv",
+                    help="also write the per-sample residual, threshold, ratio and contact flag: t, r1..rN, threshold1..N, "
+                         "ratio, contact, link, valid, segment")
     de.set_defaults(func=_detect)
+
+
+EPILOG_CONVERT = """examples:
+  lgp convert run.mcap --topic /joint_states --out run.csv            # a ROS 2 bag (or its folder, a .db3, a ROS 1 .bag)
+  lgp convert run.bag --urdf panda.urdf --out run.csv                   # joints in the URDF's order, fingers dropped
+  lgp convert export.csv --joints shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,wrist_3_joint --out named.csv
+
+writes the log's samples as recorded (header stamps as t, effort as tau) with columns named per joint
+(q_<joint>, dq_<joint>, tau_<joint>) when the joints have names; .csv or .npz by the output's suffix.
+"""
+
+
+def _convert(args) -> int:
+    from .data.logs import LogSource, read_log, write_log
+
+    from pathlib import Path
+
+    from .errors import OutputError
+
+    if Path(args.out).suffix.lower() not in (".csv", ".npz"):
+        raise OutputError(f"{args.out}: a log file ends in .csv or .npz, got {Path(args.out).suffix or 'no suffix'!r}")
+    _out_path(args.out, args.overwrite)
+    order = None
+    if args.urdf:
+        from .robots.pinocchio_robot import urdf_joint_names
+
+        order = tuple(urdf_joint_names(args.urdf))
+    src = LogSource(str(args.data), topic=args.topic, joints=None if args.joints is None else tuple(args.joints), joint_order=order)
+    raw = read_log(src)
+    write_log(args.out, raw["t"], raw["q"], raw["tau"], dq=raw.get("dq"), ddq=raw.get("ddq"), tau_ext=raw.get("tau_ext"),
+              contact=raw.get("contact"), overwrite=args.overwrite, joint_names=raw.get("joint_names"))
+    info = raw.get("source_info") or {}
+    names = raw.get("joint_names")
+    dropped = raw.get("dropped_joints") or []
+    print(f"[lgp] {len(raw['t'])} samples, {raw['q'].shape[1]} joints"
+          + (f" ({', '.join(names)})" if names else "") + f", {raw['t'][-1] - raw['t'][0]:.3f} s"
+          + (f" from topic {info['topic']} ({info['time_source']} stamps)" if info else "")
+          + (f"; dropped joint(s) not in the URDF: {', '.join(dropped)}" if dropped else "") + f"; wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _add_convert(sub):
+    c = sub.add_parser("convert", help="convert a ROS bag (or any log) to a CSV or NPZ log", epilog=EPILOG_CONVERT,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("data", help="ROS bag (.bag, .db3, .mcap or a bag folder) or log (.csv, .npz)")
+    c.add_argument("--out", required=True, help="log file to write (.csv or .npz)")
+    c.add_argument("--urdf", help="order the joints as the URDF's movable joints (by name) and drop the others")
+    c.add_argument("--topic", help="ROS bag: the sensor_msgs/JointState topic (default: the bag's only one)")
+    c.add_argument("--joints", type=_name_list, metavar="NAME,NAME,...", help="names of numbered columns, in column order")
+    c.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    c.set_defaults(func=_convert)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -585,7 +703,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_reproduce, _add_demo, _add_fit, _add_model_commands, _add_payload, _add_detect):
+    for add in (_add_reproduce, _add_demo, _add_fit, _add_model_commands, _add_payload, _add_detect, _add_convert):
         add(sub)
     return p
 

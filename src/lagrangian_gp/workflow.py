@@ -40,7 +40,9 @@ from .baselines.segp import fit_segp
 from .consistency import check_states, make_consistent
 from .data.logs import (
     GAP_FACTOR,
+    LogSource,
     LogWarning,
+    as_source,
     RobotLog,
     gap_segments,
     load_log,
@@ -83,7 +85,7 @@ from .posterior.prior import LagrangianPrior
 from .posterior.sparse import InducingSizes, SparseLagrangianGP
 from .records import read_record
 from .robots.lumped import fit_lumped
-from .robots.pinocchio_robot import PinocchioRobot
+from .robots.pinocchio_robot import PinocchioRobot, urdf_joint_names
 
 __all__ = [
     "KINDS",
@@ -304,6 +306,28 @@ def _positive_inertia(model, q, q_validation=None):
                       f"at {final['where']['set']} state {final['where']['index']}) and it has no prior mean to fall back to: "
                       "fit with a URDF or with the default lumped mean (--mean auto)", LogWarning, stacklevel=3)
     return model, report
+
+
+def joint_ordered(paths, urdf=None) -> tuple[list[LogSource], list[str] | None]:
+    """The logs as :class:`~lagrangian_gp.data.logs.LogSource` in one joint order, and that
+    order: the URDF's movable joints (root to tip) when given, else the first log's joint names
+    when its joints are named, else none (numbered columns are taken in the URDF's order)."""
+    sources = [as_source(p) for p in paths]
+    if urdf is not None:
+        order = urdf_joint_names(urdf)
+    else:
+        order = read_log(sources[0]).get("joint_names") if sources else None
+    if order is None:
+        return sources, None
+    return [s.with_order(order) for s in sources], list(order)
+
+
+def _joints_report(logs, order) -> dict | None:
+    """The fit report's joints: the order and, per log, the joints it had that the order drops."""
+    if order is None:
+        return None
+    dropped = {lg.source: lg.preprocessing.get("joints", {}).get("dropped", []) for lg in logs}
+    return {"names": list(order), "dropped": {k: v for k, v in dropped.items() if v}}
 
 
 def _input_pipeline(paths, filter_inputs: bool, gap_factor: float = GAP_FACTOR):
@@ -549,7 +573,7 @@ def fit_logs(
     (:func:`~lagrangian_gp.data.logs.gap_segments`), for every log read."""
     kind, sizes, noise_tau, noise_ddq = _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard,
                                                              sparse, filter_inputs)
-    paths = list(paths)
+    paths, order = joint_ordered(paths, urdf)
     filter_inputs, rows = _input_pipeline(paths, filter_inputs, gap_factor)
     fc, cut_info = choose_cutoff(paths, cutoff_hz, urdf=urdf, gap_factor=gap_factor)
     logs = load_logs(paths, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
@@ -561,7 +585,9 @@ def fit_logs(
                       "no model can learn how their torque depends on the motion; excite every joint", LogWarning, stacklevel=2)
     report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs, "rows": rows}
     extra = {"model": kind, "n_dof": int(n), "sources": [lg.source for lg in logs], "preprocessing": [lg.preprocessing for lg in logs],
-             "cutoff_hz": float(fc), "filter_inputs": filter_inputs, "urdf": None if urdf is None else str(urdf), "fit_report": report}
+             "cutoff_hz": float(fc), "filter_inputs": filter_inputs, "urdf": None if urdf is None else str(urdf), "fit_report": report,
+             "joint_names": order}
+    report["joints"] = _joints_report(logs, order)
     if kind in ("ls", "pcls"):
         model = _identify(kind, urdf, q, dq, ddq, tau)
         extra["summary"] = model.summary()
@@ -618,6 +644,11 @@ def format_fit_report(report: dict) -> str:
              + ("q, dq and ddq low-passed at it" if report.get("filter_inputs") else "derived signals only")]
     if report.get("rows", {}).get("note"):
         lines.append(f"  rows: {report['rows']['note']}")
+    jn = report.get("joints")
+    if jn:
+        lines.append(f"  joints (by name, in this order): {', '.join(jn['names'])}")
+        for src, dropped in jn["dropped"].items():
+            lines.append(f"  joints dropped from {src} (not movable joints of the robot description): {', '.join(dropped)}")
     if "noise" in report:
         nz = report["noise"]
         lines.append(f"  noise: sigma_tau {f(nz['sigma_tau_Nm'])} Nm ({nz['rule']['tau']})")
@@ -668,6 +699,8 @@ def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = No
     the joints. Files written before ``filter_inputs`` existed filter derived signals only."""
     fc = float(model_extra.get("cutoff_hz", DEFAULT_CUTOFF_HZ) if cutoff_hz is None else cutoff_hz)
     fi = bool(model_extra.get("filter_inputs", False)) if filter_inputs is None else bool(filter_inputs)
+    if model_extra.get("joint_names"):
+        data = as_source(data).with_order(model_extra["joint_names"])
     if fi and filter_inputs is None:
         fi = _as_given_if_needed(data, fc, gap_factor)
     log = load_log(data, cutoff_hz=fc, filter_inputs=fi, gap_factor=gap_factor)

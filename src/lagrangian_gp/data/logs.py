@@ -49,9 +49,10 @@ import numpy as np
 
 from ..errors import LogError, OptionError, OutputError
 from ..records import check_output_path
+from .bags import is_bag, read_bag
 from .preprocess import UniformGrid, differentiate, filter_segment, lowpass
 
-__all__ = ["RobotLog", "read_log", "load_log", "load_logs", "raw_segments", "gap_segments", "check_gap_factor", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
+__all__ = ["RobotLog", "LogSource", "as_source", "read_log", "load_log", "load_logs", "raw_segments", "gap_segments", "check_gap_factor", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
            "LogWarning", "static_joints"]
 
 MIN_SAMPLES = 16
@@ -62,6 +63,7 @@ MAX_MAGNITUDE = 1e6
 is not a physical joint quantity (e.g. a unit mix-up or a corrupted file)."""
 _SIGNALS = ("q", "dq", "ddq", "tau", "tau_ext")
 _COLUMN = re.compile(r"^(t|q|dq|ddq|tau|tau_ext|contact)(\d*)$")
+_NAMED = re.compile(r"^(tau_ext|tau|ddq|dq|q)_(.+)$", re.IGNORECASE)
 
 
 class LogWarning(UserWarning):
@@ -91,6 +93,9 @@ class RobotLog:
     segments: tuple = ()
     rows: np.ndarray | None = None
     contact: np.ndarray | None = None
+    joint_names: tuple | None = None
+    """The joints' names in the order of the columns (named columns, ``--joints`` or a bag), or
+    ``None`` for numbered columns without names."""
 
     def __post_init__(self):
         if not self.segments:
@@ -128,7 +133,7 @@ class RobotLog:
         segs = tuple((a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a)
         pick = lambda a: None if a is None else a[idx]  # noqa: E731
         return RobotLog(self.t[idx], self.q[idx], self.dq[idx], self.ddq[idx], self.tau[idx], pick(self.tau_ext), self.source,
-                        self.preprocessing, segs, self.rows[idx], pick(self.contact))
+                        self.preprocessing, segs, self.rows[idx], pick(self.contact), self.joint_names)
 
 
 def _err(path, msg):
@@ -153,11 +158,20 @@ def _read_csv(path: Path) -> dict:
     rows = list(csv.reader(io.StringIO(text), delimiter=delimiter))
     header = [h.strip() for h in rows[0]]
     cols: dict[str, dict[int, int]] = {s: {} for s in ("t", "contact") + _SIGNALS}
+    named, joint_names = _named_columns(path, header)
     for j, name in enumerate(header):
         m = _COLUMN.match(name.lower())
         if not m:
+            if j in named:
+                sig, k = named[j]
+                if k in cols[sig]:
+                    raise _err(path, f"column {name!r} appears twice (columns {cols[sig][k] + 1} and {j + 1})")
+                cols[sig][k] = j
             continue
         sig, num = m.group(1), m.group(2)
+        if num and joint_names and sig != "t" and sig != "contact":
+            raise _err(path, f"column {name!r} is numbered but the log names its joints ({sig}_<joint> columns): use one "
+                             "style for all joint columns")
         if sig in ("t", "contact"):
             if num:
                 continue
@@ -202,7 +216,42 @@ def _read_csv(path: Path) -> dict:
                 except ValueError:
                     raise _err(path, f"row {line}, column {name!r}: {cell!r} is not a number") from None
         out[sig] = arr[:, 0] if sig in ("t", "contact") else arr
+    if joint_names:
+        out["joint_names"] = joint_names
     return out
+
+
+def _named_columns(path, header):
+    """The columns named per joint (``q_<joint>``, ``dq_``, ``ddq_``, ``tau_``, ``tau_ext_``):
+    ``({column: (signal, joint number)}, joint names)``, the joints numbered in the order of the
+    ``q_`` columns; every named signal must name the same joints."""
+    found: dict[str, list[tuple[int, str]]] = {}
+    for j, name in enumerate(header):
+        if _COLUMN.match(name.lower()):
+            continue
+        m = _NAMED.match(name)
+        if m:
+            found.setdefault(m.group(1).lower(), []).append((j, m.group(2).strip()))
+    if not found:
+        return {}, None
+    if "q" not in found:
+        raise _err(path, f"columns {[header[j] for js in found.values() for j, _ in js][:4]} name joints but no q_<joint> "
+                         "column does; name the positions q_<joint> too")
+    names = [n for _, n in found["q"]]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise _err(path, f"joint(s) {dup} appear twice among the q_<joint> columns")
+    number = {n: k + 1 for k, n in enumerate(names)}
+    out = {}
+    for sig, cols in found.items():
+        have = [n for _, n in cols]
+        missing, extra = [n for n in names if n not in have], [n for n in have if n not in number]
+        if missing or extra:
+            raise _err(path, f"the {sig}_<joint> columns name other joints than q_<joint>: "
+                             + "; ".join(x for x in (f"missing {missing}" if missing else "", f"not in q: {extra}" if extra else "") if x))
+        for j, n in cols:
+            out[j] = (sig, number[n])
+    return out, names
 
 
 def _read_npz(path: Path) -> dict:
@@ -223,6 +272,11 @@ def _npz_arrays(path, z) -> dict:
         if missing:
             raise _err(path, f"missing array(s) {missing}; the file has {z.files} (need t (T,), q and tau (T, N))")
         out = {}
+        if "joint_names" in z.files:
+            names = z["joint_names"]
+            if names.dtype.kind not in "US" or names.ndim != 1:
+                raise _err(path, f"array 'joint_names' must be a 1-D array of strings, got dtype {names.dtype} and shape {names.shape}")
+            out["joint_names"] = [str(x) for x in names.tolist()]
         for k in ("t", "contact") + _SIGNALS:
             if k not in z.files:
                 continue
@@ -238,23 +292,103 @@ def _npz_arrays(path, z) -> dict:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class LogSource:
+    """A log and how to read it, where a plain path is not enough: ``topic``, the JointState
+    topic of a ROS bag (default its only one); ``joints``, the joint names of numbered columns in
+    column order; ``joint_order``, the joint names the samples must follow (a URDF's movable
+    joints, root to tip): the log's joints are reordered to it by name, a joint it lacks is an
+    error, and joints it does not list are dropped. Every function that reads a log takes one in
+    place of a path (``os.fspath`` gives the file)."""
+
+    path: str
+    topic: str | None = None
+    joints: tuple | None = None
+    joint_order: tuple | None = None
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    def __fspath__(self) -> str:
+        return str(self.path)
+
+    def with_order(self, joint_order) -> LogSource:
+        return dataclasses.replace(self, joint_order=None if joint_order is None else tuple(joint_order))
+
+
+def as_source(path) -> LogSource:
+    """``path`` as a :class:`LogSource` (unchanged when it is one)."""
+    return path if isinstance(path, LogSource) else LogSource(str(path))
+
+
 def read_log(path) -> dict:
-    """Read and check a CSV or NPZ log; returns raw arrays ``{t, q, tau[, dq, ddq, tau_ext, contact]}``.
+    """Read and check a CSV, NPZ or ROS-bag log (a path or a :class:`LogSource`); returns raw
+    arrays ``{t, q, tau[, dq, ddq, tau_ext, contact]}`` and, when the joints are named,
+    ``joint_names`` (in the order of the arrays) and ``dropped_joints``; a bag adds
+    ``source_info`` (topic, first stamp, time source).
 
     Raises:
         FileNotFoundError, or LogError naming the file, column/array and row of the problem.
     """
-    path = Path(path)
-    if path.is_dir():
-        raise _err(path, "is a directory; give a log file (.csv or .npz)")
-    if not path.is_file():
+    src = as_source(path)
+    path = Path(src.path)
+    bag = is_bag(path)
+    if src.topic is not None and not bag:
+        raise OptionError(f"{path}: --topic is for ROS bags (.bag, .db3, .mcap or a bag folder); this is a {path.suffix or 'folder'} log")
+    if bag:
+        raw, row = read_bag(path, src.topic), lambda i: f"message {i + 1}"  # noqa: E731
+        raw["source_info"] = {k: raw.pop(k) for k in ("topic", "t0_s", "time_source")}
+    elif path.is_dir():
+        raise _err(path, "is a directory; give a log file (.csv or .npz) or a ROS 2 bag folder (with metadata.yaml)")
+    elif not path.is_file():
         raise FileNotFoundError(f"no log file at {path}")
-    if path.suffix.lower() == ".npz":
+    elif path.suffix.lower() == ".npz":
         raw, row = _read_npz(path), lambda i: f"index {i}"  # noqa: E731
     elif path.suffix.lower() in (".csv", ".txt"):
         raw, row = _read_csv(path), lambda i: f"row {i + 2}"  # noqa: E731
     else:
-        raise _err(path, "unknown log format: use a .csv file with a header or an .npz file")
+        raise _err(path, "unknown log format: use a .csv file with a header, an .npz file or a ROS bag (.bag, .db3, .mcap)")
+    names = raw.pop("joint_names", None)
+    info = raw.pop("source_info", None)
+    _check_raw(path, raw, row)
+    raw = _ordered(path, raw, _joint_names(path, names, src.joints, raw["q"].shape[1]), src.joint_order)
+    if info is not None:
+        raw["source_info"] = info
+    return raw
+
+
+def _joint_names(path, names, joints, n):
+    """The log's joint names: its own (named columns, a bag), or ``joints`` for numbered columns."""
+    if joints is not None:
+        joints = [str(j).strip() for j in joints]
+        if names is not None:
+            raise OptionError(f"{path}: the log names its joints already ({', '.join(names[:4])}...); --joints is for numbered columns")
+        if len(joints) != n:
+            raise OptionError(f"{path}: --joints names {len(joints)} joints but the log has {n} ({joints[:8]})")
+        dup = sorted({j for j in joints if joints.count(j) > 1})
+        if dup:
+            raise OptionError(f"{path}: --joints lists {dup} twice")
+        return joints
+    return names
+
+
+def _ordered(path, raw, names, order):
+    """The arrays in the joint order ``order`` (by name), joints outside it dropped."""
+    if names is None:
+        return raw
+    if order is None:
+        return raw | {"joint_names": list(names), "dropped_joints": []}
+    order = [str(j) for j in order]
+    missing = [j for j in order if j not in names]
+    if missing:
+        raise LogError(f"{path}: joint(s) {missing} of the robot description are not in the log, whose joints are {list(names)}")
+    idx = np.array([names.index(j) for j in order])
+    out = {k: (a[:, idx] if a.ndim == 2 else a) for k, a in raw.items()}
+    return out | {"joint_names": order, "dropped_joints": [j for j in names if j not in order]}
+
+
+def _check_raw(path, raw, row) -> None:
+    """The checks of :func:`read_log` on the raw arrays (shapes, finite, physical, increasing t)."""
     t = raw["t"]
     if t.ndim != 1:
         raise _err(path, f"t must be one-dimensional (T,), got shape {t.shape}")
@@ -297,7 +431,6 @@ def read_log(path) -> dict:
     if np.any(dt <= 0):
         i = int(np.argmax(dt <= 0))
         raise _err(path, f"time stamps do not increase at {row(i + 1)} (t = {t[i + 1]:g} after {t[i]:g})")
-    return raw
 
 
 def check_gap_factor(gap_factor) -> float:
@@ -429,6 +562,10 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
         pre["resampled"] = ("non-uniform time stamps: derivatives computed on a uniform grid of each segment's median "
                             "step and interpolated back to the recorded time stamps")
     pre.update(_provenance(dq is not None, ddq is not None, filter_inputs))
+    if raw.get("joint_names") is not None:
+        pre["joints"] = {"names": list(raw["joint_names"]), "dropped": list(raw.get("dropped_joints", []))}
+    if raw.get("source_info") is not None:
+        pre["bag"] = dict(raw["source_info"])
     pre["dropped_samples"] = int(np.sum(~keep))
     if dropped:
         spans = ", ".join(f"t = {t[a]:g}-{t[b - 1]:g} s ({b - a} samples)" for a, b in dropped[:5])
@@ -441,8 +578,9 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
     kept_segs = _kept_segments(segs, keep)
     pick = lambda a: None if a is None else a[idx]  # noqa: E731
     contact = raw.get("contact")
+    names = raw.get("joint_names")
     log = RobotLog(t[idx], q_out[idx], dq_out[idx], ddq_out[idx], raw["tau"][idx], pick(raw.get("tau_ext")), str(path), pre,
-                   kept_segs, idx, None if contact is None else contact[idx].astype(int))
+                   kept_segs, idx, None if contact is None else contact[idx].astype(int), None if names is None else tuple(names))
     for name in ("dq", "ddq"):
         a = getattr(log, name)
         if not np.all(np.isfinite(a)) or np.any(np.abs(a) > MAX_MAGNITUDE):
@@ -480,9 +618,12 @@ def static_joints(q, dq, *, position_tol: float = 1e-3, velocity_tol: float = 1e
     return [j + 1 for j in range(q.shape[1]) if np.ptp(q[:, j]) < position_tol and np.max(np.abs(dq[:, j])) < velocity_tol]
 
 
-def write_log(path, t, q, tau, *, dq=None, ddq=None, tau_ext=None, contact=None, overwrite: bool = False) -> None:
+def write_log(path, t, q, tau, *, dq=None, ddq=None, tau_ext=None, contact=None, overwrite: bool = False,
+              joint_names=None) -> None:
     """Write a log as CSV (header ``t, q1.., [dq1..], [ddq1..], tau1.., [tau_ext1..], [contact]``)
-    or NPZ; ``contact`` is the (T,) integer label (0 = no contact, k = contact on link k)."""
+    or NPZ; ``contact`` is the (T,) integer label (0 = no contact, k = contact on link k).
+    ``joint_names``: columns named per joint instead (``q_<joint>``, …; an NPZ array
+    ``joint_names``)."""
     path = Path(path)
     check_output_path(path, overwrite=overwrite)
     if path.suffix.lower() not in (".csv", ".npz"):
@@ -491,12 +632,18 @@ def write_log(path, t, q, tau, *, dq=None, ddq=None, tau_ext=None, contact=None,
     sig = {k: np.asarray(v, dtype=np.float64) for k, v in sig.items() if v is not None}
     t = np.asarray(t, dtype=np.float64)
     extra = {} if contact is None else {"contact": np.asarray(contact, dtype=np.float64)}
+    if joint_names is not None:
+        joint_names = [str(j) for j in joint_names]
+        if len(joint_names) != sig["q"].shape[1] or len(set(joint_names)) != len(joint_names) or any(
+                not j or "," in j for j in joint_names):
+            raise OutputError(f"{path}: joint_names must be {sig['q'].shape[1]} distinct names without commas, got {joint_names}")
     if path.suffix.lower() == ".npz":
-        np.savez(path, t=t, **sig, **extra)
+        names_arr = {} if joint_names is None else {"joint_names": np.asarray(joint_names)}
+        np.savez(path, t=t, **sig, **extra, **names_arr)
         return
     names, cols = ["t"], [t[:, None]]
     for k, a in sig.items():
-        names += [f"{k}{j + 1}" for j in range(a.shape[1])]
+        names += [f"{k}{j + 1}" if joint_names is None else f"{k}_{joint_names[j]}" for j in range(a.shape[1])]
         cols.append(a)
     if contact is not None:
         names.append("contact")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PinocchioRobot", "base_parameter_columns", "urdf_path", "load_pinocchio_model", "check_serial_revolute", "SHIPPED_URDFS", "REVOLUTE_AXES"]
+__all__ = ["PinocchioRobot", "base_parameter_columns", "urdf_path", "load_pinocchio_model", "urdf_joint_names", "check_serial_revolute", "SHIPPED_URDFS", "REVOLUTE_AXES"]
 
 SHIPPED_URDFS = ("iiwa14", "two_link")
 
@@ -104,6 +104,12 @@ def _captured_stderr(sink: list):
             os.close(saved)
             tmp.seek(0)
             sink.append(tmp.read().decode(errors="replace"))
+
+
+def urdf_joint_names(path_or_xml) -> list[str]:
+    """The names of a URDF's movable joints, root to tip (the order of q in every model built
+    from it; fixed joints are not among them)."""
+    return [str(n) for n in list(load_pinocchio_model(path_or_xml).names)[1:]]
 
 
 def load_pinocchio_model(path_or_xml):
