@@ -301,3 +301,25 @@ def test_the_cli_turns_any_exception_into_one_line(tmp_path, capsys, monkeypatch
     assert err.strip() == "lgp evaluate: error: something unexpected"
     with pytest.raises(RuntimeError):
         main(["--debug", "evaluate", "m.npz", "log.csv"])
+
+
+def test_three_inputs_that_used_to_slip_through(tmp_path, capsys):
+    """A 16-row log with uneven stamps (too few points on the uniform grid a low-pass needs), a
+    constant measured torque (SMSE undefined, not 1e28) and --samples taking every row."""
+    rng = np.random.default_rng(0)
+    t = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, 16))
+    q = np.sin(t[:, None] * [1.0, 2.0])
+    write_log(tmp_path / "uneven16.csv", t, q, 3 * q)
+    with pytest.raises(LogError, match=r"uneven time stamps give \d+ points on a uniform grid"):
+        with pytest.warns(LogWarning, match="too short to filter"):
+            load_log(tmp_path / "uneven16.csv")
+    t = np.arange(200) * 1e-3
+    q = np.sin(t[:, None] * [1.0, 2.0])
+    write_log(tmp_path / "const.csv", t, q, np.full_like(q, 2.5), dq=np.cos(t[:, None] * [1.0, 2.0]) * [1.0, 2.0], ddq=np.zeros_like(q))
+    write_log(tmp_path / "n16.csv", t[:16], q[:16], 3 * q[:16], dq=np.ones((16, 2)), ddq=np.zeros((16, 2)))
+    assert main(["fit", str(tmp_path / "n16.csv"), "--model", "segp", "--samples", "16", "--out", str(tmp_path / "m.npz")]) == 0
+    assert "takes every one of the logs' 16 rows" in capsys.readouterr().err
+    assert main(["evaluate", str(tmp_path / "m.npz"), str(tmp_path / "const.csv"), "--json", str(tmp_path / "e.json")]) == 0
+    assert "is constant" in capsys.readouterr().err
+    res = json.loads((tmp_path / "e.json").read_text())
+    assert res["smse"] == [None, None] and res["smse_overall"] is None and res["rms_overall_Nm"] > 0

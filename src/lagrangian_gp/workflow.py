@@ -127,6 +127,14 @@ def _concat(logs: list[RobotLog]):
     return cat("q"), cat("dq"), cat("ddq"), cat("tau")
 
 
+def _every_row_note(D: int, T: int, kind: str) -> None:
+    """A warning when the training samples are every row of the logs (nothing set aside)."""
+    if D >= T:
+        held = " (the held-out check then uses blocks of these same rows)" if kind == "lgp" else ""
+        warnings.warn(f"--samples {D} takes every one of the logs' {T} rows for training: no row is left out{held}; "
+                      "record a longer log, or check the model on another one (lgp evaluate, --validate)", LogWarning, stacklevel=3)
+
+
 def training_indices(n_total: int, D: int) -> np.ndarray:
     """D equidistant sample indices in [0, n_total)."""
     if D < 2:
@@ -593,6 +601,7 @@ def fit_logs(
         extra["summary"] = model.summary()
         return model, extra
     idx = training_indices(len(q), samples)
+    _every_row_note(len(idx), len(q), kind)
     extra["samples"] = int(len(idx))
     report["samples"] = int(len(idx))
     if kind == "segp":
@@ -770,13 +779,22 @@ def evaluate_log(model, log: RobotLog) -> dict:
     err = mean - log.tau
     mse = np.mean(err**2, axis=0)
     var = np.var(log.tau, axis=0)
-    return {
+    # a variance at rounding level (a constant torque) leaves the SMSE undefined, not huge
+    floor = (64.0 * np.finfo(float).eps * np.maximum(np.max(np.abs(log.tau), axis=0), 1e-300)) ** 2
+    const = var <= floor
+    if np.any(const):
+        warnings.warn(f"{log.source}: the measured torque of joint(s) {(np.flatnonzero(const) + 1).tolist()} is constant "
+                      "(its variance is rounding residue): their SMSE is undefined (null); compare the RMS instead",
+                      LogWarning, stacklevel=2)
+    smse = [None if c else float(m / v) for m, v, c in zip(mse, var, const)]
+    out = {
         "rms_Nm": np.sqrt(mse).tolist(),
-        "smse": (mse / np.maximum(var, 1e-300)).tolist(),
+        "smse": smse,
         "rms_overall_Nm": float(np.sqrt(np.mean(err**2))),
-        "smse_overall": float(np.mean(err**2) / np.maximum(np.mean(var), 1e-300)),
+        "smse_overall": None if np.all(const) else float(np.mean(err[:, ~const] ** 2) / np.mean(var[~const])),
         "n_samples": int(len(log)),
     }
+    return out
 
 
 OBSERVER_FORMS = ("mo", "pd-mo")

@@ -542,7 +542,8 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
     if need_filter:
         shortest = _min_filter_samples(filter_order)
         for a, b in segs:
-            if b - a < shortest:
+            # uneven stamps are filtered on a uniform grid of the median step, which may hold fewer points
+            if b - a < shortest or (b - a > 1 and len(UniformGrid(t[a:b]).grid) < shortest):
                 keep[a:b] = False
                 dropped.append((a, b))
                 continue
@@ -569,12 +570,16 @@ def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inp
     pre["dropped_samples"] = int(np.sum(~keep))
     if dropped:
         spans = ", ".join(f"t = {t[a]:g}-{t[b - 1]:g} s ({b - a} samples)" for a, b in dropped[:5])
-        warnings.warn(f"{path}: {len(dropped)} segment(s) between gaps too short to filter were dropped: {spans}"
+        warnings.warn(f"{path}: {len(dropped)} segment(s) too short to filter were dropped: {spans}"
                       f"{' ...' if len(dropped) > 5 else ''}", LogWarning, stacklevel=2)
     idx = np.flatnonzero(keep)
     if len(idx) < MIN_SAMPLES:
+        why = ("the log is cut into short pieces by gaps" if len(segs) > 1 else
+               f"its {len(t)} uneven time stamps give {len(UniformGrid(t).grid)} points on a uniform grid of the median "
+               f"step, fewer than the {shortest} a zero-phase low-pass needs")
         raise _err(path, f"only {len(idx)} samples remain after dropping segments too short to filter "
-                         f"(need at least {MIN_SAMPLES}); the log is cut into short pieces by gaps")
+                         f"(need at least {MIN_SAMPLES}): {why}; record a longer log, or log dq and ddq so that nothing "
+                         "needs filtering")
     kept_segs = _kept_segments(segs, keep)
     pick = lambda a: None if a is None else a[idx]  # noqa: E731
     contact = raw.get("contact")
