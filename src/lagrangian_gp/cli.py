@@ -696,6 +696,52 @@ def _add_convert(sub):
     c.set_defaults(func=_convert)
 
 
+EPILOG_EXPORT = """examples:
+  lgp export pcls.npz --format urdf --urdf robot.urdf --out identified.urdf   # + identified.yaml (friction)
+  lgp export arm.npz --format urdf --urdf robot.urdf --out identified.urdf    # an L-GP: its PC-LS prior
+
+writes the URDF with every moving link's <inertial> replaced by the identified, physically
+consistent mass, centre of mass and inertia (links fixed to it lose theirs: the identified body
+includes them), which pinocchio and controllers load as any URDF, and the friction and torque
+offset per joint in a YAML file beside it.
+"""
+
+
+def _export(args) -> int:
+    from pathlib import Path
+
+    from . import workflow as W
+    from .export import export_urdf, friction_yaml, identified_parameters
+    from .records import check_output_path
+
+    if args.urdf is None:
+        from .errors import OptionError
+
+        raise OptionError("--format urdf needs the robot's URDF to write the parameters into: --urdf FILE")
+    yaml = args.friction or str(Path(args.out).with_suffix(".yaml"))
+    check_output_path(args.out, suffix=".urdf", overwrite=args.overwrite)
+    check_output_path(yaml, suffix=".yaml", overwrite=args.overwrite)
+    _, model, extra = W.load_model(args.model)
+    params = identified_parameters(model, extra)
+    res = export_urdf(params, args.urdf, args.out, overwrite=args.overwrite)
+    friction_yaml(params, [lk["joint"] for lk in res["links"]], yaml, overwrite=args.overwrite)
+    total = sum(lk["mass_kg"] for lk in res["links"])
+    print(f"[lgp] wrote {args.out} ({len(res['links'])} links, {total:.4g} kg in all; {params['method']}) and {yaml}", file=sys.stderr)
+    return 0
+
+
+def _add_export(sub):
+    e = sub.add_parser("export", help="write a model's identified parameters out (a URDF with the identified inertials)",
+                       epilog=EPILOG_EXPORT, formatter_class=argparse.RawDescriptionHelpFormatter)
+    e.add_argument("model", help="model file from lgp fit (pcls, or lgp with a URDF prior)")
+    e.add_argument("--format", required=True, choices=("urdf",), help="what to write: urdf (the inertials; friction in a YAML beside it)")
+    e.add_argument("--urdf", help="the URDF the model was fitted with (its kinematics and names are kept)")
+    e.add_argument("--out", required=True, help="the file to write (.urdf)")
+    e.add_argument("--friction", metavar="FILE.yaml", help="the friction YAML (default: --out with .yaml)")
+    e.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    e.set_defaults(func=_export)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="lgp",
@@ -703,7 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_reproduce, _add_demo, _add_fit, _add_model_commands, _add_payload, _add_detect, _add_convert):
+    for add in (_add_reproduce, _add_demo, _add_fit, _add_model_commands, _add_payload, _add_detect, _add_convert, _add_export):
         add(sub)
     return p
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from . import bounds
 from .baselines.identification import (
+    COULOMB_SHARPNESS,
     least_squares,
     physically_consistent_least_squares,
     ripple_periods,
@@ -291,6 +292,8 @@ def _prior_mean(urdf, mean, q, dq, ddq, tau, extra):
         raise OptionError(f"--mean must be one of {', '.join(MEANS)}, got {mean!r}")
     if urdf is not None:
         pc = _identify("pcls", urdf, q, dq, ddq, tau)
+        extra["prior_parameters"] = {"pi": pc.pi.tolist(), "viscous": pc.viscous.tolist(), "coulomb": pc.coulomb.tolist(),
+                                     "offset": pc.offset.tolist(), "sharpness": COULOMB_SHARPNESS}
     elif mean == "auto":
         idx = np.unique(np.linspace(0, len(q) - 1, min(len(q), MAX_ID_SAMPLES)).round().astype(int))
         pc = fit_lumped(q[idx], dq[idx], ddq[idx], tau[idx])
@@ -591,19 +594,18 @@ def fit_logs(
     if still:
         warnings.warn(f"joint(s) {still} do not move in the training logs (range of q < 1e-3 rad, |dq| < 1e-3 rad/s): "
                       "no model can learn how their torque depends on the motion; excite every joint", LogWarning, stacklevel=2)
-    report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs, "rows": rows}
+    report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs, "rows": rows,
+              "joints": _joints_report(logs, order)}
     extra = {"model": kind, "n_dof": int(n), "sources": [lg.source for lg in logs], "preprocessing": [lg.preprocessing for lg in logs],
              "cutoff_hz": float(fc), "filter_inputs": filter_inputs, "urdf": None if urdf is None else str(urdf), "fit_report": report,
              "joint_names": order}
-    report["joints"] = _joints_report(logs, order)
     if kind in ("ls", "pcls"):
         model = _identify(kind, urdf, q, dq, ddq, tau)
         extra["summary"] = model.summary()
         return model, extra
     idx = training_indices(len(q), samples)
     _every_row_note(len(idx), len(q), kind)
-    extra["samples"] = int(len(idx))
-    report["samples"] = int(len(idx))
+    extra["samples"] = report["samples"] = int(len(idx))
     if kind == "segp":
         return fit_segp(q[idx], dq[idx], ddq[idx], tau[idx]), extra
     pc, prior = _prior_mean(urdf, mean, q, dq, ddq, tau, extra)

@@ -46,9 +46,12 @@ __all__ = [
     "pseudo_inertia_expression",
     "stacked_regressor",
     "ripple_periods",
+    "COULOMB_SHARPNESS",
 ]
 
-_SHARPNESS = 100.0
+COULOMB_SHARPNESS = 100.0
+"""k [s/rad] of the identified models' smooth Coulomb friction f_c·(2/π)·atan(k q̇)."""
+_SHARPNESS = COULOMB_SHARPNESS
 
 
 def pseudo_inertia(pi_i):
