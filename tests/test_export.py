@@ -96,3 +96,36 @@ def test_an_lgp_exports_its_pcls_prior(files):
     assert p["method"] == "pc-ls prior of the L-GP"
     with pytest.raises(OptionError, match="no PC-LS prior stored"):
         identified_parameters(None, {"model": "lgp"})
+
+
+def test_base_parameters_reproduce_the_model_and_info_keys(files, tmp_path, capsys):
+    """The base parameters β = π_b + K π_d with the friction and offset predict the model's
+    torque exactly (the regressor's dependent columns are combinations of the base ones); their
+    standard errors shrink as 1/√samples; `lgp info` has the contract keys."""
+    import json
+
+    from lagrangian_gp import workflow as W
+    from lagrangian_gp.baselines.identification import base_parameter_table, stacked_regressor
+    from lagrangian_gp.robots.pinocchio_robot import base_parameter_columns
+
+    d, robot, m = files
+    rng = np.random.default_rng(1)
+    S = 400
+    q, dq, ddq = rng.uniform(-2, 2, (3, S, 7))
+    tau = m.torque_mean(q, dq, ddq) + 0.05 * rng.standard_normal((S, 7))
+    rows = base_parameter_table(m, q, dq, ddq, tau)
+    A = stacked_regressor(robot, q, dq, ddq)
+    base = base_parameter_columns(A[:, :70])
+    values = np.array([r["value"] for r in rows])
+    pred = A[:, np.concatenate([base, np.arange(70, A.shape[1])])] @ values
+    ref = m.torque_mean(q, dq, ddq).reshape(-1)
+    assert len(rows) == len(base) + 21 and np.max(np.abs(pred - ref)) <= 1e-9 * np.max(np.abs(ref))
+    se = np.array([r["std_error"] for r in rows])
+    assert np.all(np.isfinite(se)) and np.all(se > 0)
+    idx = rng.choice(S, S // 4, replace=False)
+    se4 = np.array([r["std_error"] for r in base_parameter_table(m, q[idx], dq[idx], ddq[idx], tau[idx])])
+    assert 1.4 < np.median(se4 / se) < 2.9  # ≈ 2 = √4, the samples' spread aside
+    assert main(["info", str(d / "pcls.npz"), "--json", str(tmp_path / "i.json")]) == 0
+    info = json.loads((tmp_path / "i.json").read_text())
+    assert tuple(info) == W.INFO_KEYS and info["kind"] == "pcls" and info["n_dof"] == 7
+    capsys.readouterr()

@@ -129,6 +129,8 @@ def _fit(args) -> int:
     from . import workflow as W
 
     _out_path(args.out, args.overwrite, ".npz")  # fail before the (long) fit, not after
+    if args.json:
+        _out_path(args.json, args.overwrite, ".json")
     model, extra = W.fit_logs(
         [_src(args, p) for p in args.data], args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
         filter_inputs=not args.raw_inputs, periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb,
@@ -139,6 +141,8 @@ def _fit(args) -> int:
     )
     W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
     print(W.format_fit_report(extra["fit_report"]), file=sys.stderr)
+    if args.json:
+        _write_json(args.json, _json_safe(W.model_info(model, extra, args.out)), args.overwrite)
     print(f"[lgp] fitted a {args.model} model on {', '.join(args.data)}; wrote {args.out}", file=sys.stderr)
     return 0
 
@@ -542,6 +546,7 @@ def _add_fit(sub):
     f.add_argument("--sparse", metavar="M|K,P,F,A",
                    help="lgp: then a sparse L-GP on ALL samples, with M inducing inputs per block or K,P,F,A "
                         "(kinetic, potential, friction, additive), e.g. 20 or 20,5,5,5")
+    f.add_argument("--json", metavar="FILE.json", help="also write what the model is (as lgp info --json) to this file")
     _log_options(f)
     f.add_argument("--approximation", choices=("vfe", "fitc"), default="vfe", help="sparse L-GP approximation (default vfe)")
     f.add_argument("--validate", action="append", default=[], metavar="LOG",
@@ -684,6 +689,27 @@ def _convert(args) -> int:
     return 0
 
 
+def _info(args) -> int:
+    from . import workflow as W
+
+    if args.json:
+        _out_path(args.json, args.overwrite, ".json")
+    _, model, extra = W.load_model(args.model)
+    res = _json_safe(W.model_info(model, extra, args.model))
+    print(json.dumps(res, indent=2))
+    if args.json:
+        _write_json(args.json, res, args.overwrite)
+    return 0
+
+
+def _add_info(sub):
+    i = sub.add_parser("info", help="what a model file holds: kind, joints, data, noise, checks, parameters")
+    i.add_argument("model", help="model file from lgp fit")
+    i.add_argument("--json", help="also write it to this JSON file")
+    i.add_argument("--overwrite", action="store_true", help="replace an existing JSON file")
+    i.set_defaults(func=_info)
+
+
 def _add_convert(sub):
     c = sub.add_parser("convert", help="convert a ROS bag (or any log) to a CSV or NPZ log", epilog=EPILOG_CONVERT,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -749,7 +775,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for add in (_add_reproduce, _add_demo, _add_fit, _add_model_commands, _add_payload, _add_detect, _add_convert, _add_export):
+    for add in (_add_reproduce, _add_demo, _add_fit, _add_model_commands, _add_payload, _add_detect, _add_convert, _add_export, _add_info):
         add(sub)
     return p
 

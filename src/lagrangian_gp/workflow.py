@@ -24,6 +24,8 @@ on new logs preprocesses them with the model's cut-off and input filtering. Ever
 
 from __future__ import annotations
 
+import sys
+import time
 import warnings
 
 import jax
@@ -32,6 +34,7 @@ import numpy as np
 from . import bounds
 from .baselines.identification import (
     COULOMB_SHARPNESS,
+    base_parameter_table,
     least_squares,
     physically_consistent_least_squares,
     ripple_periods,
@@ -105,6 +108,8 @@ __all__ = [
     "observe_log",
     "create_observer",
     "payload_log",
+    "model_info",
+    "INFO_KEYS",
     "create_detector",
     "detect_log",
     "training_indices",
@@ -152,11 +157,23 @@ def _robot(urdf, n):
     return robot
 
 
+def _id_samples(T: int) -> np.ndarray:
+    return np.unique(np.linspace(0, T - 1, min(T, MAX_ID_SAMPLES)).round().astype(int))
+
+
 def _identify(method, urdf, q, dq, ddq, tau):
     robot = _robot(urdf, q.shape[1])
-    idx = np.unique(np.linspace(0, len(q) - 1, min(len(q), MAX_ID_SAMPLES)).round().astype(int))
+    idx = _id_samples(len(q))
     fn = least_squares if method == "ls" else physically_consistent_least_squares
     return fn(robot, q[idx], dq[idx], ddq[idx], tau[idx])
+
+
+def identification_summary(model, q, dq, ddq, tau, joint_names=None) -> dict:
+    """An identified model's summary with its base parameters and their standard errors on the
+    identification samples (:func:`~lagrangian_gp.baselines.identification.base_parameter_table`)."""
+    idx = _id_samples(len(q))
+    return model.summary() | {"base_parameters": base_parameter_table(model, q[idx], dq[idx], ddq[idx], tau[idx],
+                                                                      joint_names=joint_names)}
 
 
 def _auto_or(name, value, check, what):
@@ -299,7 +316,7 @@ def _prior_mean(urdf, mean, q, dq, ddq, tau, extra):
         pc = fit_lumped(q[idx], dq[idx], ddq[idx], tau[idx])
     else:
         return None, None
-    extra["prior"] = pc.summary()
+    extra["prior"] = identification_summary(pc, q, dq, ddq, tau, extra.get("joint_names")) if urdf is not None else pc.summary()
     return pc, pc.to_chain()
 
 
@@ -317,6 +334,24 @@ def _positive_inertia(model, q, q_validation=None):
                       f"at {final['where']['set']} state {final['where']['index']}) and it has no prior mean to fall back to: "
                       "fit with a URDF or with the default lumped mean (--mean auto)", LogWarning, stacklevel=3)
     return model, report
+
+
+class Stages:
+    """Runs the stages of a fit, records each one's time [s] (``times``) and, with ``progress``,
+    prints it with the elapsed time to stderr."""
+
+    def __init__(self, progress: bool = False):
+        self.progress, self.times, self.t0 = bool(progress), {}, time.perf_counter()
+
+    def __call__(self, label, fn, *args, **kwargs):
+        if self.progress:
+            print(f"[lgp fit] {label} ...", file=sys.stderr, flush=True)
+        t = time.perf_counter()
+        out = fn(*args, **kwargs)
+        self.times[label] = round(time.perf_counter() - t, 3)
+        if self.progress:
+            print(f"[lgp fit] {label}: {self.times[label]:.1f} s (elapsed {time.perf_counter() - self.t0:.1f} s)", file=sys.stderr, flush=True)
+        return out
 
 
 def joint_ordered(paths, urdf=None) -> tuple[list[LogSource], list[str] | None]:
@@ -585,35 +620,35 @@ def fit_logs(
     kind, sizes, noise_tau, noise_ddq = _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard,
                                                              sparse, filter_inputs)
     paths, order = joint_ordered(paths, urdf)
+    st = Stages(progress)
     filter_inputs, rows = _input_pipeline(paths, filter_inputs, gap_factor)
-    fc, cut_info = choose_cutoff(paths, cutoff_hz, urdf=urdf, gap_factor=gap_factor)
-    logs = load_logs(paths, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
+    fc, cut_info = st("cut-off", choose_cutoff, paths, cutoff_hz, urdf=urdf, gap_factor=gap_factor)
+    logs = st("logs", load_logs, paths, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
     q, dq, ddq, tau = _concat(logs)
     n = q.shape[1]
-    still = static_joints(q, dq)
-    if still:
+    if still := static_joints(q, dq):
         warnings.warn(f"joint(s) {still} do not move in the training logs (range of q < 1e-3 rad, |dq| < 1e-3 rad/s): "
                       "no model can learn how their torque depends on the motion; excite every joint", LogWarning, stacklevel=2)
     report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs, "rows": rows,
-              "joints": _joints_report(logs, order)}
+              "joints": _joints_report(logs, order), "stages_s": st.times}
     extra = {"model": kind, "n_dof": int(n), "sources": [lg.source for lg in logs], "preprocessing": [lg.preprocessing for lg in logs],
              "cutoff_hz": float(fc), "filter_inputs": filter_inputs, "urdf": None if urdf is None else str(urdf), "fit_report": report,
              "joint_names": order}
     if kind in ("ls", "pcls"):
-        model = _identify(kind, urdf, q, dq, ddq, tau)
-        extra["summary"] = model.summary()
+        model = st(f"{kind} identification", _identify, kind, urdf, q, dq, ddq, tau)
+        extra["summary"] = identification_summary(model, q, dq, ddq, tau, order)
         return model, extra
     idx = training_indices(len(q), samples)
     _every_row_note(len(idx), len(q), kind)
     extra["samples"] = report["samples"] = int(len(idx))
     if kind == "segp":
         return fit_segp(q[idx], dq[idx], ddq[idx], tau[idx]), extra
-    pc, prior = _prior_mean(urdf, mean, q, dq, ddq, tau, extra)
+    pc, prior = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra)
     bad = [j for j in periodic_joints if not 1 <= j <= n]
     if bad:
         raise OptionError(f"--periodic-joints are 1-based joint numbers in 1..{n}, got {bad}")
     per = tuple(j - 1 for j in periodic_joints)
-    Sig_tau, Sig_ddq, report["noise"] = _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
+    Sig_tau, Sig_ddq, report["noise"] = st("noise", _fit_noise, paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
     T_train = float(sum(lg.t[b - 1] - lg.t[a] for lg in logs for a, b in lg.segments))
     report["samples_information_limit"] = int(np.ceil(2 * fc * T_train))
     if len(idx) > report["samples_information_limit"]:
@@ -627,18 +662,18 @@ def fit_logs(
     if len(idx_fit) < 2:
         raise OptionError(f"--samples {len(idx)} leaves {len(idx_fit)} samples outside the held-out blocks; use more samples")
     kw = _fit_extras((q, dq, ddq, tau), idx_fit, method, per, pc, extra)
-    model = fit(
-        q[idx_fit], dq[idx_fit], ddq[idx_fit], tau[idx_fit], prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq,
+    model = st(
+        "hyperparameters", fit, q[idx_fit], dq[idx_fit], ddq[idx_fit], tau[idx_fit], prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq,
         coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, **kw,
     )
     report["hyperparameters"] = {"method": method, "fit_samples": int(len(idx_fit)), "objective": model.info.get("objective"),
                                  "n_iter": model.info.get("n_iter")}
-    model, report["guard"], chk = _guarded(model, (q, dq, ddq, tau), idx, held, guard, prior, check_data,
-                                           validate or report.get("held_out_log"))
+    model, report["guard"], chk = st("do-no-harm check", _guarded, model, (q, dq, ddq, tau), idx, held, guard, prior, check_data,
+                                     validate or report.get("held_out_log"))
     if sizes is not None:
-        model, report["sparse"], extra["sparse"] = _guarded_sparse(model, (q, dq, ddq, tau), sizes, sparse, approximation, guard,
-                                                                   held, chk, prior, progress, check_data)
-    model, report["mass_matrix"] = _positive_inertia(model, q, None if check_data is None else check_data[0])
+        model, report["sparse"], extra["sparse"] = st("sparse L-GP", _guarded_sparse, model, (q, dq, ddq, tau), sizes, sparse,
+                                                      approximation, guard, held, chk, prior, progress, check_data)
+    model, report["mass_matrix"] = st("inertia check", _positive_inertia, model, q, None if check_data is None else check_data[0])
     return model, extra
 
 
@@ -701,6 +736,37 @@ def load_model(path):
     ``kind`` is the model's short name (:attr:`~lagrangian_gp.protocol.AbstractTorqueModel.kind`)."""
     model = load(path)
     return model.kind, model, read_record(path).extra
+
+
+INFO_KEYS = ("model_file", "kind", "n_dof", "joint_names", "sources", "urdf", "cutoff_hz", "filter_inputs", "samples", "noise",
+             "guard", "mass_matrix", "sparse", "prior", "identified", "stages_s", "version")
+"""The keys of :func:`model_info` (``lgp info``, ``lgp fit --json``): a contract, extended, never renamed."""
+
+
+def model_info(model, extra: dict, path=None) -> dict:
+    """What a fitted model is, from its file's record (``lgp info MODEL``): kind, joints, data,
+    preprocessing, noise, the do-no-harm check (held-out RMS of the prior and the model, its λ),
+    the inertia check (M̂'s smallest eigenvalue over the checked states), the sparse set-up, the
+    prior mean and, for LS/PC-LS, the identification summary. Keys: :data:`INFO_KEYS`."""
+    from ._version import __version__
+
+    rep = extra.get("fit_report") or {}
+    g, mm = rep.get("guard") or {}, rep.get("mass_matrix") or {}
+    ch, final = g.get("check") or {}, mm.get("after", mm.get("checked")) or {}
+    nz = rep.get("noise")
+    guard = None if not g else {
+        "mode": g.get("mode"), "lambda": g.get("lambda"), "verdict": g.get("verdict"), "held_out": g.get("held_out"),
+        "new_motion": g.get("new_motion"), "held_out_rms_prior_Nm": ch.get("rms_prior_Nm"),
+        "held_out_rms_model_Nm": ch.get("rms_shrunk_Nm", ch.get("rms_lgp_Nm")), "within_2sigma": ch.get("within_2sigma")}
+    inertia = None if not mm else {"min_eig_kgm2": final.get("min_eig"), "positive_definite": final.get("positive_definite"),
+                                   "states": final.get("states"), "correction_scale": mm.get("scale")}
+    info = {"model_file": None if path is None else str(path), "kind": extra.get("model", model.kind), "n_dof": int(model.n_dof),
+            "joint_names": extra.get("joint_names"), "sources": extra.get("sources", []), "urdf": extra.get("urdf"),
+            "cutoff_hz": extra.get("cutoff_hz"), "filter_inputs": extra.get("filter_inputs"), "samples": extra.get("samples"),
+            "noise": None if nz is None else {k: nz.get(k) for k in ("sigma_tau_Nm", "sigma_ddq_rad_s2", "rule")},
+            "guard": guard, "mass_matrix": inertia, "sparse": extra.get("sparse"), "prior": extra.get("prior"),
+            "identified": extra.get("summary"), "stages_s": rep.get("stages_s"), "version": __version__}
+    return {k: info[k] for k in INFO_KEYS}
 
 
 def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = None, filter_inputs: bool | None = None,

@@ -47,6 +47,8 @@ __all__ = [
     "stacked_regressor",
     "ripple_periods",
     "COULOMB_SHARPNESS",
+    "PARAMETER_NAMES",
+    "base_parameter_table",
 ]
 
 COULOMB_SHARPNESS = 100.0
@@ -402,6 +404,48 @@ def physically_consistent_least_squares(
         offset=th[p_in + 2 * n :], method="pc-ls", n_base=n_base, lmi_min_eig=lmi,
         rms_fit=float(np.sqrt(rss / len(b))), urdf=getattr(robot, "urdf", None),
     )
+
+
+PARAMETER_NAMES = ("m", "mx", "my", "mz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
+"""Pinocchio's 10 dynamic parameters of a link (mass, first moment, inertia about the joint frame)."""
+
+
+def base_parameter_table(model: IdentifiedModel, q, dq, ddq, tau, *, joint_names=None, tol: float = 1e-8) -> list[dict]:
+    r"""The identified model's **base parameters** with standard errors, on its identification data.
+
+    The regressor's inertial columns split into independent (base) columns A_b and the rest,
+    A_d ≈ A_b K (least squares); the torque depends on π only through β = π_b + K π_d. With the
+    residual variance σ̂² = ‖Aθ − τ‖²/(m − p) and A_bf = [A_b | friction, offset], Cov(β) =
+    σ̂² (A_bfᵀ A_bf)⁻¹: the standard errors of white residuals (a time series' correlated
+    residuals make them optimistic). Rows: ``{name, value, std_error, expression}``, the friction
+    and offset parameters after the base ones."""
+    q, dq, ddq, tau = _check_data(q, dq, ddq, tau)
+    A = stacked_regressor(model.robot, q, dq, ddq)
+    S, n = q.shape
+    p_in = 10 * n
+    base = base_parameter_columns(A[:, :p_in], tol)
+    dep = np.setdiff1d(np.arange(p_in), base)
+    K = np.linalg.lstsq(A[:, base], A[:, dep], rcond=None)[0] if len(dep) else np.zeros((len(base), 0))
+    theta = model.theta()
+    beta = theta[base] + K @ theta[dep]
+    Abf = A[:, np.concatenate([base, np.arange(p_in, A.shape[1])])]
+    r = A @ theta - tau.reshape(-1)
+    dof = max(Abf.shape[0] - Abf.shape[1], 1)
+    cov = float(r @ r) / dof * np.linalg.pinv(Abf.T @ Abf)
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    joints = list(joint_names) if joint_names is not None else [f"joint{j + 1}" for j in range(n)]
+    label = lambda c: f"{joints[c // 10]}.{PARAMETER_NAMES[c % 10]}"  # noqa: E731
+    rows = []
+    for i, c in enumerate(base):
+        terms = [f"{K[i, k]:+.4g}*{label(d)}" for k, d in enumerate(dep) if abs(K[i, k]) > 1e-9]
+        rows.append({"name": label(c), "value": float(beta[i]), "std_error": float(se[i]),
+                     "expression": label(c) + (" " + " ".join(terms) if terms else "")})
+    for k, kind in enumerate(("viscous", "coulomb", "offset")):
+        for j in range(n):
+            i = len(base) + k * n + j
+            rows.append({"name": f"{joints[j]}.{kind}", "value": float(theta[p_in + k * n + j]), "std_error": float(se[i]),
+                         "expression": f"{joints[j]}.{kind}"})
+    return rows
 
 
 def ripple_periods(q, residual, joints, *, min_period: float = 0.2, max_period: float = 5.0):
