@@ -242,3 +242,21 @@ def test_help_has_examples(capsys):
             main([cmd, "--help"])
         assert ei.value.code == 0
         assert "example" in capsys.readouterr().out
+
+
+def test_fit_logs_from_arrays_equals_the_file(tmp_path):
+    """The CLI's pipeline in Python: a log made from arrays of raw signals is preprocessed by
+    the fit exactly as the same samples in a file (the data-derived cut-off included)."""
+    import lagrangian_gp as lgp
+
+    t, q, dq, ddq, tau, rng = multisine_motion(6, 500.0, 3)
+    tau = tau + 0.02 * rng.standard_normal(tau.shape)
+    write_log(tmp_path / "run.csv", t, q, tau, dq=dq)
+    log = lgp.RobotLog.from_arrays(t, q, tau, dq=dq, name="run")
+    assert log.raw is not None and log.source == "run" and len(log) == len(t)
+    a, ea = lgp.fit_logs([log], "pcls", urdf=URDF)
+    b, eb = W.fit_logs([tmp_path / "run.csv"], "pcls", urdf=URDF)
+    assert ea["cutoff_hz"] == eb["cutoff_hz"] and ea["sources"] == ["run"]
+    np.testing.assert_array_equal(a.pi, b.pi)  # the same samples through the same operations
+    with pytest.raises(Exception, match="time stamps do not increase"):
+        lgp.RobotLog.from_arrays(t[::-1], q, tau)

@@ -41,6 +41,17 @@ from .posterior import SparseLagrangianGP as SparseLagrangianGP  # noqa: E402
 from .posterior import condition as condition  # noqa: E402
 from .protocol import AbstractTorqueModel as AbstractTorqueModel  # noqa: E402
 from .protocol import Gaussian as Gaussian  # noqa: E402
+from .data.logs import RobotLog as RobotLog  # noqa: E402
+
+
+def __getattr__(name):
+    """``fit_logs``, the CLI's fitting pipeline (:func:`lagrangian_gp.workflow.fit_logs`), loaded
+    on first use: the workflow imports every stage of the package."""
+    if name == "fit_logs":
+        from .workflow import fit_logs
+
+        return fit_logs
+    raise AttributeError(f"module 'lagrangian_gp' has no attribute {name!r}")
 
 
 __all__ = [
@@ -52,10 +63,12 @@ __all__ = [
     "KernelConfig",
     "LagrangianGP",
     "LagrangianPrior",
+    "RobotLog",
     "SparseLagrangianGP",
     "condition",
     "errors",
     "fit",
     "fit_sparse",
+    "fit_logs",
     "load",
 ]

@@ -96,6 +96,31 @@ class RobotLog:
     joint_names: tuple | None = None
     """The joints' names in the order of the columns (named columns, ``--joints`` or a bag), or
     ``None`` for numbered columns without names."""
+    raw: dict | None = dataclasses.field(default=None, repr=False)
+    """The raw signals of a log made from arrays (:meth:`from_arrays`): what a fit preprocesses
+    again, as it does a file."""
+
+    @classmethod
+    def from_arrays(cls, t, q, tau, dq=None, ddq=None, *, tau_ext=None, contact=None, joint_names=None, name: str = "arrays",
+                    cutoff_hz: float = 20.0, gap_factor: float = GAP_FACTOR) -> RobotLog:
+        """A log from arrays of raw signals, checked and preprocessed as a file is
+        (:func:`load_log`; missing q̇, q̈ derived at ``cutoff_hz``). ``workflow.fit_logs``
+        takes it in place of a path and preprocesses its raw signals with the fit's own rules,
+        exactly as for a file. ``name`` stands for the file in messages."""
+        arrays = {"t": t, "q": q, "tau": tau}
+        arrays |= {k: v for k, v in (("dq", dq), ("ddq", ddq), ("tau_ext", tau_ext), ("contact", contact)) if v is not None}
+        if joint_names is not None:
+            arrays["joint_names"] = [str(j) for j in joint_names]
+        try:
+            arrays = {k: (v if k == "joint_names" else np.array(v, dtype=np.float64)) for k, v in arrays.items()}
+        except (TypeError, ValueError) as exc:
+            raise LogError(f"{name}: the arrays must be numeric ({exc})") from None
+        log = load_log(LogSource(str(name), arrays=arrays), cutoff_hz=cutoff_hz, gap_factor=gap_factor)
+        return dataclasses.replace(log, raw=arrays)
+
+    def as_source(self) -> LogSource:
+        """What reads this log again: its file, or its raw arrays."""
+        return LogSource(self.source, arrays=self.raw) if self.raw is not None else LogSource(self.source)
 
     def __post_init__(self):
         if not self.segments:
@@ -305,6 +330,8 @@ class LogSource:
     topic: str | None = None
     joints: tuple | None = None
     joint_order: tuple | None = None
+    arrays: dict | None = dataclasses.field(default=None, compare=False, repr=False)
+    """Raw signals in memory (:meth:`RobotLog.from_arrays`) instead of a file; ``path`` names them."""
 
     def __str__(self) -> str:
         return str(self.path)
@@ -317,8 +344,13 @@ class LogSource:
 
 
 def as_source(path) -> LogSource:
-    """``path`` as a :class:`LogSource` (unchanged when it is one)."""
-    return path if isinstance(path, LogSource) else LogSource(str(path))
+    """``path`` as a :class:`LogSource` (unchanged when it is one; a :class:`RobotLog` made from
+    arrays gives its raw arrays)."""
+    if isinstance(path, LogSource):
+        return path
+    if isinstance(path, RobotLog):
+        return path.as_source()
+    return LogSource(str(path))
 
 
 def read_log(path) -> dict:
@@ -332,10 +364,13 @@ def read_log(path) -> dict:
     """
     src = as_source(path)
     path = Path(src.path)
-    bag = is_bag(path)
+    bag = src.arrays is None and is_bag(path)
     if src.topic is not None and not bag:
         raise OptionError(f"{path}: --topic is for ROS bags (.bag, .db3, .mcap or a bag folder); this is a {path.suffix or 'folder'} log")
-    if bag:
+    if src.arrays is not None:
+        raw, row = {k: (list(v) if k == "joint_names" else np.array(v, dtype=np.float64)) for k, v in src.arrays.items()}, (
+            lambda i: f"sample {i}")  # noqa: E731
+    elif bag:
         raw, row = read_bag(path, src.topic), lambda i: f"message {i + 1}"  # noqa: E731
         raw["source_info"] = {k: raw.pop(k) for k in ("topic", "t0_s", "time_source")}
     elif path.is_dir():
