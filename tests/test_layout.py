@@ -12,7 +12,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "lagrangian_gp"
 PKG = "lagrangian_gp"
-LAZY_ALLOWED = {f"{PKG}.cli", f"{PKG}.__main__"}  # the CLI imports lazily for its start-up time
+# the CLI imports lazily for its start-up time; the package's top level loads `fit_logs` (the whole
+# workflow, +0.6 s) on first use for the same reason
+LAZY_ALLOWED = {f"{PKG}.cli", f"{PKG}.__main__", PKG}
 
 
 def _module_name(path: Path) -> str:

@@ -260,3 +260,49 @@ def test_fit_logs_from_arrays_equals_the_file(tmp_path):
     np.testing.assert_array_equal(a.pi, b.pi)  # the same samples through the same operations
     with pytest.raises(Exception, match="time stamps do not increase"):
         lgp.RobotLog.from_arrays(t[::-1], q, tau)
+
+
+def test_the_commands_of_your_robot_md_run(tmp_path, capsys):
+    """docs/your-robot.md's six commands, as printed there, on a small two-link log (the L-GP fit
+    with fewer samples and iterations to stay small); each must succeed and write its files."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "your-robot.md").read_text()
+    block = text.split("## Six commands", 1)[1].split("```bash", 1)[1].split("```", 1)[0]
+    commands = [shlex.split(line) for line in block.strip().splitlines() if line.startswith("lgp ")]
+    assert len(commands) == 6
+    for name, T, seed in (("train.csv", 8, 0), ("val.csv", 4, 1)):
+        t, q, dq, ddq, tau, rng = multisine_motion(T, 500.0, seed)
+        write_log(tmp_path / name, t, q, tau + 0.02 * rng.standard_normal(tau.shape), dq=dq)
+    # a payload needs a spatial arm: the bare iiwa (its URDF parameters as the model) and a log with a 1.2 kg tool
+    from lagrangian_gp.baselines import IdentifiedModel
+    from lagrangian_gp.data import FourierTrajectory
+    from lagrangian_gp.payload import payload_parameters, payload_regressor
+    from lagrangian_gp.robots import PinocchioRobot, urdf_path
+
+    iiwa = PinocchioRobot.from_urdf(urdf_path("iiwa14"))
+    bare = IdentifiedModel(robot=iiwa, pi=iiwa.dynamic_parameters(), viscous=np.zeros(7), coulomb=np.zeros(7), offset=np.zeros(7),
+                           method="pc-ls", n_base=43, lmi_min_eig=np.ones(7), rms_fit=0.0, urdf=iiwa.urdf)
+    bare.save(tmp_path / "bare.npz", extra={"model": "pcls", "n_dof": 7, "cutoff_hz": 20.0})
+    rng = np.random.default_rng(11)
+    traj = FourierTrajectory(rng.uniform(-0.5, 0.5, 7), 1.5 * rng.standard_normal((7, 3)), 1.5 * rng.standard_normal((7, 3)), 3.0)
+    t = np.arange(1500) * 1e-3
+    q, dq, ddq = traj.evaluate(t)
+    tau = bare.torque_mean(q, dq, ddq) + payload_regressor(iiwa, "iiwa_link_ee", q, dq, ddq) @ payload_parameters(
+        1.2, (0.01, 0.0, 0.06), (0.0022, 0.0022, 0.0016))
+    write_log(tmp_path / "tool.csv", t, q, tau, dq=dq, ddq=ddq)
+    spatial = {"robot.urdf": urdf_path("iiwa14"), "tool0": "iiwa_link_ee", "arm.npz": str(tmp_path / "bare.npz")}
+    subst = {"robot.urdf": str(URDF), "tool0": "link_tip"}
+    for argv in commands:
+        sub = spatial if argv[1] == "payload" else subst
+        argv = [sub.get(a, a) for a in argv[1:]]
+        argv = [a if not re.fullmatch(r"[\w.]+\.(csv|npz|json|png)", a) else str(tmp_path / a) for a in argv]
+        if argv[:1] == ["fit"] and "lgp" in argv:
+            argv += ["--samples", "24", "--max-iter", "3"]
+        assert main(argv) == 0, (argv, capsys.readouterr().err[-800:])
+    for f in ("pcls.npz", "arm.npz", "fit.json", "eval.json", "eval.png", "r.csv", "r.png", "events.csv", "detect.json",
+              "detect.png", "payload.json"):
+        assert (tmp_path / f).exists(), f
+    capsys.readouterr()

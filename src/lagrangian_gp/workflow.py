@@ -32,6 +32,7 @@ import jax
 import numpy as np
 
 from . import bounds
+from ._version import __version__
 from .baselines.identification import (
     COULOMB_SHARPNESS,
     base_parameter_table,
@@ -748,8 +749,6 @@ def model_info(model, extra: dict, path=None) -> dict:
     preprocessing, noise, the do-no-harm check (held-out RMS of the prior and the model, its λ),
     the inertia check (M̂'s smallest eigenvalue over the checked states), the sparse set-up, the
     prior mean and, for LS/PC-LS, the identification summary. Keys: :data:`INFO_KEYS`."""
-    from ._version import __version__
-
     rep = extra.get("fit_report") or {}
     g, mm = rep.get("guard") or {}, rep.get("mass_matrix") or {}
     ch, final = g.get("check") or {}, mm.get("after", mm.get("checked")) or {}
