@@ -204,3 +204,39 @@ def test_gap_log_runs_per_segment_as_cut_by_hand(rate_logs):
     with pytest.raises(OptionError, match="gap factor"):
         gap_segments(log.t, 1.0)
     assert GAP_FACTOR == 5.0
+
+
+def test_online_recalibration_follows_drift_not_contacts():
+    """Noise that grows by half after calibration: the static level alarms far above its rate,
+    the recalibrating one returns to it (6/min) once its kept windows are the new motion's; a
+    contact (far above the level) leaves the level where it was. Streaming equals the run."""
+    arm, t, q, dq, tau = _free(180_000, 0)
+    n1 = 60_000
+    grow = np.clip((np.arange(len(t)) - n1) / 60_000, 0, 1)[:, None]
+    tau = tau + grow * 0.22 * np.random.default_rng(5).standard_normal(tau.shape)
+    obs = MomentumObserver(arm)
+    cut = slice(0, n1)
+    last = {}
+    for rec in (False, True):
+        det = ContactDetector(obs, RateThreshold(6.0, 1.0, noise=0.04, recalibrate=rec)).calibrate(t[cut], q[cut], dq[cut], tau[cut])
+        assert det.threshold.adapts is rec
+        out = det.run(t[n1:], q[n1:], dq[n1:], tau[n1:])
+        ev = contact_events(t[n1:], out.contact, out.link, out.r, merge_s=1.0)
+        last[rec] = int(np.sum(ev.start_s > t[n1] + 60.0))  # the last minute, the drift complete
+    hi = stats.poisson.ppf(HIGH, 6.0)
+    assert last[True] <= hi < last[False], last
+    # a 3 s contact at 10x the threshold on the steady part does not move the level
+    det = ContactDetector(obs, RateThreshold(6.0, 1.0, noise=0.04, recalibrate=True)).calibrate(t[cut], q[cut], dq[cut], tau[cut])
+    tc = tau[:n1].copy()
+    base = float(np.asarray(det.threshold.joint_scale)[0] * det.threshold.level)
+    tc[20_000:23_000, 0] -= 10.0 * base * float(det.threshold.spread(np.asarray(obs.gain.K))[0])
+    out = det.run(t[:n1], q[:n1], dq[:n1], tc)
+    th = np.asarray(out.threshold)[:, 0]
+    assert abs(th[-1] / th[0] - 1.0) < 0.25 and np.any(np.asarray(out.contact)[20_000:23_000])
+    st = det.init(t[0], q[0], dq[0])
+    step = jax.jit(lambda s, *a: det.step(s, *a))
+    for i in range(1, 2500):
+        st, o = step(st, t[i], q[i], dq[i], tc[i])
+    np.testing.assert_allclose(np.asarray(o.threshold), np.asarray(out.threshold)[2499], rtol=1e-12)
+    with pytest.raises(OptionError, match="contact_factor"):
+        RateThreshold(1.0, recalibrate=True, contact_factor=1.0)

@@ -310,7 +310,7 @@ def _detect(args) -> int:
     events, out, metrics = W.detect_log(
         model, log, threshold=args.threshold, levels=args.levels, kappa=args.kappa, floor=args.floor, noise=args.noise,
         delta=args.delta, calibration=cal, margin=args.margin, debounce=args.debounce, release=args.release,
-        false_alarm_rate=args.false_alarm_rate, window_s=args.window, rate_method=args.rate_method,
+        false_alarm_rate=args.false_alarm_rate, window_s=args.window, rate_method=args.rate_method, recalibrate=args.recalibrate,
         calibrate_first_s=args.calibrate_first,
         acceleration=args.acceleration, grace_s=args.grace, reference_level=args.reference_level,
         observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3, K_D=args.kd,
@@ -621,6 +621,9 @@ def _add_detect(sub):
     de.add_argument("--rate-method", choices=("conformal", "evt"), default="conformal",
                     help="rate: split-conformal quantile of the window maxima (default) or a Gumbel fit to them (rates "
                          "beyond what the calibration data can measure, up to 10x)")
+    de.add_argument("--recalibrate", action="store_true",
+                    help="rate: follow slow drift online: every window of the log (except those far above the level: "
+                         "contacts) replaces the oldest calibration window, and the level is recomputed")
     de.add_argument("--calibrate-first", type=_POS_FLOAT, metavar="S",
                     help="the log's first S seconds are contact-free motion to calibrate on; only the rest is scored")
     de.add_argument("--levels", type=_float_list, help="fixed thresholds per joint [Nm], e.g. 5,5,4,3,2,2,1")

@@ -1020,14 +1020,14 @@ def create_detector(model, *, threshold: str | None = None, levels=None, kappa: 
                     delta: float = 0.01, calibration: RobotLog | None = None, margin: float = 1.2, debounce: int = 1,
                     release: float = 1.0, sample_time: float = 1e-3, acceleration: str = "measured",
                     false_alarm_rate: float = 1.0, window_s: float = 1.0, rate_method: str = "conformal",
-                    **observer_options):
+                    recalibrate: bool = False, **observer_options):
     """The contact detector the CLI's options name (``lagrangian_gp.detection``), on the observer of
     :func:`create_observer` (``observer_options``). ``threshold``:
 
     * ``"rate"`` (the default unless ``levels`` are given): :class:`RateThreshold` calibrated on
       the contact-free ``calibration`` log to ``false_alarm_rate`` alarms per minute
-      (``window_s``, ``rate_method``); without calibration data an OptionError says how to
-      give it;
+      (``window_s``, ``rate_method``; ``recalibrate``: its level follows slow drift online,
+      :class:`RateThreshold`); without calibration data an OptionError says how to give it;
     * ``"fixed"``: :class:`FixedThreshold` with ``levels`` [Nm] (vendor-style limits, the default
       when given), or calibrated on ``calibration`` with ``margin``;
     * ``"bound"``: :class:`BoundThreshold` (``delta``), certified, needs no calibration;
@@ -1062,7 +1062,7 @@ def create_detector(model, *, threshold: str | None = None, levels=None, kappa: 
         unit = ContactDetector(obs, FixedThreshold(1.0), **kw).calibrate(*cal_args, margin=margin, segments=cal_segments)
         return ContactDetector(obs, FixedThreshold(np.asarray(unit.scale)), **kw)
     if threshold == "rate":
-        thr = RateThreshold(false_alarm_rate, window_s, rate_method, noise=noise)
+        thr = RateThreshold(false_alarm_rate, window_s, rate_method, noise=noise, recalibrate=recalibrate)
     elif threshold == "adaptive":
         thr = AdaptiveThreshold(kappa, floor, noise=noise)
     else:

@@ -147,12 +147,14 @@ class ContactDetector(eqx.Module):
             if self._shares_sigma:
                 K = obs.gain.matrix_from_covariance(Sigma)
         obs_state, out = obs.step(state.observer, t, q, dq, tau_m, ddq=ddq, gain=K, terms=terms)
-        tstate, theta = self.threshold.value(state.threshold, Sigma if self.threshold.needs_covariance else None, out.gain)
-        theta = theta * self.scale
+        tstate, theta0 = self.threshold.value(state.threshold, Sigma if self.threshold.needs_covariance else None, out.gain)
+        theta = theta0 * self.scale
         count, active, link = decision_step(state.count, state.active, state.link, out.r, theta, self.debounce, self.release)
+        tstate = self.threshold.update(tstate, out.r, theta0, active, out.valid)
         new = DetectorState(obs_state, tstate, count, active, link)
         v = out.valid
-        new = DetectorState(obs_state, *(jnp.where(v, a, b) for a, b in zip(new[1:], state[1:])))
+        new = DetectorState(obs_state, *(jax.tree_util.tree_map(lambda x, y: jnp.where(v, x, y), a, b)
+                                         for a, b in zip(new[1:], state[1:])))
         ratio = jnp.max(jnp.abs(out.r) / theta)
         return new, DetectorOutput(out.r, theta, new.active, new.link, ratio, v)
 
@@ -236,6 +238,11 @@ class ContactDetector(eqx.Module):
             ddq_est = np.asarray(jnp.linalg.solve(M, (jnp.asarray(arrs["tau_m"] + r_prev) - n_hat)[..., None])[..., 0])
             Sigma = np.asarray(model.torque(arrs["q"], arrs["dq"], ddq_est).cov)
         S = jnp.asarray(Sigma) if self.threshold.needs_covariance else None
+        if self.threshold.adapts:  # the threshold learns from the decided samples: one scan with the decision
+            theta, contact, link = _adaptive_scan(self.threshold, jnp.asarray(r), jnp.asarray(out.gain), jnp.asarray(out.valid),
+                                                  self.scale, self.debounce, self.release)
+            ratio = jnp.max(jnp.abs(jnp.asarray(r)) / theta, axis=1)
+            return DetectorOutput(out.r, theta, contact, link, ratio, out.valid)
         if error_bound is None:
             theta = _log_thresholds(self.threshold, S, jnp.asarray(out.gain))
         else:
@@ -287,6 +294,32 @@ class ContactDetector(eqx.Module):
             return eqx.tree_at(lambda d: d.threshold, self, thr)
         c = np.maximum(margin * (1.0 + 1e-9) * np.max([window_min(r, self.debounce).max(axis=0) for r in ratios], axis=0), 1e-12)
         return eqx.tree_at(lambda d: d.scale, self, self.scale * jnp.asarray(c))
+
+
+@eqx.filter_jit
+def _adaptive_scan(threshold, r, K, valid, scale, debounce, release):
+    """θ, contact and link of a log for a threshold that learns as it runs: the detector's
+    :meth:`~ContactDetector.step` (threshold value, decision, threshold update) over the samples
+    after the first, from the initial states."""
+    n = r.shape[1]
+    ts0 = threshold.init_state()
+    theta_first = threshold.value(ts0, None, K[0])[1] * scale
+
+    def body(carry, x):
+        ts, count, active, link = carry
+        rk, Kk, vk = x
+        ts_v, th0 = threshold.value(ts, None, Kk)
+        th = th0 * scale
+        new = decision_step(count, active, link, rk, th, debounce, release)
+        new = tuple(jnp.where(vk, a, b) for a, b in zip(new, (count, active, link)))
+        ts_n = threshold.update(ts_v, rk, th0, new[1], vk)
+        ts_n = jax.tree_util.tree_map(lambda a, b: jnp.where(vk, a, b), ts_n, ts)
+        return (ts_n, *new), (th, new[1], new[2])
+
+    st0 = (ts0, jnp.zeros(n, jnp.int32), jnp.array(False), jnp.array(0, jnp.int32))
+    _, (th, c, lk) = jax.lax.scan(body, st0, (r[1:], K[1:], valid[1:]))
+    return (jnp.concatenate([theta_first[None], th]), jnp.concatenate([jnp.zeros(1, bool), c]),
+            jnp.concatenate([jnp.zeros(1, jnp.int32), lk]))
 
 
 @eqx.filter_jit

@@ -21,6 +21,14 @@ that every joint trips alike). Reduced over the joints and the debounce as the d
 * ``method="evt"``: a Gumbel distribution fitted to the window maxima (block maxima of a
   light-tailed score), λ its (1 − p) quantile: rates beyond the data's conformal reach, down to
   a tenth of it, on at least :data:`MIN_EVT_WINDOWS` windows.
+
+``recalibrate=True`` follows slow drift online: the threshold keeps the last n window maxima
+(those of its calibration to begin with); every window of the running log replaces the oldest,
+and the level becomes the same order statistic of the kept maxima (the conformal level on the
+most recent motion; for ``evt`` the highest order statistic the kept maxima hold). A window
+whose maximum exceeds ``contact_factor`` times the level is taken for a contact and left out, so
+contacts do not raise the level; false alarms (just above the level) are kept, or the level
+could only fall.
 """
 
 from __future__ import annotations
@@ -40,7 +48,10 @@ from .checks import check_debounce, per_joint
 from .decision import window_min
 from .thresholds import AbstractThreshold
 
-__all__ = ["RateThreshold", "RateCalibration", "RATE_METHODS", "MIN_EVT_WINDOWS", "EVT_REACH", "required_windows",
+MAX_KEPT_WINDOWS = 3600
+"""The most window maxima an online-recalibrating threshold keeps (an hour of 1 s windows)."""
+
+__all__ = ["MAX_KEPT_WINDOWS", "RateThreshold", "RateCalibration", "RATE_METHODS", "MIN_EVT_WINDOWS", "EVT_REACH", "required_windows",
            "window_maxima", "conformal_level", "gumbel_level", "check_rate"]
 
 RATE_METHODS = ("conformal", "evt")
@@ -160,9 +171,23 @@ class RateThreshold(AbstractThreshold):
     joint_scale: jax.Array | None
     filter: ResidualFilter | None
     calibration: RateCalibration | None = eqx.field(static=True)
+    recalibrate: bool = eqx.field(static=True)
+    kept: jax.Array | None
+    """Online recalibration: the window maxima kept (the calibration's last ones to begin with)."""
+    order: int = eqx.field(static=True)
+    """Online recalibration: the level is the ``order``-th smallest kept maximum (1-based)."""
+    window: int = eqx.field(static=True)
+    """Samples per window (the sample time's)."""
+    debounce: int = eqx.field(static=True)
+    contact_factor: float = eqx.field(static=True)
+    """Online recalibration: a window whose maximum exceeds this many levels is a contact, not kept."""
 
     def __init__(self, rate_per_min=1.0, window_s=1.0, method="conformal", noise=None, *, level=None, joint_scale=None,
-                 filter=None, calibration=None):  # noqa: A002
+                 filter=None, calibration=None, recalibrate: bool = False, kept=None, order: int = 0, window: int = 0,
+                 debounce: int = 1, contact_factor: float = 2.0):  # noqa: A002
+        if not (math.isfinite(float(contact_factor)) and float(contact_factor) > 1.0):
+            raise OptionError(f"contact_factor must be a number > 1 (a window above that many levels is a contact), got {contact_factor!r}.")
+        self.contact_factor = float(contact_factor)
         self.rate_per_min, self.window_s, _ = check_rate(rate_per_min, window_s)
         if method not in RATE_METHODS:
             raise OptionError(f"the rate method must be one of {RATE_METHODS}, got {method!r}.")
@@ -173,6 +198,7 @@ class RateThreshold(AbstractThreshold):
                 raise OptionError(f"RateThreshold noise must be a positive variance [Nm²] (a number or one per joint), got {noise!r:.60}.")
         self.noise = noise
         self.level, self.joint_scale, self.filter, self.calibration = level, joint_scale, filter, calibration
+        self.recalibrate, self.kept, self.order, self.window, self.debounce = bool(recalibrate), kept, int(order), int(window), int(debounce)
 
     @property
     def calibrated(self) -> bool:
@@ -189,21 +215,57 @@ class RateThreshold(AbstractThreshold):
             noise = np.ones(n)
         scale = None if self.joint_scale is None else jnp.asarray(per_joint("joint_scale", self.joint_scale, n, positive=True))
         return RateThreshold(self.rate_per_min, self.window_s, self.method, jnp.asarray(noise), level=self.level,
-                             joint_scale=scale, filter=ResidualFilter.of(observer, sample_time), calibration=self.calibration)
+                             joint_scale=scale, filter=ResidualFilter.of(observer, sample_time), calibration=self.calibration,
+                             recalibrate=self.recalibrate, kept=self.kept, order=self.order,
+                             window=max(int(round(self.window_s / float(sample_time))), 1), debounce=self.debounce,
+                             contact_factor=self.contact_factor)
 
     @property
     def needs_covariance(self) -> bool:
         return False
 
     def init_state(self):
-        return jnp.zeros(())
+        if not (self.recalibrate and self.kept is not None):
+            return jnp.zeros(())
+        n = self.noise.shape[0]
+        # (kept maxima, next slot, window max, samples in the window, level, the last `debounce` ratios)
+        return (self.kept, jnp.array(0, jnp.int32), jnp.zeros(()), jnp.array(0, jnp.int32),
+                jnp.asarray(self.level, dtype=jnp.float64), jnp.zeros((self.debounce, n)))
+
+    @property
+    def adapts(self) -> bool:
+        return bool(self.recalibrate and self.kept is not None)
+
+    def update(self, tstate, r, theta, active, valid):
+        """Online recalibration (``recalibrate``): the window's maximum score, and at the window's
+        end (unless it looks like a contact) the kept maxima and the level."""
+        if not self.adapts:
+            return tstate
+        kept, slot, wmax, wn, level, recent = tstate
+        ratio = jnp.abs(r) / (theta / level)  # |r_j| / (c_j σ_j)
+        recent = jnp.where(valid, jnp.concatenate([recent[1:], ratio[None]]), recent)
+        score = jnp.max(jnp.min(recent, axis=0))
+        wmax = jnp.where(valid, jnp.maximum(wmax, score), wmax)
+        wn = wn + valid.astype(jnp.int32)
+        end = wn >= self.window
+
+        def close(args):
+            kept, slot, level = args
+            keep = wmax <= self.contact_factor * level
+            kept = jnp.where(keep, kept.at[slot].set(wmax), kept)
+            slot = jnp.where(keep, (slot + 1) % kept.shape[0], slot)
+            return kept, slot, jnp.where(keep, jnp.sort(kept)[self.order - 1], level)
+
+        kept, slot, level = jax.lax.cond(end, close, lambda a: a, (kept, slot, level))
+        zero = jnp.zeros_like(wmax)
+        return (kept, slot, jnp.where(end, zero, wmax), jnp.where(end, 0, wn), level, recent)
 
     def spread(self, K):
         """σ_j(K) (n,): the residual's stationary standard deviation under the torque noise."""
         return jnp.sqrt(self.filter.h2_squared(K) * self.noise)
 
     def value(self, tstate, Sigma, K):
-        level = 1.0 if self.level is None else self.level
+        level = (1.0 if self.level is None else self.level) if not self.adapts else tstate[4]
         scale = 1.0 if self.joint_scale is None else self.joint_scale
         return tstate, level * scale * self.spread(K)
 
@@ -212,6 +274,7 @@ class RateThreshold(AbstractThreshold):
 
     def describe(self):
         d = {"kind": "rate", "false_alarm_rate_per_min": self.rate_per_min, "window_s": self.window_s, "method": self.method,
+             "recalibrate": self.recalibrate, "contact_factor": self.contact_factor if self.recalibrate else None,
              "level": self.level, "noise": None if self.noise is None else np.asarray(self.noise, dtype=float).reshape(-1).tolist(),
              "joint_scale": None if self.joint_scale is None else np.asarray(self.joint_scale, dtype=float).tolist()}
         if self.calibration is not None:
@@ -249,7 +312,15 @@ class RateThreshold(AbstractThreshold):
             level, loc, sc = gumbel_level(maxima, p)
             gumbel = (loc, sc)
         level = max(level, 1e-300)
+        kept = order = None
+        if self.recalibrate:  # online: the last maxima, and the conformal order statistic of that many
+            kept = maxima[-MAX_KEPT_WINDOWS:]
+            order = math.ceil((len(kept) + 1) * (1.0 - p) - 1e-9)
+            if order > len(kept):  # the evt reach: as high as the kept maxima allow
+                order = len(kept)
+            level = float(np.sort(kept)[order - 1]) if self.method == "conformal" else level
         cal = RateCalibration(self.method, int(len(maxima)), int(need), float(minutes), float(level), len(held),
                               float(np.count_nonzero(maxima > level) / minutes) if minutes > 0 else float("nan"), gumbel)
         return RateThreshold(R, w, self.method, self.noise, level=float(level), joint_scale=jnp.asarray(c), filter=self.filter,
-                             calibration=cal)
+                             calibration=cal, recalibrate=self.recalibrate, kept=None if kept is None else jnp.asarray(kept),
+                             order=order or 0, window=self.window or win, debounce=debounce, contact_factor=self.contact_factor)

@@ -77,6 +77,17 @@ class AbstractThreshold(eqx.Module):
     def log_values(self, Sigma, K):
         """θ (T, n) of a whole log, equal to :func:`scan_log_values`."""
 
+    @property
+    @abc.abstractmethod
+    def adapts(self) -> bool:
+        """Whether the threshold learns from the residual as it runs (:meth:`update`): then a
+        log is decided in one scan with it, not from :meth:`log_values`."""
+
+    @abc.abstractmethod
+    def update(self, tstate, r, theta, active, valid):
+        """The threshold's state after a decided sample (traceable): the residual r, its own θ
+        (before the detector's scales), whether a contact is signalled, whether the sample was valid."""
+
 
 class FixedThreshold(AbstractThreshold):
     """Constant per-joint thresholds θ_j [Nm] (a number for every joint, or (n,)): the classical
@@ -102,6 +113,13 @@ class FixedThreshold(AbstractThreshold):
 
     def log_values(self, Sigma, K):
         return jnp.broadcast_to(self.per_joint, K.shape[:2])
+
+    @property
+    def adapts(self) -> bool:
+        return False
+
+    def update(self, tstate, r, theta, active, valid):
+        return tstate
 
     def describe(self):
         return {"kind": "fixed", "per_joint_Nm": np.asarray(self.per_joint, dtype=float).reshape(-1).tolist()}
@@ -187,6 +205,13 @@ class AdaptiveThreshold(AbstractThreshold):
         if Sigma is None:
             return jax.vmap(lambda k: self.value(0.0, None, k)[1])(K)
         return jax.vmap(lambda S, k: self.value(0.0, S, k)[1])(Sigma, K)
+
+    @property
+    def adapts(self) -> bool:
+        return False
+
+    def update(self, tstate, r, theta, active, valid):
+        return tstate
 
     def describe(self):
         d = {"kind": "adaptive"}
@@ -376,6 +401,13 @@ class BoundThreshold(AbstractThreshold):
         _, rest = jax.lax.scan(body, s0, d[1:])
         v = jnp.concatenate([(self.gamma * s0 + self.c_in * d[0])[None], rest])
         return v[:, None] + jnp.broadcast_to(self.floor, K.shape[1:2])[None, :]
+
+    @property
+    def adapts(self) -> bool:
+        return False
+
+    def update(self, tstate, r, theta, active, valid):
+        return tstate
 
     def describe(self):
         d = {"kind": "bound", "delta": self.delta, "n_points": self.n_points, "lemma": 1 if self.constants is None else 2}
