@@ -211,3 +211,42 @@ def test_result_or_here_falls_back_to_this_process():
     failed.set_exception(ValueError("a bug in the work itself"))
     with pytest.raises(ValueError):  # not hidden by a rerun
         result_or_here(failed, lambda: "here")
+
+
+def test_drive_effects_satisfy_their_identity_and_dissipate():
+    """With the drive effects on, the simulator's identity gains the step's friction coefficients
+    (warm-up scale, load-dependent Coulomb on |τ_m|) and the Dahl pre-sliding torque; the load
+    friction dissipates, the pre-sliding part stores at most ½ k_z z_max² per joint, the logged
+    torque lags by the stated delay, and with the effects off nothing changes."""
+    from lagrangian_gp.data import FourierTrajectory
+
+    fx = IiwaEffects.with_drive_effects(thermal_time_s=2.0)
+    sim = SimulatedIiwa(fx)
+    rng = np.random.default_rng(4)
+    traj = FourierTrajectory(rng.uniform(-0.4, 0.4, 7), 0.6 * rng.standard_normal((7, 3)), 0.6 * rng.standard_normal((7, 3)), 2.0)
+    t = np.arange(3000) * 1e-3
+    ref = traj.evaluate(t)
+    log = sim.simulate(t, *ref, seed=1)
+    k = np.arange(0, len(t), 13)
+    q, dq, ddq, dqn = (log[x][k] for x in ("q_true", "dq_true", "ddq_true", "dq_next_true"))
+    s = log["friction_scale"][k][:, None]
+    from lagrangian_gp.studies.iiwa_sim import _monotone_friction_slope
+
+    mono = _monotone_friction_slope(dqn, fx, s * np.asarray(fx.viscous), log["coulomb_effective"][k])[0]
+    rhs = sim.true_rigid_body().torque(q, dq, ddq) + mono + _stribeck_excess(dq, fx) + ripple_torque(q, dq, fx) + log["presliding"][k]
+    np.testing.assert_allclose(log["tau_motor"][k] + log["tau_ext"][k], rhs, atol=1e-6)
+    # the warm-up: friction falls by the stated fraction with the stated time constant
+    np.testing.assert_allclose(log["friction_scale"][[0, -1]], [1.0, 1 - 0.25 * (1 - np.exp(-t[-1] / 2.0))], rtol=1e-12)
+    # the load friction's power is dissipated: (f_c,eff − s f_c)·tanh(q̇/ε)·q̇ ≥ 0
+    extra = (log["coulomb_effective"] - log["friction_scale"][:, None] * np.asarray(fx.coulomb)) * np.tanh(log["dq_next_true"] / fx.sign_smoothing)
+    assert np.all(extra * log["dq_next_true"] >= -1e-12) and np.all(log["coulomb_effective"] >= log["friction_scale"][:, None] * np.asarray(fx.coulomb))
+    # pre-sliding: bounded by its saturation torque; the work done on it never below −½ k z_max²
+    F = log["presliding"]
+    assert np.all(np.abs(F) <= np.asarray(fx.presliding_torque) * (1 + 1e-12))
+    work = np.cumsum(F[:-1] * np.diff(log["q_true"], axis=0), axis=0)  # F_k acts over the step q_k → q_k+1
+    storage = 0.5 * np.asarray(fx.presliding_torque) * np.asarray(fx.presliding_limit)
+    assert np.all(work.min(axis=0) >= -storage - 1e-9)
+    # the delay: the logged torque is the motor torque 2 samples earlier (noise and offset aside)
+    lag = log["tau"] - np.asarray(fx.sensor_offset)
+    assert np.std(lag[10:] - log["tau_motor"][8:-2]) < np.std(lag[10:] - log["tau_motor"][10:])
+    assert not IiwaEffects().has_drive_effects and fx.has_drive_effects

@@ -43,9 +43,9 @@ from ..data import design_excitation
 from ..fitting import fit
 from ..observers import theory as th
 from .common import progress
-from .iiwa_sim import SimulatedIiwa
+from .iiwa_sim import IiwaEffects, SimulatedIiwa
 
-__all__ = ["IiwaConfig", "iiwa_study", "run_fig9", "run_fig10", "run_table2"]
+__all__ = ["IiwaConfig", "iiwa_study", "errors_table", "MODELS", "run_fig9", "run_fig10", "run_table2"]
 
 MODELS = ("vendor", "ls", "pcls", "segp", "lgp")
 LABELS = {"vendor": "vendor (CAD)", "ls": "LS", "pcls": "PC-LS (LMI)", "segp": "SE-GP", "lgp": "L-GP"}
@@ -64,6 +64,8 @@ class IiwaConfig:
     delta: float = 1e-10
     d: float = 1e-15
     rate_hz: float = 1000.0
+    drive_effects: bool = False
+    """Simulate the drive effects no kernel models (:meth:`~lagrangian_gp.studies.iiwa_sim.IiwaEffects.with_drive_effects`)."""
 
     def sized(self) -> IiwaConfig:
         if not self.small:
@@ -105,7 +107,7 @@ def iiwa_study(cfg: IiwaConfig) -> IiwaStudy:
     """Run the whole identification study once (cached per configuration)."""
     cfg = cfg.sized()
     t0 = time.perf_counter()
-    sim = SimulatedIiwa()
+    sim = SimulatedIiwa(IiwaEffects.with_drive_effects() if cfg.drive_effects else None)
     vendor = sim.vendor()
     lim = dict(position_limit=sim.position_limit, velocity_limit=sim.velocity_limit, effort_limit=sim.effort_limit)
     exc, exc_info = design_excitation(vendor, period=20.0, seed=cfg.seed, **lim)
@@ -219,7 +221,9 @@ def _model_bounds(cfg: IiwaConfig) -> dict:
     return out
 
 
-def _errors_table(st) -> dict:
+def errors_table(st) -> dict:
+    """Torque RMS (against the logged torque) and model-error RMS (against the true one) of every
+    model on the training and validation segments, per joint and overall."""
     metrics = {}
     for m in MODELS:
         d = {}
@@ -241,7 +245,7 @@ def run_fig9(small: bool = False, seed: int = 0):
 
     cfg = IiwaConfig(seed=seed, small=small)
     st = iiwa_study(cfg)
-    metrics = _errors_table(st)
+    metrics = errors_table(st)
     bd = _model_bounds(cfg)
     for m in ("lgp", "segp"):
         for seg in ("train", "val"):

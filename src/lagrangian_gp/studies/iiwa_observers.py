@@ -72,7 +72,7 @@ def _gripper_jobs(st):
     t = np.arange(int(round(c.excitation_s * c.rate_hz))) / c.rate_hz
     tv = np.arange(int(round(c.validation_s * c.rate_hz))) / c.rate_hz
     jobs = [((t, *st.excitation.evaluate(t)), {"seed": c.seed + 2}), ((tv, *st.validation.evaluate(tv)), {"seed": c.seed + 3})]
-    return SimulatedIiwa(payload=GRIPPER), jobs
+    return SimulatedIiwa(st.sim.effects, payload=GRIPPER), jobs
 
 
 def prefetch_gripper_runs(cfg: IiwaConfig) -> None:

@@ -103,6 +103,30 @@ class IiwaEffects:
     sensor_noise_std: float = 0.2  # σ of the torque sensor [Nm]
     sensor_offset: tuple = (0.3, -0.4, 0.2, 0.25, -0.1, 0.05, 0.05)  # [Nm]
     encoder_resolution: float = 2 * np.pi / 2**20  # [rad]
+    # drive effects no kernel of the package models (all off by default; :meth:`with_drive_effects`)
+    load_friction: tuple = (0.0,) * 7  # μ_j: Coulomb friction grows by μ_j |τ_m,j| [Nm/Nm]
+    presliding_limit: tuple = (0.0,) * 7  # z_max,j of the Dahl pre-sliding state [rad] (0: none)
+    presliding_torque: tuple = (0.0,) * 7  # k_z,j z_max,j, the pre-sliding torque at saturation [Nm]
+    thermal_drift: float = 0.0  # fraction by which viscous and Coulomb friction fall as the joints warm
+    thermal_time_s: float = 600.0  # τ_T of the warm-up [s]
+    thermal_start_s: float = 0.0  # how long the joints have run before the log starts [s]
+    torque_delay_s: float = 0.0  # the logged torque lags the logged position by this [s]
+
+    @classmethod
+    def with_drive_effects(cls, **overrides) -> IiwaEffects:
+        """The documented drive effects switched on (harmonic-drive-like magnitudes): load-dependent
+        Coulomb friction (μ = 0.03, larger on the wrist), Dahl pre-sliding hysteresis (0.2 mrad,
+        40 % of the Coulomb level), a 25 % friction drop over a 10 min warm-up starting cold, and a
+        2 ms torque-to-position delay."""
+        fc = np.asarray(cls.coulomb)
+        base = dict(load_friction=(0.03, 0.03, 0.03, 0.03, 0.05, 0.05, 0.05), presliding_limit=(2e-4,) * 7,
+                    presliding_torque=tuple(0.4 * fc), thermal_drift=0.25, thermal_time_s=600.0, thermal_start_s=0.0,
+                    torque_delay_s=0.002)
+        return cls(**(base | overrides))
+
+    @property
+    def has_drive_effects(self) -> bool:
+        return bool(any(self.load_friction) or any(self.presliding_limit) or self.thermal_drift or self.torque_delay_s)
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
@@ -124,19 +148,23 @@ def friction_torque(dq, fx: IiwaEffects, xp=np):
     return dv * dq + fc * xp.tanh(dq / fx.sign_smoothing) + _stribeck_excess(dq, fx, xp)
 
 
-def _monotone_friction_slope(v, fx: IiwaEffects):
-    """Viscous + Coulomb part (monotone in q̇): value and slope."""
-    dv, fc = fx.arrays["viscous"], fx.arrays["coulomb"]
+def _monotone_friction_slope(v, fx: IiwaEffects, dv=None, fc=None):
+    """Viscous + Coulomb part (monotone in q̇): value and slope; ``dv``, ``fc`` the coefficients
+    of this step when they differ from ``fx``'s (drive effects)."""
+    dv = fx.arrays["viscous"] if dv is None else dv
+    fc = fx.arrays["coulomb"] if fc is None else fc
     th = np.tanh(v / fx.sign_smoothing)
     return dv * v + fc * th, dv + fc * (1 - th**2) / fx.sign_smoothing
 
 
-def _monotone_friction(v, fx: IiwaEffects):
+def _monotone_friction(v, fx: IiwaEffects, dv=None, fc=None):
     """Viscous + Coulomb part (monotone in q̇): value, slope and its potential Ψ (Ψ' = value)."""
-    dv, fc, eps = fx.arrays["viscous"], fx.arrays["coulomb"], fx.sign_smoothing
+    dv = fx.arrays["viscous"] if dv is None else dv
+    fc = fx.arrays["coulomb"] if fc is None else fc
+    eps = fx.sign_smoothing
     x = np.abs(v / eps)
     logcosh = x + np.log1p(np.exp(-2 * x)) - np.log(2.0)
-    return (*_monotone_friction_slope(v, fx), 0.5 * dv * v**2 + fc * eps * logcosh)
+    return (*_monotone_friction_slope(v, fx, dv, fc), 0.5 * dv * v**2 + fc * eps * logcosh)
 
 
 def _stribeck_excess(v, fx: IiwaEffects, xp=np):
@@ -145,7 +173,7 @@ def _stribeck_excess(v, fx: IiwaEffects, xp=np):
     return (fs - fc) * xp.exp(-((v / fx.stribeck_velocity) ** 2)) * xp.tanh(v / fx.sign_smoothing)
 
 
-def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50):
+def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50, dv=None, fc=None):
     r"""Solve M a + f_m(q̇ + Ts a) = rhs for a, f_m the monotone (viscous + Coulomb) friction.
 
     It is the stationarity condition of the strictly convex
@@ -155,11 +183,11 @@ def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50):
     """
 
     def phi(a):
-        return 0.5 * a @ M @ a + np.sum(_monotone_friction(dq + Ts * a, fx)[2]) / Ts - rhs @ a
+        return 0.5 * a @ M @ a + np.sum(_monotone_friction(dq + Ts * a, fx, dv, fc)[2]) / Ts - rhs @ a
 
     scale = tol * (1.0 + np.abs(rhs).max())
     a = a0.copy()
-    f, slope = _monotone_friction_slope(dq + Ts * a, fx)
+    f, slope = _monotone_friction_slope(dq + Ts * a, fx, dv, fc)
     g = M @ a + f - rhs
     for _ in range(max_iter):
         gn = np.abs(g).max()
@@ -167,7 +195,7 @@ def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50):
             return a
         step = np.linalg.solve(M + Ts * np.diag(slope), g)
         cand = a - step
-        f, slope = _monotone_friction_slope(dq + Ts * cand, fx)
+        f, slope = _monotone_friction_slope(dq + Ts * cand, fx, dv, fc)
         g_c = M @ cand + f - rhs
         if np.abs(g_c).max() < gn:
             a, g = cand, g_c
@@ -179,7 +207,7 @@ def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50):
             if phi(cand) <= f0 - 1e-4 * lam * (g @ step):
                 break
         a = cand
-        f, slope = _monotone_friction_slope(dq + Ts * a, fx)
+        f, slope = _monotone_friction_slope(dq + Ts * a, fx, dv, fc)
         g = M @ a + f - rhs
     if np.abs(g).max() < 1e3 * scale:
         return a
@@ -329,7 +357,10 @@ class SimulatedIiwa:
         Returns:
             dict of arrays: measured ``t, q, dq, ddq, tau`` (the logged signals) and the
             simulator's own ``q_true, dq_true, ddq_true, dq_next_true, tau_motor`` (applied motor
-            torque), ``tau_ext``, plus ``saturation`` (max |τ_m|/effort limit).
+            torque), ``tau_ext``, plus ``saturation`` (max |τ_m|/effort limit). With drive
+            effects (:meth:`IiwaEffects.with_drive_effects`), also ``friction_scale``,
+            ``coulomb_effective`` and ``presliding`` (:class:`_DriveState`), and the logged
+            ``tau`` lags by ``torque_delay_s``.
         """
         pin, m, d, mv, dv = self._pin, self.model, self.data, self.vendor_model, self.vendor_data
         t = np.asarray(t, dtype=np.float64)
@@ -348,6 +379,7 @@ class SimulatedIiwa:
         Q, DQ, DDQ, DQN, TAU = (np.empty((T, 7)) for _ in range(5))
         feed_forward = self.vendor_friction(dq_ref)  # it depends on the reference only
         lower = np.tril_indices(7, -1)
+        drive = _DriveState(fx, T, Ts) if fx.has_drive_effects else None
         t0 = time.perf_counter()
         for k in range(T):
             a_cmd = ddq_ref[k] + self.kp * (q_ref[k] - q) + self.kd * (dq_ref[k] - dq)
@@ -356,12 +388,18 @@ class SimulatedIiwa:
             M[lower] = M.T[lower]  # crba fills the upper triangle
             h = pin.nonLinearEffects(m, d, q, dq)
             rhs = tau + ext[k] - h - ripple_torque(q, dq, fx) - _stribeck_excess(dq, fx)
-            a = _implicit_acceleration(M, dq, rhs, Ts, fx, a_prev)
+            if drive is None:
+                a = _implicit_acceleration(M, dq, rhs, Ts, fx, a_prev)
+            else:
+                dv_k, fc_k, hyst = drive.before(k, t[k] - t[0], tau)
+                a = _implicit_acceleration(M, dq, rhs - hyst, Ts, fx, a_prev, dv=dv_k, fc=fc_k)
             a_prev = a
             Q[k], DQ[k], DDQ[k], TAU[k] = q, dq, a, tau
             dq = dq + Ts * a
             q = q + Ts * dq
             DQN[k] = dq
+            if drive is not None:
+                drive.after(Ts * dq)
             if not np.all(np.isfinite(q)):
                 raise FloatingPointError(f"simulation diverged at t = {t[k]:.3f} s")
             if progress and k and k % 10000 == 0:
@@ -369,9 +407,12 @@ class SimulatedIiwa:
         rng = np.random.default_rng(seed)
         res = fx.encoder_resolution
         q_meas = np.round(Q / res) * res
-        tau_meas = TAU + np.asarray(fx.sensor_offset) + fx.sensor_noise_std * rng.standard_normal((T, 7))
+        lag = int(round(fx.torque_delay_s / Ts))
+        logged = TAU if lag == 0 else np.concatenate([np.repeat(TAU[:1], lag, axis=0), TAU[:-lag]])  # τ lags q by `lag` samples
+        tau_meas = logged + np.asarray(fx.sensor_offset) + fx.sensor_noise_std * rng.standard_normal((T, 7))
         dq_f, ddq_f = differentiate(t, q_meas, cutoff_hz=cutoff_hz)
-        return {
+        extra = {} if drive is None else drive.record()
+        return extra | {
             "t": t,
             "q": q_meas,
             "dq": dq_f,
@@ -385,6 +426,41 @@ class SimulatedIiwa:
             "tau_ext": ext,
             "saturation": float(np.max(np.abs(TAU) / self.effort_limit)),
         }
+
+
+class _DriveState:
+    """The simulator's drive effects along one run (:class:`IiwaEffects`): the friction
+    coefficients of each step (thermal warm-up, load-dependent Coulomb on the step's motor
+    torque) and the Dahl pre-sliding state z with its torque k_z z, z advanced exactly for the
+    step's Δq: z ← s z_max + (z − s z_max) e^{−|Δq|/z_max}, s = sign Δq (bounded by z_max)."""
+
+    def __init__(self, fx: IiwaEffects, T: int, Ts: float):
+        a = fx.arrays
+        self.fx, self.a = fx, a
+        self.zmax = np.asarray(a["presliding_limit"], dtype=np.float64)
+        on = self.zmax > 0
+        self.kz = np.where(on, np.asarray(a["presliding_torque"]) / np.where(on, self.zmax, 1.0), 0.0)
+        self.z = np.zeros(7)
+        self.scale, self.coulomb, self.hyst = np.ones(T), np.empty((T, 7)), np.zeros((T, 7))
+
+    def before(self, k, t_run, tau):
+        fx, a = self.fx, self.a
+        s = 1.0 - fx.thermal_drift * (1.0 - np.exp(-(fx.thermal_start_s + t_run) / fx.thermal_time_s))
+        fc = s * a["coulomb"] + np.asarray(a["load_friction"]) * np.abs(tau)
+        self.scale[k], self.coulomb[k], self.hyst[k] = s, fc, self.kz * self.z
+        return s * a["viscous"], fc, self.hyst[k]
+
+    def after(self, dq_step):
+        on = self.zmax > 0
+        sgn = np.sign(dq_step)
+        zm = np.where(on, self.zmax, 1.0)
+        self.z = np.where(on, sgn * zm + (self.z - sgn * zm) * np.exp(-np.abs(dq_step) / zm), 0.0)
+
+    def record(self) -> dict:
+        """Per sample: ``friction_scale`` (T,), the Coulomb level ``coulomb_effective`` and the
+        pre-sliding torque ``presliding`` (T, 7) of each step (what the identity of
+        :meth:`SimulatedIiwa.simulate` adds with drive effects)."""
+        return {"friction_scale": self.scale, "coulomb_effective": self.coulomb, "presliding": self.hyst}
 
 
 # ----------------------------------------------------------------------------- several runs

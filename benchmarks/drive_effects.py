@@ -1,0 +1,45 @@
+# SPDX-License-Identifier: MIT
+"""The simulated iiwa with and without the drive effects no kernel models (load-dependent
+Coulomb friction, Dahl pre-sliding hysteresis, a friction warm-up, a 2 ms torque delay;
+``IiwaEffects.with_drive_effects``): the identification study's models (LS, PC-LS, the L-GP with
+the paper's settings, the SE-GP) fitted on the 20 s excitation and evaluated on the other 30 s
+validation motion, torque RMS against the logged torque, per model and joint.
+
+Writes ``OUT`` (default benchmarks/results/drive_effects.json). Usage: python benchmarks/drive_effects.py
+[--small] (about 4 min on 2 cores at full size).
+"""
+
+from __future__ import annotations
+
+import time
+
+from _common import parser, write_json
+
+
+def main():
+    ap = parser(__doc__, "benchmarks/results/drive_effects.json")
+    ap.add_argument("--small", action="store_true", help="the reduced study (6 s logs, D = 24)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    import lagrangian_gp
+
+    lagrangian_gp.configure()
+    from lagrangian_gp.studies.iiwa_identification import MODELS, IiwaConfig, errors_table, iiwa_study
+
+    out = {"setup": {"small": args.small, "seed": args.seed, "train": "20 s excitation", "validation": "30 s other motion",
+                     "metric": "torque RMS against the logged torque [Nm]"}}
+    for effects in (False, True):
+        t0 = time.perf_counter()
+        st = iiwa_study.__wrapped__(IiwaConfig(seed=args.seed, small=args.small, drive_effects=effects))
+        table = errors_table(st)
+        key = "with_drive_effects" if effects else "without"
+        out[key] = {m: {k: table[m][k] for k in ("torque_rms_train_Nm", "torque_rms_val_Nm", "torque_rms_joints_val_Nm")} for m in MODELS}
+        out[key]["ratio_lgp_vs_pcls_val_1"] = table["lgp"]["torque_rms_val_Nm"] / table["pcls"]["torque_rms_val_Nm"]
+        out[key]["study_s"] = round(time.perf_counter() - t0, 1)
+        print(f"{key}: " + ", ".join(f"{m} {table[m]['torque_rms_val_Nm']:.3f}" for m in MODELS)
+              + f" Nm on the validation motion; L-GP / PC-LS {out[key]['ratio_lgp_vs_pcls_val_1']:.3f}", flush=True)
+    write_json(out, args.out)
+
+
+if __name__ == "__main__":
+    main()
