@@ -11,7 +11,15 @@ with pinocchio, plus the effects a rigid-body model misses (values in :class:`Ii
   amplitude that grows with speed,
   :math:`\tau_{r,j} = a_j(1 + c_j|\dot q_j|)\sin(N_j q_j + \varphi_j)`;
 * a joint-torque sensor with white noise and a constant offset per joint, and encoders with a
-  finite resolution (positions are quantised).
+  finite resolution (positions are quantised);
+* optionally (:meth:`IiwaEffects.with_drive_effects`; off by default) **drive effects that no
+  kernel of the package models**: Coulomb friction growing with the transmitted torque,
+  f_c,j + μ_j|τ_m,j|; Dahl pre-sliding hysteresis with an internal state per joint,
+  τ_h = k_z z, ż = q̇(1 − sign(q̇) z/z_max) (bounded by z_max, dissipative up to its stored
+  ½k_z z_max²); a warm-up that lowers viscous and Coulomb friction by a fraction with a time
+  constant; and a delay between the logged torque and position. They are documented as a
+  development ground: the identification and observer studies run with them through
+  ``IiwaConfig(drive_effects=True)``.
 
 The dynamics are :math:`M(q)\ddot q + C(q,\dot q)\dot q + g(q) + \tau_f(\dot q) + \tau_r(q,\dot q)
 = \tau_m + \tau_{ext}`.
@@ -34,7 +42,9 @@ exact identity is
 
 with the monotone viscous + Coulomb part f_m implicit (a damped Newton solve that always
 converges) and the Stribeck excess f_S = τ_f − f_m explicit (its negative slope would make the
-implicit equation ill-posed); the tests check this identity. Logged signals are what the real robot gives: quantised positions, the
+implicit equation ill-posed); the tests check this identity (with the drive effects, f_m takes
+each step's coefficients, the warm-up scale and the load-dependent Coulomb level on that step's
+τ_m, and the pre-sliding torque k_z z_k joins f_S). Logged signals are what the real robot gives: quantised positions, the
 measured torque (noise + offset), and velocities/accelerations computed from the positions by
 zero-phase filtering and differentiation (:func:`lagrangian_gp.data.differentiate`), never taken
 from the simulator.
