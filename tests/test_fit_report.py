@@ -160,8 +160,8 @@ def test_bad_option_values_are_one_line_usage_errors(logs, capsys, option, value
 def test_cutoff_above_nyquist_is_a_one_line_error(logs, capsys, tmp_path):
     assert main(["fit", str(logs / "train.csv"), "--model", "pcls", "--urdf", URDF, "--cutoff-hz", "150",
                  "--out", str(tmp_path / "m.npz")]) != 0
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Nyquist" in err and "Traceback" not in err
+    lines = [x for x in capsys.readouterr().err.strip().splitlines() if not x.startswith("[lgp fit]")]  # stage progress aside
+    assert len(lines) == 1 and "Nyquist" in lines[0] and lines[0].startswith("lgp fit: error:")
 
 
 @pytest.mark.parametrize("kw,words", [

@@ -67,8 +67,9 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
         P = np.loadtxt(csv, delimiter=",", skiprows=1)
         mean, std = W.predict_log(model, log)
         np.testing.assert_allclose(P[:, 1:3], mean, rtol=1e-8, atol=1e-8)
+        err_cols = ["tau_err_std1", "tau_err_std2"] if extra.get("error_model") else []  # a fitted model's error model
         if model.has_covariance:
-            assert header == ["t", "tau_hat1", "tau_hat2", "tau_std1", "tau_std2", "tau_pred_std1", "tau_pred_std2"]
+            assert header == ["t", "tau_hat1", "tau_hat2", "tau_std1", "tau_std2", "tau_pred_std1", "tau_pred_std2", *err_cols]
             np.testing.assert_allclose(P[:, 3:5], std, rtol=1e-8, atol=1e-8)
             # the predictive standard deviation: the posterior's plus the noise, as predictive_torque gives it
             pred = model.predictive_torque(log.q, log.dq, log.ddq)
@@ -76,7 +77,9 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
             np.testing.assert_allclose(P[:, 5:7], want, rtol=1e-8, atol=1e-8)
             assert np.all(P[:, 5:7] > P[:, 3:5])
         else:
-            assert header == ["t", "tau_hat1", "tau_hat2"]
+            assert header == ["t", "tau_hat1", "tau_hat2", *err_cols]
+        if err_cols:  # the error model's σ(x), as error_model_of(extra) gives it
+            np.testing.assert_allclose(P[:, -2:], W.error_model_of(extra).std(log.dq, log.ddq, mean), rtol=1e-8)
     capsys.readouterr()
     # observe: against tau_ext, the adaptive L-GP PD-MO and a static classical MO on PC-LS
     for kind, extra in (("lgp", ["--observer", "pd-mo", "--gain", "adaptive"]), ("pcls", ["--observer", "mo"])):

@@ -153,11 +153,11 @@ def _predict(args) -> int:
     _out_path(args.out, args.overwrite, ".csv")
     kind, model, extra = W.load_model(args.model)
     log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz, gap_factor=args.gap_factor)
-    pred = W.predict_columns(model, log)
+    pred = W.predict_columns(model, log, W.error_model_of(extra))
     n = log.n_dof
     names = ["t"] + [f"tau_hat{j + 1}" for j in range(n)]
     cols = [log.t, pred["mean"]]
-    for key, col in (("std", "tau_std"), ("pred_std", "tau_pred_std")):
+    for key, col in (("std", "tau_std"), ("pred_std", "tau_pred_std"), ("err_std", "tau_err_std")):
         if pred[key] is not None:
             names += [f"{col}{j + 1}" for j in range(n)]
             cols.append(pred[key])
@@ -176,15 +176,16 @@ def _evaluate(args) -> int:
         _out_path(args.plot, args.overwrite, ".png")
     kind, model, extra = W.load_model(args.model)
     log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz, gap_factor=args.gap_factor)
-    res = {"model": kind, "model_file": args.model, "data": args.data, **W.evaluate_log(model, log)}
+    em = W.error_model_of(extra)
+    res = _json_safe({"model": kind, "model_file": args.model, "data": args.data, **W.evaluate_log(model, log, em)})
     print(json.dumps(res, indent=2))
     if args.json:
         _write_json(args.json, res, args.overwrite)
     if args.plot:
         from .plots import plot_evaluation
 
-        pred = W.predict_columns(model, log)
-        plot_evaluation(log, pred["mean"], pred["pred_std"], args.plot)
+        pred = W.predict_columns(model, log, em)
+        plot_evaluation(log, pred["mean"], pred["err_std"] if pred["err_std"] is not None else pred["pred_std"], args.plot)
         print(f"[lgp] wrote {args.plot}", file=sys.stderr)
     return 0
 

@@ -67,6 +67,7 @@ from .detection import (
     reference_events,
     score_events,
 )
+from .error_model import ErrorModel, coverage_report, fit_error_model
 from .errors import DataError, NumericalError, OptionError
 from .fitting import fit, fit_sparse
 from .io import load
@@ -111,6 +112,7 @@ __all__ = [
     "payload_log",
     "model_info",
     "INFO_KEYS",
+    "error_model_of",
     "create_detector",
     "detect_log",
     "training_indices",
@@ -524,24 +526,49 @@ def _held_out_words(validate, check_data) -> str:
             "training samples")
 
 
+def _periodic(periodic_joints, n: int) -> tuple:
+    """The 0-based joints of ``--periodic-joints`` (1-based), checked."""
+    bad = [j for j in periodic_joints if not 1 <= j <= n]
+    if bad:
+        raise OptionError(f"--periodic-joints are 1-based joint numbers in 1..{n}, got {bad}")
+    return tuple(j - 1 for j in periodic_joints)
+
+
+def _training_error_model(model, q, dq, ddq, tau) -> dict:
+    """A parametric model's error model (:mod:`lagrangian_gp.error_model`) from its residuals on
+    the identification samples (its few parameters barely fit the noise)."""
+    idx = _id_samples(len(q))
+    mu = np.asarray(model.torque_mean(q[idx], dq[idx], ddq[idx]))
+    return fit_error_model(tau[idx] - mu, dq[idx], ddq[idx], mu, source="identification samples").to_dict()
+
+
+def _held_out_error_model(model, lam, q, dq, ddq, tau) -> dict:
+    """The L-GP's error model from the residuals, on the held-out samples, of the model fitted
+    without them with the guard's scale λ (samples it was not fitted on)."""
+    mu = np.asarray(model.shrink(lam).torque_mean(q, dq, ddq))
+    return fit_error_model(tau - mu, dq, ddq, mu, source="held-out samples of the do-no-harm check").to_dict()
+
+
 def _guarded(model, data, idx, held, guard, prior, check_data=None, validate=()):
     """The do-no-harm guard: the model fitted outside the held-out blocks ``held`` checked against
     its prior on (at most GUARD_CHECK_SAMPLES of) them, re-conditioned on all training samples
     ``idx`` and its correction scaled by the guard's λ; with ``check_data`` (other logs), the model
     fitted on every training sample is checked on them instead. ``(model, report, checked samples)``."""
     q, dq, ddq, tau = data if check_data is None else check_data
-    lam, check, chk = 1.0, None, None
+    lam, check, chk, em = 1.0, None, None, None
     if guard != "off":
         sel = np.flatnonzero(held) if check_data is None else np.arange(len(q))
         chk = sel[np.unique(np.linspace(0, len(sel) - 1, min(len(sel), GUARD_CHECK_SAMPLES)).round().astype(int))]
         check = held_out_check(model, prior, q[chk], dq[chk], ddq[chk], tau[chk])
         lam = guard_scale(check, guard)
+        em = _held_out_error_model(model, lam, q[chk], dq[chk], ddq[chk], tau[chk])
         if check_data is None:
             model = model.with_data(*(a[idx] for a in data))
         model = model.shrink(lam)
     where = _held_out_words(validate, check_data)
     report = {"mode": guard, "lambda": lam, "check": check, "verdict": _verdict(lam, check, guard),
-              "held_out": None if guard == "off" else where, "new_motion": check_data is not None or isinstance(validate, str)}
+              "held_out": None if guard == "off" else where, "new_motion": check_data is not None or isinstance(validate, str),
+              "error_model": em if guard != "off" else None}
     return model, report, chk
 
 
@@ -638,6 +665,7 @@ def fit_logs(
     if kind in ("ls", "pcls"):
         model = st(f"{kind} identification", _identify, kind, urdf, q, dq, ddq, tau)
         extra["summary"] = identification_summary(model, q, dq, ddq, tau, order)
+        extra["error_model"] = report["error_model"] = _training_error_model(model, q, dq, ddq, tau)
         return model, extra
     idx = training_indices(len(q), samples)
     _every_row_note(len(idx), len(q), kind)
@@ -645,10 +673,7 @@ def fit_logs(
     if kind == "segp":
         return fit_segp(q[idx], dq[idx], ddq[idx], tau[idx]), extra
     pc, prior = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra)
-    bad = [j for j in periodic_joints if not 1 <= j <= n]
-    if bad:
-        raise OptionError(f"--periodic-joints are 1-based joint numbers in 1..{n}, got {bad}")
-    per = tuple(j - 1 for j in periodic_joints)
+    per = _periodic(periodic_joints, n)
     Sig_tau, Sig_ddq, report["noise"] = st("noise", _fit_noise, paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
     T_train = float(sum(lg.t[b - 1] - lg.t[a] for lg in logs for a, b in lg.segments))
     report["samples_information_limit"] = int(np.ceil(2 * fc * T_train))
@@ -671,6 +696,7 @@ def fit_logs(
                                  "n_iter": model.info.get("n_iter")}
     model, report["guard"], chk = st("do-no-harm check", _guarded, model, (q, dq, ddq, tau), idx, held, guard, prior, check_data,
                                      validate or report.get("held_out_log"))
+    extra["error_model"] = report["error_model"] = report["guard"].pop("error_model", None)
     if sizes is not None:
         model, report["sparse"], extra["sparse"] = st("sparse L-GP", _guarded_sparse, model, (q, dq, ddq, tau), sizes, sparse,
                                                       approximation, guard, held, chk, prior, progress, check_data)
@@ -740,7 +766,7 @@ def load_model(path):
 
 
 INFO_KEYS = ("model_file", "kind", "n_dof", "joint_names", "sources", "urdf", "cutoff_hz", "filter_inputs", "samples", "noise",
-             "guard", "mass_matrix", "sparse", "prior", "identified", "stages_s", "version")
+             "guard", "mass_matrix", "sparse", "prior", "identified", "stages_s", "version", "error_model")
 """The keys of :func:`model_info` (``lgp info``, ``lgp fit --json``): a contract, extended, never renamed."""
 
 
@@ -764,7 +790,8 @@ def model_info(model, extra: dict, path=None) -> dict:
             "cutoff_hz": extra.get("cutoff_hz"), "filter_inputs": extra.get("filter_inputs"), "samples": extra.get("samples"),
             "noise": None if nz is None else {k: nz.get(k) for k in ("sigma_tau_Nm", "sigma_ddq_rad_s2", "rule")},
             "guard": guard, "mass_matrix": inertia, "sparse": extra.get("sparse"), "prior": extra.get("prior"),
-            "identified": extra.get("summary"), "stages_s": rep.get("stages_s"), "version": __version__}
+            "identified": extra.get("summary"), "stages_s": rep.get("stages_s"), "version": __version__,
+            "error_model": extra.get("error_model")}
     return {k: info[k] for k in INFO_KEYS}
 
 
@@ -816,17 +843,26 @@ def predict_log(model, log: RobotLog):
     return mean, _finite("the predicted standard deviation", np.sqrt(np.maximum(np.diagonal(np.asarray(g.cov), axis1=1, axis2=2), 0.0)), log)
 
 
-def predict_columns(model, log: RobotLog) -> dict:
+def error_model_of(extra: dict) -> ErrorModel | None:
+    """The error model a model file stores (``lgp fit`` fits one), or ``None``."""
+    d = extra.get("error_model")
+    return None if not d else ErrorModel.from_dict(d)
+
+
+def predict_columns(model, log: RobotLog, error_model: ErrorModel | None = None) -> dict:
     """The columns of ``lgp predict``: ``mean`` (T, n) and, for a model with a covariance,
     ``std`` (the posterior standard deviation of the latent torque, :meth:`torque`) and
     ``pred_std`` (the predictive one of a measured torque, noise included:
-    ``predictive_torque``), else ``None`` for both."""
+    ``predictive_torque``), else ``None`` for both; with an ``error_model`` (any model;
+    :mod:`lagrangian_gp.error_model`), ``err_std``: its σ(x), the standard deviation of the
+    model's error learned on samples it was not fitted on (else ``None``)."""
     mean, std = predict_log(model, log)
     pred = None
+    err = None if error_model is None else _finite("the error model's standard deviation", error_model.std(log.dq, log.ddq, mean), log)
     if std is not None and hasattr(model, "observation_noise"):
         noise = np.diagonal(np.asarray(model.observation_noise(log.q, log.dq, log.ddq)), axis1=1, axis2=2)
         pred = _finite("the predictive standard deviation", np.sqrt(np.maximum(std**2 + noise, 0.0)), log)
-    return {"mean": mean, "std": std, "pred_std": pred}
+    return {"mean": mean, "std": std, "pred_std": pred, "err_std": err}
 
 
 def _finite(what, a, log):
@@ -839,9 +875,11 @@ def _finite(what, a, log):
     return a
 
 
-def evaluate_log(model, log: RobotLog) -> dict:
+def evaluate_log(model, log: RobotLog, error_model: ErrorModel | None = None) -> dict:
     """RMS and SMSE (MSE / variance of the measured torque) per joint and overall, from the
-    posterior-mean torque alone (``model.torque_mean``: no covariance is computed)."""
+    posterior-mean torque alone (``model.torque_mean``: no covariance is computed); with an
+    ``error_model``, ``calibration``: how its σ(x) tracks the error (±2σ coverage overall, per
+    joint and per tercile of σ, Spearman of σ with |error|; :func:`~lagrangian_gp.error_model.coverage_report`)."""
     mean = _finite("the predicted torque", np.asarray(model.torque_mean(log.q, log.dq, log.ddq)), log)
     err = mean - log.tau
     mse = np.mean(err**2, axis=0)
@@ -861,6 +899,8 @@ def evaluate_log(model, log: RobotLog) -> dict:
         "smse_overall": None if np.all(const) else float(np.mean(err[:, ~const] ** 2) / np.mean(var[~const])),
         "n_samples": int(len(log)),
     }
+    if error_model is not None:
+        out["calibration"] = coverage_report(err, error_model.std(log.dq, log.ddq, mean))
     return out
 
 

@@ -221,7 +221,17 @@ def _implicit_acceleration(M, dq, rhs, Ts, fx, a0, tol=1e-9, max_iter=50, dv=Non
         g = M @ a + f - rhs
     if np.abs(g).max() < 1e3 * scale:
         return a
-    raise FloatingPointError(f"implicit friction step did not converge (residual {np.abs(g).max():.3g} Nm)")
+    # a stalled damped Newton run (a very steep smoothed Coulomb law): minimise the same strictly
+    # convex Φ by a quasi-Newton method from the best point so far
+    from scipy.optimize import minimize
+
+    def grad(a):
+        return M @ a + _monotone_friction_slope(dq + Ts * a, fx, dv, fc)[0] - rhs
+
+    res = minimize(phi, a, jac=grad, method="L-BFGS-B", options={"maxiter": 2000, "gtol": scale, "ftol": 0.0})
+    if np.abs(grad(res.x)).max() < 1e3 * scale:
+        return res.x
+    raise FloatingPointError(f"implicit friction step did not converge (residual {np.abs(grad(res.x)).max():.3g} Nm)")
 
 
 def ripple_torque(q, dq, fx: IiwaEffects, xp=np):
