@@ -3,7 +3,9 @@
 Coulomb friction, Dahl pre-sliding hysteresis, a friction warm-up, a 2 ms torque delay;
 ``IiwaEffects.with_drive_effects``): the identification study's models (LS, PC-LS, the L-GP with
 the paper's settings, the SE-GP) fitted on the 20 s excitation and evaluated on the other 30 s
-validation motion, torque RMS against the logged torque, per model and joint.
+validation motion, torque RMS against the logged torque, per model and joint; and the error
+model (``lagrangian_gp.error_model``) of PC-LS and of the L-GP with its ±2σ coverage of the
+validation motion, per tercile of σ, and its Spearman correlation with the error.
 
 Writes ``OUT`` (default benchmarks/results/drive_effects.json). Usage: python benchmarks/drive_effects.py
 [--small] (about 4 min on 2 cores at full size).
@@ -14,6 +16,24 @@ from __future__ import annotations
 import time
 
 from _common import parser, write_json
+
+
+def _error_models(st) -> dict:
+    """The error model of PC-LS (on its identification samples) and of the L-GP (on the training
+    samples between its fit samples, which it was not conditioned on), and how each covers the
+    validation motion (``coverage_report``)."""
+    import numpy as np
+
+    from lagrangian_gp.error_model import coverage_report, fit_error_model
+
+    tr, out = st.logs["train"], {}
+    for name, model, idx in (("pcls", st.pcls, st.id_idx), ("lgp", st.lgp, st.lsq_idx)):
+        q, dq, ddq, tau = (tr[k][idx] for k in ("q", "dq", "ddq", "tau"))
+        mu = np.asarray(model.torque_mean(q, dq, ddq))
+        em = fit_error_model(tau - mu, dq, ddq, mu)
+        e = st.eval["val"]
+        out[name] = coverage_report(e["tau"] - e[name], em.std(e["dq"], e["ddq"], e[name]))
+    return out
 
 
 def main():
@@ -35,9 +55,13 @@ def main():
         key = "with_drive_effects" if effects else "without"
         out[key] = {m: {k: table[m][k] for k in ("torque_rms_train_Nm", "torque_rms_val_Nm", "torque_rms_joints_val_Nm")} for m in MODELS}
         out[key]["ratio_lgp_vs_pcls_val_1"] = table["lgp"]["torque_rms_val_Nm"] / table["pcls"]["torque_rms_val_Nm"]
+        out[key]["error_model"] = _error_models(st)
         out[key]["study_s"] = round(time.perf_counter() - t0, 1)
         print(f"{key}: " + ", ".join(f"{m} {table[m]['torque_rms_val_Nm']:.3f}" for m in MODELS)
               + f" Nm on the validation motion; L-GP / PC-LS {out[key]['ratio_lgp_vs_pcls_val_1']:.3f}", flush=True)
+        for m, c in out[key]["error_model"].items():
+            print(f"  {m} error model on the validation motion: +-2 sigma {c['coverage_2sigma']:.3f}, terciles "
+                  f"{[round(x, 3) for x in c['coverage_2sigma_terciles']]}, Spearman median {c['spearman_median']:.2f}", flush=True)
     write_json(out, args.out)
 
 
