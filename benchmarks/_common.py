@@ -93,3 +93,54 @@ def sinusoid_log(seconds: float, rng, n: int = 7, rate_hz: float = 1000.0):
     w = 2 * np.pi * rng.uniform(0.05, 0.3, n)
     q = np.sin(w[None] * t[:, None])
     return t, q, w[None] * np.cos(w[None] * t[:, None]), -(w[None] ** 2) * q
+
+
+def lgp_cli(*args):
+    """Run ``lgp`` as a user would (a fresh process); RuntimeError with its last words if it fails."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "lagrangian_gp", *map(str, args)], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"lgp {' '.join(map(str, args[:2]))} failed: {r.stderr.strip()[-500:]}")
+    return r
+
+
+def franka_arguments(doc: str, passes: bool = True):
+    """The arguments of the Franka benchmarks: the data folder, --out, --passes, --seed, --refit."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("data_dir", help="folder with franka_excitation.csv and panda_arm.urdf")
+    ap.add_argument("--out", default="benchmarks/results", help="result folder (default benchmarks/results)")
+    if passes:
+        ap.add_argument("--passes", type=int, default=20, help="semi-synthetic copies of the validation segment (default 20)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--refit", action="store_true", help="refit the models even if the work folder has them")
+    return ap
+
+
+def franka_split_and_fit(data_dir, out, refit: bool = False) -> tuple:
+    """The real Panda log split at t = 10 s into ``train.csv`` and ``val.csv`` under
+    ``OUT/detection_real/`` and the PC-LS and L-GP models fitted on the first through the CLI
+    (kept between runs unless ``refit``). Returns ``(work folder, urdf, {kind: fit seconds})``."""
+    import time
+
+    from lagrangian_gp.data.logs import read_log, write_log
+
+    data, work = Path(data_dir), Path(out) / "detection_real"
+    work.mkdir(parents=True, exist_ok=True)
+    urdf = data / "panda_arm.urdf"
+    raw = read_log(data / "franka_excitation.csv")
+    for name, sel in (("train", raw["t"] < 10.0), ("val", raw["t"] >= 10.0)):
+        write_log(work / f"{name}.csv", raw["t"][sel], raw["q"][sel], raw["tau"][sel], dq=raw["dq"][sel], overwrite=True)
+    fit_s = {}
+    for kind in ("pcls", "lgp"):
+        path = work / f"{kind}.npz"
+        if refit or not path.exists():
+            print(f"fitting {kind} ...", flush=True)
+            t0 = time.perf_counter()
+            lgp_cli("fit", work / "train.csv", "--model", kind, "--urdf", urdf, "--out", path, "--overwrite")
+            fit_s[kind] = time.perf_counter() - t0
+    return work, urdf, fit_s
+

@@ -27,20 +27,11 @@ Writes ``OUT/detection_rate.json``. Usage: python benchmarks/detection_rate.py D
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from _common import write_json
-
-
-def _cli(*args):
-    r = subprocess.run([sys.executable, "-m", "lagrangian_gp", *map(str, args)], capture_output=True, text=True)
-    if r.returncode != 0:
-        raise RuntimeError(f"lgp {' '.join(map(str, args[:2]))} failed: {r.stderr.strip()[-500:]}")
-    return r
+from _common import franka_arguments, franka_split_and_fit, write_json
 
 
 def poisson_interval(mean: float) -> tuple[int, int]:
@@ -64,20 +55,9 @@ def _finite(x):
 
 
 def main():
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("data_dir", help="folder with franka_excitation.csv and panda_arm.urdf")
-    ap.add_argument("--out", default="benchmarks/results", help="result folder (default benchmarks/results)")
-    ap.add_argument("--passes", type=int, default=20, help="semi-synthetic copies of the validation segment (default 20)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--refit", action="store_true", help="refit the models even if the work folder has them")
-    args = ap.parse_args()
+    args = franka_arguments(__doc__).parse_args()
     t_start = time.perf_counter()
-    data, out = Path(args.data_dir), Path(args.out)
-    work = out / "detection_real"
-    work.mkdir(parents=True, exist_ok=True)
-    urdf = data / "panda_arm.urdf"
+    out = Path(args.out)
 
     import lagrangian_gp
 
@@ -85,20 +65,12 @@ def main():
     import pinocchio as pin
 
     from lagrangian_gp import workflow as W
-    from lagrangian_gp.data.logs import read_log, write_log
     from lagrangian_gp.detection import ContactDetector, FixedThreshold, RateThreshold, contact_events, reference_events, score_events
     from lagrangian_gp.observers import MomentumObserver
     from lagrangian_gp.robots import chain_from_urdf
     from lagrangian_gp.studies import detection as SD
 
-    raw = read_log(data / "franka_excitation.csv")
-    for name, sel in (("train", raw["t"] < 10.0), ("val", raw["t"] >= 10.0)):
-        write_log(work / f"{name}.csv", raw["t"][sel], raw["q"][sel], raw["tau"][sel], dq=raw["dq"][sel], overwrite=True)
-    for kind in ("pcls", "lgp"):
-        path = work / f"{kind}.npz"
-        if args.refit or not path.exists():
-            print(f"fitting {kind} ...", flush=True)
-            _cli("fit", work / "train.csv", "--model", kind, "--urdf", urdf, "--out", path, "--overwrite")
+    work, urdf, _ = franka_split_and_fit(args.data_dir, out, args.refit)
     _, pcls, _ = W.load_model(work / "pcls.npz")
     _, lgpm, ex_l = W.load_model(work / "lgp.npz")
     train = W.load_log_for_model(ex_l, work / "train.csv", 7, filter_inputs=False)

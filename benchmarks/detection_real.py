@@ -31,60 +31,31 @@ Writes ``OUT/detection_real.json``, ``OUT/detection_real_roc.png``; work files u
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from _common import write_json
-
-
-def _cli(*args):
-    r = subprocess.run([sys.executable, "-m", "lagrangian_gp", *map(str, args)], capture_output=True, text=True)
-    if r.returncode != 0:
-        raise RuntimeError(f"lgp {' '.join(map(str, args[:2]))} failed: {r.stderr.strip()[-500:]}")
-    return r
+from _common import franka_arguments, franka_split_and_fit, lgp_cli, write_json
 
 
 def main():
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("data_dir", help="folder with franka_excitation.csv and panda_arm.urdf")
-    ap.add_argument("--out", default="benchmarks/results", help="result folder (default benchmarks/results)")
-    ap.add_argument("--passes", type=int, default=20, help="semi-synthetic copies of the validation segment (default 20)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--refit", action="store_true", help="refit the models even if the work folder has them")
-    args = ap.parse_args()
+    args = franka_arguments(__doc__).parse_args()
     t_start = time.perf_counter()
-    data, out = Path(args.data_dir), Path(args.out)
-    work = out / "detection_real"
-    work.mkdir(parents=True, exist_ok=True)
-    urdf = data / "panda_arm.urdf"
+    out = Path(args.out)
 
     import jax
     import jax.numpy as jnp
     import pinocchio as pin
 
     from lagrangian_gp import workflow as W
-    from lagrangian_gp.data.logs import read_log, write_log
+    from lagrangian_gp.data.logs import write_log
     from lagrangian_gp.detection import AdaptiveThreshold, BoundThreshold, ContactDetector, FixedThreshold, reference_events
     from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
     from lagrangian_gp.robots import chain_from_urdf
     from lagrangian_gp.studies import detection as SD
 
     # 1-2: split, fit through the CLI
-    raw = read_log(data / "franka_excitation.csv")
-    for name, sel in (("train", raw["t"] < 10.0), ("val", raw["t"] >= 10.0)):
-        write_log(work / f"{name}.csv", raw["t"][sel], raw["q"][sel], raw["tau"][sel], dq=raw["dq"][sel], overwrite=True)
-    fit_s = {}
-    for kind in ("pcls", "lgp"):
-        path = work / f"{kind}.npz"
-        if args.refit or not path.exists():
-            t0 = time.perf_counter()
-            _cli("fit", work / "train.csv", "--model", kind, "--urdf", urdf, "--out", path, "--overwrite")
-            fit_s[kind] = time.perf_counter() - t0
+    work, urdf, fit_s = franka_split_and_fit(args.data_dir, out, args.refit)
     _, pcls, ex = W.load_model(work / "pcls.npz")
     _, lgpm, ex_l = W.load_model(work / "lgp.npz")
     train = W.load_log_for_model(ex_l, work / "train.csv", 7)
@@ -203,7 +174,7 @@ def main():
               tau_ext=tau_c0[sv], contact=label0[sv], overwrite=True)
     write_log(work / "train_segment.csv", train.t[st_], train.q[st_], train.tau[st_], dq=train.dq[st_], ddq=train.ddq[st_], overwrite=True)
     cli_json = work / "semi_synthetic_0_detect.json"
-    _cli("detect", work / "lgp.npz", work / "semi_synthetic_0_segment.csv", "--threshold", "adaptive", "--gain", "adaptive",
+    lgp_cli("detect", work / "lgp.npz", work / "semi_synthetic_0_segment.csv", "--threshold", "adaptive", "--gain", "adaptive",
          "--calibrate", work / "train_segment.csv", "--margin", cfg.margin, "--debounce", cfg.debounce, "--release", cfg.release,
          "--out", work / "semi_synthetic_0_events.csv", "--json", cli_json, "--overwrite")
     metrics["lgp_detect_pass0"] = json.loads(cli_json.read_text())["scores"]

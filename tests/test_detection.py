@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from tolerances import rounding
+from two_link_logs import exact_motor_torque
 
 import lagrangian_gp as lgp
 from lagrangian_gp.errors import DataError, OptionError
@@ -39,16 +40,8 @@ TS = 1e-3
 
 
 def _exact_tau_m(robot, q, dq, tau_ext, Ts=TS):
-    """The motor torque for which p_k − p_{k−1} = Ts(τ_m,k + τ_ext,k − η_k) exactly: the MO's
-    residual is then r_k = r_{k−1} + Ts K (τ_ext,k − r_{k−1})."""
-    M = np.asarray(jax.vmap(robot.mass_matrix)(q))
-    C = np.asarray(jax.vmap(robot.coriolis_matrix)(q, dq))
-    rest = np.asarray(jax.vmap(robot.gravity)(q)) + np.asarray(jax.vmap(robot.friction)(dq))
-    p = np.einsum("tij,tj->ti", M, dq)
-    eta = rest - np.einsum("tji,tj->ti", C, dq)
-    tau_m = np.zeros_like(q)
-    tau_m[1:] = (p[1:] - p[:-1]) / Ts + eta[1:] - tau_ext[1:]
-    return tau_m
+    """The motor torque that makes the MO's residual the exact first-order filter of τ_ext."""
+    return exact_motor_torque(robot, q, dq, tau_ext, Ts)
 
 
 def _motion(T, n=2, Ts=TS):

@@ -11,6 +11,7 @@ import jax
 import numpy as np
 import pytest
 from scipy import stats
+from two_link_logs import exact_motor_torque
 
 from lagrangian_gp import workflow as W
 from lagrangian_gp.data.logs import GAP_FACTOR, gap_segments, load_log, write_log
@@ -84,13 +85,7 @@ def _free(T, seed, sigma=0.2):
     t = np.arange(T) * TS
     w, a = np.array([2.0, 3.0]), np.array([0.5, 0.3])
     q, dq = a * np.sin(w * t[:, None]), a * w * np.cos(w * t[:, None])
-    M = np.asarray(jax.vmap(arm.mass_matrix)(q))
-    C = np.asarray(jax.vmap(arm.coriolis_matrix)(q, dq))
-    rest = np.asarray(jax.vmap(arm.gravity)(q)) + np.asarray(jax.vmap(arm.friction)(dq))
-    p = np.einsum("tij,tj->ti", M, dq)
-    eta = rest - np.einsum("tji,tj->ti", C, dq)
-    tau = np.zeros_like(q)
-    tau[1:] = (p[1:] - p[:-1]) / TS + eta[1:]
+    tau = exact_motor_torque(arm, q, dq, np.zeros_like(q), TS)
     return arm, t, q, dq, tau + sigma * np.random.default_rng(seed).standard_normal(q.shape)
 
 

@@ -24,3 +24,18 @@ def multisine_motion(T, rate, seed):
     dq = np.sum(a * w * np.cos(arg), -1)
     ddq = -np.sum(a * w**2 * np.sin(arg), -1)
     return t, q, dq, ddq, np.asarray(jax.vmap(robot.torque)(q, dq, ddq)), rng
+
+
+def exact_motor_torque(robot, q, dq, tau_ext, Ts):
+    """The motor torque for which p_k − p_{k−1} = Ts(τ_m,k + τ_ext,k − η_k) exactly (p = M q̇,
+    η = g + friction − Cᵀq̇): a momentum observer's residual is then r_k = r_{k−1} + Ts K
+    (τ_ext,k − r_{k−1}), with nothing of the model's error in it."""
+    M = np.asarray(jax.vmap(robot.mass_matrix)(q))
+    C = np.asarray(jax.vmap(robot.coriolis_matrix)(q, dq))
+    rest = np.asarray(jax.vmap(robot.gravity)(q)) + np.asarray(jax.vmap(robot.friction)(dq))
+    p = np.einsum("tij,tj->ti", M, dq)
+    eta = rest - np.einsum("tji,tj->ti", C, dq)
+    tau_m = np.zeros_like(q)
+    tau_m[1:] = (p[1:] - p[:-1]) / Ts + eta[1:] - tau_ext[1:]
+    return tau_m
+
