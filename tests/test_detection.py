@@ -680,3 +680,36 @@ def test_plots_and_trace_of_a_users_log(cli_files, capsys):
     # a plot path with the wrong suffix is refused before any work
     assert main(["evaluate", m, log, "--plot", str(d / "ev.jpg")]) == 1
     assert ".png" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind,form,gain", [("pcls", "mo", "static"), ("lgp", "mo", "static"), ("lgp", "pd-mo", "adaptive")])
+def test_exported_observer_step_equals_the_jax_observer(cli_files, kind, form, gain, capsys):
+    """`lgp export --format stablehlo`: the step loaded back from its file, run alone over a log,
+    equals the JAX observer to float64 rounding of the same program (≤ 1e-9 relative); its
+    manifest names the inputs and outputs; `lgp observe --runtime stablehlo` says the same."""
+    from lagrangian_gp import workflow as W
+    from lagrangian_gp.exported import INPUTS, OUTPUTS, load_exported
+
+    d = cli_files
+    out = d / f"{kind}_{form}_{gain}.stablehlo"
+    assert main(["export", str(d / f"{kind}.npz"), "--format", "stablehlo", "--observer", form, "--gain", gain,
+                 "--out", str(out), "--overwrite"]) == 0
+    ex = load_exported(out)
+    assert ex.manifest["functions"]["step"]["inputs"][0].startswith(INPUTS[0][0]) and len(ex.manifest["functions"]["step"]["outputs"]) == len(OUTPUTS)
+    assert ex.manifest["observer"] == form and ex.manifest["gain"] == gain and ex.manifest["dtype"] == "float64"
+    _, model, extra = W.load_model(d / f"{kind}.npz")
+    log = W.load_log_for_model(extra, d / "contact.csv", 2, filter_inputs=False)
+    obs = W.create_observer(model, observer=form, gain=gain)
+    ref = np.asarray(obs.run(log.t, log.q, log.dq, log.tau).r)
+    r, valid = ex.run(log.t, log.q, log.dq, log.tau)
+    assert valid.all() and np.max(np.abs(r - ref)) <= 1e-9 * np.max(np.abs(ref))
+    js = d / f"obs_{kind}_{form}.json"
+    argv = ["observe", str(d / f"{kind}.npz"), str(d / "contact.csv"), "--observer", form, "--gain", gain, "--runtime", "stablehlo",
+            "--out", str(d / "obs_x.csv"), "--json", str(js), "--overwrite"]
+    assert main(argv) == 0
+    m = json.loads(js.read_text())
+    assert m["runtime"] == "stablehlo" and m["exported_vs_jax_max_abs_Nm"] <= 1e-9 * np.max(np.abs(ref))
+    # never overwritten without --overwrite; the wrong suffix is refused before any work
+    assert main(["export", str(d / f"{kind}.npz"), "--format", "stablehlo", "--out", str(out)]) == 1
+    assert main(["export", str(d / f"{kind}.npz"), "--format", "stablehlo", "--out", str(d / "x.onnx")]) == 1
+    assert ".stablehlo" in capsys.readouterr().err

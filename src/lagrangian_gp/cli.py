@@ -204,7 +204,7 @@ def _observe(args) -> int:
                                gap_factor=args.gap_factor)
     r, bound, metrics = W.observe_log(
         model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
-        K3=args.k3, K_D=args.kd, delta=args.delta,
+        K3=args.k3, K_D=args.kd, delta=args.delta, runtime=args.runtime,
     )
     n = log.n_dof
     names, cols = _row_columns(log, ["t"] + [f"r{j + 1}" for j in range(n)], [log.t, r])
@@ -582,6 +582,9 @@ def _add_model_commands(sub):
     ob.add_argument("--delta", type=_PROBABILITY, default=0.01, help="violation probability of the bound column (default 0.01)")
     ob.add_argument("--out", default="observe.csv", help="CSV to write (default observe.csv)")
     ob.add_argument("--json", help="also write the metrics to this JSON file")
+    ob.add_argument("--runtime", choices=("jax", "stablehlo"), default="jax",
+                    help="run the observer in JAX (default) or through its exported step (lgp export --format stablehlo), "
+                         "to check the export on this log: the JSON says how far the two are apart")
     ob.add_argument("--plot", metavar="FILE.png", help="also draw r per joint with its error bound (and tau_ext when logged) to this PNG")
     ob.set_defaults(func=_observe)
 
@@ -744,6 +747,8 @@ def _export(args) -> int:
     from .export import export_urdf, friction_yaml, identified_parameters
     from .records import check_output_path
 
+    if args.format == "stablehlo":
+        return _export_step(args)
     if args.urdf is None:
         from .errors import OptionError
 
@@ -760,14 +765,35 @@ def _export(args) -> int:
     return 0
 
 
+def _export_step(args) -> int:
+    from . import workflow as W
+    from .exported import export_observer_step
+    from .records import check_output_path
+
+    check_output_path(args.out, suffix=".stablehlo", overwrite=args.overwrite)
+    kind, model, extra = W.load_model(args.model)
+    obs = W.create_observer(model, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3,
+                            K_D=args.kd)
+    man = export_observer_step(obs, args.out, overwrite=args.overwrite, description={
+        "model_file": str(args.model), "model": kind, "joint_names": extra.get("joint_names"), "observer": args.observer,
+        "gain": args.gain, "gains": {"K": args.k_static, "K1": args.k1, "K2": args.k2, "K3": args.k3, "K_D": args.kd}})
+    print(f"[lgp] wrote {args.out}: the {args.observer} step ({args.gain} gain) of the {kind} model, {man['n_dof']} joints, "
+          "float64 StableHLO (init and step; manifest.json lists the inputs and outputs)", file=sys.stderr)
+    return 0
+
+
 def _add_export(sub):
     e = sub.add_parser("export", help="write a model's identified parameters out (a URDF with the identified inertials)",
                        epilog=EPILOG_EXPORT, formatter_class=argparse.RawDescriptionHelpFormatter)
     e.add_argument("model", help="model file from lgp fit (pcls, or lgp with a URDF prior)")
-    e.add_argument("--format", required=True, choices=("urdf",), help="what to write: urdf (the inertials; friction in a YAML beside it)")
+    e.add_argument("--format", required=True, choices=("urdf", "stablehlo"),
+                   help="what to write: urdf (the inertials; friction in a YAML beside it) or stablehlo (one observer step, "
+                        "jax.export, for a loop outside Python)")
     e.add_argument("--urdf", help="the URDF the model was fitted with (its kinematics and names are kept)")
-    e.add_argument("--out", required=True, help="the file to write (.urdf)")
+    e.add_argument("--out", required=True, help="the file to write (.urdf, or .stablehlo)")
     e.add_argument("--friction", metavar="FILE.yaml", help="the friction YAML (default: --out with .yaml)")
+    e.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="stablehlo: the observer form (default mo)")
+    _observer_gains(e)
     e.add_argument("--overwrite", action="store_true", help="replace existing output files")
     e.set_defaults(func=_export)
 

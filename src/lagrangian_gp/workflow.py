@@ -68,6 +68,7 @@ from .detection import (
     score_events,
 )
 from .error_model import ErrorModel, coverage_report, fit_error_model
+from .exported import export_observer_step, load_exported
 from .errors import DataError, NumericalError, OptionError
 from .fitting import fit, fit_sparse
 from .io import load
@@ -926,8 +927,11 @@ def create_observer(model, *, observer: str = "mo", gain: str = "static", K=40.0
     return PDMomentumObserver(model, g, K_D=K_D)
 
 
+RUNTIMES = ("jax", "stablehlo")
+
+
 def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K1=20.0, K2=20.0, K3=20.0,
-                K_D=20.0, delta: float = 0.01):
+                K_D=20.0, delta: float = 0.01, runtime: str = "jax"):
     """Run a momentum observer over a log.
 
     Returns ``(r (T, n), bound (T,) or None, metrics)``. ``bound`` is Theorem 1's steady-state
@@ -936,10 +940,17 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
     below it after the transient, up to sensor noise); ``None`` for models without a covariance.
     The observer restarts (r = 0) at the start of every segment of the log (after every gap).
     Metrics: RMS and STD of r − τ_ext (or of r, when the log has no τ_ext).
+
+    ``runtime="stablehlo"``: the observer step is exported (:mod:`lagrangian_gp.exported`), loaded
+    back from its file and run alone over the log, and ``exported_vs_jax_max_abs_Nm`` says how far
+    it is from the JAX observer (a check of the export on the user's own log).
     """
+    if runtime not in RUNTIMES:
+        raise OptionError(f"runtime must be one of {RUNTIMES}, got {runtime!r}.")
     obs = create_observer(model, observer=observer, gain=gain, K=K, K1=K1, K2=K2, K3=K3, K_D=K_D)
+    exported = _exported(obs, observer, gain) if runtime == "stablehlo" else None
     r = np.zeros_like(log.q)
-    invalid = 0
+    invalid, dev = 0, 0.0
     for a, b in log.segments:  # the observer restarts after every gap: it never integrates across one
         if b - a < 2:
             invalid += b - a  # a lone sample between gaps: no momentum increment, no estimate
@@ -947,6 +958,10 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
         out = obs.run(log.t[a:b], log.q[a:b], log.dq[a:b], log.tau[a:b])
         r[a:b] = np.asarray(out.r)
         invalid += int(np.sum(~np.asarray(out.valid)))
+        if exported is not None:
+            r_x, _ = exported.run(log.t[a:b], log.q[a:b], log.dq[a:b], log.tau[a:b])
+            dev = max(dev, float(np.max(np.abs(r_x - r[a:b]))))
+            r[a:b] = r_x
     r = _finite("the observer's residual", r, log)
     if model.has_covariance:
         cov = np.asarray(model.torque(log.q, log.dq, log.ddq).cov)
@@ -967,7 +982,10 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
         "sample_time_s": log.sample_time,
         "invalid_samples": invalid,
         "segments": len(log.segments),
+        "runtime": runtime,
     }
+    if exported is not None:
+        metrics["exported_vs_jax_max_abs_Nm"] = dev
     if model.has_covariance:
         if isinstance(model, SparseLagrangianGP):
             metrics["bound_note"] = ("sparse L-GP: the bound uses its approximate posterior covariance; Lemma 1's "
@@ -975,6 +993,17 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
         metrics["bound_mean"] = float(np.mean(bound))
         metrics["within_bound_frac"] = float(np.mean(np.linalg.norm(err, axis=1) <= bound))
     return r, bound, metrics
+
+
+def _exported(obs, observer, gain):
+    """The observer step exported to a temporary file and loaded back from it."""
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "step.stablehlo"
+        export_observer_step(obs, path, description={"observer": observer, "gain": gain})
+        return load_exported(path)
 
 
 PAYLOAD_OBSERVERS = ("mo", "pd-mo", "none")
