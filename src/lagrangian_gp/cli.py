@@ -532,7 +532,7 @@ def _add_fit(sub):
                    help="low-pass cut-off [Hz] of q, dq, ddq: auto (default; blocked CV of the URDF's regressor, 20 Hz "
                         "without a URDF) or a number")
     f.add_argument("--raw-inputs", action="store_true",
-                   help="keep a logged q and dq as recorded (filter only what is derived; the 0.2 behaviour)")
+                   help="keep a logged q and dq as recorded (filter only what is derived; version 0.2's preprocessing)")
     f.add_argument("--periodic-joints", type=_joint_list, default=(), help="lgp: 1-based joints with a transmission GP, e.g. 2,3,4")
     f.add_argument("--no-coulomb", action="store_true", help="lgp: no Coulomb-friction GP")
     f.add_argument("--noise-tau", type=_NOISE, default="auto",
