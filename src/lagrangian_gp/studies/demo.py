@@ -132,7 +132,7 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
         f"residual: mass {pg['mass_kg']:.3f} ± {pg['mass_se_kg']:.3f} kg ({pg['mass_err_pct']:+.1f} %), COM error "
         f"{pg['com_err_mm']:.1f} mm (PC-LS {pay['pcls']['gripper']['mo']['mass_err_pct']:+.1f} % / "
         f"{pay['pcls']['gripper']['mo']['com_err_mm']:.1f} mm, vendor {pay['vendor']['gripper']['mo']['mass_err_pct']:+.1f} %; "
-        f"naive static mass {pn['mass_err_pct']:+.1f} %; targets 2 % / 5 mm). All payloads and variants: `results/payload.md`."
+        f"naive static mass {pn['mass_err_pct']:+.1f} %). All payloads and variants: `results/payload.md`."
     )
     report = [
         "# lagrangian_gp demo: the simulated KUKA LBR iiwa 14",
