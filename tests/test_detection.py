@@ -713,3 +713,41 @@ def test_exported_observer_step_equals_the_jax_observer(cli_files, kind, form, g
     assert main(["export", str(d / f"{kind}.npz"), "--format", "stablehlo", "--out", str(out)]) == 1
     assert main(["export", str(d / f"{kind}.npz"), "--format", "stablehlo", "--out", str(d / "x.onnx")]) == 1
     assert ".stablehlo" in capsys.readouterr().err
+
+
+def test_exported_detector_step_equals_the_detector(cli_files, tmp_path, capsys):
+    """`lgp export --format stablehlo --detector`: the detector's step (observer, rate threshold
+    calibrated at export, decision) run from its file gives the JAX detector's contact flags and
+    links exactly and its residual to rounding; a detector that adapts online, or one that needs
+    the measured acceleration, is refused."""
+    from lagrangian_gp import workflow as W
+    from lagrangian_gp.detection import RateThreshold
+    from lagrangian_gp.exported import DETECTOR_OUTPUTS, export_detector_step, load_exported
+
+    d = cli_files
+    out = tmp_path / "det.stablehlo"
+    assert main(["export", str(d / "pcls.npz"), "--format", "stablehlo", "--detector", "--calibrate", str(d / "free.csv"),
+                 "--false-alarm-rate", "30", "--debounce", "2", "--out", str(out)]) == 0
+    ex = load_exported(out)
+    assert ex.kind == "detector" and len(ex.manifest["functions"]["step"]["outputs"]) == len(DETECTOR_OUTPUTS)
+    _, model, extra = W.load_model(d / "pcls.npz")
+    log = W.load_log_for_model(extra, d / "contact.csv", 2, filter_inputs=False)
+    free = W.load_log_for_model(extra, d / "free.csv", 2, filter_inputs=False)
+    det = W.create_detector(model, calibration=free, false_alarm_rate=30.0, debounce=2, acceleration="estimate",
+                            sample_time=free.sample_time)
+    ref = det.run(log.t, log.q, log.dq, log.tau)
+    r, valid, contact, link, theta = ex.run(log.t, log.q, log.dq, log.tau)
+    np.testing.assert_array_equal(contact, np.asarray(ref.contact))
+    np.testing.assert_array_equal(link, np.asarray(ref.link))
+    assert valid.all() and contact.any()
+    assert np.max(np.abs(r - np.asarray(ref.r))) <= 1e-9 * np.max(np.abs(np.asarray(ref.r)))
+    np.testing.assert_allclose(theta[1:], np.asarray(ref.threshold)[1:], rtol=1e-12)
+    adapting = W.create_detector(model, calibration=free, false_alarm_rate=30.0, recalibrate=True, acceleration="estimate",
+                                 sample_time=free.sample_time)
+    assert isinstance(adapting.threshold, RateThreshold)
+    with pytest.raises(OptionError, match="cannot adapt online"):
+        export_detector_step(adapting, tmp_path / "a.stablehlo", description={})
+    with pytest.raises(OptionError, match="measured acceleration"):
+        export_detector_step(W.create_detector(model, calibration=free, false_alarm_rate=30.0, sample_time=free.sample_time),
+                             tmp_path / "b.stablehlo", description={})
+    capsys.readouterr()

@@ -608,6 +608,18 @@ def _add_payload(sub):
     pl.set_defaults(func=_payload)
 
 
+def _rate_options(parser):
+    """The rate threshold's options (lgp detect, and lgp export --detector)."""
+    parser.add_argument("--false-alarm-rate", type=_POS_FLOAT, default=1.0, metavar="R",
+                        help="rate: false alarms per minute of contact-free motion the threshold is calibrated to (default 1)")
+    parser.add_argument("--window", type=_POS_FLOAT, default=1.0, metavar="S",
+                        help="rate: window [s] of the calibration's maxima; alarms starting within it of the previous one are "
+                             "one alarm (default 1)")
+    parser.add_argument("--rate-method", choices=("conformal", "evt"), default="conformal",
+                        help="rate: split-conformal quantile of the window maxima (default) or a Gumbel fit to them (rates "
+                             "beyond what the calibration data can measure, up to 10x)")
+
+
 def _add_detect(sub):
     raw = argparse.RawDescriptionHelpFormatter
     de = sub.add_parser("detect", help="detect contacts and collisions from a momentum observer's residual", epilog=EPILOG_DETECT,
@@ -617,14 +629,7 @@ def _add_detect(sub):
                     help="rate (default: calibrated on contact-free motion to --false-alarm-rate), fixed (--levels, the default "
                          "when given, or --calibrate), adaptive (kappa sqrt(Sigma_tau + noise) + floor; uncalibrated is "
                          "deprecated) or bound (certified, Theorem 1 / Lemma 1)")
-    de.add_argument("--false-alarm-rate", type=_POS_FLOAT, default=1.0, metavar="R",
-                    help="rate: false alarms per minute of contact-free motion the threshold is calibrated to (default 1)")
-    de.add_argument("--window", type=_POS_FLOAT, default=1.0, metavar="S",
-                    help="rate: window [s] of the calibration's maxima; alarms starting within it of the previous one are "
-                         "one alarm (default 1)")
-    de.add_argument("--rate-method", choices=("conformal", "evt"), default="conformal",
-                    help="rate: split-conformal quantile of the window maxima (default) or a Gumbel fit to them (rates "
-                         "beyond what the calibration data can measure, up to 10x)")
+    _rate_options(de)
     de.add_argument("--recalibrate", action="store_true",
                     help="rate: follow slow drift online: every window of the log (except those far above the level: "
                          "contacts) replaces the oldest calibration window, and the level is recomputed")
@@ -767,13 +772,23 @@ def _export(args) -> int:
 
 def _export_step(args) -> int:
     from . import workflow as W
-    from .exported import export_observer_step
+    from .exported import export_detector_step, export_observer_step
     from .records import check_output_path
 
     check_output_path(args.out, suffix=".stablehlo", overwrite=args.overwrite)
     kind, model, extra = W.load_model(args.model)
-    obs = W.create_observer(model, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3,
-                            K_D=args.kd)
+    gains = dict(observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3, K_D=args.kd)
+    if args.detector:
+        cal = W.load_log_for_model(extra, args.calibrate, model.n_dof, filter_inputs=False) if args.calibrate else None
+        det = W.create_detector(model, levels=args.levels, calibration=cal, false_alarm_rate=args.false_alarm_rate,
+                                window_s=args.window, rate_method=args.rate_method, debounce=args.debounce, release=args.release,
+                                acceleration="estimate", sample_time=cal.sample_time if cal is not None else 1e-3, **gains)
+        man = export_detector_step(det, args.out, overwrite=args.overwrite, description={
+            "model_file": str(args.model), "model": kind, "joint_names": extra.get("joint_names"), "calibration_log": args.calibrate})
+        print(f"[lgp] wrote {args.out}: the contact detector's step ({man['detector']['threshold']['kind']} threshold) of the "
+              f"{kind} model, {man['n_dof']} joints, float64 StableHLO", file=sys.stderr)
+        return 0
+    obs = W.create_observer(model, **gains)
     man = export_observer_step(obs, args.out, overwrite=args.overwrite, description={
         "model_file": str(args.model), "model": kind, "joint_names": extra.get("joint_names"), "observer": args.observer,
         "gain": args.gain, "gains": {"K": args.k_static, "K1": args.k1, "K2": args.k2, "K3": args.k3, "K_D": args.kd}})
@@ -794,6 +809,14 @@ def _add_export(sub):
     e.add_argument("--friction", metavar="FILE.yaml", help="the friction YAML (default: --out with .yaml)")
     e.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="stablehlo: the observer form (default mo)")
     _observer_gains(e)
+    e.add_argument("--detector", action="store_true",
+                   help="stablehlo: export the contact detector's step (observer, threshold, decision): it also returns the "
+                        "alarm flag; its threshold is calibrated now, on --calibrate FREE_LOG, or fixed by --levels")
+    e.add_argument("--calibrate", metavar="FREE_LOG", help="--detector: contact-free log the rate threshold is calibrated on")
+    e.add_argument("--levels", type=_float_list, help="--detector: fixed thresholds per joint [Nm] instead")
+    _rate_options(e)
+    e.add_argument("--debounce", type=_POS_INT, default=1, help="--detector: consecutive significant samples (default 1)")
+    e.add_argument("--release", type=_POS_FLOAT, default=1.0, help="--detector: release fraction of the threshold (default 1)")
     e.add_argument("--overwrite", action="store_true", help="replace existing output files")
     e.set_defaults(func=_export)
 

@@ -33,11 +33,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._version import __version__
+from .detection import DetectorState
 from .errors import ModelFileError, OptionError
 from .observers import AbstractMomentumObserver, ObserverState
 from .records import atomic_write, check_output_path
 
-__all__ = ["export_observer_step", "ExportedObserver", "load_exported", "INPUTS", "OUTPUTS"]
+__all__ = ["export_observer_step", "export_detector_step", "ExportedObserver", "load_exported", "INPUTS", "OUTPUTS",
+           "DETECTOR_STATE", "DETECTOR_OUTPUTS"]
 
 INPUTS = (("t_prev", "()", "s"), ("p_prev", "(n,)", "kg m^2/s"), ("r", "(n,)", "Nm"), ("s", "(n,)", "Nm"),
           ("t", "()", "s"), ("q", "(n,)", "rad"), ("dq", "(n,)", "rad/s"), ("tau_m", "(n,)", "Nm"))
@@ -58,33 +60,95 @@ def _functions(observer: AbstractMomentumObserver):
     return init, step
 
 
-def export_observer_step(observer: AbstractMomentumObserver, out, *, description: dict, overwrite: bool = False) -> dict:
-    """Export ``observer``'s init and step (module docstring) to the ZIP file ``out``; returns
-    the manifest. ``description``: what the step was made from (model file, observer, gain)."""
-    out = check_output_path(out, suffix=".stablehlo", overwrite=overwrite)
-    n = observer.n_dof
+DETECTOR_STATE = (("t_prev", "()", "s"), ("p_prev", "(n,)", "kg m^2/s"), ("r", "(n,)", "Nm"), ("s", "(n,)", "Nm"),
+                  ("threshold_state", "()", "the threshold's own state"), ("count", "(n,)", "consecutive significant samples"),
+                  ("active", "()", "1 while a contact is signalled"), ("link", "()", "isolated link, 0 = none"))
+DETECTOR_OUTPUTS = DETECTOR_STATE + (("r_out", "(n,)", "Nm"), ("threshold", "(n,)", "Nm"), ("contact", "()", "1 = contact"),
+                                     ("link_out", "()", "isolated link"), ("ratio", "()", "max_j |r_j|/theta_j"),
+                                     ("valid", "()", "1 accepted, 0 held"))
+
+
+def _detector_functions(detector):
+    """A contact detector's init and step with its whole state as float64 arrays (counts, flags
+    and the link as numbers: a loop outside Python passes doubles only)."""
+    f64 = lambda a: jnp.asarray(a).astype(jnp.float64)  # noqa: E731
+
+    def flat(st):
+        o = st.observer
+        return (o.t_prev, o.p_prev, o.r, o.s, f64(st.threshold), f64(st.count), f64(st.active), f64(st.link))
+
+    def init(t0, q0, dq0):
+        p = detector.observer.model.observer_terms(q0, dq0)[1]
+        z = jnp.zeros_like(q0)
+        n = q0.shape[0]
+        return flat(DetectorState(ObserverState(jnp.asarray(t0, jnp.float64), p, z, z), detector.threshold.init_state(),
+                                  jnp.zeros(n, jnp.int32), jnp.array(False), jnp.array(0, jnp.int32)))
+
+    def step(t_prev, p_prev, r, s, thr, count, active, link, t, q, dq, tau_m):
+        st = DetectorState(ObserverState(t_prev, p_prev, r, s), thr, count.astype(jnp.int32), active > 0.5, link.astype(jnp.int32))
+        new, out = detector.step(st, t, q, dq, tau_m)
+        return (*flat(new), out.r, out.threshold, f64(out.contact), f64(out.link), out.ratio, f64(out.valid))
+
+    return init, step
+
+
+def export_detector_step(detector, out, *, description: dict, overwrite: bool = False) -> dict:
+    """Export a contact detector's init and step (its observer, threshold and decision) like
+    :func:`export_observer_step`: the state and outputs of :data:`DETECTOR_STATE` and
+    :data:`DETECTOR_OUTPUTS`, the threshold's levels as constants. A threshold that adapts as it
+    runs (online recalibration) is refused: the exported step cannot learn."""
+    if detector.threshold.adapts:
+        raise OptionError("the exported step cannot adapt online: export a detector without online recalibration "
+                          "(recalibrate=False / no --recalibrate).")
+    if detector.measured_acceleration:
+        raise OptionError("the exported detector step takes no measured acceleration: build it with "
+                          "measured_acceleration=False (lgp: --acceleration estimate).")
+    n = detector.n_dof
     sc, vec = jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((n,), jnp.float64)
-    init, step = _functions(observer)
+    init, step = _detector_functions(detector)
     e_init = jax.export.export(jax.jit(init))(sc, vec, vec)
-    e_step = jax.export.export(jax.jit(step))(sc, vec, vec, vec, sc, vec, vec, vec)
-    manifest = {"format": "jax.export (StableHLO)", "version": __version__, "n_dof": n, "dtype": "float64",
+    e_step = jax.export.export(jax.jit(step))(sc, vec, vec, vec, sc, vec, sc, sc, sc, vec, vec, vec)
+    manifest = {"format": "jax.export (StableHLO)", "kind": "detector", "version": __version__, "n_dof": n, "dtype": "float64",
                 "functions": {"init": {"inputs": ["t0 () s", "q0 (n,) rad", "dq0 (n,) rad/s"],
-                                       "outputs": [" ".join(x) for x in OUTPUTS[:4]]},
-                              "step": {"inputs": [" ".join(x) for x in INPUTS], "outputs": [" ".join(x) for x in OUTPUTS]}},
-                **description}
+                                       "outputs": [" ".join(x) for x in DETECTOR_STATE]},
+                              "step": {"inputs": [" ".join(x) for x in DETECTOR_STATE] + [" ".join(x) for x in INPUTS[4:]],
+                                       "outputs": [" ".join(x) for x in DETECTOR_OUTPUTS]}},
+                "detector": detector.describe(), **description}
+    return _write(out, manifest, e_init, e_step, overwrite)
+
+
+def _write(out, manifest, e_init, e_step, overwrite):
+    out = check_output_path(out, suffix=".stablehlo", overwrite=overwrite)
     try:
         blobs = (bytes(e_init.serialize()), bytes(e_step.serialize()))
     except ImportError as exc:  # jax.export's serialization needs flatbuffers
         raise OptionError(f"exporting the observer step needs the flatbuffers package: pip install 'lagrangian_gp[export]' ({exc})") from None
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as z:
-        z.writestr("manifest.json", json.dumps(manifest, indent=2))
+        z.writestr("manifest.json", json.dumps(manifest, indent=2, default=str))
         z.writestr("init.bin", blobs[0])
         z.writestr("step.bin", blobs[1])
         z.writestr("step.mlir", e_step.mlir_module())
     data = buf.getvalue()
     atomic_write(out, lambda fh: fh.write(data))
     return manifest
+
+
+def export_observer_step(observer: AbstractMomentumObserver, out, *, description: dict, overwrite: bool = False) -> dict:
+    """Export ``observer``'s init and step (module docstring) to the ZIP file ``out``; returns
+    the manifest. ``description``: what the step was made from (model file, observer, gain)."""
+    check_output_path(out, suffix=".stablehlo", overwrite=overwrite)
+    n = observer.n_dof
+    sc, vec = jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((n,), jnp.float64)
+    init, step = _functions(observer)
+    e_init = jax.export.export(jax.jit(init))(sc, vec, vec)
+    e_step = jax.export.export(jax.jit(step))(sc, vec, vec, vec, sc, vec, vec, vec)
+    manifest = {"format": "jax.export (StableHLO)", "kind": "observer", "version": __version__, "n_dof": n, "dtype": "float64",
+                "functions": {"init": {"inputs": ["t0 () s", "q0 (n,) rad", "dq0 (n,) rad/s"],
+                                       "outputs": [" ".join(x) for x in OUTPUTS[:4]]},
+                              "step": {"inputs": [" ".join(x) for x in INPUTS], "outputs": [" ".join(x) for x in OUTPUTS]}},
+                **description}
+    return _write(out, manifest, e_init, e_step, overwrite)
 
 
 class ExportedObserver:
@@ -95,18 +159,28 @@ class ExportedObserver:
         self.manifest, self._init, self._step = manifest, init, step
         self.n_dof = int(manifest["n_dof"])
 
+    @property
+    def kind(self) -> str:
+        return self.manifest.get("kind", "observer")
+
     def run(self, t, q, dq, tau_m):
-        """``(r (T, n), valid (T,))`` over a log, one exported step per sample."""
+        """Over a log, one exported step per sample: ``(r (T, n), valid (T,))`` for an observer;
+        for a detector ``(r, valid, contact (T,), link (T,), threshold (T, n))``."""
         t, q, dq, tau = (jnp.asarray(np.asarray(a, dtype=np.float64)) for a in (t, q, dq, tau_m))
-        state = self._init.call(t[0], q[0], dq[0])
+        state = tuple(self._init.call(t[0], q[0], dq[0]))
+        k = len(state)
 
         def body(st, x):
             out = self._step.call(*st, *x)
-            return out[:4], (out[4], out[5])
+            return tuple(out[:k]), tuple(out[k:])
 
-        _, (r, valid) = jax.lax.scan(body, tuple(state), (t[1:], q[1:], dq[1:], tau[1:]))
-        r = jnp.concatenate([jnp.zeros((1, self.n_dof)), r])
-        return np.asarray(r), np.concatenate([[True], np.asarray(valid) > 0.5])
+        _, outs = jax.lax.scan(body, state, (t[1:], q[1:], dq[1:], tau[1:]))
+        r = np.asarray(jnp.concatenate([jnp.zeros((1, self.n_dof)), outs[0]]))
+        if self.kind != "detector":
+            return r, np.concatenate([[True], np.asarray(outs[1]) > 0.5])
+        th, contact, link, _, valid = (np.asarray(o) for o in outs[1:])
+        return (r, np.concatenate([[True], valid > 0.5]), np.concatenate([[False], contact > 0.5]),
+                np.concatenate([[0], link.astype(int)]), np.concatenate([th[:1], th]))
 
 
 def load_exported(path) -> ExportedObserver:
