@@ -144,3 +144,19 @@ def franka_split_and_fit(data_dir, out, refit: bool = False) -> tuple:
             fit_s[kind] = time.perf_counter() - t0
     return work, urdf, fit_s
 
+
+def finite_json(x, nonfinite=None):
+    """``x`` with NumPy scalars as Python numbers and NaN/inf replaced by ``nonfinite`` (``None``
+    for strict JSON; ``str`` writes them as ``"inf"``/``"nan"``), dict keys as strings."""
+    if isinstance(x, dict):
+        return {str(k): finite_json(v, nonfinite) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite_json(v, nonfinite) for v in x]
+    if isinstance(x, (float, np.floating)):
+        if np.isfinite(x):
+            return float(x)
+        return str(float(x)) if nonfinite is str else nonfinite
+    if isinstance(x, (np.integer, np.bool_)):
+        return x.item()
+    return x
+

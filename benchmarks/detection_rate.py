@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import franka_arguments, franka_split_and_fit, write_json
+from _common import finite_json, franka_arguments, franka_split_and_fit, write_json
 
 
 def poisson_interval(mean: float) -> tuple[int, int]:
@@ -39,19 +39,6 @@ def poisson_interval(mean: float) -> tuple[int, int]:
     from scipy import stats
 
     return int(stats.poisson.ppf(0.025, mean)), int(stats.poisson.ppf(0.975, mean))
-
-
-def _finite(x):
-    """NaN and inf (a force no tail reaches) as null: strict JSON."""
-    if isinstance(x, dict):
-        return {str(k): _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return float(x) if np.isfinite(x) else None
-    if isinstance(x, (np.integer, np.bool_)):
-        return x.item()
-    return x
 
 
 def main():
@@ -162,7 +149,7 @@ def main():
         extra = f" expected {v['expected_alarms']:.2f}, 95 % {v['poisson95']}" if "poisson95" in v else ""
         print(f"{n:14s} {k:16s} held-out alarms {v['held_out_alarms']:3d}{extra}; detected {v['detected']}/{v['n_contacts']}, "
               f"F90 collision {v['force90_collision_N']:.1f} N, delay {1e3 * v['delay_median_s']:.0f} ms")
-    write_json(_finite(metrics), out / "detection_rate.json")
+    write_json(finite_json(metrics), out / "detection_rate.json")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import dataclasses
 import time
 
 import numpy as np
-from _common import parser, write_json
+from _common import finite_json, parser, write_json
 
 
 def main():
@@ -57,16 +57,7 @@ def main():
                       if np.isfinite(f_p) else None) for n, r in out["observers"].items()}
     out["setup"]["run_s_total"] = round(time.perf_counter() - t0, 1)
 
-    def clean(x):
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v) for v in x]
-        if isinstance(x, (float, np.floating)):
-            return float(x) if np.isfinite(x) else None
-        return x
-
-    write_json(clean(out), args.out)
+    write_json(finite_json(out), args.out)
 
 
 if __name__ == "__main__":

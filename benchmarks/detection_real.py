@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import franka_arguments, franka_split_and_fit, lgp_cli, write_json
+from _common import finite_json, franka_arguments, franka_split_and_fit, lgp_cli, write_json
 
 
 def main():
@@ -199,18 +199,7 @@ def main():
                         ylabel="detection rate (semi-synthetic contacts)", title="real Franka Panda log: ROC over the threshold scale")
     fig.savefig(out / "detection_real_roc.png", dpi=120)
 
-    def clean(x):
-        if isinstance(x, dict):
-            return {str(k): clean(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v) for v in x]
-        if isinstance(x, (float, np.floating)):
-            return float(x) if np.isfinite(x) else str(float(x))
-        if isinstance(x, np.integer):
-            return int(x)
-        return x
-
-    write_json(clean(metrics), out / "detection_real.json")
+    write_json(finite_json(metrics, str), out / "detection_real.json")
 
 
 if __name__ == "__main__":

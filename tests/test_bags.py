@@ -165,12 +165,12 @@ def _errors_bags(d, t, q, dq, tau, finger):
                 continue
             c = w.add_connection("/joint_states", JS, typestore=ts2)
             c2 = w.add_connection("/other/joint_states", JS, typestore=ts2) if kind == "two" else None
-            for k, (stamp, m) in enumerate(_messages(ts2, t[:40], q, dq, tau, finger)):
+            msgs = list(_messages(ts2, t[:40], q, dq, tau, finger))
+            for k, (stamp, m) in enumerate(msgs):
                 if kind == "noeffort":
                     m = JointState(header=m.header, name=m.name, position=m.position, velocity=m.velocity, effort=np.zeros(0))
-                if kind == "repeat" and k == 20:
-                    m = JointState(header=prev.header, name=m.name, position=m.position, velocity=m.velocity, effort=m.effort)  # noqa: F821
-                prev = m  # noqa: F841
+                if kind == "repeat" and k == 20:  # message 21 carries the stamp of message 20
+                    m = JointState(header=msgs[19][1].header, name=m.name, position=m.position, velocity=m.velocity, effort=m.effort)
                 w.write(c, stamp, ts2.serialize_cdr(m, JS))
                 if c2 is not None:
                     w.write(c2, stamp, ts2.serialize_cdr(m, JS))
@@ -212,7 +212,8 @@ def test_bag_and_joint_errors(logs, tmp_path, capsys):
     with pytest.raises(LogError, match=r"missing \['b'\]; not in q: \['c'\]"):
         read_log(bad)
     # a driver that leaves the header stamps at zero: the bag's record time is the time
-    z = write_bags(tmp_path / "zero", t[:100], q, dq, tau, finger, zero_stamps=True) if (tmp_path / "zero").mkdir() is None else None
+    (tmp_path / "zero").mkdir()
+    z = write_bags(tmp_path / "zero", t[:100], q, dq, tau, finger, zero_stamps=True)
     rz = read_log(z["bag"])
     assert rz["source_info"]["time_source"] == "record" and np.allclose(rz["t"], t[:100], rtol=4 * np.finfo(float).eps)
     # through the CLI: one line each

@@ -14,7 +14,7 @@ from scipy import stats
 from two_link_logs import exact_motor_torque
 
 from lagrangian_gp import workflow as W
-from lagrangian_gp.data.logs import GAP_FACTOR, gap_segments, load_log, write_log
+from lagrangian_gp.data.logs import gap_segments, load_log, write_log
 from lagrangian_gp.detection import ContactDetector, FixedThreshold, RateThreshold, contact_events, required_windows
 from lagrangian_gp.detection.rate import conformal_level, window_maxima
 from lagrangian_gp.errors import DataError, OptionError
@@ -145,8 +145,8 @@ def test_rate_options_and_refusals():
 
 @pytest.fixture(scope="module")
 def rate_logs(tmp_path_factory):
-    """A PC-LS-like exact model file is not needed: the detector runs on the exact arm's model
-    via the workflow with a model object; logs of free motion, and one with a gap."""
+    """The exact two-link arm (the workflow takes the model object) with 60 s of free motion, and
+    a 12 s log with two contacts and a gap in its time stamps."""
     d = tmp_path_factory.mktemp("rate")
     arm, t, q, dq, tau = _free(60_000, 2)
     write_log(d / "free.csv", t, q, tau, dq=dq, ddq=np.gradient(dq, TS, axis=0))
@@ -198,7 +198,6 @@ def test_gap_log_runs_per_segment_as_cut_by_hand(rate_logs):
         np.testing.assert_array_equal(ev_k.start_s, events.start_s[seg == k])
     with pytest.raises(OptionError, match="gap factor"):
         gap_segments(log.t, 1.0)
-    assert GAP_FACTOR == 5.0
 
 
 def test_online_recalibration_follows_drift_not_contacts():

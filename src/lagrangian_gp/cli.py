@@ -295,7 +295,6 @@ def _json_safe(x):
 
 def _detect(args) -> int:
     from . import workflow as W
-    from .errors import OptionError
 
     for p, suffix in ((args.out, ".csv"), (args.json, ".json"), (args.plot, ".png"), (args.trace, ".csv")):
         if p:
@@ -304,8 +303,6 @@ def _detect(args) -> int:
     # an observer runs on the signals as logged (causal), not on zero-phase filtered inputs
     log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
                                gap_factor=args.gap_factor)
-    if args.calibrate and args.calibrate_first is not None:
-        raise OptionError("give one source of calibration data: --calibrate FREE_LOG or --calibrate-first SECONDS, not both")
     cal = W.load_log_for_model(extra, _src(args, args.calibrate), model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
                                gap_factor=args.gap_factor) if args.calibrate else None
     events, out, metrics = W.detect_log(

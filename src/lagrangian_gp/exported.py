@@ -48,10 +48,8 @@ OUTPUTS = (("t_prev", "()", "s"), ("p_prev", "(n,)", "kg m^2/s"), ("r", "(n,)", 
 
 
 def _functions(observer: AbstractMomentumObserver):
-    def init(t0, q0, dq0):  # the observer's init without its host checks (traced)
-        p = observer.model.observer_terms(q0, dq0)[1]
-        z = jnp.zeros_like(q0)
-        return jnp.asarray(t0, jnp.float64), p, z, z
+    def init(t0, q0, dq0):
+        return tuple(observer.initial_state(t0, q0, dq0))
 
     def step(t_prev, p_prev, r, s, t, q, dq, tau_m):
         new, out = observer.step(ObserverState(t_prev, p_prev, r, s), t, q, dq, tau_m)
@@ -78,11 +76,7 @@ def _detector_functions(detector):
         return (o.t_prev, o.p_prev, o.r, o.s, f64(st.threshold), f64(st.count), f64(st.active), f64(st.link))
 
     def init(t0, q0, dq0):
-        p = detector.observer.model.observer_terms(q0, dq0)[1]
-        z = jnp.zeros_like(q0)
-        n = q0.shape[0]
-        return flat(DetectorState(ObserverState(jnp.asarray(t0, jnp.float64), p, z, z), detector.threshold.init_state(),
-                                  jnp.zeros(n, jnp.int32), jnp.array(False), jnp.array(0, jnp.int32)))
+        return flat(detector.initial_state(t0, q0, dq0))
 
     def step(t_prev, p_prev, r, s, thr, count, active, link, t, q, dq, tau_m):
         st = DetectorState(ObserverState(t_prev, p_prev, r, s), thr, count.astype(jnp.int32), active > 0.5, link.astype(jnp.int32))
@@ -108,13 +102,17 @@ def export_detector_step(detector, out, *, description: dict, overwrite: bool = 
     init, step = _detector_functions(detector)
     e_init = jax.export.export(jax.jit(init))(sc, vec, vec)
     e_step = jax.export.export(jax.jit(step))(sc, vec, vec, vec, sc, vec, sc, sc, sc, vec, vec, vec)
-    manifest = {"format": "jax.export (StableHLO)", "kind": "detector", "version": __version__, "n_dof": n, "dtype": "float64",
-                "functions": {"init": {"inputs": ["t0 () s", "q0 (n,) rad", "dq0 (n,) rad/s"],
-                                       "outputs": [" ".join(x) for x in DETECTOR_STATE]},
-                              "step": {"inputs": [" ".join(x) for x in DETECTOR_STATE] + [" ".join(x) for x in INPUTS[4:]],
-                                       "outputs": [" ".join(x) for x in DETECTOR_OUTPUTS]}},
-                "detector": detector.describe(), **description}
+    manifest = _manifest("detector", n, DETECTOR_STATE, DETECTOR_STATE + INPUTS[4:], DETECTOR_OUTPUTS) | {
+        "detector": detector.describe(), **description}
     return _write(out, manifest, e_init, e_step, overwrite)
+
+
+def _manifest(kind, n, state, step_inputs, step_outputs) -> dict:
+    """What an exported file holds: its functions' inputs and outputs by name, shape and unit."""
+    names = lambda rows: [" ".join(x) for x in rows]  # noqa: E731
+    return {"format": "jax.export (StableHLO)", "kind": kind, "version": __version__, "n_dof": n, "dtype": "float64",
+            "functions": {"init": {"inputs": ["t0 () s", "q0 (n,) rad", "dq0 (n,) rad/s"], "outputs": names(state)},
+                          "step": {"inputs": names(step_inputs), "outputs": names(step_outputs)}}}
 
 
 def _write(out, manifest, e_init, e_step, overwrite):
@@ -143,20 +141,18 @@ def export_observer_step(observer: AbstractMomentumObserver, out, *, description
     init, step = _functions(observer)
     e_init = jax.export.export(jax.jit(init))(sc, vec, vec)
     e_step = jax.export.export(jax.jit(step))(sc, vec, vec, vec, sc, vec, vec, vec)
-    manifest = {"format": "jax.export (StableHLO)", "kind": "observer", "version": __version__, "n_dof": n, "dtype": "float64",
-                "functions": {"init": {"inputs": ["t0 () s", "q0 (n,) rad", "dq0 (n,) rad/s"],
-                                       "outputs": [" ".join(x) for x in OUTPUTS[:4]]},
-                              "step": {"inputs": [" ".join(x) for x in INPUTS], "outputs": [" ".join(x) for x in OUTPUTS]}},
-                **description}
+    manifest = _manifest("observer", n, OUTPUTS[:4], INPUTS, OUTPUTS) | description
     return _write(out, manifest, e_init, e_step, overwrite)
 
 
 class ExportedObserver:
-    """An exported observer step loaded from its file: :meth:`run` processes a log with it alone
-    (no model object), the first sample through ``init``, the others through ``step``."""
+    """An exported observer (or detector) step loaded from its file: ``manifest``, and ``init`` and
+    ``step``, the ``jax.export.Exported`` functions (``.call(*arrays)``); :meth:`run` processes a
+    log with them alone (no model object), the first sample through ``init``, the others through
+    ``step``."""
 
     def __init__(self, manifest: dict, init, step):
-        self.manifest, self._init, self._step = manifest, init, step
+        self.manifest, self.init, self.step = manifest, init, step
         self.n_dof = int(manifest["n_dof"])
 
     @property
@@ -167,11 +163,11 @@ class ExportedObserver:
         """Over a log, one exported step per sample: ``(r (T, n), valid (T,))`` for an observer;
         for a detector ``(r, valid, contact (T,), link (T,), threshold (T, n))``."""
         t, q, dq, tau = (jnp.asarray(np.asarray(a, dtype=np.float64)) for a in (t, q, dq, tau_m))
-        state = tuple(self._init.call(t[0], q[0], dq[0]))
+        state = tuple(self.init.call(t[0], q[0], dq[0]))
         k = len(state)
 
         def body(st, x):
-            out = self._step.call(*st, *x)
+            out = self.step.call(*st, *x)
             return tuple(out[:k]), tuple(out[k:])
 
         _, outs = jax.lax.scan(body, state, (t[1:], q[1:], dq[1:], tau[1:]))

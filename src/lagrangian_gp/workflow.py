@@ -535,19 +535,13 @@ def _periodic(periodic_joints, n: int) -> tuple:
     return tuple(j - 1 for j in periodic_joints)
 
 
-def _training_error_model(model, q, dq, ddq, tau) -> dict:
-    """A parametric model's error model (:mod:`lagrangian_gp.error_model`) from its residuals on
-    the identification samples (its few parameters barely fit the noise)."""
-    idx = _id_samples(len(q))
-    mu = np.asarray(model.torque_mean(q[idx], dq[idx], ddq[idx]))
-    return fit_error_model(tau[idx] - mu, dq[idx], ddq[idx], mu, source="identification samples").to_dict()
-
-
-def _held_out_error_model(model, lam, q, dq, ddq, tau) -> dict:
-    """The L-GP's error model from the residuals, on the held-out samples, of the model fitted
-    without them with the guard's scale λ (samples it was not fitted on)."""
-    mu = np.asarray(model.shrink(lam).torque_mean(q, dq, ddq))
-    return fit_error_model(tau - mu, dq, ddq, mu, source="held-out samples of the do-no-harm check").to_dict()
+def _error_model(model, q, dq, ddq, tau, source: str) -> dict:
+    """The model's error model (:mod:`lagrangian_gp.error_model`) from its residuals on these
+    samples: for an L-GP the do-no-harm check's held-out samples (the model fitted without them,
+    at the guard's λ), for LS and PC-LS their identification samples (their few parameters
+    barely fit the noise)."""
+    mu = np.asarray(model.torque_mean(q, dq, ddq))
+    return fit_error_model(tau - mu, dq, ddq, mu, source=source).to_dict()
 
 
 def _guarded(model, data, idx, held, guard, prior, check_data=None, validate=()):
@@ -562,7 +556,7 @@ def _guarded(model, data, idx, held, guard, prior, check_data=None, validate=())
         chk = sel[np.unique(np.linspace(0, len(sel) - 1, min(len(sel), GUARD_CHECK_SAMPLES)).round().astype(int))]
         check = held_out_check(model, prior, q[chk], dq[chk], ddq[chk], tau[chk])
         lam = guard_scale(check, guard)
-        em = _held_out_error_model(model, lam, q[chk], dq[chk], ddq[chk], tau[chk])
+        em = _error_model(model.shrink(lam), q[chk], dq[chk], ddq[chk], tau[chk], "held-out samples of the do-no-harm check")
         if check_data is None:
             model = model.with_data(*(a[idx] for a in data))
         model = model.shrink(lam)
@@ -666,7 +660,8 @@ def fit_logs(
     if kind in ("ls", "pcls"):
         model = st(f"{kind} identification", _identify, kind, urdf, q, dq, ddq, tau)
         extra["summary"] = identification_summary(model, q, dq, ddq, tau, order)
-        extra["error_model"] = report["error_model"] = _training_error_model(model, q, dq, ddq, tau)
+        extra["error_model"] = report["error_model"] = _error_model(model, *(a[_id_samples(len(q))] for a in (q, dq, ddq, tau)),
+                                                                    "identification samples")
         return model, extra
     idx = training_indices(len(q), samples)
     _every_row_note(len(idx), len(q), kind)

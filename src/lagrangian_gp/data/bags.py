@@ -40,18 +40,25 @@ def _reader(path: Path):
     return AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
 
 
-def bag_topics(path) -> dict:
-    """``{topic: message type}`` of a bag."""
-    path = Path(path)
+def _opened(path: Path):
+    """The bag's reader, opened (the caller closes it); LogError for a file rosbags cannot read."""
     if not path.exists():
         raise FileNotFoundError(f"no bag at {path}")
+    reader = _reader(path)
     try:
-        with _reader(path) as reader:
-            return {c.topic: c.msgtype for c in reader.connections}
-    except OptionError:
-        raise
+        reader.open()
     except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds for a damaged or foreign file
         raise LogError(f"{path}: cannot read as a ROS bag ({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+    return reader
+
+
+def bag_topics(path) -> dict:
+    """``{topic: message type}`` of a bag."""
+    reader = _opened(Path(path))
+    try:
+        return {c.topic: c.msgtype for c in reader.connections}
+    finally:
+        reader.close()
 
 
 def _pick_topic(path, topics: dict, topic: str | None) -> str:
@@ -81,10 +88,10 @@ def read_bag(path, topic: str | None = None) -> dict:
         OptionError when ``rosbags`` is missing or the topic is ambiguous.
     """
     path = Path(path)
-    topics = bag_topics(path)
-    topic = _pick_topic(path, topics, topic)
     names, rows, stamps, rec = None, [], [], []
-    with _reader(path) as reader:
+    reader = _opened(path)
+    try:
+        topic = _pick_topic(path, {c.topic: c.msgtype for c in reader.connections}, topic)
         conns = [c for c in reader.connections if c.topic == topic]
         for conn, timestamp, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
@@ -92,6 +99,8 @@ def read_bag(path, topic: str | None = None) -> dict:
             names = names or list(msg.name)
             stamps.append(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
             rec.append(int(timestamp))
+    finally:
+        reader.close()
     if not rows:
         raise LogError(f"{path}: topic {topic!r} has no messages")
     stamps = np.asarray(stamps, dtype=np.int64)

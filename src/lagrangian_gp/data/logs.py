@@ -367,8 +367,8 @@ def read_log(path) -> dict:
     bag = src.arrays is None and is_bag(path)
     if src.topic is not None and not bag:
         raise OptionError(f"{path}: --topic is for ROS bags (.bag, .db3, .mcap or a bag folder); this is a {path.suffix or 'folder'} log")
-    if src.arrays is not None:
-        raw, row = {k: (list(v) if k == "joint_names" else np.array(v, dtype=np.float64)) for k, v in src.arrays.items()}, (
+    if src.arrays is not None:  # converted by RobotLog.from_arrays; copied so that the checks never touch them
+        raw, row = {k: (list(v) if k == "joint_names" else np.array(v)) for k, v in src.arrays.items()}, (
             lambda i: f"sample {i}")  # noqa: E731
     elif bag:
         raw, row = read_bag(path, src.topic), lambda i: f"message {i + 1}"  # noqa: E731

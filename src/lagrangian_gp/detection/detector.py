@@ -122,11 +122,17 @@ class ContactDetector(eqx.Module):
         }
 
     def init(self, t0, q0, dq0) -> DetectorState:
-        """Detector state at the first sample (the observer's :meth:`init`; no contact)."""
+        """Detector state at the first sample (the observer's :meth:`init`, with its checks; no contact)."""
         self._check_ready()
-        n = self.n_dof
-        return DetectorState(self.observer.init(t0, q0, dq0), self.threshold.init_state(), jnp.zeros(n, jnp.int32),
-                             jnp.array(False), jnp.array(0, jnp.int32))
+        return self._with_observer_state(self.observer.init(t0, q0, dq0))
+
+    def initial_state(self, t0, q0, dq0) -> DetectorState:
+        """:meth:`init` without its host checks (traceable: what an exported step starts from)."""
+        return self._with_observer_state(self.observer.initial_state(t0, q0, dq0))
+
+    def _with_observer_state(self, obs_state) -> DetectorState:
+        return DetectorState(obs_state, self.threshold.init_state(), jnp.zeros(self.n_dof, jnp.int32), jnp.array(False),
+                             jnp.array(0, jnp.int32))
 
     def step(self, state: DetectorState, t, q, dq, tau_m, ddq=None):
         """One sample: ``(state, t, q, dq, tau_m[, ddq]) -> (state, DetectorOutput)``, pure and
@@ -147,16 +153,11 @@ class ContactDetector(eqx.Module):
             if self._shares_sigma:
                 K = obs.gain.matrix_from_covariance(Sigma)
         obs_state, out = obs.step(state.observer, t, q, dq, tau_m, ddq=ddq, gain=K, terms=terms)
-        tstate, theta0 = self.threshold.value(state.threshold, Sigma if self.threshold.needs_covariance else None, out.gain)
-        theta = theta0 * self.scale
-        count, active, link = decision_step(state.count, state.active, state.link, out.r, theta, self.debounce, self.release)
-        tstate = self.threshold.update(tstate, out.r, theta0, active, out.valid)
-        new = DetectorState(obs_state, tstate, count, active, link)
-        v = out.valid
-        new = DetectorState(obs_state, *(jax.tree_util.tree_map(lambda x, y: jnp.where(v, x, y), a, b)
-                                         for a, b in zip(new[1:], state[1:])))
+        decided, theta = _threshold_and_decision(self.threshold, self.scale, self.debounce, self.release, tuple(state[1:]), out.r,
+                                                 Sigma if self.threshold.needs_covariance else None, out.gain, out.valid)
+        new = DetectorState(obs_state, *decided)
         ratio = jnp.max(jnp.abs(out.r) / theta)
-        return new, DetectorOutput(out.r, theta, new.active, new.link, ratio, v)
+        return new, DetectorOutput(out.r, theta, new.active, new.link, ratio, out.valid)
 
     def run(self, t, q, dq, tau_m, ddq=None, *, observer_output: ObserverOutput | None = None, covariance=None,
             terms=None, error_bound=None, segments=None) -> DetectorOutput:
@@ -200,8 +201,7 @@ class ContactDetector(eqx.Module):
                 outs.append(DetectorOutput(z, z + jnp.inf, jnp.zeros(b - a, bool), jnp.zeros(b - a, jnp.int32),
                                            jnp.zeros(b - a), jnp.zeros(b - a, bool)))
                 continue
-            cut = (lambda x: None if x is None else np.asarray(x)[a:b])  # noqa: E731
-            outs.append(self._run(t[a:b], cut(q), cut(dq), cut(tau_m), cut(ddq)))
+            outs.append(self._run(t[a:b], *_piece((q, dq, tau_m, ddq), a, b)))
         return DetectorOutput(*(jnp.concatenate([jnp.asarray(o[i]) for o in outs]) for i in range(len(outs[0]))))
 
     def _run(self, t, q, dq, tau_m, ddq=None, *, observer_output=None, covariance=None, terms=None, error_bound=None):
@@ -279,8 +279,7 @@ class ContactDetector(eqx.Module):
         for a, b in segs:
             if b - a < 2 or t[b - 1] - t[a] <= skip:
                 continue
-            cut = (lambda x: None if x is None else np.asarray(x)[a:b])  # noqa: E731
-            out = self._run(t[a:b], cut(q), cut(dq), cut(tau_m), cut(ddq), **run_kwargs)
+            out = self._run(t[a:b], *_piece((q, dq, tau_m, ddq), a, b), **run_kwargs)
             start = skip_samples(t[a:b], skip)
             ratios.append((np.abs(np.asarray(out.r)) / np.asarray(out.threshold))[start:])
         if not ratios:
@@ -296,25 +295,38 @@ class ContactDetector(eqx.Module):
         return eqx.tree_at(lambda d: d.scale, self, self.scale * jnp.asarray(c))
 
 
+def _piece(arrays, a, b):
+    """Samples a..b of each array (``None`` stays ``None``)."""
+    return tuple(None if x is None else np.asarray(x)[a:b] for x in arrays)
+
+
+def _threshold_and_decision(threshold, scale, debounce, release, decided, r, Sigma, K, valid):
+    """The threshold and the decision at one sample, after the observer: ``decided`` = (the
+    threshold's state, count, active, link) before it; returns ``(decided after, θ)``, the state
+    held where the sample is not ``valid``. The one step the streaming detector and the scan of a
+    learning threshold share."""
+    tstate, count, active, link = decided
+    tstate_v, theta0 = threshold.value(tstate, Sigma, K)
+    theta = theta0 * scale
+    count_n, active_n, link_n = decision_step(count, active, link, r, theta, debounce, release)
+    new = (threshold.update(tstate_v, r, theta0, active_n, valid), count_n, active_n, link_n)
+    held = tuple(jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), x, y) for x, y in zip(new, decided))
+    return held, theta
+
+
 @eqx.filter_jit
 def _adaptive_scan(threshold, r, K, valid, scale, debounce, release):
     """θ, contact and link of a log for a threshold that learns as it runs: the detector's
-    :meth:`~ContactDetector.step` (threshold value, decision, threshold update) over the samples
-    after the first, from the initial states."""
+    :meth:`~ContactDetector.step` after the observer (:func:`_threshold_and_decision`) over the
+    samples after the first, from the initial states."""
     n = r.shape[1]
     ts0 = threshold.init_state()
     theta_first = threshold.value(ts0, None, K[0])[1] * scale
 
-    def body(carry, x):
-        ts, count, active, link = carry
+    def body(decided, x):
         rk, Kk, vk = x
-        ts_v, th0 = threshold.value(ts, None, Kk)
-        th = th0 * scale
-        new = decision_step(count, active, link, rk, th, debounce, release)
-        new = tuple(jnp.where(vk, a, b) for a, b in zip(new, (count, active, link)))
-        ts_n = threshold.update(ts_v, rk, th0, new[1], vk)
-        ts_n = jax.tree_util.tree_map(lambda a, b: jnp.where(vk, a, b), ts_n, ts)
-        return (ts_n, *new), (th, new[1], new[2])
+        new, th = _threshold_and_decision(threshold, scale, debounce, release, decided, rk, None, Kk, vk)
+        return new, (th, new[2], new[3])
 
     st0 = (ts0, jnp.zeros(n, jnp.int32), jnp.array(False), jnp.array(0, jnp.int32))
     _, (th, c, lk) = jax.lax.scan(body, st0, (r[1:], K[1:], valid[1:]))

@@ -52,7 +52,7 @@ MAX_KEPT_WINDOWS = 3600
 """The most window maxima an online-recalibrating threshold keeps (an hour of 1 s windows)."""
 
 __all__ = ["MAX_KEPT_WINDOWS", "RateThreshold", "RateCalibration", "RATE_METHODS", "MIN_EVT_WINDOWS", "EVT_REACH", "required_windows",
-           "window_maxima", "conformal_level", "gumbel_level", "check_rate"]
+           "window_maxima", "window_samples", "conformal_order", "conformal_level", "gumbel_level", "check_rate"]
 
 RATE_METHODS = ("conformal", "evt")
 MIN_EVT_WINDOWS = 30
@@ -78,17 +78,31 @@ def check_rate(rate_per_min, window_s):
     return R, w, p
 
 
+def conformal_order(n: int, p: float) -> int:
+    """k = ⌈(n + 1)(1 − p)⌉: the order statistic of n window maxima that a new window exceeds with
+    probability at most p (it exists when k ≤ n)."""
+    return math.ceil((n + 1) * (1.0 - p) - 1e-9)
+
+
+def window_samples(window_s: float, sample_time: float) -> int:
+    """Samples per rate window at the sample time (at least one)."""
+    return max(int(round(float(window_s) / float(sample_time))), 1)
+
+
+def _check_method(method: str) -> str:
+    if method not in RATE_METHODS:
+        raise OptionError(f"the rate method must be one of {RATE_METHODS}, got {method!r}.")
+    return method
+
+
 def required_windows(rate_per_min, window_s, method: str = "conformal") -> int:
     """The fewest calibration windows a rate needs: conformal ⌈(1 − p)/p⌉ (so that the
     ⌈(n + 1)(1 − p)⌉-th of n maxima exists); EVT the larger of :data:`MIN_EVT_WINDOWS` and
     (1 − p)/(p · EVT_REACH)."""
     _, _, p = check_rate(rate_per_min, window_s)
-    if method not in RATE_METHODS:
-        raise OptionError(f"the rate method must be one of {RATE_METHODS}, got {method!r}.")
-    need = math.ceil((1.0 - p) / p - 1e-9)
-    if method == "evt":
+    if _check_method(method) == "evt":
         return max(MIN_EVT_WINDOWS, math.ceil((1.0 - p) / (p * EVT_REACH) - 1e-9))
-    return max(need, 1)
+    return max(math.ceil((1.0 - p) / p - 1e-9), 1)  # the smallest n with conformal_order(n, p) ≤ n
 
 
 def window_maxima(scores, window: int):
@@ -107,7 +121,7 @@ def conformal_level(maxima, p):
     """The ⌈(n + 1)(1 − p)⌉-th smallest of the n window maxima: P(a new window's maximum
     exceeds it) ≤ p for exchangeable windows. DataError when n is too small."""
     m = np.sort(np.asarray(maxima, dtype=np.float64))
-    k = math.ceil((len(m) + 1) * (1.0 - p) - 1e-9)
+    k = conformal_order(len(m), p)
     if k > len(m) or len(m) == 0:
         raise DataError(f"{len(m)} windows cannot set a level exceeded with probability {p:.3g}: at least "
                         f"{math.ceil((1.0 - p) / p - 1e-9)} are needed.")
@@ -189,9 +203,7 @@ class RateThreshold(AbstractThreshold):
             raise OptionError(f"contact_factor must be a number > 1 (a window above that many levels is a contact), got {contact_factor!r}.")
         self.contact_factor = float(contact_factor)
         self.rate_per_min, self.window_s, _ = check_rate(rate_per_min, window_s)
-        if method not in RATE_METHODS:
-            raise OptionError(f"the rate method must be one of {RATE_METHODS}, got {method!r}.")
-        self.method = method
+        self.method = _check_method(method)
         if noise is not None:
             a = np.asarray(noise, dtype=np.float64)
             if not (a.ndim <= 1 and np.all(np.isfinite(a)) and np.all(a > 0)):
@@ -217,7 +229,7 @@ class RateThreshold(AbstractThreshold):
         return RateThreshold(self.rate_per_min, self.window_s, self.method, jnp.asarray(noise), level=self.level,
                              joint_scale=scale, filter=ResidualFilter.of(observer, sample_time), calibration=self.calibration,
                              recalibrate=self.recalibrate, kept=self.kept, order=self.order,
-                             window=max(int(round(self.window_s / float(sample_time))), 1), debounce=self.debounce,
+                             window=window_samples(self.window_s, sample_time), debounce=self.debounce,
                              contact_factor=self.contact_factor)
 
     @property
@@ -225,7 +237,7 @@ class RateThreshold(AbstractThreshold):
         return False
 
     def init_state(self):
-        if not (self.recalibrate and self.kept is not None):
+        if not self.adapts:
             return jnp.zeros(())
         n = self.noise.shape[0]
         # (kept maxima, next slot, window max, samples in the window, level, the last `debounce` ratios)
@@ -265,7 +277,10 @@ class RateThreshold(AbstractThreshold):
         return jnp.sqrt(self.filter.h2_squared(K) * self.noise)
 
     def value(self, tstate, Sigma, K):
-        level = (1.0 if self.level is None else self.level) if not self.adapts else tstate[4]
+        if self.adapts:
+            level = tstate[4]  # the online level
+        else:
+            level = 1.0 if self.level is None else self.level
         scale = 1.0 if self.joint_scale is None else self.joint_scale
         return tstate, level * scale * self.spread(K)
 
@@ -287,7 +302,7 @@ class RateThreshold(AbstractThreshold):
         the data holds fewer windows than the rate needs (the message says how much)."""
         debounce = check_debounce(debounce)
         R, w, p = check_rate(self.rate_per_min, self.window_s)
-        win = max(int(round(w / float(sample_time))), 1)
+        win = window_samples(w, sample_time)
         need = required_windows(R, w, self.method)
         ratios = [np.nan_to_num(np.abs(np.asarray(a, dtype=np.float64)), nan=0.0, posinf=0.0) for a in ratios]
         held = [window_min(a, debounce) for a in ratios if len(a)]
@@ -315,9 +330,7 @@ class RateThreshold(AbstractThreshold):
         kept = order = None
         if self.recalibrate:  # online: the last maxima, and the conformal order statistic of that many
             kept = maxima[-MAX_KEPT_WINDOWS:]
-            order = math.ceil((len(kept) + 1) * (1.0 - p) - 1e-9)
-            if order > len(kept):  # the evt reach: as high as the kept maxima allow
-                order = len(kept)
+            order = min(conformal_order(len(kept), p), len(kept))  # beyond the reach (evt): the highest kept
             level = float(np.sort(kept)[order - 1]) if self.method == "conformal" else level
         cal = RateCalibration(self.method, int(len(maxima)), int(need), float(minutes), float(level), len(held),
                               float(np.count_nonzero(maxima > level) / minutes) if minutes > 0 else float("nan"), gumbel)

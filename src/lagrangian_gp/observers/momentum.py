@@ -128,9 +128,13 @@ class AbstractMomentumObserver(eqx.Module):
             raise DataError(f"init: t0 must be a finite time stamp [s], got {t0!r}.")
         if not (bool(jnp.all(jnp.isfinite(q0))) and bool(jnp.all(jnp.isfinite(dq0)))):
             raise DataError("init: q0 and dq0 must be finite (the first sample defines the observer's momentum).")
-        p = self.model.observer_terms(q0, dq0)[1]
+        return self.initial_state(t0, q0, dq0)
+
+    def initial_state(self, t0, q0, dq0) -> ObserverState:
+        """:meth:`init` without its host checks (traceable: what an exported step starts from)."""
+        q0 = jnp.asarray(q0)
         z = jnp.zeros_like(q0)
-        return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=p, r=z, s=z)
+        return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=self.model.observer_terms(q0, dq0)[1], r=z, s=z)
 
     def step(self, state: ObserverState, t, q, dq, tau_m, ddq=None, gain=None, terms=None):
         """One sample: ``(state, t_k, q_k, dq_k, tau_m_k) -> (state, output)``, pure and jittable.

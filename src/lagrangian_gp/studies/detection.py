@@ -741,8 +741,6 @@ def rate_force_figure(metrics, cfg):
 def run_detection(small: bool = False, seed: int = 0):
     """``lgp reproduce detection``: every detector at its setting and at zero false alarms over the
     free run, ROC curves over the threshold scale, and the detection rate against the force."""
-    import matplotlib.pyplot as plt
-
     t0 = time.perf_counter()
     cfg = DetectionConfig(seed=seed, small=small)
     # at full size, a worker simulates the runs and takes half of the logs and of the scoring
