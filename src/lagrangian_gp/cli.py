@@ -7,6 +7,9 @@ import argparse
 import json
 import sys
 
+from . import options as O
+from .errors import OptionError
+
 EPILOG_REPRODUCE = """examples:
   lgp reproduce fig4                 # writes results/fig4.json, results/fig4_*.png, results/fig4.npz
   lgp reproduce fig4 fig5 --out out  # both two-link figures, one shared fit
@@ -202,10 +205,7 @@ def _observe(args) -> int:
     # an observer runs on the signals as logged (causal), not on zero-phase filtered inputs
     log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
                                gap_factor=args.gap_factor)
-    r, bound, metrics = W.observe_log(
-        model, log, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2,
-        K3=args.k3, K_D=args.kd, delta=args.delta, runtime=args.runtime,
-    )
+    r, bound, metrics = W.observe_log(model, log, _observer_options(args), delta=args.delta, runtime=args.runtime)
     n = log.n_dof
     names, cols = _row_columns(log, ["t"] + [f"r{j + 1}" for j in range(n)], [log.t, r])
     # `bound` is always the last column; empty cells for a model without a covariance
@@ -242,11 +242,9 @@ def _payload(args) -> int:
     # observers run on the signals as logged (causal); the torque difference (--observer none) on the model's inputs
     log = W.load_log_for_model(extra, _src(args, args.data), model.n_dof, cutoff_hz=args.cutoff_hz,
                                  filter_inputs=None if args.observer == "none" else False, gap_factor=args.gap_factor)
-    est, each = W.payload_log(
-        model, log, args.urdf, args.frame, observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1,
-        K2=args.k2, K3=args.k3, K_D=args.kd, weighted=not args.unweighted, parameters=args.parameters.replace("-", "_"),
-        transient_s=args.transient_s, max_condition=args.max_condition, per_segment=True,
-    )
+    opts = O.PayloadOptions(observer=args.observer, gains=_observer_options(args, "mo"), parameters=args.parameters,
+                            weighted=not args.unweighted, transient_s=args.transient_s, max_condition=args.max_condition)
+    est, each = W.payload_log(model, log, args.urdf, args.frame, opts, per_segment=True)
     print(est.summary(), flush=True)
     if len(each) > 1:
         print(f"per segment ({len(each)} gap-free segments, each fitted on its own):")
@@ -305,14 +303,12 @@ def _detect(args) -> int:
                                gap_factor=args.gap_factor)
     cal = W.load_log_for_model(extra, _src(args, args.calibrate), model.n_dof, cutoff_hz=args.cutoff_hz, filter_inputs=False,
                                gap_factor=args.gap_factor) if args.calibrate else None
-    events, out, metrics = W.detect_log(
-        model, log, threshold=args.threshold, levels=args.levels, kappa=args.kappa, floor=args.floor, noise=args.noise,
-        delta=args.delta, calibration=cal, margin=args.margin, debounce=args.debounce, release=args.release,
-        false_alarm_rate=args.false_alarm_rate, window_s=args.window, rate_method=args.rate_method, recalibrate=args.recalibrate,
-        calibrate_first_s=args.calibrate_first,
-        acceleration=args.acceleration, grace_s=args.grace, reference_level=args.reference_level,
-        observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3, K_D=args.kd,
-    )
+    opts = O.DetectorOptions(
+        threshold=args.threshold, levels=args.levels, kappa=args.kappa, floor=args.floor, noise=args.noise, delta=args.delta,
+        margin=args.margin, debounce=args.debounce, release=args.release, false_alarm_rate=args.false_alarm_rate,
+        window_s=args.window, rate_method=args.rate_method, recalibrate=args.recalibrate, observer=_observer_options(args))
+    events, out, metrics = W.detect_log(model, log, opts, calibration=cal, calibrate_first_s=args.calibrate_first,
+                                        grace_s=args.grace, reference_level=args.reference_level)
     if args.calibrate_first is not None:  # the samples scored: after the calibration seconds
         log = W.split_calibration(log, args.calibrate_first)[1]
     _write_csv(args.out, ["start_s", "end_s", "peak_residual_Nm", "link", "segment"],
@@ -369,17 +365,15 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
 
 
-def _number(kind, test, what):
-    """An argparse type: ``kind(text)`` that passes ``test``, else an error saying ``what``."""
+def _rule(rule, what, *args):
+    """An argparse type from one of :mod:`lagrangian_gp.options`' rules (the same rule the option
+    objects apply): ``rule(name, text, *args)``, its error as argparse's."""
 
     def parse(text):
         try:
-            value = kind(text)
-        except ValueError:
+            return rule("it", text, *args)
+        except OptionError:
             raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
-        if not test(value):
-            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
-        return value
 
     parse.__name__ = what
     return parse
@@ -389,32 +383,21 @@ def _finite(x):
     return x == x and abs(x) != float("inf")
 
 
-_POS_INT = _number(int, lambda v: v >= 1, "an integer >= 1")
-_NONNEG_INT = _number(int, lambda v: v >= 0, "an integer >= 0")
-_SAMPLES = _number(int, lambda v: v >= 2, "an integer >= 2")
-_POS_FLOAT = _number(float, lambda v: _finite(v) and v > 0, "a positive number")
-_NONNEG_FLOAT = _number(float, lambda v: _finite(v) and v >= 0, "a number >= 0")
-_PROBABILITY = _number(float, lambda v: 0 < v < 1, "a probability in (0, 1)")
-_GAP_FACTOR = _number(float, lambda v: _finite(v) and v > 1, "a number > 1")
+def _gap_rule(name, text):
+    from .data.logs import check_gap_factor
+
+    return check_gap_factor(O.positive(name, text))
 
 
-def _or_auto(parse):
-    """An argparse type: ``auto`` or what ``parse`` accepts."""
-
-    def inner(text):
-        if text.strip().lower() == "auto":
-            return "auto"
-        try:
-            return parse(text)
-        except argparse.ArgumentTypeError:
-            raise argparse.ArgumentTypeError(f"must be 'auto' or {parse.__name__}, got {text!r}") from None
-
-    inner.__name__ = f"'auto' or {parse.__name__}"
-    return inner
-
-
-_CUTOFF = _or_auto(_POS_FLOAT)
-_NOISE = _or_auto(_NONNEG_FLOAT)
+_POS_INT = _rule(O.integer_at_least, "an integer >= 1", 1)
+_NONNEG_INT = _rule(O.integer_at_least, "an integer >= 0", 0)
+_SAMPLES = _rule(O.integer_at_least, "an integer >= 2", 2)
+_POS_FLOAT = _rule(O.positive, "a positive number")
+_NONNEG_FLOAT = _rule(O.nonnegative, "a number >= 0")
+_PROBABILITY = _rule(O.probability, "a probability in (0, 1)")
+_GAP_FACTOR = _rule(_gap_rule, "a number > 1")
+_CUTOFF = _rule(lambda n, v: O.auto_or(n, v, O.positive), "'auto' or a positive number")
+_NOISE = _rule(lambda n, v: O.auto_or(n, v, O.nonnegative), "'auto' or a number >= 0")
 
 
 def _joint_list(text):
@@ -482,15 +465,27 @@ def _gap_option(parser):
                              f"processed on its own (default {GAP_FACTOR:g})")
 
 
+def _observer_form(parser, what="classical/L-GP MO or PD-MO"):
+    d = O.ObserverOptions()
+    parser.add_argument("--observer", choices=O.ObserverForm.values(), default=d.observer.value, help=f"{what} (default {d.observer})")
+
+
 def _observer_gains(parser):
     """The observer-gain options every command that runs an observer shares (Table II defaults)."""
-    parser.add_argument("--gain", choices=("static", "adaptive"), default="static",
+    d = O.ObserverOptions()
+    parser.add_argument("--gain", choices=O.GainKind.values(), default=d.gain.value,
                         help="static or covariance-adaptive (adaptive needs an lgp model)")
-    parser.add_argument("--k-static", type=_POS_FLOAT, default=40.0, help="static gain K_O / K_P [1/s] (default 40)")
-    parser.add_argument("--k1", type=_POS_FLOAT, default=20.0, help="adaptive gain K1 (default 20)")
-    parser.add_argument("--k2", type=_POS_FLOAT, default=20.0, help="adaptive gain K2 [Nm^2] (default 20)")
-    parser.add_argument("--k3", type=_POS_FLOAT, default=20.0, help="adaptive gain K3 (default 20)")
-    parser.add_argument("--kd", type=_POS_FLOAT, default=20.0, help="PD-MO derivative gain K_D (default 20)")
+    parser.add_argument("--k-static", type=_POS_FLOAT, default=d.K, help=f"static gain K_O / K_P [1/s] (default {d.K:g})")
+    parser.add_argument("--k1", type=_POS_FLOAT, default=d.K1, help=f"adaptive gain K1 (default {d.K1:g})")
+    parser.add_argument("--k2", type=_POS_FLOAT, default=d.K2, help=f"adaptive gain K2 [Nm^2] (default {d.K2:g})")
+    parser.add_argument("--k3", type=_POS_FLOAT, default=d.K3, help=f"adaptive gain K3 (default {d.K3:g})")
+    parser.add_argument("--kd", type=_POS_FLOAT, default=d.K_D, help=f"PD-MO derivative gain K_D (default {d.K_D:g})")
+
+
+def _observer_options(args, form=None) -> "O.ObserverOptions":
+    """The observer options of a command's arguments (``_observer_gains``, ``--observer``)."""
+    return O.ObserverOptions(observer=form or args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3,
+                             K_D=args.kd, **({"acceleration": args.acceleration} if hasattr(args, "acceleration") else {}))
 
 
 def _add_reproduce(sub):
@@ -520,25 +515,27 @@ def _add_demo(sub):
 def _add_fit(sub):
     raw = argparse.RawDescriptionHelpFormatter
     f = sub.add_parser("fit", help="fit a model to logged robot data", epilog=EPILOG_FIT, formatter_class=raw)
+    fo = O.FitOptions()
     f.add_argument("data", nargs="+", help="log files (.csv, .npz, or ROS bags: .bag, .db3, .mcap or a bag folder)")
-    f.add_argument("--model", required=True, choices=("lgp", "segp", "gp", "ls", "pcls"), help="model kind (gp = segp)")
+    f.add_argument("--model", required=True, choices=O.ModelKind.values() + tuple(O.MODEL_ALIASES), help="model kind (gp = segp)")
     f.add_argument("--urdf", help="robot description: needed for ls/pcls; gives lgp its PC-LS prior mean")
-    f.add_argument("--samples", type=_SAMPLES, default=100, help="training samples D for lgp/segp, equidistant (default 100)")
+    f.add_argument("--samples", type=_SAMPLES, default=fo.samples,
+                   help=f"training samples D for lgp/segp, equidistant (default {fo.samples})")
     f.add_argument("--out", default="model.npz", help="model file to write (default model.npz)")
-    f.add_argument("--cutoff-hz", type=_CUTOFF, default="auto",
-                   help="low-pass cut-off [Hz] of q, dq, ddq: auto (default; blocked CV of the URDF's regressor, 20 Hz "
-                        "without a URDF) or a number")
+    f.add_argument("--cutoff-hz", type=_CUTOFF, default=fo.cutoff_hz,
+                   help=f"low-pass cut-off [Hz] of q, dq, ddq: auto (default; blocked CV of the URDF's regressor, "
+                        f"{O.DEFAULT_CUTOFF_HZ:g} Hz without a URDF) or a number")
     f.add_argument("--raw-inputs", action="store_true",
                    help="keep a logged q and dq as recorded (filter only what is derived; version 0.2's preprocessing)")
     f.add_argument("--periodic-joints", type=_joint_list, default=(), help="lgp: 1-based joints with a transmission GP, e.g. 2,3,4")
     f.add_argument("--no-coulomb", action="store_true", help="lgp: no Coulomb-friction GP")
-    f.add_argument("--noise-tau", type=_NOISE, default="auto",
+    f.add_argument("--noise-tau", type=_NOISE, default=fo.noise_tau,
                    help="lgp: torque-noise variance [Nm^2]: auto (default; estimated per joint from the log) or a number")
-    f.add_argument("--noise-ddq", type=_NOISE, default="auto",
+    f.add_argument("--noise-ddq", type=_NOISE, default=fo.noise_ddq,
                    help="lgp: acceleration-noise variance [rad^2/s^4]: auto (default) or a number")
-    f.add_argument("--method", choices=("mll", "lsq"), default="mll",
+    f.add_argument("--method", choices=O.FitMethod.values(), default=fo.method.value,
                    help="lgp hyperparameters: marginal likelihood (default) or held-out torque least squares (the paper's)")
-    f.add_argument("--guard", choices=("shrink", "binary", "off"), default="shrink",
+    f.add_argument("--guard", choices=O.Guard.values(), default=fo.guard.value,
                    help="lgp do-no-harm check on held-out time blocks: shrink the GP correction by the best scale in [0, 1] "
                         "(default), keep it or drop it (binary), or no check (off)")
     f.add_argument("--sparse", metavar="M|K,P,F,A",
@@ -546,14 +543,15 @@ def _add_fit(sub):
                         "(kinetic, potential, friction, additive), e.g. 20 or 20,5,5,5")
     f.add_argument("--json", metavar="FILE.json", help="also write what the model is (as lgp info --json) to this file")
     _log_options(f)
-    f.add_argument("--approximation", choices=("vfe", "fitc"), default="vfe", help="sparse L-GP approximation (default vfe)")
+    f.add_argument("--approximation", choices=O.Approximation.values(), default=fo.approximation.value,
+                   help=f"sparse L-GP approximation (default {fo.approximation})")
     f.add_argument("--validate", action="append", default=[], metavar="LOG",
                    help="lgp: a log of other motion for the do-no-harm check and the new-motion estimate (repeatable); "
                         "then the hyperparameters use every training sample")
-    f.add_argument("--mean", choices=("auto", "none"), default="auto",
+    f.add_argument("--mean", choices=O.MeanKind.values(), default=fo.mean.value,
                    help="lgp without --urdf: its parametric mean, auto (default; a lumped model fitted first: constant "
                         "inertia, trigonometric potential, friction) or none (zero)")
-    f.add_argument("--max-iter", type=_POS_INT, default=50, help="L-BFGS iterations (default 50)")
+    f.add_argument("--max-iter", type=_POS_INT, default=fo.max_iter, help=f"L-BFGS iterations (default {fo.max_iter})")
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=_fit)
 
@@ -574,12 +572,12 @@ def _add_model_commands(sub):
 
     ob = sub.add_parser("observe", help="estimate external torques with a momentum observer", epilog=EPILOG_OBSERVE, formatter_class=raw)
     _model_and_log(ob, "model file from lgp fit (lgp, ls or pcls)")
-    ob.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="classical/L-GP MO or PD-MO (default mo)")
+    _observer_form(ob)
     _observer_gains(ob)
     ob.add_argument("--delta", type=_PROBABILITY, default=0.01, help="violation probability of the bound column (default 0.01)")
     ob.add_argument("--out", default="observe.csv", help="CSV to write (default observe.csv)")
     ob.add_argument("--json", help="also write the metrics to this JSON file")
-    ob.add_argument("--runtime", choices=("jax", "stablehlo"), default="jax",
+    ob.add_argument("--runtime", choices=O.Runtime.values(), default=O.Runtime.JAX.value,
                     help="run the observer in JAX (default) or through its exported step (lgp export --format stablehlo), "
                          "to check the export on this log: the JSON says how far the two are apart")
     ob.add_argument("--plot", metavar="FILE.png", help="also draw r per joint with its error bound (and tau_ext when logged) to this PNG")
@@ -593,26 +591,30 @@ def _add_payload(sub):
     _model_and_log(pl, "model file of the bare arm (lgp, pcls or ls)")
     pl.add_argument("--urdf", required=True, help="the robot's URDF (kinematics and frames)")
     pl.add_argument("--frame", required=True, help="the frame the payload is fixed to, e.g. the flange")
-    pl.add_argument("--observer", choices=("mo", "pd-mo", "none"), default="mo",
+    po = O.PayloadOptions()
+    pl.add_argument("--observer", choices=O.PayloadObserver.values(), default=po.observer.value,
                     help="observer whose residual is fitted, or none: model torque minus measured torque (default mo)")
     _observer_gains(pl)
-    pl.add_argument("--parameters", choices=("auto", "all", "mass-com"), default="auto",
+    pl.add_argument("--parameters", choices=tuple(v.replace("_", "-") for v in O.PayloadParameters.values()), default=po.parameters.value,
                     help="what to identify: auto (the inertia only when the motion excites it), all, mass-com")
     pl.add_argument("--unweighted", action="store_true", help="do not weight by the model's covariance")
-    pl.add_argument("--transient-s", type=_NONNEG_FLOAT, default=0.5, help="seconds at the log's start left out of the fit (default 0.5)")
-    pl.add_argument("--max-condition", type=_POS_FLOAT, default=1000.0, help="largest accepted condition number (default 1000)")
+    pl.add_argument("--transient-s", type=_NONNEG_FLOAT, default=po.transient_s,
+                    help=f"seconds at the log's start left out of the fit (default {po.transient_s:g})")
+    pl.add_argument("--max-condition", type=_POS_FLOAT, default=po.max_condition,
+                    help=f"largest accepted condition number (default {po.max_condition:g})")
     pl.add_argument("--json", help="also write the estimate to this JSON file")
     pl.set_defaults(func=_payload)
 
 
 def _rate_options(parser):
     """The rate threshold's options (lgp detect, and lgp export --detector)."""
-    parser.add_argument("--false-alarm-rate", type=_POS_FLOAT, default=1.0, metavar="R",
-                        help="rate: false alarms per minute of contact-free motion the threshold is calibrated to (default 1)")
-    parser.add_argument("--window", type=_POS_FLOAT, default=1.0, metavar="S",
+    d = O.DetectorOptions()
+    parser.add_argument("--false-alarm-rate", type=_POS_FLOAT, default=d.false_alarm_rate, metavar="R",
+                        help=f"rate: false alarms per minute of contact-free motion the threshold is calibrated to (default {d.false_alarm_rate:g})")
+    parser.add_argument("--window", type=_POS_FLOAT, default=d.window_s, metavar="S",
                         help="rate: window [s] of the calibration's maxima; alarms starting within it of the previous one are "
-                             "one alarm (default 1)")
-    parser.add_argument("--rate-method", choices=("conformal", "evt"), default="conformal",
+                             f"one alarm (default {d.window_s:g})")
+    parser.add_argument("--rate-method", choices=O.RateMethod.values(), default=d.rate_method.value,
                         help="rate: split-conformal quantile of the window maxima (default) or a Gumbel fit to them (rates "
                              "beyond what the calibration data can measure, up to 10x)")
 
@@ -622,7 +624,8 @@ def _add_detect(sub):
     de = sub.add_parser("detect", help="detect contacts and collisions from a momentum observer's residual", epilog=EPILOG_DETECT,
                         formatter_class=raw)
     _model_and_log(de, "model file from lgp fit (lgp, ls or pcls)")
-    de.add_argument("--threshold", choices=("rate", "fixed", "adaptive", "bound"),
+    d = O.DetectorOptions()
+    de.add_argument("--threshold", choices=O.ThresholdKind.values(),
                     help="rate (default: calibrated on contact-free motion to --false-alarm-rate), fixed (--levels, the default "
                          "when given, or --calibrate), adaptive (kappa sqrt(Sigma_tau + noise) + floor; uncalibrated is "
                          "deprecated) or bound (certified, Theorem 1 / Lemma 1)")
@@ -633,19 +636,23 @@ def _add_detect(sub):
     de.add_argument("--calibrate-first", type=_POS_FLOAT, metavar="S",
                     help="the log's first S seconds are contact-free motion to calibrate on; only the rest is scored")
     de.add_argument("--levels", type=_float_list, help="fixed thresholds per joint [Nm], e.g. 5,5,4,3,2,2,1")
-    de.add_argument("--kappa", type=_POS_FLOAT, default=5.0, help="adaptive: standard deviations kappa (default 5)")
-    de.add_argument("--floor", type=_NONNEG_FLOAT, default=0.0, help="adaptive / bound: added to every joint's threshold [Nm] (default 0)")
+    de.add_argument("--kappa", type=_POS_FLOAT, default=d.kappa, help=f"adaptive: standard deviations kappa (default {d.kappa:g})")
+    de.add_argument("--floor", type=_NONNEG_FLOAT, default=d.floor,
+                    help=f"adaptive / bound: added to every joint's threshold [Nm] (default {d.floor:g})")
     de.add_argument("--noise", type=_NONNEG_FLOAT, help="torque-noise variance [Nm^2] (default: the L-GP's noise_tau; needed for adaptive on ls/pcls)")
-    de.add_argument("--delta", type=_PROBABILITY, default=0.01, help="bound: violation probability (default 0.01)")
+    de.add_argument("--delta", type=_PROBABILITY, default=d.delta, help=f"bound: violation probability (default {d.delta:g})")
     de.add_argument("--calibrate", metavar="FREE_LOG", help="a contact-free log to calibrate on (the rate threshold's level; "
                                                               "fixed levels or per-joint scales)")
-    de.add_argument("--margin", type=_POS_FLOAT, default=1.2, help="calibration margin over the largest free-motion level (default 1.2)")
-    de.add_argument("--debounce", type=_POS_INT, default=1, help="consecutive significant samples before a contact (default 1)")
-    de.add_argument("--release", type=_POS_FLOAT, default=1.0, help="a contact ends below release x threshold (hysteresis; default 1)")
-    de.add_argument("--acceleration", choices=("estimate", "measured"), default="measured",
+    de.add_argument("--margin", type=_POS_FLOAT, default=d.margin,
+                    help=f"calibration margin over the largest free-motion level (default {d.margin:g})")
+    de.add_argument("--debounce", type=_POS_INT, default=d.debounce,
+                    help=f"consecutive significant samples before a contact (default {d.debounce})")
+    de.add_argument("--release", type=_POS_FLOAT, default=d.release,
+                    help=f"a contact ends below release x threshold (hysteresis; default {d.release:g})")
+    de.add_argument("--acceleration", choices=O.Acceleration.values(), default=d.observer.acceleration.value,
                     help="Sigma_tau (adaptive gain and threshold) at the log's ddq (default) or at the observer's own "
                          "estimate, which lags at a contact's onset (what an online detector without ddq has)")
-    de.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="classical/L-GP MO or PD-MO (default mo)")
+    _observer_form(de)
     _observer_gains(de)
     de.add_argument("--grace", type=_NONNEG_FLOAT, default=0.5, help="scores: a detection up to this long after a contact's end counts [s] (default 0.5)")
     de.add_argument("--reference-level", type=_NONNEG_FLOAT, default=0.1,
@@ -670,10 +677,9 @@ writes the log's samples as recorded (header stamps as t, effort as tau) with co
 
 
 def _convert(args) -> int:
-    from .data.logs import LogSource, read_log, write_log
-
     from pathlib import Path
 
+    from .data.logs import LogSource, read_log, write_log
     from .errors import OutputError
 
     if Path(args.out).suffix.lower() not in (".csv", ".npz"):
@@ -774,18 +780,20 @@ def _export_step(args) -> int:
 
     check_output_path(args.out, suffix=".stablehlo", overwrite=args.overwrite)
     kind, model, extra = W.load_model(args.model)
-    gains = dict(observer=args.observer, gain=args.gain, K=args.k_static, K1=args.k1, K2=args.k2, K3=args.k3, K_D=args.kd)
     if args.detector:
+        import dataclasses
+
         cal = W.load_log_for_model(extra, args.calibrate, model.n_dof, filter_inputs=False) if args.calibrate else None
-        det = W.create_detector(model, levels=args.levels, calibration=cal, false_alarm_rate=args.false_alarm_rate,
-                                window_s=args.window, rate_method=args.rate_method, debounce=args.debounce, release=args.release,
-                                acceleration="estimate", sample_time=cal.sample_time if cal is not None else 1e-3, **gains)
+        opts = O.DetectorOptions(levels=args.levels, false_alarm_rate=args.false_alarm_rate, window_s=args.window,
+                                 rate_method=args.rate_method, debounce=args.debounce, release=args.release,
+                                 observer=dataclasses.replace(_observer_options(args), acceleration=O.Acceleration.ESTIMATE))
+        det = W.create_detector(model, opts, calibration=cal, sample_time=cal.sample_time if cal is not None else 1e-3)
         man = export_detector_step(det, args.out, overwrite=args.overwrite, description={
             "model_file": str(args.model), "model": kind, "joint_names": extra.get("joint_names"), "calibration_log": args.calibrate})
         print(f"[lgp] wrote {args.out}: the contact detector's step ({man['detector']['threshold']['kind']} threshold) of the "
               f"{kind} model, {man['n_dof']} joints, float64 StableHLO", file=sys.stderr)
         return 0
-    obs = W.create_observer(model, **gains)
+    obs = W.create_observer(model, _observer_options(args))
     man = export_observer_step(obs, args.out, overwrite=args.overwrite, description={
         "model_file": str(args.model), "model": kind, "joint_names": extra.get("joint_names"), "observer": args.observer,
         "gain": args.gain, "gains": {"K": args.k_static, "K1": args.k1, "K2": args.k2, "K3": args.k3, "K_D": args.kd}})
@@ -798,13 +806,13 @@ def _add_export(sub):
     e = sub.add_parser("export", help="write a model's identified parameters out (a URDF with the identified inertials)",
                        epilog=EPILOG_EXPORT, formatter_class=argparse.RawDescriptionHelpFormatter)
     e.add_argument("model", help="model file from lgp fit (pcls, or lgp with a URDF prior)")
-    e.add_argument("--format", required=True, choices=("urdf", "stablehlo"),
+    e.add_argument("--format", required=True, choices=O.ExportFormat.values(),
                    help="what to write: urdf (the inertials; friction in a YAML beside it) or stablehlo (one observer step, "
                         "jax.export, for a loop outside Python)")
     e.add_argument("--urdf", help="the URDF the model was fitted with (its kinematics and names are kept)")
     e.add_argument("--out", required=True, help="the file to write (.urdf, or .stablehlo)")
     e.add_argument("--friction", metavar="FILE.yaml", help="the friction YAML (default: --out with .yaml)")
-    e.add_argument("--observer", choices=("mo", "pd-mo"), default="mo", help="stablehlo: the observer form (default mo)")
+    _observer_form(e, "stablehlo: the observer form")
     _observer_gains(e)
     e.add_argument("--detector", action="store_true",
                    help="stablehlo: export the contact detector's step (observer, threshold, decision): it also returns the "

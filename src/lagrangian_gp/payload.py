@@ -39,6 +39,7 @@ from .baselines.identification import lmi_least_squares, pseudo_inertia
 from .errors import DataError, OptionError
 from .observers.momentum import AbstractMomentumObserver
 from .observers.residual_filter import stationary_noise_covariance
+from .options import PayloadParameters
 from .protocol import AbstractTorqueModel
 from .robots.pinocchio_robot import PinocchioRobot
 
@@ -60,7 +61,7 @@ __all__ = [
 ]
 
 PARAMETER_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
-PARAMETER_CHOICES = ("auto", "all", "mass_com")
+PARAMETER_CHOICES = PayloadParameters.values()
 MIN_SAMPLES = 20
 _SYM = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))  # pinocchio's order of the inertia entries
 
@@ -413,8 +414,7 @@ def identify_payload(
         OptionError: an unknown frame (the message lists them) or option.
     """
     robot = _robot(robot_or_urdf)
-    if parameters not in PARAMETER_CHOICES:
-        raise OptionError(f"parameters must be one of {PARAMETER_CHOICES}, got {parameters!r}.")
+    parameters = PayloadParameters.parse(parameters, "parameters").value
     q, dq, ddq, r = _states(robot, q, dq, ddq, r=r)
     T, n = q.shape
     t = np.asarray(t, dtype=np.float64).reshape(-1)

@@ -24,6 +24,7 @@ on new logs preprocesses them with the model's cut-off and input filtering. Ever
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 import warnings
@@ -47,8 +48,8 @@ from .data.logs import (
     GAP_FACTOR,
     LogSource,
     LogWarning,
-    as_source,
     RobotLog,
+    as_source,
     gap_segments,
     load_log,
     load_logs,
@@ -56,7 +57,12 @@ from .data.logs import (
     read_log,
     static_joints,
 )
-from .data.rules import MAX_CUTOFF_FRACTION, estimate_noise, select_cutoff, time_series_check
+from .data.rules import (
+    MAX_CUTOFF_FRACTION,
+    estimate_noise,
+    select_cutoff,
+    time_series_check,
+)
 from .detection import (
     AdaptiveThreshold,
     BoundThreshold,
@@ -68,8 +74,8 @@ from .detection import (
     score_events,
 )
 from .error_model import ErrorModel, coverage_report, fit_error_model
-from .exported import export_observer_step, load_exported
 from .errors import DataError, NumericalError, OptionError
+from .exported import export_observer_step, load_exported
 from .fitting import fit, fit_sparse
 from .io import load
 from .observers import (
@@ -79,8 +85,27 @@ from .observers import (
     StaticGain,
 )
 from .observers.theory import theorem1
+from .options import (
+    DEFAULT_CUTOFF_HZ,
+    MODEL_ALIASES,
+    DetectorOptions,
+    FitMethod,
+    FitOptions,
+    GainKind,
+    Guard,
+    MeanKind,
+    ModelKind,
+    ObserverForm,
+    ObserverOptions,
+    PayloadObserver,
+    PayloadOptions,
+    Runtime,
+    ThresholdKind,
+    auto_or,
+    integer_at_least,
+    positive,
+)
 from .payload import (
-    PARAMETER_CHOICES,
     frame_placement,
     identify_payload,
     identify_payload_from_torques,
@@ -115,17 +140,16 @@ __all__ = [
     "INFO_KEYS",
     "error_model_of",
     "create_detector",
+    "detector_options",
     "detect_log",
     "training_indices",
 ]
 
-KINDS = ("lgp", "segp", "ls", "pcls")
-KIND_ALIASES = {"gp": "segp"}
+KINDS = ModelKind.values()
+KIND_ALIASES = MODEL_ALIASES
 MAX_ID_SAMPLES = 5000  # samples used by the LS identifications (equidistant)
-METHODS = ("mll", "lsq")
-GUARDS = ("shrink", "binary", "off")
-DEFAULT_CUTOFF_HZ = 20.0
-"""The cut-off of ``--cutoff-hz auto`` without a URDF (and of logs read for a model file without one)."""
+METHODS = FitMethod.values()
+GUARDS = Guard.values()
 GUARD_BLOCKS = 5
 GUARD_HELD_BLOCKS = (1, 3)
 """0-based: blocks 2 and 4 of the 5 contiguous time blocks of the training samples are held out."""
@@ -147,8 +171,7 @@ def _every_row_note(D: int, T: int, kind: str) -> None:
 
 def training_indices(n_total: int, D: int) -> np.ndarray:
     """D equidistant sample indices in [0, n_total)."""
-    if D < 2:
-        raise OptionError(f"--samples must be at least 2, got {D}")
+    D = integer_at_least("--samples", D, 2)
     if D > n_total:
         raise OptionError(f"--samples {D} exceeds the {n_total} samples in the data; use fewer")
     return np.unique(np.linspace(0, n_total - 1, D).round().astype(int))
@@ -180,20 +203,6 @@ def identification_summary(model, q, dq, ddq, tau, joint_names=None) -> dict:
                                                                       joint_names=joint_names)}
 
 
-def _auto_or(name, value, check, what):
-    """``"auto"``, or ``value`` as a float that passes ``check`` (else an OptionError naming the option)."""
-    if isinstance(value, str):
-        if value.strip().lower() == "auto":
-            return "auto"
-        try:
-            value = float(value)
-        except ValueError:
-            raise OptionError(f"{name} must be 'auto' or {what}, got {value!r}") from None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not check(float(value)):
-        raise OptionError(f"{name} must be 'auto' or {what}, got {value!r}")
-    return float(value)
-
-
 def choose_cutoff(paths, cutoff_hz="auto", *, urdf=None, gap_factor: float = GAP_FACTOR):
     """The low-pass cut-off [Hz] of ``lgp fit`` and how it was chosen: ``(fc, info)``.
 
@@ -202,7 +211,7 @@ def choose_cutoff(paths, cutoff_hz="auto", *, urdf=None, gap_factor: float = GAP
     a URDF the rule has no robot model, and the cut-off is :data:`DEFAULT_CUTOFF_HZ` (or 0.4 f_s
     when that is lower). A number is used as given.
     See ``docs/theory.md``, "Preprocessing and noise rules"."""
-    cutoff_hz = _auto_or("--cutoff-hz", cutoff_hz, lambda v: np.isfinite(v) and v > 0, "a positive number of Hz")
+    cutoff_hz = auto_or("--cutoff-hz", cutoff_hz, positive)
     if cutoff_hz != "auto":
         return cutoff_hz, {"rule": "given", "fc_hz": cutoff_hz}
     segs = [s for p in paths for s in raw_segments(p, gap_factor=gap_factor)]
@@ -302,15 +311,13 @@ def _verdict(lam, check, guard):
             f"shrunk {check['rms_shrunk_Nm']:.4g} Nm")
 
 
-MEANS = ("auto", "none")
+MEANS = MeanKind.values()
 
 
 def _prior_mean(urdf, mean, q, dq, ddq, tau, extra):
     """The L-GP's parametric mean: the PC-LS model with a URDF; without one, for ``mean="auto"``,
     the lumped model fitted to the logs (:func:`~lagrangian_gp.robots.fit_lumped`), for
     ``"none"`` a zero mean. Returns ``(fit, robot)`` (both ``None`` for a zero mean)."""
-    if mean not in MEANS:
-        raise OptionError(f"--mean must be one of {', '.join(MEANS)}, got {mean!r}")
     if urdf is not None:
         pc = _identify("pcls", urdf, q, dq, ddq, tau)
         extra["prior_parameters"] = {"pi": pc.pi.tolist(), "viscous": pc.viscous.tolist(), "coulomb": pc.coulomb.tolist(),
@@ -408,35 +415,23 @@ def _input_pipeline(paths, filter_inputs: bool, gap_factor: float = GAP_FACTOR):
     return False, report
 
 
-def _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard, sparse, filter_inputs):
-    """:func:`fit_logs`' options, checked: ``(kind, inducing sizes or None, noise_tau, noise_ddq)``."""
-    kind = KIND_ALIASES.get(kind, kind)
-    if kind not in KINDS:
-        raise OptionError(f"unknown model kind {kind!r}; choose one of {', '.join(KINDS)}")
-    if sparse is not None and kind != "lgp":
-        raise OptionError(f"--sparse needs --model lgp (got --model {kind})")
-    sizes = None
-    if sparse is not None:
-        try:
-            sizes = InducingSizes.parse(sparse)
-        except ValueError as exc:
-            raise OptionError(f"--sparse: {exc}") from None
-    if kind in ("ls", "pcls") and urdf is None:
-        raise OptionError(f"--model {kind} identifies a robot's parameters: give its URDF with --urdf FILE")
-    for name, value, ok in (("--samples", samples, isinstance(samples, int) and samples >= 2),
-                            ("--max-iter", max_iter, isinstance(max_iter, int) and max_iter >= 1)):
-        if not ok:
-            raise OptionError(f"{name} must be {'an integer >= 2' if name == '--samples' else 'an integer >= 1'}, got {value!r}")
-    nonneg = lambda v: np.isfinite(v) and v >= 0  # noqa: E731
-    noise_tau = _auto_or("--noise-tau", noise_tau, nonneg, "a finite variance >= 0")
-    noise_ddq = _auto_or("--noise-ddq", noise_ddq, nonneg, "a finite variance >= 0")
-    if method not in METHODS:
-        raise OptionError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
-    if guard not in GUARDS:
-        raise OptionError(f"--guard must be one of {', '.join(GUARDS)}, got {guard!r}")
-    if not isinstance(filter_inputs, bool):
-        raise OptionError(f"filter_inputs must be True or False, got {filter_inputs!r}")
-    return kind, sizes, noise_tau, noise_ddq
+def _fit_options(kind, urdf, options: FitOptions | None, keywords: dict) -> FitOptions:
+    """:func:`fit_logs`' options as one checked :class:`~lagrangian_gp.options.FitOptions`:
+    ``options`` whole (then no keyword may differ from its default), or made from the keywords."""
+    if options is None:
+        if kind is None:
+            raise OptionError("fit_logs needs the model kind: one of " + ", ".join(KINDS) + " (or options=FitOptions(kind=...)).")
+        options = FitOptions(kind=kind, **keywords)
+    elif not isinstance(options, FitOptions):
+        raise OptionError(f"options must be a FitOptions, got {type(options).__name__}.")
+    else:
+        changed = [k for k, v in keywords.items() if v != getattr(FitOptions, k)] + ([] if kind is None else ["kind"])
+        if changed:
+            raise OptionError(f"fit_logs: options= sets every fit option; the keyword(s) {', '.join(changed)} would be ignored: "
+                              "give them in the FitOptions instead.")
+    if options.kind in (ModelKind.LS, ModelKind.PCLS) and urdf is None:
+        raise OptionError(f"--model {options.kind} identifies a robot's parameters: give its URDF with --urdf FILE")
+    return options
 
 
 def _mean_name(pc) -> str:
@@ -590,27 +585,46 @@ def _guarded_sparse(model, data, sizes, sparse, approximation, guard, held, chk,
     return model, sp_report, record
 
 
+def _fit_records(kind, logs, urdf, order, fc, cut_info, filter_inputs, rows, st):
+    """The fit report and the model file's metadata a fit starts with (``(report, extra)``); a
+    warning for joints that do not move."""
+    q, dq = np.concatenate([lg.q for lg in logs]), np.concatenate([lg.dq for lg in logs])
+    if still := static_joints(q, dq):
+        warnings.warn(f"joint(s) {still} do not move in the training logs (range of q < 1e-3 rad, |dq| < 1e-3 rad/s): "
+                      "no model can learn how their torque depends on the motion; excite every joint", LogWarning, stacklevel=3)
+    report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs, "rows": rows,
+              "joints": _joints_report(logs, order), "stages_s": st.times}
+    extra = {"model": kind, "n_dof": int(q.shape[1]), "sources": [lg.source for lg in logs],
+             "preprocessing": [lg.preprocessing for lg in logs], "cutoff_hz": float(fc), "filter_inputs": filter_inputs,
+             "urdf": None if urdf is None else str(urdf), "fit_report": report, "joint_names": order}
+    return report, extra
+
+
+_FIT_KEYWORDS = tuple(f.name for f in dataclasses.fields(FitOptions) if f.name != "kind")
+
+
 def fit_logs(
     paths,
-    kind: str,
+    kind: str | None = None,
     *,
     urdf=None,
-    samples: int = 100,
-    cutoff_hz="auto",
-    filter_inputs: bool = True,
-    periodic_joints=(),
-    coulomb: bool = True,
-    noise_tau="auto",
-    noise_ddq="auto",
-    max_iter: int = 50,
-    method: str = "mll",
-    guard: str = "shrink",
-    sparse: int | str | None = None,
-    approximation: str = "vfe",
+    samples: int = FitOptions.samples,
+    cutoff_hz=FitOptions.cutoff_hz,
+    filter_inputs: bool = FitOptions.filter_inputs,
+    periodic_joints=FitOptions.periodic_joints,
+    coulomb: bool = FitOptions.coulomb,
+    noise_tau=FitOptions.noise_tau,
+    noise_ddq=FitOptions.noise_ddq,
+    max_iter: int = FitOptions.max_iter,
+    method: str = FitOptions.method,
+    guard: str = FitOptions.guard,
+    sparse: int | str | None = FitOptions.sparse,
+    approximation: str = FitOptions.approximation,
     progress: bool = False,
-    mean: str = "auto",
+    mean: str = FitOptions.mean,
     validate=(),
     gap_factor: float = GAP_FACTOR,
+    options: FitOptions | None = None,
 ):
     """Fit a model of ``kind`` to the logs at ``paths``; returns ``(model, extra)`` where
     ``extra`` is the metadata the model file keeps (see :func:`save_fitted`), with the fit
@@ -639,9 +653,15 @@ def fit_logs(
     positive-inertia check covers their states too: the fit report's new-motion estimate.
 
     ``gap_factor``: a step longer than this many median steps splits a log into segments
-    (:func:`~lagrangian_gp.data.logs.gap_segments`), for every log read."""
-    kind, sizes, noise_tau, noise_ddq = _checked_fit_options(kind, urdf, samples, max_iter, noise_tau, noise_ddq, method, guard,
-                                                             sparse, filter_inputs)
+    (:func:`~lagrangian_gp.data.logs.gap_segments`), for every log read.
+
+    ``options``: the options above (``kind`` to ``mean``) as one
+    :class:`~lagrangian_gp.options.FitOptions` instead of keywords."""
+    o = _fit_options(kind, urdf, options, {k: v for k, v in locals().items() if k in _FIT_KEYWORDS})
+    kind, sizes = o.kind.value, None if o.sparse is None else InducingSizes.parse(o.sparse)
+    samples, cutoff_hz, filter_inputs, periodic_joints, coulomb = o.samples, o.cutoff_hz, o.filter_inputs, o.periodic_joints, o.coulomb
+    noise_tau, noise_ddq, max_iter, method, guard, sparse = o.noise_tau, o.noise_ddq, o.max_iter, o.method.value, o.guard.value, o.sparse
+    approximation, mean = o.approximation.value, o.mean.value
     paths, order = joint_ordered(paths, urdf)
     st = Stages(progress)
     filter_inputs, rows = _input_pipeline(paths, filter_inputs, gap_factor)
@@ -649,14 +669,7 @@ def fit_logs(
     logs = st("logs", load_logs, paths, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
     q, dq, ddq, tau = _concat(logs)
     n = q.shape[1]
-    if still := static_joints(q, dq):
-        warnings.warn(f"joint(s) {still} do not move in the training logs (range of q < 1e-3 rad, |dq| < 1e-3 rad/s): "
-                      "no model can learn how their torque depends on the motion; excite every joint", LogWarning, stacklevel=2)
-    report = {"model": kind, "cutoff": dict(cut_info, fc_hz=float(fc)), "filter_inputs": filter_inputs, "rows": rows,
-              "joints": _joints_report(logs, order), "stages_s": st.times}
-    extra = {"model": kind, "n_dof": int(n), "sources": [lg.source for lg in logs], "preprocessing": [lg.preprocessing for lg in logs],
-             "cutoff_hz": float(fc), "filter_inputs": filter_inputs, "urdf": None if urdf is None else str(urdf), "fit_report": report,
-             "joint_names": order}
+    report, extra = _fit_records(kind, logs, urdf, order, fc, cut_info, filter_inputs, rows, st)
     if kind in ("ls", "pcls"):
         model = st(f"{kind} identification", _identify, kind, urdf, q, dq, ddq, tau)
         extra["summary"] = identification_summary(model, q, dq, ddq, tau, order)
@@ -900,33 +913,43 @@ def evaluate_log(model, log: RobotLog, error_model: ErrorModel | None = None) ->
     return out
 
 
-OBSERVER_FORMS = ("mo", "pd-mo")
-GAINS = ("static", "adaptive")
+OBSERVER_FORMS = ObserverForm.values()
+GAINS = GainKind.values()
 
 
-def create_observer(model, *, observer: str = "mo", gain: str = "static", K=40.0, K1=20.0, K2=20.0, K3=20.0, K_D=20.0,
-                    acceleration: str = "estimate"):
-    """The observer the CLI's options name: ``observer`` ``"mo"`` (:class:`MomentumObserver`)
-    or ``"pd-mo"`` (:class:`PDMomentumObserver`), ``gain`` ``"static"`` (:class:`StaticGain` K)
-    or ``"adaptive"`` (:class:`CovarianceAdaptiveGain` K1, K2, K3; ``acceleration`` ``"estimate"``
-    or ``"measured"``). Defaults: the paper's Table II gains."""
-    if observer not in OBSERVER_FORMS:
-        raise OptionError(f"observer must be one of {OBSERVER_FORMS}, got {observer!r}.")
-    if gain not in GAINS:
-        raise OptionError(f"gain must be one of {GAINS}, got {gain!r}.")
-    if acceleration not in ("estimate", "measured"):
-        raise OptionError(f"acceleration must be 'estimate' or 'measured', got {acceleration!r}.")
-    g = StaticGain(K) if gain == "static" else CovarianceAdaptiveGain(K1, K2, K3, measured_acceleration=acceleration == "measured")
-    if observer == "mo":
+def _options(cls, options, keywords: dict, who: str):
+    """``options`` (an instance of the option class ``cls``) or one made from the keywords; not both."""
+    if options is None:
+        return cls(**keywords)
+    if not isinstance(options, cls):
+        raise OptionError(f"{who}: options must be a {cls.__name__}, got {type(options).__name__}.")
+    if keywords:
+        raise OptionError(f"{who}: options= sets every option; the keyword(s) {', '.join(keywords)} would be ignored: "
+                          f"give them in the {cls.__name__} instead.")
+    return options
+
+
+def create_observer(model, options: ObserverOptions | None = None, **keywords):
+    """The observer an :class:`~lagrangian_gp.options.ObserverOptions` names (or its keywords:
+    ``observer`` ``"mo"`` (:class:`MomentumObserver`) or ``"pd-mo"`` (:class:`PDMomentumObserver`,
+    ``K_D``), ``gain`` ``"static"`` (:class:`StaticGain` ``K``) or ``"adaptive"``
+    (:class:`CovarianceAdaptiveGain` ``K1``, ``K2``, ``K3``; ``acceleration`` ``"estimate"`` or
+    ``"measured"``)). Defaults: the paper's Table II gains."""
+    o = _options(ObserverOptions, options, keywords, "create_observer")
+    if o.gain == GainKind.STATIC:
+        g = StaticGain(o.K)
+    else:
+        g = CovarianceAdaptiveGain(o.K1, o.K2, o.K3, measured_acceleration=o.acceleration == "measured")
+    if o.observer == ObserverForm.MO:
         return MomentumObserver(model, g)
-    return PDMomentumObserver(model, g, K_D=K_D)
+    return PDMomentumObserver(model, g, K_D=o.K_D)
 
 
-RUNTIMES = ("jax", "stablehlo")
+RUNTIMES = Runtime.values()
 
 
-def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K1=20.0, K2=20.0, K3=20.0,
-                K_D=20.0, delta: float = 0.01, runtime: str = "jax"):
+def observe_log(model, log: RobotLog, options: ObserverOptions | None = None, *, delta: float = 0.01, runtime: str = "jax",
+                **observer_keywords):
     """Run a momentum observer over a log.
 
     Returns ``(r (T, n), bound (T,) or None, metrics)``. ``bound`` is Theorem 1's steady-state
@@ -939,10 +962,14 @@ def observe_log(model, log: RobotLog, *, observer="mo", gain="static", K=40.0, K
     ``runtime="stablehlo"``: the observer step is exported (:mod:`lagrangian_gp.exported`), loaded
     back from its file and run alone over the log, and ``exported_vs_jax_max_abs_Nm`` says how far
     it is from the JAX observer (a check of the export on the user's own log).
+
+    The observer: ``options`` (:class:`~lagrangian_gp.options.ObserverOptions`) or its keywords
+    (``observer``, ``gain``, ``K``, ``K1``, ``K2``, ``K3``, ``K_D``; :func:`create_observer`).
     """
-    if runtime not in RUNTIMES:
-        raise OptionError(f"runtime must be one of {RUNTIMES}, got {runtime!r}.")
-    obs = create_observer(model, observer=observer, gain=gain, K=K, K1=K1, K2=K2, K3=K3, K_D=K_D)
+    runtime = Runtime.parse(runtime, "runtime").value
+    o = _options(ObserverOptions, options, observer_keywords, "observe_log")
+    obs = create_observer(model, o)
+    observer, gain = o.observer.value, o.gain.value
     exported = _exported(obs, observer, gain) if runtime == "stablehlo" else None
     r = np.zeros_like(log.q)
     invalid, dev = 0, 0.0
@@ -1001,12 +1028,12 @@ def _exported(obs, observer, gain):
         return load_exported(path)
 
 
-PAYLOAD_OBSERVERS = ("mo", "pd-mo", "none")
+PAYLOAD_OBSERVERS = PayloadObserver.values()
+_PAYLOAD_FIELDS = ("observer", "parameters", "weighted", "transient_s", "stride", "max_condition")
 
 
-def payload_log(model, log: RobotLog, urdf, frame: str, *, observer: str = "mo", gain: str = "static", K=40.0, K1=20.0,
-                K2=20.0, K3=20.0, K_D=20.0, weighted: bool = True, parameters: str = "auto", transient_s: float = 0.5,
-                stride: int = 10, max_condition: float = 1000.0, per_segment: bool = False):
+def payload_log(model, log: RobotLog, urdf, frame: str, options: PayloadOptions | None = None, *, per_segment: bool = False,
+                **keywords):
     """Identify the payload at ``frame`` from a log recorded with it and a model of the bare arm
     (``lgp payload``): a :class:`~lagrangian_gp.payload.PayloadEstimate`.
 
@@ -1025,9 +1052,17 @@ def payload_log(model, log: RobotLog, urdf, frame: str, *, observer: str = "mo",
     Raises:
         DataError: the URDF's joints do not match the log, or the log cannot identify the payload.
         OptionError: an unknown frame (the message lists them), observer, gain or parameter set.
+
+    The options: ``options`` (:class:`~lagrangian_gp.options.PayloadOptions`) or its keywords
+    (``observer``, ``weighted``, ``parameters``, ``transient_s``, ``stride``, ``max_condition``, and
+    the gains of :func:`create_observer`: ``gain``, ``K``, ``K1``, ``K2``, ``K3``, ``K_D``).
     """
-    if observer not in PAYLOAD_OBSERVERS:
-        raise OptionError(f"observer must be one of {PAYLOAD_OBSERVERS}, got {observer!r}.")
+    if options is None:
+        fields = {k: keywords.pop(k) for k in _PAYLOAD_FIELDS if k in keywords}
+        keywords = fields | {"gains": ObserverOptions(**keywords)}
+    o = _options(PayloadOptions, options, keywords, "payload_log")
+    observer, parameters, weighted, stride = o.observer.value, o.parameters.value, o.weighted, o.stride
+    transient_s, max_condition = o.transient_s, o.max_condition
     if urdf is None:
         raise OptionError("payload identification needs the robot's kinematics: give its URDF with --urdf FILE")
     robot = PinocchioRobot.from_urdf(urdf)
@@ -1035,15 +1070,13 @@ def payload_log(model, log: RobotLog, urdf, frame: str, *, observer: str = "mo",
         raise DataError(f"the URDF {urdf} has {robot.n_dof} joints but the log has {log.n_dof}")
     if model.n_dof != log.n_dof:
         raise DataError(f"the model has {model.n_dof} joints but the log has {log.n_dof}")
-    if parameters not in PARAMETER_CHOICES:
-        raise OptionError(f"parameters must be one of {PARAMETER_CHOICES}, got {parameters!r}.")
     frame_placement(robot, frame)  # an unknown frame fails before the observer runs
     fit = dict(parameters=parameters, transient_s=transient_s, max_condition=max_condition)
     if observer == "none":
         est = identify_payload_from_torques(robot, frame, log.q, log.dq, log.ddq, log.tau, model, t=log.t,
                                             weighted=weighted, stride=stride, **fit)
         return (est, []) if per_segment else est
-    obs = create_observer(model, observer=observer, gain=gain, K=K, K1=K1, K2=K2, K3=K3, K_D=K_D)
+    obs = create_observer(model, o.gains)
     segs = [(a, b) for a, b in log.segments if b - a >= 2]  # the observer restarts at every gap
     Y = payload_regressor(robot, frame, log.q, log.dq, log.ddq)
     parts = []
@@ -1071,7 +1104,7 @@ def payload_log(model, log: RobotLog, urdf, frame: str, *, observer: str = "mo",
     return est, each
 
 
-THRESHOLDS = ("rate", "fixed", "adaptive", "bound")
+THRESHOLDS = ThresholdKind.values()
 
 NO_CALIBRATION = (
     "contact detection needs contact-free motion to calibrate its threshold to the false-alarm rate you choose: give a "
@@ -1080,13 +1113,25 @@ NO_CALIBRATION = (
     "certified bound (--threshold bound), which need none.")
 
 
-def create_detector(model, *, threshold: str | None = None, levels=None, kappa: float = 5.0, floor: float = 0.0, noise=None,
-                    delta: float = 0.01, calibration: RobotLog | None = None, margin: float = 1.2, debounce: int = 1,
-                    release: float = 1.0, sample_time: float = 1e-3, acceleration: str = "measured",
-                    false_alarm_rate: float = 1.0, window_s: float = 1.0, rate_method: str = "conformal",
-                    recalibrate: bool = False, **observer_options):
-    """The contact detector the CLI's options name (``lagrangian_gp.detection``), on the observer of
-    :func:`create_observer` (``observer_options``). ``threshold``:
+_DETECTOR_FIELDS = tuple(f.name for f in dataclasses.fields(DetectorOptions) if f.name != "observer")
+
+
+def detector_options(options: DetectorOptions | None = None, **keywords) -> DetectorOptions:
+    """``options``, or the :class:`~lagrangian_gp.options.DetectorOptions` of the keywords of
+    :func:`create_detector`: its own fields and, for its observer, ``acceleration`` (default
+    ``"measured"``) and the keywords of :func:`create_observer`."""
+    if options is not None:
+        return _options(DetectorOptions, options, keywords, "create_detector")
+    fields = {k: keywords.pop(k) for k in _DETECTOR_FIELDS if k in keywords}
+    keywords.setdefault("acceleration", DetectorOptions.observer.acceleration)
+    return DetectorOptions(**fields, observer=ObserverOptions(**keywords))
+
+
+def create_detector(model, options: DetectorOptions | None = None, *, calibration: RobotLog | None = None,
+                    sample_time: float = 1e-3, **keywords):
+    """The contact detector a :class:`~lagrangian_gp.options.DetectorOptions` names
+    (``lagrangian_gp.detection``), or its keywords (:func:`detector_options`), on the observer of
+    :func:`create_observer`; ``calibration``: a contact-free log to calibrate on. ``threshold``:
 
     * ``"rate"`` (the default unless ``levels`` are given): :class:`RateThreshold` calibrated on
       the contact-free ``calibration`` log to ``false_alarm_rate`` alarms per minute
@@ -1102,20 +1147,18 @@ def create_detector(model, *, threshold: str | None = None, levels=None, kappa: 
     ``acceleration``: where Σ_τ is evaluated, for the adaptive gain and the threshold alike:
     ``"estimate"`` (the observer's, online) or ``"measured"`` (the log's q̈). A calibration log
     with gaps is calibrated per segment."""
-    if threshold is None:
-        threshold = "fixed" if levels is not None else "rate"
-    if threshold not in THRESHOLDS:
-        raise OptionError(f"threshold must be one of {THRESHOLDS}, got {threshold!r}.")
-    obs = create_observer(model, acceleration=acceleration, **observer_options)
+    o = detector_options(options, **keywords)
+    threshold, levels, noise, margin = o.threshold.value, o.levels, o.noise, o.margin
+    obs = create_observer(model, o.observer)
     if threshold == "rate" and calibration is None:
         raise OptionError(NO_CALIBRATION)
-    measured = acceleration == "measured"
+    measured = o.observer.acceleration == "measured"
     if calibration is not None and calibration.contact is not None and np.any(calibration.contact > 0):
         raise DataError(f"{calibration.source}: the calibration log must be contact-free, but its contact column marks "
                         f"{int(np.sum(calibration.contact > 0))} samples.")
     if calibration is not None and calibration.n_dof != obs.n_dof:
         raise DataError(f"{calibration.source}: the calibration log has {calibration.n_dof} joints but the model has {obs.n_dof}.")
-    kw = dict(sample_time=sample_time, debounce=debounce, release=release, measured_acceleration=measured)
+    kw = dict(sample_time=sample_time, debounce=o.debounce, release=o.release, measured_acceleration=measured)
     cal_args = () if calibration is None else (calibration.t, calibration.q, calibration.dq, calibration.tau, calibration.ddq)
     cal_segments = None if calibration is None else calibration.segments
     if threshold == "fixed":
@@ -1126,11 +1169,11 @@ def create_detector(model, *, threshold: str | None = None, levels=None, kappa: 
         unit = ContactDetector(obs, FixedThreshold(1.0), **kw).calibrate(*cal_args, margin=margin, segments=cal_segments)
         return ContactDetector(obs, FixedThreshold(np.asarray(unit.scale)), **kw)
     if threshold == "rate":
-        thr = RateThreshold(false_alarm_rate, window_s, rate_method, noise=noise, recalibrate=recalibrate)
+        thr = RateThreshold(o.false_alarm_rate, o.window_s, o.rate_method.value, noise=noise, recalibrate=o.recalibrate)
     elif threshold == "adaptive":
-        thr = AdaptiveThreshold(kappa, floor, noise=noise)
+        thr = AdaptiveThreshold(o.kappa, o.floor, noise=noise)
     else:
-        thr = BoundThreshold(delta, noise=noise, floor=floor)
+        thr = BoundThreshold(o.delta, noise=noise, floor=o.floor)
     det = ContactDetector(obs, thr, **kw)
     if threshold == "adaptive" and calibration is None:
         warnings.warn("an uncalibrated adaptive threshold has no stated false-alarm rate (on real arms it raised hundreds "
@@ -1162,11 +1205,14 @@ def split_calibration(log: RobotLog, first_s: float) -> tuple[RobotLog, RobotLog
     return cal, rest
 
 
-def detect_log(model, log: RobotLog, *, grace_s: float = 0.5, reference_level: float = 0.1, calibrate_first_s: float | None = None,
-               **detector_options):
+def detect_log(model, log: RobotLog, options: DetectorOptions | None = None, *, grace_s: float = 0.5,
+               reference_level: float = 0.1, calibrate_first_s: float | None = None, calibration: RobotLog | None = None,
+               **keywords):
     """Run a contact detector (:func:`create_detector`) over a log, restarted at every gap (each
     contiguous segment from the observer's initial state).
 
+    The detector: ``options`` (:class:`~lagrangian_gp.options.DetectorOptions`) or its keywords
+    (:func:`detector_options`). ``calibration``: a contact-free log to calibrate on;
     ``calibrate_first_s``: the log's first seconds are the contact-free calibration data and only
     the rest is scored (instead of a ``calibration`` log).
 
@@ -1182,15 +1228,14 @@ def detect_log(model, log: RobotLog, *, grace_s: float = 0.5, reference_level: f
     """
     cal_info = None
     if calibrate_first_s is not None:
-        if detector_options.get("calibration") is not None:
+        if calibration is not None:
             raise OptionError("give one source of calibration data: a calibration log or the log's first seconds, not both.")
-        cal, log = split_calibration(log, calibrate_first_s)
-        detector_options["calibration"] = cal
+        calibration, log = split_calibration(log, calibrate_first_s)
         cal_info = {"source": "first seconds of the log", "first_s": float(calibrate_first_s)}
-    elif detector_options.get("calibration") is not None:
-        cal_info = {"source": detector_options["calibration"].source}
-    sample_time = detector_options.pop("sample_time", log.sample_time)
-    det = create_detector(model, sample_time=sample_time, **detector_options)
+    elif calibration is not None:
+        cal_info = {"source": calibration.source}
+    sample_time = keywords.pop("sample_time", log.sample_time)
+    det = create_detector(model, options, calibration=calibration, sample_time=sample_time, **keywords)
     out = det.run(log.t, log.q, log.dq, log.tau, log.ddq, segments=log.segments)
     merge = det.threshold.window_s if isinstance(det.threshold, RateThreshold) else None
     events = contact_events(log.t, out.contact, out.link, out.r, merge_s=merge)

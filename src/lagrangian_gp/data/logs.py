@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LogError, OptionError, OutputError
+from ..options import DEFAULT_CUTOFF_HZ
 from ..records import check_output_path
 from .bags import is_bag, read_bag
 from .preprocess import UniformGrid, differentiate, filter_segment, lowpass
@@ -102,7 +103,7 @@ class RobotLog:
 
     @classmethod
     def from_arrays(cls, t, q, tau, dq=None, ddq=None, *, tau_ext=None, contact=None, joint_names=None, name: str = "arrays",
-                    cutoff_hz: float = 20.0, gap_factor: float = GAP_FACTOR) -> RobotLog:
+                    cutoff_hz: float = DEFAULT_CUTOFF_HZ, gap_factor: float = GAP_FACTOR) -> RobotLog:
         """A log from arrays of raw signals, checked and preprocessed as a file is
         (:func:`load_log`; missing q̇, q̈ derived at ``cutoff_hz``). ``workflow.fit_logs``
         takes it in place of a path and preprocesses its raw signals with the fit's own rules,
@@ -536,7 +537,7 @@ def _kept_segments(segs, keep) -> tuple:
     return tuple(out)
 
 
-def load_log(path, *, cutoff_hz: float = 20.0, filter_order: int = 4, filter_inputs: bool = False,
+def load_log(path, *, cutoff_hz: float = DEFAULT_CUTOFF_HZ, filter_order: int = 4, filter_inputs: bool = False,
              gap_factor: float = GAP_FACTOR) -> RobotLog:
     """Read, check and preprocess one log file (see the module docstring).
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..options import DEFAULT_CUTOFF_HZ
+
 __all__ = ["differentiate", "lowpass", "UniformGrid", "filter_segment"]
 
 
@@ -36,7 +38,7 @@ def lowpass(x, Ts: float, cutoff_hz: float, order: int = 4):
     return sosfiltfilt(sos, np.asarray(x, dtype=np.float64), axis=0)
 
 
-def differentiate(t, q, *, cutoff_hz: float = 20.0, order: int = 4):
+def differentiate(t, q, *, cutoff_hz: float = DEFAULT_CUTOFF_HZ, order: int = 4):
     r"""(q̇, q̈) from sampled positions: zero-phase Butterworth filter, then central differences.
 
     The positions are filtered once (order ``order``, cut-off ``cutoff_hz``), differentiated by

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DataError, OptionError
+from ..options import integer_at_least, release_fraction
 from ..posterior.base import AbstractPosterior
 
 __all__ = ["per_joint", "check_scalar_or_joints", "noise_of", "skip_samples", "check_debounce", "check_skip", "check_release"]
@@ -65,9 +66,7 @@ def noise_of(noise, observer, n):
 
 
 def check_debounce(debounce):
-    if int(debounce) != debounce or debounce < 1:
-        raise OptionError(f"debounce must be an integer number of samples >= 1, got {debounce!r}.")
-    return int(debounce)
+    return integer_at_least("debounce (samples)", debounce, 1)
 
 
 def check_skip(skip_s):
@@ -81,7 +80,5 @@ def check_skip(skip_s):
 
 
 def check_release(release):
-    if not (np.isfinite(release) and 0.0 < release <= 1.0):
-        raise OptionError(f"release must be a fraction of the threshold in (0, 1], got {release!r}.")
-    return float(release)
+    return release_fraction(release)
 

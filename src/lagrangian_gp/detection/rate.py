@@ -43,6 +43,7 @@ import numpy as np
 
 from ..errors import DataError, OptionError
 from ..observers.residual_filter import ResidualFilter
+from ..options import RateMethod, rate_window
 from ..posterior.base import AbstractPosterior
 from .checks import check_debounce, per_joint
 from .decision import window_min
@@ -54,7 +55,7 @@ MAX_KEPT_WINDOWS = 3600
 __all__ = ["MAX_KEPT_WINDOWS", "RateThreshold", "RateCalibration", "RATE_METHODS", "MIN_EVT_WINDOWS", "EVT_REACH", "required_windows",
            "window_maxima", "window_samples", "conformal_order", "conformal_level", "gumbel_level", "check_rate"]
 
-RATE_METHODS = ("conformal", "evt")
+RATE_METHODS = RateMethod.values()
 MIN_EVT_WINDOWS = 30
 """The fewest calibration windows a Gumbel fit takes."""
 EVT_REACH = 10.0
@@ -62,20 +63,9 @@ EVT_REACH = 10.0
 
 
 def check_rate(rate_per_min, window_s):
-    """The rate R [alarms/min] and window [s], checked: ``(R, window_s, p)`` with p = R·window/60."""
-    try:
-        R, w = float(rate_per_min), float(window_s)
-    except (TypeError, ValueError):
-        raise OptionError(f"the false-alarm rate and window must be numbers, got {rate_per_min!r} and {window_s!r}.") from None
-    if not (math.isfinite(R) and R > 0):
-        raise OptionError(f"the false-alarm rate must be a positive number of alarms per minute, got {rate_per_min!r}.")
-    if not (math.isfinite(w) and w > 0):
-        raise OptionError(f"the rate window must be a positive number of seconds, got {window_s!r}.")
-    p = R * w / 60.0
-    if not p < 1.0:
-        raise OptionError(f"a rate of {R:g}/min with windows of {w:g} s allows an alarm in every window (R·window/60 = {p:.3g} ≥ 1): "
-                          f"choose a rate below {60.0 / w:g}/min or a shorter window.")
-    return R, w, p
+    """The rate R [alarms/min] and window [s], checked: ``(R, window_s, p)`` with p = R·window/60
+    (:func:`lagrangian_gp.options.rate_window`)."""
+    return rate_window(rate_per_min, window_s)
 
 
 def conformal_order(n: int, p: float) -> int:
@@ -90,9 +80,7 @@ def window_samples(window_s: float, sample_time: float) -> int:
 
 
 def _check_method(method: str) -> str:
-    if method not in RATE_METHODS:
-        raise OptionError(f"the rate method must be one of {RATE_METHODS}, got {method!r}.")
-    return method
+    return RateMethod.parse(method, "the rate method").value
 
 
 def required_windows(rate_per_min, window_s, method: str = "conformal") -> int:

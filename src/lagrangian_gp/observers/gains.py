@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import OptionError
+from ..options import ADAPTIVE_GAIN, STATIC_GAIN
 from .theory import lemma3_bounds
 
 __all__ = ["AbstractGain", "StaticGain", "CovarianceAdaptiveGain", "check_gain", "adaptive_gain"]
@@ -93,7 +94,7 @@ class AbstractGain(eqx.Module):
 class StaticGain(AbstractGain):
     """A constant gain K (scalar times I, (n,) diagonal or (n, n)); the paper's Table II: 40 I."""
 
-    K: jax.Array | float = 40.0
+    K: jax.Array | float = STATIC_GAIN
 
     needs_covariance = False
 
@@ -127,9 +128,9 @@ class CovarianceAdaptiveGain(AbstractGain):
             instead of the observer's own estimate (online, the default).
     """
 
-    K1: jax.Array | float = 20.0
-    K2: jax.Array | float = 20.0
-    K3: jax.Array | float = 20.0
+    K1: jax.Array | float = ADAPTIVE_GAIN
+    K2: jax.Array | float = ADAPTIVE_GAIN
+    K3: jax.Array | float = ADAPTIVE_GAIN
     measured_acceleration: bool = eqx.field(static=True, default=False)
 
     needs_covariance = True

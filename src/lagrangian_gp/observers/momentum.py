@@ -36,6 +36,7 @@ import numpy as np
 
 from .._config import check_float64
 from ..errors import DataError, OptionError
+from ..options import DERIVATIVE_GAIN, STATIC_GAIN
 from ..posterior.base import AbstractPosterior
 from ..protocol import AbstractTorqueModel
 from ..robots.base import AbstractRobot
@@ -390,7 +391,7 @@ class MomentumObserver(AbstractMomentumObserver):
 
     def __init__(self, model, gain: AbstractGain | None = None):
         self.model = _observer_model(model)
-        self.gain = _resolve_gain(StaticGain(40.0) if gain is None else gain, self.model)
+        self.gain = _resolve_gain(StaticGain(STATIC_GAIN) if gain is None else gain, self.model)
 
     def integrate(self, state, K, de, dt):
         return state.r + K @ de, state.s
@@ -409,9 +410,9 @@ class PDMomentumObserver(AbstractMomentumObserver):
     gain: AbstractGain
     K_D: jax.Array
 
-    def __init__(self, model, gain: AbstractGain | None = None, K_D=20.0):
+    def __init__(self, model, gain: AbstractGain | None = None, K_D=DERIVATIVE_GAIN):
         self.model = _observer_model(model)
-        self.gain = _resolve_gain(StaticGain(40.0) if gain is None else gain, self.model)
+        self.gain = _resolve_gain(StaticGain(STATIC_GAIN) if gain is None else gain, self.model)
         self.K_D = jnp.asarray(check_gain("K_D", K_D, self.model.n_dof))
 
     def integrate(self, state, K, de, dt):

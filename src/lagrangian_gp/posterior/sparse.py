@@ -93,6 +93,7 @@ from ..kernels import (
     virtual_functional,
     virtual_torque_cross,
 )
+from ..options import Approximation, inducing_spec
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
 from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_posterior_record
@@ -114,7 +115,7 @@ __all__ = [
     "data_devices",
 ]
 
-APPROXIMATIONS = ("vfe", "fitc")
+APPROXIMATIONS = Approximation.values()
 CHUNK = 256  # data samples per accumulation step
 
 
@@ -246,21 +247,8 @@ class InducingSizes:
         inducing variables on the same arm instead of 298)."""
         if isinstance(spec, InducingSizes):
             return spec
-        text = str(spec).strip()
-        try:
-            vals = None if isinstance(spec, bool) else [int(p) for p in text.split(",")]
-        except ValueError:
-            vals = None
-        if vals is None or len(vals) not in (1, 4):
-            raise OptionError(
-                f"inducing sizes must be M (inputs per block, e.g. 20) or K,P,F,A (kinetic, potential, "
-                f"friction, additive inputs, e.g. 20,5,5,5), got {spec!r}."
-            )
-        if len(vals) == 1:
-            return cls.from_total(vals[0])
-        if min(vals) < 1:
-            raise OptionError(f"every block needs >= 1 inducing input in K,P,F,A, got {text!r}.")
-        return cls(*vals)
+        vals = inducing_spec(spec)
+        return cls.from_total(vals[0]) if len(vals) == 1 else cls(*vals)
 
 
 def _farthest_points(Y: np.ndarray, M: int) -> np.ndarray:

@@ -42,6 +42,7 @@ from ..baselines import fit_segp, least_squares, physically_consistent_least_squ
 from ..data import design_excitation
 from ..fitting import fit
 from ..observers import theory as th
+from ..options import ADAPTIVE_GAIN, DERIVATIVE_GAIN, STATIC_GAIN
 from .common import progress
 from .iiwa_sim import IiwaEffects, SimulatedIiwa
 
@@ -401,11 +402,11 @@ def run_table2(small: bool = False, seed: int = 0):
     e = st.eval["val"]
     k_idx, rates = derivative_bounds(cfg)  # Δ̃ on a finite subset of the validation states
     Delta_dot = float(max(rates))
-    k_low, k_high = th.lemma3_bounds(20.0, 20.0, 20.0)
+    k_low, k_high = th.lemma3_bounds(ADAPTIVE_GAIN, ADAPTIVE_GAIN, ADAPTIVE_GAIN)
     t1 = th.theorem1(Delta, k_low, k_high)
-    printed = th.pd_rate_printed(40.0, 20.0, Delta=Delta, Delta_dot=Delta_dot)
-    cert = th.pd_certificate(20.0, 40.0, 20.0, Delta=Delta, Delta_dot=Delta_dot)
-    cert_static = th.pd_certificate(40.0, 40.0, 20.0, Delta=Delta, Delta_dot=Delta_dot)
+    printed = th.pd_rate_printed(STATIC_GAIN, DERIVATIVE_GAIN, Delta=Delta, Delta_dot=Delta_dot)
+    cert = th.pd_certificate(k_low, k_high, DERIVATIVE_GAIN, Delta=Delta, Delta_dot=Delta_dot)
+    cert_static = th.pd_certificate(STATIC_GAIN, STATIC_GAIN, DERIVATIVE_GAIN, Delta=Delta, Delta_dot=Delta_dot)
     c = consts
     table = {
         "delta": c.delta,

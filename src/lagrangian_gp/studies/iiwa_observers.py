@@ -39,6 +39,7 @@ from .. import bounds as B
 from ..baselines import physically_consistent_least_squares
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, run_together
 from ..observers import theory as th
+from ..options import ADAPTIVE_GAIN, DERIVATIVE_GAIN, STATIC_GAIN
 from .common import progress
 from .iiwa_identification import IiwaConfig, derivative_bounds, iiwa_study
 from .iiwa_sim import GRIPPER, SimulatedIiwa, prefetch_study_runs, study_simulations
@@ -146,13 +147,13 @@ def _bounds(cfg, ob, sc):
     beta = B.beta_finite(1e-2, len(k), 7)
     local = B.bound_radius(cov, beta, "lambda_max")  # model-error bound at the evaluated states
     local_t = local[np.arange(T) // cfg.sized().eval_stride]  # held between evaluated states
-    k_low, k_high = th.lemma3_bounds(20.0, 20.0, 20.0)  # the adaptive gain's range (Table II)
+    k_low, k_high = th.lemma3_bounds(ADAPTIVE_GAIN, ADAPTIVE_GAIN, ADAPTIVE_GAIN)  # the adaptive gain's range (Table II)
     _, rates = derivative_bounds(cfg)
     D, Dd = float(local.max()), float(rates.max())
-    pd_static = th.pd_certificate(40.0, 40.0, 20.0, Delta=D, Delta_dot=Dd)["rho"]
-    pd_adapt = th.pd_certificate(20.0, 40.0, 20.0, Delta=D, Delta_dot=Dd)["rho"]
+    pd_static = th.pd_certificate(STATIC_GAIN, STATIC_GAIN, DERIVATIVE_GAIN, Delta=D, Delta_dot=Dd)["rho"]
+    pd_adapt = th.pd_certificate(k_low, k_high, DERIVATIVE_GAIN, Delta=D, Delta_dot=Dd)["rho"]
     return {
-        "lgp_mo_static": th.theorem1(local_t, 40.0, 40.0)["rho"],
+        "lgp_mo_static": th.theorem1(local_t, STATIC_GAIN, STATIC_GAIN)["rho"],
         "lgp_mo_adaptive": th.theorem1(local_t, k_low, k_high)["rho"],
         "lgp_pdmo_static": np.full(T, pd_static),
         "lgp_pdmo_adaptive": np.full(T, pd_adapt),

@@ -30,6 +30,7 @@ from .. import bounds as B
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from ..observers import theory as th
 from ..robots.analytic import TwoLinkArm
+from ..options import ADAPTIVE_GAIN, DERIVATIVE_GAIN, STATIC_GAIN
 from .bounds_study import two_link_bound_constants
 from .two_link import TwoLinkConfig, fitted_models
 
@@ -153,15 +154,15 @@ def run_observer_two_link(small: bool = False, seed: int = 0):
                 metrics[name][f"gain_max_{sc}_1"] = float(ev.max())
             res[(sc, name)] = r
     consts, _ = two_link_bound_constants(robot, model, small=small, seed=seed)
-    k_low, k_high = th.lemma3_bounds(20.0, 20.0, 20.0)
+    k_low, k_high = th.lemma3_bounds(ADAPTIVE_GAIN, ADAPTIVE_GAIN, ADAPTIVE_GAIN)
     radii = {}
     for sc in SCENARIOS:
         eb = model_error_bounds(robot, model, logs[sc], consts, every=50 if small else 20)
         D, Dd = eb["Delta_Nm"], eb["Delta_dot_Nmps"]
-        eb["rho_mo_static_Nm"] = th.theorem1(D, 40.0, 40.0)["rho"]
+        eb["rho_mo_static_Nm"] = th.theorem1(D, STATIC_GAIN, STATIC_GAIN)["rho"]
         eb["rho_mo_adaptive_Nm"] = th.theorem1(D, k_low, k_high)["rho"]
-        eb["rho_pdmo_static_1"] = th.pd_certificate(40.0, 40.0, 20.0, Delta=D, Delta_dot=Dd)["rho"]
-        eb["rho_pdmo_adaptive_1"] = th.pd_certificate(20.0, 40.0, 20.0, Delta=D, Delta_dot=Dd)["rho"]
+        eb["rho_pdmo_static_1"] = th.pd_certificate(STATIC_GAIN, STATIC_GAIN, DERIVATIVE_GAIN, Delta=D, Delta_dot=Dd)["rho"]
+        eb["rho_pdmo_adaptive_1"] = th.pd_certificate(k_low, k_high, DERIVATIVE_GAIN, Delta=D, Delta_dot=Dd)["rho"]
         tt = logs[sc]["t"]
         # the ultimate bound ρ holds after the transient: skip 0.2 s after the start and the step
         keep = (tt >= 0.2) & ~((sc == "step") & (tt >= 1.0) & (tt < 1.2))
@@ -172,16 +173,16 @@ def run_observer_two_link(small: bool = False, seed: int = 0):
             eb[f"within_rho_{name}_1"] = bool(e.max() <= rho)
         radii[sc] = eb
     metrics["bounds"] = radii
-    printed = th.pd_rate_printed(40.0, 20.0)
-    cert = th.pd_certificate(20.0, 40.0, 20.0)
+    printed = th.pd_rate_printed(STATIC_GAIN, DERIVATIVE_GAIN)
+    cert = th.pd_certificate(k_low, k_high, DERIVATIVE_GAIN)
     metrics["theory"] = {
         # Theorem 1: printed α = k̲/2 (valid, conservative) vs the exact rate k̲ of ė = −K e
         "alpha_printed_mo_1ps": th.theorem1(1.0, k_low, k_high)["alpha"],
         "alpha_exact_mo_1ps": k_low,
         # Theorem 2: (35b) as printed (NOT valid) vs the slowest poles and the LMI certificate
         "alpha_printed_pdmo_1ps": printed["alpha"],
-        "alpha_poles_pdmo_static40_1ps": th.pd_rate_constant(40.0, 20.0),
-        "alpha_poles_pdmo_kp20_1ps": th.pd_rate_constant(20.0, 20.0),
+        "alpha_poles_pdmo_static40_1ps": th.pd_rate_constant(STATIC_GAIN, DERIVATIVE_GAIN),
+        "alpha_poles_pdmo_kp20_1ps": th.pd_rate_constant(k_low, DERIVATIVE_GAIN),
         "alpha_lmi_pdmo_adaptive_1ps": cert["alpha"],
     }
     metrics["setup"] = {
