@@ -29,15 +29,14 @@ def main():
 
     lagrangian_gp.configure()
     from lagrangian_gp.studies import detection as SD
-    from lagrangian_gp.studies.iiwa_sim import close_stream, n_cores, open_stream
+    from lagrangian_gp.studies.iiwa_sim import n_cores
+    from lagrangian_gp.studies.runner import StudyRunner
 
     cfg = dataclasses.replace(SD.DetectionConfig(seed=args.seed), n_free=args.free_runs)
-    own = open_stream() if n_cores() > 1 else None
-    try:
-        study = SD.detection_study.__wrapped__(cfg)
-    finally:
-        if own is not None:
-            close_stream()
+    with StudyRunner() as runner:
+        if n_cores() > 1:
+            runner.open_stream()
+        study = SD.detection_study(cfg, runner)
     out = {"setup": {"free_runs": args.free_runs, "run_s": cfg.run_s, "calibration_runs": args.free_runs // 2,
                      "window_s": cfg.rate_window_s, "debounce": cfg.debounce, "release": cfg.release}, "observers": {}}
     for name in SD.OBSERVERS:

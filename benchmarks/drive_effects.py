@@ -50,7 +50,7 @@ def main():
                      "metric": "torque RMS against the logged torque [Nm]"}}
     for effects in (False, True):
         t0 = time.perf_counter()
-        st = iiwa_study.__wrapped__(IiwaConfig(seed=args.seed, small=args.small, drive_effects=effects))
+        st = iiwa_study(IiwaConfig(seed=args.seed, small=args.small, drive_effects=effects))  # a new runner: not shared
         table = errors_table(st)
         key = "with_drive_effects" if effects else "without"
         out[key] = {m: {k: table[m][k] for k in ("torque_rms_train_Nm", "torque_rms_val_Nm", "torque_rms_joints_val_Nm")} for m in MODELS}

@@ -267,3 +267,17 @@ def test_abstract_or_final_classes():
                     if callable(target) and not getattr(target, "__isabstractmethod__", False):
                         bad.append(f"{name}.{cls.__name__}.{attr} overrides the concrete {base.__name__}.{attr}")
     assert not bad, bad
+
+
+def test_studies_keep_no_process_state():
+    """The studies share fits and worker pools through an explicit StudyRunner: no cache of
+    study results and no module-global pool (no ``lru_cache``, no ``global`` statement)."""
+    studies = [p for name, p in MODULES.items() if name.startswith(f"{PKG}.studies")]
+    bad = []
+    for p in studies:
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.Global):
+                bad.append(f"{p.name}:{node.lineno} global {', '.join(node.names)}")
+            if isinstance(node, ast.Attribute) and node.attr in ("lru_cache", "cache"):
+                bad.append(f"{p.name}:{node.lineno} functools.{node.attr}")
+    assert not bad, bad

@@ -28,11 +28,14 @@ def _reproduce(args) -> int:
     if unknown:
         print(f"lgp reproduce: unknown experiment(s) {unknown}; available: {sorted(REGISTRY)}", file=sys.stderr)
         return 2
-    for name in args.names:
-        print(f"[lgp] reproducing {name} -> {args.out}/", file=sys.stderr, flush=True)
-        metrics = run(name, args.out, small=args.small, seed=args.seed)
-        print(json.dumps({k: v for k, v in metrics.items() if k != "setup"}, indent=2, default=str))
-        print(f"[lgp] wrote {', '.join(metrics['setup']['files'])} in {args.out}/", file=sys.stderr)
+    from .studies.runner import StudyRunner
+
+    with StudyRunner() as runner:  # the experiments of one call share their fits and runs
+        for name in args.names:
+            print(f"[lgp] reproducing {name} -> {args.out}/", file=sys.stderr, flush=True)
+            metrics = run(name, args.out, small=args.small, seed=args.seed, runner=runner)
+            print(json.dumps({k: v for k, v in metrics.items() if k != "setup"}, indent=2, default=str))
+            print(f"[lgp] wrote {', '.join(metrics['setup']['files'])} in {args.out}/", file=sys.stderr)
     return 0
 
 
@@ -353,8 +356,10 @@ fitted models DIR/models/{lgp,pcls,ls,segp}.npz; a rerun replaces only these fil
 
 def _demo(args) -> int:
     from .studies.demo import run_demo
+    from .studies.runner import StudyRunner
 
-    run_demo(args.out, quick=args.quick, seed=args.seed)
+    with StudyRunner() as runner:
+        run_demo(args.out, quick=args.quick, seed=args.seed, runner=runner)
     return 0
 
 

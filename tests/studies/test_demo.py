@@ -8,19 +8,21 @@ import numpy as np
 import pytest
 
 from lagrangian_gp.cli import main
+from lagrangian_gp.studies.demo import run_demo
 from lagrangian_gp.studies.iiwa_observers import OBSERVERS
 
 
-# one xdist worker runs every module on the small iiwa study: they share its cached fit
+# one xdist worker runs every module on the small iiwa study: they share its fit (study_runner)
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("iiwa_study")]
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
+def demo(tmp_path_factory, study_runner):
+    """`lgp demo --quick` (its runner the session's: the other study tests share its fits)."""
     out = tmp_path_factory.mktemp("demo") / "report"
     (out / "results").mkdir(parents=True)
     (out / "results" / "notes.txt").write_text("user file")  # must survive a (re)run
-    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    run_demo(out, quick=True, runner=study_runner)
     return out
 
 
@@ -41,14 +43,14 @@ def test_demo_writes_the_report_folder(demo, capsys):
     assert (demo / "results" / "notes.txt").read_text() == "user file"
 
 
-def test_demo_models_work_with_the_cli(demo, tmp_path):
+def test_demo_models_work_with_the_cli(demo, tmp_path, study_runner):
     import lagrangian_gp as lgp
     from lagrangian_gp.data.logs import write_log
     from lagrangian_gp.studies.iiwa_identification import IiwaConfig, iiwa_study
 
     m = lgp.load(demo / "models" / "lgp.npz")
     assert m.n_dof == 7
-    L = iiwa_study(IiwaConfig(small=True)).logs["val"]
+    L = iiwa_study(IiwaConfig(small=True), study_runner).logs["val"]
     k = slice(0, 400)
     write_log(tmp_path / "val.npz", L["t"][k], L["q"][k], L["tau"][k], dq=L["dq"][k], ddq=L["ddq"][k])
     assert main(["evaluate", str(demo / "models" / "pcls.npz"), str(tmp_path / "val.npz"), "--json", str(tmp_path / "e.json")]) == 0

@@ -6,22 +6,24 @@ import json
 import numpy as np
 import pytest
 
-from lagrangian_gp.cli import main
 from lagrangian_gp.studies.detection import OBSERVERS, THRESHOLDS, DetectionConfig, detection_logs
+from lagrangian_gp.studies.registry import run
+from lagrangian_gp.studies.runner import StudyRunner
 
-# one xdist worker runs every module on the small iiwa study: they share its cached fit
+# one xdist worker runs every module on the small iiwa study: they share its fit (study_runner)
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("iiwa_study")]
 
 
 @pytest.fixture(scope="module")
-def result(tmp_path_factory):
+def result(tmp_path_factory, study_runner):
+    """`lgp reproduce detection --small`'s files, through the registry with the shared runner."""
     out = tmp_path_factory.mktemp("detection")
-    assert main(["reproduce", "detection", "--small", "--out", str(out)]) == 0
+    run("detection", out, small=True, runner=study_runner)
     return out
 
 
-def test_contact_runs_are_labelled_and_seeded():
-    logs = detection_logs(DetectionConfig(small=True))
+def test_contact_runs_are_labelled_and_seeded(study_runner):
+    logs = detection_logs(DetectionConfig(small=True), study_runner)
     for L in logs["contact"]:
         assert len(L["contacts"]) >= 2
         for c in L["contacts"]:
@@ -60,29 +62,30 @@ def test_detection_reproduction_files_and_checks(result):
     assert (result / "detection.md").read_text() == m["setup"]["markdown"]
 
 
-def test_runs_started_ahead_are_the_same_logs():
+def test_runs_started_ahead_are_the_same_logs(study_runner):
     """`lgp demo` starts the detection runs after its first stage; the study then takes those,
     and they equal the runs it simulates itself. Started runs not taken are cancelled."""
     import lagrangian_gp.studies.detection as D
 
     cfg = DetectionConfig(small=True)
-    D.start_detection_runs(cfg)
-    D.start_detection_runs(cfg)  # once per configuration
-    assert len(D._STARTED) == 1
-    ahead = detection_logs.__wrapped__(cfg)  # not the cached logs
-    assert D._STARTED == {}
-    fresh = detection_logs(cfg)
+    ahead_runner = StudyRunner()  # its own: the runs are started here (the path without workers)
+    D.start_detection_runs(ahead_runner, cfg)
+    D.start_detection_runs(ahead_runner, cfg)  # once per configuration
+    assert len(ahead_runner.started) == 1
+    ahead = detection_logs(cfg, ahead_runner)
+    assert ahead_runner.started == {}
+    fresh = detection_logs(cfg, study_runner)
     for kind in ("free", "contact"):
         assert len(ahead[kind]) == len(fresh[kind]) > 0
         for a, b in zip(ahead[kind], fresh[kind]):
             for key in ("t", "q", "dq", "ddq", "tau", "tau_ext", "contact"):
                 np.testing.assert_array_equal(a[key], b[key], err_msg=key)
-    D.start_detection_runs(cfg)
-    D.stop_started_runs()
-    assert D._STARTED == {}
+    D.start_detection_runs(ahead_runner, cfg)
+    ahead_runner.close()
+    assert ahead_runner.started == {}
 
 
-def test_logs_and_scores_in_the_worker_are_the_same(monkeypatch):
+def test_logs_and_scores_in_the_worker_are_the_same(monkeypatch, study_runner):
     """With an open simulation stream the study gives logs to its worker whenever that is idle,
     and scores half of the detectors there: the residuals, thresholds and scores are the ones
     this process computes alone."""
@@ -90,18 +93,16 @@ def test_logs_and_scores_in_the_worker_are_the_same(monkeypatch):
     import lagrangian_gp.studies.iiwa_sim as S
 
     cfg = DetectionConfig(small=True)
-    here = D.detection_study(cfg)  # one process alone (cached from the reproduction above when it ran)
+    here = D.detection_study(cfg, study_runner)  # one process alone (shared with the reproduction above)
     monkeypatch.setattr(S.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
     submitted = []
-    stream = S.open_stream()
-    real_submit = stream.submit
-    monkeypatch.setattr(stream, "submit", lambda fn, *a: submitted.append(fn.__name__) or real_submit(fn, *a))
-    try:
-        spread = D.detection_study.__wrapped__(cfg)
+    with StudyRunner() as spread_runner:
+        stream = spread_runner.open_stream()
+        real_submit = stream.submit
+        monkeypatch.setattr(stream, "submit", lambda fn, *a: submitted.append(fn.__name__) or real_submit(fn, *a))
+        spread = D.detection_study(cfg, spread_runner)
         keys = sorted(spread["res"])
-        s_spread = D._evaluate_all(spread, keys)
-    finally:
-        S.close_stream()
+        s_spread = D._evaluate_all(spread, keys, stream)
     s_here = D._evaluate_all(here, keys)  # no stream: all here
     assert "_detect_log" in submitted and "evaluate_detector" in submitted
     for key in keys:

@@ -7,16 +7,16 @@ import json
 import numpy as np
 import pytest
 
-from lagrangian_gp.cli import main
+from lagrangian_gp.studies.registry import run
 
 
-# one xdist worker runs every module on the small iiwa study: they share its cached fit
+# one xdist worker runs every module on the small iiwa study: they share its fit (study_runner)
 pytestmark = pytest.mark.xdist_group("iiwa_study")
 
 
 @pytest.mark.slow
-def test_fig12_small(tmp_path, capsys):
-    assert main(["reproduce", "fig12", "--small", "--out", str(tmp_path)]) == 0
+def test_fig12_small(tmp_path, study_runner):
+    run("fig12", tmp_path, small=True, runner=study_runner)
     m = json.loads((tmp_path / "fig12.json").read_text())
     assert (tmp_path / "fig12_efficiency.png").exists() and (tmp_path / "fig12.npz").exists()
     sizes = m["setup"]["data_sizes"]

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from lagrangian_gp.studies.iiwa_identification import IiwaConfig, iiwa_study
+from lagrangian_gp.studies.runner import StudyRunner
 from lagrangian_gp.studies.iiwa_sim import (
     IiwaEffects,
     SimulatedIiwa,
@@ -15,14 +16,14 @@ from lagrangian_gp.studies.iiwa_sim import (
 )
 
 
-# one xdist worker runs every module on the small iiwa study: they share its cached fit
+# one xdist worker runs every module on the small iiwa study: they share its fit (study_runner)
 pytestmark = pytest.mark.xdist_group("iiwa_study")
 
 
 @pytest.fixture(scope="session")
-def study():
-    """The small iiwa study (shared with the CLI and demo tests through iiwa_study's cache)."""
-    return iiwa_study(IiwaConfig(small=True, seed=0))
+def study(study_runner):
+    """The small iiwa study (shared with the other study tests through their runner)."""
+    return iiwa_study(IiwaConfig(small=True, seed=0), study_runner)
 
 
 @pytest.fixture(scope="module")
@@ -177,17 +178,18 @@ def test_simulation_stream_gives_the_same_logs(sim, monkeypatch):
         raise AssertionError("simulated in this process, not in the worker")
 
     monkeypatch.setattr(S.SimulatedIiwa, "simulate", not_here)
-    stream = S.open_stream()
+    runner = StudyRunner()
+    stream = runner.open_stream()
     try:
         assert stream.workers == 1
-        S.prefetch("a", sims, jobs)
-        S.prefetch("unused", sim, jobs[:1])
-        got = list(S.simulations("a", sims, jobs))
-        asked = list(S.simulations("b", sims[1], jobs[1:]))  # not prefetched: submitted now
+        S.prefetch(stream, "a", sims, jobs)
+        S.prefetch(stream, "unused", sim, jobs[:1])
+        got = list(S.simulations("a", sims, jobs, stream=stream))
+        asked = list(S.simulations("b", sims[1], jobs[1:], stream=stream))  # not prefetched: submitted now
         assert "a" not in stream and "unused" in stream
     finally:
-        S.close_stream()
-    assert S._STREAM is None and "unused" not in stream
+        runner.close()
+    assert runner.stream is None and "unused" not in stream
     for a, b in zip(ref + ref[1:], got + asked):
         for key in a:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
@@ -250,3 +252,21 @@ def test_drive_effects_satisfy_their_identity_and_dissipate():
     lag = log["tau"] - np.asarray(fx.sensor_offset)
     assert np.std(lag[10:] - log["tau_motor"][8:-2]) < np.std(lag[10:] - log["tau_motor"][10:])
     assert not IiwaEffects().has_drive_effects and fx.has_drive_effects
+
+
+def test_a_runner_computes_a_study_once_and_runners_are_apart():
+    """StudyRunner.shared: one computation per runner and configuration; another runner (or
+    another configuration) computes its own."""
+    calls = []
+
+    def study(runner, cfg):
+        calls.append((id(runner), cfg))
+        return {"cfg": cfg}
+
+    with StudyRunner() as a, StudyRunner() as b:
+        assert a.shared(study, 1) is a.shared(study, 1)
+        assert a.shared(study, 2) is not a.shared(study, 1)
+        assert b.shared(study, 1) is not a.shared(study, 1)
+    assert calls == [(id(a), 1), (id(a), 2), (id(b), 1)]
+    a.close()
+    assert a.shared(study, 1) == {"cfg": 1} and len(calls) == 4  # closed: its results dropped

@@ -8,17 +8,18 @@ import json
 import numpy as np
 import pytest
 
-from lagrangian_gp.cli import main
 from lagrangian_gp.studies.payload import MODELS, PAYLOADS
+from lagrangian_gp.studies.registry import run
 
-# one xdist worker runs every module on the small iiwa study: they share its cached fit
+# one xdist worker runs every module on the small iiwa study: they share its fit (study_runner)
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("iiwa_study")]
 
 
 @pytest.fixture(scope="module")
-def result(tmp_path_factory):
+def result(tmp_path_factory, study_runner):
+    """`lgp reproduce payload --small`'s files, through the registry with the shared runner."""
     out = tmp_path_factory.mktemp("payload")
-    assert main(["reproduce", "payload", "--small", "--out", str(out)]) == 0
+    run("payload", out, small=True, runner=study_runner)
     return out, json.loads((out / "payload.json").read_text())
 
 

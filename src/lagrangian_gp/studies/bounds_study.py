@@ -12,6 +12,7 @@ import numpy as np
 
 from .. import bounds as B
 from ..posterior.exact import cross_gram, cross_observations
+from .runner import StudyRunner, runner_or_new
 from .two_link import TwoLinkConfig, fitted_models
 
 __all__ = ["run_fig1", "run_bounds_two_link", "run_coverage", "sample_posterior"]
@@ -106,12 +107,13 @@ def two_link_bound_constants(robot, model, *, small: bool = False, seed: int = 0
     return consts, Xd
 
 
-def run_bounds_two_link(small: bool = False, seed: int = 0):
+def run_bounds_two_link(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Table II constants and the Lemma 2 bound Δ(x) for the fitted two-link L-GP."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
     cfg = TwoLinkConfig(seed=seed, small=small)
-    robot, model, segp, train, val, test = fitted_models(cfg)
+    robot, model, segp, train, val, test = fitted_models(cfg, runner)
     consts, Xd = two_link_bound_constants(robot, model, small=small, seed=seed)
     delta, d, log_M_box = consts.delta, consts.d, consts.log_M
     q, dq, ddq, tau_true = test
@@ -200,12 +202,13 @@ def sample_posterior(model, Xs, n_draws, rng):
     return f.reshape(n_draws, S, n), mean.reshape(S, n), cov
 
 
-def run_coverage(small: bool = False, seed: int = 0):
+def run_coverage(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Violation frequency of each bound form against δ on posterior draws of the two-link L-GP."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
     cfg = TwoLinkConfig(seed=seed, small=small)
-    robot, model, *_ = fitted_models(cfg)
+    robot, model, *_ = fitted_models(cfg, runner)
     rng = np.random.default_rng(seed + 11)
     n_draws = 2000 if small else 20000
     sizes = (1, 10, 50) if small else (1, 10, 100)

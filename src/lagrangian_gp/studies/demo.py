@@ -20,12 +20,13 @@ import sys
 import time
 from pathlib import Path
 
+from ..options import DEFAULT_CUTOFF_HZ
 from . import registry
-from .detection import DetectionConfig, start_detection_runs, stop_started_runs
-from .iiwa_observers import prefetch_gripper_runs
-from .iiwa_sim import close_stream, open_stream
-from .payload import prefetch_payload_runs
+from .detection import DetectionConfig, start_detection_runs
 from .iiwa_identification import LABELS, MODELS, IiwaConfig, iiwa_study
+from .iiwa_observers import prefetch_gripper_runs
+from .payload import prefetch_payload_runs
+from .runner import StudyRunner, runner_or_new
 
 __all__ = ["run_demo", "STAGES"]
 
@@ -90,8 +91,9 @@ def _detection_text(det: dict) -> str:
     )
 
 
-def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
+def run_demo(out="demo", *, quick: bool = False, seed: int = 0, runner: StudyRunner | None = None) -> dict:
     """Run the demo into folder ``out``; returns the headline metrics (also in ``demo.json``)."""
+    runner = runner_or_new(runner)
     t0 = time.perf_counter()
     out = Path(out)
     res_dir, mdl_dir = out / "results", out / "models"
@@ -102,24 +104,23 @@ def run_demo(out="demo", *, quick: bool = False, seed: int = 0) -> dict:
     try:
         for k, (name, label) in enumerate(STAGES):
             _bar(k, n, f"{name}: {label}", t0)
-            metrics[name] = registry.run(name, res_dir, small=quick, seed=seed)
+            metrics[name] = registry.run(name, res_dir, small=quick, seed=seed, runner=runner)
             if name == "fig9":  # the simulator exists now: the later stages' runs are simulated in a worker meanwhile
-                open_stream()
+                runner.open_stream()
                 cfg = IiwaConfig(seed=seed, small=quick)
-                prefetch_gripper_runs(cfg)
-                prefetch_payload_runs(cfg)
-                start_detection_runs(DetectionConfig(seed=seed, small=quick))
+                prefetch_gripper_runs(cfg, runner)
+                prefetch_payload_runs(cfg, runner)
+                start_detection_runs(runner, DetectionConfig(seed=seed, small=quick))
     finally:
-        stop_started_runs()
-        close_stream()
+        runner.close_stream()
     _bar(len(STAGES), n, "saving the fitted models and the report", t0)
-    st = iiwa_study(IiwaConfig(seed=seed, small=quick))
+    st = iiwa_study(IiwaConfig(seed=seed, small=quick), runner)
     for fname in ("lgp.npz", "pcls.npz", "ls.npz", "segp.npz"):
         (mdl_dir / fname).unlink(missing_ok=True)
-    st.lgp.save(mdl_dir / "lgp.npz", extra={"model": "lgp", "n_dof": 7, "cutoff_hz": 20.0, "sources": ["simulated iiwa excitation"]})
-    st.pcls.save(mdl_dir / "pcls.npz", extra={"model": "pcls", "n_dof": 7, "cutoff_hz": 20.0})
-    st.ls.save(mdl_dir / "ls.npz", extra={"model": "ls", "n_dof": 7, "cutoff_hz": 20.0})
-    st.segp.save(mdl_dir / "segp.npz", extra={"model": "segp", "n_dof": 7, "cutoff_hz": 20.0})
+    st.lgp.save(mdl_dir / "lgp.npz", extra={"model": "lgp", "n_dof": 7, "cutoff_hz": DEFAULT_CUTOFF_HZ, "sources": ["simulated iiwa excitation"]})
+    st.pcls.save(mdl_dir / "pcls.npz", extra={"model": "pcls", "n_dof": 7, "cutoff_hz": DEFAULT_CUTOFF_HZ})
+    st.ls.save(mdl_dir / "ls.npz", extra={"model": "ls", "n_dof": 7, "cutoff_hz": DEFAULT_CUTOFF_HZ})
+    st.segp.save(mdl_dir / "segp.npz", extra={"model": "segp", "n_dof": 7, "cutoff_hz": DEFAULT_CUTOFF_HZ})
     t1_md = metrics["table1"]["setup"]["markdown"]
     t2_md = _table2_markdown(metrics["table2"])
     f9_md = _fig9_markdown(metrics["fig9"])

@@ -38,7 +38,6 @@ Set-up (the demo's simulator, validation trajectory and models:
 from __future__ import annotations
 
 import dataclasses
-import functools
 import itertools
 import time
 from concurrent.futures import Future
@@ -64,7 +63,8 @@ from ..detection import (
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import FLANGE_OFFSET, close_stream, current_stream, n_cores, open_stream, result_or_here, simulations
+from .iiwa_sim import FLANGE_OFFSET, n_cores, result_or_here, simulations
+from .runner import StudyRunner, runner_or_new
 
 __all__ = [
     "DetectionConfig",
@@ -73,7 +73,6 @@ __all__ = [
     "contact_torques",
     "detection_logs",
     "start_detection_runs",
-    "stop_started_runs",
     "scoring_window",
     "detection_study",
     "run_detection",
@@ -253,54 +252,48 @@ def _trim(L: dict, edge: int = 100) -> dict:
     return {k: (v[:-edge] if isinstance(v, np.ndarray) and v.shape[:1] == (T,) else v) for k, v in L.items()}
 
 
-@functools.lru_cache(maxsize=2)
-def detection_logs(cfg: DetectionConfig) -> dict:
+def detection_logs(cfg: DetectionConfig, runner: StudyRunner | None = None) -> dict:
     """The simulated runs: ``calibration`` (one log), ``free`` and ``contact`` (lists); each log
     has the simulator's signals, ``tau_ext``, the ``contact`` label, its ``speed`` and, for the
-    contact runs, its ``contacts``."""
-    cal, runs = _detection_runs(cfg, streamed=False)
+    contact runs, its ``contacts``. Computed once per ``runner``
+    (:class:`~lagrangian_gp.studies.runner.StudyRunner`)."""
+    return runner_or_new(runner).shared(_detection_logs, cfg)
+
+
+def _detection_logs(runner: StudyRunner, cfg: DetectionConfig) -> dict:
+    cal, runs = _detection_runs(runner, cfg, streamed=False)
     logs = {"calibration": cal, "free": [], "contact": []}
     for kind, L in runs:
         logs[kind].append(L)
     return logs
 
 
-# runs started ahead of the study (start_detection_runs), by configuration
-_STARTED: dict = {}
-
-
-def start_detection_runs(cfg: DetectionConfig) -> None:
-    """Start the detection study's simulations now, in worker processes, for a later
-    :func:`detection_study` (or :func:`detection_logs`) with the same configuration: ``lgp demo``
-    calls it after its first stage, so that the runs are simulated while the other stages work.
-    The logs are the same as when the study starts them itself."""
+def start_detection_runs(runner: StudyRunner, cfg: DetectionConfig) -> None:
+    """Start the detection study's simulations now, in the runner's worker processes, for a later
+    :func:`detection_study` (or :func:`detection_logs`) with the same configuration and runner:
+    ``lgp demo`` calls it after its first stage, so that the runs are simulated while the other
+    stages work. The logs are the same as when the study starts them itself; the runner's
+    ``close_stream`` cancels those not taken."""
     cfg = cfg.sized()
-    if cfg not in _STARTED:
-        _STARTED[cfg] = _start_runs(cfg)
+    key = ("detection", cfg)
+    if key not in runner.started:
+        runner.started[key] = _start_runs(runner, cfg)
 
 
-def stop_started_runs() -> None:
-    """Cancel the simulations of :func:`start_detection_runs` not taken by a study (their worker
-    processes stop)."""
-    while _STARTED:
-        _, (_, runs) = _STARTED.popitem()
-        runs.close()
-
-
-def _detection_runs(cfg: DetectionConfig, streamed: bool = True):
+def _detection_runs(runner: StudyRunner, cfg: DetectionConfig, streamed: bool = True):
     """``(calibration log, iterator of (kind, log))`` of :func:`detection_logs`, the free runs
     first: those of :func:`start_detection_runs` when started, else started now."""
     cfg = cfg.sized()
-    return _STARTED.pop(cfg) if cfg in _STARTED else _start_runs(cfg, streamed)
+    return runner.started.pop(("detection", cfg), None) or _start_runs(runner, cfg, streamed)
 
 
-def _start_runs(cfg: DetectionConfig, streamed: bool = True):
+def _start_runs(runner: StudyRunner, cfg: DetectionConfig, streamed: bool = True):
     """Every run's set-up (the seeded draws), in order, and the simulations started in worker
     processes (:func:`~lagrangian_gp.studies.iiwa_sim.simulations`): the caller works on
     the calibration log and the first runs while the rest are simulated. Not ``streamed`` (a
     caller that waits for all logs) and without an open stream: on every core
     (:func:`~lagrangian_gp.studies.iiwa_sim.simulate_many`)."""
-    st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small))
+    st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small), runner)
     rate = st.cfg.rate_hz
     rng = np.random.default_rng(cfg.seed + 7100)
     period = st.validation.period
@@ -317,7 +310,7 @@ def _start_runs(cfg: DetectionConfig, streamed: bool = True):
             ext, label = contact_torques(st.sim.model, t, q, contacts)
             runs.append((kind, speed, contacts, label))
             jobs.append(((t, q, dq, ddq), {"tau_ext": ext, "seed": cfg.seed + seed0 + i}))
-    sims = simulations("detection", st.sim, jobs, all_cores=not streamed)
+    sims = simulations("detection", st.sim, jobs, stream=runner.stream, all_cores=not streamed)
 
     def labelled():
         try:
@@ -406,13 +399,17 @@ def scoring_window(L, cfg):
     return slice(int(np.searchsorted(t, cfg.startup_s)), len(t))
 
 
-@functools.lru_cache(maxsize=2)
-def detection_study(cfg: DetectionConfig) -> dict:
+def detection_study(cfg: DetectionConfig, runner: StudyRunner | None = None) -> dict:
     """Run every detector over every log; returns per detector and log the residual and the
-    threshold inside the scoring window (float32), plus the logs' references."""
+    threshold inside the scoring window (float32), plus the logs' references. Computed once per ``runner``
+    (:class:`~lagrangian_gp.studies.runner.StudyRunner`)."""
+    return runner_or_new(runner).shared(_detection_study, cfg)
+
+
+def _detection_study(runner: StudyRunner, cfg: DetectionConfig) -> dict:
     cfg = cfg.sized()
-    st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small))
-    cal, runs = _detection_runs(cfg)  # the runs are simulated in worker processes while this one works
+    st = iiwa_study(IiwaConfig(seed=cfg.seed, small=cfg.small), runner)
+    cal, runs = _detection_runs(runner, cfg)  # the runs are simulated in worker processes while this one works
     logs = {"calibration": cal, "free": [], "contact": []}
     obs = _observers(st)
     Ts = 1.0 / st.cfg.rate_hz
@@ -442,7 +439,7 @@ def detection_study(cfg: DetectionConfig) -> dict:
     # goes to its worker whenever that is idle (observing groups of logs in batched scans,
     # run_many, was not faster here: the scans are cheap per step when Σ_τ is given; it held
     # 0.5 GB more)
-    stream = current_stream()
+    stream = runner.stream
     todo = itertools.chain([("calibration", cal, outs, Sigma)], ((kind, L, None, None) for kind, L in runs))
     pending = []
 
@@ -625,12 +622,11 @@ def evaluate_detector(free, contact, cfg: DetectionConfig) -> tuple[dict, np.nda
     return m, np.asarray(rows), at0["per"]
 
 
-def _evaluate_all(study, keys) -> dict:
-    """:func:`evaluate_detector` of every detector in ``keys``. With an open simulation stream,
+def _evaluate_all(study, keys, stream=None) -> dict:
+    """:func:`evaluate_detector` of every detector in ``keys``. With a simulation ``stream``,
     every other one is scored in its worker while this process scores the rest; the scores are
     the same."""
     c = study["cfg"]
-    stream = current_stream()
     futures = {key: stream.submit(evaluate_detector, *_runs(study, key), c) for key in keys[::2]} if stream else {}
     out = {key: evaluate_detector(*_runs(study, key), c) for key in keys if key not in futures}
     for key, f in futures.items():  # a failed worker's (or, f None, without workers) are scored here
@@ -738,19 +734,23 @@ def rate_force_figure(metrics, cfg):
     return fig
 
 
-def run_detection(small: bool = False, seed: int = 0):
+def run_detection(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """``lgp reproduce detection``: every detector at its setting and at zero false alarms over the
     free run, ROC curves over the threshold scale, and the detection rate against the force."""
+    runner = runner_or_new(runner)
     t0 = time.perf_counter()
     cfg = DetectionConfig(seed=seed, small=small)
     # at full size, a worker simulates the runs and takes half of the logs and of the scoring
-    own = open_stream() if current_stream() is None and not small and n_cores() > 1 else None
+    own = runner.stream is None and not small and n_cores() > 1
+    if own:
+        runner.open_stream()
     try:
-        study = detection_study(cfg)
-        scores = _evaluate_all(study, [(name, thr) for name in OBSERVERS for thr in THRESHOLDS if (name, thr) in study["res"]])
+        study = detection_study(cfg, runner)
+        scores = _evaluate_all(study, [(name, thr) for name in OBSERVERS for thr in THRESHOLDS if (name, thr) in study["res"]],
+                               runner.stream)
     finally:
-        if own is not None:
-            close_stream()
+        if own:
+            runner.close_stream()
     c = study["cfg"]
     metrics, roc, arrays = {}, {}, {}
     for name in OBSERVERS:

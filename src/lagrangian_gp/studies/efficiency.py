@@ -37,6 +37,7 @@ from ..fitting import fit_sparse
 from ..posterior.prior import LagrangianPrior
 from .common import time_call
 from .iiwa_identification import IiwaConfig, iiwa_study
+from .runner import StudyRunner, runner_or_new
 
 __all__ = ["run_fig12", "D_FULL"]
 
@@ -62,10 +63,11 @@ def _errors(pred, tau) -> dict:
     return {"rms_Nm": float(np.sqrt(np.mean(e**2))), "norm_mean_Nm": float(norm.mean()), "norm_std_Nm": float(norm.std())}
 
 
-def run_fig12(small: bool = False, seed: int = 0):
+def run_fig12(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Fig. 12 (+ the sparse L-GP): accuracy and timings over D for LS, SE-GP and L-GP."""
+    runner = runner_or_new(runner)
     cfg = IiwaConfig(seed=seed, small=small)
-    st = iiwa_study(cfg)
+    st = iiwa_study(cfg, runner)
     c = st.cfg
     ref = st.lgp  # hyperparameters, prior, noise of the study's D = 100 fit
     tr, va = st.logs["train"], st.logs["val"]

@@ -30,7 +30,6 @@ Small size (tests): 6 s + 6 s, D = 24, 4 L-BFGS iterations.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 
 import jax
@@ -38,13 +37,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import bounds as B
-from ..baselines import fit_segp, least_squares, physically_consistent_least_squares, ripple_periods
+from ..baselines import (
+    fit_segp,
+    least_squares,
+    physically_consistent_least_squares,
+    ripple_periods,
+)
 from ..data import design_excitation
 from ..fitting import fit
 from ..observers import theory as th
 from ..options import ADAPTIVE_GAIN, DERIVATIVE_GAIN, STATIC_GAIN
 from .common import progress
 from .iiwa_sim import IiwaEffects, SimulatedIiwa
+from .runner import StudyRunner, runner_or_new
 
 __all__ = ["IiwaConfig", "iiwa_study", "errors_table", "MODELS", "run_fig9", "run_fig10", "run_table2"]
 
@@ -103,9 +108,13 @@ class IiwaStudy:
     """perf_counter at the start of the study (for progress messages)."""
 
 
-@functools.lru_cache(maxsize=2)
-def iiwa_study(cfg: IiwaConfig) -> IiwaStudy:
-    """Run the whole identification study once (cached per configuration)."""
+def iiwa_study(cfg: IiwaConfig, runner: StudyRunner | None = None) -> IiwaStudy:
+    """Run the whole identification study once (cached per configuration). Computed once per ``runner``
+    (:class:`~lagrangian_gp.studies.runner.StudyRunner`)."""
+    return runner_or_new(runner).shared(_iiwa_study, cfg)
+
+
+def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
     cfg = cfg.sized()
     t0 = time.perf_counter()
     sim = SimulatedIiwa(IiwaEffects.with_drive_effects() if cfg.drive_effects else None)
@@ -175,10 +184,14 @@ def _rms(x):
     return float(np.sqrt(np.mean(np.asarray(x) ** 2)))
 
 
-@functools.lru_cache(maxsize=2)
-def _bound_constants(cfg: IiwaConfig):
-    """Lemma 2 constants of the iiwa L-GP on the box spanned by both trajectories (Table II)."""
-    st = iiwa_study(cfg)
+def _bound_constants(cfg: IiwaConfig, runner: StudyRunner | None = None):
+    """Lemma 2 constants of the iiwa L-GP on the box spanned by both trajectories (Table II). Computed once per ``runner``
+    (:class:`~lagrangian_gp.studies.runner.StudyRunner`)."""
+    return runner_or_new(runner).shared(_bound_constants_computed, cfg)
+
+
+def _bound_constants_computed(runner: StudyRunner, cfg: IiwaConfig):
+    st = iiwa_study(cfg, runner)
     cfg = cfg.sized()
     X = np.concatenate([np.concatenate([st.eval[s][k] for k in ("q", "dq", "ddq")], axis=1) for s in ("train", "val")])
     rng = np.random.default_rng(cfg.seed + 5)
@@ -194,10 +207,10 @@ def _bound_constants(cfg: IiwaConfig):
     return consts, Xd
 
 
-def _model_bounds(cfg: IiwaConfig) -> dict:
+def _model_bounds(cfg: IiwaConfig, runner: StudyRunner) -> dict:
     """Model-error norms and bounds along both segments for the L-GP and the SE-GP."""
-    st = iiwa_study(cfg)
-    consts, _ = _bound_constants(cfg)
+    st = iiwa_study(cfg, runner)
+    consts, _ = _bound_constants(cfg, runner)
     c = consts
     lederer = B.lederer_beta(c.delta / 7, c.log_M)  # per dimension, union over the 7 joints
     out = {}
@@ -239,15 +252,16 @@ def errors_table(st) -> dict:
     return metrics
 
 
-def run_fig9(small: bool = False, seed: int = 0):
+def run_fig9(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Fig. 9: regression errors of all models on the training and validation segments, and
     the model-error norms with the probabilistic bounds."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
     cfg = IiwaConfig(seed=seed, small=small)
-    st = iiwa_study(cfg)
+    st = iiwa_study(cfg, runner)
     metrics = errors_table(st)
-    bd = _model_bounds(cfg)
+    bd = _model_bounds(cfg, runner)
     for m in ("lgp", "segp"):
         for seg in ("train", "val"):
             r = bd[seg]
@@ -323,13 +337,14 @@ def run_fig9(small: bool = False, seed: int = 0):
     return metrics, {"fig9_errors_and_bounds": fig}, arrays
 
 
-def run_fig10(small: bool = False, seed: int = 0):
+def run_fig10(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Fig. 10: the L-GP's inertial, Coriolis, gravitational, friction and transmission torques
     over the validation trajectory, against the simulator's true components."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
     cfg = IiwaConfig(seed=seed, small=small)
-    st = iiwa_study(cfg)
+    st = iiwa_study(cfg, runner)
     e = st.eval["val"]
     m, sim = st.lgp, st.sim
     q, dq, ddq = e["q"], e["dq"], e["ddq"]
@@ -380,27 +395,32 @@ def run_fig10(small: bool = False, seed: int = 0):
     return metrics, {"fig10_components": fig}, arrays
 
 
-@functools.lru_cache(maxsize=2)
-def derivative_bounds(cfg: IiwaConfig):
-    """Δ̃ (App. C) at a finite subset of the validation states: (indices, ϱ(x)‖ẋ‖ per state)."""
-    st = iiwa_study(cfg)
+def derivative_bounds(cfg: IiwaConfig, runner: StudyRunner | None = None):
+    """Δ̃ (App. C) at a finite subset of the validation states: (indices, ϱ(x)‖ẋ‖ per state). Computed once per ``runner``
+    (:class:`~lagrangian_gp.studies.runner.StudyRunner`)."""
+    return runner_or_new(runner).shared(_derivative_bounds, cfg)
+
+
+def _derivative_bounds(runner: StudyRunner, cfg: IiwaConfig):
+    st = iiwa_study(cfg, runner)
     e = st.eval["val"]
     k_idx = np.linspace(0, len(e["t"]) - 2, 8 if st.cfg.small else 40).astype(int)
     rates = B.derivative_bound_along(st.lgp, e["t"], e["q"], e["dq"], e["ddq"], k_idx, cfg.delta)
     return k_idx, rates
 
 
-def run_table2(small: bool = False, seed: int = 0):
+def run_table2(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Table II: bound constants, Δ, and the observers' ρ and α, as printed and valid."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
     cfg = IiwaConfig(seed=seed, small=small)
-    st = iiwa_study(cfg)
-    consts, _ = _bound_constants(cfg)
-    bd = _model_bounds(cfg)
+    st = iiwa_study(cfg, runner)
+    consts, _ = _bound_constants(cfg, runner)
+    bd = _model_bounds(cfg, runner)
     Delta = float(max(bd[s]["lgp_bound"].max() for s in ("train", "val")))
     e = st.eval["val"]
-    k_idx, rates = derivative_bounds(cfg)  # Δ̃ on a finite subset of the validation states
+    k_idx, rates = derivative_bounds(cfg, runner)  # Δ̃ on a finite subset of the validation states
     Delta_dot = float(max(rates))
     k_low, k_high = th.lemma3_bounds(ADAPTIVE_GAIN, ADAPTIVE_GAIN, ADAPTIVE_GAIN)
     t1 = th.theorem1(Delta, k_low, k_high)

@@ -30,19 +30,24 @@ Bounds: for the MO observers, Theorem 1's radius with the local model-error boun
 
 from __future__ import annotations
 
-import functools
 import time
 
 import numpy as np
 
 from .. import bounds as B
 from ..baselines import physically_consistent_least_squares
-from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, run_together
+from ..observers import (
+    CovarianceAdaptiveGain,
+    MomentumObserver,
+    PDMomentumObserver,
+    run_together,
+)
 from ..observers import theory as th
 from ..options import ADAPTIVE_GAIN, DERIVATIVE_GAIN, STATIC_GAIN
 from .common import progress
 from .iiwa_identification import IiwaConfig, derivative_bounds, iiwa_study
 from .iiwa_sim import GRIPPER, SimulatedIiwa, prefetch_study_runs, study_simulations
+from .runner import StudyRunner, runner_or_new
 
 __all__ = ["observer_study", "prefetch_gripper_runs", "run_table1", "run_fig11", "OBSERVERS", "table1_markdown"]
 
@@ -76,19 +81,24 @@ def _gripper_jobs(st):
     return SimulatedIiwa(st.sim.effects, payload=GRIPPER), jobs
 
 
-def prefetch_gripper_runs(cfg: IiwaConfig) -> None:
-    """Submit Table I's gripper runs to the open simulation stream (``lgp demo``)."""
-    st = iiwa_study(cfg)
-    prefetch_study_runs("table1", st, *_gripper_jobs(st))
+def prefetch_gripper_runs(cfg: IiwaConfig, runner: StudyRunner) -> None:
+    """Submit Table I's gripper runs to the runner's simulation stream (``lgp demo``)."""
+    st = iiwa_study(cfg, runner)
+    prefetch_study_runs(runner.stream, "table1", st, *_gripper_jobs(st))
 
 
-@functools.lru_cache(maxsize=2)
-def observer_study(cfg: IiwaConfig) -> dict:
-    st = iiwa_study(cfg)
+def observer_study(cfg: IiwaConfig, runner: StudyRunner | None = None) -> dict:
+    """The six observers of Table I and Fig. 11 on the free and the gripper runs. Computed once per ``runner``
+    (:class:`~lagrangian_gp.studies.runner.StudyRunner`)."""
+    return runner_or_new(runner).shared(_observer_study, cfg)
+
+
+def _observer_study(runner: StudyRunner, cfg: IiwaConfig) -> dict:
+    st = iiwa_study(cfg, runner)
     c = st.cfg
     t0 = time.perf_counter()
     sim_g, jobs = _gripper_jobs(st)
-    log_exc, log_val = study_simulations("table1", st, sim_g, jobs)
+    log_exc, log_val = study_simulations("table1", st, sim_g, jobs, stream=runner.stream)
     # the paper's reference: PC-LS identified with the gripper on the same excitation
     edge = 100
     idx = np.arange(edge, len(log_exc["t"]) - edge, c.id_stride)
@@ -140,7 +150,7 @@ def observer_study(cfg: IiwaConfig) -> dict:
     return {"logs": logs, "refs": refs, "residuals": res, "gains": gains, "cov": cov, "pcls_gripper": pcls_g, "cfg": c}
 
 
-def _bounds(cfg, ob, sc):
+def _bounds(cfg, ob, sc, runner: StudyRunner):
     """Per-sample bound radii (T,) for the MO (Theorem 1, local) and the PD-MO (certificate)."""
     k, cov = ob["cov"][sc]
     T = len(ob["logs"][sc]["t"])
@@ -148,7 +158,7 @@ def _bounds(cfg, ob, sc):
     local = B.bound_radius(cov, beta, "lambda_max")  # model-error bound at the evaluated states
     local_t = local[np.arange(T) // cfg.sized().eval_stride]  # held between evaluated states
     k_low, k_high = th.lemma3_bounds(ADAPTIVE_GAIN, ADAPTIVE_GAIN, ADAPTIVE_GAIN)  # the adaptive gain's range (Table II)
-    _, rates = derivative_bounds(cfg)
+    _, rates = derivative_bounds(cfg, runner)
     D, Dd = float(local.max()), float(rates.max())
     pd_static = th.pd_certificate(STATIC_GAIN, STATIC_GAIN, DERIVATIVE_GAIN, Delta=D, Delta_dot=Dd)["rho"]
     pd_adapt = th.pd_certificate(k_low, k_high, DERIVATIVE_GAIN, Delta=D, Delta_dot=Dd)["rho"]
@@ -193,19 +203,20 @@ def table1_markdown(metrics: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_table1(small: bool = False, seed: int = 0):
+def run_table1(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Table I: STD and RMS of r − τ_ext for six observers, free and with the gripper."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
     cfg = IiwaConfig(seed=seed, small=small)
-    ob = observer_study(cfg)
+    ob = observer_study(cfg, runner)
     metrics = _table(ob)
     L = ob["logs"]["gripper"]
     ex, pa = ob["refs"]["gripper"]["exact"], ob["refs"]["gripper"]["paper"]
     keep = L["t"] >= TRANSIENT_S
     within = {}
     for sc in ("free", "gripper"):
-        bd = _bounds(cfg, ob, sc)
+        bd = _bounds(cfg, ob, sc, runner)
         k2 = ob["logs"][sc]["t"] >= TRANSIENT_S
         for name in ("lgp_mo_static", "lgp_mo_adaptive", "lgp_pdmo_static", "lgp_pdmo_adaptive"):
             err = np.linalg.norm((ob["residuals"][(sc, name)] - ob["refs"][sc]["exact"])[k2], axis=1)
@@ -246,19 +257,20 @@ def run_table1(small: bool = False, seed: int = 0):
     return metrics, {"table1_rms": fig}, arrays
 
 
-def run_fig11(small: bool = False, seed: int = 0):
+def run_fig11(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Fig. 11: estimates of joints 4-7 under the gripper against the reference, ±2σ bands of the
     residual, and the error norm against the bound."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
     cfg = IiwaConfig(seed=seed, small=small)
-    ob = observer_study(cfg)
+    ob = observer_study(cfg, runner)
     sc = "gripper"
     L = ob["logs"][sc]
     t = L["t"]
     k, cov = ob["cov"][sc]
     sig = np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0))  # (len(k), 7)
-    bd = _bounds(cfg, ob, sc)
+    bd = _bounds(cfg, ob, sc, runner)
     ex, pa = ob["refs"][sc]["exact"], ob["refs"][sc]["paper"]
     fig, axes = plt.subplots(5, 1, figsize=(11, 12), sharex=True)
     best = "lgp_pdmo_adaptive"

@@ -66,7 +66,7 @@ from ..data.preprocess import differentiate
 from ..robots import PinocchioRobot, chain_from_pinocchio, urdf_path
 from ..robots.pinocchio_robot import load_pinocchio_model
 
-__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "SimulationStream", "open_stream", "close_stream", "prefetch", "simulations", "prefetch_study_runs", "study_simulations", "current_stream", "n_cores", "result_or_here", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
+__all__ = ["IiwaEffects", "Payload", "GRIPPER", "SimulatedIiwa", "simulate_many", "iter_simulate_many", "SimulationStream", "prefetch", "simulations", "prefetch_study_runs", "study_simulations", "n_cores", "result_or_here", "vendor_inertias", "KUKA_CAD_MASSES", "FLANGE_OFFSET"]
 
 FLANGE_OFFSET = 0.045  # the flange frame iiwa_link_ee: z + 0.045 m in link 7's frame
 
@@ -670,45 +670,21 @@ class SimulationStream:
         self._pool = None
 
 
-_STREAM: SimulationStream | None = None
+def prefetch(stream: SimulationStream | None, key: str, sim, jobs) -> None:
+    """Submit runs to ``stream`` under ``key`` for a later :func:`simulations` (nothing without a
+    stream)."""
+    if stream is not None and key not in stream:
+        stream.add(key, sim, jobs)
 
 
-def open_stream(workers: int | None = None) -> SimulationStream:
-    """Open the module's :class:`SimulationStream` (the one :func:`prefetch` and :func:`simulations`
-    use) and return it; close it with :func:`close_stream`."""
-    global _STREAM
-    close_stream()
-    _STREAM = SimulationStream(workers)
-    return _STREAM
-
-
-def close_stream() -> None:
-    global _STREAM
-    if _STREAM is not None:
-        _STREAM.close()
-    _STREAM = None
-
-
-def current_stream() -> SimulationStream | None:
-    """The open :class:`SimulationStream` (:func:`open_stream`), or ``None``."""
-    return _STREAM
-
-
-def prefetch(key: str, sim, jobs) -> None:
-    """Submit runs to the open stream under ``key`` for a later :func:`simulations` (nothing
-    without an open stream)."""
-    if _STREAM is not None and key not in _STREAM:
-        _STREAM.add(key, sim, jobs)
-
-
-def simulations(key: str, sim, jobs, *, all_cores: bool = False) -> Iterator[dict]:
-    """The logs of ``jobs`` in order: with an open stream, those prefetched under ``key`` (or
+def simulations(key: str, sim, jobs, *, stream: SimulationStream | None = None, all_cores: bool = False) -> Iterator[dict]:
+    """The logs of ``jobs`` in order: with a ``stream``, those prefetched under ``key`` (or
     submitted to it now); else :func:`iter_simulate_many` (worker processes for large groups,
     else here), or with ``all_cores`` (a caller that waits for every log) :func:`simulate_many`
     on every core."""
-    if _STREAM is not None:
-        prefetch(key, sim, jobs)
-        return _STREAM.take(key)
+    if stream is not None:
+        prefetch(stream, key, sim, jobs)
+        return stream.take(key)
     return iter(simulate_many(sim, jobs)) if all_cores else iter_simulate_many(sim, jobs)
 
 
@@ -728,13 +704,13 @@ def _study_key(name: str, st) -> str:
     return f"{name} {st.cfg!r}"
 
 
-def prefetch_study_runs(name: str, st, sim, jobs) -> None:
+def prefetch_study_runs(stream: SimulationStream | None, name: str, st, sim, jobs) -> None:
     """:func:`prefetch` of a study's runs, keyed by ``name`` and the configuration of ``st`` (an
     :func:`~lagrangian_gp.studies.iiwa_identification.iiwa_study`), as :func:`study_simulations`
     takes them."""
-    prefetch(_study_key(name, st), sim, jobs)
+    prefetch(stream, _study_key(name, st), sim, jobs)
 
 
-def study_simulations(name: str, st, sim, jobs) -> Iterator[dict]:
+def study_simulations(name: str, st, sim, jobs, *, stream: SimulationStream | None = None) -> Iterator[dict]:
     """:func:`simulations` of a study's runs (those of :func:`prefetch_study_runs` when prefetched)."""
-    return simulations(_study_key(name, st), sim, jobs)
+    return simulations(_study_key(name, st), sim, jobs, stream=stream)

@@ -29,9 +29,10 @@ import numpy as np
 from .. import bounds as B
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
 from ..observers import theory as th
-from ..robots.analytic import TwoLinkArm
 from ..options import ADAPTIVE_GAIN, DERIVATIVE_GAIN, STATIC_GAIN
+from ..robots.analytic import TwoLinkArm
 from .bounds_study import two_link_bound_constants
+from .runner import StudyRunner, runner_or_new
 from .two_link import TwoLinkConfig, fitted_models
 
 __all__ = ["simulate_two_link_log", "run_observer_two_link", "model_error_bounds"]
@@ -121,11 +122,12 @@ def model_error_bounds(robot, model, log, consts, *, every: int = 20) -> dict:
     }
 
 
-def run_observer_two_link(small: bool = False, seed: int = 0):
+def run_observer_two_link(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
     cfg = TwoLinkConfig(seed=seed, small=small)
-    robot, model, *_ = fitted_models(cfg)
+    robot, model, *_ = fitted_models(cfg, runner)
     T = 2.0 if small else 6.0
     nominal = TwoLinkArm(m1=1.5, m2=0.5, l1=1.5, l2=0.5, lc1=0.75, lc2=0.25, I1=1.5 * 1.5**2 / 3, I2=0.5 * 0.5**2 / 3, damping=(0.5, 1.5))
     observers = {

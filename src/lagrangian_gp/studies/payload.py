@@ -36,7 +36,6 @@ Errors against the simulator's payload: mass [%], COM distance [mm], inertia abo
 
 from __future__ import annotations
 
-import functools
 import time
 
 import numpy as np
@@ -52,7 +51,14 @@ from ..payload import (
 )
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
-from .iiwa_sim import GRIPPER, Payload, SimulatedIiwa, prefetch_study_runs, study_simulations
+from .iiwa_sim import (
+    GRIPPER,
+    Payload,
+    SimulatedIiwa,
+    prefetch_study_runs,
+    study_simulations,
+)
+from .runner import StudyRunner, runner_or_new
 
 __all__ = ["PAYLOADS", "FRAME", "payload_study", "prefetch_payload_runs", "run_payload", "payload_markdown"]
 
@@ -94,19 +100,23 @@ def _payload_jobs(st):
     return sims, jobs
 
 
-def prefetch_payload_runs(cfg: IiwaConfig) -> None:
-    """Submit the payload runs to the open simulation stream (``lgp demo``)."""
-    st = iiwa_study(cfg)
-    prefetch_study_runs("payload", st, *_payload_jobs(st))
+def prefetch_payload_runs(cfg: IiwaConfig, runner: StudyRunner) -> None:
+    """Submit the payload runs to the runner's simulation stream (``lgp demo``)."""
+    st = iiwa_study(cfg, runner)
+    prefetch_study_runs(runner.stream, "payload", st, *_payload_jobs(st))
 
 
-@functools.lru_cache(maxsize=2)
-def payload_study(cfg: IiwaConfig) -> dict:
-    """Simulate the payload logs, run the observers and identify (cached per configuration)."""
-    st = iiwa_study(cfg)
+def payload_study(cfg: IiwaConfig, runner: StudyRunner | None = None) -> dict:
+    """Simulate the payload logs, run the observers and identify; computed once per ``runner``
+    (:class:`~lagrangian_gp.studies.runner.StudyRunner`)."""
+    return runner_or_new(runner).shared(_payload_study, cfg)
+
+
+def _payload_study(runner: StudyRunner, cfg: IiwaConfig) -> dict:
+    st = iiwa_study(cfg, runner)
     c = st.cfg
     t0 = time.perf_counter()
-    runs = [_trim(L) for L in study_simulations("payload", st, *_payload_jobs(st))]
+    runs = [_trim(L) for L in study_simulations("payload", st, *_payload_jobs(st), stream=runner.stream)]
     logs = {name: {"motion": runs[2 * i], "rest": runs[2 * i + 1]} for i, name in enumerate(PAYLOADS)}
     bare = _trim(st.logs["val"])
     progress("payload", f"simulated {len(PAYLOADS)} payloads ({c.validation_s:g} s motion + {REST_S:g} s rest each)", t0)
@@ -224,12 +234,13 @@ def payload_markdown(metrics: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_payload(small: bool = False, seed: int = 0):
+def run_payload(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Payload identification from the bare-arm models' residuals on the simulated iiwa."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
     cfg = IiwaConfig(seed=seed, small=small)
-    ps = payload_study(cfg)
+    ps = payload_study(cfg, runner)
     metrics = {m: {} for m in MODELS}
     for (m, name, v), e in ps["est"].items():
         metrics[m].setdefault(name, {})[v] = _errors(e, PAYLOADS[name])

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import OptionError
 from . import (
     bounds_study,
     detection,
@@ -29,17 +30,23 @@ from . import (
     soft_robot,
     two_link,
 )
-from ..errors import OptionError
 from .common import release_compiled_programs, return_freed_memory
+from .runner import StudyRunner, runner_or_new
 
 
 def _two_link(fn):
-    return lambda small, seed: fn(two_link.TwoLinkConfig(seed=seed, small=small))
+    return lambda small, seed, runner: fn(two_link.TwoLinkConfig(seed=seed, small=small), runner)
 
 
-# name -> (description, run(small, seed) -> (metrics, figures, arrays))
+def _alone(fn):
+    """An experiment that shares nothing with the others (no runner)."""
+    return lambda small, seed, runner: fn(small, seed)
+
+
+# name -> (description, run(small, seed, runner) -> (metrics, figures, arrays)); the runner
+# (a StudyRunner) carries what experiments of one call share (fitted models, simulated runs)
 REGISTRY = {
-    "fig1": ("error-bound scale beta(delta, d) of eq. (16) vs Lederer et al. [38]", bounds_study.run_fig1),
+    "fig1": ("error-bound scale beta(delta, d) of eq. (16) vs Lederer et al. [38]", _alone(bounds_study.run_fig1)),
     "fig4": ("two-link arm: eigenvalues of the L-GP mass matrix vs the true M", _two_link(two_link.run_fig4)),
     "fig5": ("two-link arm: gravity estimate and passive unforced learned dynamics", _two_link(two_link.run_fig5)),
     "bounds-two-link": ("Lemma 2 constants (Table II style) and bounds for the two-link L-GP", bounds_study.run_bounds_two_link),
@@ -90,8 +97,10 @@ def release_limit_gb() -> float:
     return gb
 
 
-def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
-    """Run one experiment and write its files; returns the metrics dict."""
+def run(name: str, out_dir, *, small: bool = False, seed: int = 0, runner: StudyRunner | None = None) -> dict:
+    """Run one experiment and write its files; returns the metrics dict. ``runner``: what it
+    shares with the other experiments of the same call (:class:`~lagrangian_gp.studies.runner.StudyRunner`;
+    ``lgp reproduce fig4 fig5`` fits the two-link models once); a new one when not given."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,7 +115,7 @@ def run(name: str, out_dir, *, small: bool = False, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     release_compiled_programs(max_resident_gb=release_limit_gb())  # below the kernel's mapping limit, JAX's caches under the limit
     return_freed_memory()  # and its resident memory near what it uses (glibc keeps freed heap)
-    metrics, figures, arrays = REGISTRY[name][1](small, seed)
+    metrics, figures, arrays = REGISTRY[name][1](small, seed, runner_or_new(runner))
     metrics.setdefault("setup", {})["runtime_s"] = round(time.perf_counter() - t0, 2)
     metrics["setup"]["small"] = small
     files = []

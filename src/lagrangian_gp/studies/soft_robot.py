@@ -37,7 +37,6 @@ r"""The planar soft robot study (paper Sec. V-A, Fig. 6-8).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 
 import equinox as eqx
@@ -49,6 +48,7 @@ from ..fitting import fit
 from ..posterior import AbstractPosterior
 from ..robots.pcc import PCCSoftArm, pcc_regressor_fit
 from ..trajectory_fit import Trajectory, simulate
+from .runner import StudyRunner, runner_or_new
 from .soft_rod import FEMRod, cc_coordinates
 
 __all__ = ["SoftConfig", "TRAJECTORY_PARAMS", "soft_study", "range_excursion", "mechanics_checks", "rollout_scipy",
@@ -176,8 +176,13 @@ def mechanics_checks(model, q, dq) -> dict:
             "skew_defect_max": float(skew.max()), "mdot_max": float(scale.max()), "n_states": int(ok.sum())}
 
 
-@functools.lru_cache(maxsize=2)
-def soft_study(cfg: SoftConfig) -> dict:
+def soft_study(cfg: SoftConfig, runner: StudyRunner | None = None) -> dict:
+    """The soft-robot study: the FEM runs and the L-GP and LS fits on them. Computed once per ``runner``
+    (:class:`~lagrangian_gp.studies.runner.StudyRunner`)."""
+    return runner_or_new(runner).shared(_soft_study, cfg)
+
+
+def _soft_study(runner: StudyRunner, cfg: SoftConfig) -> dict:
     cfg = cfg.sized()
     t0, cpu0 = time.perf_counter(), time.process_time()
     rod = FEMRod(n_links=cfg.n_links)
@@ -274,13 +279,14 @@ def _rms_split(st, a, qi):
     return {"before_first_sample": rms(slice(0, k0)), "from_first_sample": rms(slice(k0, None)), "at_training_times": rms(train)}
 
 
-def run_fig7(small: bool = False, seed: int = 0):
+def run_fig7(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Fig. 7: the four bending angles re-simulated by every model against FEM (a = 1 Nm), with
     the error before / after the first training sample, the range excursions and the mechanics
     checks along the L-GP's response."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
-    st = soft_study(SoftConfig(seed=seed, small=small))
+    st = soft_study(SoftConfig(seed=seed, small=small), runner)
     c = st["cc"][1.0]
     metrics = {}
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
@@ -327,12 +333,13 @@ def run_fig7(small: bool = False, seed: int = 0):
     return metrics, {"fig7_angles": fig}, arrays
 
 
-def run_fig6(small: bool = False, seed: int = 0):
+def run_fig6(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Fig. 6: the rod's shape over time (L-GP's CC arcs against the FEM chain) and the
     eigenvalues of M̂ along the response."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
-    st = soft_study(SoftConfig(seed=seed, small=small))
+    st = soft_study(SoftConfig(seed=seed, small=small), runner)
     c = st["cc"][1.0]
     _, q_l = _angle_rms_deg(st, 1.0, "lgp")
     times = [0.0, 0.2, 0.5, 1.0, 2.0, 4.0]
@@ -377,12 +384,13 @@ def run_fig6(small: bool = False, seed: int = 0):
     return metrics, {"fig6_shape_and_eigenvalues": fig}, {"t": c["t"], "eig_lgp": ev, "eig_prior": evp}
 
 
-def run_fig8(small: bool = False, seed: int = 0):
+def run_fig8(small: bool = False, seed: int = 0, runner: StudyRunner | None = None):
     """Fig. 8: validation step responses for other amplitudes, and the RMS of every model
     against the amplitude with how far each FEM response leaves the training range."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
-    st = soft_study(SoftConfig(seed=seed, small=small))
+    st = soft_study(SoftConfig(seed=seed, small=small), runner)
     amps = st["cfg"].validation_amplitudes
     fig, axes = plt.subplots(len(amps), 1, figsize=(10, 3.2 * len(amps)), squeeze=False)
     names = _models(st)

@@ -20,7 +20,6 @@ grid sample's dq ∈ [−1, 1]² and ddq ∈ [−4, 4]² (and the validation gri
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -30,6 +29,7 @@ from .. import mechanics
 from ..baselines import fit_segp
 from ..fitting import fit
 from ..robots.analytic import TwoLinkArm
+from .runner import StudyRunner, runner_or_new
 
 __all__ = ["TwoLinkConfig", "make_data", "fitted_models", "run_fig4", "run_fig5"]
 
@@ -95,9 +95,13 @@ def make_data(cfg: TwoLinkConfig, robot: TwoLinkArm | None = None):
     return noisy(*train), noisy(*val), test_clean
 
 
-@functools.lru_cache(maxsize=4)
-def fitted_models(cfg: TwoLinkConfig):
-    """Fit the L-GP (torque least squares on the validation grid) and the SE-GP baseline."""
+def fitted_models(cfg: TwoLinkConfig, runner: StudyRunner | None = None):
+    """Fit the L-GP (torque least squares on the validation grid) and the SE-GP baseline. Computed once per ``runner``
+    (:class:`~lagrangian_gp.studies.runner.StudyRunner`)."""
+    return runner_or_new(runner).shared(_fitted_models, cfg)
+
+
+def _fitted_models(runner: StudyRunner, cfg: TwoLinkConfig):
     cfg = cfg.sized()
     robot = TwoLinkArm()
     train, val, test = make_data(cfg, robot)
@@ -126,11 +130,12 @@ def _rms(x):
     return float(np.sqrt(np.mean(np.square(x))))
 
 
-def run_fig4(cfg: TwoLinkConfig):
+def run_fig4(cfg: TwoLinkConfig, runner: StudyRunner | None = None):
     """Eigenvalues of M̂ against the true M on [−π/2, π/2]², plus structure metrics."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
-    robot, model, segp, train, val, test = fitted_models(cfg)
+    robot, model, segp, train, val, test = fitted_models(cfg, runner)
     cfg = cfg.sized()
     Q1, Q2, Q = _grid(cfg)
     M_hat = np.asarray(model.mass_matrix(Q))
@@ -198,11 +203,12 @@ def run_fig4(cfg: TwoLinkConfig):
     return metrics, {"fig4_mass_eigenvalues": fig}, arrays
 
 
-def run_fig5(cfg: TwoLinkConfig):
+def run_fig5(cfg: TwoLinkConfig, runner: StudyRunner | None = None):
     """Gravity estimate and the unforced learned dynamics from q(0) = a0·1 with its energy."""
+    runner = runner_or_new(runner)
     import matplotlib.pyplot as plt
 
-    robot, model, segp, train, val, test = fitted_models(cfg)
+    robot, model, segp, train, val, test = fitted_models(cfg, runner)
     cfg = cfg.sized()
     Q1, Q2, Q = _grid(cfg)
     g_hat = np.asarray(model.gravity(Q))
