@@ -50,6 +50,7 @@ def main():
     from lagrangian_gp import workflow as W
     from lagrangian_gp.data.logs import write_log
     from lagrangian_gp.detection import AdaptiveThreshold, BoundThreshold, ContactDetector, FixedThreshold, reference_events
+    from lagrangian_gp.internal import calibrate_detector, run_detector
     from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
     from lagrangian_gp.robots import chain_from_urdf
     from lagrangian_gp.studies import detection as SD
@@ -104,7 +105,7 @@ def main():
                                                                                   debounce=cfg.debounce), **kw)
         ad = ContactDetector(o, AdaptiveThreshold(cfg.kappa, 0.0, noise=None if lg else noise), **kw)
         dets[(name, "adaptive")] = ad
-        dets[(name, "adaptive_cal")] = ad.calibrate(train.t, train.q, train.dq, train.tau, train.ddq, margin=cfg.margin,
+        dets[(name, "adaptive_cal")] = calibrate_detector(ad, train.t, train.q, train.dq, train.tau, train.ddq, margin=cfg.margin,
                                                     skip_s=cfg.startup_s, observer_output=outs_tr[name], covariance=S_tr)
         if lg:
             dets[(name, "bound")] = ContactDetector(o, BoundThreshold(cfg.delta), **kw)
@@ -113,7 +114,7 @@ def main():
     w = slice(int(np.searchsorted(val.t, val.t[0] + cfg.startup_s)), len(val.t))
     th, r_free = {}, {}
     for key, det in dets.items():
-        d = det.run(val.t, val.q, val.dq, val.tau, val.ddq, observer_output=outs_v[key[0]], covariance=S_v)
+        d = run_detector(det, val.t, val.q, val.dq, val.tau, val.ddq, observer_output=outs_v[key[0]], covariance=S_v)
         th[key], r_free[key] = np.asarray(d.threshold)[w], np.asarray(d.r)[w]
     # 5: semi-synthetic passes
     model = pin.buildModelFromUrdf(str(urdf))

@@ -15,6 +15,7 @@ from two_link_logs import exact_motor_torque
 
 import lagrangian_gp as lgp
 from lagrangian_gp.errors import DataError, OptionError
+from lagrangian_gp.internal import calibrate_detector, run_detector
 from lagrangian_gp.cli import main
 from lagrangian_gp.data.logs import load_log, read_log, write_log
 from lagrangian_gp.detection.decision import decide_scan as _decide_scan  # the scan the detector runs, against the NumPy path
@@ -28,7 +29,7 @@ from lagrangian_gp.detection import (
     decide,
     decide_ratios,
     decision_ratios,
-    ratio_maxima,
+    decide_scales,
     reference_events,
     score_events,
     settling_time,
@@ -288,14 +289,25 @@ def test_bound_thresholds_share_one_error_bound(two_link_model, arm):
         tol = rounding(len(t), 1.0 / (1.0 - det.threshold.gamma))
         np.testing.assert_allclose(np.asarray(det.threshold.log_values(Sigma, K)),
                                    np.asarray(scan_log_values(det.threshold, Sigma, K)), rtol=tol)
-        a = det.run(t, q, dq, tau_m, ddq, covariance=Sigma)
-        b = det.run(t, q, dq, tau_m, ddq, covariance=Sigma, error_bound=Delta)
+        a = run_detector(det, t, q, dq, tau_m, ddq, covariance=Sigma)
+        b = run_detector(det, t, q, dq, tau_m, ddq, covariance=Sigma, error_bound=Delta)
         for f in ("threshold", "contact", "link", "ratio"):
             np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)))
     with pytest.raises(DataError, match="error_bound must be a finite"):
-        dets[0].run(t, q, dq, tau_m, ddq, covariance=Sigma, error_bound=Delta[:-1])
+        run_detector(dets[0], t, q, dq, tau_m, ddq, covariance=Sigma, error_bound=Delta[:-1])
     with pytest.raises(OptionError, match="error_bound is for a BoundThreshold"):
-        ContactDetector(dets[0].observer, FixedThreshold(1.0)).run(t, q, dq, tau_m, ddq, error_bound=Delta)
+        run_detector(ContactDetector(dets[0].observer, FixedThreshold(1.0)), t, q, dq, tau_m, ddq, error_bound=Delta)
+    # the documented keywords of ContactDetector.run / calibrate: one more release, with a warning
+    with pytest.warns(DeprecationWarning, match="moved to lagrangian_gp.internal.run_detector"):
+        old = dets[0].run(t, q, dq, tau_m, ddq, covariance=Sigma, error_bound=Delta)
+    new = run_detector(dets[0], t, q, dq, tau_m, ddq, covariance=Sigma, error_bound=Delta)
+    np.testing.assert_array_equal(np.asarray(old.threshold), np.asarray(new.threshold))
+    with pytest.warns(DeprecationWarning, match="internal.calibrate_detector"):
+        cal_old = dets[0].calibrate(t, q, dq, tau_m, ddq, covariance=Sigma, skip_s=0.0)
+    np.testing.assert_array_equal(np.asarray(cal_old.scale), np.asarray(calibrate_detector(dets[0], t, q, dq, tau_m, ddq, covariance=Sigma,
+                                                                                            skip_s=0.0).scale))
+    with pytest.raises(TypeError, match="unexpected keyword argument 'output'"):
+        dets[0].run(t, q, dq, tau_m, ddq, output=old)
 
 
 def test_streaming_equals_run(two_link_model, arm):
@@ -353,30 +365,41 @@ def test_streaming_hold_and_flag(arm):
     assert all(np.all(np.isfinite(np.asarray(o.r))) for o in outs) and bool(outs[-1].contact)
 
 
-def test_numpy_decision_equals_the_scan():
+def test_decision_sweep_equals_the_scan_at_every_scale():
+    """decide_scales (one scan vmapped over threshold scales, what the studies score with) row by
+    row equals the detector's scan at θ·s, and equals the NumPy sweep of earlier releases (an
+    independent implementation, deprecated: it warns)."""
     rng = np.random.default_rng(0)
     T, n = 3000, 3
     base = np.cumsum(rng.standard_normal((T, n)), axis=0) * 0.05
     r = base + np.where(rng.uniform(size=(T, 1)) < 0.02, 3.0, 0.0) * rng.standard_normal((T, n))
     th = 1.0 + 0.3 * np.abs(np.sin(np.arange(T) / 50.0))[:, None] * np.ones(n)
-    r[0] = 0.0
+    r[0] = 0.0  # the scan's first row is its initial state; the sweep counts row 0 as a sample
+    scales = (1.0, 0.7, 1.6, 1e3)  # 1e3: no contact at all
     for debounce, release in ((1, 1.0), (3, 0.6), (5, 0.3)):
-        c, lk = _decide_scan(jax.numpy.asarray(r), jax.numpy.asarray(th), jax.numpy.ones(T, bool), debounce, release)
+        cs, ls = decide_scales(r, th, scales, debounce=debounce, release=release)
         c2, l2 = decide(r, th, debounce=debounce, release=release)
-        np.testing.assert_array_equal(np.asarray(c), c2)
-        np.testing.assert_array_equal(np.asarray(lk), l2)
+        np.testing.assert_array_equal(cs[0], c2)
+        np.testing.assert_array_equal(ls[0], l2)
         assert c2.sum() > 10
-        # a sweep over threshold scales from inputs computed once (what the studies score with)
-        ratio, held = decision_ratios(r, th, debounce=debounce)
-        maxima = ratio_maxima(ratio, held)
-        for scale in (0.7, 1.6, 1e3):  # 1e3: no contact at all
+        with pytest.warns(DeprecationWarning, match="NumPy decision sweep"):
+            ratio, held = decision_ratios(r, th, debounce=debounce)
+        for i, scale in enumerate(scales):
             c, lk = _decide_scan(jax.numpy.asarray(r), jax.numpy.asarray(scale * th), jax.numpy.ones(T, bool), debounce, release)
-            c3, l3 = decide_ratios(ratio, held, scale=scale, release=release, maxima=maxima)
-            np.testing.assert_array_equal(np.asarray(c), c3)
-            np.testing.assert_array_equal(np.asarray(lk), l3)
-            ev = contact_events(np.arange(T) * 1e-3, c3, l3, r)
-            ev2 = contact_events(np.arange(T) * 1e-3, c3, l3, None, r_norm=np.linalg.norm(r, axis=1))
+            np.testing.assert_array_equal(np.asarray(c), cs[i])
+            np.testing.assert_array_equal(np.asarray(lk), ls[i])
+            with pytest.warns(DeprecationWarning):
+                c3, l3 = decide_ratios(ratio, held, scale=scale, release=release)
+            np.testing.assert_array_equal(c3, cs[i])
+            np.testing.assert_array_equal(l3, ls[i])
+            ev = contact_events(np.arange(T) * 1e-3, cs[i], ls[i], r)
+            ev2 = contact_events(np.arange(T) * 1e-3, cs[i], ls[i], None, r_norm=np.linalg.norm(r, axis=1))
             assert (len(ev) >= 1) == (scale < 100) and ev.start.tolist() == ev2.start.tolist() and np.array_equal(ev.peak_Nm, ev2.peak_Nm)
+    # row 0 is a sample of the sweep: a log that starts in contact is in contact from row 0
+    hot = np.full((20, n), 5.0)
+    assert decide(hot, np.ones((20, n)))[0][0]
+    with pytest.raises(DataError, match="scales must be positive"):
+        decide_scales(r, th, [1.0, -1.0])
 
 
 def test_numpy_decision_without_a_release_or_a_start():

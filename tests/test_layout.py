@@ -281,3 +281,22 @@ def test_studies_keep_no_process_state():
             if isinstance(node, ast.Attribute) and node.attr in ("lru_cache", "cache"):
                 bad.append(f"{p.name}:{node.lineno} functools.{node.attr}")
     assert not bad, bad
+
+
+def test_study_only_keywords_are_not_in_public_signatures():
+    """What several observers, detectors or payload fits on one log share lives in
+    lagrangian_gp.internal; the public methods take the log (their old keywords arrive through
+    a deprecation shim, not as named parameters)."""
+    import inspect
+
+    from lagrangian_gp.detection import ContactDetector
+    from lagrangian_gp.observers import AbstractMomentumObserver
+    from lagrangian_gp.payload import identify_payload
+
+    moved = {AbstractMomentumObserver.run: {"gains", "terms"}, AbstractMomentumObserver.run_many: {"gains", "terms"},
+             ContactDetector.run: {"observer_output", "covariance", "terms", "error_bound"},
+             ContactDetector.calibrate: {"observer_output", "covariance"},
+             identify_payload: {"regressor", "filtered_regressor"}}  # its gains= are r's observer gains, not a shortcut
+    for fn, names in moved.items():
+        named = set(inspect.signature(fn).parameters)
+        assert not named & names, (fn.__qualname__, named & names)

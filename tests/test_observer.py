@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver, StaticGain, adaptive_gain
+from lagrangian_gp.internal import run_observer, run_observer_many
 from lagrangian_gp.robots import TwoLinkArm
 
 TS = 1e-3
@@ -186,9 +187,16 @@ def test_run_many_equals_run_on_each_log(two_link_model, log):
                 np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
     obs = MomentumObserver(model)
     terms = [obs.log_terms(lg[1], lg[2]) for lg in logs]
-    np.testing.assert_allclose(np.asarray(obs.run_many(logs, terms=terms)[2].r), np.asarray(obs.run(*logs[2]).r), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(run_observer_many(obs, logs, terms=terms)[2].r), np.asarray(obs.run(*logs[2]).r), atol=1e-12)
     with pytest.raises(DataError, match="one entry per log"):
-        obs.run_many(logs, terms=terms[:2])
+        run_observer_many(obs, logs, terms=terms[:2])
+    # the documented keywords of run / run_many: one more release, with a warning
+    with pytest.warns(DeprecationWarning, match="moved to lagrangian_gp.internal.run_observer_many"):
+        old = obs.run_many(logs, terms=terms)
+    np.testing.assert_array_equal(np.asarray(old[2].r), np.asarray(run_observer_many(obs, logs, terms=terms)[2].r))
+    with pytest.warns(DeprecationWarning, match="moved to lagrangian_gp.internal.run_observer"):
+        one = obs.run(*logs[2], terms=terms[2])
+    np.testing.assert_array_equal(np.asarray(one.r), np.asarray(run_observer(obs, *logs[2], terms=terms[2]).r))
     with pytest.raises(DataError, match="log 1"):
         obs.run_many([logs[0], (logs[1][0], logs[1][1][:, :1], logs[1][2], logs[1][3])])
     with pytest.raises(DataError, match="log 0 must be"):

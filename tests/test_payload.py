@@ -127,22 +127,28 @@ def test_exact_recovery_through_the_observer_filter(iiwa, form):
     obs = MomentumObserver(chain) if form == "mo" else PDMomentumObserver(chain)
     Y = P.payload_regressor(iiwa, "tool", q, dq, ddq)
     r = obs.linear_response(t, -Y @ P.payload_parameters(*ODD))
-    est = P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, observer=obs, parameters="all", regressor=Y)
+    est = P.identify_payload_shared(iiwa, "tool", t, q, dq, ddq, r, observer=obs, parameters="all", regressor=Y)
     np.testing.assert_allclose(est.mass, ODD[0], rtol=1e-8)
     np.testing.assert_allclose(est.com, ODD[1], atol=1e-8)
     np.testing.assert_allclose(est.inertia, np.diag(ODD[2]), atol=1e-7)
     assert est.source == f"observer:{form}"
-    lagged = P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, parameters="all", regressor=Y)
+    lagged = P.identify_payload_shared(iiwa, "tool", t, q, dq, ddq, r, parameters="all", regressor=Y)
     assert abs(lagged.mass - ODD[0]) > 1e3 * abs(est.mass - ODD[0])
     # the observer's response to the regressor, computed once and passed: the same estimate
     HY = obs.linear_response(t, Y)
-    shared = P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, observer=obs, parameters="all", filtered_regressor=HY)
+    shared = P.identify_payload_shared(iiwa, "tool", t, q, dq, ddq, r, observer=obs, parameters="all", filtered_regressor=HY)
     np.testing.assert_array_equal(shared.parameters, est.parameters)
     assert shared.source == est.source
     with pytest.raises(OptionError, match="give the observer"):
-        P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, filtered_regressor=HY)
+        P.identify_payload_shared(iiwa, "tool", t, q, dq, ddq, r, filtered_regressor=HY)
     with pytest.raises(DataError, match="filtered_regressor must have shape"):
-        P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, observer=obs, filtered_regressor=HY[:, :, :4])
+        P.identify_payload_shared(iiwa, "tool", t, q, dq, ddq, r, observer=obs, filtered_regressor=HY[:, :, :4])
+    # the documented keyword of the public function: still works for one release, with a warning
+    with pytest.warns(DeprecationWarning, match="moved to lagrangian_gp.internal.identify_payload_shared"):
+        old = P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, observer=obs, parameters="all", filtered_regressor=HY)
+    np.testing.assert_array_equal(old.parameters, est.parameters)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'regresor'"):
+        P.identify_payload(iiwa, "tool", t, q, dq, ddq, r, regresor=Y)
 
 
 def test_observer_linear_response_is_the_observer_on_an_exact_model():
@@ -193,7 +199,7 @@ def test_standard_errors_account_for_correlated_residuals(iiwa):
     a = np.exp(-1 / 20)
     for _ in range(30):
         e = lfilter([np.sqrt(1 - a**2)], [1.0, -a], rng.standard_normal((4000, 7)), axis=0)  # unit-variance AR(1)
-        est = P.identify_payload(iiwa, FLANGE, t, q, dq, ddq, -Y @ pi + 0.3 * e, parameters="all", regressor=Y)
+        est = P.identify_payload_shared(iiwa, FLANGE, t, q, dq, ddq, -Y @ pi + 0.3 * e, parameters="all", regressor=Y)
         z.append((est.mass - GRIPPER[0]) / est.mass_se)
         ratio.append(est.n_samples / est.effective_samples)
     z = np.asarray(z)
@@ -208,7 +214,7 @@ def test_slow_motion_identifies_mass_and_com_only_and_says_so(iiwa):
     r = -Y @ P.payload_parameters(*GRIPPER)
     k_all, k_mc = P.condition_numbers(Y)
     assert k_all > 1e3 > 30 > k_mc
-    est = P.identify_payload(iiwa, FLANGE, np.arange(80) * 0.01, q, dq, ddq, r, regressor=Y)
+    est = P.identify_payload_shared(iiwa, FLANGE, np.arange(80) * 0.01, q, dq, ddq, r, regressor=Y)
     assert est.identified == ("mass", "com") and "inertia not" in est.message and "condition number" in est.message
     np.testing.assert_allclose(est.mass, GRIPPER[0], rtol=1e-5)
     np.testing.assert_allclose(est.com, GRIPPER[1], atol=1e-5)
@@ -225,7 +231,7 @@ def test_auto_drops_an_inertia_that_is_excited_but_not_determined(iiwa):
     clean = -Y @ P.payload_parameters(*GRIPPER)
     t = np.arange(100) * 0.01
     for noise, want in ((0.01, ("mass", "com", "inertia")), (1.0, ("mass", "com"))):
-        est = P.identify_payload(iiwa, FLANGE, t, q, dq, ddq, clean + noise * rng.standard_normal((100, 7)), regressor=Y)
+        est = P.identify_payload_shared(iiwa, FLANGE, t, q, dq, ddq, clean + noise * rng.standard_normal((100, 7)), regressor=Y)
         assert est.identified == want and est.condition_number < 1000
         assert abs(est.mass - GRIPPER[0]) < 3 * est.mass_se
     assert "not determined" in est.message and "standard error" in est.message
@@ -252,12 +258,12 @@ def test_weighting_by_a_residual_covariance(iiwa):
     r = -Y @ P.payload_parameters(*GRIPPER) + std * rng.standard_normal((300, 7))
     Sig = np.einsum("ti,ij->tij", std**2, np.eye(7))
     t = np.arange(300) * 0.01
-    w = P.identify_payload(iiwa, FLANGE, t, q, dq, ddq, r, Sig, parameters="mass_com", regressor=Y)
-    u = P.identify_payload(iiwa, FLANGE, t, q, dq, ddq, r, parameters="mass_com", regressor=Y)
+    w = P.identify_payload_shared(iiwa, FLANGE, t, q, dq, ddq, r, Sig, parameters="mass_com", regressor=Y)
+    u = P.identify_payload_shared(iiwa, FLANGE, t, q, dq, ddq, r, parameters="mass_com", regressor=Y)
     assert w.weighted and not u.weighted and w.mass_se < 0.3 * u.mass_se
     assert abs(w.mass - GRIPPER[0]) < 3 * w.mass_se
     with pytest.raises(DataError, match="Sigma_r"):
-        P.identify_payload(iiwa, FLANGE, t, q, dq, ddq, r, np.eye(6), regressor=Y)
+        P.identify_payload_shared(iiwa, FLANGE, t, q, dq, ddq, r, np.eye(6), regressor=Y)
 
 
 def test_residual_covariance_through_the_observer(two_link_model):

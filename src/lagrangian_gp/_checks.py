@@ -3,11 +3,26 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .errors import DataError
 
-__all__ = ["as_state_array", "as_data", "as_noise", "check_segments"]
+__all__ = ["as_state_array", "as_data", "as_noise", "check_segments", "moved_keywords"]
+
+
+def moved_keywords(who: str, given: dict, moved: tuple[str, ...], replacement: str) -> dict:
+    """Keywords that moved out of a public method (``who``) into :mod:`lagrangian_gp.internal`:
+    a TypeError for a keyword the method never had, a DeprecationWarning naming ``replacement``
+    for the moved ones (they keep working for one release); returns ``given``."""
+    unknown = sorted(set(given) - set(moved))
+    if unknown:
+        raise TypeError(f"{who}() got an unexpected keyword argument {unknown[0]!r}")
+    if given:
+        warnings.warn(f"{who}({', '.join(f'{k}=' for k in given)}) shares computations between the package's studies; it moved "
+                      f"to {replacement} and goes from {who} in the next release.", DeprecationWarning, stacklevel=3)
+    return given
 
 
 def as_state_array(name: str, x, n_dof: int | None, *, allow_batch: bool = True) -> np.ndarray:

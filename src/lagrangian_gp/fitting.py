@@ -288,8 +288,8 @@ def fit(
         raise DataError(f"kernel.n_dof={cfg.n_dof} but the data have {n} joints.")
     if prior is not None and getattr(prior, "n_dof", n) != n:
         raise DataError(f"prior has n_dof={prior.n_dof} but the data have {n} joints.")
-    Sig_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
-    Sig_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
+    noise_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
+    noise_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
     if not (np.isfinite(jitter) and jitter >= 0):
         raise OptionError(f"jitter must be a finite number >= 0, got {jitter!r}.")
     if method == "auto":
@@ -297,7 +297,7 @@ def fit(
     if method not in ("lsq", "mll", "trajectory"):
         raise OptionError(f"method must be 'auto', 'lsq', 'mll' or 'trajectory', got {method!r}.")
     if method == "trajectory" and optimize:
-        return _fit_trajectory(q, dq, ddq, tau, cfg, prior, Sig_tau, Sig_ddq, jitter, trajectory, trajectory_options,
+        return _fit_trajectory(q, dq, ddq, tau, cfg, prior, noise_tau, noise_ddq, jitter, trajectory, trajectory_options,
                                hyperparameters=hyperparameters, kinetic_prior_scale=kinetic_prior_scale,
                                max_iter=max_iter, restarts=restarts, seed=seed, progress=progress)
     val = _validation_data(validation, n) if method == "lsq" else None
@@ -308,10 +308,10 @@ def fit(
     hp = init
     factor = None
     if optimize:
-        args = (cfg, specs, method, prior, X, tau_j, Sig_tau, Sig_ddq, jnp.asarray(jitter), val)
+        args = (cfg, specs, method, prior, X, tau_j, noise_tau, noise_ddq, jnp.asarray(jitter), val)
         hp, factor, found = _minimise_from_starts(_KeepFactor(args), init, specs, max_iter, restarts, seed, progress)
         meta.update(found)
-    fitted = build_prior(hp, cfg, mean=prior, noise=ConstantNoise(Sig_tau, Sig_ddq), jitter=jitter)
+    fitted = build_prior(hp, cfg, mean=prior, noise=ConstantNoise(noise_tau, noise_ddq), jitter=jitter)
     return fitted.condition((*X, tau_j), meta=meta, factor=factor)
 
 
@@ -361,7 +361,7 @@ def _minimise_from_starts(vg, init: dict, specs, max_iter: int, restarts: int, s
     return unpack(jnp.asarray(best.x), specs), vg.factor_at(best.x), record
 
 
-def _fit_trajectory(q, dq, ddq, tau, cfg, prior, Sig_tau, Sig_ddq, jitter, trajectory, options, *, hyperparameters,
+def _fit_trajectory(q, dq, ddq, tau, cfg, prior, noise_tau, noise_ddq, jitter, trajectory, options, *, hyperparameters,
                     kinetic_prior_scale, max_iter, restarts, seed, progress):
     """``method="trajectory"``: the start (the marginal-likelihood fit, or the given
     hyperparameters), :func:`~lagrangian_gp.trajectory_fit.fit_trajectory`, conditioning."""
@@ -382,7 +382,7 @@ def _fit_trajectory(q, dq, ddq, tau, cfg, prior, Sig_tau, Sig_ddq, jitter, traje
     prepare(trajectory, cfg.n_dof, search.max_step)  # bad input fails before the (long) start
     t0 = time.perf_counter()
     if start == "mll":
-        m0 = fit(q, dq, ddq, tau, prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq, kernel=cfg,
+        m0 = fit(q, dq, ddq, tau, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, kernel=cfg,
                  kinetic_prior_scale=kinetic_prior_scale, method="mll", hyperparameters=hyperparameters,
                  max_iter=max_iter, restarts=restarts, seed=seed, jitter=jitter, progress=progress)
         hp0, meta = {k: np.asarray(v) for k, v in m0.hyperparameters.items()}, dict(m0.info)
@@ -392,10 +392,10 @@ def _fit_trajectory(q, dq, ddq, tau, cfg, prior, Sig_tau, Sig_ddq, jitter, traje
         meta = {"n_data": int(q.shape[0]), "seed": seed}
     specs = tuple(param_specs(cfg))
     X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
-    hp, tmeta = fit_trajectory(trajectory, hp0, specs, cfg, prior, X, jnp.asarray(tau), Sig_tau, Sig_ddq, jitter, search)
+    hp, tmeta = fit_trajectory(trajectory, hp0, specs, cfg, prior, X, jnp.asarray(tau), noise_tau, noise_ddq, jitter, search)
     meta.update(tmeta, method="trajectory", trajectory_start=start, objective=tmeta["trajectory_rms"],
                 fit_seconds=round(time.perf_counter() - t0, 3))
-    fitted = build_prior(hp, cfg, mean=prior, noise=ConstantNoise(Sig_tau, Sig_ddq), jitter=jitter)
+    fitted = build_prior(hp, cfg, mean=prior, noise=ConstantNoise(noise_tau, noise_ddq), jitter=jitter)
     return fitted.condition((*X, jnp.asarray(tau)), meta=meta)
 
 
@@ -466,7 +466,7 @@ def fit_sparse(
     if approximation not in APPROXIMATIONS:
         raise OptionError(f"approximation must be one of {APPROXIMATIONS}, got {approximation!r}.")
     t0 = time.perf_counter()
-    cfg, hp, prior, Sig_tau, Sig_ddq, jitter, optimize = _sparse_setup(
+    cfg, hp, prior, noise_tau, noise_ddq, jitter, optimize = _sparse_setup(
         q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, optimize, kernel_options)
     if not (np.isfinite(jitter) and jitter > 0):
         raise OptionError(f"jitter must be a finite number > 0 for the sparse L-GP, got {jitter!r}.")
@@ -487,7 +487,7 @@ def fit_sparse(
         specs = tuple(param_specs(cfg))
         sub = np.unique(np.linspace(0, D - 1, min(D, int(objective_samples))).round().astype(int))
         Xs = tuple(a[sub] for a in X)
-        args = (cfg, specs, prior, Zj, Xs, tau_j[sub], Sig_tau, Sig_ddq, float(jitter), approximation, chunk, devs)
+        args = (cfg, specs, prior, Zj, Xs, tau_j[sub], noise_tau, noise_ddq, float(jitter), approximation, chunk, devs)
         u0 = np.asarray(pack(hp, specs))
         res = lbfgs(lambda u: _sparse_value_and_grad(u, *args), u0, max_iter, progress=progress, label="fit sparse")
         hp = unpack(jnp.asarray(res.x), specs)
@@ -497,7 +497,7 @@ def fit_sparse(
         print(f"  [lgp fit sparse] conditioning on {D} samples with {meta['n_inducing']} inducing variables",
               file=sys.stderr, flush=True)
     t1 = time.perf_counter()
-    model = condition_sparse(hp, cfg, X, tau_j, Zj, prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq, jitter=jitter,
+    model = condition_sparse(hp, cfg, X, tau_j, Zj, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, jitter=jitter,
                              approximation=approximation, meta=meta, chunk=chunk, devices=devs)
     jax.block_until_ready(model.alpha)
     info = dict(meta, condition_seconds=round(time.perf_counter() - t1, 3), fit_seconds=round(time.perf_counter() - t0, 3))
@@ -516,7 +516,7 @@ def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinet
         _check_prior_given(prior, n, hyperparameters, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, kernel_options)
         cfg, hp, mean, jitter = prior.cfg, dict(prior.hyperparameters), prior.mean, float(prior.jitter)
         white = prior.white_noise("fit_sparse")
-        Sig_tau, Sig_ddq = white.tau, white.ddq
+        noise_tau, noise_ddq = white.tau, white.ddq
         prior = mean
         optimize = False if optimize is None else optimize
     else:
@@ -526,10 +526,10 @@ def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinet
         if prior is not None and getattr(prior, "n_dof", n) != n:
             raise DataError(f"prior has n_dof={prior.n_dof} but the data have {n} joints.")
         _, hp = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
-        Sig_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
-        Sig_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
+        noise_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
+        noise_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
         optimize = True if optimize is None else optimize
-    return cfg, hp, prior, Sig_tau, Sig_ddq, jitter, optimize
+    return cfg, hp, prior, noise_tau, noise_ddq, jitter, optimize
 
 
 def _check_prior_given(prior: LagrangianPrior, n: int, hyperparameters, noise_tau, noise_ddq, kernel, kinetic_prior_scale,

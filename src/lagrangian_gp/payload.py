@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import check_segments
+from ._checks import check_segments, moved_keywords
 from .baselines.identification import lmi_least_squares, pseudo_inertia
 from .errors import DataError, OptionError
 from .observers.momentum import AbstractMomentumObserver
@@ -365,8 +365,8 @@ def _integrated_time(e):
 
 def identify_payload(
     robot_or_urdf, frame: str, t, q, dq, ddq, r, Sigma_r=None, *, observer=None, gains=None, parameters: str = "auto",
-    transient_s: float = 0.0, length_scale: float = 0.1, max_condition: float = 1000.0, eps: float = 1e-9, regressor=None,
-    filtered_regressor=None, segments=None,
+    transient_s: float = 0.0, length_scale: float = 0.1, max_condition: float = 1000.0, eps: float = 1e-9, segments=None,
+    **shared,
 ) -> PayloadEstimate:
     r"""Physically consistent least squares of a payload at ``frame`` from an observer's residual.
 
@@ -397,22 +397,36 @@ def identify_payload(
         length_scale: ℓ [m] of the parameter scaling (the payload's size).
         max_condition: the largest condition number :func:`condition_numbers` accepts.
         eps: margin of the LMI, in kg.
-        regressor: (T, n, 10) :func:`payload_regressor` of this log and frame, when already
-            computed (several fits on one log).
-        filtered_regressor: (T, n, 10) the observer's response to that regressor,
-            ``observer.linear_response(t, regressor, gains)``, when already computed: it depends on
-            the observer's form and gains and on the log, not on the model, so the residuals of
-            several models observed with the same gains share it. Needs ``observer``.
         segments: ``(start, stop)`` index ranges of a log's contiguous pieces (a log with gaps,
             observed piece by piece with the observer restarted at each): the regressor is
             filtered per piece and ``transient_s`` is left out at the start of each; one fit
             over all of them. Default: one piece.
+
+    (``regressor`` and ``filtered_regressor``, for sharing the regressor between fits on one log,
+    moved to :func:`lagrangian_gp.internal.identify_payload_shared`; deprecated here.)
 
     Raises:
         DataError: shapes that do not match the URDF or each other, NaN/inf, a log too short, or
             a motion that cannot separate even the mass and the centre of mass.
         OptionError: an unknown frame (the message lists them) or option.
     """
+    moved_keywords("identify_payload", shared, ("regressor", "filtered_regressor"), "lagrangian_gp.internal.identify_payload_shared")
+    return identify_payload_shared(robot_or_urdf, frame, t, q, dq, ddq, r, Sigma_r, observer=observer, gains=gains,
+                                   parameters=parameters, transient_s=transient_s, length_scale=length_scale,
+                                   max_condition=max_condition, eps=eps, segments=segments, **shared)
+
+
+def identify_payload_shared(
+    robot_or_urdf, frame: str, t, q, dq, ddq, r, Sigma_r=None, *, observer=None, gains=None, parameters: str = "auto",
+    transient_s: float = 0.0, length_scale: float = 0.1, max_condition: float = 1000.0, eps: float = 1e-9, regressor=None,
+    filtered_regressor=None, segments=None,
+) -> PayloadEstimate:
+    """:func:`identify_payload` with the regressor shared between fits on one log
+    (:mod:`lagrangian_gp.internal`): ``regressor``, (T, n, 10) :func:`payload_regressor` of this
+    log and frame, when already computed; ``filtered_regressor``, (T, n, 10) the observer's
+    response to it, ``observer.linear_response(t, regressor, gains)``, when already computed (it
+    depends on the observer's form and gains and on the log, not on the model, so the residuals
+    of several models observed with the same gains share it; needs ``observer``)."""
     robot = _robot(robot_or_urdf)
     parameters = PayloadParameters.parse(parameters, "parameters").value
     q, dq, ddq, r = _states(robot, q, dq, ddq, r=r)
@@ -575,15 +589,15 @@ def _solve(A, b, r_raw, A_raw, frame, parameters, length_scale, max_condition, e
     )
 
 
-def observer_noise_covariance(observer, Sigma_n, dt: float, *, gains=None, window_s: float = 10.0) -> np.ndarray:
+def observer_noise_covariance(observer, noise_tau, dt: float, *, gains=None, window_s: float = 10.0) -> np.ndarray:
     """Stationary covariance (n, n) of the observer's residual driven by white torque noise of
-    covariance Σ_n per sample, at the sample time ``dt``, with the static gain or the mean of
+    covariance ``noise_tau`` (the torque-noise variance Σ_τ,n) per sample, at the sample time ``dt``, with the static gain or the mean of
     ``gains`` (T, n, n): the residual filter's noise response,
     :func:`~lagrangian_gp.observers.residual_filter.stationary_noise_covariance` (the discrete
     Lyapunov equation of the observer's recursion). ``window_s`` is no longer used (the response
     was a truncated impulse-response sum; the Lyapunov solution is its limit)."""
     K = None if gains is None else np.mean(np.asarray(gains, dtype=np.float64), axis=0)
-    return stationary_noise_covariance(observer, Sigma_n, dt, K)
+    return stationary_noise_covariance(observer, noise_tau, dt, K)
 
 
 def residual_covariance(model, q, dq, ddq, *, observer=None, gains=None, t=None, stride: int = 10) -> np.ndarray:
@@ -608,13 +622,13 @@ def residual_covariance(model, q, dq, ddq, *, observer=None, gains=None, t=None,
     cov = np.asarray(model.torque(q[k], dq[k], ddq[k]).cov)
     Sig = cov[np.arange(T) // stride]
     noise = getattr(model, "noise", None)  # an L-GP's noise model: its torque part (white)
-    Sn = np.zeros((n, n)) if noise is None else np.asarray(noise.tau, dtype=np.float64)
+    noise_tau = np.zeros((n, n)) if noise is None else np.asarray(noise.tau, dtype=np.float64)
     if observer is not None:
         if t is None:
             raise OptionError("residual_covariance: give the time stamps t with an observer (its noise response depends on the sample time).")
         dt = float(np.median(np.diff(np.asarray(t, dtype=np.float64))))
-        Sn = observer_noise_covariance(observer, Sn, dt, gains=gains)
-    return Sig + Sn
+        noise_tau = observer_noise_covariance(observer, noise_tau, dt, gains=gains)
+    return Sig + noise_tau
 
 
 def identify_payload_from_torques(
@@ -640,7 +654,7 @@ def identify_payload_from_torques(
         if kwargs.get("transient_s", 0.0) > 0:
             raise OptionError("identify_payload_from_torques: transient_s needs the time stamps t.")
         t = np.arange(len(q), dtype=np.float64)
-    est = identify_payload(robot, frame, t, q, dq, ddq, r, Sig, **kwargs)
+    est = identify_payload_shared(robot, frame, t, q, dq, ddq, r, Sig, **kwargs)
     return dataclasses.replace(est, source="torques")
 
 

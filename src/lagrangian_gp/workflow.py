@@ -107,7 +107,7 @@ from .options import (
 )
 from .payload import (
     frame_placement,
-    identify_payload,
+    identify_payload_shared,
     identify_payload_from_torques,
     payload_regressor,
     residual_covariance,
@@ -458,9 +458,9 @@ def _fit_noise(paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor: float = GA
         noise_rule["ddq"] = "estimated: the velocity-noise density above the cut-off, differentiated and band-limited at fc"
     else:
         noise_rule["ddq"] = "given"
-    Sig_tau, Sig_ddq = np.broadcast_to(np.asarray(noise_tau, float), (n,)), np.broadcast_to(np.asarray(noise_ddq, float), (n,))
-    return Sig_tau, Sig_ddq, {"rule": noise_rule, "sigma_tau_Nm": np.sqrt(Sig_tau).tolist(),
-                              "sigma_ddq_rad_s2": np.sqrt(Sig_ddq).tolist()}
+    noise_tau, noise_ddq = np.broadcast_to(np.asarray(noise_tau, float), (n,)), np.broadcast_to(np.asarray(noise_ddq, float), (n,))
+    return noise_tau, noise_ddq, {"rule": noise_rule, "sigma_tau_Nm": np.sqrt(noise_tau).tolist(),
+                              "sigma_ddq_rad_s2": np.sqrt(noise_ddq).tolist()}
 
 
 def _fit_extras(data, idx_fit, method, per, pc, extra) -> dict:
@@ -683,7 +683,7 @@ def fit_logs(
         return fit_segp(q[idx], dq[idx], ddq[idx], tau[idx]), extra
     pc, prior = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra)
     per = _periodic(periodic_joints, n)
-    Sig_tau, Sig_ddq, report["noise"] = st("noise", _fit_noise, paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
+    noise_tau, noise_ddq, report["noise"] = st("noise", _fit_noise, paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
     T_train = float(sum(lg.t[b - 1] - lg.t[a] for lg in logs for a, b in lg.segments))
     report["samples_information_limit"] = int(np.ceil(2 * fc * T_train))
     if len(idx) > report["samples_information_limit"]:
@@ -698,7 +698,7 @@ def fit_logs(
         raise OptionError(f"--samples {len(idx)} leaves {len(idx_fit)} samples outside the held-out blocks; use more samples")
     kw = _fit_extras((q, dq, ddq, tau), idx_fit, method, per, pc, extra)
     model = st(
-        "hyperparameters", fit, q[idx_fit], dq[idx_fit], ddq[idx_fit], tau[idx_fit], prior=prior, noise_tau=Sig_tau, noise_ddq=Sig_ddq,
+        "hyperparameters", fit, q[idx_fit], dq[idx_fit], ddq[idx_fit], tau[idx_fit], prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq,
         coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, **kw,
     )
     report["hyperparameters"] = {"method": method, "fit_samples": int(len(idx_fit)), "objective": model.info.get("objective"),
@@ -1090,14 +1090,14 @@ def payload_log(model, log: RobotLog, urdf, frame: str, options: PayloadOptions 
     idx = np.concatenate([np.arange(a, b) for a, b in segs])
     cat = lambda k: None if parts[0][k] is None else np.concatenate([p[k] for p in parts])  # noqa: E731
     bounds_ = np.cumsum([0] + [b - a for a, b in segs])
-    est = identify_payload(robot, frame, log.t[idx], log.q[idx], log.dq[idx], log.ddq[idx], cat(0), cat(2), observer=obs,
+    est = identify_payload_shared(robot, frame, log.t[idx], log.q[idx], log.dq[idx], log.ddq[idx], cat(0), cat(2), observer=obs,
                            gains=cat(1), filtered_regressor=cat(3), segments=list(zip(bounds_[:-1], bounds_[1:])), **fit)
     if not per_segment or len(segs) == 1:
         return (est, [est]) if per_segment else est
     each = []
     for (a, b), (r, g, Sig, Yf) in zip(segs, parts):
         try:
-            each.append(identify_payload(robot, frame, log.t[a:b], log.q[a:b], log.dq[a:b], log.ddq[a:b], r, Sig, observer=obs,
+            each.append(identify_payload_shared(robot, frame, log.t[a:b], log.q[a:b], log.dq[a:b], log.ddq[a:b], r, Sig, observer=obs,
                                          gains=g, filtered_regressor=Yf, **fit))
         except DataError as exc:  # a segment too short or too poorly excited on its own
             each.append(str(exc))

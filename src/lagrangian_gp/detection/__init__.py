@@ -43,6 +43,7 @@ filter they share with payload identification: :mod:`lagrangian_gp.observers.res
 from ..observers.residual_filter import ResidualFilter as ResidualFilter
 from ..observers.residual_filter import settling_time as settling_time
 from .decision import decide as decide
+from .decision import decide_scales as decide_scales
 from .decision import decide_ratios as decide_ratios
 from .decision import decision_ratios as decision_ratios
 from .decision import ratio_maxima as ratio_maxima
@@ -75,6 +76,7 @@ __all__ = [
     "ResidualFilter",
     "Events",
     "decide",
+    "decide_scales",
     "decision_ratios",
     "decide_ratios",
     "ratio_maxima",

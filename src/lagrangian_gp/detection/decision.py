@@ -1,12 +1,17 @@
 # SPDX-License-Identifier: MIT
 """The contact decision: joint j is significant when |r_j| > θ_j; a contact starts when a joint
 has been significant for ``debounce`` consecutive samples and ends when no joint exceeds
-``release``·θ_j; the isolated link is the highest joint significant during the contact. One
-step (:func:`decision_step`, traceable), its scan over a log (:func:`decide_scan`, what the
-detector runs) and the NumPy form over whole logs for threshold sweeps (:func:`decide`,
-:func:`decide_ratios`; equal to the scan, which the tests check)."""
+``release``·θ_j; the isolated link is the highest joint significant during the contact.
+
+One implementation: the step (:func:`decision_step`, traceable: the streaming detector and the
+exported step), its scan over a log (:func:`decide_scan`, what the detector runs offline), and
+that scan vmapped over threshold scales for sweeps (:func:`decide_scales`; :func:`decide` is its
+one-scale case). The NumPy sweep of earlier releases (:func:`decision_ratios`,
+:func:`decide_ratios`, :func:`ratio_maxima`) is deprecated."""
 
 from __future__ import annotations
+
+import warnings
 
 import equinox as eqx
 import jax
@@ -16,7 +21,13 @@ import numpy as np
 from ..errors import DataError
 from .checks import check_debounce, check_release
 
-__all__ = ["decision_step", "decide_scan", "decision_ratios", "ratio_maxima", "decide_ratios", "decide", "window_min"]
+__all__ = ["decision_step", "decide_scan", "decide_scales", "decide", "decision_ratios", "ratio_maxima", "decide_ratios", "window_min"]
+
+
+def _numpy_sweep_deprecated(name):
+    warnings.warn(f"{name} (the NumPy decision sweep) is deprecated and goes in the next release: decide_scales gives the "
+                  "decision at many threshold scales in one vmapped scan (the detector's own decision).", DeprecationWarning,
+                  stacklevel=3)
 
 
 def window_min(a, n):
@@ -47,7 +58,8 @@ def decision_step(count, active, link, r, theta, debounce, release):
 def decision_ratios(r, threshold, *, debounce: int = 1):
     """``(ratio, held)``, each (T, n): |r_j|/θ_j and its minimum over the last ``debounce``
     samples (zero before that many): the inputs of :func:`decide_ratios`, computed once for a
-    sweep of threshold scales."""
+    sweep of threshold scales. Deprecated: :func:`decide_scales`."""
+    _numpy_sweep_deprecated("decision_ratios")
     debounce = check_debounce(debounce)
     r, th = np.abs(np.asarray(r, dtype=np.float64)), np.asarray(threshold, dtype=np.float64)
     if r.ndim != 2 or th.shape != r.shape:
@@ -59,17 +71,22 @@ def decision_ratios(r, threshold, *, debounce: int = 1):
 def ratio_maxima(ratio, held):
     """``(held_max, ratio_max)``, each (T,): the largest ``held`` and ``ratio`` of each sample
     over the joints (NaN ignored, as the comparisons of :func:`decide_ratios` ignore it), for
-    ``decide_ratios(..., maxima=...)`` over a sweep of scales."""
+    ``decide_ratios(..., maxima=...)`` over a sweep of scales. Deprecated: :func:`decide_scales`."""
+    _numpy_sweep_deprecated("ratio_maxima")
     return np.fmax.reduce(np.asarray(held), axis=1), np.fmax.reduce(np.asarray(ratio), axis=1)
 
 
 def decide_ratios(ratio, held, *, scale: float = 1.0, release: float = 1.0, maxima=None):
     """The decision with the thresholds × ``scale`` from :func:`decision_ratios`:
     ``(contact (T,), link (T,))``, vectorised over events. ``maxima``: the
-    :func:`ratio_maxima` of ``(ratio, held)`` when computed already (a sweep over scales)."""
+    :func:`ratio_maxima` of ``(ratio, held)`` when computed already (a sweep over scales).
+    Deprecated: :func:`decide_scales`."""
+    _numpy_sweep_deprecated("decide_ratios")
     release = check_release(release)
     T, n = ratio.shape
-    held_max, ratio_max = ratio_maxima(ratio, held) if maxima is None else maxima
+    if maxima is None:
+        maxima = np.fmax.reduce(np.asarray(held), axis=1), np.fmax.reduce(np.asarray(ratio), axis=1)
+    held_max, ratio_max = maxima
     joints = np.arange(1, n + 1)
     # a contact starts where some joint is significant for `debounce` samples and is released at
     # the first later sample where every joint is at or below the release level
@@ -91,12 +108,35 @@ def decide_ratios(ratio, held, *, scale: float = 1.0, release: float = 1.0, maxi
 
 
 def decide(r, threshold, *, debounce: int = 1, release: float = 1.0):
-    """The decision over a whole log in NumPy, vectorised over events (equal to the detector's
-    own, which the tests check): ``(contact (T,), link (T,))`` from the residual and the
-    threshold (T, n), the first row counted as a sample. A fast path for threshold sweeps
-    (:func:`decision_ratios` and :func:`decide_ratios` for many scales)."""
-    ratio, held = decision_ratios(r, threshold, debounce=debounce)
-    return decide_ratios(ratio, held, release=release)
+    """The decision over a whole log: ``(contact (T,), link (T,))`` from the residual and the
+    threshold (T, n), the first row counted as a sample (:func:`decide_scales` at scale 1)."""
+    contact, link = decide_scales(r, threshold, [1.0], debounce=debounce, release=release)
+    return contact[0], link[0]
+
+
+def decide_scales(r, threshold, scales, *, debounce: int = 1, release: float = 1.0):
+    """The decision over a whole log at every threshold scale s of ``scales`` (θ·s): ``(contact
+    (S, T), link (S, T))`` as NumPy arrays, the first row counted as a sample (unlike the
+    detector's run, whose first row is its initial state). One :func:`decide_scan` vmapped over
+    the scales: a sweep (a ROC curve, the smallest scale without false alarms) at the cost of
+    about one scan. A non-finite r or θ makes no joint significant at that sample."""
+    debounce, release = check_debounce(debounce), check_release(release)
+    r, th = np.asarray(r, dtype=np.float64), np.asarray(threshold, dtype=np.float64)
+    if r.ndim != 2 or th.shape != r.shape:
+        raise DataError(f"decide: r and threshold must both have shape (T, n), got {r.shape} and {th.shape}.")
+    s = np.asarray(scales, dtype=np.float64).reshape(-1)
+    if s.size == 0 or not np.all(np.isfinite(s) & (s > 0)):
+        raise DataError(f"decide: scales must be positive finite numbers, got {np.asarray(scales).tolist()!r:.80}.")
+    # a row before the first, never significant, so that the scan's initial state precedes row 0
+    r0 = jnp.asarray(np.concatenate([np.zeros((1, r.shape[1])), r]))
+    th0 = jnp.asarray(np.concatenate([np.full((1, r.shape[1]), np.inf), th]))
+    contact, link = _decide_scales(r0, th0, jnp.ones(len(r0), dtype=bool), jnp.asarray(s), debounce, release)
+    return np.asarray(contact)[:, 1:], np.asarray(link)[:, 1:]
+
+
+@eqx.filter_jit
+def _decide_scales(r, theta, valid, scales, debounce, release):
+    return jax.vmap(lambda sc: decide_scan(r, theta * sc, valid, debounce, release))(scales)
 
 
 

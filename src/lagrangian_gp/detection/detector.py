@@ -11,10 +11,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import check_segments
+from .._checks import check_segments, moved_keywords
 from ..errors import DataError, OptionError
 from ..observers import AbstractMomentumObserver, ObserverOutput, ObserverState
-from ..observers.momentum import acceleration_estimate
+from ..observers.momentum import acceleration_estimate, run_observer
 from ..observers.residual_filter import settling_time
 from .checks import check_debounce, check_release, check_skip, per_joint, skip_samples
 from .decision import decide_scan, decision_step, window_min
@@ -159,29 +159,28 @@ class ContactDetector(eqx.Module):
         ratio = jnp.max(jnp.abs(out.r) / theta)
         return new, DetectorOutput(out.r, theta, new.active, new.link, ratio, out.valid)
 
-    def run(self, t, q, dq, tau_m, ddq=None, *, observer_output: ObserverOutput | None = None, covariance=None,
-            terms=None, error_bound=None, segments=None) -> DetectorOutput:
+    def run(self, t, q, dq, tau_m, ddq=None, *, segments=None, **shared) -> DetectorOutput:
         """Process a whole log: outputs (T, …), equal to :meth:`init` at the first sample and
-        :meth:`step` on the rest (the first row shows r = 0 and the threshold there).
-
-        ``observer_output`` (this log's ``observer.run``), ``covariance`` (Σ_τ (T, n, n) at the
-        detector's accelerations) and ``terms`` (``observer.log_terms(q, dq)``) may be passed when
-        computed already: several detectors on one log then share them. For a
-        :class:`BoundThreshold`, ``error_bound`` (T,) is Δ(x_k) along the log
-        (``detector.threshold.error_bounds(covariance)``), which bound detectors with the same
-        constants (:meth:`BoundThreshold.same_error_bound`) share. Input errors raise as in the
-        observer's ``run``.
+        :meth:`step` on the rest (the first row shows r = 0 and the threshold there). Input
+        errors raise as in the observer's ``run``.
 
         ``segments``: ``(start, stop)`` index ranges of a log's contiguous pieces (a log with
         gaps, :attr:`lagrangian_gp.data.RobotLog.segments`): the detector restarts at each
         (observer and decision from their initial state), exactly as runs on the pieces cut by
         hand, and the outputs are concatenated; a piece of one sample is flagged invalid.
+
+        (The keywords ``observer_output``, ``covariance``, ``terms`` and ``error_bound``, for
+        sharing computations between detectors on one log, moved to
+        :func:`lagrangian_gp.internal.run_detector`; here they still work, with a
+        DeprecationWarning, for one release.)
         """
-        self._check_ready()
+        moved_keywords("ContactDetector.run", shared, SHARED_RUN_KEYWORDS, "lagrangian_gp.internal.run_detector")
         if segments is not None:
+            if shared:
+                raise OptionError("segments and precomputed observer outputs cannot be combined: give one or the other.")
+            self._check_ready()
             return self._run_segments(t, q, dq, tau_m, ddq, segments)
-        return self._run(t, q, dq, tau_m, ddq, observer_output=observer_output, covariance=covariance, terms=terms,
-                         error_bound=error_bound)
+        return run_detector(self, t, q, dq, tau_m, ddq, **shared)
 
     def _check_ready(self):
         if isinstance(self.threshold, RateThreshold) and not self.threshold.calibrated:
@@ -226,7 +225,7 @@ class ContactDetector(eqx.Module):
             gains = None
             if Sigma is not None and self._shares_sigma:
                 gains = jax.vmap(obs.gain.matrix_from_covariance)(jnp.asarray(Sigma))
-            observer_output = obs.run(t, arrs["q"], arrs["dq"], arrs["tau_m"], arrs.get("ddq"), gains=gains, terms=terms)
+            observer_output = run_observer(obs, t, arrs["q"], arrs["dq"], arrs["tau_m"], arrs.get("ddq"), gains=gains, terms=terms)
         out = observer_output
         r = np.asarray(out.r)
         if r.shape != (T, n):
@@ -258,7 +257,7 @@ class ContactDetector(eqx.Module):
         return DetectorOutput(out.r, theta, contact, link, ratio, out.valid)
 
     def calibrate(self, t, q, dq, tau_m, ddq=None, *, margin: float = 1.2, skip_s: float | None = None, segments=None,
-                  **run_kwargs) -> ContactDetector:
+                  **shared) -> ContactDetector:
         """The same detector calibrated on contact-free motion, over the samples after the
         observer's start-up in each segment (``skip_s`` seconds, default :func:`settling_time`;
         ``segments`` as in :meth:`run`, default the whole log):
@@ -269,7 +268,14 @@ class ContactDetector(eqx.Module):
         * any other threshold: per-joint scales, each joint's threshold the smallest with no
           alarm on the log, times ``margin`` (θ_j,k · c_j with c_j = margin · max_k of
           |r_j,k| / θ_j,k held for ``debounce`` samples).
+
+        (``observer_output`` and ``covariance`` of the log, when computed already, moved to
+        :func:`lagrangian_gp.internal.calibrate_detector`; deprecated here.)
         """
+        moved_keywords("ContactDetector.calibrate", shared, ("observer_output", "covariance"), "lagrangian_gp.internal.calibrate_detector")
+        return calibrate_detector(self, t, q, dq, tau_m, ddq, margin=margin, skip_s=skip_s, segments=segments, **shared)
+
+    def _calibrate(self, t, q, dq, tau_m, ddq, margin, skip_s, segments, run_kwargs) -> ContactDetector:
         if not (np.isfinite(margin) and margin >= 1.0):
             raise OptionError(f"margin must be >= 1, got {margin!r}.")
         skip = settling_time(self.observer, self.sample_time) if skip_s is None else check_skip(skip_s)
@@ -293,6 +299,33 @@ class ContactDetector(eqx.Module):
             return eqx.tree_at(lambda d: d.threshold, self, thr)
         c = np.maximum(margin * (1.0 + 1e-9) * np.max([window_min(r, self.debounce).max(axis=0) for r in ratios], axis=0), 1e-12)
         return eqx.tree_at(lambda d: d.scale, self, self.scale * jnp.asarray(c))
+
+
+SHARED_RUN_KEYWORDS = ("observer_output", "covariance", "terms", "error_bound")
+
+
+def run_detector(detector: ContactDetector, t, q, dq, tau_m, ddq=None, *, observer_output: ObserverOutput | None = None,
+                 covariance=None, terms=None, error_bound=None) -> DetectorOutput:
+    """``detector.run(t, q, dq, tau_m, ddq)`` on one contiguous log with computations shared
+    between detectors on it (:mod:`lagrangian_gp.internal`): ``observer_output`` (this log's
+    ``observer.run``), ``covariance`` (Σ_τ (T, n, n) at the detector's accelerations) and
+    ``terms`` (``observer.log_terms(q, dq)``) when computed already; for a
+    :class:`BoundThreshold`, ``error_bound`` (T,), Δ(x_k) along the log
+    (``detector.threshold.error_bounds(covariance)``), which bound detectors with the same
+    constants (:meth:`BoundThreshold.same_error_bound`) share."""
+    detector._check_ready()
+    return detector._run(t, q, dq, tau_m, ddq, observer_output=observer_output, covariance=covariance, terms=terms,
+                         error_bound=error_bound)
+
+
+def calibrate_detector(detector: ContactDetector, t, q, dq, tau_m, ddq=None, *, margin: float = 1.2, skip_s: float | None = None,
+                       segments=None, observer_output: ObserverOutput | None = None, covariance=None) -> ContactDetector:
+    """``detector.calibrate(...)`` with the log's ``observer_output`` and ``covariance`` when
+    computed already (:func:`run_detector`; a log of one segment)."""
+    shared = {k: v for k, v in (("observer_output", observer_output), ("covariance", covariance)) if v is not None}
+    if shared and segments is not None and len(segments) != 1:
+        raise OptionError("precomputed observer outputs cover one contiguous log: calibrate a log with gaps without them.")
+    return detector._calibrate(t, q, dq, tau_m, ddq, margin, skip_s, segments, shared)
 
 
 def _piece(arrays, a, b):

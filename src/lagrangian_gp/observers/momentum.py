@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import moved_keywords
 from .._config import check_float64
 from ..errors import DataError, OptionError
 from ..options import DERIVATIVE_GAIN, STATIC_GAIN
@@ -204,51 +205,37 @@ class AbstractMomentumObserver(eqx.Module):
         (``run(..., terms=...)``)."""
         return _batch_terms(self, jnp.asarray(q, dtype=jnp.float64), jnp.asarray(dq, dtype=jnp.float64))
 
-    def run(self, t, q, dq, tau_m, ddq=None, gains=None, terms=None) -> ObserverOutput:
+    def run(self, t, q, dq, tau_m, ddq=None, **shared) -> ObserverOutput:
         """Process a whole log with ``lax.scan``: outputs (T, …); r = 0 at the first sample.
 
-        ``gains``: the gain matrices (T, n, n) of every sample when computed already (several
-        observers or detectors on one log share one batch of posterior covariances); default:
-        the gain's own (``gain.log_matrices``, or per step). ``terms``: :meth:`log_terms` of this
-        log, when computed already by an observer on the same model.
+        (The keywords ``gains`` and ``terms``, for sharing computations between observers, moved
+        to :func:`lagrangian_gp.internal.run_observer`; here they still work, with a
+        DeprecationWarning, for one release.)
 
         Raises:
             DataError: on shape mismatches, NaN/inf samples or time stamps that do not strictly
                 increase (offline data are checked up front; use :meth:`step` for the streaming
                 hold-and-flag behaviour).
         """
-        check_float64(f"{type(self).__name__}.run")
-        return _scan(self, *self._scan_inputs(t, q, dq, tau_m, ddq, gains, terms))
+        moved_keywords(f"{type(self).__name__}.run", shared, ("gains", "terms"), "lagrangian_gp.internal.run_observer")
+        return run_observer(self, t, q, dq, tau_m, ddq, **shared)
 
-    def run_many(self, logs, *, gains=None, terms=None) -> list[ObserverOutput]:
+    def run_many(self, logs, **shared) -> list[ObserverOutput]:
         """:meth:`run` on several logs, the logs of equal length in one batched scan.
 
-        ``logs``: a sequence of ``(t, q, dq, tau_m)`` or ``(t, q, dq, tau_m, ddq)`` tuples;
-        ``gains`` and ``terms``: ``None`` or one entry (or ``None``) per log, as in :meth:`run`.
+        ``logs``: a sequence of ``(t, q, dq, tau_m)`` or ``(t, q, dq, tau_m, ddq)`` tuples.
         Logs of the same length are stacked and scanned together (``vmap`` over the logs), so a
         gain evaluated at every step (the covariance-adaptive gain with the observer's own
         acceleration estimate: one posterior covariance per step, a memory-bound product with
         L⁻¹) reads the model once per step for all of them. Returns the outputs in the order of
-        ``logs``, equal to :meth:`run` on each to rounding.
+        ``logs``, equal to :meth:`run` on each to rounding. (``gains`` and ``terms`` moved to
+        :func:`lagrangian_gp.internal.run_observer_many`; deprecated here.)
 
         Raises:
-            DataError: as :meth:`run`, naming the log; on a ``gains``/``terms`` list whose
-                length is not the number of logs.
+            DataError: as :meth:`run`, naming the log.
         """
-        inputs = self._many_inputs("run_many", logs, gains, terms)
-        outs = [None] * len(inputs)
-        groups = {}
-        for i, x in enumerate(inputs):
-            groups.setdefault((len(x[0]), x[4] is None), []).append(i)
-        for idx in groups.values():
-            if len(idx) == 1:
-                outs[idx[0]] = _scan(self, *inputs[idx[0]])
-                continue
-            stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[inputs[i] for i in idx])
-            batched = _scan_many(self, *stacked)
-            for j, i in enumerate(idx):
-                outs[i] = jax.tree.map(lambda a, j=j: a[j], batched)
-        return outs
+        moved_keywords(f"{type(self).__name__}.run_many", shared, ("gains", "terms"), "lagrangian_gp.internal.run_observer_many")
+        return run_observer_many(self, logs, **shared)
 
     def _many_inputs(self, who, logs, gains=None, terms=None, *, with_ddq=True):
         """:meth:`_scan_inputs` of every log of ``logs`` (tuples ``(t, q, dq, tau_m[, ddq])``),
@@ -460,10 +447,35 @@ def _linear_scan(obs, t, u, K_all):
     return jnp.concatenate([z[None], r])
 
 
-@eqx.filter_jit
-def _scan_many(obs, t, q, dq, tau_m, K_all, M, p, eta, n_hat):
-    """:func:`_scan` over a leading axis of logs of one length (the model is not batched)."""
-    return jax.vmap(lambda *x: _scan(obs, *x))(t, q, dq, tau_m, K_all, M, p, eta, n_hat)
+def run_observer(observer: AbstractMomentumObserver, t, q, dq, tau_m, ddq=None, *, gains=None, terms=None) -> ObserverOutput:
+    """``observer.run(t, q, dq, tau_m, ddq)`` with computations shared between observers
+    (:mod:`lagrangian_gp.internal`): ``gains``, the gain matrices (T, n, n) of every sample when
+    computed already (several observers or detectors on one log share one batch of posterior
+    covariances; default the gain's own, ``gain.log_matrices`` or per step); ``terms``,
+    :meth:`~AbstractMomentumObserver.log_terms` of this log, when computed already by an
+    observer on the same model."""
+    check_float64(f"{type(observer).__name__}.run")
+    return _scan(observer, *observer._scan_inputs(t, q, dq, tau_m, ddq, gains, terms))
+
+
+def run_observer_many(observer: AbstractMomentumObserver, logs, *, gains=None, terms=None) -> list[ObserverOutput]:
+    """``observer.run_many(logs)`` with ``gains`` and ``terms`` (``None`` or one entry, or
+    ``None``, per log) as in :func:`run_observer`; DataError on a list whose length is not the
+    number of logs."""
+    inputs = observer._many_inputs("run_many", logs, gains, terms)
+    outs = [None] * len(inputs)
+    groups = {}
+    for i, x in enumerate(inputs):
+        groups.setdefault((len(x[0]), x[4] is None), []).append(i)
+    for idx in groups.values():
+        if len(idx) == 1:
+            outs[idx[0]] = _scan(observer, *inputs[idx[0]])
+            continue
+        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[inputs[i] for i in idx])
+        batched = _scan_logs((observer,), *stacked, False)
+        for j, i in enumerate(idx):
+            outs[i] = jax.tree.map(lambda a, j=j: a[0][j], batched)
+    return outs
 
 
 def run_together(observers, logs, *, terms=None) -> list[list[ObserverOutput]]:
@@ -497,70 +509,71 @@ def run_together(observers, logs, *, terms=None) -> list[list[ObserverOutput]]:
             "acceleration estimate (measured_acceleration=False); run the others with run or run_many."
         )
     inputs = first._many_inputs("run_together", logs, terms=terms, with_ddq=False)
-    gains = jax.tree.map(lambda *xs: jnp.stack(xs), *[o.gain for o in observers])
     outs = [[None] * len(inputs) for _ in observers]
     groups = {}
     for j, x in enumerate(inputs):
         groups.setdefault(len(x[0]), []).append(j)
     for idx in groups.values():
-        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[inputs[j][:4] + inputs[j][5:] for j in idx])
-        res = _scan_together(tuple(observers), gains, *stacked)
+        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[inputs[j] for j in idx])  # K_all None for all
+        res = _scan_logs(tuple(observers), *stacked, True)
         for i in range(len(observers)):
             for b, j in enumerate(idx):
                 outs[i][j] = jax.tree.map(lambda a, i=i, b=b: a[i][b], res)
     return outs
 
 
-@eqx.filter_jit
-def _scan_together(observers, gains, t, q, dq, tau_m, M, p, eta, n_hat):
-    """The scan of :func:`run_together`, vmapped over a leading axis of logs; the outputs are
-    stacked (observer, log, T, ...)."""
-    model = observers[0].model
+def _scan_log(observers: tuple, t, q, dq, tau_m, K_all, M, p, eta, n_hat, batched: bool):
+    """The one observer recursion over one log (traceable): every observer of ``observers`` (on
+    one model) from r = 0, outputs stacked (n_obs, T, ...). ``K_all``: ``None`` or the gains
+    (n_obs, T, n, n) of every sample; else each step takes the observer's gain at its own state,
+    evaluated for all observers as one batch when ``batched`` (covariance-adaptive gains of one
+    kind: one posterior covariance per step for all of them)."""
+    n, n_obs = q.shape[1], len(observers)
+    ok = jnp.array(True)
+    z = jnp.zeros(n)
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[o.gain for o in observers]) if batched else None
 
-    def gains_at(q_, dq_, ests):  # one batched posterior covariance for every observer's estimate
-        return jax.vmap(lambda g, a: g.matrix(model, q_, dq_, a, None))(gains, ests)
-
-    def one_log(t, q, dq, tau_m, M, p, eta, n_hat):
-        n = q.shape[1]
-        ok = jnp.array(True)
-        z = jnp.zeros(n)
-        state = ObserverState(t_prev=t[0], p_prev=p[0], r=z, s=z)
-
-        def body(sts, x):
-            tk, qk, dqk, tmk, Mk, pk, ek, nk = x
-            _, tau_, _ = observers[0].accepted_sample(sts[0], tk, tmk, ok)  # the same samples for all
+    def gains(sts, qk, dqk, tau_, Mk, nk):
+        if batched:  # one batched posterior covariance for every observer's acceleration estimate
             ests = jnp.stack([acceleration_estimate(Mk, tau_, st.r, nk) for st in sts])
-            K = gains_at(qk, dqk, ests)
-            new, out = zip(*[o._update(st, tk, tmk, Mk, pk, ek, nk, ok, qk, dqk, None, K[i])
-                             for i, (o, st) in enumerate(zip(observers, sts))])
-            return tuple(new), jax.tree.map(lambda *xs: jnp.stack(xs), *out)
+            return list(jax.vmap(lambda g, a: g.matrix(observers[0].model, qk, dqk, a, None))(stacked, ests))
+        return [o._gain_at(qk, dqk, tau_, st.r, Mk, nk, None) for o, st in zip(observers, sts)]
 
-        xs = (t[1:], q[1:], dq[1:], tau_m[1:], M[1:], p[1:], eta[1:], n_hat[1:])
-        _, out = jax.lax.scan(body, tuple(state for _ in observers), xs)  # fields (T-1, n_obs, ...)
-        ddq0 = jnp.broadcast_to(acceleration_estimate(M[0], tau_m[0], z, n_hat[0]), (len(observers), n))  # r_0 = 0
-        first = ObserverOutput(r=jnp.zeros((len(observers), n)), ddq=ddq0, gain=gains_at(q[0], dq[0], ddq0),
-                               valid=jnp.ones(len(observers), dtype=bool))
-        full = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)  # (T, n_obs, ...)
-        return jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), full)  # (n_obs, T, ...)
+    def body(sts, x):
+        tk, qk, dqk, tmk, Mk, pk, ek, nk = x[:8]
+        if len(x) == 9:
+            K = [x[8][i] for i in range(n_obs)]
+        else:
+            _, tau_, _ = observers[0].accepted_sample(sts[0], tk, tmk, ok)  # the same samples for all
+            K = gains(sts, qk, dqk, tau_, Mk, nk)
+        new, out = zip(*[o._update(st, tk, tmk, Mk, pk, ek, nk, ok, qk, dqk, None, K[i]) for i, (o, st) in enumerate(zip(observers, sts))])
+        return tuple(new), jax.tree.map(lambda *xs: jnp.stack(xs), *out)
 
-    res = jax.vmap(one_log)(t, q, dq, tau_m, M, p, eta, n_hat)  # (log, n_obs, T, ...)
-    return jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), res)
+    state = tuple(ObserverState(t_prev=t[0], p_prev=p[0], r=z, s=z) for _ in observers)
+    xs = (t[1:], q[1:], dq[1:], tau_m[1:], M[1:], p[1:], eta[1:], n_hat[1:]) + (() if K_all is None else (jnp.moveaxis(K_all, 0, 1)[1:],))
+    _, out = jax.lax.scan(body, state, xs)  # fields (T-1, n_obs, ...)
+    ddq0 = acceleration_estimate(M[0], tau_m[0], z, n_hat[0])  # r_0 = 0
+    K0 = K_all[:, 0] if K_all is not None else jnp.stack(gains(state, q[0], dq[0], tau_m[0], M[0], n_hat[0]))
+    first = ObserverOutput(r=jnp.zeros((n_obs, n)), ddq=jnp.broadcast_to(ddq0, (n_obs, n)), gain=K0, valid=jnp.ones(n_obs, dtype=bool))
+    full = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)  # (T, n_obs, ...)
+    return jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), full)
 
 
 @eqx.filter_jit
 def _scan(obs, t, q, dq, tau_m, K_all, M, p, eta, n_hat):
-    n = q.shape[1]
-    state = ObserverState(t_prev=t[0], p_prev=p[0], r=jnp.zeros(n), s=jnp.zeros(n))
-    ok = jnp.array(True)
+    """One observer over one log (:func:`_scan_log`)."""
+    out = _scan_log((obs,), t, q, dq, tau_m, None if K_all is None else K_all[None], M, p, eta, n_hat, False)
+    return jax.tree.map(lambda a: a[0], out)
 
-    def body(st, x):
-        tk, qk, dqk, tmk, Mk, pk, ek, nk = x[:8]
-        Kk = x[8] if len(x) == 9 else None
-        return obs._update(st, tk, tmk, Mk, pk, ek, nk, ok, qk, dqk, None, Kk)
 
-    xs = (t[1:], q[1:], dq[1:], tau_m[1:], M[1:], p[1:], eta[1:], n_hat[1:]) + (() if K_all is None else (K_all[1:],))
-    _, out = jax.lax.scan(body, state, xs)
-    K0 = obs._gain_at(q[0], dq[0], tau_m[0], jnp.zeros(n), M[0], n_hat[0], None) if K_all is None else K_all[0]
-    first = ObserverOutput(r=jnp.zeros(n), ddq=acceleration_estimate(M[0], tau_m[0], jnp.zeros(n), n_hat[0]), gain=K0,
-                           valid=jnp.array(True))
-    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)
+@eqx.filter_jit
+def _scan_logs(observers: tuple, t, q, dq, tau_m, K_all, M, p, eta, n_hat, batched: bool):
+    """:func:`_scan_log` over a leading axis of logs of one length (the model is not batched):
+    outputs (n_obs, log, T, ...). ``K_all``: ``None`` or one observer's gains per log (log, T, n, n)."""
+    if K_all is None:
+        one = lambda t, q, dq, tau_m, M, p, eta, n_hat: _scan_log(observers, t, q, dq, tau_m, None, M, p, eta, n_hat, batched)  # noqa: E731
+        res = jax.vmap(one)(t, q, dq, tau_m, M, p, eta, n_hat)
+    else:
+        one = lambda t, q, dq, tau_m, K, M, p, eta, n_hat: _scan_log(observers, t, q, dq, tau_m, K[None], M, p, eta, n_hat, batched)  # noqa: E731
+        res = jax.vmap(one)(t, q, dq, tau_m, K_all, M, p, eta, n_hat)
+    return jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), res)

@@ -139,9 +139,9 @@ def recursion_matrices(observer: AbstractMomentumObserver, K, sample_time: float
     return eye - T * K, T * K[:, :n]
 
 
-def stationary_noise_covariance(observer: AbstractMomentumObserver, Sigma_n, sample_time: float, K=None):
+def stationary_noise_covariance(observer: AbstractMomentumObserver, noise_tau, sample_time: float, K=None):
     """The stationary covariance (n, n) of the observer's residual driven by white torque noise of
-    covariance ``Sigma_n`` (n, n) per sample, at the gain K (default: the observer's static gain):
+    covariance ``noise_tau`` (n, n) per sample, at the gain K (default: the observer's static gain):
     :func:`stationary_covariance` of :func:`recursion_matrices`."""
     n = observer.n_dof
     if K is None:
@@ -151,7 +151,7 @@ def stationary_noise_covariance(observer: AbstractMomentumObserver, Sigma_n, sam
     A, B = recursion_matrices(observer, K, sample_time)
     if not np.max(np.abs(np.linalg.eigvals(A))) < 1.0:
         raise OptionError(f"sample_time {float(sample_time):g} s is too long for the gains: the residual filter is not stable.")
-    return stationary_covariance(A, B, np.asarray(Sigma_n, dtype=np.float64))[:n, :n]
+    return stationary_covariance(A, B, np.asarray(noise_tau, dtype=np.float64))[:n, :n]
 
 
 SETTLE_TOLERANCE = 1e-3

@@ -40,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import time
+from typing import NamedTuple
 from concurrent.futures import Future
 
 import equinox as eqx
@@ -54,13 +55,12 @@ from ..detection import (
     FixedThreshold,
     RateThreshold,
     contact_events,
-    decide_ratios,
-    decision_ratios,
-    ratio_maxima,
+    decide_scales,
     reference_events,
     score_events,
 )
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
+from ..internal import calibrate_detector, run_detector
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
 from .iiwa_sim import FLANGE_OFFSET, n_cores, result_or_here, simulations
@@ -106,7 +106,7 @@ LABELS = {
     "lgp_pdmo_adaptive": "Σ-adapt. L-GP PD-MO",
 }
 FORCE_BINS = (2.0, 4.0, 8.0, 16.0, 40.0)
-SENSOR_NOISE_VAR = 0.04  # the simulated torque sensor: 0.2 Nm standard deviation
+SENSOR_NOISE_TAU = 0.04  # the simulated torque sensor: 0.2 Nm standard deviation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -387,7 +387,7 @@ def _detect_log(lgp, obs, dets, L, cfg, outs=None, Sigma=None) -> dict:
                 hit = [np.asarray(_error_bounds(det.threshold, jnp.asarray(Sigma)))]
                 shared.append((det.threshold, hit[0]))
             kw["error_bound"] = hit[0]
-        d = det.run(L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[key[0]], covariance=Sigma, **kw)
+        d = run_detector(det, L["t"], L["q"], L["dq"], L["tau"], L["ddq"], observer_output=outs[key[0]], covariance=Sigma, **kw)
         items[key] = (np.asarray(d.r)[w].astype(np.float32), np.asarray(d.threshold)[w].astype(np.float32))
     return items
 
@@ -423,14 +423,14 @@ def _detection_study(runner: StudyRunner, cfg: DetectionConfig) -> dict:
         # calibrated on the samples that are scored (after the observers' start-up, cfg.startup_s)
         fixed = FixedThreshold.from_residual(np.asarray(outs[name].r)[scoring_window(cal, cfg)], margin=cfg.margin, debounce=cfg.debounce)
         dets[(name, "fixed")] = ContactDetector(o, fixed, **kw)
-        adaptive = ContactDetector(o, AdaptiveThreshold(cfg.kappa, 0.0, noise=SENSOR_NOISE_VAR), **kw)
+        adaptive = ContactDetector(o, AdaptiveThreshold(cfg.kappa, 0.0, noise=SENSOR_NOISE_TAU), **kw)
         dets[(name, "adaptive")] = adaptive
-        dets[(name, "adaptive_cal")] = adaptive.calibrate(cal["t"], cal["q"], cal["dq"], cal["tau"], cal["ddq"], margin=cfg.margin,
+        dets[(name, "adaptive_cal")] = calibrate_detector(adaptive, cal["t"], cal["q"], cal["dq"], cal["tau"], cal["ddq"], margin=cfg.margin,
                                                           skip_s=cfg.startup_s, observer_output=outs[name], covariance=Sigma)
         if lgp:
-            dets[(name, "bound")] = ContactDetector(o, BoundThreshold(cfg.delta, noise=SENSOR_NOISE_VAR), **kw)
+            dets[(name, "bound")] = ContactDetector(o, BoundThreshold(cfg.delta, noise=SENSOR_NOISE_TAU), **kw)
         # the rate threshold's spread σ_j(K_k) (level 1, unit scales): calibrated on free runs in rate_scores
-        unit = RateThreshold(cfg.rate_per_min, cfg.rate_window_s, noise=SENSOR_NOISE_VAR, level=1.0, joint_scale=np.ones(o.n_dof))
+        unit = RateThreshold(cfg.rate_per_min, cfg.rate_window_s, noise=SENSOR_NOISE_TAU, level=1.0, joint_scale=np.ones(o.n_dof))
         dets[(name, RATE_UNIT)] = ContactDetector(o, unit, **kw)
     progress("detection", "calibrated the fixed thresholds on the calibration log", st.t0)
     res = {key: {"free": [], "contact": [], "calibration": None} for key in dets}
@@ -471,20 +471,29 @@ def _detection_study(runner: StudyRunner, cfg: DetectionConfig) -> dict:
 
 
 # ----------------------------------------------------------------------------- scoring
-def _sweep_inputs(r, th, cfg):
-    """What the decision needs at any threshold scale, computed once per log: ``(ratio, held,
-    maxima, ‖r‖)`` (:func:`~lagrangian_gp.detection.decision_ratios`,
-    :func:`~lagrangian_gp.detection.ratio_maxima`)."""
-    ratio, held = decision_ratios(r, th, debounce=cfg.debounce)
-    return ratio, held, ratio_maxima(ratio, held), np.linalg.norm(np.asarray(r), axis=-1)
+class _Sweep(NamedTuple):
+    """A log's decisions at every scale of a sweep (:func:`~lagrangian_gp.detection.decide_scales`,
+    one vmapped scan), computed once per log, and ‖r‖."""
+
+    th: np.ndarray
+    decisions: dict  # scale -> (contact (T,), link (T,))
+    r_norm: np.ndarray
+
+
+def _sweep_inputs(r, th, cfg, scales=(1.0,)):
+    """The decisions at ``scales`` of one log (:class:`_Sweep`)."""
+    scales = tuple(float(s) for s in scales)
+    c, lk = decide_scales(r, th, scales, debounce=cfg.debounce, release=cfg.release)
+    return _Sweep(th, {s: (c[i], lk[i]) for i, s in enumerate(scales)}, np.linalg.norm(np.asarray(r), axis=-1))
 
 
 def _events(t, r, th, scale, cfg, merge_s=None):
-    """Events with the threshold × ``scale``; ``th`` may be the precomputed :func:`_sweep_inputs`;
-    ``merge_s``: alarms starting within it of the previous one's start are one (a rate threshold)."""
-    ratio, held, maxima, r_norm = th if isinstance(th, tuple) else _sweep_inputs(r, th, cfg)
-    c, lk = decide_ratios(ratio, held, scale=scale, release=cfg.release, maxima=maxima)
-    return contact_events(t, c, lk, r, r_norm=r_norm, merge_s=merge_s)
+    """Events with the threshold × ``scale``; ``th`` may be the precomputed :func:`_sweep_inputs`
+    (at this scale); ``merge_s``: alarms starting within it of the previous one's start are one
+    (a rate threshold)."""
+    sweep = th if isinstance(th, _Sweep) and float(scale) in th.decisions else _sweep_inputs(r, getattr(th, "th", th), cfg, (scale,))
+    c, lk = sweep.decisions[float(scale)]
+    return contact_events(t, c, lk, r, r_norm=sweep.r_norm, merge_s=merge_s)
 
 
 def zero_fa_scale(items, debounce: int) -> float:
@@ -606,7 +615,9 @@ def evaluate_detector(free, contact, cfg: DetectionConfig) -> tuple[dict, np.nda
     rate of all contacts and of the collisions) and the per-event outcomes at zero false alarms."""
     mean_th = np.mean([th.mean(axis=0) for _, _, th in free], axis=0).tolist()
     s0 = zero_fa_scale([(r, th) for _, r, th in free], cfg.debounce)
-    pre = lambda r, th: (r, _sweep_inputs(r, th, cfg))  # noqa: E731 - once per log, for every scale
+    roc = s0 * np.logspace(-0.6, 0.4, cfg.n_scales)
+    scales = (1.0, s0 * (1 + 1e-9), *roc)
+    pre = lambda r, th: (r, _sweep_inputs(r, th, cfg, scales))  # noqa: E731 - once per log: every scale in one scan
     free = [(t, *pre(r, th)) for t, r, th in free]
     contact = [(t, *pre(r, th), ref, cs) for t, r, th, ref, cs in contact]
     m = summarize(score_runs(free, contact, 1.0, cfg))
@@ -615,7 +626,7 @@ def evaluate_detector(free, contact, cfg: DetectionConfig) -> tuple[dict, np.nda
     m["zero_fa_scale_1"] = s0
     m["threshold_mean_free_Nm"] = mean_th
     rows = []
-    for s in s0 * np.logspace(-0.6, 0.4, cfg.n_scales):
+    for s in roc:
         p = score_runs(free, contact, s, cfg)
         coll = p["per"]["kind"] == "collision"
         rows.append([s, p["fa_free"] / p["free_min"], p["per"]["detected"].mean(), p["per"]["detected"][coll].mean() if coll.any() else np.nan])

@@ -35,6 +35,7 @@ import time
 import numpy as np
 
 from .. import bounds as B
+from ..internal import run_observer_many
 from ..baselines import physically_consistent_least_squares
 from ..observers import (
     CovarianceAdaptiveGain,
@@ -134,7 +135,7 @@ def _observer_study(runner: StudyRunner, cfg: IiwaConfig) -> dict:
     together = dict(zip(adaptive, run_together([obs[k] for k in adaptive], log_args, terms=[shared[sc] for sc in logs])))
     for name, o in obs.items():
         # both scenarios in one batched scan
-        outs = together[name] if name in together else o.run_many(log_args, terms=[shared[sc] if o.model is model else None for sc in logs])
+        outs = together[name] if name in together else run_observer_many(o, log_args, terms=[shared[sc] if o.model is model else None for sc in logs])
         for sc, out in zip(logs, outs):
             res[(sc, name)] = np.asarray(out.r)
             if o.gain.needs_covariance:

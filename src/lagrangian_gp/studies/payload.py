@@ -41,9 +41,9 @@ import time
 import numpy as np
 
 from ..observers import MomentumObserver, PDMomentumObserver
+from ..internal import identify_payload_shared
 from ..payload import (
     condition_numbers,
-    identify_payload,
     identify_payload_from_torques,
     naive_payload_mass,
     payload_regressor,
@@ -147,17 +147,17 @@ def _payload_study(runner: StudyRunner, cfg: IiwaConfig) -> dict:
             keep = Lr["t"] >= 2.0
             for f in FORMS:
                 obs = observers[m][f]
-                est[(m, name, f)] = identify_payload(robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], observer=obs,
+                est[(m, name, f)] = identify_payload_shared(robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], observer=obs,
                                                      filtered_regressor=HY[f], **fit)
                 if m == "lgp" and f == "mo":  # what the default parameters="auto" identifies
-                    est[(m, name, "mo_auto")] = identify_payload(
+                    est[(m, name, "mo_auto")] = identify_payload_shared(
                         robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], observer=obs, filtered_regressor=HY[f],
                         **dict(fit, parameters="auto")
                     )
                 naive[(m, name, f)] = naive_payload_mass(robot, FRAME, Lr["q"][keep], Lr["dq"][keep], rr[f][keep])
                 arrays[f"{name}_r_{m}_{f}"] = r[f]
             if len(bare["t"]) == len(L["t"]):
-                est[(m, name, "mo_tare")] = identify_payload(
+                est[(m, name, "mo_tare")] = identify_payload_shared(
                     robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r["mo"] - r_bare[m], observer=observers[m]["mo"],
                     filtered_regressor=HY["mo"], **fit
                 )
@@ -165,7 +165,7 @@ def _payload_study(runner: StudyRunner, cfg: IiwaConfig) -> dict:
                 for f in FORMS:
                     obs = observers[m][f]
                     Sig = residual_covariance(st.lgp, L["q"], L["dq"], L["ddq"], observer=obs, t=L["t"], stride=cov_stride)
-                    est[(m, name, f"{f}_weighted")] = identify_payload(
+                    est[(m, name, f"{f}_weighted")] = identify_payload_shared(
                         robot, FRAME, L["t"], L["q"], L["dq"], L["ddq"], r[f], Sig, observer=obs, filtered_regressor=HY[f], **fit
                     )
             if m != "vendor":  # the one-shot variant on every TORQUE_STRIDE-th sample (no filter to run)
