@@ -50,7 +50,7 @@ def main():
     from lagrangian_gp import workflow as W
     from lagrangian_gp.data.logs import write_log
     from lagrangian_gp.detection import AdaptiveThreshold, BoundThreshold, ContactDetector, FixedThreshold, reference_events
-    from lagrangian_gp.internal import calibrate_detector, run_detector
+    from lagrangian_gp.internal import calibrate_detector, run_detector, run_observer
     from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
     from lagrangian_gp.robots import chain_from_urdf
     from lagrangian_gp.studies import detection as SD
@@ -89,7 +89,7 @@ def main():
                     kw["gains"] = jax.vmap(o.gain.matrix_from_covariance)(jnp.asarray(S))
             else:
                 kw["terms"] = o.log_terms(log.q, log.dq)
-            outs[name] = o.run(log.t, log.q, log.dq, tau, log.ddq, **kw)
+            outs[name] = run_observer(o, log.t, log.q, log.dq, tau, log.ddq, **kw)
             shared[name] = kw
         return outs, S, shared
 

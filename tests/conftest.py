@@ -162,3 +162,13 @@ def pytest_unconfigure(config):
         import shutil
 
         shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def study_runner():
+    """What the study tests share: one StudyRunner for the session (the small iiwa study, the
+    detection and payload runs computed once in the xdist worker of the group "iiwa_study")."""
+    from lagrangian_gp.studies.runner import StudyRunner
+
+    with StudyRunner() as runner:
+        yield runner

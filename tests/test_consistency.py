@@ -235,3 +235,57 @@ def test_several_logs_hold_out_the_one_farthest_in_state_space(tmp_path):
     model, extra = W.fit_logs([str(near), str(far)], "lgp", samples=30, max_iter=2)
     g = extra["fit_report"]["guard"]
     assert g["new_motion"] and "held out whole" in g["held_out"] and extra["fit_report"]["held_out_log"].endswith(".csv")
+
+
+def _negative_inertia_data(D=30, seed=3):
+    """Samples of an arm whose torques are those of a *negative* inertia (τ = −3 M(q) q̈ + g): an
+    L-GP conditioned on them learns an indefinite M̂, whatever its hyperparameters."""
+    _, q, dq, ddq, _ = _excitation(4.0, 100.0, seed)
+    k = np.linspace(0, len(q) - 1, D).round().astype(int)
+    q, dq, ddq = q[k], dq[k], ddq[k]
+    M = np.asarray(jax.vmap(ARM.mass_matrix)(q))
+    tau = -3.0 * np.einsum("bij,bj->bi", M, ddq) + np.asarray(jax.vmap(ARM.gravity)(q))
+    return q, dq, ddq, tau
+
+
+def test_every_api_fit_checks_its_inertia_and_falls_back_to_its_prior_mean():
+    """lgp.fit ends with the positive-inertia check on the training states and 1000 box states:
+    recorded in model.info; with a positive definite prior mean an indefinite M̂ falls back toward
+    it (the correction scaled, then positive definite at every checked state); without one the
+    fit says so; inertia="report" only records."""
+    from lagrangian_gp.errors import InertiaWarning, OptionError
+
+    q, dq, ddq, tau = _negative_inertia_data()
+    kw = dict(noise_tau=0.05**2, noise_ddq=1e-4, optimize=False, hyperparameters={"kin_ls": np.array([1.0])})
+    with pytest.warns(InertiaWarning, match="not positive definite.*not a mechanical system"):
+        bare = lgp.fit(q, dq, ddq, tau, **kw)
+    mm = bare.info["mass_matrix"]
+    assert not mm["positive_definite"] and mm["fallback"] is None and mm["checked"]["states"] == len(q) + 1000
+    assert mm["min_eig"] == pytest.approx(float(np.linalg.eigvalsh(np.asarray(bare.mass_matrix(np.asarray(mm["checked"]["where"]["q"]))))[0]),
+                                          rel=1e-9)
+    with pytest.warns(InertiaWarning, match="scaled by"):
+        scaled = lgp.fit(q, dq, ddq, tau, prior=ARM, **kw)
+    mm = scaled.info["mass_matrix"]
+    assert mm["fallback"] == "prior mean" and 0.0 <= mm["scale"] < 1.0 and mm["positive_definite"]
+    states = check_states({"training": q}, stride=1)  # the states the fit checked
+    after = mass_matrix_check(scaled, states)
+    assert after["positive_definite"] and after["min_eig"] == pytest.approx(mm["min_eig"], rel=1e-6, abs=1e-9)
+    assert scaled.correction_scale == pytest.approx(mm["scale"], rel=1e-12)
+    report = lgp.fit(q, dq, ddq, tau, prior=ARM, inertia="report", **kw)  # no warning, nothing scaled
+    assert report.correction_scale == 1.0 and not report.info["mass_matrix"]["positive_definite"]
+    with pytest.raises(OptionError, match="inertia must be one of scale, report"):
+        lgp.fit(q, dq, ddq, tau, inertia="off", **kw)
+    # the sparse L-GP ends with the same check
+    with pytest.warns(InertiaWarning, match="scaled by"):
+        sparse = lgp.fit_sparse(q, dq, ddq, tau, inducing=6, prior=ARM, optimize=False, noise_tau=0.05**2, noise_ddq=1e-4,
+                                hyperparameters={"kin_ls": np.array([1.0])})
+    assert sparse.info["mass_matrix"]["positive_definite"] and sparse.info["mass_matrix"]["scale"] < 1.0
+
+
+def test_a_positive_definite_fit_is_left_as_it_is():
+    """A fit whose M̂ is positive definite everywhere checked is not touched (its report says so)."""
+    _, q, dq, ddq, tau = _excitation(4.0, 100.0, 1)
+    k = np.linspace(0, len(q) - 1, 30).round().astype(int)
+    model = lgp.fit(q[k], dq[k], ddq[k], tau[k], prior=ARM, noise_tau=0.05**2, noise_ddq=1e-4, optimize=False)
+    mm = model.info["mass_matrix"]
+    assert mm["positive_definite"] and mm["scale"] == 1.0 and model.correction_scale == 1.0 and mm["mode"] == "scale"

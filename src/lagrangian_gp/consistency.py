@@ -16,15 +16,20 @@ eigenvalue of (−ΔM, KEEP·M₀) over the states.)
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.stats import qmc
 
-from .errors import OptionError
+from .errors import InertiaWarning, OptionError
 
-__all__ = ["CHECK_STRIDE", "BOX_STATES", "KEEP", "check_states", "mass_matrix_check", "consistent_scale", "make_consistent"]
+__all__ = ["CHECK_STRIDE", "BOX_STATES", "KEEP", "INERTIA_MODES", "check_states", "mass_matrix_check", "consistent_scale",
+           "make_consistent", "checked_fit"]
 
 CHECK_STRIDE = 100  # every 100th row of each log
 BOX_STATES = 1000  # quasi-random states in the logs' bounding box of q
@@ -131,3 +136,39 @@ def make_consistent(model, states: dict, keep: float = KEEP):
     final = report.get("after", report["checked"])
     report["min_eig"], report["positive_definite"] = final["min_eig"], final["positive_definite"]
     return model, report
+
+
+INERTIA_MODES = ("scale", "report")
+
+
+def checked_fit(model, q, inertia: str = "scale"):
+    """The positive-inertia check every fit ends with (``lagrangian_gp.fit``, ``fit_sparse``): M̂
+    at the training states (every row of up to 2000, else every k-th, k ≤ ``CHECK_STRIDE``) and
+    at :data:`BOX_STATES` states in their bounding box, recorded in ``model.info["mass_matrix"]``
+    (the keys of :func:`make_consistent`'s report and ``mode``). ``inertia="scale"`` (default):
+    where M̂ is not positive definite, a model with a prior mean falls back toward it
+    (:func:`make_consistent`: its correction scaled) and one without says so; an
+    :class:`~lagrangian_gp.errors.InertiaWarning` either way. ``"report"``: recorded only
+    (``lgp fit``'s pipeline, which scales after its do-no-harm check)."""
+    if inertia not in INERTIA_MODES:
+        raise OptionError(f"inertia must be one of {', '.join(INERTIA_MODES)}, got {inertia!r}.")
+    q = np.asarray(q, dtype=np.float64)
+    states = check_states({"training": q}, stride=int(min(CHECK_STRIDE, max(1, len(q) // 1000))))
+    checked = mass_matrix_check(model, states)
+    report = {"checked": checked, "keep": KEEP, "scale": 1.0, "fallback": None, "min_eig": checked["min_eig"],
+              "positive_definite": checked["positive_definite"]}
+    if inertia == "scale" and not checked["positive_definite"]:
+        where = checked["where"]
+        at = f"{checked['min_eig']:.3g} at {where['set']} state {where['index']} (q = {np.round(where['q'], 3).tolist()})"
+        if getattr(model, "prior", None) is None:
+            warnings.warn(f"the fitted model's inertia M̂ is not positive definite: smallest eigenvalue {at}; it is not a "
+                          "mechanical system there. Give it a positive definite prior mean (a URDF's rigid-body model, or "
+                          "lagrangian_gp.robots.fit_lumped on the same data).", InertiaWarning, stacklevel=3)
+        else:
+            model, report = make_consistent(model, states)
+            warnings.warn(f"the fitted model's inertia M̂ was not positive definite (smallest eigenvalue {at}): its GP "
+                          f"correction is scaled by {report['scale']:.3g} toward the prior mean; smallest eigenvalue now "
+                          f"{report['min_eig']:.3g}.", InertiaWarning, stacklevel=3)
+    report["mode"] = inertia
+    info = dict(model.info, mass_matrix=report)
+    return dataclasses.replace(model, meta=json.dumps(info, sort_keys=True))

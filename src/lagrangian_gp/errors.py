@@ -7,7 +7,7 @@ what was wrong, what was received and what to do. The CLI prints any of them as 
 
 from __future__ import annotations
 
-__all__ = ["LagrangianGPError", "DataError", "LogError", "ModelFileError", "OptionError", "OutputError", "NumericalError", "ConfigurationError", "ModelFileWarning"]
+__all__ = ["LagrangianGPError", "DataError", "LogError", "ModelFileError", "OptionError", "OutputError", "NumericalError", "ConfigurationError", "ModelFileWarning", "InertiaWarning"]
 
 
 class LagrangianGPError(ValueError):
@@ -48,3 +48,8 @@ class ConfigurationError(LagrangianGPError):
 class ModelFileWarning(UserWarning):
     """A model file that loads, but not as written: e.g. a stored factorisation that does not
     match the file's data, which is then recomputed from the data."""
+
+
+class InertiaWarning(UserWarning):
+    """A fitted model whose inertia M̂ is not positive definite at some checked state (it is not a
+    mechanical system there), or whose GP correction was scaled toward its prior mean to make it one."""

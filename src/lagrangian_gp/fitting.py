@@ -32,6 +32,7 @@ import numpy as np
 from ._checks import as_data, as_noise
 from ._compile import FAST_COMPILE_CPU, jit_with_options
 from ._config import check_float64
+from .consistency import checked_fit
 from .errors import DataError, OptionError
 from .kernels import KernelConfig, param_specs
 from .optimize import lbfgs, pack, unpack
@@ -203,6 +204,7 @@ def fit(
     seed: int = 0,
     jitter: float = 1e-8,
     progress: bool = False,
+    inertia: str = "scale",
 ):
     r"""Fit a physically consistent Lagrangian-GP to joint torque data.
 
@@ -262,10 +264,16 @@ def fit(
         seed: seed of the restarts' random perturbations.
         jitter: added to the Gram diagonal [Nm²].
         progress: print optimiser progress to stderr.
+        inertia: the positive-inertia check every fit ends with
+            (:func:`~lagrangian_gp.consistency.checked_fit`: M̂ at the training states and at
+            1000 states in their bounding box, reported in ``model.info["mass_matrix"]``):
+            ``"scale"`` (default) falls back toward a positive definite prior mean where M̂ is
+            indefinite and warns (:class:`~lagrangian_gp.errors.InertiaWarning`) when there is
+            none; ``"report"`` only records the check.
 
     Returns:
         The conditioned :class:`~lagrangian_gp.LagrangianGP`; ``model.info`` records the method,
-        objective and iterations.
+        objective, iterations and the inertia check.
 
     Raises:
         ValueError: on malformed data (shapes, NaN/inf, empty), negative or malformed noise,
@@ -297,9 +305,10 @@ def fit(
     if method not in ("lsq", "mll", "trajectory"):
         raise OptionError(f"method must be 'auto', 'lsq', 'mll' or 'trajectory', got {method!r}.")
     if method == "trajectory" and optimize:
-        return _fit_trajectory(q, dq, ddq, tau, cfg, prior, noise_tau, noise_ddq, jitter, trajectory, trajectory_options,
-                               hyperparameters=hyperparameters, kinetic_prior_scale=kinetic_prior_scale,
-                               max_iter=max_iter, restarts=restarts, seed=seed, progress=progress)
+        return checked_fit(_fit_trajectory(q, dq, ddq, tau, cfg, prior, noise_tau, noise_ddq, jitter, trajectory,
+                                           trajectory_options, hyperparameters=hyperparameters,
+                                           kinetic_prior_scale=kinetic_prior_scale, max_iter=max_iter, restarts=restarts,
+                                           seed=seed, progress=progress), q, inertia)
     val = _validation_data(validation, n) if method == "lsq" else None
     specs, init = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
     X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
@@ -312,7 +321,7 @@ def fit(
         hp, factor, found = _minimise_from_starts(_KeepFactor(args), init, specs, max_iter, restarts, seed, progress)
         meta.update(found)
     fitted = build_prior(hp, cfg, mean=prior, noise=ConstantNoise(noise_tau, noise_ddq), jitter=jitter)
-    return fitted.condition((*X, tau_j), meta=meta, factor=factor)
+    return checked_fit(fitted.condition((*X, tau_j), meta=meta, factor=factor), q, inertia)
 
 
 # the keyword kernel options of fit() and their defaults: with kernel= given they must keep them
@@ -382,7 +391,7 @@ def _fit_trajectory(q, dq, ddq, tau, cfg, prior, noise_tau, noise_ddq, jitter, t
     prepare(trajectory, cfg.n_dof, search.max_step)  # bad input fails before the (long) start
     t0 = time.perf_counter()
     if start == "mll":
-        m0 = fit(q, dq, ddq, tau, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, kernel=cfg,
+        m0 = fit(q, dq, ddq, tau, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, kernel=cfg, inertia="report",
                  kinetic_prior_scale=kinetic_prior_scale, method="mll", hyperparameters=hyperparameters,
                  max_iter=max_iter, restarts=restarts, seed=seed, jitter=jitter, progress=progress)
         hp0, meta = {k: np.asarray(v) for k, v in m0.hyperparameters.items()}, dict(m0.info)
@@ -420,6 +429,7 @@ def fit_sparse(
     progress: bool = False,
     chunk: int = CHUNK,
     devices=None,
+    inertia: str = "scale",
     **kernel_options,
 ) -> SparseLagrangianGP:
     r"""Fit a sparse L-GP to *all* the torque samples (e.g. a whole 1 kHz log).
@@ -455,6 +465,7 @@ def fit_sparse(
         devices: the ``jax.Device`` s the sums over the data chunks are sharded across (the
             objective's and the posterior's; :mod:`lagrangian_gp.posterior.sparse`, "Devices");
             default every device of JAX's default backend. ``jax.devices()[:1]`` forces one.
+        inertia: the positive-inertia check, as in :func:`lagrangian_gp.fit`.
 
     Returns:
         :class:`SparseLagrangianGP`; ``model.info`` records the approximation, the inducing
@@ -501,7 +512,7 @@ def fit_sparse(
                              approximation=approximation, meta=meta, chunk=chunk, devices=devs)
     jax.block_until_ready(model.alpha)
     info = dict(meta, condition_seconds=round(time.perf_counter() - t1, 3), fit_seconds=round(time.perf_counter() - t0, 3))
-    return dataclasses.replace(model, meta=json.dumps(info, sort_keys=True))
+    return checked_fit(dataclasses.replace(model, meta=json.dumps(info, sort_keys=True)), q, inertia)
 
 
 def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, optimize, kernel_options):

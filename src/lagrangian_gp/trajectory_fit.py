@@ -548,8 +548,8 @@ class TrajectoryProblem:
     bounds: list
     hp0: dict
     hp_fixed: dict
-    cfg: KernelConfig
-    model_args: tuple  # (prior, X, tau, noise_tau, noise_ddq, jitter)
+    prior: LagrangianPrior  # the unconditioned L-GP at the start hyperparameters (kernel, mean robot, white noise, jitter)
+    data: tuple  # (q, dq, ddq, tau) it is conditioned on at every trial point
     trajectory: Trajectory
     prepared: PreparedTrajectory
     newton_iter: int
@@ -575,14 +575,21 @@ class TrajectoryProblem:
         w0, bounds = to_search(hp0, specs, layout)
         searched_full = {name for name, _, kind in layout if kind != "scale"}
         hp_fixed = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hp0.items() if k not in searched_full}
-        model_args = (prior, tuple(jnp.asarray(a) for a in X), jnp.asarray(tau), jnp.asarray(noise_tau),
-                      jnp.asarray(noise_ddq), jnp.asarray(float(jitter)))
+        lp = LagrangianPrior.build(hp0, cfg, mean=prior, noise=ConstantNoise(jnp.asarray(noise_tau), jnp.asarray(noise_ddq)),
+                                   jitter=jnp.asarray(float(jitter)))
+        data = (*(jnp.asarray(a) for a in X), jnp.asarray(tau))
         return cls(layout=layout, w0=w0, bounds=bounds, hp0={k: np.asarray(v) for k, v in hp0.items()}, hp_fixed=hp_fixed,
-                   cfg=cfg, model_args=model_args, trajectory=trajectory, prepared=prep, newton_iter=int(newton_iter))
+                   prior=lp, data=data, trajectory=trajectory, prepared=prep, newton_iter=int(newton_iter))
+
+    @property
+    def cfg(self) -> KernelConfig:
+        return self.prior.cfg
 
     def _args(self, h=None, tau_stages=None, x0=None):
-        p = self.prepared
-        return (self.hp_fixed, self.layout, self.cfg, *self.model_args, jnp.asarray(p.h if h is None else h),
+        """The arguments of :func:`trajectory_objective` after ``w``."""
+        p, lp, white = self.prepared, self.prior, self.prior.white_noise("the trajectory objective")
+        model = (lp.mean, tuple(self.data[:3]), self.data[3], white.tau, white.ddq, lp.jitter)
+        return (self.hp_fixed, self.layout, lp.cfg, *model, jnp.asarray(p.h if h is None else h),
                 jnp.asarray(p.tau_stages if tau_stages is None else tau_stages), jnp.asarray(p.x0 if x0 is None else x0),
                 jnp.asarray(p.obs_idx), jnp.asarray(p.q_obs), self.newton_iter)
 

@@ -567,7 +567,7 @@ def _guarded_sparse(model, data, sizes, sparse, approximation, guard, held, chk,
     correction scaled by its own guard λ (checked on the held-out samples ``chk`` after a fit
     outside the held-out blocks ``held``); ``(model, report, model-file record)``."""
     q, dq, ddq, tau = data
-    sp_kw = dict(inducing=sizes, approximation=approximation, prior=LagrangianPrior.of(model), progress=progress)
+    sp_kw = dict(inducing=sizes, approximation=approximation, prior=LagrangianPrior.of(model), progress=progress, inertia="report")
     sp_report = {"inducing": str(sparse), "approximation": approximation, "n_data": int(len(q))}
     lam_s = 1.0
     model = fit_sparse(q, dq, ddq, tau, **sp_kw)
@@ -699,7 +699,7 @@ def fit_logs(
     kw = _fit_extras((q, dq, ddq, tau), idx_fit, method, per, pc, extra)
     model = st(
         "hyperparameters", fit, q[idx_fit], dq[idx_fit], ddq[idx_fit], tau[idx_fit], prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq,
-        coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, **kw,
+        coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, inertia="report", **kw,
     )
     report["hyperparameters"] = {"method": method, "fit_samples": int(len(idx_fit)), "objective": model.info.get("objective"),
                                  "n_iter": model.info.get("n_iter")}

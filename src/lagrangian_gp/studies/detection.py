@@ -60,7 +60,7 @@ from ..detection import (
     score_events,
 )
 from ..observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
-from ..internal import calibrate_detector, run_detector
+from ..internal import calibrate_detector, run_detector, run_observer
 from .common import progress
 from .iiwa_identification import IiwaConfig, iiwa_study
 from .iiwa_sim import FLANGE_OFFSET, n_cores, result_or_here, simulations
@@ -360,7 +360,7 @@ def _observe_log(lgp, obs, L, cfg):
             kw["terms"] = terms
             if o.gain.needs_covariance:
                 kw["gains"] = jax.vmap(o.gain.matrix_from_covariance)(jnp.asarray(Sigma))
-        outs[name] = o.run(*args, **kw)
+        outs[name] = run_observer(o, *args, **kw)
     return outs, Sigma
 
 
