@@ -145,6 +145,8 @@ def test_workflow_takes_the_objects_or_their_keywords(two_link_model):
     np.testing.assert_array_equal(np.asarray(a.gain.K), np.asarray(b.gain.K))
     np.testing.assert_array_equal(np.asarray(a.K_D), np.asarray(b.K_D))
     assert isinstance(W.create_observer(model), MomentumObserver)
+    K = np.array([[30.0, 1.0], [1.0, 20.0]])  # a matrix gain, as StaticGain takes it
+    np.testing.assert_array_equal(np.asarray(W.create_observer(model, K=K).gain.K), K)
     with pytest.raises(OptionError, match="would be ignored"):
         W.create_observer(model, O.ObserverOptions(), K=3.0)
     with pytest.raises(OptionError, match="must be a ObserverOptions"):

@@ -21,6 +21,8 @@ import enum
 import math
 from typing import Any
 
+import numpy as np
+
 from .errors import OptionError
 
 __all__ = [
@@ -272,16 +274,20 @@ def inducing_spec(spec) -> tuple[int, ...]:
 
 
 def _gain(name, value):
-    """A gain: a positive number, or one positive number per joint (kept as a tuple)."""
+    """A gain: a positive number, one positive number per joint, or a matrix (n, n) (kept as
+    tuples; whether a matrix is symmetric positive definite is the gain's own check when the
+    observer is made, where n is known)."""
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return positive(name, value)
     try:
-        items = [float(v) for v in list(value)]
+        a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise OptionError(f"{name} must be a positive number or one per joint, got {value!r:.60}.") from None
-    if not items or not all(math.isfinite(v) and v > 0 for v in items):
-        raise OptionError(f"{name} must be positive finite numbers (one per joint), got {value!r:.60}.")
-    return tuple(items)
+        raise OptionError(f"{name} must be a positive number, one per joint or an (n, n) matrix, got {value!r:.60}.") from None
+    if a.ndim == 0:
+        return positive(name, float(a))
+    if a.ndim > 2 or a.size == 0 or not np.all(np.isfinite(a)) or (a.ndim == 1 and np.any(a <= 0)):
+        raise OptionError(f"{name} must be positive finite numbers (one per joint) or a finite (n, n) matrix, got {value!r:.60}.")
+    return tuple(a.tolist()) if a.ndim == 1 else tuple(tuple(row) for row in a.tolist())
 
 
 def _set(obj, **values):
