@@ -1,8 +1,10 @@
 # SPDX-License-Identifier: MIT
 """The exported observer step (``lgp export --format stablehlo``) against the jitted JAX step:
 per-step time (p50, p99) called one sample at a time from Python, interleaved, and the
-agreement over a 10 s log, for the 7-joint iiwa14 L-GP (D = 100, exact) with the static-gain MO
-and the covariance-adaptive PD-MO, and the rigid-body chain's MO.
+agreement over a 10 s log, for the 7-joint iiwa14 L-GP (D = 100, exact) and its sparse L-GP
+(``fit_sparse`` with the exact model's prior on 2000 samples, M = 20 inducing inputs per block:
+what ``lgp fit --sparse 20`` writes), each with the static-gain MO and the covariance-adaptive
+PD-MO, and the rigid-body chain's MO.
 
 Writes ``OUT`` (default benchmarks/results/observer_export.json). Usage:
 python benchmarks/observer_export.py [--steps 2000]
@@ -29,14 +31,21 @@ def main():
     lagrangian_gp.configure()
     from lagrangian_gp.exported import export_observer_step, load_exported
     from lagrangian_gp.observers import CovarianceAdaptiveGain, MomentumObserver, PDMomentumObserver
+    from lagrangian_gp.posterior.prior import LagrangianPrior
     from lagrangian_gp.robots import chain_from_urdf, urdf_path
 
     model = iiwa_lgp(100)[0]
     chain = chain_from_urdf(urdf_path("iiwa14"), viscous=[0.5] * 7)
+    rng = np.random.default_rng(1)
+    X = [rng.uniform(-1.5, 1.5, (2000, 7)), rng.uniform(-1, 1, (2000, 7)), rng.uniform(-2, 2, (2000, 7))]
+    tau_s = np.asarray(jax.vmap(chain.torque)(*X)) + 0.05 * rng.standard_normal((2000, 7))
+    sparse = lagrangian_gp.fit_sparse(*X, tau_s, inducing=20, prior=LagrangianPrior.of(model))
     rng = np.random.default_rng(0)
     t, q, dq, ddq = sinusoid_log(10.0, rng)
     tau = np.asarray(jax.vmap(chain.torque)(q, dq, ddq)) + 0.1 * rng.standard_normal(q.shape)
     cases = {"lgp_mo_static": MomentumObserver(model), "lgp_pdmo_adaptive": PDMomentumObserver(model, CovarianceAdaptiveGain()),
+             "sparse_mo_static": MomentumObserver(sparse),
+             "sparse_pdmo_adaptive": PDMomentumObserver(sparse, CovarianceAdaptiveGain()),
              "chain_mo_static": MomentumObserver(chain)}
     res = {}
     for name, obs in cases.items():
@@ -75,7 +84,8 @@ def main():
         print(f"{name:18s} exported p50 {res[name]['exported_p50_us']:.0f} us p99 {res[name]['exported_p99_us']:.0f} us | "
               f"JAX p50 {res[name]['jax_p50_us']:.0f} us p99 {res[name]['jax_p99_us']:.0f} us | deviation {dev:.1e} | "
               f"{size / 1024:.0f} kB", flush=True)
-    write_json({"setup": {"model": "iiwa14 L-GP, D = 100, exact; rigid-body chain", "steps": args.steps,
+    write_json({"setup": {"model": "iiwa14 L-GP, D = 100, exact; its sparse L-GP on 2000 samples (M = 20, "
+                                   f"{sparse.info['n_inducing']} inducing variables); rigid-body chain", "steps": args.steps,
                           "note": "one sample per call from Python, interleaved; the exported step deserialized by jax.export"},
                 "cases": res}, args.out)
 

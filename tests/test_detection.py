@@ -546,6 +546,11 @@ def cli_files(tmp_path_factory):
     k = np.linspace(0, len(tr["t"]) - 1, 40).astype(int)
     m = lgp.fit(tr["q"][k], tr["dq"][k], tr["ddq"][k], tr["tau"][k], prior=pcls.to_chain(), noise_tau=0.05**2, optimize=False)
     m.save(d / "lgp.npz", extra={"model": "lgp", "n_dof": 2, "cutoff_hz": 20.0})
+    # the sparse L-GP of the same prior on every training sample (what --sparse writes)
+    from lagrangian_gp.posterior.prior import LagrangianPrior
+
+    sp = lgp.fit_sparse(tr["q"], tr["dq"], tr["ddq"], tr["tau"], inducing=6, prior=LagrangianPrior.of(m))
+    sp.save(d / "sparse.npz", extra={"model": "lgp", "n_dof": 2, "cutoff_hz": 20.0})
     assert main(["fit", str(d / "train.csv"), "--model", "segp", "--samples", "20", "--out", str(d / "segp.npz")]) == 0
     return d
 
@@ -705,7 +710,8 @@ def test_plots_and_trace_of_a_users_log(cli_files, capsys):
     assert ".png" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("kind,form,gain", [("pcls", "mo", "static"), ("lgp", "mo", "static"), ("lgp", "pd-mo", "adaptive")])
+@pytest.mark.parametrize("kind,form,gain", [("pcls", "mo", "static"), ("lgp", "mo", "static"), ("lgp", "pd-mo", "adaptive"),
+                                            ("sparse", "pd-mo", "adaptive")])
 def test_exported_observer_step_equals_the_jax_observer(cli_files, kind, form, gain, capsys):
     """`lgp export --format stablehlo`: the step loaded back from its file, run alone over a log,
     equals the JAX observer to float64 rounding of the same program (≤ 1e-9 relative); its

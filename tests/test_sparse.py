@@ -153,6 +153,34 @@ def test_save_load_roundtrip_and_observer(sparse_model, query_states, tmp_path):
     np.testing.assert_allclose(np.asarray(out.r)[-1], ext, atol=0.01)
 
 
+def test_one_state_eager_traced_and_streamed_equal_the_batched_query(sparse_model, query_states):
+    """The inducing variables have one order however the model is evaluated: at one state
+    eagerly, inside jit with the model as an argument (the batched queries), and with the model
+    closed over as constants (a jitted streaming step, an exported step). (Dict iteration
+    order once differed from JAX's sorted flattening order: the eager and streamed paths then
+    mixed up the blocks' columns.)"""
+    model, _ = sparse_model
+    q, dq, ddq = (np.asarray(a)[:3] for a in query_states)
+    batched = model.torque(q, dq, ddq)
+    for i in range(3):
+        one = model.torque_at(jnp.asarray(q[i]), jnp.asarray(dq[i]), jnp.asarray(ddq[i]))
+        np.testing.assert_allclose(np.asarray(one.mean), np.asarray(batched.mean)[i], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(one.cov), np.asarray(batched.cov)[i], rtol=1e-7, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(model.mass_matrix_at(jnp.asarray(q[i]))), np.asarray(model.mass_matrix(q[i:i + 1]))[0],
+                                   rtol=1e-9, atol=1e-12)
+    t = np.arange(200) / 1000.0
+    qs, dqs = 0.3 * np.sin(2 * t)[:, None] * np.ones((1, 2)), 0.6 * np.cos(2 * t)[:, None] * np.ones((1, 2))
+    tau = np.asarray(model.torque_mean(qs, dqs, -1.2 * np.sin(2 * t)[:, None] * np.ones((1, 2)))) + 0.3
+    obs = PDMomentumObserver(model, CovarianceAdaptiveGain())
+    ref = np.asarray(obs.run(t, qs, dqs, tau).r)
+    step = jax.jit(lambda st, *a: obs.step(st, *a))  # the model closed over: constants of the program
+    st, rs = obs.init(t[0], qs[0], dqs[0]), [np.zeros(2)]
+    for k in range(1, len(t)):
+        st, out = step(st, t[k], qs[k], dqs[k], tau[k])
+        rs.append(np.asarray(out.r))
+    np.testing.assert_allclose(np.asarray(rs), ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+
+
 class TestBadInput:
     def test_inducing_shapes_and_blocks(self, sparse_model):
         model, data = sparse_model

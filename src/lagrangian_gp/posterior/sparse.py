@@ -100,6 +100,7 @@ from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_p
 from .noise import AbstractNoise, ConstantNoise, prior_torque
 
 __all__ = [
+    "block_order",
     "SparseLagrangianGP",
     "InducingSizes",
     "select_inducing",
@@ -157,14 +158,23 @@ def _active_blocks(cfg: KernelConfig) -> tuple[str, ...]:
     return tuple(out)
 
 
+def block_order(Z: dict) -> list:
+    """``[(block, inputs), ...]`` of the inducing inputs ``Z`` in the order of the inducing
+    variables: the blocks' names sorted. That is the order in which JAX flattens (and rebuilds)
+    a dict inside ``jit``, so a model evaluated eagerly, inside ``jit`` with the model as an
+    argument, or with the model closed over as constants (a streaming step, an exported step)
+    orders its inducing variables alike."""
+    return [(name, Z[name]) for name in sorted(Z)]
+
+
 def inducing_cross(hp, cfg: KernelConfig, F: Functional, Z: dict):
     """cov(F, u) for the inducing variables at inputs ``Z`` (dict block -> (M_b, dim_b)), (F.size, m).
 
-    Column order: the blocks in the order of ``Z`` (sample-major inside a block), then the
+    Column order: the blocks in :func:`block_order` (sample-major inside a block), then the
     virtual observations G(0), ∇G(0) when the kernel has them.
     """
     cols = []
-    for name, pts in Z.items():
+    for name, pts in block_order(Z):
         sel = _block_columns(cfg, name)
         blk = jax.vmap(lambda z: cross_covariance(hp, cfg, F, _BLOCKS[name](z))[:, sel])(pts)  # (M, F, s)
         cols.append(jnp.transpose(blk, (1, 0, 2)).reshape(F.size, -1))
@@ -184,7 +194,7 @@ def inducing_torque_cross(hp, cfg: KernelConfig, x, Z: dict):
     n = cfg.n_dof
     Kf, Ke = friction_kernel(hp, cfg), additive_kernel(hp, cfg)
     cols = []
-    for name, pts in Z.items():
+    for name, pts in block_order(Z):
         sel = _block_columns(cfg, name)
         if name == "kinetic":
             cols.append(kinetic_energy_cross(hp, cfg, x, pts[:, :n], pts[:, n:]))
@@ -205,7 +215,7 @@ def inducing_torque_cross(hp, cfg: KernelConfig, x, Z: dict):
 def inducing_gram(hp, cfg: KernelConfig, Z: dict):
     """K_uu, (m, m), symmetric; same ordering as :func:`inducing_cross`."""
     rows = []
-    for name, pts in Z.items():
+    for name, pts in block_order(Z):
         sel = _block_columns(cfg, name)
         blk = jax.vmap(lambda z: inducing_cross(hp, cfg, _BLOCKS[name](z), Z)[sel])(pts)  # (M, s, m)
         rows.append(blk.reshape(-1, blk.shape[-1]))
