@@ -105,7 +105,7 @@ def mass_matrix_check(model, states: dict) -> dict:
     """The smallest eigenvalue of M̂ over each set of ``states`` (:func:`check_states`) and where it
     is: ``{"min_eig", "where": {"set", "index", "q"}, "positive_definite", "sets": {name: min},
     "states": count}``."""
-    return _report({name: np.asarray(model.mass_matrix(q)) for name, q in states.items()}, states)
+    return _report(_mass_matrices(model, states), states)
 
 
 def consistent_scale(model, states: dict, keep: float = KEEP) -> float | None:
@@ -114,8 +114,7 @@ def consistent_scale(model, states: dict, keep: float = KEEP) -> float | None:
     fall back to)."""
     if getattr(model, "prior", None) is None:
         return None
-    M = {name: np.asarray(model.mass_matrix(q)) for name, q in states.items()}
-    return _largest_scale(M, {name: _prior_mass_matrices(model, q) for name, q in states.items()}, keep)
+    return _largest_scale(_mass_matrices(model, states), {name: _prior_mass_matrices(model, q) for name, q in states.items()}, keep)
 
 
 def make_consistent(model, states: dict, keep: float = KEEP):
@@ -124,7 +123,15 @@ def make_consistent(model, states: dict, keep: float = KEEP):
     correction is linear in the scale, so nothing is evaluated twice). ``report``: ``checked``,
     ``keep``, ``scale``, ``fallback`` (``"prior mean"``, or ``None`` without one), ``after`` when
     scaled, and the final ``min_eig`` / ``positive_definite``."""
-    M = {name: np.asarray(model.mass_matrix(q)) for name, q in states.items()}
+    return _made_consistent(model, states, _mass_matrices(model, states), keep)
+
+
+def _mass_matrices(model, states: dict) -> dict:
+    return {name: np.asarray(model.mass_matrix(q)) for name, q in states.items()}
+
+
+def _made_consistent(model, states: dict, M: dict, keep: float):
+    """:func:`make_consistent` given the model's M̂ at the states (``M``, evaluated once)."""
     report = {"checked": _report(M, states), "keep": keep, "scale": 1.0, "fallback": None}
     if getattr(model, "prior", None) is not None:
         M0 = {name: _prior_mass_matrices(model, q) for name, q in states.items()}
@@ -154,7 +161,8 @@ def checked_fit(model, q, inertia: str = "scale"):
         raise OptionError(f"inertia must be one of {', '.join(INERTIA_MODES)}, got {inertia!r}.")
     q = np.asarray(q, dtype=np.float64)
     states = check_states({"training": q}, stride=int(min(CHECK_STRIDE, max(1, len(q) // 1000))))
-    checked = mass_matrix_check(model, states)
+    M = _mass_matrices(model, states)
+    checked = _report(M, states)
     report = {"checked": checked, "keep": KEEP, "scale": 1.0, "fallback": None, "min_eig": checked["min_eig"],
               "positive_definite": checked["positive_definite"]}
     if inertia == "scale" and not checked["positive_definite"]:
@@ -165,7 +173,7 @@ def checked_fit(model, q, inertia: str = "scale"):
                           "mechanical system there. Give it a positive definite prior mean (a URDF's rigid-body model, or "
                           "lagrangian_gp.robots.fit_lumped on the same data).", InertiaWarning, stacklevel=3)
         else:
-            model, report = make_consistent(model, states)
+            model, report = _made_consistent(model, states, M, KEEP)
             warnings.warn(f"the fitted model's inertia M̂ was not positive definite (smallest eigenvalue {at}): its GP "
                           f"correction is scaled by {report['scale']:.3g} toward the prior mean; smallest eigenvalue now "
                           f"{report['min_eig']:.3g}.", InertiaWarning, stacklevel=3)

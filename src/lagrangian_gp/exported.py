@@ -97,6 +97,7 @@ def export_detector_step(detector, out, *, description: dict, overwrite: bool = 
     if detector.measured_acceleration:
         raise OptionError("the exported detector step takes no measured acceleration: build it with "
                           "measured_acceleration=False (lgp: --acceleration estimate).")
+    check_output_path(out, suffix=".stablehlo", overwrite=overwrite)  # before the (long) export, not after
     n = detector.n_dof
     sc, vec = jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((n,), jnp.float64)
     init, step = _detector_functions(detector)

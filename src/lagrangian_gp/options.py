@@ -229,7 +229,7 @@ def auto_or(name: str, value, rule):
     try:
         return rule(name, value)
     except OptionError:
-        raise OptionError(f"{name} must be 'auto' or {_RULE_WHAT[rule]}, got {value!r}.") from None
+        raise OptionError(f"{name} must be 'auto' or {_RULE_WHAT.get(rule, 'a number')}, got {value!r}.") from None
 
 
 _RULE_WHAT = {positive: "a positive finite number", nonnegative: "a finite number >= 0"}
@@ -249,10 +249,10 @@ def rate_window(rate_per_min, window_s):
 def release_fraction(release) -> float:
     """The decision's release level: a fraction of the threshold in (0, 1]."""
     try:
-        x = positive("release", release)
+        x = _number("release", release)
     except OptionError:
-        x = 2.0
-    if x > 1:
+        x = math.nan
+    if not 0 < x <= 1:
         raise OptionError(f"release must be a fraction of the threshold in (0, 1], got {release!r}.")
     return x
 

@@ -415,6 +415,11 @@ def _input_pipeline(paths, filter_inputs: bool, gap_factor: float = GAP_FACTOR):
     return False, report
 
 
+def _is_default(value, default) -> bool:
+    """Whether a keyword was left at its default (an array given for a number is not)."""
+    return value is default or (type(value) is type(default) and value == default)
+
+
 def _fit_options(kind, urdf, options: FitOptions | None, keywords: dict) -> FitOptions:
     """:func:`fit_logs`' options as one checked :class:`~lagrangian_gp.options.FitOptions`:
     ``options`` whole (then no keyword may differ from its default), or made from the keywords."""
@@ -425,7 +430,7 @@ def _fit_options(kind, urdf, options: FitOptions | None, keywords: dict) -> FitO
     elif not isinstance(options, FitOptions):
         raise OptionError(f"options must be a FitOptions, got {type(options).__name__}.")
     else:
-        changed = [k for k, v in keywords.items() if v != getattr(FitOptions, k)] + ([] if kind is None else ["kind"])
+        changed = [k for k, v in keywords.items() if not _is_default(v, getattr(FitOptions, k))] + ([] if kind is None else ["kind"])
         if changed:
             raise OptionError(f"fit_logs: options= sets every fit option; the keyword(s) {', '.join(changed)} would be ignored: "
                               "give them in the FitOptions instead.")
@@ -917,9 +922,15 @@ OBSERVER_FORMS = ObserverForm.values()
 GAINS = GainKind.values()
 
 
-def _options(cls, options, keywords: dict, who: str):
-    """``options`` (an instance of the option class ``cls``) or one made from the keywords; not both."""
+def _options(cls, options, keywords: dict, who: str, observer_field: str | None = None, **observer_defaults):
+    """``options`` (an instance of the option class ``cls``) or one made from the keywords; not
+    both. ``observer_field``: the field of ``cls`` that holds an :class:`ObserverOptions`, made from
+    the keywords that are not ``cls``'s own (over ``observer_defaults``)."""
     if options is None:
+        if observer_field is not None:
+            own = {f.name for f in dataclasses.fields(cls)} - {observer_field}
+            mine = {k: keywords.pop(k) for k in list(keywords) if k in own}
+            keywords = mine | {observer_field: ObserverOptions(**(observer_defaults | keywords))}
         return cls(**keywords)
     if not isinstance(options, cls):
         raise OptionError(f"{who}: options must be a {cls.__name__}, got {type(options).__name__}.")
@@ -1029,9 +1040,6 @@ def _exported(obs, observer, gain):
 
 
 PAYLOAD_OBSERVERS = PayloadObserver.values()
-_PAYLOAD_FIELDS = ("observer", "parameters", "weighted", "transient_s", "stride", "max_condition")
-
-
 def payload_log(model, log: RobotLog, urdf, frame: str, options: PayloadOptions | None = None, *, per_segment: bool = False,
                 **keywords):
     """Identify the payload at ``frame`` from a log recorded with it and a model of the bare arm
@@ -1057,10 +1065,7 @@ def payload_log(model, log: RobotLog, urdf, frame: str, options: PayloadOptions 
     (``observer``, ``weighted``, ``parameters``, ``transient_s``, ``stride``, ``max_condition``, and
     the gains of :func:`create_observer`: ``gain``, ``K``, ``K1``, ``K2``, ``K3``, ``K_D``).
     """
-    if options is None:
-        fields = {k: keywords.pop(k) for k in _PAYLOAD_FIELDS if k in keywords}
-        keywords = fields | {"gains": ObserverOptions(**keywords)}
-    o = _options(PayloadOptions, options, keywords, "payload_log")
+    o = _options(PayloadOptions, options, keywords, "payload_log", "gains")
     observer, parameters, weighted, stride = o.observer.value, o.parameters.value, o.weighted, o.stride
     transient_s, max_condition = o.transient_s, o.max_condition
     if urdf is None:
@@ -1113,18 +1118,12 @@ NO_CALIBRATION = (
     "certified bound (--threshold bound), which need none.")
 
 
-_DETECTOR_FIELDS = tuple(f.name for f in dataclasses.fields(DetectorOptions) if f.name != "observer")
-
-
 def detector_options(options: DetectorOptions | None = None, **keywords) -> DetectorOptions:
     """``options``, or the :class:`~lagrangian_gp.options.DetectorOptions` of the keywords of
     :func:`create_detector`: its own fields and, for its observer, ``acceleration`` (default
     ``"measured"``) and the keywords of :func:`create_observer`."""
-    if options is not None:
-        return _options(DetectorOptions, options, keywords, "create_detector")
-    fields = {k: keywords.pop(k) for k in _DETECTOR_FIELDS if k in keywords}
-    keywords.setdefault("acceleration", DetectorOptions.observer.acceleration)
-    return DetectorOptions(**fields, observer=ObserverOptions(**keywords))
+    return _options(DetectorOptions, options, keywords, "create_detector", "observer",
+                    acceleration=DetectorOptions.observer.acceleration)
 
 
 def create_detector(model, options: DetectorOptions | None = None, *, calibration: RobotLog | None = None,

@@ -73,6 +73,10 @@ def ratio_maxima(ratio, held):
     over the joints (NaN ignored, as the comparisons of :func:`decide_ratios` ignore it), for
     ``decide_ratios(..., maxima=...)`` over a sweep of scales. Deprecated: :func:`decide_scales`."""
     _numpy_sweep_deprecated("ratio_maxima")
+    return _maxima(ratio, held)
+
+
+def _maxima(ratio, held):
     return np.fmax.reduce(np.asarray(held), axis=1), np.fmax.reduce(np.asarray(ratio), axis=1)
 
 
@@ -84,9 +88,7 @@ def decide_ratios(ratio, held, *, scale: float = 1.0, release: float = 1.0, maxi
     _numpy_sweep_deprecated("decide_ratios")
     release = check_release(release)
     T, n = ratio.shape
-    if maxima is None:
-        maxima = np.fmax.reduce(np.asarray(held), axis=1), np.fmax.reduce(np.asarray(ratio), axis=1)
-    held_max, ratio_max = maxima
+    held_max, ratio_max = _maxima(ratio, held) if maxima is None else maxima
     joints = np.arange(1, n + 1)
     # a contact starts where some joint is significant for `debounce` samples and is released at
     # the first later sample where every joint is at or below the release level

@@ -570,10 +570,8 @@ def _scan(obs, t, q, dq, tau_m, K_all, M, p, eta, n_hat):
 def _scan_logs(observers: tuple, t, q, dq, tau_m, K_all, M, p, eta, n_hat, batched: bool):
     """:func:`_scan_log` over a leading axis of logs of one length (the model is not batched):
     outputs (n_obs, log, T, ...). ``K_all``: ``None`` or one observer's gains per log (log, T, n, n)."""
-    if K_all is None:
-        one = lambda t, q, dq, tau_m, M, p, eta, n_hat: _scan_log(observers, t, q, dq, tau_m, None, M, p, eta, n_hat, batched)  # noqa: E731
-        res = jax.vmap(one)(t, q, dq, tau_m, M, p, eta, n_hat)
-    else:
-        one = lambda t, q, dq, tau_m, K, M, p, eta, n_hat: _scan_log(observers, t, q, dq, tau_m, K[None], M, p, eta, n_hat, batched)  # noqa: E731
-        res = jax.vmap(one)(t, q, dq, tau_m, K_all, M, p, eta, n_hat)
+    def one(t, q, dq, tau_m, K, M, p, eta, n_hat):  # K: None (vmapped as an empty pytree) or one log's (T, n, n)
+        return _scan_log(observers, t, q, dq, tau_m, None if K is None else K[None], M, p, eta, n_hat, batched)
+
+    res = jax.vmap(one)(t, q, dq, tau_m, K_all, M, p, eta, n_hat)
     return jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), res)
