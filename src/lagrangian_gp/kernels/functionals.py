@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from .. import mechanics
 from .config import KernelConfig
-from .latent import additive_kernel, friction_kernel, kinetic_kernel, potential_kernel
+from .latent import latents_of
 
 __all__ = [
     "Functional",
@@ -35,6 +35,7 @@ __all__ = [
     "potential_energy_functional",
     "apply_operators",
     "cross_covariance",
+    "latent_covariance",
     "virtual_torque_cross",
 ]
 
@@ -136,29 +137,30 @@ def apply_operators(A_op: Callable, B_op: Callable, k: Callable):
     return jnp.swapaxes(A_op(inner), -1, -2)
 
 
-def cross_covariance(hp, cfg: KernelConfig, A: Functional, B: Functional):
-    r"""cov(A[f], B[f]) of two functionals of the latent GPs, shape ``(A.size, B.size)``.
+def latent_covariance(kinetic, potential, friction, additive, A: Functional, B: Functional):
+    r"""cov(A[f], B[f]) of two functionals of the latents ``kinetic`` (a
+    :class:`~lagrangian_gp.kernels.kinetic.KineticLatent`), ``potential``, ``friction`` and
+    ``additive`` (or ``None`` where the prior has none): shape ``(A.size, B.size)``.
 
     Sum over the independent latents of :func:`apply_operators` (scalar latents T and V) and
     of the matrix kernels of the vector latents (friction, additive GPs).
     """
-    dtype = hp["kin_chol"].dtype
-    out = jnp.zeros((A.size, B.size), dtype=dtype)
+    out = jnp.zeros((A.size, B.size), dtype=kinetic.chol.dtype)
     if A.T is not None and B.T is not None:
-        out = out + apply_operators(A.T, B.T, kinetic_kernel(hp, cfg))
-    if A.V is not None and B.V is not None and (cfg.gravity or cfg.elastic):
-        out = out + apply_operators(A.V, B.V, potential_kernel(hp, cfg))
-    if A.F is not None and B.F is not None:
-        Kf = friction_kernel(hp, cfg)
-        if Kf is not None:
-            out = out + Kf(A.F, B.F)
-    if A.E is not None and B.E is not None:
-        Ke = additive_kernel(hp, cfg)
-        if Ke is not None:
-            out = out + Ke(*A.E, *B.E)
+        out = out + apply_operators(A.T, B.T, lambda q, dq, q2, dq2: kinetic.evaluate((q, dq), (q2, dq2)))
+    if A.V is not None and B.V is not None and potential is not None:
+        out = out + apply_operators(A.V, B.V, potential.evaluate)
+    if A.F is not None and B.F is not None and friction is not None:
+        out = out + friction.evaluate(A.F, B.F)
+    if A.E is not None and B.E is not None and additive is not None:
+        out = out + additive.evaluate(A.E, B.E)
     return out
 
 
+def cross_covariance(hp, cfg: KernelConfig, A: Functional, B: Functional):
+    r"""cov(A[f], B[f]) of two functionals of the latent GPs of configuration ``cfg`` with the
+    flat hyperparameter dict ``hp``, shape ``(A.size, B.size)``: :func:`latent_covariance`."""
+    return latent_covariance(*latents_of(hp, cfg), A, B)
 
 
 def virtual_torque_cross(hp, cfg: KernelConfig, x):
