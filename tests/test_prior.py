@@ -5,6 +5,7 @@ it, and the predictive distribution of a measured torque."""
 
 import dataclasses
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -61,6 +62,46 @@ def test_latents_are_modules_whose_fields_are_the_hyperparameters(cfg):
     assert g.kinetic.chol.shape == hp["kin_chol"].shape and np.any(np.asarray(g.kinetic.chol) != 0)
 
 
+@pytest.mark.parametrize("cfg", [K.KernelConfig(n_dof=2), K.KernelConfig(n_dof=3, friction="full", coulomb=True, periodic_joints=(1,),
+                                                                         kinetic_ard=True)])
+def test_the_kernel_object_holds_the_closed_forms_beside_their_definitions(cfg):
+    """The prior's kernel (LagrangianKernel) evaluates each hot-path block by the latents' closed
+    forms (methods of the latent modules); the same latents with ``closed_forms=False`` give the
+    autodiff definition. The flat-dict functions of kernels.closed_forms are these methods."""
+    rng = np.random.default_rng(1)
+    n, B = cfg.n_dof, 4
+    hp = {s.name: jnp.asarray(rng.uniform(0.5, 1.5, s.shape) * s.init) for s in K.param_specs(cfg)}
+    kernel = build_prior(hp, cfg).kernel
+    auto = K.LagrangianKernel(dataclasses.replace(cfg, closed_forms=False), *kernel.latents())
+    xa = tuple(jnp.asarray(rng.uniform(-1, 1, n)) for _ in range(3))
+    Xb = tuple(jnp.asarray(rng.uniform(-1, 1, (B, n))) for _ in range(3))
+    A = jnp.asarray(rng.normal(size=(B, n)))
+    Z = jnp.diag(jnp.asarray(rng.uniform(0.1, 1.0, n)))
+    calls = {
+        "torque_block": (xa, Xb), "torque_weighted": (xa, Xb, A), "static_block": (xa[:2], Xb[:2]),
+        "static_weighted": (xa[:2], Xb[:2], A), "potential_block": (xa[0], Xb[0]), "energy_cross": (xa, Xb[0], Xb[1]),
+        "data_mass": (xa[0], Xb, A), "mass_moment": (xa[0], Z),
+    }
+    for name, args in calls.items():
+        got, want = getattr(kernel, name)(*args), eqx.filter_jit(lambda k, *a: getattr(k, name)(*a))(auto, *args)
+        # an independent evaluation order (autodiff through fourth derivatives against the closed
+        # form): rounding of the B·n² terms of the largest contraction, on the blocks' scale
+        assert_allclose_scaled(got, want, rounding(64 * B * n * n), name)
+    flat = {"torque_block": K.torque_cross_block, "torque_weighted": K.torque_cross_weighted, "static_block": K.static_torque_block,
+            "static_weighted": K.static_torque_weighted, "potential_block": K.potential_torque_block,
+            "energy_cross": K.kinetic_energy_cross, "data_mass": K.kinetic_data_mass, "mass_moment": K.kinetic_mass_moment}
+    for name, f in flat.items():
+        np.testing.assert_array_equal(np.asarray(f(hp, cfg, *calls[name])), np.asarray(getattr(kernel, name)(*calls[name])))
+    for got, want in zip(kernel.data_momentum(xa[0], xa[1], Xb, A), eqx.filter_jit(lambda k, *a: k.data_momentum(*a))(auto, xa[0], xa[1], Xb, A)):
+        assert_allclose_scaled(got, want, rounding(64 * B * n * n), "data_momentum")
+
+
+def assert_allclose_scaled(got, want, rel, what):
+    got, want = np.asarray(got), np.asarray(want)
+    scale = max(float(np.abs(want).max()), np.finfo(float).tiny)
+    assert np.abs(got - want).max() <= rel * scale, f"{what}: {np.abs(got - want).max() / scale:.2e} > {rel:.2e}"
+
+
 def test_condition_is_the_fitted_model(two_link_model, query_states):
     model, data, prior = _prior_of(two_link_model)
     again = prior.condition(data)
@@ -114,23 +155,35 @@ def test_mean_only_conditioning_refuses_covariances(two_link_model, query_states
         mean_only.torque(q, dq, ddq)
 
 
-def test_a_noise_that_is_not_white_is_refused_where_a_posterior_records_white_noise(two_link_model):
+def test_a_noise_model_that_is_not_white_conditions_the_posterior(two_link_model, query_states, tmp_path):
+    """Any noise model conditions the exact posterior (and reaches its predictive distribution):
+    twice the noise blocks is the white noise of twice the variances (the blocks are linear in
+    Σ_τ and Σ_q̈); a model with a noise model that a file cannot hold refuses to be saved."""
     model, data, prior = _prior_of(two_link_model)
 
     class _Scaled(lgp.posterior.AbstractNoise):
         base: ConstantNoise
+        tau: jax.Array
+        ddq: jax.Array
 
-        def blocks(self, hp, cfg, mean, q, dq, ddq):
-            return 2.0 * self.base.blocks(hp, cfg, mean, q, dq, ddq)
+        def blocks(self, kernel, mean, q, dq, ddq):
+            return 2.0 * self.base.blocks(kernel, mean, q, dq, ddq)
 
-        def torque(self, q, dq, ddq):
-            return 2.0 * self.base.torque(q, dq, ddq)
+        def torque(self, mean, q, dq, ddq):
+            return 2.0 * self.base.torque(mean, q, dq, ddq)
 
-    other = dataclasses.replace(prior, noise=_Scaled(prior.noise))
-    # the marginal likelihood takes any noise model: twice the noise is another value
+    scaled = _Scaled(base=prior.noise, tau=prior.noise.tau, ddq=prior.noise.ddq)
+    other = dataclasses.replace(prior, noise=scaled)
     assert float(other.log_marginal_likelihood(data)) != pytest.approx(float(prior.log_marginal_likelihood(data)))
-    with pytest.raises(OptionError, match="white"):
-        other.condition(data)
+    got = other.condition(data)
+    want = dataclasses.replace(prior, noise=ConstantNoise(2 * prior.noise.tau, 2 * prior.noise.ddq)).condition(data)
+    assert got.noise is scaled
+    x = query_states
+    assert_same_posterior(got.torque(*x), want.torque(*x), want, prior_cov=prior_torque_cov(want, *x))
+    assert_same_posterior(got.predictive_torque(*x), want.predictive_torque(*x), want, prior_cov=prior_torque_cov(want, *x))
+    with pytest.raises(lgp.errors.ModelFileError, match="cannot be saved"):
+        got.save(tmp_path / "scaled.npz")
+    assert not (tmp_path / "scaled.npz").exists()
 
 
 def test_fit_sparse_takes_the_prior_and_the_model_form_is_deprecated(query_states):

@@ -141,7 +141,7 @@ def _fit(args) -> int:
         [_src(args, p) for p in args.data], args.model, urdf=args.urdf, samples=args.samples, cutoff_hz=args.cutoff_hz,
         filter_inputs=not args.raw_inputs, periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb,
         noise_tau=args.noise_tau, noise_ddq=args.noise_ddq, max_iter=args.max_iter, method=args.method, guard=args.guard,
-        sparse=args.sparse, approximation=args.approximation, progress=True, mean=args.mean,
+        sparse=args.sparse, approximation=args.approximation, progress=True, mean=args.mean, noise_model=args.noise_model,
         validate=[_src(args, p) for p in args.validate],
         gap_factor=args.gap_factor,
     )
@@ -556,6 +556,10 @@ def _add_fit(sub):
     f.add_argument("--mean", choices=O.MeanKind.values(), default=fo.mean.value,
                    help="lgp without --urdf: its parametric mean, auto (default; a lumped model fitted first: constant "
                         "inertia, trigonometric potential, friction) or none (zero)")
+    f.add_argument("--noise-model", choices=O.NoiseModel.values(), default=fo.noise_model.value,
+                   help="lgp: the torque noise, constant (default; white noise of --noise-tau) or state (that floor plus a "
+                        "variance growing with each joint's speed, acceleration and prior torque, learned with the "
+                        "hyperparameters: a predictive band that widens where the model is wrong)")
     f.add_argument("--max-iter", type=_POS_INT, default=fo.max_iter, help=f"L-BFGS iterations (default {fo.max_iter})")
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=_fit)

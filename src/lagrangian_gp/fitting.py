@@ -34,11 +34,11 @@ from ._compile import FAST_COMPILE_CPU, jit_with_options
 from ._config import check_float64
 from .consistency import checked_fit
 from .errors import DataError, OptionError
-from .kernels import KernelConfig, param_specs
+from .kernels import KernelConfig, ParamSpec, param_specs
 from .optimize import lbfgs, pack, unpack
 from .posterior.base import AbstractPosterior
 from .posterior.exact import factorize, weighted_torque
-from .posterior.noise import ConstantNoise, prior_torque
+from .posterior.noise import ConstantNoise, StateNoise, prior_torque
 from .posterior.prior import LagrangianPrior
 from .posterior.sparse import (
     APPROXIMATIONS,
@@ -54,7 +54,7 @@ from .posterior.sparse import (
 )
 from .trajectory_fit import Trajectory, TrajectorySearch, fit_trajectory, prepare
 
-__all__ = ["build_prior", "fit", "fit_sparse", "initial_hyperparameters", "objective"]
+__all__ = ["build_prior", "fit", "fit_sparse", "initial_hyperparameters", "noise_specs", "objective"]
 
 
 # The L-GP prior of constrained hyperparameters ``{name: array}``: what the fit's objectives evaluate
@@ -63,20 +63,48 @@ __all__ = ["build_prior", "fit", "fit_sparse", "initial_hyperparameters", "objec
 build_prior = LagrangianPrior.build
 
 
-def objective(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation):
+def objective(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation, noise=None):
     """The scalar objective of the unconstrained vector ``u`` (pure, differentiable).
 
     ``method="mll"``: negative log marginal likelihood per observation; ``"lsq"``: mean squared
-    posterior-mean torque error on ``validation = (q, dq, ddq, tau)``.
+    posterior-mean torque error on ``validation = (q, dq, ddq, tau)``. ``noise``: a noise model
+    whose coefficients ``u`` also holds (the ``noise_*`` blocks of ``specs``,
+    :func:`noise_specs`); ``None``: white noise ``noise_tau``, ``noise_ddq``.
     """
-    return _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation)[0]
+    return _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation, noise)[0]
 
 
-def _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation):
+def noise_specs(noise) -> tuple[ParamSpec, ...]:
+    """The blocks of a noise model that a fit learns with the kernel's hyperparameters: for a
+    :class:`~lagrangian_gp.posterior.noise.StateNoise`, its dimensionless coefficients (one per
+    joint, log-scaled in [1e-6, 1e6], starting at :data:`NOISE_COEFFICIENT_START`; the load term only where it has a mean
+    torque to scale); none for white noise."""
+    if not isinstance(noise, StateNoise):
+        return ()
+    n = noise.tau.shape[0]
+    names = [c for c in StateNoise.COEFFICIENTS if c != "load" or bool(np.any(np.asarray(noise.load) > 0))]
+    return tuple(ParamSpec(f"noise_{c}", (n,), NOISE_COEFFICIENT_START, 1e-6, 1e6) for c in names)
+
+
+NOISE_COEFFICIENT_START = 1.0
+"""Where a learned state-dependent noise starts: as large as the white floor at the data's RMS
+motion on each term (on heteroscedastic two-link data a start at 1e-2 stopped in a local optimum
+whose marginal likelihood per observation was 1.72 against 0.71)."""
+
+
+def _split(values: dict) -> tuple[dict, dict]:
+    """The kernel's hyperparameters and the noise model's coefficients (``noise_*``) of one dict."""
+    return ({k: v for k, v in values.items() if not k.startswith("noise_")},
+            {k: v for k, v in values.items() if k.startswith("noise_")})
+
+
+def _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation, noise=None):
     """``(objective, (L, alpha, ratio))``: :func:`objective` and the factorisation behind it
     (:func:`~lagrangian_gp.posterior.exact.factorize`), which conditioning the fitted model
     reuses instead of building the observation covariance again."""
-    lp = build_prior(unpack(u, specs), cfg, mean=prior, noise=ConstantNoise(noise_tau, noise_ddq), jitter=jitter)
+    hp, coefficients = _split(unpack(u, specs))
+    noise = ConstantNoise(noise_tau, noise_ddq) if noise is None else noise.with_coefficients(coefficients)
+    lp = build_prior(hp, cfg, mean=prior, noise=noise, jitter=jitter)
     hp = lp.hyperparameters
     A, y = lp.observation_system((*X, tau))
     factor = factorize(A, y)
@@ -205,6 +233,7 @@ def fit(
     jitter: float = 1e-8,
     progress: bool = False,
     inertia: str = "scale",
+    noise_model: str = "constant",
 ):
     r"""Fit a physically consistent Lagrangian-GP to joint torque data.
 
@@ -270,6 +299,11 @@ def fit(
             ``"scale"`` (default) falls back toward a positive definite prior mean where M̂ is
             indefinite and warns (:class:`~lagrangian_gp.errors.InertiaWarning`) when there is
             none; ``"report"`` only records the check.
+        noise_model: ``"constant"`` (default): white noise ``noise_tau``, ``noise_ddq`` at every
+            state; ``"state"``: a :class:`~lagrangian_gp.posterior.noise.StateNoise` with that
+            white floor plus a variance growing with each joint's velocity, acceleration and
+            (with a ``prior``) mean torque, its coefficients learned with the hyperparameters
+            (methods ``"mll"`` and ``"lsq"``); ``model.info["noise_model"]`` records them.
 
     Returns:
         The conditioned :class:`~lagrangian_gp.LagrangianGP`; ``model.info`` records the method,
@@ -304,6 +338,7 @@ def fit(
         method = "lsq" if validation is not None else "mll"
     if method not in ("lsq", "mll", "trajectory"):
         raise OptionError(f"method must be 'auto', 'lsq', 'mll' or 'trajectory', got {method!r}.")
+    noise = _noise_template(noise_model, noise_tau, noise_ddq, prior, q, dq, ddq, method)
     if method == "trajectory" and optimize:
         return checked_fit(_fit_trajectory(q, dq, ddq, tau, cfg, prior, noise_tau, noise_ddq, jitter, trajectory,
                                            trajectory_options, hyperparameters=hyperparameters,
@@ -311,17 +346,37 @@ def fit(
                                            seed=seed, progress=progress), q, inertia)
     val = _validation_data(validation, n) if method == "lsq" else None
     specs, init = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
+    nspecs = noise_specs(noise)
+    specs, init = specs + nspecs, {**init, **{s.name: np.full(s.shape, s.init) for s in nspecs}}
     X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
     tau_j = jnp.asarray(tau)
     meta = {"method": method if optimize else "none", "n_data": int(q.shape[0]), "seed": seed}
     hp = init
     factor = None
     if optimize:
-        args = (cfg, specs, method, prior, X, tau_j, noise_tau, noise_ddq, jnp.asarray(jitter), val)
+        args = (cfg, specs, method, prior, X, tau_j, noise_tau, noise_ddq, jnp.asarray(jitter), val, noise)
         hp, factor, found = _minimise_from_starts(_KeepFactor(args), init, specs, max_iter, restarts, seed, progress)
         meta.update(found)
-    fitted = build_prior(hp, cfg, mean=prior, noise=ConstantNoise(noise_tau, noise_ddq), jitter=jitter)
+    hp, coefficients = _split(hp)
+    if noise is None:
+        noise = ConstantNoise(noise_tau, noise_ddq)
+    else:
+        noise = noise.with_coefficients({k: jnp.asarray(v) for k, v in coefficients.items()})
+        meta["noise_model"] = {"kind": noise.NAME, **{c: np.asarray(getattr(noise, c)).tolist() for c in noise.COEFFICIENTS}}
+    fitted = build_prior(hp, cfg, mean=prior, noise=noise, jitter=jitter)
     return checked_fit(fitted.condition((*X, tau_j), meta=meta, factor=factor), q, inertia)
+
+
+def _noise_template(noise_model, noise_tau, noise_ddq, prior, q, dq, ddq, method):
+    """The noise model a fit learns (``None``: white noise, nothing learned) for ``noise_model``."""
+    if noise_model == "constant":
+        return None
+    if noise_model != "state":
+        raise OptionError(f"noise_model must be 'constant' or 'state', got {noise_model!r}.")
+    if method == "trajectory":
+        raise OptionError("noise_model='state' is learned with method 'mll' or 'lsq'; method='trajectory' fits white noise only.")
+    return StateNoise.for_data(ConstantNoise(noise_tau, noise_ddq), prior, jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq),
+                               coefficient=NOISE_COEFFICIENT_START)
 
 
 # the keyword kernel options of fit() and their defaults: with kernel= given they must keep them
@@ -477,7 +532,7 @@ def fit_sparse(
     if approximation not in APPROXIMATIONS:
         raise OptionError(f"approximation must be one of {APPROXIMATIONS}, got {approximation!r}.")
     t0 = time.perf_counter()
-    cfg, hp, prior, noise_tau, noise_ddq, jitter, optimize = _sparse_setup(
+    cfg, hp, prior, noise_tau, noise_ddq, noise, jitter, optimize = _sparse_setup(
         q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, optimize, kernel_options)
     if not (np.isfinite(jitter) and jitter > 0):
         raise OptionError(f"jitter must be a finite number > 0 for the sparse L-GP, got {jitter!r}.")
@@ -498,7 +553,7 @@ def fit_sparse(
         specs = tuple(param_specs(cfg))
         sub = np.unique(np.linspace(0, D - 1, min(D, int(objective_samples))).round().astype(int))
         Xs = tuple(a[sub] for a in X)
-        args = (cfg, specs, prior, Zj, Xs, tau_j[sub], noise_tau, noise_ddq, float(jitter), approximation, chunk, devs)
+        args = (cfg, specs, prior, Zj, Xs, tau_j[sub], noise_tau, noise_ddq, float(jitter), approximation, chunk, devs, noise)
         u0 = np.asarray(pack(hp, specs))
         res = lbfgs(lambda u: _sparse_value_and_grad(u, *args), u0, max_iter, progress=progress, label="fit sparse")
         hp = unpack(jnp.asarray(res.x), specs)
@@ -509,15 +564,16 @@ def fit_sparse(
               file=sys.stderr, flush=True)
     t1 = time.perf_counter()
     model = condition_sparse(hp, cfg, X, tau_j, Zj, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, jitter=jitter,
-                             approximation=approximation, meta=meta, chunk=chunk, devices=devs)
+                             approximation=approximation, meta=meta, chunk=chunk, devices=devs, noise=noise)
     jax.block_until_ready(model.alpha)
     info = dict(meta, condition_seconds=round(time.perf_counter() - t1, 3), fit_seconds=round(time.perf_counter() - t0, 3))
     return checked_fit(dataclasses.replace(model, meta=json.dumps(info, sort_keys=True)), q, inertia)
 
 
 def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, optimize, kernel_options):
-    """What :func:`fit_sparse` starts from: ``(cfg, hp, mean robot, Σ_τ, Σ_q̈, jitter, optimize)``
-    from a :class:`LagrangianPrior` (or, deprecated, a fitted model) or from the keywords."""
+    """What :func:`fit_sparse` starts from: ``(cfg, hp, mean robot, Σ_τ, Σ_q̈, noise model, jitter,
+    optimize)`` from a :class:`LagrangianPrior` (or, deprecated, a fitted model: its noise model
+    whatever it is) or from the keywords (white noise, the noise model ``None``)."""
     n = q.shape[1]
     if isinstance(hyperparameters, AbstractPosterior):
         warnings.warn("fit_sparse(hyperparameters=<fitted model>) is deprecated: pass the model's prior, "
@@ -526,8 +582,8 @@ def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinet
     if isinstance(prior, LagrangianPrior):
         _check_prior_given(prior, n, hyperparameters, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, kernel_options)
         cfg, hp, mean, jitter = prior.cfg, dict(prior.hyperparameters), prior.mean, float(prior.jitter)
-        white = prior.white_noise("fit_sparse")
-        noise_tau, noise_ddq = white.tau, white.ddq
+        noise = prior.noise
+        noise_tau, noise_ddq = noise.tau, noise.ddq
         prior = mean
         optimize = False if optimize is None else optimize
     else:
@@ -539,8 +595,9 @@ def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinet
         _, hp = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
         noise_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
         noise_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
+        noise = None
         optimize = True if optimize is None else optimize
-    return cfg, hp, prior, noise_tau, noise_ddq, jitter, optimize
+    return cfg, hp, prior, noise_tau, noise_ddq, noise, jitter, optimize
 
 
 def _check_prior_given(prior: LagrangianPrior, n: int, hyperparameters, noise_tau, noise_ddq, kernel, kinetic_prior_scale,
@@ -560,9 +617,9 @@ def _check_prior_given(prior: LagrangianPrior, n: int, hyperparameters, noise_ta
 
 
 def _unconstrained_sparse_objective(u, cfg, specs, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk,
-                                    devices=None):
+                                    devices=None, noise=None):
     hp = unpack(u, specs)
-    return sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk, devices)
+    return sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, approximation, chunk, devices, noise=noise)
 
 
 _sparse_value_and_grad = eqx.filter_jit(jax.value_and_grad(_unconstrained_sparse_objective))

@@ -33,6 +33,7 @@ __all__ = [
     "Guard",
     "Approximation",
     "MeanKind",
+    "NoiseModel",
     "ObserverForm",
     "PayloadObserver",
     "GainKind",
@@ -108,6 +109,11 @@ class Guard(Choice):
 class Approximation(Choice):
     VFE = "vfe"
     FITC = "fitc"
+
+
+class NoiseModel(Choice):
+    CONSTANT = "constant"
+    STATE = "state"
 
 
 class MeanKind(Choice):
@@ -401,7 +407,8 @@ class FitOptions:
     whether logged inputs are filtered, the L-GP's periodic joints (1-based), Coulomb GP, noise
     variances (``"auto"`` or a number), hyperparameter ``method``, ``max_iter``, do-no-harm
     ``guard``, ``sparse`` inducing sizes (``None``, ``M`` or ``"K,P,F,A"``) and ``approximation``,
-    and, without a URDF, its ``mean``."""
+    without a URDF its ``mean``, and the L-GP's ``noise_model`` (white, or growing with the
+    motion and learned with the hyperparameters)."""
 
     kind: ModelKind = ModelKind.LGP
     samples: int = 100
@@ -417,6 +424,7 @@ class FitOptions:
     sparse: Any = None
     approximation: Approximation = Approximation.VFE
     mean: MeanKind = MeanKind.AUTO
+    noise_model: NoiseModel = NoiseModel.CONSTANT
 
     def __post_init__(self):
         for name in ("filter_inputs", "coulomb"):
@@ -440,4 +448,7 @@ class FitOptions:
              noise_tau=auto_or("--noise-tau", self.noise_tau, nonnegative),
              noise_ddq=auto_or("--noise-ddq", self.noise_ddq, nonnegative),
              method=FitMethod.parse(self.method, "--method"), guard=Guard.parse(self.guard, "--guard"),
-             approximation=Approximation.parse(self.approximation, "--approximation"), mean=MeanKind.parse(self.mean, "--mean"))
+             approximation=Approximation.parse(self.approximation, "--approximation"), mean=MeanKind.parse(self.mean, "--mean"),
+             noise_model=NoiseModel.parse(self.noise_model, "--noise-model"))
+        if self.noise_model == NoiseModel.STATE and self.kind != ModelKind.LGP:
+            raise OptionError(f"--noise-model state needs --model lgp (got --model {self.kind})")

@@ -29,7 +29,10 @@ from .errors import ModelFileError, OutputError
 __all__ = ["ModelRecord", "FORMAT", "VERSION", "write_record", "read_record", "check_output_path"]
 
 FORMAT = "lagrangian_gp.model"
-VERSION = 1
+VERSION = 2
+"""The newest file-format version this release reads. A file records the oldest version that
+can read it: 1 unless it holds what version-1 readers would misread (2: a posterior with a noise
+model that is not white)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +44,8 @@ class ModelRecord:
         header: the kind's JSON-able fields (kernel structure, method, URDF text, ...).
         arrays: ``name -> numpy array`` (hyperparameters, data, posterior arrays, ...).
         extra: metadata stored with the model (see ``save(extra=...)``); empty by default.
+        version: the oldest file-format version whose readers understand the record (what
+            the file's ``version`` says; :data:`VERSION` at most).
     """
 
     kind: str
@@ -49,6 +54,7 @@ class ModelRecord:
     extra: dict = dataclasses.field(default_factory=dict)
     source: str = "the model record"
     """Where the record came from (the file), for error messages."""
+    version: int = 1
 
     def field(self, name: str, types, *, optional: bool = False):
         """The header field ``name``, checked to be an instance of ``types``
@@ -131,7 +137,7 @@ def atomic_write(path: Path, write) -> None:
 def write_record(path, record: ModelRecord, *, overwrite: bool = False, extra: dict | None = None) -> None:
     """Write ``record`` to ``path`` (``.npz``), atomically; ``extra`` replaces ``record.extra``."""
     path = check_output_path(path, suffix=".npz", overwrite=overwrite)
-    header = {"format": FORMAT, "version": VERSION, "written_by": f"lagrangian_gp {__version__}", "kind": record.kind,
+    header = {"format": FORMAT, "version": int(record.version), "written_by": f"lagrangian_gp {__version__}", "kind": record.kind,
               **record.header, "extra": dict(record.extra if extra is None else extra)}
     try:
         text = json.dumps(header, allow_nan=False)

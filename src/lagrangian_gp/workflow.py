@@ -630,6 +630,7 @@ def fit_logs(
     validate=(),
     gap_factor: float = GAP_FACTOR,
     options: FitOptions | None = None,
+    noise_model: str = FitOptions.noise_model,
 ):
     """Fit a model of ``kind`` to the logs at ``paths``; returns ``(model, extra)`` where
     ``extra`` is the metadata the model file keeps (see :func:`save_fitted`), with the fit
@@ -666,7 +667,7 @@ def fit_logs(
     kind, sizes = o.kind.value, None if o.sparse is None else InducingSizes.parse(o.sparse)
     samples, cutoff_hz, filter_inputs, periodic_joints, coulomb = o.samples, o.cutoff_hz, o.filter_inputs, o.periodic_joints, o.coulomb
     noise_tau, noise_ddq, max_iter, method, guard, sparse = o.noise_tau, o.noise_ddq, o.max_iter, o.method.value, o.guard.value, o.sparse
-    approximation, mean = o.approximation.value, o.mean.value
+    approximation, mean, noise_model = o.approximation.value, o.mean.value, o.noise_model.value
     paths, order = joint_ordered(paths, urdf)
     st = Stages(progress)
     filter_inputs, rows = _input_pipeline(paths, filter_inputs, gap_factor)
@@ -704,10 +705,11 @@ def fit_logs(
     kw = _fit_extras((q, dq, ddq, tau), idx_fit, method, per, pc, extra)
     model = st(
         "hyperparameters", fit, q[idx_fit], dq[idx_fit], ddq[idx_fit], tau[idx_fit], prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq,
-        coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, inertia="report", **kw,
+        coulomb=coulomb, periodic_joints=per, method=method, max_iter=max_iter, progress=progress, inertia="report",
+        noise_model=noise_model, **kw,
     )
     report["hyperparameters"] = {"method": method, "fit_samples": int(len(idx_fit)), "objective": model.info.get("objective"),
-                                 "n_iter": model.info.get("n_iter")}
+                                 "n_iter": model.info.get("n_iter"), "noise_model": model.info.get("noise_model", {"kind": "constant"})}
     model, report["guard"], chk = st("do-no-harm check", _guarded, model, (q, dq, ddq, tau), idx, held, guard, prior, check_data,
                                      validate or report.get("held_out_log"))
     extra["error_model"] = report["error_model"] = report["guard"].pop("error_model", None)
@@ -744,6 +746,10 @@ def format_fit_report(report: dict) -> str:
         h = report["hyperparameters"]
         lines.append(f"  hyperparameters: {h['method']} on {h['fit_samples']} of {report['samples']} samples"
                      f" (information limit 2 fc T = {report.get('samples_information_limit')})")
+        nm = h.get("noise_model") or {}
+        if nm.get("kind") == "state":
+            lines.append(f"  noise model: state; extra variance / sigma_tau^2 at the data's RMS speed {f(nm['velocity'])}, "
+                         f"acceleration {f(nm['acceleration'])}, prior torque {f(nm['load'])}")
     g = report.get("guard")
     if g:
         ch = g.get("check")

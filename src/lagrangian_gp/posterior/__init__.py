@@ -9,6 +9,7 @@ from .exact import LagrangianGP as LagrangianGP
 from .exact import condition as condition
 from .noise import AbstractNoise as AbstractNoise
 from .noise import ConstantNoise as ConstantNoise
+from .noise import StateNoise as StateNoise
 from .noise import noise_blocks as noise_blocks
 from .noise import prior_torque as prior_torque
 from .prior import LagrangianPrior as LagrangianPrior
@@ -21,6 +22,7 @@ __all__ = [
     "AbstractPosterior",
     "AbstractNoise",
     "ConstantNoise",
+    "StateNoise",
     "ClosedFormWeights",
     "LagrangianPrior",
     "LagrangianGP",

@@ -45,28 +45,23 @@ from ..kernels import (
     Functional,
     KernelConfig,
     additive_functional,
-    cross_covariance,
     friction_functional,
     gravity_functional,
-    kinetic_data_mass,
-    kinetic_data_momentum,
     kinetic_energy_functional,
+    LagrangianKernel,
     mass_functional,
     param_specs,
     potential_energy_functional,
     static_functional,
-    static_torque_weighted,
-    torque_cross_block,
-    virtual_torque_cross,
 )
 from ..errors import ModelFileError, OptionError
 from ..protocol import AbstractTorqueModel, Gaussian, QueryMethod, jitted_core, query
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
 from ..robots.serialization import robot_from_record, robot_to_record
-from .noise import AbstractNoise, ConstantNoise, prior_torque
+from .noise import NOISE_MODELS, AbstractNoise, ConstantNoise, noise_from_arrays, prior_torque
 
-__all__ = ["AbstractPosterior", "ClosedFormWeights", "posterior_record", "read_posterior_record"]
+__all__ = ["AbstractPosterior", "ClosedFormWeights", "posterior_record", "read_posterior_record", "read_noise_model", "record_version"]
 
 
 class ClosedFormWeights(eqx.Module):
@@ -106,6 +101,7 @@ class AbstractPosterior(AbstractTorqueModel):
     tau: eqx.AbstractVar[jax.Array]
     noise_tau: eqx.AbstractVar[jax.Array]
     noise_ddq: eqx.AbstractVar[jax.Array]
+    noise_model: eqx.AbstractVar[AbstractNoise | None]
     jitter: eqx.AbstractVar[float]
     alpha: eqx.AbstractVar[jax.Array]
     meta: eqx.AbstractVar[str]
@@ -138,6 +134,11 @@ class AbstractPosterior(AbstractTorqueModel):
         """The same kernel, hyperparameters, prior and noise conditioned on other data."""
 
     # ------------------------------------------------------------------ shared structure
+    @property
+    def kernel(self) -> LagrangianKernel:
+        """The prior's kernel: the latent GPs with this posterior's hyperparameters."""
+        return LagrangianKernel.from_hyperparameters(self.hyperparameters, self.cfg)
+
     @property
     def n_dof(self) -> int:
         return self.cfg.n_dof
@@ -198,7 +199,7 @@ class AbstractPosterior(AbstractTorqueModel):
     def functional_distribution(self, F: Functional):
         """Posterior ``(mean, cov)`` of the GP part of a functional (prior mean excluded)."""
         C = self.observation_cross(F)
-        return C @ self.alpha, self._reduced_covariance(C, cross_covariance(self.hyperparameters, self.cfg, F, F))
+        return C @ self.alpha, self._reduced_covariance(C, self.kernel.cross_covariance(F, F))
 
     def plus_prior(self, value, name, *args):
         """value + prior.<name>(*args) (the GP models the residual about the prior)."""
@@ -213,11 +214,11 @@ class AbstractPosterior(AbstractTorqueModel):
 
     def _mass_matrix_gp(self, q):
         """GP part of M̂(q) = ∂²T̂/∂dq²: the closed form over the data
-        (:func:`~lagrangian_gp.kernels.kinetic_data_mass`, O(D n²)), or the Hessian of the
+        (:meth:`~lagrangian_gp.kernels.LagrangianKernel.data_mass`, O(D n²)), or the Hessian of the
         contracted scalar T̂."""
         w = self.closed_form_weights
         if w is not None:
-            return kinetic_data_mass(self.hyperparameters, self.cfg, q, w.X, w.A)
+            return self.kernel.data_mass(q, w.X, w.A)
         return jax.hessian(self._kinetic_energy_gp, argnums=1)(q, jnp.zeros_like(q))
 
     def _potential_energy_gp(self, q):
@@ -225,21 +226,22 @@ class AbstractPosterior(AbstractTorqueModel):
 
     def _non_inertial_gp(self, q, dq):
         """GP part of ĝ + τ̂_f + ê: the non-inertial covariances over the data contracted with
-        the weights as they are formed (:func:`~lagrangian_gp.kernels.static_torque_weighted`),
+        the weights as they are formed (:meth:`~lagrangian_gp.kernels.LagrangianKernel.static_weighted`),
         plus the virtual observations' - one pass."""
-        hp, cfg, w = self.hyperparameters, self.cfg, self.closed_form_weights
+        w = self.closed_form_weights
         if w is None:
             return self.functional_mean(static_functional(q, dq))
-        out = static_torque_weighted(hp, cfg, (q, dq), w.X[:2], w.A)
-        if cfg.gravity_constraints:
-            out = out + virtual_torque_cross(hp, cfg, (q, dq)) @ w.virtual
+        kernel = self.kernel
+        out = kernel.static_weighted((q, dq), w.X[:2], w.A)
+        if self.cfg.gravity_constraints:
+            out = out + kernel.virtual_cross((q, dq)) @ w.virtual
         return out
 
     # ------------------------------------------------------------------ one state (traceable)
     def _torque_cross_and_covariance(self, q, dq, ddq):
         C = self.torque_observation_cross(q, dq, ddq)
         x = (q, dq, ddq)
-        return C, self._reduced_covariance(C, torque_cross_block(self.hyperparameters, self.cfg, x, x))
+        return C, self._reduced_covariance(C, self.kernel.torque_block(x, x))
 
     def torque_covariance_at(self, q, dq, ddq):
         """Σ_τ(x) = K(x, x) − (CR)(CR)ᵀ at one state, (n, n): what the adaptive observers use."""
@@ -252,9 +254,12 @@ class AbstractPosterior(AbstractTorqueModel):
 
     @property
     def noise(self) -> AbstractNoise:
-        """The observation-noise model of the prior this posterior was conditioned with: white
-        torque noise ``noise_tau`` and acceleration noise ``noise_ddq``
-        (:class:`~lagrangian_gp.posterior.noise.ConstantNoise`)."""
+        """The observation-noise model of the prior this posterior was conditioned with
+        (``noise_model``); when that is ``None``, white torque noise ``noise_tau`` and acceleration
+        noise ``noise_ddq`` (:class:`~lagrangian_gp.posterior.noise.ConstantNoise`). ``noise_tau``
+        and ``noise_ddq`` are always the noise model's white floor."""
+        if self.noise_model is not None:
+            return self.noise_model
         return ConstantNoise(jnp.asarray(self.noise_tau), jnp.asarray(self.noise_ddq))
 
     def predictive_torque_at(self, q, dq, ddq) -> Gaussian:
@@ -319,14 +324,14 @@ class AbstractPosterior(AbstractTorqueModel):
         """(M̂, p, η̂, n̂) of a momentum-observer update at one state
         (:func:`lagrangian_gp.mechanics.observer_terms`), from the posterior means. With
         closed-form weights the GP part's momentum terms are
-        :func:`~lagrangian_gp.kernels.kinetic_data_momentum` (the derivatives of T̂ in closed
+        :meth:`~lagrangian_gp.kernels.LagrangianKernel.data_momentum` (the derivatives of T̂ in closed
         form) and the prior's from its ``momentum_terms`` (closed form for the serial chains); the
         terms are linear in T̂."""
         rest = self.non_inertial_torque_at(q, dq)
         w = self.closed_form_weights
         if w is None:
             return mechanics.observer_terms(self.kinetic_energy_at, self.mass_matrix_at(q), rest)(q, dq)
-        M, dT_dq, Mdot_dq = kinetic_data_momentum(self.hyperparameters, self.cfg, q, dq, w.X, w.A)
+        M, dT_dq, Mdot_dq = self.kernel.data_momentum(q, dq, w.X, w.A)
         p, c = M @ dq, Mdot_dq - dT_dq
         if self.prior is not None:
             p_prior, dT_prior, c_prior = self.prior.momentum_terms(q, dq)
@@ -377,7 +382,7 @@ class AbstractPosterior(AbstractTorqueModel):
         noise model's torque part: what passes through a momentum observer, which does not
         use q̈)."""
         arrs = [np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, dq, ddq)]
-        out = np.asarray(self.noise.torque(*arrs))
+        out = np.asarray(self.noise.torque(self.prior, *arrs))
         return out if np.ndim(q) > 1 else out[0]
 
     @QueryMethod
@@ -471,7 +476,7 @@ _TORQUE = jitted_core(lambda m, q, dq, ddq: m.torque_at(q, dq, ddq))
 _TORQUE_MEAN = jitted_core(lambda m, q, dq, ddq: m.torque_mean_at(q, dq, ddq))
 def _noise_blocks_of(m, q, dq, ddq):
     """The noise model's observation blocks (D, n, n) at the states, for the model's kernel and mean."""
-    return m.noise.blocks(m.hyperparameters, m.cfg, m.prior, q, dq, ddq)
+    return m.noise.blocks(m.kernel, m.prior, q, dq, ddq)
 
 
 _noise_blocks = eqx.filter_jit(_noise_blocks_of)
@@ -504,6 +509,12 @@ def posterior_record(model) -> tuple[dict, dict]:
         "prior": None,
     }
     arrays = {k: np.asarray(getattr(model, k)) for k in ("q", "dq", "ddq", "tau", "noise_tau", "noise_ddq")}
+    if model.noise_model is not None and not isinstance(model.noise_model, ConstantNoise):
+        if NOISE_MODELS.get(model.noise_model.NAME) is not type(model.noise_model):
+            raise ModelFileError(f"a model with the noise model {type(model.noise_model).__name__} cannot be saved: a model file "
+                                 f"holds one of {sorted(NOISE_MODELS)} ({', '.join(c.__name__ for c in NOISE_MODELS.values())}).")
+        header["noise_model"] = model.noise_model.NAME
+        arrays.update(model.noise_model.arrays())
     for k, v in model.hyperparameters.items():
         arrays[f"hp_{k}"] = np.asarray(v)
     if model.prior is not None:
@@ -511,6 +522,31 @@ def posterior_record(model) -> tuple[dict, dict]:
         header["prior"] = spec
         arrays.update(parr)
     return header, arrays
+
+
+def record_version(header: dict) -> int:
+    """The oldest file-format version that reads a posterior record with ``header`` right: 2 with
+    a noise model (a version-1 reader would take its white floor for the whole noise), else 1."""
+    return 2 if "noise_model" in header else 1
+
+
+def read_noise_model(record: ModelRecord, n: int) -> AbstractNoise | None:
+    """The noise model a posterior record names (``None`` for white noise, which the arrays
+    ``noise_tau``/``noise_ddq`` hold; files written before noise models were recorded)."""
+    name = record.field("noise_model", str, optional=True)
+    if name is None:
+        return None
+    if name not in NOISE_MODELS:
+        raise ModelFileError(f"{record.source}: unknown noise model {name!r}; this version knows {sorted(NOISE_MODELS)}. "
+                             "Upgrade lagrangian_gp or refit the model.")
+    cls = NOISE_MODELS[name]
+    arrays = {}
+    for f in dataclasses.fields(cls):
+        v = record.array(f"noise_{f.name}", shape=(n, n) if f.name in ("tau", "ddq") else (n,))
+        if not np.all(np.isfinite(v)) or (f.name not in ("tau", "ddq") and np.any(v < 0)):
+            raise ModelFileError(f"{record.source}: the noise model's {f.name!r} must be finite and non-negative, got {v.tolist()}.")
+        arrays[f"noise_{f.name}"] = v
+    return noise_from_arrays(name, arrays)
 
 
 def read_posterior_record(record: ModelRecord):

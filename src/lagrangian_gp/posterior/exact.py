@@ -24,6 +24,7 @@ from ..errors import ModelFileError, ModelFileWarning, NumericalError
 from ..kernels import (
     Functional,
     KernelConfig,
+    LagrangianKernel,
     cross_covariance,
     torque_cross_block,
     torque_cross_weighted,
@@ -33,7 +34,7 @@ from ..kernels import (
 )
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
-from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_posterior_record
+from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_noise_model, read_posterior_record, record_version
 from .noise import AbstractNoise, ConstantNoise, prior_torque
 
 __all__ = ["LagrangianGP", "condition", "factorize", "triangular_inverse", "build_system", "observation_system", "cross_gram", "gram_matrix", "cross_observations", "weighted_torque", "triangle_blocks"]
@@ -112,7 +113,7 @@ def observation_system(hp, cfg: KernelConfig, prior, noise: AbstractNoise, X, ta
     q, dq, ddq = X
     D, n = q.shape
     G = gram_matrix(hp, cfg, X)
-    Nb = noise.blocks(hp, cfg, prior, q, dq, ddq)
+    Nb = noise.blocks(LagrangianKernel.from_hyperparameters(hp, cfg), prior, q, dq, ddq)
     idx = jnp.arange(D)
     G = G.reshape(D, n, D, n).at[idx, :, idx, :].add(Nb).reshape(D * n, D * n)
     resid = tau - jax.vmap(lambda a, b, c: prior_torque(prior, a, b, c))(q, dq, ddq)
@@ -158,24 +159,26 @@ class LagrangianGP(AbstractPosterior):
     """Block rows of the lower-triangular ``chol_inv``, transposed (:func:`triangle_blocks`): the
     covariance product then reads only the triangle. ``None`` above ``COV_BLOCKS_MAX_N``
     observations: the full ``chol_inv`` is used."""
+    noise_model: AbstractNoise | None = None
+    """The prior's noise model when it is not white (``None``: white ``noise_tau``, ``noise_ddq``)."""
 
     def observation_cross(self, F: Functional):
         hp, cfg = self.hyperparameters, self.cfg
         C = _cross_torque_data(hp, cfg, F, (self.q, self.dq, self.ddq))
         if cfg.gravity_constraints:
             vf = virtual_functional(cfg.n_dof, self.q.dtype)
-            C = jnp.concatenate([C, cross_covariance(hp, cfg, F, vf)], axis=1)
+            C = jnp.concatenate([C, self.kernel.cross_covariance(F, vf)], axis=1)
         return C
 
     def torque_observation_cross(self, q, dq, ddq):
-        """cov(τ(x), all observations), (n, N): :func:`~lagrangian_gp.kernels.torque_cross_block`
+        """cov(τ(x), all observations), (n, N): :meth:`~lagrangian_gp.kernels.LagrangianKernel.torque_block`
         over the data (closed form unless ``cfg.closed_forms`` is False) and the virtual
         observations."""
-        hp, cfg, x = self.hyperparameters, self.cfg, (q, dq, ddq)
-        blocks = torque_cross_block(hp, cfg, x, (self.q, self.dq, self.ddq))  # (D, n, n)
-        C = jnp.transpose(blocks, (1, 0, 2)).reshape(cfg.n_dof, -1)
-        if cfg.gravity_constraints:
-            C = jnp.concatenate([C, virtual_torque_cross(hp, cfg, x)], axis=1)
+        kernel, x = self.kernel, (q, dq, ddq)
+        blocks = kernel.torque_block(x, (self.q, self.dq, self.ddq))  # (D, n, n)
+        C = jnp.transpose(blocks, (1, 0, 2)).reshape(self.cfg.n_dof, -1)
+        if self.cfg.gravity_constraints:
+            C = jnp.concatenate([C, kernel.virtual_cross(x)], axis=1)
         return C
 
     def torque_mean_at(self, q, dq, ddq):
@@ -213,7 +216,7 @@ class LagrangianGP(AbstractPosterior):
         (no fitting), e.g. hyperparameters from a small fit applied to a larger data set."""
         X = tuple(jnp.asarray(a) for a in (q, dq, ddq))
         return condition(self.hyperparameters, self.cfg, X, jnp.asarray(tau), prior=self.prior, noise_tau=self.noise_tau,
-                         noise_ddq=self.noise_ddq, jitter=self.jitter)
+                         noise_ddq=self.noise_ddq, jitter=self.jitter, noise=self.noise_model)
 
     def to_record(self) -> ModelRecord:
         """The model as data. Up to :data:`FACTOR_STORE_MAX_N` observations the record also
@@ -226,7 +229,7 @@ class LagrangianGP(AbstractPosterior):
             arrays["alpha"] = np.asarray(self.alpha)
             arrays["chol_inv_tril"] = Li[np.tril_indices(N)]
             header["factor_digest"] = _factor_digest(header, arrays)
-        return ModelRecord(kind="LagrangianGP", header=header, arrays=arrays)
+        return ModelRecord(kind="LagrangianGP", header=header, arrays=arrays, version=record_version(header))
 
     @classmethod
     def from_record(cls, record: ModelRecord) -> "LagrangianGP":
@@ -236,10 +239,12 @@ class LagrangianGP(AbstractPosterior):
         which is deterministic. A digest that does not match (an edited or damaged file) gives
         a :class:`~lagrangian_gp.errors.ModelFileWarning` and re-conditioning."""
         cfg, hp, prior, X, tau, noise_tau, noise_ddq, jitter, meta = read_posterior_record(record)
+        noise = read_noise_model(record, cfg.n_dof)
         stored = _stored_factor(record, X[0].shape[0] * cfg.n_dof + cfg.n_virtual)
         if stored is not None:
-            return _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, *stored)
-        return condition(hp, cfg, X, tau, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, jitter=jitter, meta=meta)
+            return _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, *stored, noise=noise)
+        return condition(hp, cfg, X, tau, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, jitter=jitter, meta=meta,
+                         noise=noise)
 
 
 FACTOR_STORE_MAX_N = 2500
@@ -252,6 +257,8 @@ def _factor_digest(header: dict, arrays: dict) -> str:
     every array, in name order) and its stored factorisation."""
     h = hashlib.sha256()
     fixed = {k: header.get(k) for k in ("kernel", "jitter", "prior", "hyperparameters")}
+    if "noise_model" in header:  # files without one (white noise) keep their digest
+        fixed["noise_model"] = header["noise_model"]
     h.update(json.dumps(fixed, sort_keys=True, default=str).encode())
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
@@ -349,18 +356,23 @@ def condition(
     jitter: float,
     meta: dict | None = None,
     factor=None,
+    noise: AbstractNoise | None = None,
 ) -> LagrangianGP:
     """Condition the L-GP prior on data (no hyperparameter fitting).
 
     ``factor``: ``(L, alpha, ratio)`` of :func:`factorize` for exactly these hyperparameters and
     data (a fit's last objective evaluation); ``None`` (default) builds and factorises the
-    observation covariance.
+    observation covariance. ``noise``: a noise model for the per-sample blocks in place of the
+    white ``noise_tau`` / ``noise_ddq`` (its white floor replaces them; the model records both).
 
     Raises:
         NumericalError: if the Cholesky factorisation of the Gram matrix fails.
     """
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
-    build = lambda: _build_jit(hp, cfg, prior, X, tau, noise_tau, noise_ddq, jitter)  # noqa: E731
+    if noise is not None:
+        noise_tau, noise_ddq = noise.tau, noise.ddq
+    noise_model = ConstantNoise(jnp.asarray(noise_tau), jnp.asarray(noise_ddq)) if noise is None else noise
+    build = lambda: _build_jit(hp, cfg, prior, noise_model, X, tau, jitter)  # noqa: E731
     if factor is None:
         A, y = build()
         factor = _factorize_jit(A, y)
@@ -369,10 +381,10 @@ def condition(
         A_fn = lambda: build()[0]  # noqa: E731
     L, alpha, ratio = factor
     _check_factor(ratio, A_fn, jitter)
-    return _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha, triangular_inverse(L))
+    return _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha, triangular_inverse(L), noise=noise)
 
 
-def _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha, L_inv) -> LagrangianGP:
+def _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha, L_inv, *, noise=None) -> LagrangianGP:
     """The conditioned model from its weights α and L⁻¹ (:func:`condition`, or a model file's
     stored factorisation); ``hp`` as float64 arrays."""
     L_inv = np.asarray(L_inv)
@@ -392,8 +404,9 @@ def _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha
         chol_inv=jnp.asarray(L_inv),
         meta=json.dumps(meta or {}, sort_keys=True),
         cov_blocks=triangle_blocks(L_inv) if L_inv.shape[0] <= COV_BLOCKS_MAX_N else None,
+        noise_model=None if isinstance(noise, ConstantNoise) else noise,
     )
 
 
 _factorize_jit = jax.jit(factorize)
-_build_jit = eqx.filter_jit(build_system)
+_build_jit = eqx.filter_jit(observation_system)

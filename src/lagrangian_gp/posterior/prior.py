@@ -31,7 +31,9 @@ from ..kernels import (
     FrictionLatent,
     KernelConfig,
     KineticLatent,
+    LagrangianKernel,
     PotentialLatent,
+    latents_of,
 )
 from ..robots.base import AbstractRobot
 from .base import AbstractPosterior
@@ -72,18 +74,12 @@ class LagrangianPrior(eqx.Module):
         (constrained values; names from :func:`~lagrangian_gp.kernels.param_specs`), the mean
         robot ``mean`` (or none), the noise model ``noise`` (default white 0.1 I torque and
         acceleration noise, the defaults of :func:`lagrangian_gp.fit`) and ``jitter`` [Nm²]."""
-        hp = dict(hyperparameters)
         if noise is None:
             eye = jnp.eye(cfg.n_dof)
             noise = ConstantNoise(0.1 * eye, 0.1 * eye)
-        return cls(
-            cfg=cfg,
-            kinetic=KineticLatent.from_hyperparameters(hp, cfg),
-            potential=PotentialLatent.from_hyperparameters(hp, cfg) if (cfg.gravity or cfg.elastic) else None,
-            friction=FrictionLatent.from_hyperparameters(hp, cfg) if cfg.friction != "none" else None,
-            additive=AdditiveLatent.from_hyperparameters(hp, cfg) if cfg.periodic_joints else None,
-            mean=mean, noise=noise, jitter=jitter,
-        )
+        kinetic, potential, friction, additive = latents_of(dict(hyperparameters), cfg)
+        return cls(cfg=cfg, kinetic=kinetic, potential=potential, friction=friction, additive=additive, mean=mean, noise=noise,
+                   jitter=jitter)
 
     @classmethod
     def of(cls, model: AbstractPosterior) -> LagrangianPrior:
@@ -98,13 +94,14 @@ class LagrangianPrior(eqx.Module):
         return self.cfg.n_dof
 
     @property
+    def kernel(self) -> LagrangianKernel:
+        """The latents as one kernel object (every covariance block of the prior)."""
+        return LagrangianKernel(self.cfg, self.kinetic, self.potential, self.friction, self.additive)
+
+    @property
     def hyperparameters(self) -> dict:
         """The latents' blocks as one flat ``{name: array}`` dict (what the kernels take)."""
-        out = {}
-        for latent in (self.kinetic, self.potential, self.friction, self.additive):
-            if latent is not None:
-                out.update(latent.hyperparameters())
-        return out
+        return self.kernel.hyperparameters()
 
     def mean_torque(self, q, dq, ddq):
         """The mean robot's torque at each state, (D, n) (zero without a mean robot)."""
@@ -112,7 +109,7 @@ class LagrangianPrior(eqx.Module):
 
     def noise_blocks(self, q, dq, ddq):
         """The (D, n, n) observation-noise covariance of torque samples at the states."""
-        return self.noise.blocks(self.hyperparameters, self.cfg, self.mean, q, dq, ddq)
+        return self.noise.blocks(self.kernel, self.mean, q, dq, ddq)
 
     def observation_system(self, data):
         """``(A, y)``: the covariance of every observation of ``data`` (torque samples, then the
@@ -140,9 +137,9 @@ class LagrangianPrior(eqx.Module):
         ``factor``: the ``(L, alpha, ratio)`` of :func:`~lagrangian_gp.posterior.exact.factorize`
         for exactly this prior and data (a fit's last objective evaluation)."""
         X, tau = _as_data(data)
-        noise = self.white_noise("LagrangianPrior.condition")
+        noise = self.noise
         return condition(self.hyperparameters, self.cfg, X, tau, prior=self.mean, noise_tau=noise.tau, noise_ddq=noise.ddq,
-                         jitter=float(self.jitter), meta=meta, factor=factor)
+                         jitter=float(self.jitter), meta=meta, factor=factor, noise=noise)
 
     def condition_mean(self, data) -> LagrangianGP:
         """The exact posterior's *mean* on ``data``, as a traceable function of the prior (inside
@@ -151,21 +148,22 @@ class LagrangianPrior(eqx.Module):
         X, tau = _as_data(data)
         A, y = self.observation_system(data)
         _, alpha, _ = factorize(A, y)
-        noise = self.white_noise("LagrangianPrior.condition_mean")
+        noise = self.noise
         q, dq, ddq = X
         return LagrangianGP(cfg=self.cfg, hyperparameters=self.hyperparameters, prior=self.mean, q=q, dq=dq, ddq=ddq, tau=tau,
                             noise_tau=noise.tau, noise_ddq=noise.ddq, jitter=self.jitter, alpha=alpha,
-                            chol_inv=jnp.zeros((0, 0), dtype=A.dtype), meta="{}", cov_blocks=None)
+                            chol_inv=jnp.zeros((0, 0), dtype=A.dtype), meta="{}", cov_blocks=None,
+                            noise_model=None if isinstance(noise, ConstantNoise) else noise)
 
     def condition_sparse(self, data, inducing: dict, *, approximation: str = "vfe", chunk: int = CHUNK, devices=None,
                          meta: dict | None = None) -> SparseLagrangianGP:
         """The sparse posterior on every sample of ``data`` with the inducing inputs ``inducing``
         (``{block: array}``, e.g. from :func:`~lagrangian_gp.posterior.sparse.select_inducing`)."""
         X, tau = _as_data(data)
-        noise = self.white_noise("LagrangianPrior.condition_sparse")
+        noise = self.noise
         return condition_sparse(self.hyperparameters, self.cfg, X, tau, inducing, prior=self.mean, noise_tau=noise.tau,
                                 noise_ddq=noise.ddq, jitter=float(self.jitter), approximation=approximation, meta=meta,
-                                chunk=chunk, devices=devices)
+                                chunk=chunk, devices=devices, noise=noise)
 
     def sparse_objective(self, data, inducing: dict, *, approximation: str = "vfe", chunk: int = CHUNK, devices=None):
         """The sparse fit's objective on ``data`` (negative VFE bound or FITC likelihood per

@@ -79,16 +79,12 @@ from ..errors import ModelFileError, NumericalError, OptionError
 from ..kernels import (
     Functional,
     KernelConfig,
+    LagrangianKernel,
     additive_functional,
-    additive_kernel,
     cross_covariance,
     friction_functional,
-    friction_kernel,
     gravity_functional,
-    kinetic_energy_cross,
     kinetic_energy_functional,
-    potential_torque_block,
-    torque_cross_block,
     torque_functional,
     virtual_functional,
     virtual_torque_cross,
@@ -96,7 +92,7 @@ from ..kernels import (
 from ..options import Approximation, inducing_spec
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
-from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_posterior_record
+from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_noise_model, read_posterior_record, record_version
 from .noise import AbstractNoise, ConstantNoise, prior_torque
 
 __all__ = [
@@ -185,26 +181,27 @@ def inducing_cross(hp, cfg: KernelConfig, F: Functional, Z: dict):
 
 def inducing_torque_cross(hp, cfg: KernelConfig, x, Z: dict):
     """cov(τ(x), u), (n, m): :func:`inducing_cross` of the torque functional with the blocks in
-    closed form (kernels.kinetic_energy_cross, potential_torque_block; friction and additive
+    closed form (:meth:`~lagrangian_gp.kernels.LagrangianKernel.energy_cross`,
+    :meth:`~lagrangian_gp.kernels.LagrangianKernel.potential_block`; friction and additive
     kernels are not differentiated) - the hot path of prediction, observers and the sparse
     statistics; tested against :func:`inducing_cross`."""
     if not cfg.closed_forms:
         return inducing_cross(hp, cfg, torque_functional(*x), Z)
     q, dq, _ = x
     n = cfg.n_dof
-    Kf, Ke = friction_kernel(hp, cfg), additive_kernel(hp, cfg)
+    kernel = LagrangianKernel.from_hyperparameters(hp, cfg)
     cols = []
     for name, pts in block_order(Z):
         sel = _block_columns(cfg, name)
         if name == "kinetic":
-            cols.append(kinetic_energy_cross(hp, cfg, x, pts[:, :n], pts[:, n:]))
+            cols.append(kernel.energy_cross(x, pts[:, :n], pts[:, n:]))
             continue
         if name == "potential":
-            blk = potential_torque_block(hp, cfg, q, pts)  # (M, n, n)
+            blk = kernel.potential_block(q, pts)  # (M, n, n)
         elif name == "friction":
-            blk = jax.vmap(lambda dqz: Kf(dq, dqz))(pts)
+            blk = jax.vmap(lambda dqz: kernel.friction.evaluate(dq, dqz))(pts)
         else:
-            blk = jax.vmap(lambda z: Ke(q, dq, z[:n], z[n:]))(pts)
+            blk = jax.vmap(lambda z: kernel.additive.evaluate((q, dq), (z[:n], z[n:])))(pts)
         blk = blk[..., sel]
         cols.append(jnp.transpose(blk, (1, 0, 2)).reshape(n, -1))
     if cfg.gravity_constraints:
@@ -336,12 +333,14 @@ def _chunk_sums(params, cfg, approximation, chunks):
     hp, Z, Lu, prior, noise = params
     m = Lu.shape[0]
 
+    kernel = LagrangianKernel.from_hyperparameters(hp, cfg)
+
     def per_sample(q, dq, ddq, t, w):
         Kdu = inducing_torque_cross(hp, cfg, (q, dq, ddq), Z)  # (n, m)
         V = jax.scipy.linalg.solve_triangular(Lu, Kdu.T, lower=True)  # (m, n)
-        Lam = noise.blocks(hp, cfg, prior, q[None], dq[None], ddq[None])[0]
+        Lam = noise.blocks(kernel, prior, q[None], dq[None], ddq[None])[0]
         y = t - prior_torque(prior, q, dq, ddq)
-        Kdd = torque_cross_block(hp, cfg, (q, dq, ddq), (q, dq, ddq))
+        Kdd = kernel.torque_block((q, dq, ddq), (q, dq, ddq))
         diff = Kdd - V.T @ V  # K_dd - Q_dd
         diff = 0.5 * (diff + diff.T)
         Lt = Lam + diff if approximation == "fitc" else Lam
@@ -466,6 +465,8 @@ class SparseLagrangianGP(AbstractPosterior):
     """Inducing inputs per block, ``{block: (M_b, dim_b)}`` (:func:`select_inducing`)."""
     meta: str = eqx.field(static=True)
     approximation: str = eqx.field(static=True, default="vfe")
+    noise_model: AbstractNoise | None = None
+    """The prior's noise model when it is not white (``None``: white ``noise_tau``, ``noise_ddq``)."""
 
     @property
     def n_inducing(self) -> int:
@@ -491,7 +492,7 @@ class SparseLagrangianGP(AbstractPosterior):
         X = tuple(jnp.asarray(a) for a in (q, dq, ddq))
         return condition_sparse(self.hyperparameters, self.cfg, X, jnp.asarray(tau), self.inducing, prior=self.prior,
                                 noise_tau=self.noise_tau, noise_ddq=self.noise_ddq, jitter=self.jitter,
-                                approximation=self.approximation)
+                                approximation=self.approximation, noise=self.noise_model)
 
     def to_record(self) -> ModelRecord:
         header, arrays = posterior_record(self)
@@ -500,7 +501,7 @@ class SparseLagrangianGP(AbstractPosterior):
         header["inducing_blocks"] = list(self.inducing)
         arrays.update({f"inducing_{k}": np.asarray(v) for k, v in self.inducing.items()})
         arrays.update(alpha=np.asarray(self.alpha), chol_inv=np.asarray(self.chol_inv))
-        return ModelRecord(kind="SparseLagrangianGP", header=header, arrays=arrays)
+        return ModelRecord(kind="SparseLagrangianGP", header=header, arrays=arrays, version=record_version(header))
 
     @classmethod
     def from_record(cls, record: ModelRecord) -> "SparseLagrangianGP":
@@ -520,7 +521,7 @@ class SparseLagrangianGP(AbstractPosterior):
         return cls(cfg=cfg, hyperparameters=hp, prior=prior, q=X[0], dq=X[1], ddq=X[2], tau=tau, noise_tau=noise_tau,
                    noise_ddq=noise_ddq, jitter=jitter, alpha=jnp.asarray(alpha), chol_inv=jnp.asarray(chol_inv),
                    meta=json.dumps(meta, sort_keys=True), inducing={k: jnp.asarray(v) for k, v in Z.items()},
-                   approximation=approximation)
+                   approximation=approximation, noise_model=read_noise_model(record, cfg.n_dof))
 
 
 def condition_sparse(
@@ -543,14 +544,17 @@ def condition_sparse(
     """Condition the sparse L-GP on all samples ``X, tau`` with inducing inputs ``Z`` (no
     hyperparameter fitting); the sums over the samples are sharded across ``devices`` (a
     sequence of ``jax.Device``; default every device, :func:`data_devices`). ``noise``: a noise
-    model for the per-sample blocks in place of the white ``noise_tau`` / ``noise_ddq`` (which
-    the model still records). Raises :class:`~lagrangian_gp.errors.NumericalError` with what to change when K_uu or the
+    model for the per-sample blocks in place of the white ``noise_tau`` / ``noise_ddq`` (its
+    white floor replaces them; the model records both). Raises :class:`~lagrangian_gp.errors.NumericalError` with what to change when K_uu or the
     per-sample noise is not positive definite."""
     if approximation not in APPROXIMATIONS:
         raise OptionError(f"approximation must be one of {APPROXIMATIONS}, got {approximation!r}.")
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
     Zj = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in Z.items()}
     devs = data_devices(devices)
+    given = noise
+    if noise is not None:
+        noise_tau, noise_ddq = noise.tau, noise.ddq
     noise = ConstantNoise(jnp.asarray(noise_tau), jnp.asarray(noise_ddq)) if noise is None else noise
     alpha, R = _posterior_jit(hp, cfg, prior, Zj, X, tau, noise, jitter, approximation, chunk, devs)
     if not (bool(jnp.all(jnp.isfinite(alpha))) and bool(jnp.all(jnp.isfinite(R)))):
@@ -564,6 +568,7 @@ def condition_sparse(
         cfg=cfg, hyperparameters=hp, prior=prior, q=q, dq=dq, ddq=ddq, tau=tau, noise_tau=noise_tau,
         noise_ddq=noise_ddq, jitter=float(jitter), alpha=alpha, chol_inv=R.T,
         meta=json.dumps(meta or {}, sort_keys=True), inducing=Zj, approximation=approximation,
+        noise_model=None if isinstance(given, ConstantNoise) else given,
     )
 
 
