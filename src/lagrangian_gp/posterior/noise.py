@@ -113,10 +113,10 @@ class StateNoise(AbstractNoise):
     r"""A torque noise that grows with the motion: the white floor of :class:`ConstantNoise` plus,
     on joint j, the variance
 
-    .. math:: \sigma^2_{	au,j}\Big[a_j\Big(rac{\dot q_j}{v_j}\Big)^2 + b_j\Big(rac{\ddot q_j}{w_j}\Big)^2
-              + c_j\Big(rac{m_{	au,j}(x)}{t_j}\Big)^2\Big]
+    .. math:: \sigma^2_{\tau,j}\Big[a_j\Big(\frac{\dot q_j}{v_j}\Big)^2 + b_j\Big(\frac{\ddot q_j}{w_j}\Big)^2
+              + c_j\Big(\frac{m_{\tau,j}(x)}{t_j}\Big)^2\Big]
 
-    with :math:`\sigma^2_{	au,j}` the floor's torque variance, :math:`m_	au` the prior's mean
+    with :math:`\sigma^2_{\tau,j}` the floor's torque variance, :math:`m_\tau` the prior's mean
     robot's torque (never the posterior's), reference magnitudes v, w, t (the data's RMS velocity,
     acceleration and mean torque: ``velocity_scale``, ``acceleration_scale``, ``load_scale``) and
     dimensionless coefficients a, b, c ≥ 0 (``velocity``, ``acceleration``, ``load``) that a fit
