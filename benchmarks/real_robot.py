@@ -8,9 +8,10 @@ usage: python benchmarks/real_robot.py DATA_DIR [--splits A,B | all] [--samples 
 files (one file per contiguous piece, so no filter reaches across a split boundary), and
 every model is fitted with :func:`lagrangian_gp.workflow.fit_logs` on the training files with
 its defaults (what ``lgp fit`` does): PC-LS, LS, the L-GP with the PC-LS prior (the do-no-harm
-guard on, ``--guard shrink``, and off), the sparse L-GP on every training sample (``--sparse``)
-and the SE-GP. Every model is evaluated on the validation file preprocessed as its model file
-says (:func:`~lagrangian_gp.workflow.load_log_for_model`, :func:`~lagrangian_gp.workflow.evaluate_log`):
+guard on, ``--guard shrink``, and off), the sparse L-GP on every training sample (``--sparse``),
+the SE-GP and PC-LS with an SE-GP on its residual (``pcls-segp``, the semi-parametric peer).
+Every model is evaluated on the validation file preprocessed as its model file says
+(:func:`~lagrangian_gp.workflow.load_log_for_model`, :func:`~lagrangian_gp.workflow.evaluate_log`):
 RMS and SMSE per joint against the raw measured torque, and for the GP models the fraction of
 validation samples with |τ − μ| ≤ 2σ (σ² = the posterior variance plus the model's noise).
 
@@ -45,7 +46,7 @@ from _common import portable
 SPLITS = ("A", "B", "F1", "F2", "F3", "F4", "F5")
 SPLIT_AT_S = 10.0
 FOLDS = 5
-GP_KINDS = ("lgp", "lgp_unguarded", "lgp_sparse", "segp")
+GP_KINDS = ("lgp", "lgp_unguarded", "lgp_sparse", "segp", "pcls_segp")
 OBSERVERS = (("mo", "static"), ("mo", "adaptive"), ("pd-mo", "static"), ("pd-mo", "adaptive"))
 T0 = time.perf_counter()
 
@@ -149,6 +150,7 @@ def run_split(name, raw, urdf, work: Path, args):
     if args.sparse:
         fits.append(("lgp_sparse", "lgp", {"guard": "shrink", "sparse": args.sparse}))
     fits.append(("segp", "segp", {}))
+    fits.append(("pcls_segp", "pcls-segp", {}))  # the semi-parametric peer: PC-LS + an SE-GP on its residual
     for key, kind, kw in fits:
         if key in args.skip:
             continue
@@ -157,7 +159,7 @@ def run_split(name, raw, urdf, work: Path, args):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             model, extra = W.fit_logs([str(p) for p in tr], kind, urdf=str(urdf),
-                                      samples=args.samples if kind in ("lgp", "segp") else 100, **kw)
+                                      samples=args.samples if kind in ("lgp", "segp", "pcls-segp") else 100, **kw)
         out["fit_s"][key] = time.perf_counter() - t0
         models[key], extras[key] = model, extra
         rep = extra["fit_report"]
@@ -185,7 +187,7 @@ def run_split(name, raw, urdf, work: Path, args):
         out["ratio_to_pcls"] = {k: v["rms_overall_Nm"] / p for k, v in out["models"].items()}
     if args.observers:
         for key, model in models.items():
-            if key == "segp":
+            if key in ("segp", "pcls_segp"):
                 out["observers"][key] = "n/a: the SE-GP predicts torques only (no mass matrix)"
                 continue
             log = W.load_log_for_model(extras[key], str(va), model.n_dof, filter_inputs=False)
@@ -210,7 +212,7 @@ def plot(result, path: Path):
     _fig, axes = plt.subplots(len(splits), 1, figsize=(9, 2.6 * len(splits)), squeeze=False)
     for ax, s in zip(axes[:, 0], splits):
         ms = result["splits"][s]["models"]
-        keys = [k for k in ("pcls", "lgp", "lgp_unguarded", "lgp_sparse", "ls", "segp") if k in ms]
+        keys = [k for k in ("pcls", "lgp", "lgp_unguarded", "lgp_sparse", "ls", "segp", "pcls_segp") if k in ms]
         n = len(ms[keys[0]]["rms_Nm"])
         w = 0.8 / len(keys)
         for i, k in enumerate(keys):
@@ -237,7 +239,7 @@ def main(argv=None):
     ap.add_argument("--splits", default="A,B", help="comma list of A, B, F1..F5, or 'all' (default A,B)")
     ap.add_argument("--samples", type=int, default=100, help="D for the L-GP and the SE-GP (default 100, lgp fit's)")
     ap.add_argument("--sparse", default="20", help="inducing inputs per block of the sparse L-GP; 'none' skips it (default 20)")
-    ap.add_argument("--skip", default="", help="comma list of models to leave out (pcls ls lgp lgp_unguarded lgp_sparse segp)")
+    ap.add_argument("--skip", default="", help="comma list of models to leave out (pcls ls lgp lgp_unguarded lgp_sparse segp pcls_segp)")
     ap.add_argument("--no-observers", dest="observers", action="store_false", help="leave out the observer runs")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/real_robot.json"), help="result JSON")
     ap.add_argument("--png", type=Path, default=None, help="figure (default: the JSON's path with .png)")

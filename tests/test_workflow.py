@@ -40,7 +40,7 @@ def fitted(logs):
     """One model file of every kind, fitted through the CLI."""
     out = {}
     for kind, extra in (("lgp", ["--urdf", URDF, "--samples", "30", "--max-iter", "4"]), ("pcls", ["--urdf", URDF]),
-                        ("ls", ["--urdf", URDF]), ("segp", ["--samples", "30"])):
+                        ("ls", ["--urdf", URDF]), ("segp", ["--samples", "30"]), ("pcls-segp", ["--urdf", URDF, "--samples", "30"])):
         path = logs / f"{kind}.npz"
         assert main(["fit", str(logs / "train.csv"), "--model", kind, *extra, "--out", str(path)]) == 0
         out[kind] = path
@@ -51,7 +51,8 @@ def test_every_command_agrees_with_the_python_api(logs, fitted, capsys):
     data = logs / "contact.npz"
     for kind, path in fitted.items():
         k, model, extra = W.load_model(path)
-        assert k == kind and extra["n_dof"] == 2 and extra["preprocessing"][0]["dq"].startswith("low-pass")
+        assert k == {"pcls-segp": "segp"}.get(kind, kind) and extra["model"] == kind  # the class's kind, the fit's model
+        assert extra["n_dof"] == 2 and extra["preprocessing"][0]["dq"].startswith("low-pass")
         log = W.load_log_for_model(extra, data, 2)  # the model's preprocessing (cut-off, input filtering)
         # evaluate
         js = logs / f"eval_{kind}.json"
@@ -245,6 +246,31 @@ def test_help_has_examples(capsys):
             main([cmd, "--help"])
         assert ei.value.code == 0
         assert "example" in capsys.readouterr().out
+
+
+def test_pcls_segp_is_pcls_plus_an_segp_on_its_residual(logs, fitted, tmp_path, capsys):
+    """``--model pcls-segp``: its PC-LS part is the ``pcls`` model of the same logs, its mean is
+    that model's torque plus an SE-GP fitted to the residual (on the training samples it sits
+    closer to the measured torque than PC-LS alone), its URDF export is the PC-LS part, and it
+    needs a URDF."""
+    import jax
+
+    from lagrangian_gp.baselines import SEGP
+    from lagrangian_gp.export import identified_parameters
+
+    _, sp, sp_extra = W.load_model(fitted["pcls-segp"])
+    _, pc, pc_extra = W.load_model(fitted["pcls"])
+    assert isinstance(sp, SEGP) and sp.prior is not None
+    np.testing.assert_array_equal(identified_parameters(sp, sp_extra)["pi"], np.asarray(pc.pi))  # the same identification
+    log = W.load_log_for_model(sp_extra, logs / "train.csv", 2)
+    idx = W.training_indices(len(log), 30)
+    X = (log.q[idx], log.dq[idx], log.ddq[idx])
+    prior = np.asarray(jax.vmap(sp.prior.torque)(*X))
+    np.testing.assert_allclose(prior, np.asarray(pc.torque_mean(*X)), rtol=1e-9, atol=1e-9 * np.abs(prior).max())
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    assert rms(np.asarray(sp.torque_mean(*X)) - log.tau[idx]) < rms(prior - log.tau[idx])
+    assert main(["fit", str(logs / "train.csv"), "--model", "pcls-segp", "--out", str(tmp_path / "x.npz")]) != 0
+    assert "--model pcls-segp identifies a robot's parameters: give its URDF" in capsys.readouterr().err
 
 
 def test_fit_logs_from_arrays_equals_the_file(tmp_path):

@@ -44,6 +44,7 @@ EPILOG_FIT = """examples:
   lgp fit run1.csv run2.npz --model lgp --samples 60 --out arm.npz  # data-driven L-GP
   lgp fit log.csv --model pcls --urdf robot.urdf --out pcls.npz     # LMI-constrained LS
   lgp fit log.csv --model segp --out segp.npz                       # SE-GP (--model gp works too)
+  lgp fit log.csv --model pcls-segp --urdf robot.urdf --out sp.npz  # PC-LS + an SE-GP on its residual
   lgp fit log.csv --model lgp --urdf robot.urdf --sparse 20 --out arm.npz  # sparse L-GP, all samples
 
 log files: CSV with header t, q1..qN, [dq1..dqN], [ddq1..ddqN], tau1..tauN, [tau_ext1..tau_extN]
@@ -523,7 +524,7 @@ def _add_fit(sub):
     fo = O.FitOptions()
     f.add_argument("data", nargs="+", help="log files (.csv, .npz, or ROS bags: .bag, .db3, .mcap or a bag folder)")
     f.add_argument("--model", required=True, choices=O.ModelKind.values() + tuple(O.MODEL_ALIASES), help="model kind (gp = segp)")
-    f.add_argument("--urdf", help="robot description: needed for ls/pcls; gives lgp its PC-LS prior mean")
+    f.add_argument("--urdf", help="robot description: needed for ls/pcls/pcls-segp; gives lgp its PC-LS prior mean")
     f.add_argument("--samples", type=_SAMPLES, default=fo.samples,
                    help=f"training samples D for lgp/segp, equidistant (default {fo.samples})")
     f.add_argument("--out", default="model.npz", help="model file to write (default model.npz)")

@@ -25,15 +25,16 @@ def identified_parameters(model, extra: dict) -> dict:
     """``{pi (10n,), viscous, coulomb, offset, sharpness, method}`` of a model file: a PC-LS
     model's own, or an L-GP's PC-LS prior (stored with the model when it was fitted). An
     OptionError for a model without physically consistent inertials (LS base parameters, an
-    L-GP without a URDF prior, the SE-GP)."""
+    L-GP without a URDF prior, the SE-GP; a ``pcls-segp`` model gives its PC-LS part)."""
     kind = extra.get("model", getattr(model, "kind", type(model).__name__))
     if kind == "pcls":
         return {"pi": np.asarray(model.pi), "viscous": np.asarray(model.viscous), "coulomb": np.asarray(model.coulomb),
                 "offset": np.asarray(model.offset), "sharpness": _sharpness(), "method": "pc-ls"}
-    if kind == "lgp" and extra.get("prior_parameters"):
+    if kind in ("lgp", "pcls-segp") and extra.get("prior_parameters"):
         p = extra["prior_parameters"]
         return {k: np.asarray(p[k], dtype=np.float64) for k in ("pi", "viscous", "coulomb", "offset")} | {
-            "sharpness": float(p.get("sharpness", _sharpness())), "method": "pc-ls prior of the L-GP"}
+            "sharpness": float(p.get("sharpness", _sharpness())),
+            "method": "pc-ls prior of the L-GP" if kind == "lgp" else "pc-ls part of the pcls-segp model"}
     why = {"ls": "an LS model's parameters are base parameters, not physical inertials: fit --model pcls and export that",
            "lgp": "this L-GP has no PC-LS prior stored (fitted without --urdf, or by an older version): export the pcls model "
                   "fitted on the same logs",

@@ -89,6 +89,7 @@ class ModelKind(Choice):
     SEGP = "segp"
     LS = "ls"
     PCLS = "pcls"
+    PCLS_SEGP = "pcls-segp"
 
     @classmethod
     def _missing_(cls, value):

@@ -11,6 +11,8 @@ Model kinds (``fit_logs(kind=...)``, the CLI's ``--model``):
   correction toward the prior when it does not help (:func:`fit_logs`); the paper's
   held-out torque least squares is ``method="lsq"``.
 * ``segp`` (also ``gp``): the SE-GP, one SE-ARD GP per joint (marginal likelihood).
+* ``pcls-segp``: the common semi-parametric model, the PC-LS model of the URDF (identified as
+  for ``pcls``) plus an SE-GP on its torque residual (needs ``urdf``).
 * ``ls`` / ``pcls``: unconstrained / physically consistent least squares on the URDF's
   regressor (needs ``urdf``).
 
@@ -434,7 +436,7 @@ def _fit_options(kind, urdf, options: FitOptions | None, keywords: dict) -> FitO
         if changed:
             raise OptionError(f"fit_logs: options= sets every fit option; the keyword(s) {', '.join(changed)} would be ignored: "
                               "give them in the FitOptions instead.")
-    if options.kind in (ModelKind.LS, ModelKind.PCLS) and urdf is None:
+    if options.kind in (ModelKind.LS, ModelKind.PCLS, ModelKind.PCLS_SEGP) and urdf is None:
         raise OptionError(f"--model {options.kind} identifies a robot's parameters: give its URDF with --urdf FILE")
     return options
 
@@ -687,6 +689,9 @@ def fit_logs(
     extra["samples"] = report["samples"] = int(len(idx))
     if kind == "segp":
         return fit_segp(q[idx], dq[idx], ddq[idx], tau[idx]), extra
+    if kind == "pcls-segp":
+        _, robot = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra)
+        return st("SE-GP on the residual", fit_segp, q[idx], dq[idx], ddq[idx], tau[idx], prior=robot), extra
     pc, prior = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra)
     per = _periodic(periodic_joints, n)
     noise_tau, noise_ddq, report["noise"] = st("noise", _fit_noise, paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
