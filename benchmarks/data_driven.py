@@ -17,10 +17,11 @@ Two parts, each scored on motion not used for fitting:
 Models: the L-GP through `lgp fit`'s pipeline with its defaults (`workflow.fit_logs`: the
 lumped mean, the do-no-harm guard, the positive-inertia check), the same with ``mean="none"``
 (the zero mean), with ``--sparse 20`` on the real data, an SE-GP (`--model segp`) and a linear
-regression on (1, q, q̇, q̈, sin q, cos q) fitted on every training row. All are scored on the
+regression on (1, q, q̇, q̈, sin q, cos q) fitted on every training row, and with ``--delan``
+DeLaN (:func:`lagrangian_gp.baselines.fit_delan`) on every training row. All are scored on the
 test log as the L-GP's preprocessing gives it (like for like).
 
-Usage: python benchmarks/data_driven.py [--arms 5] [--data FOLDER] [--raw-inputs] [--out FILE]
+Usage: python benchmarks/data_driven.py [--arms 5] [--data FOLDER] [--raw-inputs] [--delan] [--out FILE]
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ import warnings
 import numpy as np
 from _common import parser, write_json
 
+from lagrangian_gp.baselines import fit_delan
+
 
 def _args():
     ap = parser(__doc__, "benchmarks/results/data_driven.json")
@@ -42,6 +45,7 @@ def _args():
     ap.add_argument("--data", help="a folder with *train*.csv and *test*.csv of a robot without a URDF")
     ap.add_argument("--raw-inputs", action="store_true", help="--data: keep the logged q, dq, ddq as given")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--delan", action="store_true", help="add DeLaN (trained on every training row; needs optax)")
     return ap
 
 
@@ -68,7 +72,7 @@ def _mass_stats(model, q, truth=None):
     return out
 
 
-def _score(W, models, train_paths, test_path, truth=None):
+def _score(W, models, train_paths, test_path, truth=None, delan=False):
     """Torque RMS on the test log and M̂'s statistics for each fitted model."""
     ref = models["lgp"]
     test = W.load_log_for_model(ref[1], test_path, ref[0].n_dof)
@@ -83,6 +87,16 @@ def _score(W, models, train_paths, test_path, truth=None):
             row["mass_matrix_test"] = _mass_stats(model, test.q[::10], truth)
         rows[name] = row
     rows["linear"] = {"rms_test_Nm": _rms(_linear(train, test) - test.tau)}
+    if delan:  # every training row as the L-GP's pipeline preprocesses it
+        logs = [W.load_log_for_model(ref[1], p, ref[0].n_dof) for p in train_paths]
+        t0 = time.perf_counter()
+        model = fit_delan(*(np.concatenate([getattr(lg, k) for lg in logs]) for k in ("q", "dq", "ddq", "tau")))
+        rows["delan"] = {"rms_test_Nm": _rms(np.asarray(model.torque_mean(test.q, test.dq, test.ddq)) - test.tau),
+                         "fit_s": time.perf_counter() - t0, "training": model.info,
+                         "mass_matrix_train": _mass_stats(model, train.q[::10], truth),
+                         "mass_matrix_test": _mass_stats(model, test.q[::10], truth)}
+        print(f"  delan: fitted in {rows['delan']['fit_s']:.1f} s (best epoch {model.info['best_epoch']} of "
+              f"{model.info['epochs_run']})", flush=True)
     best = min(rows["segp"]["rms_test_Nm"], rows["linear"]["rms_test_Nm"])
     for name in rows:
         rows[name]["ratio_to_best_baseline"] = rows[name]["rms_test_Nm"] / best
@@ -128,7 +142,7 @@ def _arm_logs(folder, k, rng):
     return arm, paths, params
 
 
-def _arms(W, n_arms, seed):
+def _arms(W, n_arms, seed, delan=False):
     import jax
 
     rng = np.random.default_rng(seed)
@@ -140,11 +154,11 @@ def _arms(W, n_arms, seed):
             models = _fit_all(W, [paths["train"]], {"lgp": {}, "lgp_mean_none": {"mean": "none"}, "segp": {"kind": "segp"}},
                               True)
             truth = jax.jit(jax.vmap(arm.mass_matrix))
-            rows.append({"arm": params, **_score(W, models, [paths["train"]], paths["test"], truth)})
+            rows.append({"arm": params, **_score(W, models, [paths["train"]], paths["test"], truth, delan)})
             print(f"  new-motion RMS: " + ", ".join(f"{n} {r['rms_test_Nm']:.3g}" for n, r in rows[-1].items() if n != "arm"),
                   flush=True)
     med = {}
-    for name in ("lgp", "lgp_mean_none", "segp", "linear"):
+    for name in ("lgp", "lgp_mean_none", "segp", "linear") + (("delan",) if delan else ()):
         med[name] = {"rms_test_Nm": float(np.median([r[name]["rms_test_Nm"] for r in rows])),
                      "ratio_to_segp": float(np.median([r[name]["rms_test_Nm"] / r["segp"]["rms_test_Nm"] for r in rows]))}
         if "mass_matrix_train" in rows[0][name]:
@@ -155,7 +169,7 @@ def _arms(W, n_arms, seed):
     return {"arms": rows, "medians": med}
 
 
-def _real(W, folder, raw):
+def _real(W, folder, raw, delan=False):
     train = sorted(glob.glob(os.path.join(folder, "*train*.csv")))
     test = sorted(glob.glob(os.path.join(folder, "*test*.csv")))
     if not train or not test:
@@ -163,7 +177,7 @@ def _real(W, folder, raw):
     models = _fit_all(W, train, {"lgp": {}, "lgp_sparse20": {"sparse": 20}, "lgp_mean_none": {"mean": "none"},
                                  "segp": {"kind": "segp"}}, not raw)
     return {"train": [os.path.basename(p) for p in train], "test": os.path.basename(test[0]), "raw_inputs": raw,
-            "models": _score(W, models, train, test[0])}
+            "models": _score(W, models, train, test[0], delan=delan)}
 
 
 def main():
@@ -174,10 +188,10 @@ def main():
     t0 = time.perf_counter()
     res = {"python": sys.version.split()[0], "seed": args.seed}
     if args.arms > 0:
-        res["simulated_two_link"] = _arms(W, args.arms, args.seed)
+        res["simulated_two_link"] = _arms(W, args.arms, args.seed, args.delan)
         print("medians over the arms:", res["simulated_two_link"]["medians"], flush=True)
     if args.data:
-        res["real"] = _real(W, args.data, args.raw_inputs)
+        res["real"] = _real(W, args.data, args.raw_inputs, args.delan)
         for name, r in res["real"]["models"].items():
             print(f"  {name}: test RMS {r['rms_test_Nm']:.4g} Nm ({r['ratio_to_best_baseline']:.3g} x the best baseline)"
                   + (f", M̂ min eig test {r['mass_matrix_test']['min_eig']:.3g}" if "mass_matrix_test" in r else ""), flush=True)

@@ -9,7 +9,8 @@ files (one file per contiguous piece, so no filter reaches across a split bounda
 every model is fitted with :func:`lagrangian_gp.workflow.fit_logs` on the training files with
 its defaults (what ``lgp fit`` does): PC-LS, LS, the L-GP with the PC-LS prior (the do-no-harm
 guard on, ``--guard shrink``, and off), the sparse L-GP on every training sample (``--sparse``),
-the SE-GP and PC-LS with an SE-GP on its residual (``pcls-segp``, the semi-parametric peer).
+the SE-GP and PC-LS with an SE-GP on its residual (``pcls-segp``, the semi-parametric peer);
+DeLaN (:func:`lagrangian_gp.baselines.fit_delan`) on every training row as PC-LS preprocesses it.
 Every model is evaluated on the validation file preprocessed as its model file says
 (:func:`~lagrangian_gp.workflow.load_log_for_model`, :func:`~lagrangian_gp.workflow.evaluate_log`):
 RMS and SMSE per joint against the raw measured torque, and for the GP models the fraction of
@@ -134,6 +135,29 @@ def floor(model, val_log, fc):
             "target_0.9x_pcls_Nm": 0.9 * total}
 
 
+def delan_peer(out, models, extras, train, val, name):
+    """DeLaN (:func:`lagrangian_gp.baselines.fit_delan`) on every training row, preprocessed as the
+    PC-LS model's (the same cut-off and filtering), scored on the same validation samples."""
+    from lagrangian_gp import workflow as W
+    from lagrangian_gp.baselines import fit_delan
+
+    t0 = time.perf_counter()
+    n, pcls_extra = models["pcls"].n_dof, extras["pcls"]
+    logs = [W.load_log_for_model(pcls_extra, str(p), n) for p in train]
+    X = [np.concatenate([getattr(lg, k) for lg in logs]) for k in ("q", "dq", "ddq", "tau")]
+    say(f"{name}: fitting delan on {len(X[0])} training rows")
+    model = fit_delan(*X)
+    out["fit_s"]["delan"] = time.perf_counter() - t0
+    log = W.load_log_for_model(pcls_extra, str(val), n)
+    ev = W.evaluate_log(model, log)
+    M = np.asarray(model.mass_matrix(log.q[::100]))
+    ev.update(training=model.info, mass_matrix_min_eig_validation=float(np.linalg.eigvalsh(M)[:, 0].min()))
+    out["models"]["delan"] = ev
+    models["delan"], extras["delan"] = model, pcls_extra
+    say(f"{name}: delan validation RMS {ev['rms_overall_Nm']:.4f} Nm (best epoch {model.info['best_epoch']} of "
+        f"{model.info['epochs_run']}; fit {out['fit_s']['delan']:.0f} s)")
+
+
 def run_split(name, raw, urdf, work: Path, args):
     from lagrangian_gp import workflow as W
 
@@ -182,6 +206,8 @@ def run_split(name, raw, urdf, work: Path, args):
             out["floor"] = floor(model, log, extra["cutoff_hz"])
             say(f"{name}: cut-off {extra['cutoff_hz']:.3g} Hz; floor {out['floor']['floor_rms_Nm']:.4f} Nm "
                 f"= {out['floor']['floor_over_pcls']:.3f} x PC-LS")
+    if "delan" not in args.skip and "pcls" in extras:
+        delan_peer(out, models, extras, tr, va, name)
     p = out["models"].get("pcls", {}).get("rms_overall_Nm")
     if p:
         out["ratio_to_pcls"] = {k: v["rms_overall_Nm"] / p for k, v in out["models"].items()}
@@ -212,7 +238,7 @@ def plot(result, path: Path):
     _fig, axes = plt.subplots(len(splits), 1, figsize=(9, 2.6 * len(splits)), squeeze=False)
     for ax, s in zip(axes[:, 0], splits):
         ms = result["splits"][s]["models"]
-        keys = [k for k in ("pcls", "lgp", "lgp_unguarded", "lgp_sparse", "ls", "segp", "pcls_segp") if k in ms]
+        keys = [k for k in ("pcls", "lgp", "lgp_unguarded", "lgp_sparse", "ls", "segp", "pcls_segp", "delan") if k in ms]
         n = len(ms[keys[0]]["rms_Nm"])
         w = 0.8 / len(keys)
         for i, k in enumerate(keys):
@@ -239,7 +265,7 @@ def main(argv=None):
     ap.add_argument("--splits", default="A,B", help="comma list of A, B, F1..F5, or 'all' (default A,B)")
     ap.add_argument("--samples", type=int, default=100, help="D for the L-GP and the SE-GP (default 100, lgp fit's)")
     ap.add_argument("--sparse", default="20", help="inducing inputs per block of the sparse L-GP; 'none' skips it (default 20)")
-    ap.add_argument("--skip", default="", help="comma list of models to leave out (pcls ls lgp lgp_unguarded lgp_sparse segp pcls_segp)")
+    ap.add_argument("--skip", default="", help="comma list of models to leave out (pcls ls lgp lgp_unguarded lgp_sparse segp pcls_segp delan)")
     ap.add_argument("--no-observers", dest="observers", action="store_false", help="leave out the observer runs")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/real_robot.json"), help="result JSON")
     ap.add_argument("--png", type=Path, default=None, help="figure (default: the JSON's path with .png)")

@@ -10,6 +10,7 @@ raises :class:`~lagrangian_gp.errors.ModelFileError` naming what is wrong.
 
 from __future__ import annotations
 
+from .baselines.delan import DeLaN
 from .baselines.identification import IdentifiedModel
 from .baselines.segp import SEGP
 from .errors import ModelFileError
@@ -26,6 +27,7 @@ CODECS = {
     "SEGP": SEGP,
     "StandardGP": SEGP,  # the SE-GP's name in files of earlier versions
     "IdentifiedModel": IdentifiedModel,
+    "DeLaN": DeLaN,
 }
 """Model-file kind -> the class whose ``from_record`` rebuilds it."""
 

@@ -417,6 +417,15 @@ def _input_pipeline(paths, filter_inputs: bool, gap_factor: float = GAP_FACTOR):
     return False, report
 
 
+def _fit_segp_kind(kind, st, urdf, mean, data, idx, extra):
+    """The SE-GP on the training samples ``idx``: on the torque (``segp``) or on the residual of the
+    PC-LS model of the URDF (``pcls-segp``, whose identification ``extra`` records as the L-GP's prior)."""
+    if kind == "segp":
+        return fit_segp(*(a[idx] for a in data))
+    _, robot = st("prior mean", _prior_mean, urdf, mean, *data, extra)
+    return st("SE-GP on the residual", fit_segp, *(a[idx] for a in data), prior=robot)
+
+
 def _is_default(value, default) -> bool:
     """Whether a keyword was left at its default (an array given for a number is not)."""
     return value is default or (type(value) is type(default) and value == default)
@@ -687,11 +696,8 @@ def fit_logs(
     idx = training_indices(len(q), samples)
     _every_row_note(len(idx), len(q), kind)
     extra["samples"] = report["samples"] = int(len(idx))
-    if kind == "segp":
-        return fit_segp(q[idx], dq[idx], ddq[idx], tau[idx]), extra
-    if kind == "pcls-segp":
-        _, robot = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra)
-        return st("SE-GP on the residual", fit_segp, q[idx], dq[idx], ddq[idx], tau[idx], prior=robot), extra
+    if kind in ("segp", "pcls-segp"):
+        return _fit_segp_kind(kind, st, urdf, mean, (q, dq, ddq, tau), idx, extra), extra
     pc, prior = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra)
     per = _periodic(periodic_joints, n)
     noise_tau, noise_ddq, report["noise"] = st("noise", _fit_noise, paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)

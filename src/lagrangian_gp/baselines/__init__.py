@@ -1,7 +1,10 @@
 # SPDX-License-Identifier: MIT
-"""Baselines the L-GP is compared with: the SE-GP (a black-box GP per joint) and parametric
-identification (LS and physically consistent LS on the rigid-body regressor)."""
+"""Baselines the L-GP is compared with: the SE-GP (a black-box GP per joint), parametric
+identification (LS and physically consistent LS on the rigid-body regressor) and DeLaN (a
+Lagrangian neural network; training needs the ``delan`` extra)."""
 
+from .delan import DeLaN as DeLaN
+from .delan import fit_delan as fit_delan
 from .identification import IdentifiedModel as IdentifiedModel
 from .identification import least_squares as least_squares
 from .identification import lmi_least_squares as lmi_least_squares
@@ -15,9 +18,11 @@ from .segp import condition_segp as condition_segp
 from .segp import fit_segp as fit_segp
 
 __all__ = [
+    "DeLaN",
     "IdentifiedModel",
     "SEGP",
     "condition_segp",
+    "fit_delan",
     "fit_segp",
     "least_squares",
     "lmi_least_squares",
