@@ -175,7 +175,7 @@ def held_out_rows(T: int) -> np.ndarray:
     return np.isin(np.searchsorted(edges, np.arange(T), side="right") - 1, HELD_BLOCKS)
 
 
-def fit_delan(q, dq, ddq, tau, *, width: int = 64, depth: int = 2, epochs: int = 500, patience: int = 100, batch: int = 128,
+def fit_delan(q, dq, ddq, tau, *, width: int = 64, depth: int = 2, epochs: int = 2000, patience: int = 100, batch: int = 128,
               learning_rate: float = 1e-3, seed: int = 0, progress: bool = False) -> DeLaN:
     """Train a DeLaN on rows (T, n) of a log in time order (module docstring): Adam on the rows
     outside the held-out blocks, the parameters of the best held-out epoch kept. Needs ``optax``
