@@ -5,10 +5,12 @@ Coulomb friction, Dahl pre-sliding hysteresis, a friction warm-up, a 2 ms torque
 the paper's settings, the SE-GP) fitted on the 20 s excitation and evaluated on the other 30 s
 validation motion, torque RMS against the logged torque, per model and joint; and the error
 model (``lagrangian_gp.error_model``) of PC-LS and of the L-GP with its ±2σ coverage of the
-validation motion, per tercile of σ, and its Spearman correlation with the error.
+validation motion, per tercile of σ, and its Spearman correlation with the error. With
+``--delan``, DeLaN (``baselines.fit_delan`` defaults) on every row of the training log (the 1 kHz
+rows between the filter edges, as the study's logs give them), scored on the same validation states.
 
 Writes ``OUT`` (default benchmarks/results/drive_effects.json). Usage: python benchmarks/drive_effects.py
-[--small] (about 4 min on 2 cores at full size).
+[--small] [--delan] (about 4 min on 2 cores at full size; DeLaN adds a few minutes).
 """
 
 from __future__ import annotations
@@ -36,10 +38,28 @@ def _error_models(st) -> dict:
     return out
 
 
+def _delan(st) -> dict:
+    """DeLaN on every training row between the filter edges, scored on the validation states."""
+    import numpy as np
+
+    from lagrangian_gp.baselines import fit_delan
+
+    tr, e = st.logs["train"], st.eval["val"]
+    rows = slice(100, len(tr["t"]) - 100)
+    t0 = time.perf_counter()
+    model = fit_delan(*(tr[k][rows] for k in ("q", "dq", "ddq", "tau")))
+    err = np.asarray(model.torque_mean(e["q"], e["dq"], e["ddq"])) - e["tau"]
+    M = np.asarray(model.mass_matrix(e["q"][::20]))
+    return {"torque_rms_val_Nm": float(np.sqrt(np.mean(err**2))), "torque_rms_joints_val_Nm": np.sqrt(np.mean(err**2, 0)).tolist(),
+            "training": model.info, "fit_s": round(time.perf_counter() - t0, 1),
+            "mass_matrix_min_eig_val": float(np.linalg.eigvalsh(M)[:, 0].min())}
+
+
 def main():
     ap = parser(__doc__, "benchmarks/results/drive_effects.json")
     ap.add_argument("--small", action="store_true", help="the reduced study (6 s logs, D = 24)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--delan", action="store_true", help="add DeLaN trained on every training row (needs optax)")
     args = ap.parse_args()
     import lagrangian_gp
 
@@ -56,6 +76,10 @@ def main():
         out[key] = {m: {k: table[m][k] for k in ("torque_rms_train_Nm", "torque_rms_val_Nm", "torque_rms_joints_val_Nm")} for m in MODELS}
         out[key]["ratio_lgp_vs_pcls_val_1"] = table["lgp"]["torque_rms_val_Nm"] / table["pcls"]["torque_rms_val_Nm"]
         out[key]["error_model"] = _error_models(st)
+        if args.delan:
+            d = out[key]["delan"] = _delan(st)
+            print(f"{key}: delan {d['torque_rms_val_Nm']:.3f} Nm on the validation motion (best epoch "
+                  f"{d['training']['best_epoch']} of {d['training']['epochs_run']}, {d['fit_s']:.0f} s)", flush=True)
         out[key]["study_s"] = round(time.perf_counter() - t0, 1)
         print(f"{key}: " + ", ".join(f"{m} {table[m]['torque_rms_val_Nm']:.3f}" for m in MODELS)
               + f" Nm on the validation motion; L-GP / PC-LS {out[key]['ratio_lgp_vs_pcls_val_1']:.3f}", flush=True)
