@@ -92,9 +92,9 @@ def test_a_state_noise_model_travels_through_its_file(fitted_pair, tmp_path, que
     again = lgp.load(tmp_path / "state.npz")
     assert isinstance(again.noise, StateNoise)
     x = query_states
-    for a, b in ((again.predictive_torque(*x), state.predictive_torque(*x)),):
-        np.testing.assert_array_equal(np.asarray(a.cov), np.asarray(b.cov))
-        np.testing.assert_array_equal(np.asarray(a.mean), np.asarray(b.mean))
+    a, b = again.predictive_torque(*x), state.predictive_torque(*x)
+    np.testing.assert_array_equal(np.asarray(a.cov), np.asarray(b.cov))
+    np.testing.assert_array_equal(np.asarray(a.mean), np.asarray(b.mean))
     with np.load(tmp_path / "state.npz") as z:
         members = {k: z[k] for k in z.files}
     header = json.loads(str(members["header"]))
@@ -126,8 +126,9 @@ def test_the_sparse_posterior_takes_a_state_noise(fitted_pair, tmp_path, query_s
     assert sparse.noise is prior.noise
     white = dataclasses.replace(prior, noise=ConstantNoise(prior.noise.tau, prior.noise.ddq)).condition_sparse((q, dq, ddq, tau), Z)
     x = query_states
-    # the state noise widens the predictive band where the motion is fast
-    assert np.all(np.asarray(sparse.predictive_torque(*x).cov)[:, 0, 0] >= np.asarray(white.predictive_torque(*x).cov)[:, 0, 0])
+    # the state noise widens the predictive band at every moving state (equality would mean no effect)
+    assert np.all(np.abs(np.asarray(x[1])[:, 0]) > 0)
+    assert np.all(np.asarray(sparse.predictive_torque(*x).cov)[:, 0, 0] > np.asarray(white.predictive_torque(*x).cov)[:, 0, 0])
     sparse.save(tmp_path / "sparse.npz")
     again = lgp.load(tmp_path / "sparse.npz")
     assert isinstance(again.noise, StateNoise)

@@ -74,15 +74,15 @@ def objective(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter
     return _objective_and_factor(u, cfg, specs, method, prior, X, tau, noise_tau, noise_ddq, jitter, validation, noise)[0]
 
 
-def noise_specs(noise) -> tuple[ParamSpec, ...]:
+def noise_specs(noise, prior=None) -> tuple[ParamSpec, ...]:
     """The blocks of a noise model that a fit learns with the kernel's hyperparameters: for a
     :class:`~lagrangian_gp.posterior.noise.StateNoise`, its dimensionless coefficients (one per
-    joint, log-scaled in [1e-6, 1e6], starting at :data:`NOISE_COEFFICIENT_START`; the load term only where it has a mean
-    torque to scale); none for white noise."""
+    joint, log-scaled in [1e-6, 1e6], starting at :data:`NOISE_COEFFICIENT_START`; the load term
+    only with a mean robot ``prior``, whose torque it scales); none for white noise."""
     if not isinstance(noise, StateNoise):
         return ()
     n = noise.tau.shape[0]
-    names = [c for c in StateNoise.COEFFICIENTS if c != "load" or bool(np.any(np.asarray(noise.load) > 0))]
+    names = [c for c in StateNoise.COEFFICIENTS if c != "load" or prior is not None]
     return tuple(ParamSpec(f"noise_{c}", (n,), NOISE_COEFFICIENT_START, 1e-6, 1e6) for c in names)
 
 
@@ -346,7 +346,7 @@ def fit(
                                            seed=seed, progress=progress), q, inertia)
     val = _validation_data(validation, n) if method == "lsq" else None
     specs, init = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
-    nspecs = noise_specs(noise)
+    nspecs = noise_specs(noise, prior)
     specs, init = specs + nspecs, {**init, **{s.name: np.full(s.shape, s.init) for s in nspecs}}
     X = (jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))
     tau_j = jnp.asarray(tau)
@@ -532,7 +532,7 @@ def fit_sparse(
     if approximation not in APPROXIMATIONS:
         raise OptionError(f"approximation must be one of {APPROXIMATIONS}, got {approximation!r}.")
     t0 = time.perf_counter()
-    cfg, hp, prior, noise_tau, noise_ddq, noise, jitter, optimize = _sparse_setup(
+    cfg, hp, prior, noise, jitter, optimize = _sparse_setup(
         q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, optimize, kernel_options)
     if not (np.isfinite(jitter) and jitter > 0):
         raise OptionError(f"jitter must be a finite number > 0 for the sparse L-GP, got {jitter!r}.")
@@ -553,7 +553,7 @@ def fit_sparse(
         specs = tuple(param_specs(cfg))
         sub = np.unique(np.linspace(0, D - 1, min(D, int(objective_samples))).round().astype(int))
         Xs = tuple(a[sub] for a in X)
-        args = (cfg, specs, prior, Zj, Xs, tau_j[sub], noise_tau, noise_ddq, float(jitter), approximation, chunk, devs, noise)
+        args = (cfg, specs, prior, Zj, Xs, tau_j[sub], noise.tau, noise.ddq, float(jitter), approximation, chunk, devs, noise)
         u0 = np.asarray(pack(hp, specs))
         res = lbfgs(lambda u: _sparse_value_and_grad(u, *args), u0, max_iter, progress=progress, label="fit sparse")
         hp = unpack(jnp.asarray(res.x), specs)
@@ -563,7 +563,7 @@ def fit_sparse(
         print(f"  [lgp fit sparse] conditioning on {D} samples with {meta['n_inducing']} inducing variables",
               file=sys.stderr, flush=True)
     t1 = time.perf_counter()
-    model = condition_sparse(hp, cfg, X, tau_j, Zj, prior=prior, noise_tau=noise_tau, noise_ddq=noise_ddq, jitter=jitter,
+    model = condition_sparse(hp, cfg, X, tau_j, Zj, prior=prior, noise_tau=noise.tau, noise_ddq=noise.ddq, jitter=jitter,
                              approximation=approximation, meta=meta, chunk=chunk, devices=devs, noise=noise)
     jax.block_until_ready(model.alpha)
     info = dict(meta, condition_seconds=round(time.perf_counter() - t1, 3), fit_seconds=round(time.perf_counter() - t0, 3))
@@ -571,9 +571,9 @@ def fit_sparse(
 
 
 def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, optimize, kernel_options):
-    """What :func:`fit_sparse` starts from: ``(cfg, hp, mean robot, Σ_τ, Σ_q̈, noise model, jitter,
-    optimize)`` from a :class:`LagrangianPrior` (or, deprecated, a fitted model: its noise model
-    whatever it is) or from the keywords (white noise, the noise model ``None``)."""
+    """What :func:`fit_sparse` starts from: ``(cfg, hp, mean robot, noise model, jitter, optimize)``
+    from a :class:`LagrangianPrior` (or, deprecated, a fitted model: its noise model whatever it
+    is) or from the keywords (white noise of ``noise_tau``, ``noise_ddq``)."""
     n = q.shape[1]
     if isinstance(hyperparameters, AbstractPosterior):
         warnings.warn("fit_sparse(hyperparameters=<fitted model>) is deprecated: pass the model's prior, "
@@ -583,7 +583,6 @@ def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinet
         _check_prior_given(prior, n, hyperparameters, noise_tau, noise_ddq, kernel, kinetic_prior_scale, jitter, kernel_options)
         cfg, hp, mean, jitter = prior.cfg, dict(prior.hyperparameters), prior.mean, float(prior.jitter)
         noise = prior.noise
-        noise_tau, noise_ddq = noise.tau, noise.ddq
         prior = mean
         optimize = False if optimize is None else optimize
     else:
@@ -593,11 +592,9 @@ def _sparse_setup(q, hyperparameters, prior, noise_tau, noise_ddq, kernel, kinet
         if prior is not None and getattr(prior, "n_dof", n) != n:
             raise DataError(f"prior has n_dof={prior.n_dof} but the data have {n} joints.")
         _, hp = initial_hyperparameters(cfg, hyperparameters, prior=prior, q=q, kinetic_prior_scale=kinetic_prior_scale)
-        noise_tau = jnp.asarray(as_noise("noise_tau", noise_tau, n))
-        noise_ddq = jnp.asarray(as_noise("noise_ddq", noise_ddq, n))
-        noise = None
+        noise = ConstantNoise(jnp.asarray(as_noise("noise_tau", noise_tau, n)), jnp.asarray(as_noise("noise_ddq", noise_ddq, n)))
         optimize = True if optimize is None else optimize
-    return cfg, hp, prior, noise_tau, noise_ddq, noise, jitter, optimize
+    return cfg, hp, prior, noise, jitter, optimize
 
 
 def _check_prior_given(prior: LagrangianPrior, n: int, hyperparameters, noise_tau, noise_ddq, kernel, kinetic_prior_scale,

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["KernelConfig", "ParamSpec", "param_specs", "tril_from_vector"]
+__all__ = ["KernelConfig", "ParamSpec", "param_specs", "tril_from_vector", "scale_from_vector"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,5 +176,12 @@ def tril_from_vector(v, n: int):
     """Lower-triangular (n, n) matrix from its n(n+1)/2 row-major entries."""
     rows, cols = np.tril_indices(n)
     return jnp.zeros((n, n), dtype=v.dtype).at[rows, cols].set(v)
+
+
+def scale_from_vector(v, n: int):
+    """S = L Lᵀ, (n, n), with L :func:`tril_from_vector` of ``v``: a kernel's positive
+    semi-definite scale matrix from its Cholesky block."""
+    L = tril_from_vector(v, n)
+    return L @ L.T
 
 

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from .base import AbstractLatent, se
-from .config import KernelConfig, tril_from_vector
+from .config import KernelConfig, scale_from_vector, tril_from_vector
 
 __all__ = ["KineticLatent"]
 
@@ -54,8 +54,7 @@ class KineticLatent(AbstractLatent):
 
     def scale(self):
         """S = L Lᵀ, (n, n): the inertia scale of the kernel (element-wise non-negative)."""
-        L = self.cholesky()
-        return L @ L.T
+        return scale_from_vector(self.chol, self.cfg.n_dof)
 
     def _parts(self, q, qd, dqd, ddqd):
         """S, Λ = 1/ℓ², h = k_SE(q, q_d), r = Λ(q − q_d) and b = ddq_d + (r·dq_d) dq_d.

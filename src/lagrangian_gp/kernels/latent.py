@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .base import AbstractLatent, se
-from .config import KernelConfig, tril_from_vector
+from .config import KernelConfig, scale_from_vector
 from .kinetic import KineticLatent
 
 __all__ = ["kinetic_kernel", "potential_kernel", "friction_kernel", "additive_kernel", "friction_weighted", "additive_weighted", "latents_of",
@@ -58,9 +58,8 @@ class PotentialLatent(AbstractLatent):
         if self.cfg.gravity:
             out.append(self.grav_std[0] ** 2 * se(q, q2, self.grav_ls))
         if self.cfg.elastic:
-            Le = tril_from_vector(self.elast_chol, self.cfg.n_dof)
             u = q * q2
-            out.append(0.25 * se(q, q2, self.elast_ls) * (u @ (Le @ Le.T) @ u))
+            out.append(0.25 * se(q, q2, self.elast_ls) * (u @ scale_from_vector(self.elast_chol, self.cfg.n_dof) @ u))
         return sum(out)
 
     def _gravity_terms(self, qa, qb):
@@ -118,8 +117,7 @@ class FrictionLatent(AbstractLatent):
                 kv = std ** 2 * jnp.exp(-0.5 * r * r)  # one SE per joint
                 out.append(jnp.diag(feature(dq) * kv * feature(dq2)))
             else:
-                L = tril_from_vector(chol, self.cfg.n_dof)
-                out.append(jnp.outer(feature(dq), feature(dq2)) * (L @ L.T) * se(dq, dq2, ls))
+                out.append(jnp.outer(feature(dq), feature(dq2)) * scale_from_vector(chol, self.cfg.n_dof) * se(dq, dq2, ls))
         return sum(out)
 
     def weighted(self, dq, DQ, A):
@@ -132,9 +130,8 @@ class FrictionLatent(AbstractLatent):
             if self.cfg.friction == "diagonal":
                 out.append(feature(dq) * jnp.sum(std[None] ** 2 * jnp.exp(-0.5 * r * r) * feature(DQ) * A, axis=0))
             else:
-                L = tril_from_vector(chol, self.cfg.n_dof)
                 k = jnp.exp(-0.5 * jnp.sum(r * r, axis=-1))
-                out.append(feature(dq) * ((L @ L.T) @ jnp.sum(k[:, None] * feature(DQ) * A, axis=0)))
+                out.append(feature(dq) * (scale_from_vector(chol, self.cfg.n_dof) @ jnp.sum(k[:, None] * feature(DQ) * A, axis=0)))
         return sum(out)
 
 

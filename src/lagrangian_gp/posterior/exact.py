@@ -35,7 +35,7 @@ from ..kernels import (
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
 from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_noise_model, read_posterior_record, record_version
-from .noise import AbstractNoise, ConstantNoise, prior_torque
+from .noise import AbstractNoise, ConstantNoise, given_noise, prior_torque, recorded_noise
 
 __all__ = ["LagrangianGP", "condition", "factorize", "triangular_inverse", "build_system", "observation_system", "cross_gram", "gram_matrix", "cross_observations", "weighted_torque", "triangle_blocks"]
 
@@ -369,10 +369,8 @@ def condition(
         NumericalError: if the Cholesky factorisation of the Gram matrix fails.
     """
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
-    if noise is not None:
-        noise_tau, noise_ddq = noise.tau, noise.ddq
-    noise_model = ConstantNoise(jnp.asarray(noise_tau), jnp.asarray(noise_ddq)) if noise is None else noise
-    build = lambda: _build_jit(hp, cfg, prior, noise_model, X, tau, jitter)  # noqa: E731
+    noise = given_noise(noise, noise_tau, noise_ddq)
+    build = lambda: _build_jit(hp, cfg, prior, noise, X, tau, jitter)  # noqa: E731
     if factor is None:
         A, y = build()
         factor = _factorize_jit(A, y)
@@ -381,7 +379,7 @@ def condition(
         A_fn = lambda: build()[0]  # noqa: E731
     L, alpha, ratio = factor
     _check_factor(ratio, A_fn, jitter)
-    return _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha, triangular_inverse(L), noise=noise)
+    return _posterior(hp, cfg, X, tau, prior, noise.tau, noise.ddq, jitter, meta, alpha, triangular_inverse(L), noise=noise)
 
 
 def _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha, L_inv, *, noise=None) -> LagrangianGP:
@@ -404,7 +402,7 @@ def _posterior(hp, cfg, X, tau, prior, noise_tau, noise_ddq, jitter, meta, alpha
         chol_inv=jnp.asarray(L_inv),
         meta=json.dumps(meta or {}, sort_keys=True),
         cov_blocks=triangle_blocks(L_inv) if L_inv.shape[0] <= COV_BLOCKS_MAX_N else None,
-        noise_model=None if isinstance(noise, ConstantNoise) else noise,
+        noise_model=recorded_noise(noise),
     )
 
 

@@ -25,7 +25,7 @@ import numpy as np
 from ..kernels import KernelConfig, LagrangianKernel
 
 __all__ = ["AbstractNoise", "ConstantNoise", "StateNoise", "NOISE_MODELS", "noise_from_arrays", "noise_blocks", "mean_noise_blocks",
-           "prior_torque"]
+           "prior_torque", "given_noise", "recorded_noise"]
 
 
 def prior_torque(prior, q, dq, ddq):
@@ -173,6 +173,18 @@ class StateNoise(AbstractNoise):
         absent names kept)."""
         new = {name: values.get(f"noise_{name}", getattr(self, name)) for name in self.COEFFICIENTS}
         return dataclasses.replace(self, **new)
+
+
+def given_noise(noise: AbstractNoise | None, noise_tau, noise_ddq) -> AbstractNoise:
+    """The noise model a conditioning uses: ``noise`` when given (its white floor then replaces
+    ``noise_tau``, ``noise_ddq``), else white noise of those variances."""
+    return ConstantNoise(jnp.asarray(noise_tau), jnp.asarray(noise_ddq)) if noise is None else noise
+
+
+def recorded_noise(noise: AbstractNoise | None) -> AbstractNoise | None:
+    """What a posterior keeps as its ``noise_model``: ``None`` for white noise (its
+    ``noise_tau``/``noise_ddq`` say it all), else the model."""
+    return None if noise is None or isinstance(noise, ConstantNoise) else noise
 
 
 NOISE_MODELS = {cls.NAME: cls for cls in (ConstantNoise, StateNoise)}

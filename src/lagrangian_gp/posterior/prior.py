@@ -38,7 +38,7 @@ from ..kernels import (
 from ..robots.base import AbstractRobot
 from .base import AbstractPosterior
 from .exact import LagrangianGP, condition, factorize, observation_system
-from .noise import AbstractNoise, ConstantNoise, prior_torque
+from .noise import AbstractNoise, ConstantNoise, prior_torque, recorded_noise
 from .sparse import CHUNK, SparseLagrangianGP, condition_sparse, sparse_objective
 
 __all__ = ["LagrangianPrior"]
@@ -125,10 +125,10 @@ class LagrangianPrior(eqx.Module):
         return -(0.5 * y @ alpha + jnp.sum(jnp.log(jnp.diag(L))) + 0.5 * y.shape[0] * jnp.log(2 * jnp.pi))
 
     def white_noise(self, what: str = "this operation") -> ConstantNoise:
-        """The prior's noise if it is white (:class:`ConstantNoise`: what a posterior records),
-        else an OptionError that names ``what`` needed it."""
+        """The prior's noise if it is white (:class:`ConstantNoise`: what the trajectory objective
+        supports), else an OptionError that names ``what`` needed it."""
         if not isinstance(self.noise, ConstantNoise):
-            raise OptionError(f"{what}: a posterior records white torque and acceleration noise (ConstantNoise); "
+            raise OptionError(f"{what} supports white torque and acceleration noise only (ConstantNoise); "
                               f"this prior's noise is {type(self.noise).__name__}")
         return self.noise
 
@@ -153,7 +153,7 @@ class LagrangianPrior(eqx.Module):
         return LagrangianGP(cfg=self.cfg, hyperparameters=self.hyperparameters, prior=self.mean, q=q, dq=dq, ddq=ddq, tau=tau,
                             noise_tau=noise.tau, noise_ddq=noise.ddq, jitter=self.jitter, alpha=alpha,
                             chol_inv=jnp.zeros((0, 0), dtype=A.dtype), meta="{}", cov_blocks=None,
-                            noise_model=None if isinstance(noise, ConstantNoise) else noise)
+                            noise_model=recorded_noise(noise))
 
     def condition_sparse(self, data, inducing: dict, *, approximation: str = "vfe", chunk: int = CHUNK, devices=None,
                          meta: dict | None = None) -> SparseLagrangianGP:

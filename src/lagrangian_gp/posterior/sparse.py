@@ -93,7 +93,7 @@ from ..options import Approximation, inducing_spec
 from ..records import ModelRecord
 from ..robots.base import AbstractRobot
 from .base import AbstractPosterior, ClosedFormWeights, posterior_record, read_noise_model, read_posterior_record, record_version
-from .noise import AbstractNoise, ConstantNoise, prior_torque
+from .noise import AbstractNoise, given_noise, prior_torque, recorded_noise
 
 __all__ = [
     "block_order",
@@ -422,7 +422,7 @@ def sparse_objective(hp, cfg, prior, Z, X, tau, noise_tau, noise_ddq, jitter, ap
     differentiable in the hyperparameters ``hp`` and the inducing inputs ``Z``). The sums over
     the data are spread over ``devices`` (default all; :func:`_statistics`). ``noise``: a noise
     model in place of the white ``noise_tau`` / ``noise_ddq`` (which are then ignored)."""
-    noise = ConstantNoise(noise_tau, noise_ddq) if noise is None else noise
+    noise = given_noise(noise, noise_tau, noise_ddq)
     Lu = _kuu_chol(hp, cfg, Z, jitter)
     A, c, logdet_lam, yy, tr = _statistics(hp, cfg, prior, Z, X, tau, noise, jitter, approximation, Lu, chunk, devices)
     m = A.shape[0]
@@ -552,10 +552,7 @@ def condition_sparse(
     hp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hyperparameters.items()}
     Zj = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in Z.items()}
     devs = data_devices(devices)
-    given = noise
-    if noise is not None:
-        noise_tau, noise_ddq = noise.tau, noise.ddq
-    noise = ConstantNoise(jnp.asarray(noise_tau), jnp.asarray(noise_ddq)) if noise is None else noise
+    noise = given_noise(noise, noise_tau, noise_ddq)
     alpha, R = _posterior_jit(hp, cfg, prior, Zj, X, tau, noise, jitter, approximation, chunk, devs)
     if not (bool(jnp.all(jnp.isfinite(alpha))) and bool(jnp.all(jnp.isfinite(R)))):
         raise NumericalError(
@@ -565,10 +562,10 @@ def condition_sparse(
         )
     q, dq, ddq = X
     return SparseLagrangianGP(
-        cfg=cfg, hyperparameters=hp, prior=prior, q=q, dq=dq, ddq=ddq, tau=tau, noise_tau=noise_tau,
-        noise_ddq=noise_ddq, jitter=float(jitter), alpha=alpha, chol_inv=R.T,
+        cfg=cfg, hyperparameters=hp, prior=prior, q=q, dq=dq, ddq=ddq, tau=tau, noise_tau=noise.tau,
+        noise_ddq=noise.ddq, jitter=float(jitter), alpha=alpha, chol_inv=R.T,
         meta=json.dumps(meta or {}, sort_keys=True), inducing=Zj, approximation=approximation,
-        noise_model=None if isinstance(given, ConstantNoise) else given,
+        noise_model=recorded_noise(noise),
     )
 
 
