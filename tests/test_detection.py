@@ -741,6 +741,91 @@ def test_exported_observer_step_equals_the_jax_observer(cli_files, kind, form, g
     assert ".stablehlo" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("kind,form,gain", [("pcls", "mo", "static"), ("lgp", "mo", "static"), ("lgp", "pd-mo", "adaptive"),
+                                            ("sparse", "mo", "static")])
+def test_onnx_observer_step_equals_the_jax_observer(cli_files, kind, form, gain, capsys):
+    """`lgp export --format onnx`: the graph in onnxruntime, one call per sample from its file,
+    equals the JAX observer (≤ 1e-9 relative: the same arithmetic in another order, and atan and
+    the adaptive gain's solve by their float64 substitutes); every input and output is named and
+    documented; `lgp observe --runtime onnx` says the same on the log."""
+    pytest.importorskip("onnxruntime")
+    from lagrangian_gp import workflow as W
+    from lagrangian_gp.exported_onnx import RESET, load_onnx
+
+    d = cli_files
+    out = d / f"{kind}_{form}_{gain}.onnx"
+    assert main(["export", str(d / f"{kind}.npz"), "--format", "onnx", "--observer", form, "--gain", gain,
+                 "--out", str(out), "--overwrite"]) == 0
+    ex = load_onnx(out)
+    inputs = {i.name: i.shape for i in ex.session.get_inputs()}
+    assert list(inputs) == ["t_prev", "p_prev", "r", "s", "t", "q", "dq", "tau_m", RESET[0]] and inputs["q"] == [2]
+    assert ex.output_names == ["next_t_prev", "next_p_prev", "next_r", "next_s", "r_out", "valid"]
+    import onnx
+
+    graph = onnx.load(str(out)).graph
+    assert all(v.doc_string for v in list(graph.input) + list(graph.output))  # shape and unit of each
+    assert ex.manifest["observer"] == form and ex.manifest["gain"] == gain and ex.manifest["format"].startswith("ONNX")
+    _, model, extra = W.load_model(d / f"{kind}.npz")
+    log = W.load_log_for_model(extra, d / "contact.csv", 2, filter_inputs=False)
+    ref = np.asarray(W.create_observer(model, observer=form, gain=gain).run(log.t, log.q, log.dq, log.tau).r)
+    r, valid = ex.run(log.t, log.q, log.dq, log.tau)
+    assert valid.all() and np.max(np.abs(r - ref)) <= 1e-9 * np.max(np.abs(ref))
+    # a rejected sample holds the state and says so, as the JAX step does
+    state, res = ex.step(ex.initial_state(), log.t[0], log.q[0], log.dq[0], log.tau[0], reset=True)
+    held, res = ex.step(state, log.t[0], log.q[1], log.dq[1], log.tau[1])  # a time stamp that does not increase
+    assert res["valid"] == 0 and np.array_equal(held["r"], state["r"]) and np.array_equal(held["t_prev"], state["t_prev"])
+    js = d / f"obs_onnx_{kind}_{form}.json"
+    assert main(["observe", str(d / f"{kind}.npz"), str(d / "contact.csv"), "--observer", form, "--gain", gain, "--runtime", "onnx",
+                 "--out", str(d / "obs_onnx.csv"), "--json", str(js), "--overwrite"]) == 0
+    m = json.loads(js.read_text())
+    assert m["runtime"] == "onnx" and m["exported_vs_jax_max_abs_Nm"] <= 1e-9 * np.max(np.abs(ref))
+    # never overwritten without --overwrite; the wrong suffix, or an unknown format, refused before any work
+    assert main(["export", str(d / f"{kind}.npz"), "--format", "onnx", "--out", str(out)]) == 1
+    assert main(["export", str(d / f"{kind}.npz"), "--format", "onnx", "--out", str(d / "x.stablehlo")]) == 1
+    assert ".onnx" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["export", str(d / f"{kind}.npz"), "--format", "tflite", "--out", str(d / "x.tflite")])
+    capsys.readouterr()
+
+
+def test_onnx_detector_step_and_damaged_files(cli_files, tmp_path, capsys):
+    """`lgp export --format onnx --detector`: the detector's graph gives the JAX detector's contact
+    flags and links exactly and its residual to rounding; an adapting threshold is refused; a file
+    that is not an exported step is a ModelFileError, not a traceback."""
+    pytest.importorskip("onnxruntime")
+    from lagrangian_gp import workflow as W
+    from lagrangian_gp.errors import ModelFileError
+    from lagrangian_gp.exported_onnx import export_detector_onnx, load_onnx
+
+    d = cli_files
+    out = tmp_path / "det.onnx"
+    assert main(["export", str(d / "lgp.npz"), "--format", "onnx", "--detector", "--calibrate", str(d / "free.csv"),
+                 "--false-alarm-rate", "30", "--debounce", "2", "--out", str(out)]) == 0
+    ex = load_onnx(out)
+    assert ex.kind == "detector" and "next_count" in ex.output_names and "contact" in ex.output_names
+    _, model, extra = W.load_model(d / "lgp.npz")
+    log = W.load_log_for_model(extra, d / "contact.csv", 2, filter_inputs=False)
+    free = W.load_log_for_model(extra, d / "free.csv", 2, filter_inputs=False)
+    det = W.create_detector(model, calibration=free, false_alarm_rate=30.0, debounce=2, acceleration="estimate",
+                            sample_time=free.sample_time)
+    ref = det.run(log.t, log.q, log.dq, log.tau)
+    r, valid, contact, link, theta = ex.run(log.t, log.q, log.dq, log.tau)
+    np.testing.assert_array_equal(contact, np.asarray(ref.contact))
+    np.testing.assert_array_equal(link, np.asarray(ref.link))
+    assert valid.all() and contact.any()
+    assert np.max(np.abs(r - np.asarray(ref.r))) <= 1e-9 * np.max(np.abs(np.asarray(ref.r)))
+    np.testing.assert_allclose(theta[1:], np.asarray(ref.threshold)[1:], rtol=1e-12)
+    adapting = W.create_detector(model, calibration=free, false_alarm_rate=30.0, recalibrate=True, acceleration="estimate",
+                                 sample_time=free.sample_time)
+    with pytest.raises(OptionError, match="cannot adapt online"):
+        export_detector_onnx(adapting, tmp_path / "a.onnx", description={})
+    for bad in (b"not a graph", (d / "lgp.npz").read_bytes()[:200]):
+        (tmp_path / "bad.onnx").write_bytes(bad)
+        with pytest.raises(ModelFileError, match="not an ONNX observer step"):
+            load_onnx(tmp_path / "bad.onnx")
+    capsys.readouterr()
+
+
 def test_exported_detector_step_equals_the_detector(cli_files, tmp_path, capsys):
     """`lgp export --format stablehlo --detector`: the detector's step (observer, rate threshold
     calibrated at export, decision) run from its file gives the JAX detector's contact flags and

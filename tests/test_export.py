@@ -79,8 +79,8 @@ def test_export_refusals(files, tmp_path, capsys):
     (tmp_path / "b.urdf").write_text("mine")
     assert main(["export", str(d / "pcls.npz"), *base, "--out", str(tmp_path / "b.urdf")]) == 1
     assert "exists" in capsys.readouterr().err and (tmp_path / "b.urdf").read_text() == "mine"
-    with pytest.raises(SystemExit):
-        main(["export", str(d / "pcls.npz"), "--format", "onnx", "--out", str(tmp_path / "c.urdf")])
+    with pytest.raises(SystemExit):  # an unknown format: argparse's usage error
+        main(["export", str(d / "pcls.npz"), "--format", "tflite", "--out", str(tmp_path / "c.urdf")])
     capsys.readouterr()
 
 

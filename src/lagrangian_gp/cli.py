@@ -588,8 +588,8 @@ def _add_model_commands(sub):
     ob.add_argument("--out", default="observe.csv", help="CSV to write (default observe.csv)")
     ob.add_argument("--json", help="also write the metrics to this JSON file")
     ob.add_argument("--runtime", choices=O.Runtime.values(), default=O.Runtime.JAX.value,
-                    help="run the observer in JAX (default) or through its exported step (lgp export --format stablehlo), "
-                         "to check the export on this log: the JSON says how far the two are apart")
+                    help="run the observer in JAX (default) or through its exported step (lgp export --format stablehlo, "
+                         "or onnx: the graph in onnxruntime), to check the export on this log: the JSON says how far the two are apart")
     ob.add_argument("--plot", metavar="FILE.png", help="also draw r per joint with its error bound (and tau_ext when logged) to this PNG")
     ob.set_defaults(func=_observe)
 
@@ -750,11 +750,15 @@ def _add_convert(sub):
 EPILOG_EXPORT = """examples:
   lgp export pcls.npz --format urdf --urdf robot.urdf --out identified.urdf   # + identified.yaml (friction)
   lgp export arm.npz --format urdf --urdf robot.urdf --out identified.urdf    # an L-GP: its PC-LS prior
+  lgp export arm.npz --format onnx --observer mo --gain static --out step.onnx  # one observer step for onnxruntime
+  lgp observe arm.npz run.csv --runtime onnx --json check.json               # the exported step on your own log
 
-writes the URDF with every moving link's <inertial> replaced by the identified, physically
+--format urdf writes the URDF with every moving link's <inertial> replaced by the identified, physically
 consistent mass, centre of mass and inertia (links fixed to it lose theirs: the identified body
 includes them), which pinocchio and controllers load as any URDF, and the friction and torque
-offset per joint in a YAML file beside it.
+offset per joint in a YAML file beside it. --format onnx / stablehlo write one observer (or,
+with --detector, contact-detector) step with its state passed in and out: the model is a
+constant of the file; it cannot adapt or refit online.
 """
 
 
@@ -765,7 +769,7 @@ def _export(args) -> int:
     from .export import export_urdf, friction_yaml, identified_parameters
     from .records import check_output_path
 
-    if args.format == "stablehlo":
+    if args.format in ("stablehlo", "onnx"):
         return _export_step(args)
     if args.urdf is None:
         from .errors import OptionError
@@ -786,9 +790,15 @@ def _export(args) -> int:
 def _export_step(args) -> int:
     from . import workflow as W
     from .exported import export_detector_step, export_observer_step
+    from .exported_onnx import export_detector_onnx, export_observer_onnx
     from .records import check_output_path
 
-    check_output_path(args.out, suffix=".stablehlo", overwrite=args.overwrite)
+    onnx = args.format == "onnx"
+    check_output_path(args.out, suffix=f".{args.format}", overwrite=args.overwrite)
+    export_detector_step = export_detector_onnx if onnx else export_detector_step
+    export_observer_step = export_observer_onnx if onnx else export_observer_step
+    what = "float64 ONNX (one graph; its inputs and outputs are documented in the file)" if onnx else \
+        "float64 StableHLO (init and step; manifest.json lists the inputs and outputs)"
     kind, model, extra = W.load_model(args.model)
     if args.detector:
         import dataclasses
@@ -801,14 +811,14 @@ def _export_step(args) -> int:
         man = export_detector_step(det, args.out, overwrite=args.overwrite, description={
             "model_file": str(args.model), "model": kind, "joint_names": extra.get("joint_names"), "calibration_log": args.calibrate})
         print(f"[lgp] wrote {args.out}: the contact detector's step ({man['detector']['threshold']['kind']} threshold) of the "
-              f"{kind} model, {man['n_dof']} joints, float64 StableHLO", file=sys.stderr)
+              f"{kind} model, {man['n_dof']} joints, {what}", file=sys.stderr)
         return 0
     obs = W.create_observer(model, _observer_options(args))
     man = export_observer_step(obs, args.out, overwrite=args.overwrite, description={
         "model_file": str(args.model), "model": kind, "joint_names": extra.get("joint_names"), "observer": args.observer,
         "gain": args.gain, "gains": {"K": args.k_static, "K1": args.k1, "K2": args.k2, "K3": args.k3, "K_D": args.kd}})
     print(f"[lgp] wrote {args.out}: the {args.observer} step ({args.gain} gain) of the {kind} model, {man['n_dof']} joints, "
-          "float64 StableHLO (init and step; manifest.json lists the inputs and outputs)", file=sys.stderr)
+          f"{what}", file=sys.stderr)
     return 0
 
 
@@ -817,15 +827,15 @@ def _add_export(sub):
                        epilog=EPILOG_EXPORT, formatter_class=argparse.RawDescriptionHelpFormatter)
     e.add_argument("model", help="model file from lgp fit (pcls, or lgp with a URDF prior)")
     e.add_argument("--format", required=True, choices=O.ExportFormat.values(),
-                   help="what to write: urdf (the inertials; friction in a YAML beside it) or stablehlo (one observer step, "
-                        "jax.export, for a loop outside Python)")
+                   help="what to write: urdf (the inertials; friction in a YAML beside it), stablehlo (one observer step, "
+                        "jax.export, for a loop outside Python) or onnx (one observer step as an ONNX graph, for onnxruntime)")
     e.add_argument("--urdf", help="the URDF the model was fitted with (its kinematics and names are kept)")
-    e.add_argument("--out", required=True, help="the file to write (.urdf, or .stablehlo)")
+    e.add_argument("--out", required=True, help="the file to write (.urdf, .stablehlo or .onnx)")
     e.add_argument("--friction", metavar="FILE.yaml", help="the friction YAML (default: --out with .yaml)")
-    _observer_form(e, "stablehlo: the observer form")
+    _observer_form(e, "stablehlo, onnx: the observer form")
     _observer_gains(e)
     e.add_argument("--detector", action="store_true",
-                   help="stablehlo: export the contact detector's step (observer, threshold, decision): it also returns the "
+                   help="stablehlo, onnx: export the contact detector's step (observer, threshold, decision): it also returns the "
                         "alarm flag; its threshold is calibrated now, on --calibrate FREE_LOG, or fixed by --levels")
     e.add_argument("--calibrate", metavar="FREE_LOG", help="--detector: contact-free log the rate threshold is calibrated on")
     e.add_argument("--levels", type=_float_list, help="--detector: fixed thresholds per joint [Nm] instead")

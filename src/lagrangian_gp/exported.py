@@ -66,7 +66,7 @@ DETECTOR_OUTPUTS = DETECTOR_STATE + (("r_out", "(n,)", "Nm"), ("threshold", "(n,
                                      ("valid", "()", "1 accepted, 0 held"))
 
 
-def _detector_functions(detector):
+def detector_functions(detector):
     """A contact detector's init and step with its whole state as float64 arrays (counts, flags
     and the link as numbers: a loop outside Python passes doubles only)."""
     f64 = lambda a: jnp.asarray(a).astype(jnp.float64)  # noqa: E731
@@ -100,15 +100,15 @@ def export_detector_step(detector, out, *, description: dict, overwrite: bool = 
     check_output_path(out, suffix=".stablehlo", overwrite=overwrite)  # before the (long) export, not after
     n = detector.n_dof
     sc, vec = jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((n,), jnp.float64)
-    init, step = _detector_functions(detector)
+    init, step = detector_functions(detector)
     e_init = jax.export.export(jax.jit(init))(sc, vec, vec)
     e_step = jax.export.export(jax.jit(step))(sc, vec, vec, vec, sc, vec, sc, sc, sc, vec, vec, vec)
-    manifest = _manifest("detector", n, DETECTOR_STATE, DETECTOR_STATE + INPUTS[4:], DETECTOR_OUTPUTS) | {
+    manifest = step_manifest("detector", n, DETECTOR_STATE, DETECTOR_STATE + INPUTS[4:], DETECTOR_OUTPUTS) | {
         "detector": detector.describe(), **description}
     return _write(out, manifest, e_init, e_step, overwrite)
 
 
-def _manifest(kind, n, state, step_inputs, step_outputs) -> dict:
+def step_manifest(kind, n, state, step_inputs, step_outputs) -> dict:
     """What an exported file holds: its functions' inputs and outputs by name, shape and unit."""
     names = lambda rows: [" ".join(x) for x in rows]  # noqa: E731
     return {"format": "jax.export (StableHLO)", "kind": kind, "version": __version__, "n_dof": n, "dtype": "float64",
@@ -142,7 +142,7 @@ def export_observer_step(observer: AbstractMomentumObserver, out, *, description
     init, step = _functions(observer)
     e_init = jax.export.export(jax.jit(init))(sc, vec, vec)
     e_step = jax.export.export(jax.jit(step))(sc, vec, vec, vec, sc, vec, vec, vec)
-    manifest = _manifest("observer", n, OUTPUTS[:4], INPUTS, OUTPUTS) | description
+    manifest = step_manifest("observer", n, OUTPUTS[:4], INPUTS, OUTPUTS) | description
     return _write(out, manifest, e_init, e_step, overwrite)
 
 

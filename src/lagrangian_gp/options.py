@@ -146,6 +146,7 @@ class Acceleration(Choice):
 class Runtime(Choice):
     JAX = "jax"
     STABLEHLO = "stablehlo"
+    ONNX = "onnx"
 
 
 class PayloadParameters(Choice):
@@ -169,6 +170,7 @@ class ThresholdKind(Choice):
 class ExportFormat(Choice):
     URDF = "urdf"
     STABLEHLO = "stablehlo"
+    ONNX = "onnx"
 
 
 STATIC_GAIN = 40.0

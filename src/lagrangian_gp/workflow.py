@@ -78,6 +78,7 @@ from .detection import (
 from .error_model import ErrorModel, coverage_report, fit_error_model
 from .errors import DataError, NumericalError, OptionError
 from .exported import export_observer_step, load_exported
+from .exported_onnx import export_observer_onnx, load_onnx
 from .fitting import fit, fit_sparse
 from .io import load
 from .observers import (
@@ -987,8 +988,9 @@ def observe_log(model, log: RobotLog, options: ObserverOptions | None = None, *,
     The observer restarts (r = 0) at the start of every segment of the log (after every gap).
     Metrics: RMS and STD of r − τ_ext (or of r, when the log has no τ_ext).
 
-    ``runtime="stablehlo"``: the observer step is exported (:mod:`lagrangian_gp.exported`), loaded
-    back from its file and run alone over the log, and ``exported_vs_jax_max_abs_Nm`` says how far
+    ``runtime="stablehlo"`` or ``"onnx"``: the observer step is exported (:mod:`lagrangian_gp.exported`,
+    :mod:`lagrangian_gp.exported_onnx`), loaded back from its file and run alone over the log (the
+    ONNX graph in onnxruntime, one call per sample), and ``exported_vs_jax_max_abs_Nm`` says how far
     it is from the JAX observer (a check of the export on the user's own log).
 
     The observer: ``options`` (:class:`~lagrangian_gp.options.ObserverOptions`) or its keywords
@@ -998,7 +1000,7 @@ def observe_log(model, log: RobotLog, options: ObserverOptions | None = None, *,
     o = _options(ObserverOptions, options, observer_keywords, "observe_log")
     obs = create_observer(model, o)
     observer, gain = o.observer.value, o.gain.value
-    exported = _exported(obs, observer, gain) if runtime == "stablehlo" else None
+    exported = _exported(obs, observer, gain, runtime) if runtime != "jax" else None
     r = np.zeros_like(log.q)
     invalid, dev = 0, 0.0
     for a, b in log.segments:  # the observer restarts after every gap: it never integrates across one
@@ -1045,15 +1047,16 @@ def observe_log(model, log: RobotLog, options: ObserverOptions | None = None, *,
     return r, bound, metrics
 
 
-def _exported(obs, observer, gain):
-    """The observer step exported to a temporary file and loaded back from it."""
+def _exported(obs, observer, gain, runtime="stablehlo"):
+    """The observer step exported (``runtime``: stablehlo or onnx) to a temporary file and loaded back from it."""
     import tempfile
     from pathlib import Path
 
+    write, load = (export_observer_onnx, load_onnx) if runtime == "onnx" else (export_observer_step, load_exported)
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "step.stablehlo"
-        export_observer_step(obs, path, description={"observer": observer, "gain": gain})
-        return load_exported(path)
+        path = Path(d) / f"step.{runtime}"
+        write(obs, path, description={"observer": observer, "gain": gain})
+        return load(path)
 
 
 PAYLOAD_OBSERVERS = PayloadObserver.values()

@@ -1,0 +1,235 @@
+# SPDX-License-Identifier: MIT
+"""The observer step as an ONNX graph (``lgp export MODEL --format onnx``), for a control loop
+that runs onnxruntime (C++, C, Python, ...) instead of Python and JAX; run again from the file
+with :func:`load_onnx` (``lgp observe --runtime onnx``).
+
+One graph does one sample, in float64, with the observer's state passed in and out explicitly
+(n joints; every input and output is a float64 tensor, documented in the file itself):
+
+* inputs ``t_prev () s, p_prev (n,), r (n,), s (n,)`` (the state), ``t () s, q (n,) rad,
+  dq (n,) rad/s, tau_m (n,) Nm`` (the sample) and ``reset ()``: 1 for the first sample of a
+  log (the state inputs are then ignored and the observer starts from this sample with r = 0),
+  0 for every other;
+* outputs ``next_t_prev, next_p_prev, next_r, next_s`` (the state for the next call) and
+  ``r_out (n,) Nm`` (the external-torque estimate), ``valid ()`` (0 for a rejected sample: a
+  non-finite value or a time stamp that does not increase; the state is then held).
+
+A contact detector's graph (``--detector``) carries the detector's state as well
+(:data:`~lagrangian_gp.exported.DETECTOR_STATE`, each with the prefix ``next_`` on the way out)
+and returns the decision (:data:`~lagrangian_gp.exported.DETECTOR_OUTPUTS`).
+
+Everything of the model is a constant of the graph (the posterior's weights and factors are
+computed at export; nothing is factorised at run time). How the graph is made, and the two
+substitutions that keep it float64 (atan, the observer's linear solves), is in
+:mod:`lagrangian_gp.onnx_graph`. The model's ``metadata_props`` hold the manifest (JSON): what
+it was made from, the inputs and outputs by name, shape and unit, the package version.
+
+What the exported step cannot do: adapt or refit online (it is the model at export), take
+another joint count or a batch (shapes are fixed), or run in float32 without a loss of accuracy.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from .detection import DetectorState
+from .errors import ModelFileError, OptionError
+from .exported import DETECTOR_OUTPUTS, DETECTOR_STATE, INPUTS, OUTPUTS, detector_functions, step_manifest
+from .observers import AbstractMomentumObserver, ObserverState
+from .onnx_graph import OPSET, UnsupportedPrimitive, jaxpr_to_onnx
+from .records import atomic_write, check_output_path
+
+__all__ = ["export_observer_onnx", "export_detector_onnx", "OnnxObserver", "load_onnx", "RESET"]
+
+RESET = ("reset", "()", "1: start the observer at this sample (the state inputs are ignored), 0: a step")
+MANIFEST_KEY = "lagrangian_gp.manifest"
+
+
+def _onnx():
+    try:
+        import onnx
+        import onnxruntime
+    except ImportError as exc:
+        raise OptionError(f"the ONNX export needs onnx and onnxruntime: pip install 'lagrangian_gp[onnx]' ({exc})") from None
+    return onnx, onnxruntime
+
+
+def _observer_step(observer):
+    def step(t_prev, p_prev, r, s, t, q, dq, tau_m, reset):
+        first = reset > 0.5
+        init = observer.initial_state(t, q, dq)
+        new, out = observer.step(ObserverState(t_prev, p_prev, r, s), t, q, dq, tau_m)
+        pick = lambda a, b: jnp.where(first, a, b)  # noqa: E731
+        return (pick(init.t_prev, new.t_prev), pick(init.p_prev, new.p_prev), pick(init.r, new.r), pick(init.s, new.s),
+                pick(init.r, out.r), pick(1.0, out.valid.astype(jnp.float64)))
+
+    return step
+
+
+def _detector_step(detector):
+    init, step = detector_functions(detector)
+    k = len(DETECTOR_STATE)
+
+    def both(*args):
+        state, (t, q, dq, tau_m, reset) = args[:k], args[k:]
+        first = reset > 0.5
+        fresh = init(t, q, dq)
+        new = step(*state, t, q, dq, tau_m)
+        # at a reset: the fresh state, r = 0, no contact, valid (the threshold output is the next call's)
+        at_start = (*fresh, fresh[2], new[k + 1], 0.0, 0.0, 0.0, 1.0)
+        return tuple(jnp.where(first, a, b) for a, b in zip(at_start, new))
+
+    return both
+
+
+def _names(rows):
+    return [r[0] for r in rows]
+
+
+def _write(model, out, manifest):
+    """The graph with its manifest to ``out``, after onnxruntime has loaded it (a file it cannot run is never written)."""
+    _, ort = _onnx()
+    entry = model.metadata_props.add()
+    entry.key, entry.value = MANIFEST_KEY, json.dumps(manifest, default=str)
+    data = model.SerializeToString()
+    try:
+        _session(data)
+    except _ort_errors(ort) as exc:
+        raise OptionError(f"onnxruntime cannot run the exported graph ({type(exc).__name__}: {exc}); export with --format stablehlo") from None
+    atomic_write(out, lambda fh: fh.write(data))
+    return manifest
+
+
+def _convert(fun, args, inputs, outputs):
+    docs = {name: f"{shape} {unit}" for name, shape, unit in inputs + outputs}
+    try:
+        return jaxpr_to_onnx(fun, args, _names(inputs), _names(outputs), doc=docs)
+    except UnsupportedPrimitive as exc:
+        raise OptionError(f"this observer cannot be written as ONNX: it needs {exc}, which the ONNX export has no "
+                          "translation for; export it with --format stablehlo") from None
+
+
+def _next(rows):
+    return tuple((f"next_{name}", shape, unit) for name, shape, unit in rows)
+
+
+def export_observer_onnx(observer: AbstractMomentumObserver, out, *, description: dict, overwrite: bool = False) -> dict:
+    """Write ``observer``'s step (module docstring) as an ONNX file ``out``; returns the manifest.
+    ``description``: what the step was made from (model file, observer, gain)."""
+    _onnx()
+    out = check_output_path(out, suffix=".onnx", overwrite=overwrite)
+    n = observer.n_dof
+    sc, vec = np.zeros(()), np.zeros(n)
+    inputs = INPUTS + (RESET,)
+    outputs = _next(OUTPUTS[:4]) + OUTPUTS[4:]
+    model = _convert(_observer_step(observer), (sc, vec, vec, vec, sc + 1e-3, vec, vec, vec, sc), inputs, outputs)
+    manifest = step_manifest("observer", n, OUTPUTS[:4], inputs, outputs) | description
+    manifest |= {"format": f"ONNX (opset {OPSET})", "state": _names(OUTPUTS[:4]), "functions": {"step": manifest["functions"]["step"]}}
+    return _write(model, out, manifest)
+
+
+def export_detector_onnx(detector, out, *, description: dict, overwrite: bool = False) -> dict:
+    """A contact detector's step (observer, threshold, decision) as ONNX, like
+    :func:`export_observer_onnx`: the state :data:`~lagrangian_gp.exported.DETECTOR_STATE` in,
+    the same with ``next_`` and the decision out; the threshold's levels are constants. A
+    threshold that adapts online, or a detector that needs the measured acceleration, is refused."""
+    if detector.threshold.adapts:
+        raise OptionError("the exported step cannot adapt online: export a detector without online recalibration "
+                          "(recalibrate=False / no --recalibrate).")
+    if detector.measured_acceleration:
+        raise OptionError("the exported detector step takes no measured acceleration: build it with "
+                          "measured_acceleration=False (lgp: --acceleration estimate).")
+    _onnx()
+    out = check_output_path(out, suffix=".onnx", overwrite=overwrite)
+    n = detector.n_dof
+    sc, vec = np.zeros(()), np.zeros(n)
+    k = len(DETECTOR_STATE)
+    inputs = DETECTOR_STATE + INPUTS[4:] + (RESET,)
+    outputs = _next(DETECTOR_STATE) + DETECTOR_OUTPUTS[k:]
+    args = (sc, vec, vec, vec, sc, vec, sc, sc, sc + 1e-3, vec, vec, vec, sc)
+    model = _convert(_detector_step(detector), args, inputs, outputs)
+    manifest = step_manifest("detector", n, DETECTOR_STATE, inputs, outputs) | {"detector": detector.describe(), **description}
+    manifest |= {"format": f"ONNX (opset {OPSET})", "state": _names(DETECTOR_STATE), "functions": {"step": manifest["functions"]["step"]}}
+    return _write(model, out, manifest)
+
+
+class OnnxObserver:
+    """An exported ONNX observer (or detector) step in an onnxruntime session (one thread, as a
+    control loop runs it): ``manifest``, :meth:`step` (one call) and :meth:`run` (a log, one call
+    per sample, the first with ``reset = 1``), which returns what
+    :meth:`lagrangian_gp.exported.ExportedObserver.run` returns."""
+
+    def __init__(self, manifest: dict, session):
+        self.manifest, self.session = manifest, session
+        self.n_dof = int(manifest["n_dof"])
+        self.state_names = list(manifest["state"])
+        self.input_names = [i.name for i in session.get_inputs()]
+        self.output_names = [o.name for o in session.get_outputs()]
+
+    @property
+    def kind(self) -> str:
+        return self.manifest.get("kind", "observer")
+
+    def initial_state(self) -> dict:
+        """Zeros of the state inputs (what the first call, with ``reset = 1``, ignores)."""
+        shapes = {i.name: i.shape for i in self.session.get_inputs()}
+        return {name: np.zeros(shapes[name], dtype=np.float64) for name in self.state_names}
+
+    def step(self, state: dict, t, q, dq, tau_m, reset: bool = False):
+        """One sample: ``(next state dict, outputs dict)``."""
+        feed = dict(state, t=np.asarray(t, np.float64), q=np.asarray(q, np.float64), dq=np.asarray(dq, np.float64),
+                    tau_m=np.asarray(tau_m, np.float64), reset=np.asarray(1.0 if reset else 0.0))
+        res = dict(zip(self.output_names, self.session.run(None, feed)))
+        return {name: res[f"next_{name}"] for name in self.state_names}, res
+
+    def run(self, t, q, dq, tau_m):
+        """Over a log, one call per sample (module docstring of :mod:`lagrangian_gp.exported`)."""
+        t, q, dq, tau = (np.asarray(a, dtype=np.float64) for a in (t, q, dq, tau_m))
+        state, rows = self.initial_state(), []
+        for k in range(len(t)):
+            state, res = self.step(state, t[k], q[k], dq[k], tau[k], reset=k == 0)
+            rows.append(res)
+        col = lambda name: np.stack([np.asarray(r[name]) for r in rows])  # noqa: E731
+        valid = col("valid") > 0.5
+        if self.kind != "detector":
+            return col("r_out"), valid
+        th = col("threshold")
+        th[0] = th[min(1, len(th) - 1)]  # the first sample's threshold: the one the detector runs with
+        return col("r_out"), valid, col("contact") > 0.5, col("link_out").astype(int), th
+
+
+def _ort_errors(ort):
+    S = ort.capi.onnxruntime_pybind11_state
+    return tuple(getattr(S, name) for name in ("Fail", "InvalidArgument", "InvalidGraph", "InvalidProtobuf", "NotImplemented",
+                                               "RuntimeException") if hasattr(S, name))
+
+
+def _session(data: bytes, threads: int = 1):
+    """An onnxruntime CPU session of the serialized graph, ``threads`` threads, sequential."""
+    _, ort = _onnx()
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = so.inter_op_num_threads = threads
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    return ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+
+
+def load_onnx(path, *, threads: int = 1) -> OnnxObserver:
+    """Load an exported ONNX step (``lgp export --format onnx``) into an onnxruntime session
+    (``threads`` threads; one, as a control loop runs it, by default)."""
+    onnx, ort = _onnx()
+    from google.protobuf.message import DecodeError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no exported step at {path}")
+    try:
+        model = onnx.load(str(path))
+        manifest = json.loads({p.key: p.value for p in model.metadata_props}[MANIFEST_KEY])
+        session = _session(model.SerializeToString(), threads)
+    except (KeyError, ValueError, DecodeError, *_ort_errors(ort)) as exc:
+        raise ModelFileError(f"{path}: not an ONNX observer step written by lgp export ({type(exc).__name__}: {exc})") from None
+    return OnnxObserver(manifest, session)
