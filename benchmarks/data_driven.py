@@ -79,7 +79,8 @@ def _score(W, models, train_paths, test_path, truth=None, delan=False):
     train = W.load_log_for_model(ref[1], train_paths[0], ref[0].n_dof)
     rows = {}
     for name, (model, extra, seconds) in models.items():
-        row = {"rms_test_Nm": _rms(np.asarray(model.torque_mean(test.q, test.dq, test.ddq)) - test.tau), "fit_s": seconds}
+        row = {"rms_test_Nm": _rms(np.asarray(model.torque_mean(test.q, test.dq, test.ddq)) - test.tau), "fit_s": seconds,
+               "samples": extra.get("samples")}
         if hasattr(model, "mass_matrix") and name != "segp":
             rep = extra["fit_report"].get("mass_matrix", {})
             row["mass_matrix_check"] = {k: rep.get(k) for k in ("min_eig", "positive_definite", "scale")}

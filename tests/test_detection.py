@@ -819,6 +819,9 @@ def test_onnx_detector_step_and_damaged_files(cli_files, tmp_path, capsys):
                                  sample_time=free.sample_time)
     with pytest.raises(OptionError, match="cannot adapt online"):
         export_detector_onnx(adapting, tmp_path / "a.onnx", description={})
+    # a model no observer runs on is refused with what to use instead, and no file is written
+    assert main(["export", str(d / "segp.npz"), "--format", "onnx", "--out", str(tmp_path / "segp.onnx")]) == 1
+    assert "no mass matrix" in capsys.readouterr().err and not (tmp_path / "segp.onnx").exists()
     for bad in (b"not a graph", (d / "lgp.npz").read_bytes()[:200]):
         (tmp_path / "bad.onnx").write_bytes(bad)
         with pytest.raises(ModelFileError, match="not an ONNX observer step"):

@@ -75,6 +75,7 @@ def test_fit_report_fields(guarded):
     np.testing.assert_allclose(np.diag(np.asarray(model.noise_tau)), np.square(nz["sigma_tau_Nm"]), rtol=1e-12)
     h = rep["hyperparameters"]
     assert h["method"] == "mll" and h["fit_samples"] < rep["samples"] == extra["samples"] == 30
+    assert rep["samples_rule"] == "given (--samples)"
     g = rep["guard"]
     assert g["mode"] == "shrink" and 0.0 <= g["lambda"] <= 1.0 and "blocks 2, 4" in g["held_out"]
     ch = g["check"]
@@ -191,3 +192,28 @@ def test_shrink_scales_every_posterior_mean_part(two_link_model, tmp_path):
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(ValueError):
             model.shrink(bad)
+
+
+def test_samples_auto_follows_the_joint_count_and_the_information_limit(tmp_path):
+    """`--samples auto` (the default): the L-GP's Gram matrix holds at most GRAM_ENTRIES torque
+    observations (100 samples of a 7-joint arm, 350 of a 2-joint one), never more samples than
+    the log's information limit 2·f_c·T or its rows; GPs without a mean robot (the SE-GP kinds,
+    the zero-mean L-GP) keep 100. The fit report
+    says how many and by which rule (a number given: the guarded fit above)."""
+    from lagrangian_gp.options import GRAM_ENTRIES, SEGP_SAMPLES
+
+    big = 10**6
+    assert W.auto_samples("lgp", 7, big, big) == GRAM_ENTRIES // 7 == 100
+    assert W.auto_samples("lgp", 2, big, big) == 350 and W.auto_samples("lgp", 6, big, big) == 116
+    assert W.auto_samples("lgp", 2, 80, big) == 80 and W.auto_samples("lgp", 2, big, 50) == 50
+    assert W.auto_samples("segp", 2, big, big) == W.auto_samples("pcls-segp", 7, big, big) == SEGP_SAMPLES
+    assert W.auto_samples("lgp", 2, 0, big) == 2  # never fewer than two
+    assert W.auto_samples("lgp", 2, big, big, mean_robot=False) == SEGP_SAMPLES  # a zero-mean L-GP: as the SE-GP
+    t, q, dq, tau, _ = _make_log(1.5, 3)  # a short log: its information limit decides
+    write_log(tmp_path / "short.csv", t, q, tau, dq=dq)
+    _, extra = W.fit_logs([str(tmp_path / "short.csv")], "lgp", urdf=URDF, max_iter=2)
+    rep = extra["fit_report"]
+    limit = rep["samples_information_limit"]
+    assert limit == int(np.ceil(2 * rep["cutoff"]["fc_hz"] * (t[-1] - t[0]))) < 350
+    assert rep["samples"] == extra["samples"] == limit and rep["samples_rule"].startswith("auto")
+    assert "auto" in W.format_fit_report(rep)

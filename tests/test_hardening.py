@@ -204,7 +204,7 @@ class TestCommandLine:
         for args, match in [
             (["--max-iter", "-1"], "--max-iter: must be an integer >= 1"),
             (["--periodic-joints", "a,b"], "--periodic-joints: must be comma-separated"),
-            (["--samples", "1"], "--samples: must be an integer >= 2"),
+            (["--samples", "1"], "--samples: must be 'auto' or an integer >= 2"),
             (["--noise-tau", "nan"], "--noise-tau: must be 'auto' or a number >= 0"),
         ]:
             with pytest.raises(SystemExit) as ei:

@@ -397,7 +397,7 @@ def _gap_rule(name, text):
 
 _POS_INT = _rule(O.integer_at_least, "an integer >= 1", 1)
 _NONNEG_INT = _rule(O.integer_at_least, "an integer >= 0", 0)
-_SAMPLES = _rule(O.integer_at_least, "an integer >= 2", 2)
+_SAMPLES = _rule(lambda n, v: O.auto_or(n, v, O.training_samples), "'auto' or an integer >= 2")
 _POS_FLOAT = _rule(O.positive, "a positive number")
 _NONNEG_FLOAT = _rule(O.nonnegative, "a number >= 0")
 _PROBABILITY = _rule(O.probability, "a probability in (0, 1)")
@@ -526,7 +526,8 @@ def _add_fit(sub):
     f.add_argument("--model", required=True, choices=O.ModelKind.values() + tuple(O.MODEL_ALIASES), help="model kind (gp = segp)")
     f.add_argument("--urdf", help="robot description: needed for ls/pcls/pcls-segp; gives lgp its PC-LS prior mean")
     f.add_argument("--samples", type=_SAMPLES, default=fo.samples,
-                   help=f"training samples D for lgp/segp, equidistant (default {fo.samples})")
+                   help=f"training samples D for lgp/segp, equidistant (default {fo.samples}: for lgp {O.GRAM_ENTRIES} // joints, "
+                        f"at most 2 x cut-off x duration; for segp and lgp --mean none {O.SEGP_SAMPLES})")
     f.add_argument("--out", default="model.npz", help="model file to write (default model.npz)")
     f.add_argument("--cutoff-hz", type=_CUTOFF, default=fo.cutoff_hz,
                    help=f"low-pass cut-off [Hz] of q, dq, ddq: auto (default; blocked CV of the URDF's regressor, "

@@ -43,6 +43,9 @@ __all__ = [
     "RateMethod",
     "ThresholdKind",
     "ExportFormat",
+    "GRAM_ENTRIES",
+    "SEGP_SAMPLES",
+    "training_samples",
     "STATIC_GAIN",
     "ADAPTIVE_GAIN",
     "DERIVATIVE_GAIN",
@@ -241,7 +244,19 @@ def auto_or(name: str, value, rule):
         raise OptionError(f"{name} must be 'auto' or {_RULE_WHAT.get(rule, 'a number')}, got {value!r}.") from None
 
 
-_RULE_WHAT = {positive: "a positive finite number", nonnegative: "a finite number >= 0"}
+def training_samples(name: str, value) -> int:
+    """A number of training samples: an integer >= 2."""
+    return integer_at_least(name, value, 2)
+
+
+_RULE_WHAT = {positive: "a positive finite number", nonnegative: "a finite number >= 0", training_samples: "an integer >= 2"}
+
+GRAM_ENTRIES = 700
+"""``--samples auto`` for the L-GP: D·n ≤ this many torque observations (the exact posterior's
+Gram matrix is (D·n)², its cost (D·n)³): 100 samples of a 7-joint arm, 350 of a 2-joint one."""
+
+SEGP_SAMPLES = 100
+"""``--samples auto`` for a GP without a mechanical mean (segp, pcls-segp, the zero-mean L-GP): 100 samples."""
 
 
 def rate_window(rate_per_min, window_s):
@@ -406,7 +421,7 @@ class PayloadOptions:
 @dataclasses.dataclass(frozen=True)
 class FitOptions:
     """How ``lgp fit`` (:func:`~lagrangian_gp.workflow.fit_logs`) makes a model: its ``kind``,
-    the ``samples`` D it is conditioned on, the low-pass ``cutoff_hz`` (``"auto"`` or Hz) and
+    the ``samples`` D it is conditioned on (``"auto"``: :func:`~lagrangian_gp.workflow.auto_samples`), the low-pass ``cutoff_hz`` (``"auto"`` or Hz) and
     whether logged inputs are filtered, the L-GP's periodic joints (1-based), Coulomb GP, noise
     variances (``"auto"`` or a number), hyperparameter ``method``, ``max_iter``, do-no-harm
     ``guard``, ``sparse`` inducing sizes (``None``, ``M`` or ``"K,P,F,A"``) and ``approximation``,
@@ -414,7 +429,7 @@ class FitOptions:
     motion and learned with the hyperparameters)."""
 
     kind: ModelKind = ModelKind.LGP
-    samples: int = 100
+    samples: Any = AUTO
     cutoff_hz: Any = AUTO
     filter_inputs: bool = True
     periodic_joints: tuple = ()
@@ -445,7 +460,7 @@ class FitOptions:
             joints = tuple(integer_at_least("--periodic-joints", j, 1) for j in self.periodic_joints)
         except TypeError:
             raise OptionError(f"--periodic-joints must be 1-based joint numbers, got {self.periodic_joints!r}") from None
-        _set(self, kind=kind, samples=integer_at_least("--samples", self.samples, 2),
+        _set(self, kind=kind, samples=auto_or("--samples", self.samples, training_samples),
              max_iter=integer_at_least("--max-iter", self.max_iter, 1), periodic_joints=joints,
              cutoff_hz=auto_or("--cutoff-hz", self.cutoff_hz, positive),
              noise_tau=auto_or("--noise-tau", self.noise_tau, nonnegative),

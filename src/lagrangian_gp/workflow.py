@@ -89,8 +89,11 @@ from .observers import (
 )
 from .observers.theory import theorem1
 from .options import (
+    AUTO,
     DEFAULT_CUTOFF_HZ,
+    GRAM_ENTRIES,
     MODEL_ALIASES,
+    SEGP_SAMPLES,
     DetectorOptions,
     FitMethod,
     FitOptions,
@@ -146,6 +149,7 @@ __all__ = [
     "detector_options",
     "detect_log",
     "training_indices",
+    "auto_samples",
 ]
 
 KINDS = ModelKind.values()
@@ -170,6 +174,19 @@ def _every_row_note(D: int, T: int, kind: str) -> None:
         held = " (the held-out check then uses blocks of these same rows)" if kind == "lgp" else ""
         warnings.warn(f"--samples {D} takes every one of the logs' {T} rows for training: no row is left out{held}; "
                       "record a longer log, or check the model on another one (lgp evaluate, --validate)", LogWarning, stacklevel=3)
+
+
+def auto_samples(kind: str, n_dof: int, information_limit: int, rows: int, mean_robot: bool = True) -> int:
+    """``--samples auto``: for the L-GP with a mean robot (a URDF's PC-LS prior, or the lumped
+    mean) ⌊GRAM_ENTRIES / n⌋ samples (a Gram matrix of at most 700 torque observations: 100
+    samples of a 7-joint arm, 350 of a 2-joint one), at most the log's information limit 2·f_c·T
+    (samples closer than 1/(2 f_c) carry nothing new); for a GP without a mechanical mean (the
+    SE-GP kinds, the L-GP with ``mean="none"``) SEGP_SAMPLES = 100, because on new motion those
+    get worse with more samples of one trajectory (docs/benchmarks.md, "data_driven.py"); never
+    more than the logs' rows, never fewer than 2."""
+    structured = kind == "lgp" and mean_robot
+    D = min(GRAM_ENTRIES // max(int(n_dof), 1), max(int(information_limit), 2)) if structured else SEGP_SAMPLES
+    return int(max(2, min(D, rows)))
 
 
 def training_indices(n_total: int, D: int) -> np.ndarray:
@@ -617,6 +634,21 @@ def _fit_records(kind, logs, urdf, order, fc, cut_info, filter_inputs, rows, st)
     return report, extra
 
 
+def _training_set(samples, kind, n, fc, logs, rows, report, extra, mean_robot):
+    """The training samples' indices (``samples`` D, or ``"auto"``: :func:`auto_samples`), with
+    the information limit 2·f_c·T and the rule that gave D in the fit report."""
+    T_train = float(sum(lg.t[b - 1] - lg.t[a] for lg in logs for a, b in lg.segments))
+    limit = report["samples_information_limit"] = int(np.ceil(2 * fc * T_train))
+    given = samples != AUTO
+    idx = training_indices(rows, samples if given else auto_samples(kind, n, limit, rows, mean_robot))
+    _every_row_note(len(idx), rows, kind)
+    extra["samples"] = report["samples"] = int(len(idx))
+    structured = kind == "lgp" and mean_robot
+    report["samples_rule"] = "given (--samples)" if given else (
+        f"auto: {GRAM_ENTRIES} // {n} joints, at most 2 fc T" if structured else f"auto: {SEGP_SAMPLES} without a mean robot")
+    return idx
+
+
 _FIT_KEYWORDS = tuple(f.name for f in dataclasses.fields(FitOptions) if f.name != "kind")
 
 
@@ -625,7 +657,7 @@ def fit_logs(
     kind: str | None = None,
     *,
     urdf=None,
-    samples: int = FitOptions.samples,
+    samples: int | str = FitOptions.samples,
     cutoff_hz=FitOptions.cutoff_hz,
     filter_inputs: bool = FitOptions.filter_inputs,
     periodic_joints=FitOptions.periodic_joints,
@@ -694,16 +726,12 @@ def fit_logs(
         extra["error_model"] = report["error_model"] = _error_model(model, *(a[_id_samples(len(q))] for a in (q, dq, ddq, tau)),
                                                                     "identification samples")
         return model, extra
-    idx = training_indices(len(q), samples)
-    _every_row_note(len(idx), len(q), kind)
-    extra["samples"] = report["samples"] = int(len(idx))
+    idx = _training_set(samples, kind, n, fc, logs, len(q), report, extra, urdf is not None or mean != "none")
     if kind in ("segp", "pcls-segp"):
         return _fit_segp_kind(kind, st, urdf, mean, (q, dq, ddq, tau), idx, extra), extra
     pc, prior = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra)
     per = _periodic(periodic_joints, n)
     noise_tau, noise_ddq, report["noise"] = st("noise", _fit_noise, paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
-    T_train = float(sum(lg.t[b - 1] - lg.t[a] for lg in logs for a, b in lg.segments))
-    report["samples_information_limit"] = int(np.ceil(2 * fc * T_train))
     if len(idx) > report["samples_information_limit"]:
         warnings.warn(f"--samples {len(idx)} exceeds 2 x cut-off x duration = {report['samples_information_limit']}: samples "
                       "closer than 1/(2 fc) carry no new information; use --sparse for more", LogWarning, stacklevel=2)
@@ -756,8 +784,9 @@ def format_fit_report(report: dict) -> str:
         lines.append(f"         sigma_ddq {f(nz['sigma_ddq_rad_s2'])} rad/s^2 ({nz['rule']['ddq']})")
     if "hyperparameters" in report:
         h = report["hyperparameters"]
+        rule = f"; {report['samples_rule']}" if report.get("samples_rule") else ""
         lines.append(f"  hyperparameters: {h['method']} on {h['fit_samples']} of {report['samples']} samples"
-                     f" (information limit 2 fc T = {report.get('samples_information_limit')})")
+                     f" (information limit 2 fc T = {report.get('samples_information_limit')}{rule})")
         nm = h.get("noise_model") or {}
         if nm.get("kind") == "state":
             lines.append(f"  noise model: state; extra variance / sigma_tau^2 at the data's RMS speed {f(nm['velocity'])}, "
