@@ -803,18 +803,7 @@ def test_onnx_detector_step_and_damaged_files(cli_files, tmp_path, capsys):
                  "--false-alarm-rate", "30", "--debounce", "2", "--out", str(out)]) == 0
     ex = load_onnx(out)
     assert ex.kind == "detector" and "next_count" in ex.output_names and "contact" in ex.output_names
-    _, model, extra = W.load_model(d / "lgp.npz")
-    log = W.load_log_for_model(extra, d / "contact.csv", 2, filter_inputs=False)
-    free = W.load_log_for_model(extra, d / "free.csv", 2, filter_inputs=False)
-    det = W.create_detector(model, calibration=free, false_alarm_rate=30.0, debounce=2, acceleration="estimate",
-                            sample_time=free.sample_time)
-    ref = det.run(log.t, log.q, log.dq, log.tau)
-    r, valid, contact, link, theta = ex.run(log.t, log.q, log.dq, log.tau)
-    np.testing.assert_array_equal(contact, np.asarray(ref.contact))
-    np.testing.assert_array_equal(link, np.asarray(ref.link))
-    assert valid.all() and contact.any()
-    assert np.max(np.abs(r - np.asarray(ref.r))) <= 1e-9 * np.max(np.abs(np.asarray(ref.r)))
-    np.testing.assert_allclose(theta[1:], np.asarray(ref.threshold)[1:], rtol=1e-12)
+    model, free = _exported_detector_matches(ex, d, "lgp")
     adapting = W.create_detector(model, calibration=free, false_alarm_rate=30.0, recalibrate=True, acceleration="estimate",
                                  sample_time=free.sample_time)
     with pytest.raises(OptionError, match="cannot adapt online"):
@@ -827,6 +816,28 @@ def test_onnx_detector_step_and_damaged_files(cli_files, tmp_path, capsys):
         with pytest.raises(ModelFileError, match="not an ONNX observer step"):
             load_onnx(tmp_path / "bad.onnx")
     capsys.readouterr()
+
+
+def _exported_detector_matches(ex, d, kind):
+    """The exported detector ``ex`` over the contact log against the JAX detector of the model
+    ``kind`` calibrated as `lgp export --detector` below did: the same contact flags and links,
+    the residual to rounding, the threshold to 1e-12; returns the model and the calibration log
+    (for the refusal checks)."""
+    from lagrangian_gp import workflow as W
+
+    _, model, extra = W.load_model(d / f"{kind}.npz")
+    log = W.load_log_for_model(extra, d / "contact.csv", 2, filter_inputs=False)
+    free = W.load_log_for_model(extra, d / "free.csv", 2, filter_inputs=False)
+    det = W.create_detector(model, calibration=free, false_alarm_rate=30.0, debounce=2, acceleration="estimate",
+                            sample_time=free.sample_time)
+    ref = det.run(log.t, log.q, log.dq, log.tau)
+    r, valid, contact, link, theta = ex.run(log.t, log.q, log.dq, log.tau)
+    np.testing.assert_array_equal(contact, np.asarray(ref.contact))
+    np.testing.assert_array_equal(link, np.asarray(ref.link))
+    assert valid.all() and contact.any()
+    assert np.max(np.abs(r - np.asarray(ref.r))) <= 1e-9 * np.max(np.abs(np.asarray(ref.r)))
+    np.testing.assert_allclose(theta[1:], np.asarray(ref.threshold)[1:], rtol=1e-12)
+    return model, free
 
 
 def test_exported_detector_step_equals_the_detector(cli_files, tmp_path, capsys):
@@ -844,18 +855,7 @@ def test_exported_detector_step_equals_the_detector(cli_files, tmp_path, capsys)
                  "--false-alarm-rate", "30", "--debounce", "2", "--out", str(out)]) == 0
     ex = load_exported(out)
     assert ex.kind == "detector" and len(ex.manifest["functions"]["step"]["outputs"]) == len(DETECTOR_OUTPUTS)
-    _, model, extra = W.load_model(d / "pcls.npz")
-    log = W.load_log_for_model(extra, d / "contact.csv", 2, filter_inputs=False)
-    free = W.load_log_for_model(extra, d / "free.csv", 2, filter_inputs=False)
-    det = W.create_detector(model, calibration=free, false_alarm_rate=30.0, debounce=2, acceleration="estimate",
-                            sample_time=free.sample_time)
-    ref = det.run(log.t, log.q, log.dq, log.tau)
-    r, valid, contact, link, theta = ex.run(log.t, log.q, log.dq, log.tau)
-    np.testing.assert_array_equal(contact, np.asarray(ref.contact))
-    np.testing.assert_array_equal(link, np.asarray(ref.link))
-    assert valid.all() and contact.any()
-    assert np.max(np.abs(r - np.asarray(ref.r))) <= 1e-9 * np.max(np.abs(np.asarray(ref.r)))
-    np.testing.assert_allclose(theta[1:], np.asarray(ref.threshold)[1:], rtol=1e-12)
+    model, free = _exported_detector_matches(ex, d, "pcls")
     adapting = W.create_detector(model, calibration=free, false_alarm_rate=30.0, recalibrate=True, acceleration="estimate",
                                  sample_time=free.sample_time)
     assert isinstance(adapting.threshold, RateThreshold)

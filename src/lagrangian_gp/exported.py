@@ -86,17 +86,23 @@ def detector_functions(detector):
     return init, step
 
 
-def export_detector_step(detector, out, *, description: dict, overwrite: bool = False) -> dict:
-    """Export a contact detector's init and step (its observer, threshold and decision) like
-    :func:`export_observer_step`: the state and outputs of :data:`DETECTOR_STATE` and
-    :data:`DETECTOR_OUTPUTS`, the threshold's levels as constants. A threshold that adapts as it
-    runs (online recalibration) is refused: the exported step cannot learn."""
+def check_exportable_detector(detector) -> None:
+    """An OptionError for a detector no exported step can carry: a threshold that adapts online
+    (the exported step cannot learn), or one that needs the measured acceleration (no q̈ input)."""
     if detector.threshold.adapts:
         raise OptionError("the exported step cannot adapt online: export a detector without online recalibration "
                           "(recalibrate=False / no --recalibrate).")
     if detector.measured_acceleration:
         raise OptionError("the exported detector step takes no measured acceleration: build it with "
                           "measured_acceleration=False (lgp: --acceleration estimate).")
+
+
+def export_detector_step(detector, out, *, description: dict, overwrite: bool = False) -> dict:
+    """Export a contact detector's init and step (its observer, threshold and decision) like
+    :func:`export_observer_step`: the state and outputs of :data:`DETECTOR_STATE` and
+    :data:`DETECTOR_OUTPUTS`, the threshold's levels as constants. A threshold that adapts as it
+    runs (online recalibration) is refused: the exported step cannot learn."""
+    check_exportable_detector(detector)
     check_output_path(out, suffix=".stablehlo", overwrite=overwrite)  # before the (long) export, not after
     n = detector.n_dof
     sc, vec = jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((n,), jnp.float64)

@@ -38,7 +38,8 @@ import numpy as np
 
 from .detection import DetectorState
 from .errors import ModelFileError, OptionError
-from .exported import DETECTOR_OUTPUTS, DETECTOR_STATE, INPUTS, OUTPUTS, detector_functions, step_manifest
+from .exported import (DETECTOR_OUTPUTS, DETECTOR_STATE, INPUTS, OUTPUTS, check_exportable_detector, detector_functions,
+                       step_manifest)
 from .observers import AbstractMomentumObserver, ObserverState
 from .onnx_graph import OPSET, UnsupportedPrimitive, jaxpr_to_onnx
 from .records import atomic_write, check_output_path
@@ -137,12 +138,7 @@ def export_detector_onnx(detector, out, *, description: dict, overwrite: bool = 
     :func:`export_observer_onnx`: the state :data:`~lagrangian_gp.exported.DETECTOR_STATE` in,
     the same with ``next_`` and the decision out; the threshold's levels are constants. A
     threshold that adapts online, or a detector that needs the measured acceleration, is refused."""
-    if detector.threshold.adapts:
-        raise OptionError("the exported step cannot adapt online: export a detector without online recalibration "
-                          "(recalibrate=False / no --recalibrate).")
-    if detector.measured_acceleration:
-        raise OptionError("the exported detector step takes no measured acceleration: build it with "
-                          "measured_acceleration=False (lgp: --acceleration estimate).")
+    check_exportable_detector(detector)
     _onnx()
     out = check_output_path(out, suffix=".onnx", overwrite=overwrite)
     n = detector.n_dof
