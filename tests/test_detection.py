@@ -774,6 +774,10 @@ def test_onnx_observer_step_equals_the_jax_observer(cli_files, kind, form, gain,
     state, res = ex.step(ex.initial_state(), log.t[0], log.q[0], log.dq[0], log.tau[0], reset=True)
     held, res = ex.step(state, log.t[0], log.q[1], log.dq[1], log.tau[1])  # a time stamp that does not increase
     assert res["valid"] == 0 and np.array_equal(held["r"], state["r"]) and np.array_equal(held["t_prev"], state["t_prev"])
+    # a reset on a sample with NaN is rejected too, and the state passes through unchanged (no NaN in it)
+    bad_q = np.where(np.arange(2) == 0, np.nan, log.q[1])
+    kept, res = ex.step(state, log.t[1], bad_q, log.dq[1], log.tau[1], reset=True)
+    assert res["valid"] == 0 and all(np.array_equal(kept[k], state[k]) for k in state) and np.all(np.isfinite(res["r_out"]))
     js = d / f"obs_onnx_{kind}_{form}.json"
     assert main(["observe", str(d / f"{kind}.npz"), str(d / "contact.csv"), "--observer", form, "--gain", gain, "--runtime", "onnx",
                  "--out", str(d / "obs_onnx.csv"), "--json", str(js), "--overwrite"]) == 0

@@ -8,8 +8,9 @@ One graph does one sample, in float64, with the observer's state passed in and o
 
 * inputs ``t_prev () s, p_prev (n,), r (n,), s (n,)`` (the state), ``t () s, q (n,) rad,
   dq (n,) rad/s, tau_m (n,) Nm`` (the sample) and ``reset ()``: 1 for the first sample of a
-  log (the state inputs are then ignored and the observer starts from this sample with r = 0),
-  0 for every other;
+  log (the state inputs are then ignored and the observer starts from this sample with r = 0;
+  a reset on a sample that is not finite is rejected, ``valid`` 0, and the state inputs are
+  passed through: reset again on the next sample), 0 for every other;
 * outputs ``next_t_prev, next_p_prev, next_r, next_s`` (the state for the next call) and
   ``r_out (n,) Nm`` (the external-torque estimate), ``valid ()`` (0 for a rejected sample: a
   non-finite value or a time stamp that does not increase; the state is then held).
@@ -62,11 +63,16 @@ def _onnx():
 def _observer_step(observer):
     def step(t_prev, p_prev, r, s, t, q, dq, tau_m, reset):
         first = reset > 0.5
-        init = observer.initial_state(t, q, dq)
-        new, out = observer.step(ObserverState(t_prev, p_prev, r, s), t, q, dq, tau_m)
+        # a reset on a sample that is not finite is rejected like any other: the state is held
+        ok = jnp.isfinite(t) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
+        safe = [jnp.where(ok, a, jnp.zeros_like(a)) for a in (t, q, dq)]
+        init = observer.initial_state(*safe)
+        held = ObserverState(t_prev, p_prev, r, s)
+        new, out = observer.step(held, t, q, dq, tau_m)
+        start = ObserverState(*(jnp.where(ok, a, b) for a, b in zip(init, held)))
         pick = lambda a, b: jnp.where(first, a, b)  # noqa: E731
-        return (pick(init.t_prev, new.t_prev), pick(init.p_prev, new.p_prev), pick(init.r, new.r), pick(init.s, new.s),
-                pick(init.r, out.r), pick(1.0, out.valid.astype(jnp.float64)))
+        return (pick(start.t_prev, new.t_prev), pick(start.p_prev, new.p_prev), pick(start.r, new.r), pick(start.s, new.s),
+                pick(start.r, out.r), pick(ok.astype(jnp.float64), out.valid.astype(jnp.float64)))
 
     return step
 
@@ -78,10 +84,12 @@ def _detector_step(detector):
     def both(*args):
         state, (t, q, dq, tau_m, reset) = args[:k], args[k:]
         first = reset > 0.5
-        fresh = init(t, q, dq)
+        ok = jnp.isfinite(t) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
+        fresh = tuple(jnp.where(ok, a, b) for a, b in zip(init(*(jnp.where(ok, a, jnp.zeros_like(a)) for a in (t, q, dq))), state))
         new = step(*state, t, q, dq, tau_m)
-        # at a reset: the fresh state, r = 0, no contact, valid (the threshold output is the next call's)
-        at_start = (*fresh, fresh[2], new[k + 1], 0.0, 0.0, 0.0, 1.0)
+        # at a reset: the fresh state (held on a sample that is not finite), r = 0, no contact
+        # (the threshold output is the next call's)
+        at_start = (*fresh, fresh[2], new[k + 1], 0.0, 0.0, 0.0, ok.astype(jnp.float64))
         return tuple(jnp.where(first, a, b) for a, b in zip(at_start, new))
 
     return both
