@@ -8,9 +8,11 @@ model (``lagrangian_gp.error_model``) of PC-LS and of the L-GP with its ±2σ co
 validation motion, per tercile of σ, and its Spearman correlation with the error. With
 ``--delan``, DeLaN (``baselines.fit_delan`` defaults) on every row of the training log (the 1 kHz
 rows between the filter edges, as the study's logs give them), scored on the same validation states.
+With ``--each``, also the study with each drive effect alone (``IiwaEffects.only``): what each
+costs every model on the validation motion.
 
 Writes ``OUT`` (default benchmarks/results/drive_effects.json). Usage: python benchmarks/drive_effects.py
-[--small] [--delan] (about 4 min on 2 cores at full size; DeLaN adds a few minutes).
+[--small] [--delan] [--each] (about 4 min on 2 cores at full size; DeLaN adds a few minutes, --each 2).
 """
 
 from __future__ import annotations
@@ -60,11 +62,13 @@ def main():
     ap.add_argument("--small", action="store_true", help="the reduced study (6 s logs, D = 24)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--delan", action="store_true", help="add DeLaN trained on every training row (needs optax)")
+    ap.add_argument("--each", action="store_true", help="also each drive effect alone (IiwaEffects.only)")
     args = ap.parse_args()
     import lagrangian_gp
 
     lagrangian_gp.configure()
     from lagrangian_gp.studies.iiwa_identification import MODELS, IiwaConfig, errors_table, iiwa_study
+    from lagrangian_gp.studies.iiwa_sim import IiwaEffects
 
     out = {"setup": {"small": args.small, "seed": args.seed, "train": "20 s excitation", "validation": "30 s other motion",
                      "metric": "torque RMS against the logged torque [Nm]"}}
@@ -86,6 +90,14 @@ def main():
         for m, c in out[key]["error_model"].items():
             print(f"  {m} error model on the validation motion: +-2 sigma {c['coverage_2sigma']:.3f}, terciles "
                   f"{[round(x, 3) for x in c['coverage_2sigma_terciles']]}, Spearman median {c['spearman_median']:.2f}", flush=True)
+    if args.each:
+        out["each_effect_alone"] = {}
+        for name in IiwaEffects.DRIVE_EFFECTS:
+            table = errors_table(iiwa_study(IiwaConfig(seed=args.seed, small=args.small, drive_effects=True, only_effect=name)))
+            row = out["each_effect_alone"][name] = {m: table[m]["torque_rms_val_Nm"] for m in MODELS}
+            row["ratio_lgp_vs_pcls_val_1"] = row["lgp"] / row["pcls"]
+            print(f"only {name}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS) + f" Nm; L-GP / PC-LS {row['ratio_lgp_vs_pcls_val_1']:.3f}",
+                  flush=True)
     write_json(out, args.out)
 
 

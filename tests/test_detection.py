@@ -778,11 +778,12 @@ def test_onnx_observer_step_equals_the_jax_observer(cli_files, kind, form, gain,
     bad_q = np.where(np.arange(2) == 0, np.nan, log.q[1])
     kept, res = ex.step(state, log.t[1], bad_q, log.dq[1], log.tau[1], reset=True)
     assert res["valid"] == 0 and all(np.array_equal(kept[k], state[k]) for k in state) and np.all(np.isfinite(res["r_out"]))
-    js = d / f"obs_onnx_{kind}_{form}.json"
-    assert main(["observe", str(d / f"{kind}.npz"), str(d / "contact.csv"), "--observer", form, "--gain", gain, "--runtime", "onnx",
-                 "--out", str(d / "obs_onnx.csv"), "--json", str(js), "--overwrite"]) == 0
-    m = json.loads(js.read_text())
-    assert m["runtime"] == "onnx" and m["exported_vs_jax_max_abs_Nm"] <= 1e-9 * np.max(np.abs(ref))
+    if kind == "lgp" and gain == "adaptive":  # the command once (it exports and runs the same graph again)
+        js = d / f"obs_onnx_{kind}_{form}.json"
+        assert main(["observe", str(d / f"{kind}.npz"), str(d / "contact.csv"), "--observer", form, "--gain", gain, "--runtime",
+                     "onnx", "--out", str(d / "obs_onnx.csv"), "--json", str(js), "--overwrite"]) == 0
+        m = json.loads(js.read_text())
+        assert m["runtime"] == "onnx" and m["exported_vs_jax_max_abs_Nm"] <= 1e-9 * np.max(np.abs(ref))
     # never overwritten without --overwrite; the wrong suffix, or an unknown format, refused before any work
     assert main(["export", str(d / f"{kind}.npz"), "--format", "onnx", "--out", str(out)]) == 1
     assert main(["export", str(d / f"{kind}.npz"), "--format", "onnx", "--out", str(d / "x.stablehlo")]) == 1

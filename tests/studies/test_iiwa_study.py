@@ -252,6 +252,19 @@ def test_drive_effects_satisfy_their_identity_and_dissipate():
     lag = log["tau"] - np.asarray(fx.sensor_offset)
     assert np.std(lag[10:] - log["tau_motor"][8:-2]) < np.std(lag[10:] - log["tau_motor"][10:])
     assert not IiwaEffects().has_drive_effects and fx.has_drive_effects
+    # one effect at a time: that one as with_drive_effects sets it, every other off
+    full = IiwaEffects.with_drive_effects()
+    fields = {"load_friction": ("load_friction",), "presliding": ("presliding_limit", "presliding_torque"),
+              "thermal": ("thermal_drift",), "delay": ("torque_delay_s",)}
+    assert set(fields) == set(IiwaEffects.DRIVE_EFFECTS)
+    for name in IiwaEffects.DRIVE_EFFECTS:
+        one = IiwaEffects.only(name)
+        for other, names in fields.items():
+            for f in names:
+                want = getattr(full, f) if other == name else (0.0 if f == "thermal_drift" or f == "torque_delay_s" else (0.0,) * 7)
+                assert getattr(one, f) == want, (name, f)
+    with pytest.raises(ValueError, match="unknown drive effect"):
+        IiwaEffects.only("backlash")
 
 
 def test_a_runner_computes_a_study_once_and_runners_are_apart():

@@ -72,6 +72,8 @@ class IiwaConfig:
     rate_hz: float = 1000.0
     drive_effects: bool = False
     """Simulate the drive effects no kernel models (:meth:`~lagrangian_gp.studies.iiwa_sim.IiwaEffects.with_drive_effects`)."""
+    only_effect: str | None = None
+    """With ``drive_effects``: only this one of them (:meth:`~lagrangian_gp.studies.iiwa_sim.IiwaEffects.only`)."""
 
     def sized(self) -> IiwaConfig:
         if not self.small:
@@ -117,7 +119,8 @@ def iiwa_study(cfg: IiwaConfig, runner: StudyRunner | None = None) -> IiwaStudy:
 def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
     cfg = cfg.sized()
     t0 = time.perf_counter()
-    sim = SimulatedIiwa(IiwaEffects.with_drive_effects() if cfg.drive_effects else None)
+    effects = (IiwaEffects.only(cfg.only_effect) if cfg.only_effect else IiwaEffects.with_drive_effects()) if cfg.drive_effects else None
+    sim = SimulatedIiwa(effects)
     vendor = sim.vendor()
     lim = dict(position_limit=sim.position_limit, velocity_limit=sim.velocity_limit, effort_limit=sim.effort_limit)
     exc, exc_info = design_excitation(vendor, period=20.0, seed=cfg.seed, **lim)

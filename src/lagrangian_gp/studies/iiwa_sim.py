@@ -134,6 +134,19 @@ class IiwaEffects:
                     torque_delay_s=0.002)
         return cls(**(base | overrides))
 
+    DRIVE_EFFECTS = ("load_friction", "presliding", "thermal", "delay")
+    """The drive effects by name, for :meth:`only`."""
+
+    @classmethod
+    def only(cls, effect: str) -> IiwaEffects:
+        """:meth:`with_drive_effects` with one of :data:`DRIVE_EFFECTS` on and the others off (to
+        measure what each costs a model)."""
+        off = {"load_friction": dict(load_friction=(0.0,) * 7), "presliding": dict(presliding_limit=(0.0,) * 7, presliding_torque=(0.0,) * 7),
+               "thermal": dict(thermal_drift=0.0), "delay": dict(torque_delay_s=0.0)}
+        if effect not in off:
+            raise ValueError(f"unknown drive effect {effect!r}; one of {', '.join(cls.DRIVE_EFFECTS)}")
+        return cls.with_drive_effects(**{k: v for name, o in off.items() if name != effect for k, v in o.items()})
+
     @property
     def has_drive_effects(self) -> bool:
         return bool(any(self.load_friction) or any(self.presliding_limit) or self.thermal_drift or self.torque_delay_s)
