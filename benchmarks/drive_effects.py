@@ -9,10 +9,13 @@ validation motion, per tercile of σ, and its Spearman correlation with the erro
 ``--delan``, DeLaN (``baselines.fit_delan`` defaults) on every row of the training log (the 1 kHz
 rows between the filter edges, as the study's logs give them), scored on the same validation states.
 With ``--each``, also the study with each drive effect alone (``IiwaEffects.only``): what each
-costs every model on the validation motion.
+costs every model on the validation motion. With ``--terms``, also the study with the rules for
+the drive-effect terms on (``IiwaConfig.drive_terms``: PC-LS, and so the L-GP's prior, with the
+load-dependent friction where the held-out check keeps it), without and with the effects.
 
 Writes ``OUT`` (default benchmarks/results/drive_effects.json). Usage: python benchmarks/drive_effects.py
-[--small] [--delan] [--each] (about 4 min on 2 cores at full size; DeLaN adds a few minutes, --each 2).
+[--small] [--delan] [--each] [--terms] (about 4 min on 2 cores at full size; DeLaN adds a few minutes, --each 2,
+--terms 2).
 """
 
 from __future__ import annotations
@@ -63,6 +66,7 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--delan", action="store_true", help="add DeLaN trained on every training row (needs optax)")
     ap.add_argument("--each", action="store_true", help="also each drive effect alone (IiwaEffects.only)")
+    ap.add_argument("--terms", action="store_true", help="also with the rules for the drive-effect terms on (IiwaConfig.drive_terms)")
     args = ap.parse_args()
     import lagrangian_gp
 
@@ -98,6 +102,18 @@ def main():
             row["ratio_lgp_vs_pcls_val_1"] = row["lgp"] / row["pcls"]
             print(f"only {name}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS) + f" Nm; L-GP / PC-LS {row['ratio_lgp_vs_pcls_val_1']:.3f}",
                   flush=True)
+    if args.terms:
+        out["with_terms"] = {}
+        for effects in (False, True):
+            st = iiwa_study(IiwaConfig(seed=args.seed, small=args.small, drive_effects=effects, drive_terms=True))
+            table = errors_table(st)
+            key = "with_drive_effects" if effects else "without"
+            row = out["with_terms"][key] = {m: table[m]["torque_rms_val_Nm"] for m in MODELS}
+            row["ratio_lgp_vs_pcls_val_1"] = row["lgp"] / row["pcls"]
+            row["load_friction_check"] = st.load_friction_check
+            print(f"terms on, {key}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS) + f" Nm; L-GP / PC-LS "
+                  f"{row['ratio_lgp_vs_pcls_val_1']:.3f}; load friction {'kept' if st.load_friction_check['kept'] else 'not kept'} "
+                  f"(mu {[round(x, 3) for x in st.load_friction_check['mu']]})", flush=True)
     write_json(out, args.out)
 
 

@@ -217,3 +217,35 @@ def test_samples_auto_follows_the_joint_count_and_the_information_limit(tmp_path
     assert limit == int(np.ceil(2 * rep["cutoff"]["fc_hz"] * (t[-1] - t[0]))) < 350
     assert rep["samples"] == extra["samples"] == limit and rep["samples_rule"].startswith("auto")
     assert "auto" in W.format_fit_report(rep)
+
+
+def test_the_load_friction_rule_through_lgp_fit(tmp_path, guarded):
+    """`lgp fit --model pcls --urdf`: on a log whose joint friction grows with the torque
+    (μ|τ|σ(q̇), μ = 0.08 / 0.05) the held-out rule keeps the term, the model carries μ and
+    predicts new motion far better than PC-LS without it; on the chain's own torques (no such
+    friction: the guarded fit's log) it is left out; the fit report and its text say which."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from lagrangian_gp.baselines import physically_consistent_least_squares
+    from lagrangian_gp.robots import chain_from_urdf
+
+    _, extra, _ = guarded
+    rep = extra["fit_report"]["load_friction"]  # the L-GP's PC-LS prior, on the plain two-link log
+    assert rep["kept"] is False and len(rep["held_out_rms_Nm"]["with"]) == 2 and "prior_parameters" in extra
+    assert "load_friction" not in extra["prior_parameters"]
+    truth = eqx.tree_at(lambda c: c.load_friction, chain_from_urdf(URDF, viscous=[0.5, 0.3], coulomb=[1.0, 0.6]),
+                        jnp.array([0.08, 0.05]))
+    t, q, dq, ddq, _, rng = multisine_motion(8, RATE, 5)
+    tau = np.asarray(jax.vmap(truth.torque)(q, dq, ddq)) + SIGMA_TAU * rng.standard_normal(q.shape)
+    write_log(tmp_path / "drive.csv", t, q, tau, dq=dq, ddq=ddq)
+    model, ex = W.fit_logs([str(tmp_path / "drive.csv")], "pcls", urdf=URDF, filter_inputs=False)
+    rep = ex["fit_report"]["load_friction"]
+    assert rep["kept"] and model.load_friction is not None
+    np.testing.assert_allclose(model.load_friction, [0.08, 0.05], atol=0.01)
+    assert "load-dependent friction mu|tau|sign(dq): kept" in W.format_fit_report(ex["fit_report"])
+    t2, q2, dq2, ddq2, _, _ = multisine_motion(4, RATE, 6)
+    tau2 = np.asarray(jax.vmap(truth.torque)(q2, dq2, ddq2))
+    plain = physically_consistent_least_squares(model.robot, q, dq, ddq, tau)
+    rms = lambda m: float(np.sqrt(np.mean((m.torque_mean(q2, dq2, ddq2) - tau2) ** 2)))  # noqa: E731
+    assert rms(model) < 0.3 * rms(plain)

@@ -153,3 +153,62 @@ def test_differentiate_recovers_derivatives_and_rejects_bad_time():
         differentiate(t, np.where(t[:, None] > 1, np.nan, q))
     with pytest.raises(ValueError, match="cutoff"):
         differentiate(t, q, cutoff_hz=900.0)
+
+
+def test_load_dependent_friction_is_a_closed_form_that_dissipates():
+    """τ = a + μ|τ|σ(q̇) solved in closed form: the identity holds to rounding, μ = 0 returns a
+    bit for bit, the friction part's power μ|τ|σ(q̇)q̇ is never negative, and a chain refuses a μ
+    outside [0, 1) (the closed form needs |μσ| < 1)."""
+    from lagrangian_gp.robots import RigidBodyChain, chain_from_urdf
+    from lagrangian_gp.robots.rigid_body import with_load_friction
+
+    rng = np.random.default_rng(3)
+    a, dq = rng.normal(0, 20, (500, 7)), rng.normal(0, 1, (500, 7))
+    mu = rng.uniform(0, 0.5, 7)
+    tau = np.asarray(with_load_friction(a, dq, mu, 100.0))
+    s = (2 / np.pi) * np.arctan(100 * dq)
+    # a division and a product of O(|τ|) numbers: a few ulp of |τ|
+    np.testing.assert_allclose(tau, a + mu * np.abs(tau) * s, rtol=0, atol=8 * np.finfo(float).eps * np.abs(tau).max())
+    assert np.array_equal(np.asarray(with_load_friction(a, dq, np.zeros(7), 100.0)), a)
+    assert np.all(mu * np.abs(tau) * s * dq >= 0)
+    chain = chain_from_urdf(urdf_path("iiwa14"))
+    for bad in (-0.1, 1.0, np.nan):
+        with pytest.raises(ValueError, match="load_friction must lie in"):
+            RigidBodyChain(chain.rotation, chain.translation, chain.axis, np.ones(7), np.zeros((7, 3)), np.tile(np.eye(3), (7, 1, 1)),
+                           load_friction=bad)
+
+
+def test_pcls_identifies_load_dependent_friction_and_the_rule_keeps_it_only_when_it_helps(iiwa, tmp_path):
+    """On torques with Coulomb friction growing by μ|τ| (μ = 0.03-0.05, the harmonic-drive
+    magnitude of the simulated iiwa), PC-LS with the load column recovers μ and predicts new
+    states far better than without; the held-out rule keeps it, and does not keep it on torques
+    without it; the model file keeps μ, and a file without it loads as before (μ = None); the
+    chain of the model predicts the same torques."""
+    import equinox as eqx
+
+    from lagrangian_gp.io import load
+
+    rng = np.random.default_rng(7)
+    mu = np.array([0.03, 0.03, 0.03, 0.03, 0.05, 0.05, 0.05])
+    base = chain_from_pinocchio(iiwa.model, viscous=FRICTION[0], coulomb=FRICTION[1])
+    truth = eqx.tree_at(lambda c: c.load_friction, base, jnp.asarray(mu))
+    (q, dq, ddq), (q2, dq2, ddq2) = _states(rng, 1500), _states(rng, 300)
+    tau = np.asarray(jax.vmap(truth.torque)(q, dq, ddq)) + 0.05 * rng.standard_normal(q.shape)
+    tau2 = np.asarray(jax.vmap(truth.torque)(q2, dq2, ddq2))
+    with_lf = ident.physically_consistent_least_squares(iiwa, q, dq, ddq, tau, load_friction=True)
+    without = ident.physically_consistent_least_squares(iiwa, q, dq, ddq, tau)
+    # μ of the joints that carry large, varying torques; the wrist's small torques leave it close to
+    # collinear with its Coulomb term (so μ there is weakly identified), which the prediction shows
+    np.testing.assert_allclose(with_lf.load_friction[:4], mu[:4], atol=3e-3)
+    rms = lambda m: float(np.sqrt(np.mean((m.torque_mean(q2, dq2, ddq2) - tau2) ** 2)))  # noqa: E731
+    assert rms(with_lf) < 0.2 * rms(without) and rms(with_lf) < 0.05  # the sensor noise is 0.05 Nm
+    np.testing.assert_allclose(np.asarray(jax.vmap(with_lf.to_chain().torque)(q2, dq2, ddq2)), with_lf.torque_mean(q2, dq2, ddq2),
+                               atol=1e-9 * np.abs(tau2).max())
+    assert ident.load_friction_check(iiwa, q, dq, ddq, tau)["kept"]
+    plain = np.asarray(jax.vmap(base.torque)(q, dq, ddq)) + 0.05 * rng.standard_normal(q.shape)
+    assert not ident.load_friction_check(iiwa, q, dq, ddq, plain)["kept"]
+    with_lf.save(tmp_path / "lf.npz")
+    back = load(tmp_path / "lf.npz")
+    np.testing.assert_array_equal(back.load_friction, with_lf.load_friction)
+    without.save(tmp_path / "plain.npz")
+    assert load(tmp_path / "plain.npz").load_friction is None

@@ -40,6 +40,7 @@ from .baselines.identification import (
     COULOMB_SHARPNESS,
     base_parameter_table,
     least_squares,
+    load_friction_check,
     physically_consistent_least_squares,
     ripple_periods,
     stacked_regressor,
@@ -150,6 +151,7 @@ __all__ = [
     "detect_log",
     "training_indices",
     "auto_samples",
+    "load_friction_check",
 ]
 
 KINDS = ModelKind.values()
@@ -208,11 +210,17 @@ def _id_samples(T: int) -> np.ndarray:
     return np.unique(np.linspace(0, T - 1, min(T, MAX_ID_SAMPLES)).round().astype(int))
 
 
-def _identify(method, urdf, q, dq, ddq, tau):
+def _identify(method, urdf, q, dq, ddq, tau, report=None):
+    """The LS or PC-LS model of the logs; PC-LS with the load-dependent friction where
+    :func:`load_friction_check` keeps it (its verdict in ``report["load_friction"]``)."""
     robot = _robot(urdf, q.shape[1])
     idx = _id_samples(len(q))
-    fn = least_squares if method == "ls" else physically_consistent_least_squares
-    return fn(robot, q[idx], dq[idx], ddq[idx], tau[idx])
+    if method == "ls":
+        return least_squares(robot, q[idx], dq[idx], ddq[idx], tau[idx])
+    check = load_friction_check(robot, q[idx], dq[idx], ddq[idx], tau[idx], blocks=GUARD_BLOCKS, held=GUARD_HELD_BLOCKS)
+    if report is not None:
+        report["load_friction"] = check
+    return physically_consistent_least_squares(robot, q[idx], dq[idx], ddq[idx], tau[idx], load_friction=check["kept"])
 
 
 def identification_summary(model, q, dq, ddq, tau, joint_names=None) -> dict:
@@ -339,9 +347,11 @@ def _prior_mean(urdf, mean, q, dq, ddq, tau, extra):
     the lumped model fitted to the logs (:func:`~lagrangian_gp.robots.fit_lumped`), for
     ``"none"`` a zero mean. Returns ``(fit, robot)`` (both ``None`` for a zero mean)."""
     if urdf is not None:
-        pc = _identify("pcls", urdf, q, dq, ddq, tau)
+        pc = _identify("pcls", urdf, q, dq, ddq, tau, extra.get("fit_report"))
         extra["prior_parameters"] = {"pi": pc.pi.tolist(), "viscous": pc.viscous.tolist(), "coulomb": pc.coulomb.tolist(),
                                      "offset": pc.offset.tolist(), "sharpness": COULOMB_SHARPNESS}
+        if pc.load_friction is not None:
+            extra["prior_parameters"]["load_friction"] = np.asarray(pc.load_friction).tolist()
     elif mean == "auto":
         idx = np.unique(np.linspace(0, len(q) - 1, min(len(q), MAX_ID_SAMPLES)).round().astype(int))
         pc = fit_lumped(q[idx], dq[idx], ddq[idx], tau[idx])
@@ -721,7 +731,7 @@ def fit_logs(
     n = q.shape[1]
     report, extra = _fit_records(kind, logs, urdf, order, fc, cut_info, filter_inputs, rows, st)
     if kind in ("ls", "pcls"):
-        model = st(f"{kind} identification", _identify, kind, urdf, q, dq, ddq, tau)
+        model = st(f"{kind} identification", _identify, kind, urdf, q, dq, ddq, tau, report)
         extra["summary"] = identification_summary(model, q, dq, ddq, tau, order)
         extra["error_model"] = report["error_model"] = _error_model(model, *(a[_id_samples(len(q))] for a in (q, dq, ddq, tau)),
                                                                     "identification samples")
@@ -778,6 +788,11 @@ def format_fit_report(report: dict) -> str:
         lines.append(f"  joints (by name, in this order): {', '.join(jn['names'])}")
         for src, dropped in jn["dropped"].items():
             lines.append(f"  joints dropped from {src} (not movable joints of the robot description): {', '.join(dropped)}")
+    if "load_friction" in report:
+        lf = report["load_friction"]
+        rms = lf["held_out_rms_Nm"]
+        lines.append(f"  load-dependent friction mu|tau|sign(dq): {'kept' if lf['kept'] else 'not kept'}; held-out RMS "
+                     f"{f(rms['with'])} Nm with it, {f(rms['without'])} without (blocks 2, 4 of 5); mu {f(lf['mu'], 2)}")
     if "noise" in report:
         nz = report["noise"]
         lines.append(f"  noise: sigma_tau {f(nz['sigma_tau_Nm'])} Nm ({nz['rule']['tau']})")

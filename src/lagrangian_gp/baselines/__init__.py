@@ -8,6 +8,7 @@ from .delan import fit_delan as fit_delan
 from .identification import IdentifiedModel as IdentifiedModel
 from .identification import least_squares as least_squares
 from .identification import lmi_least_squares as lmi_least_squares
+from .identification import load_friction_check as load_friction_check
 from .identification import physically_consistent_least_squares as physically_consistent_least_squares
 from .identification import pseudo_inertia as pseudo_inertia
 from .identification import pseudo_inertia_expression as pseudo_inertia_expression
@@ -26,6 +27,7 @@ __all__ = [
     "fit_segp",
     "least_squares",
     "lmi_least_squares",
+    "load_friction_check",
     "physically_consistent_least_squares",
     "pseudo_inertia",
     "pseudo_inertia_expression",

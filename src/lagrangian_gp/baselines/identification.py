@@ -35,7 +35,7 @@ from ..errors import ModelFileError
 from ..protocol import AbstractTorqueModel, Gaussian
 from ..records import ModelRecord
 from ..robots.pinocchio_robot import PinocchioRobot, base_parameter_columns, check_serial_revolute
-from ..robots.rigid_body import ParametricChain, RigidBodyChain, chain_from_pinocchio
+from ..robots.rigid_body import ParametricChain, RigidBodyChain, chain_from_pinocchio, with_load_friction
 
 __all__ = [
     "IdentifiedModel",
@@ -49,6 +49,9 @@ __all__ = [
     "COULOMB_SHARPNESS",
     "PARAMETER_NAMES",
     "base_parameter_table",
+    "load_friction_columns",
+    "load_friction_check",
+    "LOAD_FRICTION_MAX",
 ]
 
 COULOMB_SHARPNESS = 100.0
@@ -121,6 +124,8 @@ class IdentifiedModel(AbstractTorqueModel):
         lmi_min_eig: (n,) smallest eigenvalue of each link's J(π_i) (physically consistent iff > 0).
         rms_fit: RMS torque residual on the identification data [Nm].
         urdf: the URDF text of the kinematics (kept so that saved files are self-contained).
+        load_friction: (n,) μ of the Coulomb friction that grows by μ|τ| with the joint torque
+            (:func:`~lagrangian_gp.robots.rigid_body.with_load_friction`), or None (none).
     """
 
     robot: object = eqx.field(static=True)
@@ -133,6 +138,7 @@ class IdentifiedModel(AbstractTorqueModel):
     lmi_min_eig: np.ndarray
     rms_fit: float
     urdf: str | None = eqx.field(static=True, default=None)
+    load_friction: np.ndarray | None = None
 
     has_covariance = False
 
@@ -156,6 +162,8 @@ class IdentifiedModel(AbstractTorqueModel):
         q2, dq2, ddq2 = (np.atleast_2d(a) for a in arrs)
         A = stacked_regressor(self.robot, q2, dq2, ddq2)
         out = (A @ self.theta()).reshape(q2.shape)
+        if self.load_friction is not None:
+            out = np.asarray(with_load_friction(out, dq2, np.asarray(self.load_friction), _SHARPNESS))
         return out[0] if single else out
 
     def torque(self, q, dq, ddq) -> Gaussian:
@@ -178,7 +186,7 @@ class IdentifiedModel(AbstractTorqueModel):
         return ParametricChain(
             rotation=kin.rotation, translation=kin.translation, axis=kin.axis, pi=self.pi.reshape(self.n_dof, 10),
             gravity_vector=kin.gravity_vector, viscous=self.viscous, coulomb=self.coulomb,
-            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset,
+            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset, load_friction=self.load_friction,
         )
 
     def to_chain(self):
@@ -203,7 +211,7 @@ class IdentifiedModel(AbstractTorqueModel):
         return RigidBodyChain(
             rotation=kin.rotation, translation=kin.translation, axis=kin.axis, mass=mass, com=com,
             inertia=inertia, gravity_vector=kin.gravity_vector, viscous=self.viscous, coulomb=self.coulomb,
-            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset,
+            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset, load_friction=self.load_friction,
         )
 
     def summary(self) -> dict:
@@ -217,6 +225,7 @@ class IdentifiedModel(AbstractTorqueModel):
             "viscous": self.viscous.tolist(),
             "coulomb": self.coulomb.tolist(),
             "offset": self.offset.tolist(),
+            "load_friction": None if self.load_friction is None else np.asarray(self.load_friction).tolist(),
         }
 
     def to_record(self) -> ModelRecord:
@@ -224,6 +233,8 @@ class IdentifiedModel(AbstractTorqueModel):
             raise ValueError("this identified model has no URDF text (IdentifiedModel.urdf); identify it from a URDF to save it.")
         header = {"method": self.method, "n_base": int(self.n_base), "rms_fit": float(self.rms_fit), "urdf": self.urdf}
         arrays = {k: np.asarray(getattr(self, k)) for k in ("pi", "viscous", "coulomb", "offset", "lmi_min_eig")}
+        if self.load_friction is not None:  # only then: files without it stay as they were
+            arrays["load_friction"] = np.asarray(self.load_friction)
         return ModelRecord(kind="IdentifiedModel", header=header, arrays=arrays)
 
     @classmethod
@@ -244,6 +255,7 @@ class IdentifiedModel(AbstractTorqueModel):
             coulomb=record.array("coulomb", shape=(n,)), offset=record.array("offset", shape=(n,)), method=method,
             n_base=int(record.field("n_base", int)), lmi_min_eig=record.array("lmi_min_eig", shape=(n,)),
             rms_fit=float(record.field("rms_fit", (int, float))), urdf=urdf,
+            load_friction=record.array("load_friction", shape=(n,)) if "load_friction" in record.arrays else None,
         )
 
 
@@ -315,7 +327,7 @@ def pseudo_inertia_expression(pi_i):
 
 
 def lmi_least_squares(A, b, bodies, *, eps: float = 1e-6, nonneg=(), prior=None, regularization: float = 0.0,
-                      label: str = "physically consistent LS"):
+                      label: str = "physically consistent LS", upper=()):
     """Least squares under pseudo-inertia LMIs: the solver behind PC-LS and payload identification.
 
     Minimises ‖Aθ − b‖² + λ‖θ[:len(prior)] − prior‖² subject to J(θ[10i : 10i + 10]) ⪰ εI for
@@ -332,6 +344,7 @@ def lmi_least_squares(A, b, bodies, *, eps: float = 1e-6, nonneg=(), prior=None,
         nonneg: indices of θ constrained to be non-negative.
         prior, regularization: the pull λ‖θ[:len(prior)] − prior‖² (none when ``prior`` is None).
         label: the problem's name in error messages.
+        upper: ``(indices, bound)`` pairs: θ[indices] ≤ bound.
 
     Returns:
         ``(theta (p,), lmi_min_eig (len(bodies),), rss)``: the solution, the smallest eigenvalue
@@ -353,6 +366,7 @@ def lmi_least_squares(A, b, bodies, *, eps: float = 1e-6, nonneg=(), prior=None,
     nonneg = np.asarray(nonneg, dtype=int)
     cons = [theta[nonneg] >= 0] if nonneg.size else []
     cons += [pseudo_inertia_expression(theta[i : i + 10]) >> eps * np.eye(4) for i in bodies]
+    cons += [theta[np.asarray(idx, dtype=int)] <= bound for idx, bound in upper]
     obj = cp.sum_squares(s * (R @ theta - z))
     if prior is not None:
         prior = np.asarray(prior, dtype=np.float64)
@@ -370,11 +384,28 @@ def lmi_least_squares(A, b, bodies, *, eps: float = 1e-6, nonneg=(), prior=None,
         raise RuntimeError(f"{label} violates an LMI after the solve: min eigenvalues {lmi}")
     if nonneg.size:
         th[nonneg] = np.maximum(th[nonneg], 0.0)
+    for idx, bound in upper:
+        th[np.asarray(idx, dtype=int)] = np.minimum(th[np.asarray(idx, dtype=int)], bound)
     return th, lmi, float(np.sum((R @ th - z) ** 2) + rss0)
 
 
+LOAD_FRICTION_MAX = 0.5
+"""The largest load-friction share μ PC-LS may identify (the closed form needs μ < 1)."""
+
+
+def load_friction_columns(dq, tau):
+    """The regressor block of the load-dependent Coulomb friction μ|τ|σ(q̇): diag(|τ_j| σ(q̇_j))
+    per sample, stacked, (S·n, n), with the measured torque τ (σ the smooth sign)."""
+    dq, tau = (np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (dq, tau))
+    S, n = dq.shape
+    L = np.zeros((S, n, n))
+    L[:, np.arange(n), np.arange(n)] = np.abs(tau) * (2 / np.pi) * np.arctan(_SHARPNESS * dq)
+    return L.reshape(S * n, n)
+
+
 def physically_consistent_least_squares(
-    robot, q, dq, ddq, tau, *, prior_pi=None, regularization: float = 1e-2, eps: float = 1e-6, tol: float = 1e-8
+    robot, q, dq, ddq, tau, *, prior_pi=None, regularization: float = 1e-2, eps: float = 1e-6, tol: float = 1e-8,
+    load_friction: bool = False,
 ) -> IdentifiedModel:
     """Least squares with the pseudo-inertia LMIs J(π_i) ⪰ εI and f_v, f_c ≥ 0 (cvxpy + Clarabel,
     :func:`lmi_least_squares`).
@@ -385,6 +416,10 @@ def physically_consistent_least_squares(
             ``robot.dynamic_parameters()``, e.g. the vendor model).
         regularization: λ of λ‖π − π_prior‖² [Nm² per parameter unit²].
         eps: margin ε of the LMIs.
+        load_friction: also identify a Coulomb friction that grows with the joint torque,
+            μ_j|τ_j|σ(q̇_j) with 0 ≤ μ_j ≤ LOAD_FRICTION_MAX (harmonic drives; its column uses the
+            measured τ, :func:`load_friction_columns`); the model then predicts τ in closed form
+            (:func:`~lagrangian_gp.robots.rigid_body.with_load_friction`).
 
     Raises:
         ValueError: as :func:`least_squares`; RuntimeError if the solver fails or returns a
@@ -394,16 +429,47 @@ def physically_consistent_least_squares(
     prior = robot.dynamic_parameters() if prior_pi is None else np.asarray(prior_pi, dtype=np.float64)
     if prior.shape != (p_in,):
         raise ValueError(f"prior_pi must have shape ({p_in},), got {prior.shape}")
-    th, lmi, rss = lmi_least_squares(
-        A, b, range(0, p_in, 10), eps=eps, nonneg=np.arange(p_in, p_in + 2 * n), prior=prior,
-        regularization=regularization,
-    )
+    p = A.shape[1]
+    nonneg = np.arange(p_in, p_in + 2 * n)
+    upper = ()
+    if load_friction:
+        A = np.concatenate([A, load_friction_columns(dq, tau)], axis=1)
+        nonneg, upper = np.concatenate([nonneg, np.arange(p, p + n)]), ((np.arange(p, p + n), LOAD_FRICTION_MAX),)
+    th, lmi, rss = lmi_least_squares(A, b, range(0, p_in, 10), eps=eps, nonneg=nonneg, prior=prior, regularization=regularization,
+                                     upper=upper)
     pi_v = th[:p_in]
     return IdentifiedModel(
         robot=robot, pi=pi_v, viscous=th[p_in : p_in + n], coulomb=th[p_in + n : p_in + 2 * n],
-        offset=th[p_in + 2 * n :], method="pc-ls", n_base=n_base, lmi_min_eig=lmi,
+        offset=th[p_in + 2 * n : p_in + 3 * n], method="pc-ls", n_base=n_base, lmi_min_eig=lmi,
         rms_fit=float(np.sqrt(rss / len(b))), urdf=getattr(robot, "urdf", None),
+        load_friction=th[p:] if load_friction else None,
     )
+
+
+def load_friction_check(robot, q, dq, ddq, tau, *, blocks: int = 5, held=(1, 3)) -> dict:
+    """Whether PC-LS should carry the load-dependent Coulomb friction μ|τ|σ(q̇): both models
+    identified outside blocks ``held`` (0-based; default 2 and 4) of ``blocks`` contiguous time
+    blocks of the samples and compared on those blocks; kept when it lowers the torque RMS on
+    *each* held-out block by more than the relative sampling error of an RMS over that block's
+    N torque values, 1/√(2N) (a gain the noise alone could give is not one). Returns ``{kept,
+    mu (of the fit outside the blocks), held_out_rms_Nm: {without, with} (per block),
+    needed_gain (per block), rule}``."""
+    q, dq, ddq, tau = _check_data(q, dq, ddq, tau)
+    edges = np.linspace(0, len(q), blocks + 1).round().astype(int)
+    spans = [tuple(edges[k:k + 2]) for k in held]
+    out = np.ones(len(q), bool)
+    for a, b in spans:
+        out[a:b] = False
+    fit = [physically_consistent_least_squares(robot, q[out], dq[out], ddq[out], tau[out], load_friction=lf) for lf in (False, True)]
+    rms = {name: [float(np.sqrt(np.mean((m.torque_mean(q[a:b], dq[a:b], ddq[a:b]) - tau[a:b]) ** 2))) for a, b in spans]
+           for name, m in zip(("without", "with"), fit)}
+    need = [1.0 / np.sqrt(2.0 * (b - a) * q.shape[1]) for a, b in spans]
+    mu = np.asarray(fit[1].load_friction)
+    kept = bool(np.any(mu > 0) and all(w < o * (1 - g) for w, o, g in zip(rms["with"], rms["without"], need)))
+    where = ", ".join(str(k + 1) for k in held)
+    return {"kept": kept, "mu": mu.tolist(), "held_out_rms_Nm": rms, "needed_gain": need,
+            "rule": f"PC-LS with and without mu|tau|sign(dq), fitted outside blocks {where} of {blocks}; kept if lower on each "
+                    "by more than 1/sqrt(2N)"}
 
 
 PARAMETER_NAMES = ("m", "mx", "my", "mz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")

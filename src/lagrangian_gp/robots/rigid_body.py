@@ -36,7 +36,7 @@ from .. import mechanics
 from .base import AbstractRobot
 from .pinocchio_robot import REVOLUTE_AXES, check_serial_revolute, load_pinocchio_model, per_joint_array
 
-__all__ = ["AbstractSerialChain", "RigidBodyChain", "ParametricChain", "chain_from_pinocchio", "chain_from_urdf"]
+__all__ = ["AbstractSerialChain", "RigidBodyChain", "ParametricChain", "chain_from_pinocchio", "chain_from_urdf", "with_load_friction"]
 
 
 
@@ -90,6 +90,29 @@ def _friction_law(dq, viscous, coulomb, sharpness):
     return viscous * dq + coulomb * (2.0 / np.pi) * jnp.arctan(sharpness * dq)
 
 
+def with_load_friction(a, dq, load_friction, sharpness):
+    r"""The joint torque τ of ``τ = a + μ|τ| σ(q̇)``, σ(q̇) = (2/π) arctan(d_s q̇) the smooth sign:
+    Coulomb friction that grows with the transmitted torque (harmonic drives), μ ∈ [0, 1).
+    Solved in closed form, :math:`\tau = a / (1 - \mu\,\sigma(\dot q)\,\mathrm{sign}\,a)` (τ and
+    a share their sign because |μσ| < 1); with μ = 0 it is ``a`` exactly. The friction part
+    μ|τ|σ(q̇) dissipates: its power μ|τ|σ(q̇)q̇ ≥ 0."""
+    s = (2.0 / np.pi) * jnp.arctan(sharpness * dq)
+    mu = jnp.broadcast_to(jnp.asarray(load_friction, dtype=s.dtype), jnp.shape(s))  # (n,) against a batch (..., n)
+    return a / (1.0 - mu * s * jnp.sign(a))
+
+
+def check_load_friction(mu, n: int):
+    """``mu`` as a per-joint array (zeros for None), checked to lie in [0, 1) where concrete."""
+    mu = _per_joint(mu, n, "load_friction")
+    try:
+        m = np.asarray(mu)
+    except jax.errors.TracerArrayConversionError:  # built inside a trace: checked where it was concrete
+        return mu
+    if not (np.all(np.isfinite(m)) and np.all(m >= 0) and np.all(m < 1)):
+        raise ValueError(f"load_friction must lie in [0, 1) per joint (a friction share of the torque), got {m.tolist()}")
+    return mu
+
+
 # --- spatial (6-vector) algebra, world frame, (angular, linear) order, at the world origin ---
 def _twist_cross(a, b):
     """ad_a b = a × b of twists (..., 6): (ω_a × ω_b, ω_a × v_b + v_a × ω_b)."""
@@ -128,9 +151,11 @@ class AbstractSerialChain(AbstractRobot):
     coulomb: jax.Array
     coulomb_sharpness: float
     torque_offset: jax.Array
+    load_friction: jax.Array
     n_dof: int = eqx.field(static=True)
 
-    def _init_chain(self, n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset):
+    def _init_chain(self, n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset,
+                    load_friction=None):
         """Set and check the shared fields (call from a subclass ``__init__``)."""
         self.n_dof = int(n)
         self.rotation = _float_array(rotation)
@@ -142,6 +167,7 @@ class AbstractSerialChain(AbstractRobot):
         self.coulomb = _per_joint(coulomb, n, "coulomb")
         self.coulomb_sharpness = coulomb_sharpness
         self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
+        self.load_friction = check_load_friction(load_friction, n)
         for name, shape in {"rotation": (n, 3, 3), "translation": (n, 3), "axis": (n, 3), "gravity_vector": (3,)}.items():
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
@@ -234,9 +260,11 @@ class AbstractSerialChain(AbstractRobot):
     def torque(self, q, dq, ddq):
         """Inverse dynamics τ = M q̈ + C q̇ + g + τ_f [Nm] by the recursive Newton-Euler algorithm
         (:meth:`_recursive_terms`); equal to the Euler-Lagrange form of
-        :class:`~lagrangian_gp.robots.base.AbstractRobot` (tests)."""
+        :class:`~lagrangian_gp.robots.base.AbstractRobot` (tests). With ``load_friction`` μ the
+        Coulomb friction grows by μ|τ| (:func:`with_load_friction`; μ = 0, the default, changes
+        nothing)."""
         _, _, c, g = self._recursive_terms(q, dq, ddq)
-        return c + g + self.friction(dq)
+        return with_load_friction(c + g + self.friction(dq), dq, self.load_friction, self.coulomb_sharpness)
 
 
 class RigidBodyChain(AbstractSerialChain):
@@ -263,6 +291,9 @@ class RigidBodyChain(AbstractSerialChain):
         torque_offset: ``(n,)`` constant joint torque [Nm] (e.g. a torque-sensor offset found by
             identification), modelled as the linear potential ``offsetᵀq`` so that it enters
             ``g(q)`` and the model stays Lagrangian; default zero.
+        load_friction: ``(n,)`` μ ∈ [0, 1): Coulomb friction that grows by μ|τ| with the joint
+            torque (:func:`with_load_friction`; dissipative); default zero. It enters
+            :meth:`torque`; the observer terms (which have no torque input) leave it out.
         n_dof: number of joints (static).
 
     The gravity vector is a field named ``gravity_vector`` because :meth:`gravity` is the
@@ -286,12 +317,14 @@ class RigidBodyChain(AbstractSerialChain):
         coulomb=None,
         coulomb_sharpness: float = 100.0,
         torque_offset=None,
+        load_friction=None,
     ):
         mass = _float_array(mass)
         if mass.ndim != 1:
             raise ValueError(f"mass must have shape (n,), got {mass.shape}")
         n = mass.shape[0]
-        self._init_chain(n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset)
+        self._init_chain(n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset,
+                         load_friction)
         self.mass = mass
         self.com = _float_array(com)
         self.inertia = _float_array(inertia)
@@ -347,11 +380,12 @@ class ParametricChain(AbstractSerialChain):
     pi: jax.Array
 
     def __init__(self, rotation, translation, axis, pi, gravity_vector=(0.0, 0.0, -9.81), viscous=None,
-                 coulomb=None, coulomb_sharpness: float = 100.0, torque_offset=None):
+                 coulomb=None, coulomb_sharpness: float = 100.0, torque_offset=None, load_friction=None):
         pi = _float_array(pi)
         if pi.ndim != 2 or pi.shape[1] != 10:
             raise ValueError(f"pi must have shape (n, 10) (pinocchio's per-link order), got {pi.shape}")
-        self._init_chain(pi.shape[0], rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset)
+        self._init_chain(pi.shape[0], rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset,
+                         load_friction)
         self.pi = pi
 
     def _inertia_about_origin(self):

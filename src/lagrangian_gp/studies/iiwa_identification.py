@@ -40,6 +40,7 @@ from .. import bounds as B
 from ..baselines import (
     fit_segp,
     least_squares,
+    load_friction_check,
     physically_consistent_least_squares,
     ripple_periods,
 )
@@ -74,6 +75,9 @@ class IiwaConfig:
     """Simulate the drive effects no kernel models (:meth:`~lagrangian_gp.studies.iiwa_sim.IiwaEffects.with_drive_effects`)."""
     only_effect: str | None = None
     """With ``drive_effects``: only this one of them (:meth:`~lagrangian_gp.studies.iiwa_sim.IiwaEffects.only`)."""
+    drive_terms: bool = False
+    """Let the rules switch on the terms for drive effects: PC-LS (and so the L-GP's prior) with the
+    load-dependent friction where :func:`~lagrangian_gp.baselines.identification.load_friction_check` keeps it."""
 
     def sized(self) -> IiwaConfig:
         if not self.small:
@@ -107,6 +111,8 @@ class IiwaStudy:
     lsq_idx: np.ndarray
     id_idx: np.ndarray
     t0: float
+    load_friction_check: dict | None = None
+    """The verdict of the load-friction rule (``cfg.drive_terms``), else None."""
     """perf_counter at the start of the study (for progress messages)."""
 
 
@@ -137,7 +143,8 @@ def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
     get = lambda L, idx: tuple(L[k][idx] for k in ("q", "dq", "ddq", "tau"))  # noqa: E731
     id_idx = np.arange(edge, N - edge, cfg.id_stride)
     ls = least_squares(vendor, *get(tr, id_idx))
-    pcls = physically_consistent_least_squares(vendor, *get(tr, id_idx))
+    terms = load_friction_check(vendor, *get(tr, id_idx)) if cfg.drive_terms else None
+    pcls = physically_consistent_least_squares(vendor, *get(tr, id_idx), load_friction=bool(terms and terms["kept"]))
     progress("iiwa", f"identified LS and PC-LS ({pcls.n_base} base inertial parameters)", t0)
 
     D = cfg.n_train
@@ -179,7 +186,7 @@ def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
     return IiwaStudy(
         cfg=cfg, sim=sim, vendor=vendor, logs=logs, ls=ls, pcls=pcls, lgp=model, segp=segp,
         eval=ev, excitation=exc, excitation_info=exc_info, validation=val, validation_info=val_info,
-        periods_init=periods, train_idx=train_idx, lsq_idx=lsq_idx, id_idx=id_idx, t0=t0,
+        periods_init=periods, train_idx=train_idx, lsq_idx=lsq_idx, id_idx=id_idx, t0=t0, load_friction_check=terms,
     )
 
 
