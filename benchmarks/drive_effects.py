@@ -111,6 +111,7 @@ def main():
             row = out["with_terms"][key] = {m: table[m]["torque_rms_val_Nm"] for m in MODELS}
             row["ratio_lgp_vs_pcls_val_1"] = row["lgp"] / row["pcls"]
             row["load_friction_check"] = st.load_friction_check
+            row["error_model"] = _error_models(st)
             print(f"terms on, {key}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS) + f" Nm; L-GP / PC-LS "
                   f"{row['ratio_lgp_vs_pcls_val_1']:.3f}; load friction {'kept' if st.load_friction_check['kept'] else 'not kept'} "
                   f"(mu {[round(x, 3) for x in st.load_friction_check['mu']]})", flush=True)

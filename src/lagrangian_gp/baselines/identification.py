@@ -484,15 +484,20 @@ def base_parameter_table(model: IdentifiedModel, q, dq, ddq, tau, *, joint_names
     residual variance σ̂² = ‖Aθ − τ‖²/(m − p) and A_bf = [A_b | friction, offset], Cov(β) =
     σ̂² (A_bfᵀ A_bf)⁻¹: the standard errors of white residuals (a time series' correlated
     residuals make them optimistic). Rows: ``{name, value, std_error, expression}``, the friction
-    and offset parameters after the base ones."""
+    and offset parameters after the base ones (and the load-dependent friction μ when the model
+    has it: its columns join A_bf)."""
     q, dq, ddq, tau = _check_data(q, dq, ddq, tau)
     A = stacked_regressor(model.robot, q, dq, ddq)
+    theta = model.theta()
+    kinds = ("viscous", "coulomb", "offset")
+    if model.load_friction is not None:
+        A = np.concatenate([A, load_friction_columns(dq, tau)], axis=1)
+        theta, kinds = np.concatenate([theta, np.asarray(model.load_friction)]), kinds + ("load_friction",)
     S, n = q.shape
     p_in = 10 * n
     base = base_parameter_columns(A[:, :p_in], tol)
     dep = np.setdiff1d(np.arange(p_in), base)
     K = np.linalg.lstsq(A[:, base], A[:, dep], rcond=None)[0] if len(dep) else np.zeros((len(base), 0))
-    theta = model.theta()
     beta = theta[base] + K @ theta[dep]
     Abf = A[:, np.concatenate([base, np.arange(p_in, A.shape[1])])]
     r = A @ theta - tau.reshape(-1)
@@ -506,7 +511,7 @@ def base_parameter_table(model: IdentifiedModel, q, dq, ddq, tau, *, joint_names
         terms = [f"{K[i, k]:+.4g}*{label(d)}" for k, d in enumerate(dep) if abs(K[i, k]) > 1e-9]
         rows.append({"name": label(c), "value": float(beta[i]), "std_error": float(se[i]),
                      "expression": label(c) + (" " + " ".join(terms) if terms else "")})
-    for k, kind in enumerate(("viscous", "coulomb", "offset")):
+    for k, kind in enumerate(kinds):
         for j in range(n):
             i = len(base) + k * n + j
             rows.append({"name": f"{joints[j]}.{kind}", "value": float(theta[p_in + k * n + j]), "std_error": float(se[i]),
