@@ -295,3 +295,35 @@ def test_pin_to_cpu_pins_every_thread_and_refuses_other_cores():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("pinned")
+
+
+def test_the_observer_carries_the_drives_torque_dependent_friction():
+    """A chain whose Coulomb friction grows with the transmitted torque (μ|τ_m|σ(q̇)): τ_m made so
+    that the discrete momentum balance p_k − p_{k−1} = Ts(τ_m + τ_ext − η − μ|τ_m|σ) holds exactly.
+    The MO on that chain adds the term at the measured torque: its momentum signal is τ_ext and
+    its residual converges to τ_ext; on the same chain without μ the residual keeps the friction."""
+    from lagrangian_gp.robots import chain_from_urdf, urdf_path
+    from lagrangian_gp.robots.rigid_body import with_load_friction
+
+    base = chain_from_urdf(urdf_path("two_link"), viscous=[0.5, 0.3], coulomb=[1.0, 0.6])
+    mu = jnp.array([0.08, 0.05])
+    chain = eqx.tree_at(lambda c: c.load_friction, base, mu)
+    t = np.arange(2000) * TS
+    q = np.stack([0.5 * np.sin(2 * t), 0.3 * np.cos(3 * t)], axis=1)
+    dq = np.stack([1.0 * np.cos(2 * t), -0.9 * np.sin(3 * t)], axis=1)
+    _, p, eta, _ = (np.asarray(a) for a in jax.vmap(base.observer_terms)(q, dq))
+    tau_ext = np.array([1.5, -0.7])
+    tau_m = np.zeros_like(q)
+    b = (p[1:] - p[:-1]) / TS + eta[1:] - tau_ext  # τ_m − μ|τ_m|σ(q̇) = b, solved as the model's torque is
+    tau_m[1:] = np.asarray(with_load_friction(b, dq[1:], mu, base.coulomb_sharpness))
+    obs = MomentumObserver(chain)
+    d = obs.momentum_signal(t, q, dq, tau_m)
+    # d_k = Δp/Ts − (τ_m − η̂ − μ|τ_m|σ): the momenta's rounding amplified by 1/Ts, and the torques' own
+    eps = np.finfo(float).eps
+    tol = 8 * eps * (np.abs(p).max() / TS + np.abs(tau_m).max() + np.abs(eta).max())
+    assert np.max(np.abs(d[1:] - tau_ext)) < tol
+    r = np.asarray(obs.run(t, q, dq, tau_m).r)
+    r_plain = np.asarray(MomentumObserver(base).run(t, q, dq, tau_m).r)
+    late = t > 0.5  # 20 time constants of the K = 40 MO
+    assert np.max(np.abs(r[late] - tau_ext)) < 1e-6
+    assert np.max(np.abs(r_plain[late] - tau_ext)) > 0.05  # μ|τ_m| of a few Nm torque

@@ -41,9 +41,23 @@ from ..options import DERIVATIVE_GAIN, STATIC_GAIN
 from ..posterior.base import AbstractPosterior
 from ..protocol import AbstractTorqueModel
 from ..robots.base import AbstractRobot
+from ..robots.rigid_body import AbstractSerialChain
 from .gains import AbstractGain, StaticGain, check_gain
 
-__all__ = ["ObserverState", "ObserverOutput", "AbstractMomentumObserver", "MomentumObserver", "PDMomentumObserver", "run_together"]
+__all__ = ["ObserverState", "ObserverOutput", "AbstractMomentumObserver", "MomentumObserver", "PDMomentumObserver", "run_together",
+           "load_friction_torque"]
+
+
+def load_friction_torque(model, dq, tau_m):
+    """μ|τ_m|σ(q̇), the Coulomb friction that grows with the torque the drive transmits, of the
+    model's chain (its own, or an L-GP's prior chain; :func:`~lagrangian_gp.robots.rigid_body.with_load_friction`)
+    at the measured torque τ_m, or None for a model without one: what η̂ and n̂ gain at a sample
+    (the model terms take no torque input). Zero for μ = 0."""
+    robot = model.prior if isinstance(model, AbstractPosterior) else model
+    if not isinstance(robot, AbstractSerialChain):
+        return None
+    s = (2.0 / np.pi) * jnp.arctan(robot.coulomb_sharpness * dq)
+    return jnp.broadcast_to(robot.load_friction, jnp.shape(s)) * jnp.abs(tau_m) * s
 
 
 def acceleration_estimate(M, tau_m, r, n_hat):
@@ -190,6 +204,9 @@ class AbstractMomentumObserver(eqx.Module):
     def _update(self, state, t, tau_m, M, p, eta, n_hat, ok, q, dq, ddq, gain):
         """The observer recursion given the model terms of the sample (cheap algebra)."""
         ok, tau_, dt_ = self.accepted_sample(state, t, tau_m, ok)
+        lf = load_friction_torque(self.model, dq, tau_)
+        if lf is not None:  # the drive's torque-dependent friction, at the measured torque
+            eta, n_hat = eta + lf, n_hat + lf
         de = (p - state.p_prev) - dt_ * (tau_ - eta + state.r)  # increment of p − p̂
         K = self._gain_at(q, dq, tau_, state.r, M, n_hat, ddq) if gain is None else gain
         r, s = self.integrate(state, K, de, dt_)
@@ -317,7 +334,8 @@ class AbstractMomentumObserver(eqx.Module):
         t, arrs = self._checked_log(t, q, dq, tau_m)
         q_, dq_ = jnp.asarray(arrs["q"]), jnp.asarray(arrs["dq"])
         _, p, eta, _ = _batch_terms(self, q_, dq_)
-        p, eta = np.asarray(p), np.asarray(eta)
+        lf = load_friction_torque(self.model, dq_, jnp.asarray(arrs["tau_m"]))
+        p, eta = np.asarray(p), np.asarray(eta if lf is None else eta + lf)
         d = np.zeros_like(arrs["q"])
         d[1:] = np.diff(p, axis=0) / np.diff(t)[:, None] - (arrs["tau_m"][1:] - eta[1:])
         return d

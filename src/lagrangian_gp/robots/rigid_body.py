@@ -293,7 +293,9 @@ class RigidBodyChain(AbstractSerialChain):
             ``g(q)`` and the model stays Lagrangian; default zero.
         load_friction: ``(n,)`` μ ∈ [0, 1): Coulomb friction that grows by μ|τ| with the joint
             torque (:func:`with_load_friction`; dissipative); default zero. It enters
-            :meth:`torque`; the observer terms (which have no torque input) leave it out.
+            :meth:`torque`, and the momentum observers at the measured torque
+            (:func:`lagrangian_gp.observers.momentum.load_friction_torque`); the observer terms
+            themselves take no torque input.
         n_dof: number of joints (static).
 
     The gravity vector is a field named ``gravity_vector`` because :meth:`gravity` is the
