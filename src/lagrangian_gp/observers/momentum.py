@@ -51,11 +51,16 @@ __all__ = ["ObserverState", "ObserverOutput", "AbstractMomentumObserver", "Momen
 def load_friction_torque(model, dq, tau_m):
     """μ|τ_m|σ(q̇), the Coulomb friction that grows with the torque the drive transmits, of the
     model's chain (its own, or an L-GP's prior chain; :func:`~lagrangian_gp.robots.rigid_body.with_load_friction`)
-    at the measured torque τ_m, or None for a model without one: what η̂ and n̂ gain at a sample
-    (the model terms take no torque input). Zero for μ = 0."""
+    at the measured torque τ_m, or None for a model without one (or whose μ is known to be zero):
+    what η̂ and n̂ gain at a sample (the model terms take no torque input)."""
     robot = model.prior if isinstance(model, AbstractPosterior) else model
     if not isinstance(robot, AbstractSerialChain):
         return None
+    try:
+        if not np.any(np.asarray(robot.load_friction)):  # known to be zero: nothing to add, no work in the step
+            return None
+    except jax.errors.TracerArrayConversionError:  # the model is an argument of a trace: add it
+        pass
     s = (2.0 / np.pi) * jnp.arctan(robot.coulomb_sharpness * dq)
     return jnp.broadcast_to(robot.load_friction, jnp.shape(s)) * jnp.abs(tau_m) * s
 
