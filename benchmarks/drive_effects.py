@@ -3,7 +3,8 @@
 Coulomb friction, Dahl pre-sliding hysteresis, a friction warm-up, a 2 ms torque delay;
 ``IiwaEffects.with_drive_effects``): the identification study's models (LS, PC-LS, the L-GP with
 the paper's settings, the SE-GP) fitted on the 20 s excitation and evaluated on the other 30 s
-validation motion, torque RMS against the logged torque, per model and joint; and the error
+validation motion, torque RMS against the logged torque, per model and joint; the static MO's
+free-motion residual of PC-LS and the L-GP on it; and the error
 model (``lagrangian_gp.error_model``) of PC-LS and of the L-GP with its ±2σ coverage of the
 validation motion, per tercile of σ, and its Spearman correlation with the error. With
 ``--delan``, DeLaN (``baselines.fit_delan`` defaults) on every row of the training log (the 1 kHz
@@ -40,6 +41,23 @@ def _error_models(st) -> dict:
         em = fit_error_model(tau - mu, dq, ddq, mu)
         e = st.eval["val"]
         out[name] = coverage_report(e["tau"] - e[name], em.std(e["dq"], e["ddq"], e[name]))
+    return out
+
+
+def _observer_residual(st) -> dict:
+    """The static-gain MO (K = 40) of PC-LS and of the L-GP over the validation log (free motion,
+    no external torque): the residual's RMS after the first second, what a contact detector sees."""
+    import numpy as np
+
+    from lagrangian_gp.observers import MomentumObserver
+
+    L = st.logs["val"]
+    sl = slice(100, len(L["t"]) - 100)
+    t, q, dq, tau = (L[k][sl] for k in ("t", "q", "dq", "tau"))
+    out = {}
+    for name, model in (("pcls", st.pcls.to_robot()), ("lgp", st.lgp)):
+        e = np.asarray(MomentumObserver(model).run(t, q, dq, tau).r) - L["tau_ext"][sl]
+        out[name] = float(np.sqrt(np.mean(e[t - t[0] >= 1.0] ** 2)))
     return out
 
 
@@ -84,6 +102,7 @@ def main():
         out[key] = {m: {k: table[m][k] for k in ("torque_rms_train_Nm", "torque_rms_val_Nm", "torque_rms_joints_val_Nm")} for m in MODELS}
         out[key]["ratio_lgp_vs_pcls_val_1"] = table["lgp"]["torque_rms_val_Nm"] / table["pcls"]["torque_rms_val_Nm"]
         out[key]["error_model"] = _error_models(st)
+        out[key]["mo_residual_rms_val_Nm"] = _observer_residual(st)
         if args.delan:
             d = out[key]["delan"] = _delan(st)
             print(f"{key}: delan {d['torque_rms_val_Nm']:.3f} Nm on the validation motion (best epoch "
@@ -112,6 +131,7 @@ def main():
             row["ratio_lgp_vs_pcls_val_1"] = row["lgp"] / row["pcls"]
             row["load_friction_check"] = st.load_friction_check
             row["error_model"] = _error_models(st)
+            row["mo_residual_rms_val_Nm"] = _observer_residual(st)
             print(f"terms on, {key}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS) + f" Nm; L-GP / PC-LS "
                   f"{row['ratio_lgp_vs_pcls_val_1']:.3f}; load friction {'kept' if st.load_friction_check['kept'] else 'not kept'} "
                   f"(mu {[round(x, 3) for x in st.load_friction_check['mu']]})", flush=True)
