@@ -107,6 +107,7 @@ def _score(W, models, train_paths, test_path, truth=None, delan=False):
 def _fit_all(W, paths, variants, filter_inputs):
     out = {}
     for name, kw in variants.items():
+        kw = dict(kw)  # the caller's variants stay as given (kind is taken out below)
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

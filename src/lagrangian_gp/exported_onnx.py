@@ -60,12 +60,17 @@ def _onnx():
     return onnx, onnxruntime
 
 
+def _reset_sample(observer, t, q, dq, tau_m):
+    """``(ok, t, q, dq)`` of a reset: the observer's own hold-and-flag rule (a sample that is not
+    finite is rejected and the state held), with the rejected values replaced by zeros."""
+    ok, q_, dq_, _ = observer.checked_sample(t, q, dq, tau_m)
+    return ok, jnp.where(ok, t, jnp.zeros_like(t)), q_, dq_
+
+
 def _observer_step(observer):
     def step(t_prev, p_prev, r, s, t, q, dq, tau_m, reset):
         first = reset > 0.5
-        # a reset on a sample that is not finite is rejected like any other: the state is held
-        ok = jnp.isfinite(t) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
-        safe = [jnp.where(ok, a, jnp.zeros_like(a)) for a in (t, q, dq)]
+        ok, *safe = _reset_sample(observer, t, q, dq, tau_m)
         init = observer.initial_state(*safe)
         held = ObserverState(t_prev, p_prev, r, s)
         new, out = observer.step(held, t, q, dq, tau_m)
@@ -84,8 +89,8 @@ def _detector_step(detector):
     def both(*args):
         state, (t, q, dq, tau_m, reset) = args[:k], args[k:]
         first = reset > 0.5
-        ok = jnp.isfinite(t) & jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(dq))
-        fresh = tuple(jnp.where(ok, a, b) for a, b in zip(init(*(jnp.where(ok, a, jnp.zeros_like(a)) for a in (t, q, dq))), state))
+        ok, *safe = _reset_sample(detector.observer, t, q, dq, tau_m)
+        fresh = tuple(jnp.where(ok, a, b) for a, b in zip(init(*safe), state))
         new = step(*state, t, q, dq, tau_m)
         # at a reset: the fresh state (held on a sample that is not finite), r = 0, no contact
         # (the threshold output is the next call's)
@@ -122,6 +127,13 @@ def _convert(fun, args, inputs, outputs):
                           "translation for; export it with --format stablehlo") from None
 
 
+def _onnx_manifest(kind, n, state, inputs, outputs) -> dict:
+    """:func:`~lagrangian_gp.exported.step_manifest` of a one-graph ONNX step: the format, the
+    state's names (fed back as ``next_*``) and the step's inputs and outputs (no init function)."""
+    m = step_manifest(kind, n, state, inputs, outputs)
+    return m | {"format": f"ONNX (opset {OPSET})", "state": _names(state), "functions": {"step": m["functions"]["step"]}}
+
+
 def _next(rows):
     return tuple((f"next_{name}", shape, unit) for name, shape, unit in rows)
 
@@ -136,9 +148,7 @@ def export_observer_onnx(observer: AbstractMomentumObserver, out, *, description
     inputs = INPUTS + (RESET,)
     outputs = _next(OUTPUTS[:4]) + OUTPUTS[4:]
     model = _convert(_observer_step(observer), (sc, vec, vec, vec, sc + 1e-3, vec, vec, vec, sc), inputs, outputs)
-    manifest = step_manifest("observer", n, OUTPUTS[:4], inputs, outputs) | description
-    manifest |= {"format": f"ONNX (opset {OPSET})", "state": _names(OUTPUTS[:4]), "functions": {"step": manifest["functions"]["step"]}}
-    return _write(model, out, manifest)
+    return _write(model, out, _onnx_manifest("observer", n, OUTPUTS[:4], inputs, outputs) | description)
 
 
 def export_detector_onnx(detector, out, *, description: dict, overwrite: bool = False) -> dict:
@@ -156,9 +166,8 @@ def export_detector_onnx(detector, out, *, description: dict, overwrite: bool = 
     outputs = _next(DETECTOR_STATE) + DETECTOR_OUTPUTS[k:]
     args = (sc, vec, vec, vec, sc, vec, sc, sc, sc + 1e-3, vec, vec, vec, sc)
     model = _convert(_detector_step(detector), args, inputs, outputs)
-    manifest = step_manifest("detector", n, DETECTOR_STATE, inputs, outputs) | {"detector": detector.describe(), **description}
-    manifest |= {"format": f"ONNX (opset {OPSET})", "state": _names(DETECTOR_STATE), "functions": {"step": manifest["functions"]["step"]}}
-    return _write(model, out, manifest)
+    return _write(model, out, _onnx_manifest("detector", n, DETECTOR_STATE, inputs, outputs) | {"detector": detector.describe(),
+                                                                                                **description})
 
 
 class OnnxObserver:

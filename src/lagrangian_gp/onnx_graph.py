@@ -23,6 +23,7 @@ Anything else outside the supported set raises :class:`UnsupportedPrimitive` nam
 from __future__ import annotations
 
 import numpy as np
+from jax.extend.core import DropVar, Literal
 
 __all__ = ["UnsupportedPrimitive", "jaxpr_to_onnx", "OPSET"]
 
@@ -160,8 +161,6 @@ def _rule_elementwise(b, eqn, ins, shape, dtype):
         return b.node("Max", [b.node("Min", [x, hi], shape, dtype), lo], shape, dtype)
     if p == "atan":
         return _atan(b, x, shape, dtype)
-    if p == "atan2":
-        raise UnsupportedPrimitive("atan2")
     return None
 
 
@@ -302,7 +301,7 @@ class _Converter:
 
     @staticmethod
     def read(env, v):
-        return np.asarray(v.val) if type(v).__name__ == "Literal" else env[v]
+        return np.asarray(v.val) if isinstance(v, Literal) else env[v]
 
     def emit(self, jaxpr, consts, args):
         """The outputs of ``jaxpr`` (a core.Jaxpr) on ``consts`` and ``args`` (arrays or _Sym)."""
@@ -312,7 +311,7 @@ class _Converter:
             ins = [self.read(env, v) for v in eqn.invars]
             outs = self.equation(eqn, ins)
             for v, o in zip(eqn.outvars, outs):
-                if type(v).__name__ != "DropVar":
+                if not isinstance(v, DropVar):
                     env[v] = o
         return [self.read(env, v) for v in jaxpr.outvars]
 

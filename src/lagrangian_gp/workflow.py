@@ -61,9 +61,12 @@ from .data.logs import (
     static_joints,
 )
 from .data.rules import (
+    HELD_OUT_BLOCKS,
+    HELD_OUT_OF,
     MAX_CUTOFF_FRACTION,
     estimate_noise,
     select_cutoff,
+    selection_blocks,
     time_series_check,
 )
 from .detection import (
@@ -159,8 +162,8 @@ KIND_ALIASES = MODEL_ALIASES
 MAX_ID_SAMPLES = 5000  # samples used by the LS identifications (equidistant)
 METHODS = FitMethod.values()
 GUARDS = Guard.values()
-GUARD_BLOCKS = 5
-GUARD_HELD_BLOCKS = (1, 3)
+GUARD_BLOCKS = HELD_OUT_OF
+GUARD_HELD_BLOCKS = HELD_OUT_BLOCKS
 """0-based: blocks 2 and 4 of the 5 contiguous time blocks of the training samples are held out."""
 GUARD_CHECK_SAMPLES = 1000
 
@@ -217,7 +220,7 @@ def _identify(method, urdf, q, dq, ddq, tau, report=None):
     idx = _id_samples(len(q))
     if method == "ls":
         return least_squares(robot, q[idx], dq[idx], ddq[idx], tau[idx])
-    check = load_friction_check(robot, q[idx], dq[idx], ddq[idx], tau[idx], blocks=GUARD_BLOCKS, held=GUARD_HELD_BLOCKS)
+    check = load_friction_check(robot, q[idx], dq[idx], ddq[idx], tau[idx])
     if report is not None:
         report["load_friction"] = check
     return physically_consistent_least_squares(robot, q[idx], dq[idx], ddq[idx], tau[idx], load_friction=check["kept"])
@@ -308,14 +311,6 @@ def guard_scale(check: dict, guard: str) -> float:
     if guard == "binary":
         return 1.0 if check["rms_lgp_Nm"] < check["rms_prior_Nm"] else 0.0
     return float(check["lambda_star"])
-
-
-def selection_blocks(n_total: int, blocks: int = GUARD_BLOCKS, held=GUARD_HELD_BLOCKS) -> np.ndarray:
-    """Boolean mask of the held-out selection set: ``held`` (0-based) of ``blocks`` contiguous
-    blocks of the training samples in time order (default blocks 2 and 4 of 5)."""
-    edges = np.linspace(0, n_total, blocks + 1).round().astype(int)
-    blk = np.searchsorted(edges, np.arange(n_total), side="right") - 1
-    return np.isin(blk, held)
 
 
 def _interleaved(idx):

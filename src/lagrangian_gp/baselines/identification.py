@@ -31,6 +31,7 @@ import equinox as eqx
 import numpy as np
 
 from .._checks import as_state_array
+from ..data.rules import HELD_OUT_BLOCKS, HELD_OUT_OF, selection_blocks, time_blocks
 from ..errors import ModelFileError
 from ..protocol import AbstractTorqueModel, Gaussian
 from ..records import ModelRecord
@@ -446,7 +447,7 @@ def physically_consistent_least_squares(
     )
 
 
-def load_friction_check(robot, q, dq, ddq, tau, *, blocks: int = 5, held=(1, 3)) -> dict:
+def load_friction_check(robot, q, dq, ddq, tau, *, blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS) -> dict:
     """Whether PC-LS should carry the load-dependent Coulomb friction μ|τ|σ(q̇): both models
     identified outside blocks ``held`` (0-based; default 2 and 4) of ``blocks`` contiguous time
     blocks of the samples and compared on those blocks; kept when it lowers the torque RMS on
@@ -455,11 +456,8 @@ def load_friction_check(robot, q, dq, ddq, tau, *, blocks: int = 5, held=(1, 3))
     mu (of the fit outside the blocks), held_out_rms_Nm: {without, with} (per block),
     needed_gain (per block), rule}``."""
     q, dq, ddq, tau = _check_data(q, dq, ddq, tau)
-    edges = np.linspace(0, len(q), blocks + 1).round().astype(int)
-    spans = [tuple(edges[k:k + 2]) for k in held]
-    out = np.ones(len(q), bool)
-    for a, b in spans:
-        out[a:b] = False
+    spans = time_blocks(len(q), blocks, held)
+    out = ~selection_blocks(len(q), blocks, held)
     fit = [physically_consistent_least_squares(robot, q[out], dq[out], ddq[out], tau[out], load_friction=lf) for lf in (False, True)]
     rms = {name: [float(np.sqrt(np.mean((m.torque_mean(q[a:b], dq[a:b], ddq[a:b]) - tau[a:b]) ** 2))) for a, b in spans]
            for name, m in zip(("without", "with"), fit)}

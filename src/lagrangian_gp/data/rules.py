@@ -24,7 +24,27 @@ from ..errors import DataError, OptionError
 from .preprocess import UniformGrid, filter_segment, lowpass
 
 __all__ = ["motion_band_edge", "select_cutoff", "estimate_noise", "check_segments", "time_series_check", "TIME_SERIES_MISMATCH", "BAND_FRACTION", "CV_FOLDS",
-           "CV_MAX_SAMPLES", "CV_STEP", "MAX_CUTOFF_FRACTION"]
+           "CV_MAX_SAMPLES", "CV_STEP", "MAX_CUTOFF_FRACTION", "time_blocks", "selection_blocks", "HELD_OUT_BLOCKS", "HELD_OUT_OF"]
+
+HELD_OUT_OF = 5
+HELD_OUT_BLOCKS = (1, 3)
+"""0-based: blocks 2 and 4 of the 5 contiguous time blocks of the samples are held out (the
+do-no-harm check, the load-friction check)."""
+
+
+def time_blocks(n_total: int, blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS) -> list[tuple[int, int]]:
+    """``(start, stop)`` of the blocks ``held`` (0-based) of ``blocks`` contiguous blocks of
+    ``n_total`` samples in time order."""
+    edges = np.linspace(0, n_total, blocks + 1).round().astype(int)
+    return [(int(edges[k]), int(edges[k + 1])) for k in held]
+
+
+def selection_blocks(n_total: int, blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS) -> np.ndarray:
+    """Boolean mask of the held-out selection set: the samples of :func:`time_blocks`."""
+    mask = np.zeros(n_total, bool)
+    for a, b in time_blocks(n_total, blocks, held):
+        mask[a:b] = True
+    return mask
 
 BAND_FRACTION = 0.999
 """Share of the velocity power that defines the motion band (:func:`motion_band_edge`)."""

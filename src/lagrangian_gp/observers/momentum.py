@@ -54,15 +54,7 @@ def load_friction_torque(model, dq, tau_m):
     at the measured torque τ_m, or None for a model without one (or whose μ is known to be zero):
     what η̂ and n̂ gain at a sample (the model terms take no torque input)."""
     robot = model.prior if isinstance(model, AbstractPosterior) else model
-    if not isinstance(robot, AbstractSerialChain):
-        return None
-    try:
-        if not np.any(np.asarray(robot.load_friction)):  # known to be zero: nothing to add, no work in the step
-            return None
-    except jax.errors.TracerArrayConversionError:  # the model is an argument of a trace: add it
-        pass
-    s = (2.0 / np.pi) * jnp.arctan(robot.coulomb_sharpness * dq)
-    return jnp.broadcast_to(robot.load_friction, jnp.shape(s)) * jnp.abs(tau_m) * s
+    return robot.load_friction_torque(dq, tau_m) if isinstance(robot, AbstractSerialChain) else None
 
 
 def acceleration_estimate(M, tau_m, r, n_hat):

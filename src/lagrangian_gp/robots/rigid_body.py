@@ -86,8 +86,13 @@ def _link_poses(rotation, translation, axis, q):
     return R, p
 
 
+def _smooth_sign(dq, sharpness):
+    """σ(q̇) = (2/π) arctan(d_s q̇): the smooth sign of the Coulomb laws."""
+    return (2.0 / np.pi) * jnp.arctan(sharpness * dq)
+
+
 def _friction_law(dq, viscous, coulomb, sharpness):
-    return viscous * dq + coulomb * (2.0 / np.pi) * jnp.arctan(sharpness * dq)
+    return viscous * dq + coulomb * _smooth_sign(dq, sharpness)
 
 
 def with_load_friction(a, dq, load_friction, sharpness):
@@ -96,17 +101,31 @@ def with_load_friction(a, dq, load_friction, sharpness):
     Solved in closed form, :math:`\tau = a / (1 - \mu\,\sigma(\dot q)\,\mathrm{sign}\,a)` (τ and
     a share their sign because |μσ| < 1); with μ = 0 it is ``a`` exactly. The friction part
     μ|τ|σ(q̇) dissipates: its power μ|τ|σ(q̇)q̇ ≥ 0."""
-    s = (2.0 / np.pi) * jnp.arctan(sharpness * dq)
+    s = _smooth_sign(dq, sharpness)
     mu = jnp.broadcast_to(jnp.asarray(load_friction, dtype=s.dtype), jnp.shape(s))  # (n,) against a batch (..., n)
     return a / (1.0 - mu * s * jnp.sign(a))
 
 
-def check_load_friction(mu, n: int):
-    """``mu`` as a per-joint array (zeros for None), checked to lie in [0, 1) where concrete."""
-    mu = _per_joint(mu, n, "load_friction")
+def _concrete(x):
+    """``x`` as a NumPy array, or None inside a trace (where its value is not known)."""
     try:
-        m = np.asarray(mu)
-    except jax.errors.TracerArrayConversionError:  # built inside a trace: checked where it was concrete
+        return np.asarray(x)
+    except jax.errors.TracerArrayConversionError:
+        return None
+
+
+def _known_zero(x) -> bool:
+    """``x`` is concrete and all zero."""
+    v = _concrete(x)
+    return v is not None and not np.any(v)
+
+
+def _check_load_friction(mu, n: int):
+    """``mu`` as a per-joint array (zeros for None), checked to lie in [0, 1) where concrete
+    (built inside a trace, it was checked where it was concrete)."""
+    mu = _per_joint(mu, n, "load_friction")
+    m = _concrete(mu)
+    if m is None:
         return mu
     if not (np.all(np.isfinite(m)) and np.all(m >= 0) and np.all(m < 1)):
         raise ValueError(f"load_friction must lie in [0, 1) per joint (a friction share of the torque), got {m.tolist()}")
@@ -167,7 +186,7 @@ class AbstractSerialChain(AbstractRobot):
         self.coulomb = _per_joint(coulomb, n, "coulomb")
         self.coulomb_sharpness = coulomb_sharpness
         self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
-        self.load_friction = check_load_friction(load_friction, n)
+        self.load_friction = _check_load_friction(load_friction, n)
         for name, shape in {"rotation": (n, 3, 3), "translation": (n, 3), "axis": (n, 3), "gravity_vector": (3,)}.items():
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
@@ -178,6 +197,14 @@ class AbstractSerialChain(AbstractRobot):
 
     def friction(self, dq):
         return _friction_law(dq, self.viscous, self.coulomb, self.coulomb_sharpness)
+
+    def load_friction_torque(self, dq, tau):
+        """μ|τ|σ(q̇), the part of the friction that grows with the joint torque τ (:func:`with_load_friction`),
+        or None when μ is known to be zero (nothing to add, no work in a traced step)."""
+        if _known_zero(self.load_friction):
+            return None
+        s = _smooth_sign(dq, self.coulomb_sharpness)
+        return jnp.broadcast_to(self.load_friction, jnp.shape(s)) * jnp.abs(tau) * s
 
     # --- closed-form dynamics (spatial vector algebra) ---
     @abc.abstractmethod
@@ -264,7 +291,8 @@ class AbstractSerialChain(AbstractRobot):
         Coulomb friction grows by μ|τ| (:func:`with_load_friction`; μ = 0, the default, changes
         nothing)."""
         _, _, c, g = self._recursive_terms(q, dq, ddq)
-        return with_load_friction(c + g + self.friction(dq), dq, self.load_friction, self.coulomb_sharpness)
+        a = c + g + self.friction(dq)
+        return a if _known_zero(self.load_friction) else with_load_friction(a, dq, self.load_friction, self.coulomb_sharpness)
 
 
 class RigidBodyChain(AbstractSerialChain):
