@@ -12,7 +12,8 @@ rows between the filter edges, as the study's logs give them), scored on the sam
 With ``--each``, also the study with each drive effect alone (``IiwaEffects.only``): what each
 costs every model on the validation motion. With ``--terms``, also the study with the rules for
 the drive-effect terms on (``IiwaConfig.drive_terms``: PC-LS, and so the L-GP's prior, with the
-load-dependent friction where the held-out check keeps it), without and with the effects.
+load-dependent friction and the pre-sliding friction where their held-out checks keep them),
+without and with the effects.
 
 Writes ``OUT`` (default benchmarks/results/drive_effects.json). Usage: python benchmarks/drive_effects.py
 [--small] [--delan] [--each] [--terms] (about 4 min on 2 cores at full size; DeLaN adds a few minutes, --each 2,
@@ -33,11 +34,12 @@ def _error_models(st) -> dict:
     import numpy as np
 
     from lagrangian_gp.error_model import coverage_report, fit_error_model
+    from lagrangian_gp.studies.iiwa_identification import study_torque
 
     tr, out = st.logs["train"], {}
-    for name, model, idx in (("pcls", st.pcls, st.id_idx), ("lgp", st.lgp, st.lsq_idx)):
-        q, dq, ddq, tau = (tr[k][idx] for k in ("q", "dq", "ddq", "tau"))
-        mu = np.asarray(model.torque_mean(q, dq, ddq))
+    for name, idx in (("pcls", st.id_idx), ("lgp", st.lsq_idx)):
+        dq, ddq, tau = (tr[k][idx] for k in ("dq", "ddq", "tau"))
+        mu = study_torque(st, name, "train", idx)
         em = fit_error_model(tau - mu, dq, ddq, mu)
         e = st.eval["val"]
         out[name] = coverage_report(e["tau"] - e[name], em.std(e["dq"], e["ddq"], e[name]))
@@ -130,11 +132,14 @@ def main():
             row = out["with_terms"][key] = {m: table[m]["torque_rms_val_Nm"] for m in MODELS}
             row["ratio_lgp_vs_pcls_val_1"] = row["lgp"] / row["pcls"]
             row["load_friction_check"] = st.load_friction_check
+            row["presliding_check"] = st.presliding_check
             row["error_model"] = _error_models(st)
             row["mo_residual_rms_val_Nm"] = _observer_residual(st)
             print(f"terms on, {key}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS) + f" Nm; L-GP / PC-LS "
                   f"{row['ratio_lgp_vs_pcls_val_1']:.3f}; load friction {'kept' if st.load_friction_check['kept'] else 'not kept'} "
-                  f"(mu {[round(x, 3) for x in st.load_friction_check['mu']]})", flush=True)
+                  f"(mu {[round(x, 3) for x in st.load_friction_check['mu']]}); pre-sliding "
+                  f"{'kept' if st.presliding_check['kept'] else 'not kept'} (z_max {st.presliding_check['limit_rad']:g} rad, "
+                  f"F {[round(x, 3) for x in st.presliding_check['force_Nm']]})", flush=True)
     write_json(out, args.out)
 
 

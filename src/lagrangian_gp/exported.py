@@ -35,7 +35,7 @@ import numpy as np
 from ._version import __version__
 from .detection import DetectorState
 from .errors import ModelFileError, OptionError
-from .observers import AbstractMomentumObserver, ObserverState
+from .observers import AbstractMomentumObserver, ObserverState, presliding_friction
 from .records import atomic_write, check_output_path
 
 __all__ = ["export_observer_step", "export_detector_step", "ExportedObserver", "load_exported", "INPUTS", "OUTPUTS",
@@ -86,9 +86,19 @@ def detector_functions(detector):
     return init, step
 
 
+def check_exportable_observer(observer) -> None:
+    """An OptionError for an observer whose state the exported steps do not carry: one on a model
+    with the pre-sliding friction term (its history state is not among the exported inputs)."""
+    if presliding_friction(observer.model) is not None:
+        raise OptionError("the exported steps do not carry the pre-sliding friction's history state yet: export the observer of "
+                          "a model fitted without that term (lgp fit --presliding off), or run it in Python (lgp observe).")
+
+
 def check_exportable_detector(detector) -> None:
     """An OptionError for a detector no exported step can carry: a threshold that adapts online
-    (the exported step cannot learn), or one that needs the measured acceleration (no q̈ input)."""
+    (the exported step cannot learn), one that needs the measured acceleration (no q̈ input), or
+    one whose observer's state is not exportable (:func:`check_exportable_observer`)."""
+    check_exportable_observer(detector.observer)
     if detector.threshold.adapts:
         raise OptionError("the exported step cannot adapt online: export a detector without online recalibration "
                           "(recalibrate=False / no --recalibrate).")
@@ -142,6 +152,7 @@ def _write(out, manifest, e_init, e_step, overwrite):
 def export_observer_step(observer: AbstractMomentumObserver, out, *, description: dict, overwrite: bool = False) -> dict:
     """Export ``observer``'s init and step (module docstring) to the ZIP file ``out``; returns
     the manifest. ``description``: what the step was made from (model file, observer, gain)."""
+    check_exportable_observer(observer)
     check_output_path(out, suffix=".stablehlo", overwrite=overwrite)
     n = observer.n_dof
     sc, vec = jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((n,), jnp.float64)

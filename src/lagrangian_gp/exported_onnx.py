@@ -39,8 +39,8 @@ import numpy as np
 
 from .detection import DetectorState
 from .errors import ModelFileError, OptionError
-from .exported import (DETECTOR_OUTPUTS, DETECTOR_STATE, INPUTS, OUTPUTS, check_exportable_detector, detector_functions,
-                       step_manifest)
+from .exported import (DETECTOR_OUTPUTS, DETECTOR_STATE, INPUTS, OUTPUTS, check_exportable_detector, check_exportable_observer,
+                       detector_functions, step_manifest)
 from .observers import AbstractMomentumObserver, ObserverState
 from .onnx_graph import OPSET, UnsupportedPrimitive, jaxpr_to_onnx
 from .records import atomic_write, check_output_path
@@ -141,6 +141,7 @@ def _next(rows):
 def export_observer_onnx(observer: AbstractMomentumObserver, out, *, description: dict, overwrite: bool = False) -> dict:
     """Write ``observer``'s step (module docstring) as an ONNX file ``out``; returns the manifest.
     ``description``: what the step was made from (model file, observer, gain)."""
+    check_exportable_observer(observer)
     _onnx()
     out = check_output_path(out, suffix=".onnx", overwrite=overwrite)
     n = observer.n_dof

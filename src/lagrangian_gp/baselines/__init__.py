@@ -9,6 +9,7 @@ from .identification import IdentifiedModel as IdentifiedModel
 from .identification import least_squares as least_squares
 from .identification import lmi_least_squares as lmi_least_squares
 from .identification import load_friction_check as load_friction_check
+from .identification import presliding_check as presliding_check
 from .identification import physically_consistent_least_squares as physically_consistent_least_squares
 from .identification import pseudo_inertia as pseudo_inertia
 from .identification import pseudo_inertia_expression as pseudo_inertia_expression
@@ -28,6 +29,7 @@ __all__ = [
     "least_squares",
     "lmi_least_squares",
     "load_friction_check",
+    "presliding_check",
     "physically_consistent_least_squares",
     "pseudo_inertia",
     "pseudo_inertia_expression",

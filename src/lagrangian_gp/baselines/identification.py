@@ -36,6 +36,7 @@ from ..errors import ModelFileError
 from ..protocol import AbstractTorqueModel, Gaussian
 from ..records import ModelRecord
 from ..robots.pinocchio_robot import PinocchioRobot, base_parameter_columns, check_serial_revolute
+from ..robots.presliding import PRESLIDING_LIMITS, PreslidingFriction
 from ..robots.rigid_body import ParametricChain, RigidBodyChain, chain_from_pinocchio, with_load_friction
 
 __all__ = [
@@ -53,6 +54,8 @@ __all__ = [
     "load_friction_columns",
     "load_friction_check",
     "LOAD_FRICTION_MAX",
+    "presliding_columns",
+    "presliding_check",
 ]
 
 COULOMB_SHARPNESS = 100.0
@@ -127,6 +130,10 @@ class IdentifiedModel(AbstractTorqueModel):
         urdf: the URDF text of the kinematics (kept so that saved files are self-contained).
         load_friction: (n,) μ of the Coulomb friction that grows by μ|τ| with the joint torque
             (:func:`~lagrangian_gp.robots.rigid_body.with_load_friction`), or None (none).
+        presliding: the pre-sliding friction F h with its history state
+            (:class:`~lagrangian_gp.robots.presliding.PreslidingFriction`), or None (none).
+            :meth:`torque_mean` adds it at the states ``history`` it is given (a log's
+            :func:`~lagrangian_gp.robots.presliding.presliding_state`).
     """
 
     robot: object = eqx.field(static=True)
@@ -140,6 +147,7 @@ class IdentifiedModel(AbstractTorqueModel):
     rms_fit: float
     urdf: str | None = eqx.field(static=True, default=None)
     load_friction: np.ndarray | None = None
+    presliding: PreslidingFriction | None = None
 
     has_covariance = False
 
@@ -154,8 +162,10 @@ class IdentifiedModel(AbstractTorqueModel):
     def theta(self):
         return np.concatenate([self.pi, self.viscous, self.coulomb, self.offset])
 
-    def torque_mean(self, q, dq, ddq):
-        """Predicted torque [Nm]: (n,) for one sample, (S, n) for a batch."""
+    def torque_mean(self, q, dq, ddq, history=None):
+        """Predicted torque [Nm]: (n,) for one sample, (S, n) for a batch. ``history``: the
+        pre-sliding states h of the samples (same shape as q), for a model with the pre-sliding
+        term (without them the term is left out: one state does not know its history)."""
         arrs = [as_state_array(f"torque: {nm}", a, self.n_dof) for nm, a in zip(("q", "dq", "ddq"), (q, dq, ddq))]
         if len({a.shape for a in arrs}) != 1:
             raise ValueError(f"torque: q, dq, ddq must have equal shapes, got {[a.shape for a in arrs]}.")
@@ -163,6 +173,8 @@ class IdentifiedModel(AbstractTorqueModel):
         q2, dq2, ddq2 = (np.atleast_2d(a) for a in arrs)
         A = stacked_regressor(self.robot, q2, dq2, ddq2)
         out = (A @ self.theta()).reshape(q2.shape)
+        if self.presliding is not None and history is not None:
+            out = out + np.asarray(self.presliding.torque(np.asarray(history, dtype=np.float64).reshape(q2.shape)))
         if self.load_friction is not None:
             out = np.asarray(with_load_friction(out, dq2, np.asarray(self.load_friction), _SHARPNESS))
         return out[0] if single else out
@@ -187,7 +199,7 @@ class IdentifiedModel(AbstractTorqueModel):
         return ParametricChain(
             rotation=kin.rotation, translation=kin.translation, axis=kin.axis, pi=self.pi.reshape(self.n_dof, 10),
             gravity_vector=kin.gravity_vector, viscous=self.viscous, coulomb=self.coulomb,
-            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset, load_friction=self.load_friction,
+            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset, load_friction=self.load_friction, presliding=self.presliding,
         )
 
     def to_chain(self):
@@ -212,7 +224,7 @@ class IdentifiedModel(AbstractTorqueModel):
         return RigidBodyChain(
             rotation=kin.rotation, translation=kin.translation, axis=kin.axis, mass=mass, com=com,
             inertia=inertia, gravity_vector=kin.gravity_vector, viscous=self.viscous, coulomb=self.coulomb,
-            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset, load_friction=self.load_friction,
+            coulomb_sharpness=_SHARPNESS, torque_offset=self.offset, load_friction=self.load_friction, presliding=self.presliding,
         )
 
     def summary(self) -> dict:
@@ -227,6 +239,7 @@ class IdentifiedModel(AbstractTorqueModel):
             "coulomb": self.coulomb.tolist(),
             "offset": self.offset.tolist(),
             "load_friction": None if self.load_friction is None else np.asarray(self.load_friction).tolist(),
+            "presliding": None if self.presliding is None else self.presliding.to_dict(),
         }
 
     def to_record(self) -> ModelRecord:
@@ -236,6 +249,8 @@ class IdentifiedModel(AbstractTorqueModel):
         arrays = {k: np.asarray(getattr(self, k)) for k in ("pi", "viscous", "coulomb", "offset", "lmi_min_eig")}
         if self.load_friction is not None:  # only then: files without it stay as they were
             arrays["load_friction"] = np.asarray(self.load_friction)
+        if self.presliding is not None:
+            arrays["presliding_force"], arrays["presliding_limit"] = np.asarray(self.presliding.force), np.asarray(self.presliding.limit)
         return ModelRecord(kind="IdentifiedModel", header=header, arrays=arrays)
 
     @classmethod
@@ -257,7 +272,18 @@ class IdentifiedModel(AbstractTorqueModel):
             n_base=int(record.field("n_base", int)), lmi_min_eig=record.array("lmi_min_eig", shape=(n,)),
             rms_fit=float(record.field("rms_fit", (int, float))), urdf=urdf,
             load_friction=record.array("load_friction", shape=(n,)) if "load_friction" in record.arrays else None,
+            presliding=_recorded_presliding(record, n),
         )
+
+
+def _recorded_presliding(record: ModelRecord, n: int):
+    """The pre-sliding term of a model file (None in files without it)."""
+    if "presliding_force" not in record.arrays:
+        return None
+    try:
+        return PreslidingFriction(record.array("presliding_force", shape=(n,)), record.array("presliding_limit", shape=(n,)))
+    except ValueError as exc:
+        raise ModelFileError(f"{record.source}: {exc}") from None
 
 
 def _prepare(robot, q, dq, ddq, tau, tol):
@@ -404,9 +430,19 @@ def load_friction_columns(dq, tau):
     return L.reshape(S * n, n)
 
 
+def presliding_columns(history):
+    """The regressor block of the pre-sliding friction F h: diag(h_j) per sample, stacked,
+    (S·n, n), with the samples' pre-sliding states h (S, n)."""
+    h = np.atleast_2d(np.asarray(history, dtype=np.float64))
+    S, n = h.shape
+    L = np.zeros((S, n, n))
+    L[:, np.arange(n), np.arange(n)] = h
+    return L.reshape(S * n, n)
+
+
 def physically_consistent_least_squares(
     robot, q, dq, ddq, tau, *, prior_pi=None, regularization: float = 1e-2, eps: float = 1e-6, tol: float = 1e-8,
-    load_friction: bool = False,
+    load_friction: bool = False, presliding_limit=None, history=None,
 ) -> IdentifiedModel:
     """Least squares with the pseudo-inertia LMIs J(π_i) ⪰ εI and f_v, f_c ≥ 0 (cvxpy + Clarabel,
     :func:`lmi_least_squares`).
@@ -421,12 +457,21 @@ def physically_consistent_least_squares(
             μ_j|τ_j|σ(q̇_j) with 0 ≤ μ_j ≤ LOAD_FRICTION_MAX (harmonic drives; its column uses the
             measured τ, :func:`load_friction_columns`); the model then predicts τ in closed form
             (:func:`~lagrangian_gp.robots.rigid_body.with_load_friction`).
+        presliding_limit, history: also identify a pre-sliding friction F_j h_j with F_j ≥ 0
+            (:class:`~lagrangian_gp.robots.presliding.PreslidingFriction`): z_max per joint (or
+            one value) [rad], and the samples' states h (S, n), computed from the logs' positions
+            with that z_max (:func:`~lagrangian_gp.robots.presliding.presliding_state`).
 
     Raises:
-        ValueError: as :func:`least_squares`; RuntimeError if the solver fails or returns a
-            solution that violates an LMI by more than 1e-7.
+        ValueError: as :func:`least_squares`, or ``history`` without ``presliding_limit`` (or of
+            another shape than q); RuntimeError if the solver fails or returns a solution that
+            violates an LMI by more than 1e-7.
     """
     A, b, _, n_base, p_in, n = _prepare(robot, q, dq, ddq, tau, tol)
+    if (presliding_limit is None) != (history is None):
+        raise ValueError("the pre-sliding term needs both presliding_limit (z_max) and history (the samples' states h)")
+    if history is not None and np.shape(history) != np.shape(q):
+        raise ValueError(f"history must have the shape of q {np.shape(q)} (one state per sample and joint), got {np.shape(history)}")
     prior = robot.dynamic_parameters() if prior_pi is None else np.asarray(prior_pi, dtype=np.float64)
     if prior.shape != (p_in,):
         raise ValueError(f"prior_pi must have shape ({p_in},), got {prior.shape}")
@@ -436,6 +481,10 @@ def physically_consistent_least_squares(
     if load_friction:
         A = np.concatenate([A, load_friction_columns(dq, tau)], axis=1)
         nonneg, upper = np.concatenate([nonneg, np.arange(p, p + n)]), ((np.arange(p, p + n), LOAD_FRICTION_MAX),)
+    k = A.shape[1]
+    if history is not None:
+        A = np.concatenate([A, presliding_columns(history)], axis=1)
+        nonneg = np.concatenate([nonneg, np.arange(k, k + n)])
     th, lmi, rss = lmi_least_squares(A, b, range(0, p_in, 10), eps=eps, nonneg=nonneg, prior=prior, regularization=regularization,
                                      upper=upper)
     pi_v = th[:p_in]
@@ -443,7 +492,8 @@ def physically_consistent_least_squares(
         robot=robot, pi=pi_v, viscous=th[p_in : p_in + n], coulomb=th[p_in + n : p_in + 2 * n],
         offset=th[p_in + 2 * n : p_in + 3 * n], method="pc-ls", n_base=n_base, lmi_min_eig=lmi,
         rms_fit=float(np.sqrt(rss / len(b))), urdf=getattr(robot, "urdf", None),
-        load_friction=th[p:] if load_friction else None,
+        load_friction=th[p:k] if load_friction else None,
+        presliding=None if history is None else PreslidingFriction(th[k:], presliding_limit),
     )
 
 
@@ -470,11 +520,48 @@ def load_friction_check(robot, q, dq, ddq, tau, *, blocks: int = HELD_OUT_OF, he
                     "by more than 1/sqrt(2N)"}
 
 
+def presliding_check(robot, q, dq, ddq, tau, states, *, load_friction: bool = False, limits=PRESLIDING_LIMITS,
+                     blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS) -> dict:
+    """Whether PC-LS should carry the pre-sliding friction F h, and with which z_max: PC-LS
+    without it and with it for each candidate z_max of ``limits``, all identified outside blocks
+    ``held`` of ``blocks`` contiguous time blocks of the samples; the candidate with the lowest
+    mean held-out RMS is kept when it lowers the RMS on *each* held-out block by more than
+    1/√(2N) (the rule of :func:`load_friction_check`). ``states(z_max)``: the samples' states h
+    (S, n) for a z_max (computed from the logs' positions). ``load_friction``: both with the
+    load-dependent friction (when its own rule kept it). Returns ``{kept, limit_rad, force_Nm
+    (of the fit outside the blocks), held_out_rms_Nm: {without, with: {z_max: per block}},
+    needed_gain, rule}``."""
+    q, dq, ddq, tau = _check_data(q, dq, ddq, tau)
+    spans = time_blocks(len(q), blocks, held)
+    out = ~selection_blocks(len(q), blocks, held)
+    need = [1.0 / np.sqrt(2.0 * (b - a) * q.shape[1]) for a, b in spans]
+
+    def held_rms(model, h):
+        return [float(np.sqrt(np.mean((model.torque_mean(q[a:b], dq[a:b], ddq[a:b], None if h is None else h[a:b]) - tau[a:b]) ** 2)))
+                for a, b in spans]
+
+    base = physically_consistent_least_squares(robot, q[out], dq[out], ddq[out], tau[out], load_friction=load_friction)
+    without, fits, rms = held_rms(base, None), {}, {}
+    for z in limits:
+        h = np.asarray(states(z), dtype=np.float64)
+        fits[z] = physically_consistent_least_squares(robot, q[out], dq[out], ddq[out], tau[out], load_friction=load_friction,
+                                                      presliding_limit=z, history=h[out])
+        rms[z] = held_rms(fits[z], h)
+    best = min(limits, key=lambda z: float(np.mean(rms[z])))
+    force = np.asarray(fits[best].presliding.force)
+    kept = bool(np.any(force > 0) and all(w < o * (1 - g) for w, o, g in zip(rms[best], without, need)))
+    where = ", ".join(str(k + 1) for k in held)
+    return {"kept": kept, "limit_rad": float(best), "force_Nm": force.tolist(),
+            "held_out_rms_Nm": {"without": without, "with": {f"{z:g}": rms[z] for z in limits}}, "needed_gain": need,
+            "rule": f"PC-LS with and without F h (pre-sliding state h, z_max from {', '.join(f'{z:g}' for z in limits)} rad), "
+                    f"fitted outside blocks {where} of {blocks}; the best z_max kept if lower on each by more than 1/sqrt(2N)"}
+
+
 PARAMETER_NAMES = ("m", "mx", "my", "mz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
 """Pinocchio's 10 dynamic parameters of a link (mass, first moment, inertia about the joint frame)."""
 
 
-def base_parameter_table(model: IdentifiedModel, q, dq, ddq, tau, *, joint_names=None, tol: float = 1e-8) -> list[dict]:
+def base_parameter_table(model: IdentifiedModel, q, dq, ddq, tau, *, joint_names=None, tol: float = 1e-8, history=None) -> list[dict]:
     r"""The identified model's **base parameters** with standard errors, on its identification data.
 
     The regressor's inertial columns split into independent (base) columns A_b and the rest,
@@ -483,7 +570,8 @@ def base_parameter_table(model: IdentifiedModel, q, dq, ddq, tau, *, joint_names
     σ̂² (A_bfᵀ A_bf)⁻¹: the standard errors of white residuals (a time series' correlated
     residuals make them optimistic). Rows: ``{name, value, std_error, expression}``, the friction
     and offset parameters after the base ones (and the load-dependent friction μ when the model
-    has it: its columns join A_bf)."""
+    has it: its columns join A_bf; so do the pre-sliding forces F when the samples' states
+    ``history`` are given)."""
     q, dq, ddq, tau = _check_data(q, dq, ddq, tau)
     A = stacked_regressor(model.robot, q, dq, ddq)
     theta = model.theta()
@@ -491,6 +579,9 @@ def base_parameter_table(model: IdentifiedModel, q, dq, ddq, tau, *, joint_names
     if model.load_friction is not None:
         A = np.concatenate([A, load_friction_columns(dq, tau)], axis=1)
         theta, kinds = np.concatenate([theta, np.asarray(model.load_friction)]), kinds + ("load_friction",)
+    if model.presliding is not None and history is not None:
+        A = np.concatenate([A, presliding_columns(history)], axis=1)
+        theta, kinds = np.concatenate([theta, np.asarray(model.presliding.force)]), kinds + ("presliding_force",)
     S, n = q.shape
     p_in = 10 * n
     base = base_parameter_columns(A[:, :p_in], tol)

@@ -19,6 +19,8 @@ from .momentum import MomentumObserver as MomentumObserver
 from .momentum import ObserverOutput as ObserverOutput
 from .momentum import ObserverState as ObserverState
 from .momentum import PDMomentumObserver as PDMomentumObserver
+from .momentum import PreslidingObserverState as PreslidingObserverState
+from .momentum import presliding_friction as presliding_friction
 from .momentum import run_together as run_together
 from .realtime import pin_to_cpu as pin_to_cpu
 
@@ -30,6 +32,8 @@ __all__ = [
     "ObserverOutput",
     "ObserverState",
     "PDMomentumObserver",
+    "PreslidingObserverState",
+    "presliding_friction",
     "StaticGain",
     "adaptive_gain",
     "check_gain",

@@ -41,11 +41,12 @@ from ..options import DERIVATIVE_GAIN, STATIC_GAIN
 from ..posterior.base import AbstractPosterior
 from ..protocol import AbstractTorqueModel
 from ..robots.base import AbstractRobot
+from ..robots.presliding import PreslidingFriction
 from ..robots.rigid_body import AbstractSerialChain
 from .gains import AbstractGain, StaticGain, check_gain
 
-__all__ = ["ObserverState", "ObserverOutput", "AbstractMomentumObserver", "MomentumObserver", "PDMomentumObserver", "run_together",
-           "load_friction_torque"]
+__all__ = ["ObserverState", "PreslidingObserverState", "ObserverOutput", "AbstractMomentumObserver", "MomentumObserver",
+           "PDMomentumObserver", "run_together", "load_friction_torque", "presliding_friction"]
 
 
 def load_friction_torque(model, dq, tau_m):
@@ -55,6 +56,14 @@ def load_friction_torque(model, dq, tau_m):
     what η̂ and n̂ gain at a sample (the model terms take no torque input)."""
     robot = model.prior if isinstance(model, AbstractPosterior) else model
     return robot.load_friction_torque(dq, tau_m) if isinstance(robot, AbstractSerialChain) else None
+
+
+def presliding_friction(model) -> PreslidingFriction | None:
+    """The pre-sliding friction term of the model's chain (its own, or an L-GP's prior chain;
+    :class:`~lagrangian_gp.robots.presliding.PreslidingFriction`), or None: a friction with a
+    history state, which the observers carry (:class:`PreslidingObserverState`)."""
+    robot = model.prior if isinstance(model, AbstractPosterior) else model
+    return robot.presliding if isinstance(robot, AbstractSerialChain) else None
 
 
 def acceleration_estimate(M, tau_m, r, n_hat):
@@ -72,6 +81,20 @@ class ObserverState(NamedTuple):
     """Residual (external-torque estimate) r_{k-1}."""
     s: jax.Array
     """PD integrator state s_{k-1} (zero for the MO)."""
+
+
+class PreslidingObserverState(NamedTuple):
+    """The state of an observer on a model with the pre-sliding friction term: the
+    :class:`ObserverState` fields and the term's history."""
+
+    t_prev: jax.Array
+    p_prev: jax.Array
+    r: jax.Array
+    s: jax.Array
+    q_prev: jax.Array
+    """Positions of the previous accepted sample [rad] (the state's next step is q − q_prev)."""
+    h: jax.Array
+    """Pre-sliding state h at the previous accepted sample (0 at the first sample)."""
 
 
 class ObserverOutput(NamedTuple):
@@ -147,7 +170,10 @@ class AbstractMomentumObserver(eqx.Module):
         """:meth:`init` without its host checks (traceable: what an exported step starts from)."""
         q0 = jnp.asarray(q0)
         z = jnp.zeros_like(q0)
-        return ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=self.model.observer_terms(q0, dq0)[1], r=z, s=z)
+        state = ObserverState(t_prev=jnp.asarray(t0, dtype=q0.dtype), p_prev=self.model.observer_terms(q0, dq0)[1], r=z, s=z)
+        if presliding_friction(self.model) is None:
+            return state
+        return PreslidingObserverState(*state, q_prev=q0, h=z)  # the history before the first sample is unknown: h = 0
 
     def step(self, state: ObserverState, t, q, dq, tau_m, ddq=None, gain=None, terms=None):
         """One sample: ``(state, t_k, q_k, dq_k, tau_m_k) -> (state, output)``, pure and jittable.
@@ -163,7 +189,17 @@ class AbstractMomentumObserver(eqx.Module):
         ok, q_, dq_, ddq_ = self.checked_sample(t, q, dq, tau_m, ddq)
         # the model terms (M̂, p, η̂, n̂); robots and L-GPs share mechanics.observer_terms
         M, p, eta, n_hat = self.model.observer_terms(q_, dq_) if terms is None else terms
-        return self._update(state, t, tau_m, M, p, eta, n_hat, ok, q_, dq_, ddq_, gain)
+        pre = presliding_friction(self.model)
+        if pre is None:
+            return self._update(state, t, tau_m, M, p, eta, n_hat, ok, q_, dq_, ddq_, gain)
+        if not isinstance(state, PreslidingObserverState):
+            raise OptionError("step: this model has the pre-sliding friction term, whose history the observer carries: start from "
+                              "the observer's init(t0, q0, dq0) (a PreslidingObserverState), not from a state without it.")
+        h = pre.step(state.h, state.q_prev, q_)  # the friction's history state after the step to q_k
+        tau_h = pre.torque(h)
+        new, out = self._update(ObserverState(*state[:4]), t, tau_m, M, p, eta + tau_h, n_hat + tau_h, ok, q_, dq_, ddq_, gain)
+        keep = lambda a, b: jnp.where(out.valid, a, b)  # noqa: E731
+        return PreslidingObserverState(*new, q_prev=keep(q_, state.q_prev), h=keep(h, state.h)), out
 
     def checked_sample(self, t, q, dq, tau_m, ddq=None):
         """The shape checks and the hold-and-flag rule of :meth:`step` for one sample:
@@ -286,7 +322,7 @@ class AbstractMomentumObserver(eqx.Module):
             terms = _batch_terms(self, q_, dq_)  # state-independent model terms, batched
         elif len(terms) != 4 or any(jnp.shape(a)[:1] != (T,) for a in terms):
             raise DataError(f"terms must be the 4 arrays of log_terms(q, dq) for this log's {T} samples.")
-        return (jnp.asarray(t), q_, dq_, tau_, K_all, *terms)
+        return (jnp.asarray(t), q_, dq_, tau_, K_all, *_with_history(self.model, arrs["q"], terms))
 
     def _checked_log(self, t, q, dq, tau_m, ddq=None, *, needs_ddq=False):
         """The checks of :meth:`run`: ``(t (T,), {"q", "dq", "tau_m"[, "ddq"]: (T, n)})`` as float64."""
@@ -330,7 +366,7 @@ class AbstractMomentumObserver(eqx.Module):
         """
         t, arrs = self._checked_log(t, q, dq, tau_m)
         q_, dq_ = jnp.asarray(arrs["q"]), jnp.asarray(arrs["dq"])
-        _, p, eta, _ = _batch_terms(self, q_, dq_)
+        _, p, eta, _ = _with_history(self.model, arrs["q"], _batch_terms(self, q_, dq_))
         lf = load_friction_torque(self.model, dq_, jnp.asarray(arrs["tau_m"]))
         p, eta = np.asarray(p), np.asarray(eta if lf is None else eta + lf)
         d = np.zeros_like(arrs["q"])
@@ -572,6 +608,18 @@ def _scan_log(observers: tuple, t, q, dq, tau_m, K_all, M, p, eta, n_hat, batche
     first = ObserverOutput(r=jnp.zeros((n_obs, n)), ddq=jnp.broadcast_to(ddq0, (n_obs, n)), gain=K0, valid=jnp.ones(n_obs, dtype=bool))
     full = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, out)  # (T, n_obs, ...)
     return jax.tree.map(lambda a: jnp.moveaxis(a, 1, 0), full)
+
+
+def _with_history(model, q, terms):
+    """A log's model terms (M̂, p, η̂, n̂) with the pre-sliding friction F h added to η̂ and n̂ at
+    the log's states h (h = 0 at the first sample, as a streaming observer starts), for a model
+    with that term; else the terms as they are."""
+    pre = presliding_friction(model)
+    if pre is None:
+        return tuple(terms)
+    tau_h = jnp.asarray(pre.torque(pre.state(np.asarray(q))))
+    M, p, eta, n_hat = terms
+    return M, p, eta + tau_h, n_hat + tau_h
 
 
 @eqx.filter_jit

@@ -35,6 +35,7 @@ import numpy as np
 from .. import mechanics
 from .base import AbstractRobot
 from .pinocchio_robot import REVOLUTE_AXES, check_serial_revolute, load_pinocchio_model, per_joint_array
+from .presliding import PreslidingFriction
 
 __all__ = ["AbstractSerialChain", "RigidBodyChain", "ParametricChain", "chain_from_pinocchio", "chain_from_urdf", "with_load_friction"]
 
@@ -171,10 +172,11 @@ class AbstractSerialChain(AbstractRobot):
     coulomb_sharpness: float
     torque_offset: jax.Array
     load_friction: jax.Array
+    presliding: PreslidingFriction | None
     n_dof: int = eqx.field(static=True)
 
     def _init_chain(self, n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset,
-                    load_friction=None):
+                    load_friction=None, presliding=None):
         """Set and check the shared fields (call from a subclass ``__init__``)."""
         self.n_dof = int(n)
         self.rotation = _float_array(rotation)
@@ -187,6 +189,9 @@ class AbstractSerialChain(AbstractRobot):
         self.coulomb_sharpness = coulomb_sharpness
         self.torque_offset = _per_joint(torque_offset, n, "torque_offset")
         self.load_friction = _check_load_friction(load_friction, n)
+        if presliding is not None and not (isinstance(presliding, PreslidingFriction) and presliding.n_dof == n):
+            raise ValueError(f"presliding must be a PreslidingFriction of {n} joints, got {presliding!r}")
+        self.presliding = presliding
         for name, shape in {"rotation": (n, 3, 3), "translation": (n, 3), "axis": (n, 3), "gravity_vector": (3,)}.items():
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}")
@@ -324,6 +329,11 @@ class RigidBodyChain(AbstractSerialChain):
             :meth:`torque`, and the momentum observers at the measured torque
             (:func:`lagrangian_gp.observers.momentum.load_friction_torque`); the observer terms
             themselves take no torque input.
+        presliding: a :class:`~lagrangian_gp.robots.presliding.PreslidingFriction` (a friction
+            with a history state), or None (default). It is not part of :meth:`torque` (one
+            state does not know its history): whoever has the log adds ``presliding.torque(h)``
+            at the log's states h (:func:`lagrangian_gp.robots.presliding.presliding_state`);
+            the momentum observers carry h in their state.
         n_dof: number of joints (static).
 
     The gravity vector is a field named ``gravity_vector`` because :meth:`gravity` is the
@@ -348,13 +358,14 @@ class RigidBodyChain(AbstractSerialChain):
         coulomb_sharpness: float = 100.0,
         torque_offset=None,
         load_friction=None,
+        presliding=None,
     ):
         mass = _float_array(mass)
         if mass.ndim != 1:
             raise ValueError(f"mass must have shape (n,), got {mass.shape}")
         n = mass.shape[0]
         self._init_chain(n, rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset,
-                         load_friction)
+                         load_friction, presliding)
         self.mass = mass
         self.com = _float_array(com)
         self.inertia = _float_array(inertia)
@@ -410,12 +421,12 @@ class ParametricChain(AbstractSerialChain):
     pi: jax.Array
 
     def __init__(self, rotation, translation, axis, pi, gravity_vector=(0.0, 0.0, -9.81), viscous=None,
-                 coulomb=None, coulomb_sharpness: float = 100.0, torque_offset=None, load_friction=None):
+                 coulomb=None, coulomb_sharpness: float = 100.0, torque_offset=None, load_friction=None, presliding=None):
         pi = _float_array(pi)
         if pi.ndim != 2 or pi.shape[1] != 10:
             raise ValueError(f"pi must have shape (n, 10) (pinocchio's per-link order), got {pi.shape}")
         self._init_chain(pi.shape[0], rotation, translation, axis, gravity_vector, viscous, coulomb, coulomb_sharpness, torque_offset,
-                         load_friction)
+                         load_friction, presliding)
         self.pi = pi
 
     def _inertia_about_origin(self):

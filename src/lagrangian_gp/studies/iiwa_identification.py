@@ -42,17 +42,19 @@ from ..baselines import (
     least_squares,
     load_friction_check,
     physically_consistent_least_squares,
+    presliding_check,
     ripple_periods,
 )
 from ..data import design_excitation
 from ..fitting import fit
 from ..observers import theory as th
 from ..options import ADAPTIVE_GAIN, DERIVATIVE_GAIN, STATIC_GAIN
+from ..robots.presliding import presliding_state
 from .common import progress
 from .iiwa_sim import IiwaEffects, SimulatedIiwa
 from .runner import StudyRunner, runner_or_new
 
-__all__ = ["IiwaConfig", "iiwa_study", "errors_table", "MODELS", "run_fig9", "run_fig10", "run_table2"]
+__all__ = ["IiwaConfig", "iiwa_study", "errors_table", "study_torque", "MODELS", "run_fig9", "run_fig10", "run_table2"]
 
 MODELS = ("vendor", "ls", "pcls", "segp", "lgp")
 LABELS = {"vendor": "vendor (CAD)", "ls": "LS", "pcls": "PC-LS (LMI)", "segp": "SE-GP", "lgp": "L-GP"}
@@ -77,7 +79,11 @@ class IiwaConfig:
     """With ``drive_effects``: only this one of them (:meth:`~lagrangian_gp.studies.iiwa_sim.IiwaEffects.only`)."""
     drive_terms: bool = False
     """Let the rules switch on the terms for drive effects: PC-LS (and so the L-GP's prior) with the
-    load-dependent friction where :func:`~lagrangian_gp.baselines.identification.load_friction_check` keeps it."""
+    load-dependent friction where :func:`~lagrangian_gp.baselines.identification.load_friction_check` keeps it,
+    and with the pre-sliding friction (a history state from the logged positions) where
+    :func:`~lagrangian_gp.baselines.identification.presliding_check` keeps it; the L-GP is then
+    conditioned on the torque without the pre-sliding part, which every prediction adds back at
+    the log's states."""
 
     def sized(self) -> IiwaConfig:
         if not self.small:
@@ -111,9 +117,14 @@ class IiwaStudy:
     lsq_idx: np.ndarray
     id_idx: np.ndarray
     t0: float
+    """perf_counter at the start of the study (for progress messages)."""
     load_friction_check: dict | None = None
     """The verdict of the load-friction rule (``cfg.drive_terms``), else None."""
-    """perf_counter at the start of the study (for progress messages)."""
+    presliding_check: dict | None = None
+    """The verdict of the pre-sliding rule (``cfg.drive_terms``), else None."""
+    history: dict | None = None
+    """``"train"`` / ``"val"``: the pre-sliding states h of every log row (T, 7) when PC-LS carries
+    the term, else None."""
 
 
 def iiwa_study(cfg: IiwaConfig, runner: StudyRunner | None = None) -> IiwaStudy:
@@ -144,7 +155,16 @@ def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
     id_idx = np.arange(edge, N - edge, cfg.id_stride)
     ls = least_squares(vendor, *get(tr, id_idx))
     terms = load_friction_check(vendor, *get(tr, id_idx)) if cfg.drive_terms else None
-    pcls = physically_consistent_least_squares(vendor, *get(tr, id_idx), load_friction=bool(terms and terms["kept"]))
+    lf = bool(terms and terms["kept"])
+    pre = (presliding_check(vendor, *get(tr, id_idx), lambda z: presliding_state(tr["q"], z)[id_idx], load_friction=lf)
+           if cfg.drive_terms else None)
+    history = {name: presliding_state(L["q"], pre["limit_rad"]) for name, L in logs.items()} if pre and pre["kept"] else None
+    hist = (lambda seg, idx: None) if history is None else (lambda seg, idx: history[seg][idx])  # noqa: E731
+    pcls = physically_consistent_least_squares(vendor, *get(tr, id_idx), load_friction=lf,
+                                               presliding_limit=None if history is None else pre["limit_rad"], history=hist("train", id_idx))
+    # the L-GP is conditioned on the torque without the pre-sliding part (a history, not a state)
+    pre_tau = (lambda seg, idx: 0.0) if history is None else (lambda seg, idx: np.asarray(pcls.presliding.torque(history[seg][idx])))  # noqa: E731
+    got = lambda L, idx, seg="train": get(L, idx)[:3] + (L["tau"][idx] - pre_tau(seg, idx),)  # noqa: E731
     progress("iiwa", f"identified LS and PC-LS ({pcls.n_base} base inertial parameters)", t0)
 
     D = cfg.n_train
@@ -153,12 +173,12 @@ def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
     a, b = train_idx[:-1], train_idx[1:]
     lsq_idx = np.sort(np.concatenate([a + ((b - a) * k) // 4 for k in (1, 2, 3)]))
     prior = pcls.to_chain()
-    res = tr["tau"][id_idx] - pcls.torque_mean(*get(tr, id_idx)[:3])
+    res = tr["tau"][id_idx] - pcls.torque_mean(*get(tr, id_idx)[:3], history=hist("train", id_idx))
     periodic = (1, 2, 3)
     periods = ripple_periods(tr["q"][id_idx], res, periodic)
     model = fit(
-        *get(tr, train_idx), prior=prior, noise_tau=0.1, noise_ddq=0.1, coulomb=True, periodic_joints=periodic,
-        validation=get(tr, lsq_idx), method="lsq", max_iter=cfg.lsq_iter, hyperparameters={"per_period": periods},
+        *got(tr, train_idx), prior=prior, noise_tau=0.1, noise_ddq=0.1, coulomb=True, periodic_joints=periodic,
+        validation=got(tr, lsq_idx), method="lsq", max_iter=cfg.lsq_iter, hyperparameters={"per_period": periods},
         progress=True,
     )
     progress("iiwa", f"fitted the L-GP (D = {D}, {model.info['n_iter']} L-BFGS iterations)", t0)
@@ -176,18 +196,32 @@ def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
         e["true"] = np.asarray(true_fn(jnp.asarray(q), jnp.asarray(dq), jnp.asarray(ddq))) + np.asarray(sim.effects.sensor_offset)
         e["vendor"] = vendor.torque(q, dq, ddq)
         e["ls"] = ls.torque_mean(q, dq, ddq)
-        e["pcls"] = pcls.torque_mean(q, dq, ddq)
+        e["pcls"] = pcls.torque_mean(q, dq, ddq, history=hist(seg, idx))
+        e["history"] = hist(seg, idx)
         g = segp.torque(q, dq, ddq)
         e["segp"], e["segp_cov"] = np.asarray(g.mean), np.asarray(g.cov)
         g = model.torque(q, dq, ddq)
-        e["lgp"], e["lgp_cov"] = np.asarray(g.mean), np.asarray(g.cov)
+        e["lgp"], e["lgp_cov"] = np.asarray(g.mean) + pre_tau(seg, idx), np.asarray(g.cov)
         ev[seg] = e
     progress("iiwa", "evaluated all models on both segments", t0)
     return IiwaStudy(
         cfg=cfg, sim=sim, vendor=vendor, logs=logs, ls=ls, pcls=pcls, lgp=model, segp=segp,
         eval=ev, excitation=exc, excitation_info=exc_info, validation=val, validation_info=val_info,
         periods_init=periods, train_idx=train_idx, lsq_idx=lsq_idx, id_idx=id_idx, t0=t0, load_friction_check=terms,
+        presliding_check=pre, history=history,
     )
+
+
+def study_torque(st: IiwaStudy, name: str, seg: str, idx) -> np.ndarray:
+    """The predicted torque (S, 7) of the study's PC-LS (``"pcls"``) or L-GP (``"lgp"``) at rows
+    ``idx`` of log ``seg``, with the pre-sliding friction at those rows' states when PC-LS carries it."""
+    L = st.logs[seg]
+    q, dq, ddq = (L[k][idx] for k in ("q", "dq", "ddq"))
+    h = None if st.history is None else st.history[seg][idx]
+    if name == "pcls":
+        return np.asarray(st.pcls.torque_mean(q, dq, ddq, history=h))
+    tau_h = 0.0 if h is None else np.asarray(st.pcls.presliding.torque(h))
+    return np.asarray(st.lgp.torque_mean(q, dq, ddq)) + tau_h
 
 
 def _rms(x):
