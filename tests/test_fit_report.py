@@ -249,3 +249,53 @@ def test_the_load_friction_rule_through_lgp_fit(tmp_path, guarded):
     plain = physically_consistent_least_squares(model.robot, q, dq, ddq, tau)
     rms = lambda m: float(np.sqrt(np.mean((m.torque_mean(q2, dq2, ddq2) - tau2) ** 2)))  # noqa: E731
     assert rms(model) < 0.3 * rms(plain)
+
+
+def test_the_presliding_rule_through_lgp_fit(tmp_path, guarded):
+    """`lgp fit --urdf` with a friction that builds up over 3 mrad after each reversal (F h, the
+    Dahl state of the logged positions, F = 1.0 / 0.6 Nm beside a Coulomb level of 0.4 / 0.2): the rule keeps the term for PC-LS and the L-GP's
+    prior, the fit report says so, and predictions on a new log (which compute h from its own
+    positions) are far better than with the term off (``presliding="off"``); on the plain
+    two-link log it is left out. The L-GP's observer carries the state; the exports refuse it."""
+    import equinox as eqx
+
+    from lagrangian_gp.robots import chain_from_urdf
+    from lagrangian_gp.robots.presliding import PreslidingFriction, presliding_state
+
+    _, extra, _ = guarded
+    assert extra["fit_report"]["presliding"]["kept"] is False and "presliding" not in extra["prior_parameters"]
+    term = PreslidingFriction([1.0, 0.6], 3e-3)
+    truth = chain_from_urdf(URDF, viscous=[0.5, 0.3], coulomb=[0.4, 0.2])
+
+    def log(path, T, seed):
+        t, q, dq, ddq, _, rng = multisine_motion(T, RATE, seed)
+        clean = np.asarray(jax.vmap(truth.torque)(q, dq, ddq)) + np.asarray(term.torque(presliding_state(q, 3e-3)))
+        write_log(path, t, q, clean + SIGMA_TAU * rng.standard_normal(q.shape), dq=dq, ddq=ddq)
+        return clean
+
+    log(tmp_path / "train.csv", 8, 5)
+    clean = log(tmp_path / "new.csv", 4, 6)
+    pc, ex = W.fit_logs([str(tmp_path / "train.csv")], "pcls", urdf=URDF, filter_inputs=False)
+    rep = ex["fit_report"]["presliding"]
+    assert rep["kept"] and pc.presliding is not None and "pre-sliding friction F h (history state): kept" in W.format_fit_report(ex["fit_report"])
+    np.testing.assert_allclose(np.asarray(pc.presliding.force), [1.0, 0.6], atol=0.1)
+    off, _ = W.fit_logs([str(tmp_path / "train.csv")], "pcls", urdf=URDF, filter_inputs=False, presliding="off")
+    assert off.presliding is None
+    new = W.load_log_for_model(ex, str(tmp_path / "new.csv"), 2)
+    rms = lambda m: float(np.sqrt(np.mean((W.predict_log(m, new)[0] - clean) ** 2)))  # noqa: E731
+    assert rms(pc) < SIGMA_TAU and rms(off) > 3 * rms(pc)
+    assert W.evaluate_log(pc, new)["rms_overall_Nm"] < 1.5 * SIGMA_TAU  # the measured torque: the noise and little else
+
+    lgp, lex = W.fit_logs([str(tmp_path / "train.csv")], "lgp", urdf=URDF, filter_inputs=False, samples=30, max_iter=4)
+    assert lex["fit_report"]["presliding"]["kept"] and "presliding" in lex["prior_parameters"]
+    assert lgp.prior.presliding is not None and rms(lgp) < 2 * SIGMA_TAU
+    W.save_fitted(lgp, lex, tmp_path / "lgp.npz")
+    _, back, _ = W.load_model(tmp_path / "lgp.npz")
+    assert eqx.tree_equal(back.prior.presliding, lgp.prior.presliding)
+    r, _, metrics = W.observe_log(back, new)
+    stripped = eqx.tree_at(lambda m: m.prior.presliding, back, None)  # the same model, its observer without the history
+    _, _, without = W.observe_log(stripped, new)
+    # free motion: the residual is the model's error on new motion; without the term it keeps F h
+    assert np.all(np.isfinite(r)) and metrics["rms_Nm"] < 0.5 * without["rms_Nm"]
+    with pytest.raises(OptionError, match="pre-sliding friction's history state"):
+        W.observe_log(back, new, runtime="stablehlo")

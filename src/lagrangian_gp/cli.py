@@ -143,7 +143,7 @@ def _fit(args) -> int:
         filter_inputs=not args.raw_inputs, periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb,
         noise_tau=args.noise_tau, noise_ddq=args.noise_ddq, max_iter=args.max_iter, method=args.method, guard=args.guard,
         sparse=args.sparse, approximation=args.approximation, progress=True, mean=args.mean, noise_model=args.noise_model,
-        validate=[_src(args, p) for p in args.validate],
+        presliding=args.presliding, validate=[_src(args, p) for p in args.validate],
         gap_factor=args.gap_factor,
     )
     W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
@@ -562,6 +562,10 @@ def _add_fit(sub):
                    help="lgp: the torque noise, constant (default; white noise of --noise-tau) or state (that floor plus a "
                         "variance growing with each joint's speed, acceleration and prior torque, learned with the "
                         "hyperparameters: a predictive band that widens where the model is wrong)")
+    f.add_argument("--presliding", choices=O.Presliding.values(), default=fo.presliding.value,
+                   help="with --urdf: the pre-sliding friction term (friction that builds up over a small displacement "
+                        "after each reversal, a state computed from the logged positions), auto (default; added where "
+                        "held-out blocks say it helps) or off")
     f.add_argument("--max-iter", type=_POS_INT, default=fo.max_iter, help=f"L-BFGS iterations (default {fo.max_iter})")
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=_fit)

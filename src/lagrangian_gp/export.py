@@ -28,15 +28,16 @@ def identified_parameters(model, extra: dict) -> dict:
     L-GP without a URDF prior, the SE-GP; a ``pcls-segp`` model gives its PC-LS part)."""
     kind = extra.get("model", getattr(model, "kind", type(model).__name__))
     if kind == "pcls":
-        lf = getattr(model, "load_friction", None)
+        lf, pre = getattr(model, "load_friction", None), getattr(model, "presliding", None)
         return {"pi": np.asarray(model.pi), "viscous": np.asarray(model.viscous), "coulomb": np.asarray(model.coulomb),
                 "offset": np.asarray(model.offset), "sharpness": _sharpness(), "method": "pc-ls",
-                "load_friction": None if lf is None else np.asarray(lf)}
+                "load_friction": None if lf is None else np.asarray(lf), "presliding": None if pre is None else pre.to_dict()}
     if kind in ("lgp", "pcls-segp") and extra.get("prior_parameters"):
         p = extra["prior_parameters"]
         return {k: np.asarray(p[k], dtype=np.float64) for k in ("pi", "viscous", "coulomb", "offset")} | {
             "sharpness": float(p.get("sharpness", _sharpness())),
             "load_friction": None if p.get("load_friction") is None else np.asarray(p["load_friction"], dtype=np.float64),
+            "presliding": p.get("presliding"),
             "method": "pc-ls prior of the L-GP" if kind == "lgp" else "pc-ls part of the pcls-segp model"}
     why = {"ls": "an LS model's parameters are base parameters, not physical inertials: fit --model pcls and export that",
            "lgp": "this L-GP has no PC-LS prior stored (fitted without --urdf, or by an older version): export the pcls model "
@@ -117,11 +118,16 @@ def friction_yaml(params: dict, joint_names, path, *, overwrite: bool = False) -
              f"# method: {params['method']}", f"sharpness_s_per_rad: {params['sharpness']:.17g}", "joints:"]
     if lf is not None:
         lines.insert(1, "# plus a Coulomb friction growing with the joint torque: load_friction * |tau| * (2/pi) * atan(sharpness * dq)")
+    pre = params.get("presliding")
+    if pre is not None:
+        lines.insert(1, "# plus a pre-sliding friction F * h, h the Dahl state: dh/dq = (sign(dq) - h) / z_max, h = 0 at the start")
     for j, name in enumerate(joint_names):
         lines += [f"  {name}:", f"    viscous_Nms_per_rad: {float(params['viscous'][j]):.17g}",
                   f"    coulomb_Nm: {float(params['coulomb'][j]):.17g}", f"    offset_Nm: {float(params['offset'][j]):.17g}"]
         if lf is not None:
             lines.append(f"    load_friction: {float(lf[j]):.17g}")
+        if pre is not None:
+            lines += [f"    presliding_force_Nm: {float(pre['force_Nm'][j]):.17g}", f"    presliding_limit_rad: {float(pre['limit_rad'][j]):.17g}"]
     text = "\n".join(lines) + "\n"
     if not all(math.isfinite(float(v)) for k in ("viscous", "coulomb", "offset") for v in params[k]) or (
             lf is not None and not all(math.isfinite(float(v)) for v in lf)):

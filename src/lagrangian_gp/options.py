@@ -34,6 +34,7 @@ __all__ = [
     "Approximation",
     "MeanKind",
     "NoiseModel",
+    "Presliding",
     "ObserverForm",
     "PayloadObserver",
     "GainKind",
@@ -123,6 +124,14 @@ class NoiseModel(Choice):
 class MeanKind(Choice):
     AUTO = "auto"
     NONE = "none"
+
+
+class Presliding(Choice):
+    """Whether ``lgp fit --urdf`` may add the pre-sliding friction (a history state): ``auto``
+    (its held-out rule decides) or ``off``."""
+
+    AUTO = "auto"
+    OFF = "off"
 
 
 class ObserverForm(Choice):
@@ -425,8 +434,9 @@ class FitOptions:
     whether logged inputs are filtered, the L-GP's periodic joints (1-based), Coulomb GP, noise
     variances (``"auto"`` or a number), hyperparameter ``method``, ``max_iter``, do-no-harm
     ``guard``, ``sparse`` inducing sizes (``None``, ``M`` or ``"K,P,F,A"``) and ``approximation``,
-    without a URDF its ``mean``, and the L-GP's ``noise_model`` (white, or growing with the
-    motion and learned with the hyperparameters)."""
+    without a URDF its ``mean``, the L-GP's ``noise_model`` (white, or growing with the
+    motion and learned with the hyperparameters), and with a URDF whether the ``presliding``
+    friction term may be added (``"auto"``: its held-out rule decides; ``"off"``)."""
 
     kind: ModelKind = ModelKind.LGP
     samples: Any = AUTO
@@ -443,6 +453,7 @@ class FitOptions:
     approximation: Approximation = Approximation.VFE
     mean: MeanKind = MeanKind.AUTO
     noise_model: NoiseModel = NoiseModel.CONSTANT
+    presliding: Presliding = Presliding.AUTO
 
     def __post_init__(self):
         for name in ("filter_inputs", "coulomb"):
@@ -467,6 +478,6 @@ class FitOptions:
              noise_ddq=auto_or("--noise-ddq", self.noise_ddq, nonnegative),
              method=FitMethod.parse(self.method, "--method"), guard=Guard.parse(self.guard, "--guard"),
              approximation=Approximation.parse(self.approximation, "--approximation"), mean=MeanKind.parse(self.mean, "--mean"),
-             noise_model=NoiseModel.parse(self.noise_model, "--noise-model"))
+             noise_model=NoiseModel.parse(self.noise_model, "--noise-model"), presliding=Presliding.parse(self.presliding, "--presliding"))
         if self.noise_model == NoiseModel.STATE and self.kind != ModelKind.LGP:
             raise OptionError(f"--noise-model state needs --model lgp (got --model {self.kind})")

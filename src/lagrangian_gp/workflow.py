@@ -38,10 +38,12 @@ from . import bounds
 from ._version import __version__
 from .baselines.identification import (
     COULOMB_SHARPNESS,
+    IdentifiedModel,
     base_parameter_table,
     least_squares,
     load_friction_check,
     physically_consistent_least_squares,
+    presliding_check,
     ripple_periods,
     stacked_regressor,
 )
@@ -90,6 +92,7 @@ from .observers import (
     MomentumObserver,
     PDMomentumObserver,
     StaticGain,
+    presliding_friction,
 )
 from .observers.theory import theorem1
 from .options import (
@@ -128,6 +131,7 @@ from .posterior.sparse import InducingSizes, SparseLagrangianGP
 from .records import read_record
 from .robots.lumped import fit_lumped
 from .robots.pinocchio_robot import PinocchioRobot, urdf_joint_names
+from .robots.presliding import presliding_state
 
 __all__ = [
     "KINDS",
@@ -142,6 +146,9 @@ __all__ = [
     "load_model",
     "load_log_for_model",
     "predict_log",
+    "log_torque_mean",
+    "history_torque",
+    "log_states",
     "evaluate_log",
     "observe_log",
     "create_observer",
@@ -213,25 +220,59 @@ def _id_samples(T: int) -> np.ndarray:
     return np.unique(np.linspace(0, T - 1, min(T, MAX_ID_SAMPLES)).round().astype(int))
 
 
-def _identify(method, urdf, q, dq, ddq, tau, report=None):
+def _identify(method, urdf, q, dq, ddq, tau, report=None, states=None):
     """The LS or PC-LS model of the logs; PC-LS with the load-dependent friction where
-    :func:`load_friction_check` keeps it (its verdict in ``report["load_friction"]``)."""
+    :func:`load_friction_check` keeps it (its verdict in ``report["load_friction"]``) and, given
+    ``states`` (z_max -> the pre-sliding states of every row, :func:`log_states`), with the
+    pre-sliding friction where :func:`presliding_check` keeps it (``report["presliding"]``)."""
     robot = _robot(urdf, q.shape[1])
     idx = _id_samples(len(q))
     if method == "ls":
         return least_squares(robot, q[idx], dq[idx], ddq[idx], tau[idx])
     check = load_friction_check(robot, q[idx], dq[idx], ddq[idx], tau[idx])
+    pre = None if states is None else presliding_check(robot, q[idx], dq[idx], ddq[idx], tau[idx], lambda z: states(z)[idx],
+                                                       load_friction=check["kept"])
     if report is not None:
         report["load_friction"] = check
-    return physically_consistent_least_squares(robot, q[idx], dq[idx], ddq[idx], tau[idx], load_friction=check["kept"])
+        if pre is not None:
+            report["presliding"] = pre
+    z = pre["limit_rad"] if pre and pre["kept"] else None
+    return physically_consistent_least_squares(robot, q[idx], dq[idx], ddq[idx], tau[idx], load_friction=check["kept"],
+                                               presliding_limit=z, history=None if z is None else states(z)[idx])
 
 
-def identification_summary(model, q, dq, ddq, tau, joint_names=None) -> dict:
+def log_states(logs, limit) -> np.ndarray:
+    """The pre-sliding states h of every row of the logs (concatenated; each log from h = 0 at
+    its first row, :func:`~lagrangian_gp.robots.presliding.presliding_state`) for a z_max."""
+    return np.concatenate([presliding_state(lg.q, limit) for lg in logs])
+
+
+def history_torque(model, log: RobotLog) -> np.ndarray | None:
+    """The pre-sliding friction F h (T, n) of a model (its chain's, or its prior's) along a
+    log's positions, or None for a model without that term."""
+    pre = presliding_friction(model)
+    if pre is None:
+        pre = getattr(model, "presliding", None) if isinstance(model, IdentifiedModel) else None
+    return None if pre is None else np.asarray(pre.torque(pre.state(log.q)))
+
+
+def log_torque_mean(model, log: RobotLog, mean=None) -> np.ndarray:
+    """A model's mean torque along a log (``mean``: the one already computed at the log's states),
+    with the pre-sliding friction at the log's states for a model that has it."""
+    if isinstance(model, IdentifiedModel) and model.presliding is not None:
+        return np.asarray(model.torque_mean(log.q, log.dq, log.ddq, history=model.presliding.state(log.q)))
+    mean = np.asarray(model.torque_mean(log.q, log.dq, log.ddq) if mean is None else mean)
+    tau_h = history_torque(model, log)
+    return mean if tau_h is None else mean + tau_h
+
+
+def identification_summary(model, q, dq, ddq, tau, joint_names=None, history=None) -> dict:
     """An identified model's summary with its base parameters and their standard errors on the
-    identification samples (:func:`~lagrangian_gp.baselines.identification.base_parameter_table`)."""
+    identification samples (:func:`~lagrangian_gp.baselines.identification.base_parameter_table`;
+    ``history``: the pre-sliding states of every row, for a model with that term)."""
     idx = _id_samples(len(q))
-    return model.summary() | {"base_parameters": base_parameter_table(model, q[idx], dq[idx], ddq[idx], tau[idx],
-                                                                      joint_names=joint_names)}
+    return model.summary() | {"base_parameters": base_parameter_table(model, q[idx], dq[idx], ddq[idx], tau[idx], joint_names=joint_names,
+                                                                      history=None if history is None else history[idx])}
 
 
 def choose_cutoff(paths, cutoff_hz="auto", *, urdf=None, gap_factor: float = GAP_FACTOR):
@@ -337,22 +378,26 @@ def _verdict(lam, check, guard):
 MEANS = MeanKind.values()
 
 
-def _prior_mean(urdf, mean, q, dq, ddq, tau, extra):
-    """The L-GP's parametric mean: the PC-LS model with a URDF; without one, for ``mean="auto"``,
-    the lumped model fitted to the logs (:func:`~lagrangian_gp.robots.fit_lumped`), for
-    ``"none"`` a zero mean. Returns ``(fit, robot)`` (both ``None`` for a zero mean)."""
+def _prior_mean(urdf, mean, q, dq, ddq, tau, extra, states=None):
+    """The L-GP's parametric mean: the PC-LS model with a URDF (``states``: as :func:`_identify`);
+    without one, for ``mean="auto"``, the lumped model fitted to the logs
+    (:func:`~lagrangian_gp.robots.fit_lumped`), for ``"none"`` a zero mean. Returns ``(fit,
+    robot)`` (both ``None`` for a zero mean)."""
     if urdf is not None:
-        pc = _identify("pcls", urdf, q, dq, ddq, tau, extra.get("fit_report"))
+        pc = _identify("pcls", urdf, q, dq, ddq, tau, extra.get("fit_report"), states)
         extra["prior_parameters"] = {"pi": pc.pi.tolist(), "viscous": pc.viscous.tolist(), "coulomb": pc.coulomb.tolist(),
                                      "offset": pc.offset.tolist(), "sharpness": COULOMB_SHARPNESS}
         if pc.load_friction is not None:
             extra["prior_parameters"]["load_friction"] = np.asarray(pc.load_friction).tolist()
+        if pc.presliding is not None:
+            extra["prior_parameters"]["presliding"] = pc.presliding.to_dict()
     elif mean == "auto":
         idx = np.unique(np.linspace(0, len(q) - 1, min(len(q), MAX_ID_SAMPLES)).round().astype(int))
         pc = fit_lumped(q[idx], dq[idx], ddq[idx], tau[idx])
     else:
         return None, None
-    extra["prior"] = identification_summary(pc, q, dq, ddq, tau, extra.get("joint_names")) if urdf is not None else pc.summary()
+    h = None if urdf is None or pc.presliding is None else states(float(pc.presliding.limit[0]))
+    extra["prior"] = identification_summary(pc, q, dq, ddq, tau, extra.get("joint_names"), h) if urdf is not None else pc.summary()
     return pc, pc.to_chain()
 
 
@@ -537,18 +582,24 @@ def held_out_log(logs) -> tuple[np.ndarray, str]:
     return held, logs[k].source
 
 
-def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: int, data, gap_factor: float = GAP_FACTOR):
+def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: int, data, gap_factor: float = GAP_FACTOR, pre=None):
     """``(held, check_data)``: the training samples held out of the hyperparameter fit (blocks 2
     and 4 of 5, or none with ``--guard off`` or other logs to check on) and the samples the guard
     checks on (``None``: the held-out blocks; else the ``validate`` logs, preprocessed as the
-    training logs)."""
+    training logs, and without the pre-sliding friction ``pre`` as the training torques are)."""
     validate = [str(v) for v in (validate or ())]
     if not validate:
         return (selection_blocks(T) if guard != "off" else np.zeros(T, bool)), None
     vlogs = load_logs(validate, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
     if vlogs[0].n_dof != n:
         raise DataError(f"{validate[0]}: the validation log has {vlogs[0].n_dof} joints, the training logs {n}")
-    return np.zeros(T, bool), _concat(vlogs)
+    return np.zeros(T, bool), _concat(vlogs if pre is None else _without_presliding(vlogs, pre))
+
+
+def _without_presliding(logs, pre):
+    """The logs with the pre-sliding friction F h at their states taken out of the torque: what
+    the L-GP is conditioned on (its prior chain carries the term, which predictions add back)."""
+    return [dataclasses.replace(lg, tau=lg.tau - np.asarray(pre.torque(pre.state(lg.q)))) for lg in logs]
 
 
 def _held_out_words(validate, check_data) -> str:
@@ -569,12 +620,12 @@ def _periodic(periodic_joints, n: int) -> tuple:
     return tuple(j - 1 for j in periodic_joints)
 
 
-def _error_model(model, q, dq, ddq, tau, source: str) -> dict:
+def _error_model(model, q, dq, ddq, tau, source: str, history=None) -> dict:
     """The model's error model (:mod:`lagrangian_gp.error_model`) from its residuals on these
     samples: for an L-GP the do-no-harm check's held-out samples (the model fitted without them,
     at the guard's λ), for LS and PC-LS their identification samples (their few parameters
-    barely fit the noise)."""
-    mu = np.asarray(model.torque_mean(q, dq, ddq))
+    barely fit the noise; ``history``: their pre-sliding states, for a model with that term)."""
+    mu = np.asarray(model.torque_mean(q, dq, ddq) if history is None else model.torque_mean(q, dq, ddq, history=history))
     return fit_error_model(tau - mu, dq, ddq, mu, source=source).to_dict()
 
 
@@ -622,6 +673,18 @@ def _guarded_sparse(model, data, sizes, sparse, approximation, guard, held, chk,
     record = {"inducing": str(sparse), "inducing_sizes": model.info["inducing_sizes"], "approximation": approximation,
               "n_inducing": model.n_inducing, "n_data": int(len(q))}
     return model, sp_report, record
+
+
+def _fit_identified(kind, st, urdf, data, report, extra, order, states):
+    """LS or PC-LS on the logs' rows (:func:`_identify`), with its summary and error model in ``extra``."""
+    q, dq, ddq, tau = data
+    model = st(f"{kind} identification", _identify, kind, urdf, q, dq, ddq, tau, report, states)
+    h = None if getattr(model, "presliding", None) is None else states(float(model.presliding.limit[0]))
+    idx = _id_samples(len(q))
+    extra["summary"] = identification_summary(model, q, dq, ddq, tau, order, h)
+    extra["error_model"] = report["error_model"] = _error_model(model, q[idx], dq[idx], ddq[idx], tau[idx], "identification samples",
+                                                                None if h is None else h[idx])
+    return model
 
 
 def _fit_records(kind, logs, urdf, order, fc, cut_info, filter_inputs, rows, st):
@@ -680,6 +743,7 @@ def fit_logs(
     gap_factor: float = GAP_FACTOR,
     options: FitOptions | None = None,
     noise_model: str = FitOptions.noise_model,
+    presliding: str = FitOptions.presliding,
 ):
     """Fit a model of ``kind`` to the logs at ``paths``; returns ``(model, extra)`` where
     ``extra`` is the metadata the model file keeps (see :func:`save_fitted`), with the fit
@@ -710,13 +774,19 @@ def fit_logs(
     ``gap_factor``: a step longer than this many median steps splits a log into segments
     (:func:`~lagrangian_gp.data.logs.gap_segments`), for every log read.
 
-    ``options``: the options above (``kind`` to ``mean``) as one
+    ``presliding`` (with a URDF): ``"auto"`` lets :func:`presliding_check` add the pre-sliding
+    friction (a history state from the logged positions) to PC-LS and the L-GP's prior; the L-GP
+    is then conditioned on the torque without it, and predictions on a log add it back
+    (:func:`log_torque_mean`); ``"off"`` never adds it.
+
+    ``options``: the options above (``kind`` to ``presliding``) as one
     :class:`~lagrangian_gp.options.FitOptions` instead of keywords."""
     o = _fit_options(kind, urdf, options, {k: v for k, v in locals().items() if k in _FIT_KEYWORDS})
     kind, sizes = o.kind.value, None if o.sparse is None else InducingSizes.parse(o.sparse)
     samples, cutoff_hz, filter_inputs, periodic_joints, coulomb = o.samples, o.cutoff_hz, o.filter_inputs, o.periodic_joints, o.coulomb
     noise_tau, noise_ddq, max_iter, method, guard, sparse = o.noise_tau, o.noise_ddq, o.max_iter, o.method.value, o.guard.value, o.sparse
     approximation, mean, noise_model = o.approximation.value, o.mean.value, o.noise_model.value
+    states = (lambda z: log_states(logs, z)) if urdf is not None and o.presliding.value == "auto" else None  # noqa: E731
     paths, order = joint_ordered(paths, urdf)
     st = Stages(progress)
     filter_inputs, rows = _input_pipeline(paths, filter_inputs, gap_factor)
@@ -726,22 +796,22 @@ def fit_logs(
     n = q.shape[1]
     report, extra = _fit_records(kind, logs, urdf, order, fc, cut_info, filter_inputs, rows, st)
     if kind in ("ls", "pcls"):
-        model = st(f"{kind} identification", _identify, kind, urdf, q, dq, ddq, tau, report)
-        extra["summary"] = identification_summary(model, q, dq, ddq, tau, order)
-        extra["error_model"] = report["error_model"] = _error_model(model, *(a[_id_samples(len(q))] for a in (q, dq, ddq, tau)),
-                                                                    "identification samples")
-        return model, extra
+        return _fit_identified(kind, st, urdf, (q, dq, ddq, tau), report, extra, order, states), extra
     idx = _training_set(samples, kind, n, fc, logs, len(q), report, extra, urdf is not None or mean != "none")
     if kind in ("segp", "pcls-segp"):
         return _fit_segp_kind(kind, st, urdf, mean, (q, dq, ddq, tau), idx, extra), extra
-    pc, prior = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra)
+    pc, prior = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra, states)
+    pre = getattr(pc, "presliding", None)
+    if pre is not None:  # the L-GP learns the torque without the history term its prior chain carries
+        logs = _without_presliding(logs, pre)
+        q, dq, ddq, tau = _concat(logs)
     per = _periodic(periodic_joints, n)
     noise_tau, noise_ddq, report["noise"] = st("noise", _fit_noise, paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
     if len(idx) > report["samples_information_limit"]:
         warnings.warn(f"--samples {len(idx)} exceeds 2 x cut-off x duration = {report['samples_information_limit']}: samples "
                       "closer than 1/(2 fc) carry no new information; use --sparse for more", LogWarning, stacklevel=2)
     # hyperparameters: on the samples outside the held-out blocks (guard), or on all D (guard off, or other logs to check on)
-    held, check_data = _held_out(validate, len(q), guard, fc, filter_inputs, n, (q, dq, ddq, tau), gap_factor)
+    held, check_data = _held_out(validate, len(q), guard, fc, filter_inputs, n, (q, dq, ddq, tau), gap_factor, pre)
     if check_data is None and guard != "off" and len(logs) > 1:
         held, report["held_out_log"] = held_out_log(logs)
     idx_fit = idx[~held[idx]]
@@ -788,6 +858,12 @@ def format_fit_report(report: dict) -> str:
         rms = lf["held_out_rms_Nm"]
         lines.append(f"  load-dependent friction mu|tau|sign(dq): {'kept' if lf['kept'] else 'not kept'}; held-out RMS "
                      f"{f(rms['with'])} Nm with it, {f(rms['without'])} without (blocks 2, 4 of 5); mu {f(lf['mu'], 2)}")
+    if "presliding" in report:
+        pr = report["presliding"]
+        rms, best = pr["held_out_rms_Nm"], f"{pr['limit_rad']:g}"
+        lines.append(f"  pre-sliding friction F h (history state): {'kept' if pr['kept'] else 'not kept'}; held-out RMS "
+                     f"{f(rms['with'][best])} Nm with it (best z_max {best} rad), "
+                     f"{f(rms['without'])} without; F {f(pr['force_Nm'], 2)} Nm")
     if "noise" in report:
         nz = report["noise"]
         lines.append(f"  noise: sigma_tau {f(nz['sigma_tau_Nm'])} Nm ({nz['rule']['tau']})")
@@ -908,7 +984,7 @@ def predict_log(model, log: RobotLog):
     """``(mean (T, n), std (T, n) or None)``: torque prediction on a log (std when the model has
     a covariance)."""
     g = model.torque(log.q, log.dq, log.ddq)
-    mean = _finite("the predicted torque", np.asarray(g.mean), log)
+    mean = _finite("the predicted torque", log_torque_mean(model, log, g.mean), log)
     if not model.has_covariance:
         return mean, None
     return mean, _finite("the predicted standard deviation", np.sqrt(np.maximum(np.diagonal(np.asarray(g.cov), axis1=1, axis2=2), 0.0)), log)
@@ -951,7 +1027,7 @@ def evaluate_log(model, log: RobotLog, error_model: ErrorModel | None = None) ->
     posterior-mean torque alone (``model.torque_mean``: no covariance is computed); with an
     ``error_model``, ``calibration``: how its σ(x) tracks the error (±2σ coverage overall, per
     joint and per tercile of σ, Spearman of σ with |error|; :func:`~lagrangian_gp.error_model.coverage_report`)."""
-    mean = _finite("the predicted torque", np.asarray(model.torque_mean(log.q, log.dq, log.ddq)), log)
+    mean = _finite("the predicted torque", log_torque_mean(model, log), log)
     err = mean - log.tau
     mse = np.mean(err**2, axis=0)
     var = np.var(log.tau, axis=0)

@@ -17,6 +17,7 @@ from ..errors import ModelFileError
 from .analytic import Pendulum, TwoLinkArm
 from .lumped import LumpedArm
 from .pcc import PCCSoftArm
+from .presliding import PreslidingFriction
 from .rigid_body import ParametricChain, RigidBodyChain
 
 __all__ = ["STORABLE", "robot_to_record", "robot_from_record"]
@@ -35,7 +36,12 @@ def robot_to_record(robot, prefix: str):
     spec, arrays = {"class": cls, "fields": {}, "array_fields": []}, {}
     for f in dataclasses.fields(robot):
         v = getattr(robot, f.name)
-        if isinstance(v, (int, float, bool, str)):
+        if v is None:
+            spec["fields"][f.name] = None
+        elif isinstance(v, PreslidingFriction):  # a friction term with its own arrays
+            spec.setdefault("presliding_fields", []).append(f.name)
+            arrays[f"{prefix}{f.name}.force"], arrays[f"{prefix}{f.name}.limit"] = np.asarray(v.force), np.asarray(v.limit)
+        elif isinstance(v, (int, float, bool, str)):
             spec["fields"][f.name] = v
         elif isinstance(v, tuple) and all(isinstance(x, (int, float)) for x in v):
             spec["fields"][f.name] = list(v)
@@ -63,6 +69,8 @@ def robot_from_record(spec: dict, record, prefix: str):
             kw[name] = tuple(kw[name])
         for name in array_fields:
             kw[name] = jnp.asarray(record.array(f"{prefix}{name}"))
+        for name in spec.get("presliding_fields", []):
+            kw[name] = PreslidingFriction(record.array(f"{prefix}{name}.force", ndim=1), record.array(f"{prefix}{name}.limit", ndim=1))
         # classes with their own __init__ derive some fields (e.g. n_dof from the mass vector)
         accepted = inspect.signature(cls.__init__).parameters
         if not any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
