@@ -109,3 +109,26 @@ def test_rules_reject_bad_input():
         estimate_noise([(t, q, dq, tau)], 10.0, residual=[tau, tau])
     with pytest.raises(DataError, match="regressor must return"):
         select_cutoff([(t, q, dq, tau)], lambda q, dq, ddq: np.zeros((len(q), 3)))
+
+
+def test_a_torque_lag_pairs_rows_inside_each_segment():
+    """RobotLog.with_torque_lag: the torque of row k + lag on row k, never across a gap; rows
+    without a partner dropped, a segment too short for the lag dropped, none left is an error."""
+    from lagrangian_gp.data.logs import RobotLog
+    from lagrangian_gp.errors import DataError
+
+    t = np.r_[np.arange(10), 20 + np.arange(6)] * 0.01
+    q = np.stack([t, -t], axis=1)
+    tau = np.stack([np.arange(16.0), 100 + np.arange(16.0)], axis=1)
+    log = RobotLog(t, q, q, q, tau, None, "x", {}, ((0, 10), (10, 16)))
+    two = log.with_torque_lag(2)
+    assert two.segments == ((0, 8), (8, 12)) and two.preprocessing["torque_lag_samples"] == 2
+    np.testing.assert_array_equal(two.tau[:, 0], np.r_[np.arange(2, 10), np.arange(12, 16)])
+    np.testing.assert_array_equal(two.t, np.r_[t[:8], t[10:14]])
+    np.testing.assert_array_equal(two.rows, np.r_[np.arange(8), np.arange(10, 14)])
+    back = log.with_torque_lag(-3)
+    np.testing.assert_array_equal(back.tau[:, 0], np.r_[np.arange(0, 7), np.arange(10, 13)])
+    np.testing.assert_array_equal(back.q, np.r_[q[3:10], q[13:16]])
+    assert log.with_torque_lag(7).segments == ((0, 3),) and log.with_torque_lag(0) is log
+    with pytest.raises(DataError, match="leaves no row"):
+        log.with_torque_lag(10)

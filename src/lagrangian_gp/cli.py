@@ -143,7 +143,7 @@ def _fit(args) -> int:
         filter_inputs=not args.raw_inputs, periodic_joints=args.periodic_joints, coulomb=not args.no_coulomb,
         noise_tau=args.noise_tau, noise_ddq=args.noise_ddq, max_iter=args.max_iter, method=args.method, guard=args.guard,
         sparse=args.sparse, approximation=args.approximation, progress=True, mean=args.mean, noise_model=args.noise_model,
-        presliding=args.presliding, validate=[_src(args, p) for p in args.validate],
+        presliding=args.presliding, torque_delay=args.torque_delay, validate=[_src(args, p) for p in args.validate],
         gap_factor=args.gap_factor,
     )
     W.save_fitted(model, extra, args.out, overwrite=args.overwrite)
@@ -566,6 +566,10 @@ def _add_fit(sub):
                    help="with --urdf: the pre-sliding friction term (friction that builds up over a small displacement "
                         "after each reversal, a state computed from the logged positions), auto (default; added where "
                         "held-out blocks say it helps) or off")
+    f.add_argument("--torque-delay", default=fo.torque_delay, metavar="auto|SECONDS",
+                   help="the delay of the logged torque behind the logged positions: auto (default; with --urdf a held-out "
+                        "rule over lags up to 20 ms, used only where it helps; without, none) or seconds (0: none); every "
+                        "log the model is used on is aligned by it")
     f.add_argument("--max-iter", type=_POS_INT, default=fo.max_iter, help=f"L-BFGS iterations (default {fo.max_iter})")
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=_fit)

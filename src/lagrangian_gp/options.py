@@ -435,8 +435,10 @@ class FitOptions:
     variances (``"auto"`` or a number), hyperparameter ``method``, ``max_iter``, do-no-harm
     ``guard``, ``sparse`` inducing sizes (``None``, ``M`` or ``"K,P,F,A"``) and ``approximation``,
     without a URDF its ``mean``, the L-GP's ``noise_model`` (white, or growing with the
-    motion and learned with the hyperparameters), and with a URDF whether the ``presliding``
-    friction term may be added (``"auto"``: its held-out rule decides; ``"off"``)."""
+    motion and learned with the hyperparameters), with a URDF whether the ``presliding``
+    friction term may be added (``"auto"``: its held-out rule decides; ``"off"``), and the
+    ``torque_delay`` [s] of the logged torque behind the positions (``"auto"``: its held-out rule
+    with a URDF; a number: as given)."""
 
     kind: ModelKind = ModelKind.LGP
     samples: Any = AUTO
@@ -454,6 +456,7 @@ class FitOptions:
     mean: MeanKind = MeanKind.AUTO
     noise_model: NoiseModel = NoiseModel.CONSTANT
     presliding: Presliding = Presliding.AUTO
+    torque_delay: Any = AUTO
 
     def __post_init__(self):
         for name in ("filter_inputs", "coulomb"):
@@ -478,6 +481,7 @@ class FitOptions:
              noise_ddq=auto_or("--noise-ddq", self.noise_ddq, nonnegative),
              method=FitMethod.parse(self.method, "--method"), guard=Guard.parse(self.guard, "--guard"),
              approximation=Approximation.parse(self.approximation, "--approximation"), mean=MeanKind.parse(self.mean, "--mean"),
-             noise_model=NoiseModel.parse(self.noise_model, "--noise-model"), presliding=Presliding.parse(self.presliding, "--presliding"))
+             noise_model=NoiseModel.parse(self.noise_model, "--noise-model"), presliding=Presliding.parse(self.presliding, "--presliding"),
+             torque_delay=auto_or("--torque-delay", self.torque_delay, nonnegative))
         if self.noise_model == NoiseModel.STATE and self.kind != ModelKind.LGP:
             raise OptionError(f"--noise-model state needs --model lgp (got --model {self.kind})")

@@ -68,6 +68,7 @@ from .data.rules import (
     MAX_CUTOFF_FRACTION,
     estimate_noise,
     select_cutoff,
+    select_torque_delay,
     selection_blocks,
     time_series_check,
 )
@@ -116,6 +117,7 @@ from .options import (
     ThresholdKind,
     auto_or,
     integer_at_least,
+    nonnegative,
     positive,
 )
 from .payload import (
@@ -149,6 +151,8 @@ __all__ = [
     "log_torque_mean",
     "history_torque",
     "log_states",
+    "choose_torque_delay",
+    "with_torque_delay",
     "evaluate_log",
     "observe_log",
     "create_observer",
@@ -305,7 +309,9 @@ def _segment_residuals(paths, logs, prior_model, gap_factor: float = GAP_FACTOR)
     log's (filtered) inputs, paired by their first time stamp."""
     segs, res = [], []
     for p, lg in zip(paths, logs):
+        lag = int(lg.preprocessing.get("torque_lag_samples", 0))
         for seg in raw_segments(p, gap_factor=gap_factor):
+            seg = _lagged_segment(seg, lag)
             a = int(np.searchsorted(lg.t, seg[0][0]))
             b = a + len(seg[0])
             if b > len(lg) or lg.t[a] != seg[0][0]:
@@ -316,6 +322,40 @@ def _segment_residuals(paths, logs, prior_model, gap_factor: float = GAP_FACTOR)
     if not segs:
         raise DataError("no segment of the logs can be used for the noise estimate")
     return segs, (res if prior_model is not None else None)
+
+
+def _lagged_segment(seg, lag: int):
+    """A raw segment ``(t, q, dq, tau)`` with the torque of row k + ``lag`` on row k (as
+    :meth:`~lagrangian_gp.data.RobotLog.with_torque_lag` pairs a loaded log's rows)."""
+    if lag == 0:
+        return seg
+    t, q, dq, tau = seg
+    a, b = max(0, -lag), len(t) - max(0, lag)
+    return t[a:b], q[a:b], None if dq is None else dq[a:b], tau[a + lag:b + lag]
+
+
+def choose_torque_delay(logs, urdf, delay="auto"):
+    """The delay [s] by which the logs' torque lags their positions, and how it was chosen:
+    ``(delay_s, info)``. ``"auto"`` with a URDF: :func:`~lagrangian_gp.data.rules.select_torque_delay`
+    (the URDF's linear regressor on held-out time blocks); without a URDF the rule has no robot
+    model and the delay is 0. A number is used as given (0: none)."""
+    delay = auto_or("--torque-delay", delay, nonnegative)
+    if delay != "auto":
+        return float(delay), {"rule": "given", "delay_s": float(delay)}
+    if urdf is None:
+        return 0.0, {"rule": "no URDF: the delay rule needs the robot's regressor; no delay", "delay_s": 0.0}
+    n = logs[0].n_dof
+    robot = _robot(urdf, n)
+    segs = [(lg.t[a:b], lg.q[a:b], lg.dq[a:b], lg.ddq[a:b], lg.tau[a:b]) for lg in logs for a, b in lg.segments]
+    d, info = select_torque_delay(segs, lambda q, dq, ddq: stacked_regressor(robot, q, dq, ddq).reshape(len(q), n, -1))
+    return d, dict(info, delay_s=d)
+
+
+def with_torque_delay(log: RobotLog, delay_s: float) -> RobotLog:
+    """The log with its torque aligned to its positions for a delay [s] (the torque of row
+    k + round(delay / T_s) on row k; :meth:`~lagrangian_gp.data.RobotLog.with_torque_lag`)."""
+    lag = int(round(float(delay_s) / log.sample_time)) if delay_s else 0
+    return log.with_torque_lag(lag)
 
 
 def _rms(e, axis=None):
@@ -582,7 +622,8 @@ def held_out_log(logs) -> tuple[np.ndarray, str]:
     return held, logs[k].source
 
 
-def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: int, data, gap_factor: float = GAP_FACTOR, pre=None):
+def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: int, data, gap_factor: float = GAP_FACTOR, pre=None,
+              delay: float = 0.0):
     """``(held, check_data)``: the training samples held out of the hyperparameter fit (blocks 2
     and 4 of 5, or none with ``--guard off`` or other logs to check on) and the samples the guard
     checks on (``None``: the held-out blocks; else the ``validate`` logs, preprocessed as the
@@ -590,7 +631,7 @@ def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: i
     validate = [str(v) for v in (validate or ())]
     if not validate:
         return (selection_blocks(T) if guard != "off" else np.zeros(T, bool)), None
-    vlogs = load_logs(validate, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
+    vlogs = [with_torque_delay(lg, delay) for lg in load_logs(validate, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)]
     if vlogs[0].n_dof != n:
         raise DataError(f"{validate[0]}: the validation log has {vlogs[0].n_dof} joints, the training logs {n}")
     return np.zeros(T, bool), _concat(vlogs if pre is None else _without_presliding(vlogs, pre))
@@ -744,6 +785,7 @@ def fit_logs(
     options: FitOptions | None = None,
     noise_model: str = FitOptions.noise_model,
     presliding: str = FitOptions.presliding,
+    torque_delay=FitOptions.torque_delay,
 ):
     """Fit a model of ``kind`` to the logs at ``paths``; returns ``(model, extra)`` where
     ``extra`` is the metadata the model file keeps (see :func:`save_fitted`), with the fit
@@ -779,7 +821,12 @@ def fit_logs(
     is then conditioned on the torque without it, and predictions on a log add it back
     (:func:`log_torque_mean`); ``"off"`` never adds it.
 
-    ``options``: the options above (``kind`` to ``presliding``) as one
+    ``torque_delay``: the delay [s] by which the logged torque lags the positions; ``"auto"``
+    (with a URDF :func:`choose_torque_delay`'s held-out rule, else 0) or a number; the logs are
+    aligned by it (:func:`with_torque_delay`), and so is every log the model file is used on
+    (:func:`load_log_for_model`).
+
+    ``options``: the options above (``kind`` to ``torque_delay``) as one
     :class:`~lagrangian_gp.options.FitOptions` instead of keywords."""
     o = _fit_options(kind, urdf, options, {k: v for k, v in locals().items() if k in _FIT_KEYWORDS})
     kind, sizes = o.kind.value, None if o.sparse is None else InducingSizes.parse(o.sparse)
@@ -792,9 +839,12 @@ def fit_logs(
     filter_inputs, rows = _input_pipeline(paths, filter_inputs, gap_factor)
     fc, cut_info = st("cut-off", choose_cutoff, paths, cutoff_hz, urdf=urdf, gap_factor=gap_factor)
     logs = st("logs", load_logs, paths, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
+    delay, delay_info = st("torque delay", choose_torque_delay, logs, urdf, o.torque_delay)
+    logs = [with_torque_delay(lg, delay) for lg in logs]
     q, dq, ddq, tau = _concat(logs)
     n = q.shape[1]
     report, extra = _fit_records(kind, logs, urdf, order, fc, cut_info, filter_inputs, rows, st)
+    report["torque_delay"], extra["torque_delay_s"] = delay_info, float(delay)
     if kind in ("ls", "pcls"):
         return _fit_identified(kind, st, urdf, (q, dq, ddq, tau), report, extra, order, states), extra
     idx = _training_set(samples, kind, n, fc, logs, len(q), report, extra, urdf is not None or mean != "none")
@@ -811,7 +861,7 @@ def fit_logs(
         warnings.warn(f"--samples {len(idx)} exceeds 2 x cut-off x duration = {report['samples_information_limit']}: samples "
                       "closer than 1/(2 fc) carry no new information; use --sparse for more", LogWarning, stacklevel=2)
     # hyperparameters: on the samples outside the held-out blocks (guard), or on all D (guard off, or other logs to check on)
-    held, check_data = _held_out(validate, len(q), guard, fc, filter_inputs, n, (q, dq, ddq, tau), gap_factor, pre)
+    held, check_data = _held_out(validate, len(q), guard, fc, filter_inputs, n, (q, dq, ddq, tau), gap_factor, pre, delay)
     if check_data is None and guard != "off" and len(logs) > 1:
         held, report["held_out_log"] = held_out_log(logs)
     idx_fit = idx[~held[idx]]
@@ -858,6 +908,13 @@ def format_fit_report(report: dict) -> str:
         rms = lf["held_out_rms_Nm"]
         lines.append(f"  load-dependent friction mu|tau|sign(dq): {'kept' if lf['kept'] else 'not kept'}; held-out RMS "
                      f"{f(rms['with'])} Nm with it, {f(rms['without'])} without (blocks 2, 4 of 5); mu {f(lf['mu'], 2)}")
+    td = report.get("torque_delay") or {}
+    if td.get("rule", "").startswith("least squares"):
+        lines.append(f"  torque delay: {1e3 * td['delay_s']:.3g} ms"
+                     + (f" ({td['lag_samples']} samples; kept: lower on both held-out blocks)" if td["kept"]
+                        else f" (best lag {td['best_lag_samples']} samples not kept: not lower on both held-out blocks by more than noise)"))
+    elif td.get("rule") == "given":
+        lines.append(f"  torque delay: {1e3 * td['delay_s']:.3g} ms (given)")
     if "presliding" in report:
         pr = report["presliding"]
         rms, best = pr["held_out_rms_Nm"], f"{pr['limit_rad']:g}"
@@ -944,9 +1001,9 @@ def model_info(model, extra: dict, path=None) -> dict:
 
 def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = None, filter_inputs: bool | None = None,
                        gap_factor: float = GAP_FACTOR):
-    """Load a log with the preprocessing a model file recorded (its cut-off and whether every
-    input was low-passed at it), unless ``cutoff_hz`` or ``filter_inputs`` override them; check
-    the joints. Files written before ``filter_inputs`` existed filter derived signals only."""
+    """Load a log with the preprocessing a model file recorded (its cut-off, whether every input
+    was low-passed at it, and its torque delay: the torque aligned to the positions), unless
+    ``cutoff_hz`` or ``filter_inputs`` override them; check the joints. Files written before ``filter_inputs`` existed filter derived signals only."""
     fc = float(model_extra.get("cutoff_hz", DEFAULT_CUTOFF_HZ) if cutoff_hz is None else cutoff_hz)
     fi = bool(model_extra.get("filter_inputs", False)) if filter_inputs is None else bool(filter_inputs)
     if model_extra.get("joint_names"):
@@ -956,7 +1013,7 @@ def load_log_for_model(model_extra, data, n_dof, *, cutoff_hz: float | None = No
     log = load_log(data, cutoff_hz=fc, filter_inputs=fi, gap_factor=gap_factor)
     if log.n_dof != n_dof:
         raise DataError(f"{data}: the model has {n_dof} joints but the log has {log.n_dof}")
-    return log
+    return with_torque_delay(log, float(model_extra.get("torque_delay_s") or 0.0))
 
 
 def _as_given_if_needed(path, fc: float, gap_factor: float = GAP_FACTOR) -> bool:

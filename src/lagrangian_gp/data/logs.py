@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import LogError, OptionError, OutputError
+from ..errors import DataError, LogError, OptionError, OutputError
 from ..options import DEFAULT_CUTOFF_HZ
 from ..records import check_output_path
 from .bags import is_bag, read_bag
@@ -160,6 +160,34 @@ class RobotLog:
         pick = lambda a: None if a is None else a[idx]  # noqa: E731
         return RobotLog(self.t[idx], self.q[idx], self.dq[idx], self.ddq[idx], self.tau[idx], pick(self.tau_ext), self.source,
                         self.preprocessing, segs, self.rows[idx], pick(self.contact), self.joint_names)
+
+    def with_torque_lag(self, lag: int) -> RobotLog:
+        """The log with the torque of row k + ``lag`` paired with the state (and ``tau_ext``,
+        ``contact``, ``t``) of row k inside each segment: the torque that lags the positions by
+        ``lag`` samples, aligned. The rows left without a partner (``lag`` at a segment's end,
+        or its start for a negative lag) are dropped; a segment of at most |lag| rows goes.
+
+        Raises:
+            DataError: if no row is left.
+        """
+        lag = int(lag)
+        if lag == 0:
+            return self
+        keep, moved, segs = [], [], []
+        for a, b in self.segments:
+            k = np.arange(a + max(0, -lag), b - max(0, lag))
+            if len(k):
+                n0 = sum(len(x) for x in keep)
+                keep.append(k)
+                moved.append(k + lag)
+                segs.append((n0, n0 + len(k)))
+        if not keep:
+            raise DataError(f"{self.source}: a torque delay of {lag} samples leaves no row (every segment is shorter)")
+        idx, tk = np.concatenate(keep), np.concatenate(moved)
+        pick = lambda a: None if a is None else a[idx]  # noqa: E731
+        return RobotLog(self.t[idx], self.q[idx], self.dq[idx], self.ddq[idx], self.tau[tk], pick(self.tau_ext), self.source,
+                        dict(self.preprocessing, torque_lag_samples=lag), tuple(segs), self.rows[idx], pick(self.contact),
+                        self.joint_names)
 
 
 def _err(path, msg):

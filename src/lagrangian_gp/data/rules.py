@@ -8,6 +8,9 @@ Nothing here is tuned to one robot: every number is computed from the training l
 * :func:`select_cutoff`: the low-pass cut-off for q, q̇ and q̈ by blocked cross-validation of the
   robot's linear torque regressor (least squares) against the *unfiltered* torque, over the
   candidates f_b·√2^k from the band edge f_b up to 0.4 f_s.
+* :func:`select_torque_delay`: a delay between the logged torque and the logged positions, by
+  the same regressor on held-out time blocks, used only where it beats no delay by more than
+  noise could.
 * :func:`estimate_noise`: per-joint Σ_τ from the content of the prior's residual (or of the
   torque) above the cut-off, and Σ_q̈ from the velocity-noise density.
 
@@ -24,7 +27,8 @@ from ..errors import DataError, OptionError
 from .preprocess import UniformGrid, filter_segment, lowpass
 
 __all__ = ["motion_band_edge", "select_cutoff", "estimate_noise", "check_segments", "time_series_check", "TIME_SERIES_MISMATCH", "BAND_FRACTION", "CV_FOLDS",
-           "CV_MAX_SAMPLES", "CV_STEP", "MAX_CUTOFF_FRACTION", "time_blocks", "selection_blocks", "HELD_OUT_BLOCKS", "HELD_OUT_OF"]
+           "CV_MAX_SAMPLES", "CV_STEP", "MAX_CUTOFF_FRACTION", "time_blocks", "selection_blocks", "HELD_OUT_BLOCKS", "HELD_OUT_OF",
+           "select_torque_delay", "MAX_TORQUE_DELAY_S"]
 
 HELD_OUT_OF = 5
 HELD_OUT_BLOCKS = (1, 3)
@@ -266,3 +270,61 @@ def estimate_noise(segments, fc: float, *, residual=None, order: int = 4):
     s_tau = num / cnt / max(1.0 - 2.0 * fc / fs, 1e-3)
     s_ddq = dens / w * (2 * np.pi) ** 2 * fc**3 / 3.0
     return np.asarray(s_tau, dtype=np.float64), np.asarray(s_ddq, dtype=np.float64)
+
+
+MAX_TORQUE_DELAY_S = 0.02
+"""The largest delay between the logged torque and positions :func:`select_torque_delay` tries [s]."""
+
+
+def select_torque_delay(segments, regressor, *, max_delay_s: float = MAX_TORQUE_DELAY_S, max_samples: int = CV_MAX_SAMPLES,
+                        blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS):
+    r"""The delay [s] by which the logged torque lags the logged positions, or 0.
+
+    Every whole number of samples L with |L| T_s ≤ ``max_delay_s`` (L > 0: the torque comes late)
+    pairs the state of row k with the torque of row k + L inside each segment, on the rows every
+    candidate can pair (so all are scored on the same states); at most ``max_samples`` of them,
+    equidistant, in time order. Least squares (minimum norm) of ``regressor`` is fitted outside
+    blocks ``held`` of ``blocks`` contiguous time blocks and scored on each held-out block. The
+    lag with the lowest mean held-out RMS is used only if it lowers the RMS on *each* held-out
+    block, against L = 0, by more than 1/√(2N) (N the block's torque values: what noise alone
+    could give); else the delay is 0.
+
+    Args:
+        segments: list of ``(t, q, dq, ddq, tau)`` contiguous pieces as the model sees them
+            (filtered inputs, measured torque).
+        regressor: ``(q, dq, ddq) -> (S, n, p)``, as for :func:`select_cutoff`.
+
+    Returns:
+        ``(delay_s, info)``: ``info`` has ``kept``, ``lag_samples``, ``sample_time_s``,
+        ``candidates`` (lags), ``held_out_rms_Nm`` per candidate and block, ``needed_gain``, ``rule``.
+    """
+    segs = [tuple(np.asarray(a, dtype=np.float64) for a in s) for s in segments]
+    if not segs:
+        raise DataError("the torque-delay rule needs at least one segment")
+    Ts = float(np.median([UniformGrid(s[0]).Ts for s in segs if len(s[0]) > 1]))
+    L = int(np.floor(max_delay_s / Ts + 1e-9))
+    lags = list(range(-L, L + 1))
+    rows = [(i, k) for i, s in enumerate(segs) for k in range(L, len(s[0]) - L)]
+    if len(rows) < 4 * blocks:
+        return 0.0, {"kept": False, "lag_samples": 0, "sample_time_s": Ts, "candidates": lags, "rule": "too few rows to check a delay"}
+    pick = np.unique(np.linspace(0, len(rows) - 1, min(len(rows), max_samples)).round().astype(int))
+    seg_of, k_of = (np.array([rows[j][c] for j in pick]) for c in (0, 1))
+    states = [np.concatenate([segs[i][c][k_of[seg_of == i]] for i in range(len(segs))]) for c in (1, 2, 3)]
+    A = np.asarray(regressor(*states), dtype=np.float64)
+    spans = time_blocks(len(pick), blocks, held)
+    out = ~selection_blocks(len(pick), blocks, held)
+    rms = {}
+    for lag in lags:
+        y = np.concatenate([segs[i][4][k_of[seg_of == i] + lag] for i in range(len(segs))])
+        th = np.linalg.lstsq(A[out].reshape(-1, A.shape[-1]), y[out].reshape(-1), rcond=1e-10)[0]
+        rms[lag] = [float(np.sqrt(np.mean((A[a:b] @ th - y[a:b]) ** 2))) for a, b in spans]
+    n = A.shape[1]
+    need = [1.0 / np.sqrt(2.0 * (b - a) * n) for a, b in spans]
+    best = min(lags, key=lambda g: float(np.mean(rms[g])))
+    kept = bool(best != 0 and all(w < o * (1 - g) for w, o, g in zip(rms[best], rms[0], need)))
+    where = ", ".join(str(k + 1) for k in held)
+    info = {"kept": kept, "lag_samples": int(best) if kept else 0, "best_lag_samples": int(best), "sample_time_s": Ts,
+            "candidates": lags, "held_out_rms_Nm": {str(g): rms[g] for g in lags}, "needed_gain": need,
+            "rule": f"least squares of the URDF's regressor with the torque shifted by each lag up to {max_delay_s * 1e3:g} ms, "
+                    f"fitted outside blocks {where} of {blocks}; the best lag used if lower on each than no delay by more than 1/sqrt(2N)"}
+    return (best * Ts if kept else 0.0), info

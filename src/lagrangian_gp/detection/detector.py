@@ -147,6 +147,8 @@ class ContactDetector(eqx.Module):
         Sigma, K = None, None
         if self._needs_sigma:
             M, _, _, n_hat = terms
+            history = obs.presliding_step(state.observer, q_)
+            n_hat = n_hat if history is None else n_hat + history[1]  # as the observer's step takes n̂
             _, tau_, _ = obs.accepted_sample(state.observer, t, tau_m, ok)  # τ_m as the observer's step takes it
             ddq_sigma = ddq_ if self.measured_acceleration else acceleration_estimate(M, tau_, state.observer.r, n_hat)
             Sigma = obs.model.torque_covariance_at(q_, dq_, ddq_sigma)

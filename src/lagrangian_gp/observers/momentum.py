@@ -189,17 +189,26 @@ class AbstractMomentumObserver(eqx.Module):
         ok, q_, dq_, ddq_ = self.checked_sample(t, q, dq, tau_m, ddq)
         # the model terms (M̂, p, η̂, n̂); robots and L-GPs share mechanics.observer_terms
         M, p, eta, n_hat = self.model.observer_terms(q_, dq_) if terms is None else terms
-        pre = presliding_friction(self.model)
-        if pre is None:
+        history = self.presliding_step(state, q_)
+        if history is None:
             return self._update(state, t, tau_m, M, p, eta, n_hat, ok, q_, dq_, ddq_, gain)
-        if not isinstance(state, PreslidingObserverState):
-            raise OptionError("step: this model has the pre-sliding friction term, whose history the observer carries: start from "
-                              "the observer's init(t0, q0, dq0) (a PreslidingObserverState), not from a state without it.")
-        h = pre.step(state.h, state.q_prev, q_)  # the friction's history state after the step to q_k
-        tau_h = pre.torque(h)
+        h, tau_h = history
         new, out = self._update(ObserverState(*state[:4]), t, tau_m, M, p, eta + tau_h, n_hat + tau_h, ok, q_, dq_, ddq_, gain)
         keep = lambda a, b: jnp.where(out.valid, a, b)  # noqa: E731
         return PreslidingObserverState(*new, q_prev=keep(q_, state.q_prev), h=keep(h, state.h)), out
+
+    def presliding_step(self, state, q):
+        """``(h_k, F h_k)``: the pre-sliding state after the step to ``q`` and its friction, for a
+        model with that term (:func:`presliding_friction`), else None. What :meth:`step` adds to
+        η̂ and n̂ (and a detector to n̂ for its covariance)."""
+        pre = presliding_friction(self.model)
+        if pre is None:
+            return None
+        if not isinstance(state, PreslidingObserverState):
+            raise OptionError("step: this model has the pre-sliding friction term, whose history the observer carries: start from "
+                              "the observer's init(t0, q0, dq0) (a PreslidingObserverState), not from a state without it.")
+        h = pre.step(state.h, state.q_prev, q)
+        return h, pre.torque(h)
 
     def checked_sample(self, t, q, dq, tau_m, ddq=None):
         """The shape checks and the hold-and-flag rule of :meth:`step` for one sample:
