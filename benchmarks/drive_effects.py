@@ -12,8 +12,8 @@ rows between the filter edges, as the study's logs give them), scored on the sam
 With ``--each``, also the study with each drive effect alone (``IiwaEffects.only``): what each
 costs every model on the validation motion. With ``--terms``, also the study with the rules for
 the drive-effect terms on (``IiwaConfig.drive_terms``: PC-LS, and so the L-GP's prior, with the
-load-dependent friction and the pre-sliding friction where their held-out checks keep them),
-without and with the effects.
+load-dependent friction and the pre-sliding friction where their held-out checks keep them, the
+torque aligned by the delay its held-out rule finds), without and with the effects.
 
 Writes ``OUT`` (default benchmarks/results/drive_effects.json). Usage: python benchmarks/drive_effects.py
 [--small] [--delan] [--each] [--terms] (about 4 min on 2 cores at full size; DeLaN adds a few minutes, --each 2,
@@ -133,13 +133,16 @@ def main():
             row["ratio_lgp_vs_pcls_val_1"] = row["lgp"] / row["pcls"]
             row["load_friction_check"] = st.load_friction_check
             row["presliding_check"] = st.presliding_check
+            row["torque_delay"] = st.torque_delay
             row["error_model"] = _error_models(st)
             row["mo_residual_rms_val_Nm"] = _observer_residual(st)
             print(f"terms on, {key}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS) + f" Nm; L-GP / PC-LS "
                   f"{row['ratio_lgp_vs_pcls_val_1']:.3f}; load friction {'kept' if st.load_friction_check['kept'] else 'not kept'} "
                   f"(mu {[round(x, 3) for x in st.load_friction_check['mu']]}); pre-sliding "
                   f"{'kept' if st.presliding_check['kept'] else 'not kept'} (z_max {st.presliding_check['limit_rad']:g} rad, "
-                  f"F {[round(x, 3) for x in st.presliding_check['force_Nm']]})", flush=True)
+                  f"F {[round(x, 3) for x in st.presliding_check['force_Nm']]}); torque delay "
+                  f"{st.torque_delay['lag_samples'] if st.torque_delay['kept'] else 'not kept'} "
+                  f"(best lag {st.torque_delay['best_lag_samples']} samples)", flush=True)
     write_json(out, args.out)
 
 

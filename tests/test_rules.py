@@ -132,3 +132,42 @@ def test_a_torque_lag_pairs_rows_inside_each_segment():
     assert log.with_torque_lag(7).segments == ((0, 3),) and log.with_torque_lag(0) is log
     with pytest.raises(DataError, match="leaves no row"):
         log.with_torque_lag(10)
+
+
+def _linear_log(lag, T=4000, rate=1000.0, seed=0):
+    """A 2-joint log whose torque is a linear function of (q, q̇, q̈) plus white noise, logged
+    ``lag`` rows late."""
+    from lagrangian_gp.data.rules import select_torque_delay  # noqa: F401  (the function under test)
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) / rate
+    w = 2 * np.pi * np.array([[0.4, 1.3], [0.7, 1.9]])
+    ph = rng.uniform(0, 2 * np.pi, w.shape)
+    q = np.sum(np.sin(w[None] * t[:, None, None] + ph), -1)
+    dq = np.sum(w * np.cos(w[None] * t[:, None, None] + ph), -1)
+    ddq = -np.sum(w**2 * np.sin(w[None] * t[:, None, None] + ph), -1)
+    tau = 3.0 * q + 0.8 * dq + 0.2 * ddq
+    late = np.concatenate([np.repeat(tau[:1], lag, axis=0), tau[:-lag]]) if lag else tau
+    return [(t, q, dq, ddq, late + 0.02 * rng.standard_normal(tau.shape))]
+
+
+def _features(q, dq, ddq):
+    A = np.zeros(q.shape + (6,))
+    for j in range(q.shape[1]):
+        A[:, j, 3 * j:3 * j + 3] = np.stack([q[:, j], dq[:, j], ddq[:, j]], -1)
+    return A
+
+
+def test_the_torque_delay_rule_finds_a_delay_and_none_where_there_is_none():
+    """A torque logged 4 rows late is found (4 ms at 1 kHz, refitting at the best lag until it
+    stays) and confirmed on the held-out blocks; a torque on time gives no delay; a range too
+    short to reach the delay puts the best lag at its edge, which is refused."""
+    from lagrangian_gp.data.rules import select_torque_delay
+
+    d, info = select_torque_delay(_linear_log(4), _features)
+    assert info["kept"] and info["lag_samples"] == 4 and d == pytest.approx(0.004)
+    assert all(w < o for w, o in zip(info["held_out_rms_Nm"]["with"], info["held_out_rms_Nm"]["without"]))
+    d, info = select_torque_delay(_linear_log(0), _features)
+    assert d == 0.0 and not info["kept"]
+    d, info = select_torque_delay(_linear_log(12), _features, max_delay_s=0.005)
+    assert d == 0.0 and info["best_lag_samples"] == 5 and "edge" in info["note"]

@@ -40,6 +40,7 @@ from .baselines.identification import (
     COULOMB_SHARPNESS,
     IdentifiedModel,
     base_parameter_table,
+    held_out_rms,
     least_squares,
     load_friction_check,
     physically_consistent_least_squares,
@@ -337,8 +338,9 @@ def _lagged_segment(seg, lag: int):
 def choose_torque_delay(logs, urdf, delay="auto"):
     """The delay [s] by which the logs' torque lags their positions, and how it was chosen:
     ``(delay_s, info)``. ``"auto"`` with a URDF: :func:`~lagrangian_gp.data.rules.select_torque_delay`
-    (the URDF's linear regressor on held-out time blocks); without a URDF the rule has no robot
-    model and the delay is 0. A number is used as given (0: none)."""
+    (least squares of the URDF's regressor picks the lag, PC-LS on held-out time
+    blocks confirms it); without a URDF the rule has no robot model and the delay is 0. A number
+    is used as given (0: none)."""
     delay = auto_or("--torque-delay", delay, nonnegative)
     if delay != "auto":
         return float(delay), {"rule": "given", "delay_s": float(delay)}
@@ -347,8 +349,15 @@ def choose_torque_delay(logs, urdf, delay="auto"):
     n = logs[0].n_dof
     robot = _robot(urdf, n)
     segs = [(lg.t[a:b], lg.q[a:b], lg.dq[a:b], lg.ddq[a:b], lg.tau[a:b]) for lg in logs for a, b in lg.segments]
-    d, info = select_torque_delay(segs, lambda q, dq, ddq: stacked_regressor(robot, q, dq, ddq).reshape(len(q), n, -1))
+    d, info = select_torque_delay(segs, lambda q, dq, ddq: stacked_regressor(robot, q, dq, ddq).reshape(len(q), n, -1),
+                                  confirm=lambda q, dq, ddq, y0, y1: held_out_rms(robot, q, dq, ddq, y1, y0))
     return d, dict(info, delay_s=d)
+
+
+def _aligned_logs(logs, urdf, delay="auto"):
+    """``(logs aligned by the torque delay, delay_s, info)`` (:func:`choose_torque_delay`)."""
+    d, info = choose_torque_delay(logs, urdf, delay)
+    return [with_torque_delay(lg, d) for lg in logs], d, info
 
 
 def with_torque_delay(log: RobotLog, delay_s: float) -> RobotLog:
@@ -839,8 +848,7 @@ def fit_logs(
     filter_inputs, rows = _input_pipeline(paths, filter_inputs, gap_factor)
     fc, cut_info = st("cut-off", choose_cutoff, paths, cutoff_hz, urdf=urdf, gap_factor=gap_factor)
     logs = st("logs", load_logs, paths, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
-    delay, delay_info = st("torque delay", choose_torque_delay, logs, urdf, o.torque_delay)
-    logs = [with_torque_delay(lg, delay) for lg in logs]
+    logs, delay, delay_info = st("torque delay", _aligned_logs, logs, urdf, o.torque_delay)
     q, dq, ddq, tau = _concat(logs)
     n = q.shape[1]
     report, extra = _fit_records(kind, logs, urdf, order, fc, cut_info, filter_inputs, rows, st)
@@ -851,10 +859,8 @@ def fit_logs(
     if kind in ("segp", "pcls-segp"):
         return _fit_segp_kind(kind, st, urdf, mean, (q, dq, ddq, tau), idx, extra), extra
     pc, prior = st("prior mean", _prior_mean, urdf, mean, q, dq, ddq, tau, extra, states)
-    pre = getattr(pc, "presliding", None)
-    if pre is not None:  # the L-GP learns the torque without the history term its prior chain carries
-        logs = _without_presliding(logs, pre)
-        q, dq, ddq, tau = _concat(logs)
+    if (pre := getattr(pc, "presliding", None)) is not None:  # the L-GP learns the torque without the history term
+        q, dq, ddq, tau = _concat(logs := _without_presliding(logs, pre))
     per = _periodic(periodic_joints, n)
     noise_tau, noise_ddq, report["noise"] = st("noise", _fit_noise, paths, logs, pc, fc, noise_tau, noise_ddq, gap_factor)
     if len(idx) > report["samples_information_limit"]:
@@ -909,7 +915,7 @@ def format_fit_report(report: dict) -> str:
         lines.append(f"  load-dependent friction mu|tau|sign(dq): {'kept' if lf['kept'] else 'not kept'}; held-out RMS "
                      f"{f(rms['with'])} Nm with it, {f(rms['without'])} without (blocks 2, 4 of 5); mu {f(lf['mu'], 2)}")
     td = report.get("torque_delay") or {}
-    if td.get("rule", "").startswith("least squares"):
+    if "kept" in td:  # the held-out rule ran
         lines.append(f"  torque delay: {1e3 * td['delay_s']:.3g} ms"
                      + (f" ({td['lag_samples']} samples; kept: lower on both held-out blocks)" if td["kept"]
                         else f" (best lag {td['best_lag_samples']} samples not kept: not lower on both held-out blocks by more than noise)"))

@@ -9,6 +9,7 @@ from .identification import IdentifiedModel as IdentifiedModel
 from .identification import least_squares as least_squares
 from .identification import lmi_least_squares as lmi_least_squares
 from .identification import load_friction_check as load_friction_check
+from .identification import held_out_rms as held_out_rms
 from .identification import presliding_check as presliding_check
 from .identification import physically_consistent_least_squares as physically_consistent_least_squares
 from .identification import pseudo_inertia as pseudo_inertia
@@ -30,6 +31,7 @@ __all__ = [
     "lmi_least_squares",
     "load_friction_check",
     "presliding_check",
+    "held_out_rms",
     "physically_consistent_least_squares",
     "pseudo_inertia",
     "pseudo_inertia_expression",

@@ -56,6 +56,7 @@ __all__ = [
     "LOAD_FRICTION_MAX",
     "presliding_columns",
     "presliding_check",
+    "held_out_rms",
 ]
 
 COULOMB_SHARPNESS = 100.0
@@ -518,6 +519,19 @@ def load_friction_check(robot, q, dq, ddq, tau, *, blocks: int = HELD_OUT_OF, he
     return {"kept": kept, "mu": mu.tolist(), "held_out_rms_Nm": rms, "needed_gain": need,
             "rule": f"PC-LS with and without mu|tau|sign(dq), fitted outside blocks {where} of {blocks}; kept if lower on each "
                     "by more than 1/sqrt(2N)"}
+
+
+def held_out_rms(robot, q, dq, ddq, *taus, blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS) -> tuple:
+    """For each torque of ``taus`` (each (S, n), paired with the same states): PC-LS fitted
+    outside blocks ``held`` of ``blocks`` contiguous time blocks, and its torque RMS on each held-out
+    block (a list per torque). What the torque-delay rule confirms a lag with."""
+    spans = time_blocks(len(q), blocks, held)
+    out = ~selection_blocks(len(q), blocks, held)
+    res = []
+    for y in taus:
+        m = physically_consistent_least_squares(robot, q[out], dq[out], ddq[out], y[out])
+        res.append([float(np.sqrt(np.mean((m.torque_mean(q[a:b], dq[a:b], ddq[a:b]) - y[a:b]) ** 2))) for a, b in spans])
+    return tuple(res)
 
 
 def presliding_check(robot, q, dq, ddq, tau, states, *, load_friction: bool = False, limits=PRESLIDING_LIMITS,

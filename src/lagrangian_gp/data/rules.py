@@ -276,18 +276,24 @@ MAX_TORQUE_DELAY_S = 0.02
 """The largest delay between the logged torque and positions :func:`select_torque_delay` tries [s]."""
 
 
-def select_torque_delay(segments, regressor, *, max_delay_s: float = MAX_TORQUE_DELAY_S, max_samples: int = CV_MAX_SAMPLES,
-                        blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS):
+def select_torque_delay(segments, regressor, *, confirm=None, max_delay_s: float = MAX_TORQUE_DELAY_S,
+                        max_samples: int = CV_MAX_SAMPLES, blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS):
     r"""The delay [s] by which the logged torque lags the logged positions, or 0.
 
-    Every whole number of samples L with |L| T_s ≤ ``max_delay_s`` (L > 0: the torque comes late)
-    pairs the state of row k with the torque of row k + L inside each segment, on the rows every
-    candidate can pair (so all are scored on the same states); at most ``max_samples`` of them,
-    equidistant, in time order. Least squares (minimum norm) of ``regressor`` is fitted outside
-    blocks ``held`` of ``blocks`` contiguous time blocks and scored on each held-out block. The
-    lag with the lowest mean held-out RMS is used only if it lowers the RMS on *each* held-out
-    block, against L = 0, by more than 1/√(2N) (N the block's torque values: what noise alone
-    could give); else the delay is 0.
+    1. Candidate: for every whole number of samples L with |L| T_s ≤ ``max_delay_s`` (L > 0: the
+       torque comes late), least squares (minimum norm) of ``regressor`` on the rows that every
+       lag can pair inside each segment (at most ``max_samples``, equidistant, in time order),
+       with the torque of row k + L on row k, and its in-sample RMS. L* is the lag of the lowest
+       RMS. (In-sample, because a least-squares model scored on other time blocks extrapolates,
+       and shifts that only mask that extrapolation error then look like delays.)
+    2. No delay when L* = 0, or when L* lies at the edge of the range (the curve falls toward
+       the edge: it measures something other than a delay).
+    3. Confirmation on held-out time blocks: ``confirm(q, dq, ddq, tau_0, tau_L)`` (the paired
+       rows, with the torque at no delay and at L*) returns the RMS per held-out block of the
+       caller's model fitted outside blocks ``held`` of ``blocks``, as ``(with_delay,
+       without)``; default: the same least squares. L* is used only if it lowers the RMS on
+       *each* block by more than 1/√(2N) (N the block's torque values: what noise alone could
+       give), the rule of the friction terms.
 
     Args:
         segments: list of ``(t, q, dq, ddq, tau)`` contiguous pieces as the model sees them
@@ -295,8 +301,9 @@ def select_torque_delay(segments, regressor, *, max_delay_s: float = MAX_TORQUE_
         regressor: ``(q, dq, ddq) -> (S, n, p)``, as for :func:`select_cutoff`.
 
     Returns:
-        ``(delay_s, info)``: ``info`` has ``kept``, ``lag_samples``, ``sample_time_s``,
-        ``candidates`` (lags), ``held_out_rms_Nm`` per candidate and block, ``needed_gain``, ``rule``.
+        ``(delay_s, info)``: ``info`` has ``kept``, ``lag_samples``, ``best_lag_samples``,
+        ``sample_time_s``, ``candidates`` (lags), ``rms_by_lag_Nm`` (step 1), ``held_out_rms_Nm``
+        (``with``, ``without``, per block; when step 3 ran), ``needed_gain``, ``rule``.
     """
     segs = [tuple(np.asarray(a, dtype=np.float64) for a in s) for s in segments]
     if not segs:
@@ -305,26 +312,37 @@ def select_torque_delay(segments, regressor, *, max_delay_s: float = MAX_TORQUE_
     L = int(np.floor(max_delay_s / Ts + 1e-9))
     lags = list(range(-L, L + 1))
     rows = [(i, k) for i, s in enumerate(segs) for k in range(L, len(s[0]) - L)]
-    if len(rows) < 4 * blocks:
-        return 0.0, {"kept": False, "lag_samples": 0, "sample_time_s": Ts, "candidates": lags, "rule": "too few rows to check a delay"}
+    info = {"kept": False, "lag_samples": 0, "best_lag_samples": 0, "sample_time_s": Ts, "candidates": lags,
+            "rule": f"least squares of the URDF's regressor with the torque shifted by each lag up to {max_delay_s * 1e3:g} ms "
+                    f"(in-sample); the best lag, if inside the range, confirmed on held-out blocks "
+                    f"{', '.join(str(k + 1) for k in held)} of {blocks} (lower on each than no delay by more than 1/sqrt(2N))"}
+    if L == 0 or len(rows) < 4 * blocks:
+        return 0.0, dict(info, note="too few rows, or a sample time above the largest delay: no delay checked")
     pick = np.unique(np.linspace(0, len(rows) - 1, min(len(rows), max_samples)).round().astype(int))
     seg_of, k_of = (np.array([rows[j][c] for j in pick]) for c in (0, 1))
     states = [np.concatenate([segs[i][c][k_of[seg_of == i]] for i in range(len(segs))]) for c in (1, 2, 3)]
+    torque = lambda lag: np.concatenate([segs[i][4][k_of[seg_of == i] + lag] for i in range(len(segs))])  # noqa: E731
     A = np.asarray(regressor(*states), dtype=np.float64)
+    y0, flat = torque(0), A.reshape(-1, A.shape[-1])
+    curve = {}
+    for lag in lags:  # in-sample: a model scored on other blocks rewards shifts that only mask its extrapolation error
+        y = torque(lag)
+        curve[lag] = float(np.sqrt(np.mean((A @ np.linalg.lstsq(flat, y.reshape(-1), rcond=1e-10)[0] - y) ** 2)))
+    best = min(lags, key=curve.get)
+    info.update(best_lag_samples=int(best), rms_by_lag_Nm={str(g): curve[g] for g in lags})
+    if best == 0 or abs(best) == L:
+        return 0.0, dict(info, note="no delay" if best == 0 else "the best lag is at the edge of the range: not a delay")
     spans = time_blocks(len(pick), blocks, held)
-    out = ~selection_blocks(len(pick), blocks, held)
-    rms = {}
-    for lag in lags:
-        y = np.concatenate([segs[i][4][k_of[seg_of == i] + lag] for i in range(len(segs))])
-        th = np.linalg.lstsq(A[out].reshape(-1, A.shape[-1]), y[out].reshape(-1), rcond=1e-10)[0]
-        rms[lag] = [float(np.sqrt(np.mean((A[a:b] @ th - y[a:b]) ** 2))) for a, b in spans]
-    n = A.shape[1]
-    need = [1.0 / np.sqrt(2.0 * (b - a) * n) for a, b in spans]
-    best = min(lags, key=lambda g: float(np.mean(rms[g])))
-    kept = bool(best != 0 and all(w < o * (1 - g) for w, o, g in zip(rms[best], rms[0], need)))
-    where = ", ".join(str(k + 1) for k in held)
-    info = {"kept": kept, "lag_samples": int(best) if kept else 0, "best_lag_samples": int(best), "sample_time_s": Ts,
-            "candidates": lags, "held_out_rms_Nm": {str(g): rms[g] for g in lags}, "needed_gain": need,
-            "rule": f"least squares of the URDF's regressor with the torque shifted by each lag up to {max_delay_s * 1e3:g} ms, "
-                    f"fitted outside blocks {where} of {blocks}; the best lag used if lower on each than no delay by more than 1/sqrt(2N)"}
+    if confirm is None:
+        out = ~selection_blocks(len(pick), blocks, held)
+
+        def confirm(q, dq, ddq, ya, yb):
+            fits = [np.linalg.lstsq(A[out].reshape(-1, A.shape[-1]), y[out].reshape(-1), rcond=1e-10)[0] for y in (yb, ya)]
+            return tuple([float(np.sqrt(np.mean((A[a:b] @ th - y[a:b]) ** 2))) for a, b in spans] for th, y in zip(fits, (yb, ya)))
+
+    with_, without = confirm(*states, y0, torque(best))
+    need = [1.0 / np.sqrt(2.0 * (b - a) * A.shape[1]) for a, b in spans]
+    kept = all(w < o * (1 - g) for w, o, g in zip(with_, without, need))
+    info.update(kept=bool(kept), lag_samples=int(best) if kept else 0, held_out_rms_Nm={"with": list(with_), "without": list(without)},
+                needed_gain=need)
     return (best * Ts if kept else 0.0), info

@@ -39,13 +39,16 @@ import numpy as np
 from .. import bounds as B
 from ..baselines import (
     fit_segp,
+    held_out_rms,
     least_squares,
     load_friction_check,
+    stacked_regressor,
     physically_consistent_least_squares,
     presliding_check,
     ripple_periods,
 )
 from ..data import design_excitation
+from ..data.rules import select_torque_delay
 from ..fitting import fit
 from ..observers import theory as th
 from ..options import ADAPTIVE_GAIN, DERIVATIVE_GAIN, STATIC_GAIN
@@ -80,7 +83,8 @@ class IiwaConfig:
     drive_terms: bool = False
     """Let the rules switch on the terms for drive effects: PC-LS (and so the L-GP's prior) with the
     load-dependent friction where :func:`~lagrangian_gp.baselines.identification.load_friction_check` keeps it,
-    and with the pre-sliding friction (a history state from the logged positions) where
+    the logs' torque aligned to their positions by the delay
+    :func:`~lagrangian_gp.data.rules.select_torque_delay` finds (if it keeps one), and with the pre-sliding friction (a history state from the logged positions) where
     :func:`~lagrangian_gp.baselines.identification.presliding_check` keeps it; the L-GP is then
     conditioned on the torque without the pre-sliding part, which every prediction adds back at
     the log's states."""
@@ -122,6 +126,9 @@ class IiwaStudy:
     """The verdict of the load-friction rule (``cfg.drive_terms``), else None."""
     presliding_check: dict | None = None
     """The verdict of the pre-sliding rule (``cfg.drive_terms``), else None."""
+    torque_delay: dict | None = None
+    """The verdict of the torque-delay rule (``cfg.drive_terms``), else None; when it kept a lag,
+    ``logs[...]["tau"]`` is the aligned torque (row k holds the logged torque of row k + lag)."""
     history: dict | None = None
     """``"train"`` / ``"val"``: the pre-sliding states h of every log row (T, 7) when PC-LS carries
     the term, else None."""
@@ -148,9 +155,12 @@ def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
         logs[name] = sim.simulate(t, *traj.evaluate(t), seed=s)
     progress("iiwa", f"simulated {cfg.excitation_s:g} s + {cfg.validation_s:g} s", t0)
 
+    edge = 100  # filter edge effects
+    delay = _torque_delay(vendor, logs["train"], edge) if cfg.drive_terms else None
+    if delay and delay["kept"]:
+        logs = {name: _aligned(L, delay["lag_samples"]) for name, L in logs.items()}
     tr = logs["train"]
     N = len(tr["t"])
-    edge = 100  # filter edge effects
     get = lambda L, idx: tuple(L[k][idx] for k in ("q", "dq", "ddq", "tau"))  # noqa: E731
     id_idx = np.arange(edge, N - edge, cfg.id_stride)
     ls = least_squares(vendor, *get(tr, id_idx))
@@ -208,8 +218,27 @@ def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
         cfg=cfg, sim=sim, vendor=vendor, logs=logs, ls=ls, pcls=pcls, lgp=model, segp=segp,
         eval=ev, excitation=exc, excitation_info=exc_info, validation=val, validation_info=val_info,
         periods_init=periods, train_idx=train_idx, lsq_idx=lsq_idx, id_idx=id_idx, t0=t0, load_friction_check=terms,
-        presliding_check=pre, history=history,
+        presliding_check=pre, history=history, torque_delay=delay,
     )
+
+
+def _torque_delay(vendor, L, edge: int) -> dict:
+    """The torque-delay rule on the training log's rows between the filter edges (the vendor
+    model's regressor)."""
+    n = L["q"].shape[1]
+    rows = slice(edge, len(L["t"]) - edge)
+    seg = tuple(L[k][rows] for k in ("t", "q", "dq", "ddq", "tau"))
+    _, info = select_torque_delay([seg], lambda q, dq, ddq: stacked_regressor(vendor, q, dq, ddq).reshape(len(q), n, -1),
+                                  confirm=lambda q, dq, ddq, y0, y1: held_out_rms(vendor, q, dq, ddq, y1, y0))
+    return info
+
+
+def _aligned(L: dict, lag: int) -> dict:
+    """A study log with the logged torque of row k + ``lag`` on row k (the last rows repeat the
+    last torque; they lie in the filter edge the study never uses)."""
+    tau = L["tau"]
+    moved = np.concatenate([tau[lag:], np.repeat(tau[-1:], lag, axis=0)]) if lag > 0 else np.concatenate([np.repeat(tau[:1], -lag, axis=0), tau[:lag]])
+    return dict(L, tau=moved)
 
 
 def study_torque(st: IiwaStudy, name: str, seg: str, idx) -> np.ndarray:
