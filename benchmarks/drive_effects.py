@@ -13,11 +13,12 @@ With ``--each``, also the study with each drive effect alone (``IiwaEffects.only
 costs every model on the validation motion. With ``--terms``, also the study with the rules for
 the drive-effect terms on (``IiwaConfig.drive_terms``: PC-LS, and so the L-GP's prior, with the
 load-dependent friction and the pre-sliding friction where their held-out checks keep them, the
-torque aligned by the delay its held-out rule finds), without and with the effects.
+and once more with the torque aligned by the delay its held-out rule finds, ``--torque-delay
+auto``), without and with the effects.
 
 Writes ``OUT`` (default benchmarks/results/drive_effects.json). Usage: python benchmarks/drive_effects.py
 [--small] [--delan] [--each] [--terms] (about 4 min on 2 cores at full size; DeLaN adds a few minutes, --each 2,
---terms 2).
+--terms 4).
 """
 
 from __future__ import annotations
@@ -124,25 +125,28 @@ def main():
             print(f"only {name}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS) + f" Nm; L-GP / PC-LS {row['ratio_lgp_vs_pcls_val_1']:.3f}",
                   flush=True)
     if args.terms:
-        out["with_terms"] = {}
+        out["with_terms"], out["with_terms_and_delay_rule"] = {}, {}
         for effects in (False, True):
-            st = iiwa_study(IiwaConfig(seed=args.seed, small=args.small, drive_effects=effects, drive_terms=True))
-            table = errors_table(st)
-            key = "with_drive_effects" if effects else "without"
-            row = out["with_terms"][key] = {m: table[m]["torque_rms_val_Nm"] for m in MODELS}
-            row["ratio_lgp_vs_pcls_val_1"] = row["lgp"] / row["pcls"]
-            row["load_friction_check"] = st.load_friction_check
-            row["presliding_check"] = st.presliding_check
-            row["torque_delay"] = st.torque_delay
-            row["error_model"] = _error_models(st)
-            row["mo_residual_rms_val_Nm"] = _observer_residual(st)
-            print(f"terms on, {key}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS) + f" Nm; L-GP / PC-LS "
-                  f"{row['ratio_lgp_vs_pcls_val_1']:.3f}; load friction {'kept' if st.load_friction_check['kept'] else 'not kept'} "
-                  f"(mu {[round(x, 3) for x in st.load_friction_check['mu']]}); pre-sliding "
-                  f"{'kept' if st.presliding_check['kept'] else 'not kept'} (z_max {st.presliding_check['limit_rad']:g} rad, "
-                  f"F {[round(x, 3) for x in st.presliding_check['force_Nm']]}); torque delay "
-                  f"{st.torque_delay['lag_samples'] if st.torque_delay['kept'] else 'not kept'} "
-                  f"(best lag {st.torque_delay['best_lag_samples']} samples)", flush=True)
+            for delay_rule in (False, True):
+                st = iiwa_study(IiwaConfig(seed=args.seed, small=args.small, drive_effects=effects, drive_terms=True,
+                                           delay_rule=delay_rule))
+                table = errors_table(st)
+                key = "with_drive_effects" if effects else "without"
+                row = out["with_terms_and_delay_rule" if delay_rule else "with_terms"][key] = {m: table[m]["torque_rms_val_Nm"] for m in MODELS}
+                row["ratio_lgp_vs_pcls_val_1"] = row["lgp"] / row["pcls"]
+                row["load_friction_check"], row["presliding_check"] = st.load_friction_check, st.presliding_check
+                row["torque_delay"] = st.torque_delay
+                if not delay_rule:
+                    row["error_model"] = _error_models(st)
+                    row["mo_residual_rms_val_Nm"] = _observer_residual(st)
+                delay = "" if st.torque_delay is None else (
+                    f"; torque delay {st.torque_delay['lag_samples'] if st.torque_delay['kept'] else 'not kept'} "
+                    f"(best lag {st.torque_delay['best_lag_samples']} samples)")
+                print(f"terms on{' with the delay rule' if delay_rule else ''}, {key}: " + ", ".join(f"{m} {row[m]:.3f}" for m in MODELS)
+                      + f" Nm; L-GP / PC-LS {row['ratio_lgp_vs_pcls_val_1']:.3f}; load friction "
+                      f"{'kept' if st.load_friction_check['kept'] else 'not kept'} (mu {[round(x, 3) for x in st.load_friction_check['mu']]}); "
+                      f"pre-sliding {'kept' if st.presliding_check['kept'] else 'not kept'} (z_max {st.presliding_check['limit_rad']:g} rad, "
+                      f"F {[round(x, 3) for x in st.presliding_check['force_Nm']]}){delay}", flush=True)
     write_json(out, args.out)
 
 

@@ -301,14 +301,16 @@ def test_the_presliding_rule_through_lgp_fit(tmp_path, guarded):
         W.observe_log(back, new, runtime="stablehlo")
 
 
-def test_the_torque_delay_rule_through_lgp_fit(tmp_path, guarded):
-    """A log whose torque column lags its positions by 2 rows (10 ms at 200 Hz): `lgp fit --urdf`
-    finds the lag on held-out blocks, aligns the logs by it (and every log the model file is used
-    on), and predicts the logged torque of a new log with the same delay far better than with
-    ``torque_delay=0``; on the plain two-link log no delay is used. The aligned log pairs the
-    state of row k with the torque of row k + 2 inside each segment."""
+def test_the_torque_delay_rule_through_lgp_fit(tmp_path, logs, guarded):
+    """A log whose torque column lags its positions by 2 rows (10 ms at 200 Hz): `lgp fit --urdf
+    --torque-delay auto` finds the lag on held-out blocks, aligns the logs by it (and every log
+    the model file is used on), and predicts the logged torque of a new log with the same delay
+    far better than with the default (no delay); on the plain two-link log the rule keeps none.
+    The aligned log pairs the state of row k with the torque of row k + 2 inside each segment."""
     _, extra, _ = guarded
-    assert extra["fit_report"]["torque_delay"]["kept"] is False and extra["torque_delay_s"] == 0.0
+    assert extra["torque_delay_s"] == 0.0 and extra["fit_report"]["torque_delay"]["rule"] == "given"  # the default
+    _, plain = W.fit_logs([str(logs / "train.csv")], "pcls", urdf=URDF, torque_delay="auto")
+    assert plain["fit_report"]["torque_delay"]["kept"] is False and plain["torque_delay_s"] == 0.0
 
     def log(path, T, seed):
         t, q, dq, ddq, tau, rng = multisine_motion(T, RATE, seed)
@@ -317,7 +319,7 @@ def test_the_torque_delay_rule_through_lgp_fit(tmp_path, guarded):
 
     log(tmp_path / "train.csv", 8, 7)
     log(tmp_path / "new.csv", 4, 8)
-    pc, ex = W.fit_logs([str(tmp_path / "train.csv")], "pcls", urdf=URDF, filter_inputs=False)
+    pc, ex = W.fit_logs([str(tmp_path / "train.csv")], "pcls", urdf=URDF, filter_inputs=False, torque_delay="auto")
     rep = ex["fit_report"]["torque_delay"]
     assert rep["kept"] and rep["lag_samples"] == 2 and ex["torque_delay_s"] == pytest.approx(2 / RATE)
     assert "torque delay: 10 ms (2 samples" in W.format_fit_report(ex["fit_report"])
@@ -326,7 +328,7 @@ def test_the_torque_delay_rule_through_lgp_fit(tmp_path, guarded):
     raw = W.load_log_for_model(dict(ex, torque_delay_s=0.0), str(tmp_path / "new.csv"), 2)
     np.testing.assert_array_equal(new.tau, raw.tau[2:])
     np.testing.assert_array_equal(new.q, raw.q[:-2])
-    off, ex0 = W.fit_logs([str(tmp_path / "train.csv")], "pcls", urdf=URDF, filter_inputs=False, torque_delay=0)
+    off, ex0 = W.fit_logs([str(tmp_path / "train.csv")], "pcls", urdf=URDF, filter_inputs=False)
     assert ex0["torque_delay_s"] == 0.0 and ex0["fit_report"]["torque_delay"]["rule"] == "given"
     assert W.evaluate_log(pc, new)["rms_overall_Nm"] < 1.5 * SIGMA_TAU < 0.5 * W.evaluate_log(off, raw)["rms_overall_Nm"]
     with pytest.raises(OptionError, match="--torque-delay must be 'auto' or"):

@@ -566,10 +566,11 @@ def _add_fit(sub):
                    help="with --urdf: the pre-sliding friction term (friction that builds up over a small displacement "
                         "after each reversal, a state computed from the logged positions), auto (default; added where "
                         "held-out blocks say it helps) or off")
-    f.add_argument("--torque-delay", default=fo.torque_delay, metavar="auto|SECONDS",
-                   help="the delay of the logged torque behind the logged positions: auto (default; with --urdf a held-out "
-                        "rule over lags up to 20 ms, used only where it helps; without, none) or seconds (0: none); every "
-                        "log the model is used on is aligned by it")
+    f.add_argument("--torque-delay", default=str(fo.torque_delay), metavar="SECONDS|auto",
+                   help="the delay of the logged torque behind the logged positions, in seconds (default 0: none), or auto "
+                        "(with --urdf a held-out rule over lags up to 20 ms, used only where it helps; friction with "
+                        "hysteresis can pass for a delay, so check its verdict in the fit report); every log the model is "
+                        "used on is aligned by it")
     f.add_argument("--max-iter", type=_POS_INT, default=fo.max_iter, help=f"L-BFGS iterations (default {fo.max_iter})")
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=_fit)

@@ -437,8 +437,8 @@ class FitOptions:
     without a URDF its ``mean``, the L-GP's ``noise_model`` (white, or growing with the
     motion and learned with the hyperparameters), with a URDF whether the ``presliding``
     friction term may be added (``"auto"``: its held-out rule decides; ``"off"``), and the
-    ``torque_delay`` [s] of the logged torque behind the positions (``"auto"``: its held-out rule
-    with a URDF; a number: as given)."""
+    ``torque_delay`` [s] of the logged torque behind the positions (a number, default 0: none;
+    ``"auto"``: its held-out rule with a URDF, which hysteretic friction can mislead: opt in)."""
 
     kind: ModelKind = ModelKind.LGP
     samples: Any = AUTO
@@ -456,7 +456,7 @@ class FitOptions:
     mean: MeanKind = MeanKind.AUTO
     noise_model: NoiseModel = NoiseModel.CONSTANT
     presliding: Presliding = Presliding.AUTO
-    torque_delay: Any = AUTO
+    torque_delay: Any = 0.0
 
     def __post_init__(self):
         for name in ("filter_inputs", "coulomb"):

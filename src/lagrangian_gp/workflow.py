@@ -335,7 +335,7 @@ def _lagged_segment(seg, lag: int):
     return t[a:b], q[a:b], None if dq is None else dq[a:b], tau[a + lag:b + lag]
 
 
-def choose_torque_delay(logs, urdf, delay="auto"):
+def choose_torque_delay(logs, urdf, delay=0.0):
     """The delay [s] by which the logs' torque lags their positions, and how it was chosen:
     ``(delay_s, info)``. ``"auto"`` with a URDF: :func:`~lagrangian_gp.data.rules.select_torque_delay`
     (least squares of the URDF's regressor picks the lag, PC-LS on held-out time
@@ -354,7 +354,7 @@ def choose_torque_delay(logs, urdf, delay="auto"):
     return d, dict(info, delay_s=d)
 
 
-def _aligned_logs(logs, urdf, delay="auto"):
+def _aligned_logs(logs, urdf, delay=0.0):
     """``(logs aligned by the torque delay, delay_s, info)`` (:func:`choose_torque_delay`)."""
     d, info = choose_torque_delay(logs, urdf, delay)
     return [with_torque_delay(lg, d) for lg in logs], d, info
@@ -830,8 +830,8 @@ def fit_logs(
     is then conditioned on the torque without it, and predictions on a log add it back
     (:func:`log_torque_mean`); ``"off"`` never adds it.
 
-    ``torque_delay``: the delay [s] by which the logged torque lags the positions; ``"auto"``
-    (with a URDF :func:`choose_torque_delay`'s held-out rule, else 0) or a number; the logs are
+    ``torque_delay``: the delay [s] by which the logged torque lags the positions (default 0), or
+    ``"auto"`` (with a URDF :func:`choose_torque_delay`'s held-out rule, else 0); the logs are
     aligned by it (:func:`with_torque_delay`), and so is every log the model file is used on
     (:func:`load_log_for_model`).
 

@@ -83,11 +83,15 @@ class IiwaConfig:
     drive_terms: bool = False
     """Let the rules switch on the terms for drive effects: PC-LS (and so the L-GP's prior) with the
     load-dependent friction where :func:`~lagrangian_gp.baselines.identification.load_friction_check` keeps it,
-    the logs' torque aligned to their positions by the delay
-    :func:`~lagrangian_gp.data.rules.select_torque_delay` finds (if it keeps one), and with the pre-sliding friction (a history state from the logged positions) where
+    and with the pre-sliding friction (a history state from the logged positions) where
     :func:`~lagrangian_gp.baselines.identification.presliding_check` keeps it; the L-GP is then
     conditioned on the torque without the pre-sliding part, which every prediction adds back at
     the log's states."""
+
+    delay_rule: bool = False
+    """Align the logs' torque to their positions by the delay
+    :func:`~lagrangian_gp.data.rules.select_torque_delay` finds (if it keeps one; ``lgp fit
+    --torque-delay auto``)."""
 
     def sized(self) -> IiwaConfig:
         if not self.small:
@@ -127,7 +131,7 @@ class IiwaStudy:
     presliding_check: dict | None = None
     """The verdict of the pre-sliding rule (``cfg.drive_terms``), else None."""
     torque_delay: dict | None = None
-    """The verdict of the torque-delay rule (``cfg.drive_terms``), else None; when it kept a lag,
+    """The verdict of the torque-delay rule (``cfg.delay_rule``), else None; when it kept a lag,
     ``logs[...]["tau"]`` is the aligned torque (row k holds the logged torque of row k + lag)."""
     history: dict | None = None
     """``"train"`` / ``"val"``: the pre-sliding states h of every log row (T, 7) when PC-LS carries
@@ -156,7 +160,7 @@ def _iiwa_study(runner: StudyRunner, cfg: IiwaConfig) -> IiwaStudy:
     progress("iiwa", f"simulated {cfg.excitation_s:g} s + {cfg.validation_s:g} s", t0)
 
     edge = 100  # filter edge effects
-    delay = _torque_delay(vendor, logs["train"], edge) if cfg.drive_terms else None
+    delay = _torque_delay(vendor, logs["train"], edge) if cfg.delay_rule else None
     if delay and delay["kept"]:
         logs = {name: _aligned(L, delay["lag_samples"]) for name, L in logs.items()}
     tr = logs["train"]
