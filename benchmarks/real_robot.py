@@ -94,7 +94,8 @@ def coverage(model, log):
     from lagrangian_gp import workflow as W
 
     if hasattr(model, "noise_tau"):  # L-GP (exact or sparse): the fit's noise, M Σ_q̈ Mᵀ included
-        c = W.held_out_check(model, model.prior, log.q, log.dq, log.ddq, log.tau)
+        tau_h = W.history_torque(model, log)  # its prior's pre-sliding friction: the part the GP was not conditioned on
+        c = W.held_out_check(model, model.prior, log.q, log.dq, log.ddq, log.tau if tau_h is None else log.tau - tau_h)
         return {"within_2sigma": c["within_2sigma"], "within_2sigma_joints": c["within_2sigma_joints"]}
     mean, std = W.predict_log(model, log)
     sd = np.sqrt(std**2 + np.asarray(model.noise_std) ** 2)

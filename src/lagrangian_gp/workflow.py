@@ -1276,8 +1276,9 @@ def payload_log(model, log: RobotLog, urdf, frame: str, options: PayloadOptions 
     frame_placement(robot, frame)  # an unknown frame fails before the observer runs
     fit = dict(parameters=parameters, transient_s=transient_s, max_condition=max_condition)
     if observer == "none":
-        est = identify_payload_from_torques(robot, frame, log.q, log.dq, log.ddq, log.tau, model, t=log.t,
-                                            weighted=weighted, stride=stride, **fit)
+        tau_h = history_torque(model, log)  # a model's friction with a history: its part at the log's states
+        est = identify_payload_from_torques(robot, frame, log.q, log.dq, log.ddq, log.tau if tau_h is None else log.tau - tau_h, model,
+                                            t=log.t, weighted=weighted, stride=stride, **fit)
         return (est, []) if per_segment else est
     obs = create_observer(model, o.gains)
     segs = [(a, b) for a, b in log.segments if b - a >= 2]  # the observer restarts at every gap
