@@ -256,7 +256,8 @@ def test_the_presliding_rule_through_lgp_fit(tmp_path, guarded):
     Dahl state of the logged positions, F = 1.0 / 0.6 Nm beside a Coulomb level of 0.4 / 0.2): the rule keeps the term for PC-LS and the L-GP's
     prior, the fit report says so, and predictions on a new log (which compute h from its own
     positions) are far better than with the term off (``presliding="off"``); on the plain
-    two-link log it is left out. The L-GP's observer carries the state; the exports refuse it."""
+    two-link log it is left out. The L-GP's observer carries the state, in Python and in the
+    exported step."""
     import equinox as eqx
 
     from lagrangian_gp.robots import chain_from_urdf
@@ -281,6 +282,12 @@ def test_the_presliding_rule_through_lgp_fit(tmp_path, guarded):
     np.testing.assert_allclose(np.asarray(pc.presliding.force), [1.0, 0.6], atol=0.1)
     off, _ = W.fit_logs([str(tmp_path / "train.csv")], "pcls", urdf=URDF, filter_inputs=False, presliding="off")
     assert off.presliding is None
+    from lagrangian_gp.export import friction_yaml, identified_parameters
+
+    from pathlib import Path
+
+    text = Path(friction_yaml(identified_parameters(pc, ex), ["a", "b"], tmp_path / "friction.yaml")).read_text()
+    assert f"presliding_force_Nm: {float(pc.presliding.force[1]):.17g}" in text and "presliding_limit_rad: " in text
     new = W.load_log_for_model(ex, str(tmp_path / "new.csv"), 2)
     rms = lambda m: float(np.sqrt(np.mean((W.predict_log(m, new)[0] - clean) ** 2)))  # noqa: E731
     assert rms(pc) < SIGMA_TAU and rms(off) > 3 * rms(pc)
@@ -297,8 +304,14 @@ def test_the_presliding_rule_through_lgp_fit(tmp_path, guarded):
     _, _, without = W.observe_log(stripped, new)
     # free motion: the residual is the model's error on new motion; without the term it keeps F h
     assert np.all(np.isfinite(r)) and metrics["rms_Nm"] < 0.5 * without["rms_Nm"]
-    with pytest.raises(OptionError, match="pre-sliding friction's history state"):
-        W.observe_log(back, new, runtime="stablehlo")
+    r_x, _, mx = W.observe_log(back, new, runtime="stablehlo")  # the exported step carries the state too
+    assert mx["exported_vs_jax_max_abs_Nm"] < 1e-9 and np.allclose(r_x, r, rtol=0, atol=1e-9)
+    from lagrangian_gp.exported import export_detector_step
+    from lagrangian_gp.options import DetectorOptions
+
+    det = W.create_detector(back, DetectorOptions(levels=(1.0, 1.0)), sample_time=new.sample_time)
+    with pytest.raises(OptionError, match="detector step does not carry the pre-sliding"):
+        export_detector_step(det, tmp_path / "det.stablehlo", description={})
 
 
 def test_the_torque_delay_rule_through_lgp_fit(tmp_path, logs, guarded):

@@ -115,12 +115,13 @@ def test_pcls_identifies_presliding_friction_and_the_rule_keeps_it_only_when_it_
         ident.physically_consistent_least_squares(robot, q[idx], dq[idx], ddq[idx], tau, history=h[idx])
 
 
-def test_the_observer_carries_the_presliding_state():
+def test_the_observer_carries_the_presliding_state(tmp_path):
     """A two-link chain with a pre-sliding friction; τ_m made so that the discrete momentum
     balance p_k − p_{k−1} = Ts(τ_m + τ_ext − η − F h_k) holds exactly, h from the positions. The
     MO on that chain carries h in its state: its residual converges to τ_ext, streaming step by
     step equals the whole-log run, a rejected sample holds h, and the same chain without the term
-    keeps the friction in its residual. The exported steps refuse the model (they do not carry h)."""
+    keeps the friction in its residual. The exported steps (StableHLO, ONNX) carry h in their
+    state and give the same residual."""
     from lagrangian_gp.exported import export_observer_step
 
     base = chain_from_urdf(urdf_path("two_link"), viscous=[0.5, 0.3], coulomb=[1.0, 0.6])
@@ -159,5 +160,16 @@ def test_the_observer_carries_the_presliding_state():
     np.testing.assert_allclose(np.asarray(state.h), h[399], rtol=0, atol=1e-12)
     with pytest.raises(OptionError, match="whose history the observer carries"):
         obs.step(MomentumObserver(base).init(t[0], q[0], dq[0]), t[1], q[1], dq[1], tau_m[1])  # a state without h
-    with pytest.raises(OptionError, match="pre-sliding friction's history state"):
-        export_observer_step(obs, "/nonexistent/x.stablehlo", description={})
+
+    # the exported steps carry (q_prev, h) in their state: the same residual from the files alone
+    from lagrangian_gp.exported import load_exported
+    from lagrangian_gp.exported_onnx import export_observer_onnx, load_onnx
+
+    export_observer_step(obs, tmp_path / "step.stablehlo", description={})
+    export_observer_onnx(obs, tmp_path / "step.onnx", description={})
+    for runner in (load_exported(tmp_path / "step.stablehlo"), load_onnx(tmp_path / "step.onnx")):
+        r_x, valid = runner.run(t[:400], q[:400], dq[:400], tau_m[:400])
+        assert np.all(valid)
+        np.testing.assert_allclose(r_x, r[:400], rtol=0, atol=1e-9)  # one step per sample against the batched run, as above
+    assert [row.split()[0] for row in load_exported(tmp_path / "step.stablehlo").manifest["functions"]["init"]["outputs"]] == [
+        "t_prev", "p_prev", "r", "s", "q_prev", "h"]

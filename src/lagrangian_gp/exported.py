@@ -35,11 +35,11 @@ import numpy as np
 from ._version import __version__
 from .detection import DetectorState
 from .errors import ModelFileError, OptionError
-from .observers import AbstractMomentumObserver, ObserverState, presliding_friction
+from .observers import AbstractMomentumObserver, ObserverState, PreslidingObserverState, presliding_friction
 from .records import atomic_write, check_output_path
 
 __all__ = ["export_observer_step", "export_detector_step", "ExportedObserver", "load_exported", "INPUTS", "OUTPUTS",
-           "DETECTOR_STATE", "DETECTOR_OUTPUTS"]
+           "DETECTOR_STATE", "DETECTOR_OUTPUTS", "PRESLIDING_STATE", "observer_state"]
 
 INPUTS = (("t_prev", "()", "s"), ("p_prev", "(n,)", "kg m^2/s"), ("r", "(n,)", "Nm"), ("s", "(n,)", "Nm"),
           ("t", "()", "s"), ("q", "(n,)", "rad"), ("dq", "(n,)", "rad/s"), ("tau_m", "(n,)", "Nm"))
@@ -47,13 +47,31 @@ OUTPUTS = (("t_prev", "()", "s"), ("p_prev", "(n,)", "kg m^2/s"), ("r", "(n,)", 
            ("r_out", "(n,)", "Nm"), ("valid", "()", "1 accepted, 0 held"))
 
 
+PRESLIDING_STATE = (("q_prev", "(n,)", "rad"), ("h", "(n,)", "the pre-sliding state, in [-1, 1]"))
+"""The state an observer on a model with the pre-sliding friction term carries beside :data:`OUTPUTS`' first four."""
+
+
+def observer_state(observer) -> tuple:
+    """The rows (name, shape, unit) of an observer's state: t_prev, p_prev, r, s, and for a model
+    with the pre-sliding friction term q_prev and h (:class:`~lagrangian_gp.observers.PreslidingObserverState`)."""
+    return OUTPUTS[:4] + (PRESLIDING_STATE if presliding_friction(observer.model) is not None else ())
+
+
+def state_class(observer):
+    """The observer's state type: :class:`~lagrangian_gp.observers.ObserverState` or, with the
+    pre-sliding friction term, :class:`~lagrangian_gp.observers.PreslidingObserverState`."""
+    return ObserverState if presliding_friction(observer.model) is None else PreslidingObserverState
+
+
 def _functions(observer: AbstractMomentumObserver):
+    k, cls = len(observer_state(observer)), state_class(observer)
+
     def init(t0, q0, dq0):
         return tuple(observer.initial_state(t0, q0, dq0))
 
-    def step(t_prev, p_prev, r, s, t, q, dq, tau_m):
-        new, out = observer.step(ObserverState(t_prev, p_prev, r, s), t, q, dq, tau_m)
-        return new.t_prev, new.p_prev, new.r, new.s, out.r, out.valid.astype(jnp.float64)
+    def step(*args):  # the state's k arrays, then t, q, dq, tau_m
+        new, out = observer.step(cls(*args[:k]), *args[k:])
+        return (*new, out.r, out.valid.astype(jnp.float64))
 
     return init, step
 
@@ -86,19 +104,14 @@ def detector_functions(detector):
     return init, step
 
 
-def check_exportable_observer(observer) -> None:
-    """An OptionError for an observer whose state the exported steps do not carry: one on a model
-    with the pre-sliding friction term (its history state is not among the exported inputs)."""
-    if presliding_friction(observer.model) is not None:
-        raise OptionError("the exported steps do not carry the pre-sliding friction's history state yet: export the observer of "
-                          "a model fitted without that term (lgp fit --presliding off), or run it in Python (lgp observe).")
-
-
 def check_exportable_detector(detector) -> None:
     """An OptionError for a detector no exported step can carry: a threshold that adapts online
     (the exported step cannot learn), one that needs the measured acceleration (no q̈ input), or
-    one whose observer's state is not exportable (:func:`check_exportable_observer`)."""
-    check_exportable_observer(detector.observer)
+    one on a model with the pre-sliding friction term (the detector's exported state does not
+    carry its history; the observer's does)."""
+    if presliding_friction(detector.observer.model) is not None:
+        raise OptionError("the exported detector step does not carry the pre-sliding friction's history state yet: export the "
+                          "observer (without --detector), or a model fitted without that term (lgp fit --presliding off).")
     if detector.threshold.adapts:
         raise OptionError("the exported step cannot adapt online: export a detector without online recalibration "
                           "(recalibrate=False / no --recalibrate).")
@@ -151,15 +164,17 @@ def _write(out, manifest, e_init, e_step, overwrite):
 
 def export_observer_step(observer: AbstractMomentumObserver, out, *, description: dict, overwrite: bool = False) -> dict:
     """Export ``observer``'s init and step (module docstring) to the ZIP file ``out``; returns
-    the manifest. ``description``: what the step was made from (model file, observer, gain)."""
-    check_exportable_observer(observer)
+    the manifest. ``description``: what the step was made from (model file, observer, gain). On
+    a model with the pre-sliding friction term the state also holds ``q_prev`` and ``h``
+    (:data:`PRESLIDING_STATE`), in and out after ``s``."""
     check_output_path(out, suffix=".stablehlo", overwrite=overwrite)
     n = observer.n_dof
     sc, vec = jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((n,), jnp.float64)
     init, step = _functions(observer)
+    rows = observer_state(observer)
     e_init = jax.export.export(jax.jit(init))(sc, vec, vec)
-    e_step = jax.export.export(jax.jit(step))(sc, vec, vec, vec, sc, vec, vec, vec)
-    manifest = step_manifest("observer", n, OUTPUTS[:4], INPUTS, OUTPUTS) | description
+    e_step = jax.export.export(jax.jit(step))(sc, *([vec] * (len(rows) - 1)), sc, vec, vec, vec)
+    manifest = step_manifest("observer", n, rows, rows + INPUTS[4:], rows + OUTPUTS[4:]) | description
     return _write(out, manifest, e_init, e_step, overwrite)
 
 

@@ -39,9 +39,9 @@ import numpy as np
 
 from .detection import DetectorState
 from .errors import ModelFileError, OptionError
-from .exported import (DETECTOR_OUTPUTS, DETECTOR_STATE, INPUTS, OUTPUTS, check_exportable_detector, check_exportable_observer,
-                       detector_functions, step_manifest)
-from .observers import AbstractMomentumObserver, ObserverState
+from .exported import (DETECTOR_OUTPUTS, DETECTOR_STATE, INPUTS, OUTPUTS, check_exportable_detector, detector_functions,
+                       observer_state, state_class, step_manifest)
+from .observers import AbstractMomentumObserver
 from .onnx_graph import OPSET, UnsupportedPrimitive, jaxpr_to_onnx
 from .records import atomic_write, check_output_path
 
@@ -68,16 +68,19 @@ def _reset_sample(observer, t, q, dq, tau_m):
 
 
 def _observer_step(observer):
-    def step(t_prev, p_prev, r, s, t, q, dq, tau_m, reset):
+    k, cls = len(observer_state(observer)), state_class(observer)
+
+    def step(*args):  # the state's k arrays, then t, q, dq, tau_m, reset
+        t, q, dq, tau_m, reset = args[k:]
         first = reset > 0.5
         ok, *safe = _reset_sample(observer, t, q, dq, tau_m)
         init = observer.initial_state(*safe)
-        held = ObserverState(t_prev, p_prev, r, s)
+        held = cls(*args[:k])
         new, out = observer.step(held, t, q, dq, tau_m)
-        start = ObserverState(*(jnp.where(ok, a, b) for a, b in zip(init, held)))
+        start = cls(*(jnp.where(ok, a, b) for a, b in zip(init, held)))
         pick = lambda a, b: jnp.where(first, a, b)  # noqa: E731
-        return (pick(start.t_prev, new.t_prev), pick(start.p_prev, new.p_prev), pick(start.r, new.r), pick(start.s, new.s),
-                pick(start.r, out.r), pick(ok.astype(jnp.float64), out.valid.astype(jnp.float64)))
+        return (*(pick(a, b) for a, b in zip(start, new)), pick(start.r, out.r),
+                pick(ok.astype(jnp.float64), out.valid.astype(jnp.float64)))
 
     return step
 
@@ -140,16 +143,18 @@ def _next(rows):
 
 def export_observer_onnx(observer: AbstractMomentumObserver, out, *, description: dict, overwrite: bool = False) -> dict:
     """Write ``observer``'s step (module docstring) as an ONNX file ``out``; returns the manifest.
-    ``description``: what the step was made from (model file, observer, gain)."""
-    check_exportable_observer(observer)
+    ``description``: what the step was made from (model file, observer, gain). On a model with
+    the pre-sliding friction term the state also holds ``q_prev`` and ``h``
+    (:data:`~lagrangian_gp.exported.PRESLIDING_STATE`)."""
     _onnx()
     out = check_output_path(out, suffix=".onnx", overwrite=overwrite)
     n = observer.n_dof
     sc, vec = np.zeros(()), np.zeros(n)
-    inputs = INPUTS + (RESET,)
-    outputs = _next(OUTPUTS[:4]) + OUTPUTS[4:]
-    model = _convert(_observer_step(observer), (sc, vec, vec, vec, sc + 1e-3, vec, vec, vec, sc), inputs, outputs)
-    return _write(model, out, _onnx_manifest("observer", n, OUTPUTS[:4], inputs, outputs) | description)
+    rows = observer_state(observer)
+    inputs = rows + INPUTS[4:] + (RESET,)
+    outputs = _next(rows) + OUTPUTS[4:]
+    model = _convert(_observer_step(observer), (sc, *([vec] * (len(rows) - 1)), sc + 1e-3, vec, vec, vec, sc), inputs, outputs)
+    return _write(model, out, _onnx_manifest("observer", n, rows, inputs, outputs) | description)
 
 
 def export_detector_onnx(detector, out, *, description: dict, overwrite: bool = False) -> dict:
