@@ -256,8 +256,8 @@ def test_the_presliding_rule_through_lgp_fit(tmp_path, guarded):
     Dahl state of the logged positions, F = 1.0 / 0.6 Nm beside a Coulomb level of 0.4 / 0.2): the rule keeps the term for PC-LS and the L-GP's
     prior, the fit report says so, and predictions on a new log (which compute h from its own
     positions) are far better than with the term off (``presliding="off"``); on the plain
-    two-link log it is left out. The L-GP's observer carries the state, in Python and in the
-    exported step."""
+    two-link log it is left out. The L-GP's observer and detector carry the state, in Python and
+    in the exported steps."""
     import equinox as eqx
 
     from lagrangian_gp.robots import chain_from_urdf
@@ -306,12 +306,16 @@ def test_the_presliding_rule_through_lgp_fit(tmp_path, guarded):
     assert np.all(np.isfinite(r)) and metrics["rms_Nm"] < 0.5 * without["rms_Nm"]
     r_x, _, mx = W.observe_log(back, new, runtime="stablehlo")  # the exported step carries the state too
     assert mx["exported_vs_jax_max_abs_Nm"] < 1e-9 and np.allclose(r_x, r, rtol=0, atol=1e-9)
-    from lagrangian_gp.exported import export_detector_step
-    from lagrangian_gp.options import DetectorOptions
+    from lagrangian_gp.exported import export_detector_step, load_exported
+    from lagrangian_gp.options import DetectorOptions, ObserverOptions
 
-    det = W.create_detector(back, DetectorOptions(levels=(1.0, 1.0)), sample_time=new.sample_time)
-    with pytest.raises(OptionError, match="detector step does not carry the pre-sliding"):
-        export_detector_step(det, tmp_path / "det.stablehlo", description={})
+    det = W.create_detector(back, DetectorOptions(levels=(0.3, 0.3), observer=ObserverOptions(acceleration="estimate")),
+                            sample_time=new.sample_time)
+    export_detector_step(det, tmp_path / "det.stablehlo", description={})
+    out = det.run(new.t, new.q, new.dq, new.tau)
+    r_d, valid, contact, _, _ = load_exported(tmp_path / "det.stablehlo").run(new.t, new.q, new.dq, new.tau)
+    assert np.all(valid) and np.allclose(r_d, np.asarray(out.r), rtol=0, atol=1e-9)
+    assert np.array_equal(contact, np.asarray(out.contact))
 
 
 def test_the_torque_delay_rule_through_lgp_fit(tmp_path, logs, guarded):

@@ -173,3 +173,15 @@ def test_the_observer_carries_the_presliding_state(tmp_path):
         np.testing.assert_allclose(r_x, r[:400], rtol=0, atol=1e-9)  # one step per sample against the batched run, as above
     assert [row.split()[0] for row in load_exported(tmp_path / "step.stablehlo").manifest["functions"]["init"]["outputs"]] == [
         "t_prev", "p_prev", "r", "s", "q_prev", "h"]
+    # the detector's exported state carries them too (ONNX here; StableHLO in test_fit_report)
+    from lagrangian_gp.detection import ContactDetector, FixedThreshold
+    from lagrangian_gp.exported_onnx import export_detector_onnx
+
+    det = ContactDetector(obs, FixedThreshold(1.0), sample_time=TS)  # τ_ext = (1.5, -0.7): joint 1 is a contact
+    export_detector_onnx(det, tmp_path / "det.onnx", description={})
+    d = load_onnx(tmp_path / "det.onnx")
+    assert d.state_names[:6] == ["t_prev", "p_prev", "r", "s", "q_prev", "h"]
+    r_d, valid, contact, _, _ = d.run(t[:400], q[:400], dq[:400], tau_m[:400])
+    ref = det.run(t[:400], q[:400], dq[:400], tau_m[:400])
+    assert np.all(valid) and np.array_equal(contact, np.asarray(ref.contact))
+    np.testing.assert_allclose(r_d, np.asarray(ref.r), rtol=0, atol=1e-9)

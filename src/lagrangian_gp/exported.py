@@ -39,7 +39,7 @@ from .observers import AbstractMomentumObserver, ObserverState, PreslidingObserv
 from .records import atomic_write, check_output_path
 
 __all__ = ["export_observer_step", "export_detector_step", "ExportedObserver", "load_exported", "INPUTS", "OUTPUTS",
-           "DETECTOR_STATE", "DETECTOR_OUTPUTS", "PRESLIDING_STATE", "observer_state"]
+           "DETECTOR_STATE", "DETECTOR_OUTPUTS", "PRESLIDING_STATE", "observer_state", "detector_state"]
 
 INPUTS = (("t_prev", "()", "s"), ("p_prev", "(n,)", "kg m^2/s"), ("r", "(n,)", "Nm"), ("s", "(n,)", "Nm"),
           ("t", "()", "s"), ("q", "(n,)", "rad"), ("dq", "(n,)", "rad/s"), ("tau_m", "(n,)", "Nm"))
@@ -84,21 +84,34 @@ DETECTOR_OUTPUTS = DETECTOR_STATE + (("r_out", "(n,)", "Nm"), ("threshold", "(n,
                                      ("valid", "()", "1 accepted, 0 held"))
 
 
+def detector_state(detector) -> tuple:
+    """The rows (name, shape, unit) of a detector's exported state: its observer's
+    (:func:`observer_state`), then the threshold's and the decision's (:data:`DETECTOR_STATE`)."""
+    return observer_state(detector.observer) + DETECTOR_STATE[4:]
+
+
+def specs(rows, n: int) -> list:
+    """``jax.ShapeDtypeStruct`` of each row (a scalar or an (n,) float64 array)."""
+    return [jax.ShapeDtypeStruct(() if shape == "()" else (n,), jnp.float64) for _, shape, _ in rows]
+
+
 def detector_functions(detector):
     """A contact detector's init and step with its whole state as float64 arrays (counts, flags
-    and the link as numbers: a loop outside Python passes doubles only)."""
+    and the link as numbers: a loop outside Python passes doubles only), in the order of
+    :func:`detector_state`."""
     f64 = lambda a: jnp.asarray(a).astype(jnp.float64)  # noqa: E731
+    m, cls = len(observer_state(detector.observer)), state_class(detector.observer)
 
     def flat(st):
-        o = st.observer
-        return (o.t_prev, o.p_prev, o.r, o.s, f64(st.threshold), f64(st.count), f64(st.active), f64(st.link))
+        return (*st.observer, f64(st.threshold), f64(st.count), f64(st.active), f64(st.link))
 
     def init(t0, q0, dq0):
         return flat(detector.initial_state(t0, q0, dq0))
 
-    def step(t_prev, p_prev, r, s, thr, count, active, link, t, q, dq, tau_m):
-        st = DetectorState(ObserverState(t_prev, p_prev, r, s), thr, count.astype(jnp.int32), active > 0.5, link.astype(jnp.int32))
-        new, out = detector.step(st, t, q, dq, tau_m)
+    def step(*args):  # the observer's m state arrays, the decision's 4, then t, q, dq, tau_m
+        thr, count, active, link = args[m:m + 4]
+        st = DetectorState(cls(*args[:m]), thr, count.astype(jnp.int32), active > 0.5, link.astype(jnp.int32))
+        new, out = detector.step(st, *args[m + 4:])
         return (*flat(new), out.r, out.threshold, f64(out.contact), f64(out.link), out.ratio, f64(out.valid))
 
     return init, step
@@ -106,12 +119,7 @@ def detector_functions(detector):
 
 def check_exportable_detector(detector) -> None:
     """An OptionError for a detector no exported step can carry: a threshold that adapts online
-    (the exported step cannot learn), one that needs the measured acceleration (no q̈ input), or
-    one on a model with the pre-sliding friction term (the detector's exported state does not
-    carry its history; the observer's does)."""
-    if presliding_friction(detector.observer.model) is not None:
-        raise OptionError("the exported detector step does not carry the pre-sliding friction's history state yet: export the "
-                          "observer (without --detector), or a model fitted without that term (lgp fit --presliding off).")
+    (the exported step cannot learn), or one that needs the measured acceleration (no q̈ input)."""
     if detector.threshold.adapts:
         raise OptionError("the exported step cannot adapt online: export a detector without online recalibration "
                           "(recalibrate=False / no --recalibrate).")
@@ -128,11 +136,11 @@ def export_detector_step(detector, out, *, description: dict, overwrite: bool = 
     check_exportable_detector(detector)
     check_output_path(out, suffix=".stablehlo", overwrite=overwrite)  # before the (long) export, not after
     n = detector.n_dof
-    sc, vec = jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((n,), jnp.float64)
     init, step = detector_functions(detector)
-    e_init = jax.export.export(jax.jit(init))(sc, vec, vec)
-    e_step = jax.export.export(jax.jit(step))(sc, vec, vec, vec, sc, vec, sc, sc, sc, vec, vec, vec)
-    manifest = step_manifest("detector", n, DETECTOR_STATE, DETECTOR_STATE + INPUTS[4:], DETECTOR_OUTPUTS) | {
+    rows = detector_state(detector)
+    e_init = jax.export.export(jax.jit(init))(*specs(INPUTS[4:7], n))
+    e_step = jax.export.export(jax.jit(step))(*specs(rows + INPUTS[4:], n))
+    manifest = step_manifest("detector", n, rows, rows + INPUTS[4:], rows + DETECTOR_OUTPUTS[len(DETECTOR_STATE):]) | {
         "detector": detector.describe(), **description}
     return _write(out, manifest, e_init, e_step, overwrite)
 

@@ -40,7 +40,7 @@ import numpy as np
 from .detection import DetectorState
 from .errors import ModelFileError, OptionError
 from .exported import (DETECTOR_OUTPUTS, DETECTOR_STATE, INPUTS, OUTPUTS, check_exportable_detector, detector_functions,
-                       observer_state, state_class, step_manifest)
+                       detector_state, observer_state, specs, state_class, step_manifest)
 from .observers import AbstractMomentumObserver
 from .onnx_graph import OPSET, UnsupportedPrimitive, jaxpr_to_onnx
 from .records import atomic_write, check_output_path
@@ -87,7 +87,7 @@ def _observer_step(observer):
 
 def _detector_step(detector):
     init, step = detector_functions(detector)
-    k = len(DETECTOR_STATE)
+    k = len(detector_state(detector))
 
     def both(*args):
         state, (t, q, dq, tau_m, reset) = args[:k], args[k:]
@@ -166,14 +166,13 @@ def export_detector_onnx(detector, out, *, description: dict, overwrite: bool = 
     _onnx()
     out = check_output_path(out, suffix=".onnx", overwrite=overwrite)
     n = detector.n_dof
-    sc, vec = np.zeros(()), np.zeros(n)
-    k = len(DETECTOR_STATE)
-    inputs = DETECTOR_STATE + INPUTS[4:] + (RESET,)
-    outputs = _next(DETECTOR_STATE) + DETECTOR_OUTPUTS[k:]
-    args = (sc, vec, vec, vec, sc, vec, sc, sc, sc + 1e-3, vec, vec, vec, sc)
-    model = _convert(_detector_step(detector), args, inputs, outputs)
-    return _write(model, out, _onnx_manifest("detector", n, DETECTOR_STATE, inputs, outputs) | {"detector": detector.describe(),
-                                                                                                **description})
+    rows = detector_state(detector)
+    inputs = rows + INPUTS[4:] + (RESET,)
+    outputs = _next(rows) + DETECTOR_OUTPUTS[len(DETECTOR_STATE):]
+    args = [np.zeros(s.shape) for s in specs(inputs, n)]
+    args[len(rows)] = args[len(rows)] + 1e-3  # t after t_prev
+    model = _convert(_detector_step(detector), tuple(args), inputs, outputs)
+    return _write(model, out, _onnx_manifest("detector", n, rows, inputs, outputs) | {"detector": detector.describe(), **description})
 
 
 class OnnxObserver:
