@@ -340,6 +340,7 @@ def test_the_torque_delay_rule_through_lgp_fit(tmp_path, logs, guarded):
     rep = ex["fit_report"]["torque_delay"]
     assert rep["kept"] and rep["lag_samples"] == 2 and ex["torque_delay_s"] == pytest.approx(2 / RATE)
     assert "torque delay: 10 ms (2 samples" in W.format_fit_report(ex["fit_report"])
+    assert W.model_info(pc, ex)["torque_delay_s"] == pytest.approx(2 / RATE)
     new = W.load_log_for_model(ex, str(tmp_path / "new.csv"), 2)
     assert len(new) == 4 * RATE - 2 and new.preprocessing["torque_lag_samples"] == 2
     raw = W.load_log_for_model(dict(ex, torque_delay_s=0.0), str(tmp_path / "new.csv"), 2)

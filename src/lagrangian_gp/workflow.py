@@ -976,7 +976,7 @@ def load_model(path):
 
 
 INFO_KEYS = ("model_file", "kind", "n_dof", "joint_names", "sources", "urdf", "cutoff_hz", "filter_inputs", "samples", "noise",
-             "guard", "mass_matrix", "sparse", "prior", "identified", "stages_s", "version", "error_model")
+             "guard", "mass_matrix", "sparse", "prior", "identified", "stages_s", "version", "error_model", "torque_delay_s")
 """The keys of :func:`model_info` (``lgp info``, ``lgp fit --json``): a contract, extended, never renamed."""
 
 
@@ -1001,7 +1001,7 @@ def model_info(model, extra: dict, path=None) -> dict:
             "noise": None if nz is None else {k: nz.get(k) for k in ("sigma_tau_Nm", "sigma_ddq_rad_s2", "rule")},
             "guard": guard, "mass_matrix": inertia, "sparse": extra.get("sparse"), "prior": extra.get("prior"),
             "identified": extra.get("summary"), "stages_s": rep.get("stages_s"), "version": __version__,
-            "error_model": extra.get("error_model")}
+            "error_model": extra.get("error_model"), "torque_delay_s": float(extra.get("torque_delay_s") or 0.0)}
     return {k: info[k] for k in INFO_KEYS}
 
 
