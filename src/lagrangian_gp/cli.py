@@ -568,9 +568,9 @@ def _add_fit(sub):
                         "held-out blocks say it helps) or off")
     f.add_argument("--torque-delay", default=str(fo.torque_delay), metavar="SECONDS|auto",
                    help="the delay of the logged torque behind the logged positions, in seconds (default 0: none), or auto "
-                        "(with --urdf a held-out rule over lags up to 20 ms, used only where it helps; friction with "
-                        "hysteresis can pass for a delay, so check its verdict in the fit report); every log the model is "
-                        "used on is aligned by it")
+                        "(with --urdf a held-out rule over lags up to 20 ms, confirmed by PC-LS with the friction terms, "
+                        "used only where it helps; its verdict is in the fit report); every log the model is used on is "
+                        "aligned by it")
     f.add_argument("--max-iter", type=_POS_INT, default=fo.max_iter, help=f"L-BFGS iterations (default {fo.max_iter})")
     f.add_argument("--overwrite", action="store_true", help="replace an existing model file")
     f.set_defaults(func=_fit)

@@ -438,7 +438,7 @@ class FitOptions:
     motion and learned with the hyperparameters), with a URDF whether the ``presliding``
     friction term may be added (``"auto"``: its held-out rule decides; ``"off"``), and the
     ``torque_delay`` [s] of the logged torque behind the positions (a number, default 0: none;
-    ``"auto"``: its held-out rule with a URDF, which hysteretic friction can mislead: opt in)."""
+    ``"auto"``: its held-out rule with a URDF, opt-in)."""
 
     kind: ModelKind = ModelKind.LGP
     samples: Any = AUTO

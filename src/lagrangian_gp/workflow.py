@@ -40,7 +40,7 @@ from .baselines.identification import (
     COULOMB_SHARPNESS,
     IdentifiedModel,
     base_parameter_table,
-    held_out_rms,
+    delay_confirmation,
     least_squares,
     load_friction_check,
     physically_consistent_least_squares,
@@ -335,12 +335,13 @@ def _lagged_segment(seg, lag: int):
     return t[a:b], q[a:b], None if dq is None else dq[a:b], tau[a + lag:b + lag]
 
 
-def choose_torque_delay(logs, urdf, delay=0.0):
+def choose_torque_delay(logs, urdf, delay=0.0, presliding="auto"):
     """The delay [s] by which the logs' torque lags their positions, and how it was chosen:
     ``(delay_s, info)``. ``"auto"`` with a URDF: :func:`~lagrangian_gp.data.rules.select_torque_delay`
-    (least squares of the URDF's regressor picks the lag, PC-LS on held-out time
-    blocks confirms it); without a URDF the rule has no robot model and the delay is 0. A number
-    is used as given (0: none)."""
+    (least squares of the URDF's regressor picks the lag; PC-LS on held-out time blocks, with the
+    friction terms their rules keep at no delay, the pre-sliding one unless ``presliding="off"``,
+    confirms it: :func:`~lagrangian_gp.baselines.identification.delay_confirmation`); without a
+    URDF the rule has no robot model and the delay is 0. A number is used as given (0: none)."""
     delay = auto_or("--torque-delay", delay, nonnegative)
     if delay != "auto":
         return float(delay), {"rule": "given", "delay_s": float(delay)}
@@ -349,14 +350,19 @@ def choose_torque_delay(logs, urdf, delay=0.0):
     n = logs[0].n_dof
     robot = _robot(urdf, n)
     segs = [(lg.t[a:b], lg.q[a:b], lg.dq[a:b], lg.ddq[a:b], lg.tau[a:b]) for lg in logs for a, b in lg.segments]
-    d, info = select_torque_delay(segs, lambda q, dq, ddq: stacked_regressor(robot, q, dq, ddq).reshape(len(q), n, -1),
-                                  confirm=lambda q, dq, ddq, y0, y1: held_out_rms(robot, q, dq, ddq, y1, y0))
+    def confirm(q, dq, ddq, y0, y1, rows):  # PC-LS with the friction terms their rules keep at no delay
+        seg_of, k_of = rows
+        states = None if presliding == "off" else (
+            lambda z: np.concatenate([presliding_state(s[1], z)[k_of[seg_of == i]] for i, s in enumerate(segs)]))
+        return delay_confirmation(robot, q, dq, ddq, y0, y1, states)
+
+    d, info = select_torque_delay(segs, lambda q, dq, ddq: stacked_regressor(robot, q, dq, ddq).reshape(len(q), n, -1), confirm=confirm)
     return d, dict(info, delay_s=d)
 
 
-def _aligned_logs(logs, urdf, delay=0.0):
+def _aligned_logs(logs, urdf, delay=0.0, presliding="auto"):
     """``(logs aligned by the torque delay, delay_s, info)`` (:func:`choose_torque_delay`)."""
-    d, info = choose_torque_delay(logs, urdf, delay)
+    d, info = choose_torque_delay(logs, urdf, delay, presliding)
     return [with_torque_delay(lg, d) for lg in logs], d, info
 
 
@@ -848,7 +854,7 @@ def fit_logs(
     filter_inputs, rows = _input_pipeline(paths, filter_inputs, gap_factor)
     fc, cut_info = st("cut-off", choose_cutoff, paths, cutoff_hz, urdf=urdf, gap_factor=gap_factor)
     logs = st("logs", load_logs, paths, cutoff_hz=fc, filter_inputs=filter_inputs, gap_factor=gap_factor)
-    logs, delay, delay_info = st("torque delay", _aligned_logs, logs, urdf, o.torque_delay)
+    logs, delay, delay_info = st("torque delay", _aligned_logs, logs, urdf, o.torque_delay, o.presliding.value)
     q, dq, ddq, tau = _concat(logs)
     n = q.shape[1]
     report, extra = _fit_records(kind, logs, urdf, order, fc, cut_info, filter_inputs, rows, st)

@@ -9,6 +9,7 @@ from .identification import IdentifiedModel as IdentifiedModel
 from .identification import least_squares as least_squares
 from .identification import lmi_least_squares as lmi_least_squares
 from .identification import load_friction_check as load_friction_check
+from .identification import delay_confirmation as delay_confirmation
 from .identification import held_out_rms as held_out_rms
 from .identification import presliding_check as presliding_check
 from .identification import physically_consistent_least_squares as physically_consistent_least_squares
@@ -32,6 +33,7 @@ __all__ = [
     "load_friction_check",
     "presliding_check",
     "held_out_rms",
+    "delay_confirmation",
     "physically_consistent_least_squares",
     "pseudo_inertia",
     "pseudo_inertia_expression",

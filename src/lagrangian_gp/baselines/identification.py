@@ -57,6 +57,7 @@ __all__ = [
     "presliding_columns",
     "presliding_check",
     "held_out_rms",
+    "delay_confirmation",
 ]
 
 COULOMB_SHARPNESS = 100.0
@@ -521,17 +522,38 @@ def load_friction_check(robot, q, dq, ddq, tau, *, blocks: int = HELD_OUT_OF, he
                     "by more than 1/sqrt(2N)"}
 
 
-def held_out_rms(robot, q, dq, ddq, *taus, blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS) -> tuple:
-    """For each torque of ``taus`` (each (S, n), paired with the same states): PC-LS fitted
-    outside blocks ``held`` of ``blocks`` contiguous time blocks, and its torque RMS on each held-out
-    block (a list per torque). What the torque-delay rule confirms a lag with."""
+def held_out_rms(robot, q, dq, ddq, *taus, blocks: int = HELD_OUT_OF, held=HELD_OUT_BLOCKS, load_friction: bool = False,
+                 presliding_limit=None, history=None) -> tuple:
+    """For each torque of ``taus`` (each (S, n), paired with the same states): PC-LS (with the
+    load-dependent and the pre-sliding friction as given) fitted outside blocks ``held`` of
+    ``blocks`` contiguous time blocks, and its torque RMS on each held-out block (a list per
+    torque). What the torque-delay rule confirms a lag with."""
     spans = time_blocks(len(q), blocks, held)
     out = ~selection_blocks(len(q), blocks, held)
+    h = None if history is None else np.asarray(history, dtype=np.float64)
     res = []
     for y in taus:
-        m = physically_consistent_least_squares(robot, q[out], dq[out], ddq[out], y[out])
-        res.append([float(np.sqrt(np.mean((m.torque_mean(q[a:b], dq[a:b], ddq[a:b]) - y[a:b]) ** 2))) for a, b in spans])
+        m = physically_consistent_least_squares(robot, q[out], dq[out], ddq[out], y[out], load_friction=load_friction,
+                                                presliding_limit=presliding_limit, history=None if h is None else h[out])
+        res.append([float(np.sqrt(np.mean((m.torque_mean(q[a:b], dq[a:b], ddq[a:b], None if h is None else h[a:b]) - y[a:b]) ** 2)))
+                    for a, b in spans])
     return tuple(res)
+
+
+def delay_confirmation(robot, q, dq, ddq, tau_0, tau_lag, states=None) -> tuple:
+    """The held-out RMS ``(with the lag, without, terms)`` of PC-LS with the friction terms its
+    rules keep at no delay (:func:`load_friction_check`, and :func:`presliding_check` when
+    ``states``, z_max -> the samples' pre-sliding states, is given): the confirmation of a
+    torque delay by the model that will be used, so that a shift does not pass for a delay
+    where it only stands in for hysteretic friction. ``terms``: what the model carried."""
+    lf = load_friction_check(robot, q, dq, ddq, tau_0)["kept"]
+    z = None
+    if states is not None:
+        pre = presliding_check(robot, q, dq, ddq, tau_0, states, load_friction=lf)
+        z = pre["limit_rad"] if pre["kept"] else None
+    with_, without = held_out_rms(robot, q, dq, ddq, tau_lag, tau_0, load_friction=lf, presliding_limit=z,
+                                  history=None if z is None else states(z))
+    return with_, without, {"load_friction": lf, "presliding_limit_rad": z}
 
 
 def presliding_check(robot, q, dq, ddq, tau, states, *, load_friction: bool = False, limits=PRESLIDING_LIMITS,

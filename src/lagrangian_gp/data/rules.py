@@ -288,10 +288,11 @@ def select_torque_delay(segments, regressor, *, confirm=None, max_delay_s: float
        and shifts that only mask that extrapolation error then look like delays.)
     2. No delay when L* = 0, or when L* lies at the edge of the range (the curve falls toward
        the edge: it measures something other than a delay).
-    3. Confirmation on held-out time blocks: ``confirm(q, dq, ddq, tau_0, tau_L)`` (the paired
-       rows, with the torque at no delay and at L*) returns the RMS per held-out block of the
-       caller's model fitted outside blocks ``held`` of ``blocks``, as ``(with_delay,
-       without)``; default: the same least squares. L* is used only if it lowers the RMS on
+    3. Confirmation on held-out time blocks: ``confirm(q, dq, ddq, tau_0, tau_L, rows)`` (the
+       paired rows, with the torque at no delay and at L*; ``rows``: each one's segment and row
+       index) returns the RMS per held-out block of the caller's model fitted outside blocks
+       ``held`` of ``blocks``, as ``(with_delay, without)`` or ``(with_delay, without, what the
+       model carried)``; default: the same least squares. L* is used only if it lowers the RMS on
        *each* block by more than 1/√(2N) (N the block's torque values: what noise alone could
        give), the rule of the friction terms.
 
@@ -336,11 +337,14 @@ def select_torque_delay(segments, regressor, *, confirm=None, max_delay_s: float
     if confirm is None:
         out = ~selection_blocks(len(pick), blocks, held)
 
-        def confirm(q, dq, ddq, ya, yb):
+        def confirm(q, dq, ddq, ya, yb, rows):
             fits = [np.linalg.lstsq(A[out].reshape(-1, A.shape[-1]), y[out].reshape(-1), rcond=1e-10)[0] for y in (yb, ya)]
             return tuple([float(np.sqrt(np.mean((A[a:b] @ th - y[a:b]) ** 2))) for a, b in spans] for th, y in zip(fits, (yb, ya)))
 
-    with_, without = confirm(*states, y0, torque(best))
+    res = confirm(*states, y0, torque(best), (seg_of, k_of))
+    with_, without = res[0], res[1]
+    if len(res) > 2:
+        info["confirmed_with"] = res[2]
     need = [1.0 / np.sqrt(2.0 * (b - a) * A.shape[1]) for a, b in spans]
     kept = all(w < o * (1 - g) for w, o, g in zip(with_, without, need))
     info.update(kept=bool(kept), lag_samples=int(best) if kept else 0, held_out_rms_Nm={"with": list(with_), "without": list(without)},

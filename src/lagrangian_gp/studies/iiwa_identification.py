@@ -38,8 +38,8 @@ import numpy as np
 
 from .. import bounds as B
 from ..baselines import (
+    delay_confirmation,
     fit_segp,
-    held_out_rms,
     least_squares,
     load_friction_check,
     stacked_regressor,
@@ -232,8 +232,10 @@ def _torque_delay(vendor, L, edge: int) -> dict:
     n = L["q"].shape[1]
     rows = slice(edge, len(L["t"]) - edge)
     seg = tuple(L[k][rows] for k in ("t", "q", "dq", "ddq", "tau"))
-    _, info = select_torque_delay([seg], lambda q, dq, ddq: stacked_regressor(vendor, q, dq, ddq).reshape(len(q), n, -1),
-                                  confirm=lambda q, dq, ddq, y0, y1: held_out_rms(vendor, q, dq, ddq, y1, y0))
+    def confirm(q, dq, ddq, y0, y1, rows):  # PC-LS with the friction terms their rules keep at no delay
+        return delay_confirmation(vendor, q, dq, ddq, y0, y1, lambda z: presliding_state(seg[1], z)[rows[1]])
+
+    _, info = select_torque_delay([seg], lambda q, dq, ddq: stacked_regressor(vendor, q, dq, ddq).reshape(len(q), n, -1), confirm=confirm)
     return info
 
 
