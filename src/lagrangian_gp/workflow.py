@@ -57,6 +57,7 @@ from .data.logs import (
     RobotLog,
     as_source,
     gap_segments,
+    lag_rows,
     load_log,
     load_logs,
     raw_segments,
@@ -253,12 +254,10 @@ def log_states(logs, limit) -> np.ndarray:
 
 
 def history_torque(model, log: RobotLog) -> np.ndarray | None:
-    """The pre-sliding friction F h (T, n) of a model (its chain's, or its prior's) along a
-    log's positions, or None for a model without that term."""
+    """The pre-sliding friction F h (T, n) of a model (its own, its chain's, or its prior's) along
+    a log's positions, or None for a model without that term."""
     pre = presliding_friction(model)
-    if pre is None:
-        pre = getattr(model, "presliding", None) if isinstance(model, IdentifiedModel) else None
-    return None if pre is None else np.asarray(pre.torque(pre.state(log.q)))
+    return None if pre is None else pre.log_torque(log.q)
 
 
 def log_torque_mean(model, log: RobotLog, mean=None) -> np.ndarray:
@@ -331,8 +330,8 @@ def _lagged_segment(seg, lag: int):
     if lag == 0:
         return seg
     t, q, dq, tau = seg
-    a, b = max(0, -lag), len(t) - max(0, lag)
-    return t[a:b], q[a:b], None if dq is None else dq[a:b], tau[a + lag:b + lag]
+    rows, torque = lag_rows(len(t), lag)
+    return t[rows], q[rows], None if dq is None else dq[rows], tau[torque]
 
 
 def choose_torque_delay(logs, urdf, delay=0.0, presliding="auto"):
@@ -655,7 +654,7 @@ def _held_out(validate, T: int, guard: str, fc: float, filter_inputs: bool, n: i
 def _without_presliding(logs, pre):
     """The logs with the pre-sliding friction F h at their states taken out of the torque: what
     the L-GP is conditioned on (its prior chain carries the term, which predictions add back)."""
-    return [dataclasses.replace(lg, tau=lg.tau - np.asarray(pre.torque(pre.state(lg.q)))) for lg in logs]
+    return [dataclasses.replace(lg, tau=lg.tau - pre.log_torque(lg.q)) for lg in logs]
 
 
 def _held_out_words(validate, check_data) -> str:

@@ -53,7 +53,7 @@ from ..records import check_output_path
 from .bags import is_bag, read_bag
 from .preprocess import UniformGrid, differentiate, filter_segment, lowpass
 
-__all__ = ["RobotLog", "LogSource", "as_source", "read_log", "load_log", "load_logs", "raw_segments", "gap_segments", "check_gap_factor", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
+__all__ = ["RobotLog", "LogSource", "as_source", "read_log", "load_log", "load_logs", "raw_segments", "gap_segments", "lag_rows", "check_gap_factor", "write_log", "MIN_SAMPLES", "GAP_FACTOR", "MAX_MAGNITUDE",
            "LogWarning", "static_joints"]
 
 MIN_SAMPLES = 16
@@ -175,11 +175,12 @@ class RobotLog:
             return self
         keep, moved, segs = [], [], []
         for a, b in self.segments:
-            k = np.arange(a + max(0, -lag), b - max(0, lag))
+            rows, torque = lag_rows(b - a, lag)
+            k = np.arange(b - a)[rows] + a
             if len(k):
                 n0 = sum(len(x) for x in keep)
                 keep.append(k)
-                moved.append(k + lag)
+                moved.append(np.arange(b - a)[torque] + a)
                 segs.append((n0, n0 + len(k)))
         if not keep:
             raise DataError(f"{self.source}: a torque delay of {lag} samples leaves no row (every segment is shorter)")
@@ -188,6 +189,13 @@ class RobotLog:
         return RobotLog(self.t[idx], self.q[idx], self.dq[idx], self.ddq[idx], self.tau[tk], pick(self.tau_ext), self.source,
                         dict(self.preprocessing, torque_lag_samples=lag), tuple(segs), self.rows[idx], pick(self.contact),
                         self.joint_names)
+
+
+def lag_rows(n: int, lag: int) -> tuple[slice, slice]:
+    """``(state rows, torque rows)`` of a segment of ``n`` rows whose torque comes ``lag`` rows
+    late: row k's state pairs with row k + lag's torque, the rows without a partner left out."""
+    a, b = max(0, -lag), max(n - max(0, lag), max(0, -lag))
+    return slice(a, b), slice(a + lag, b + lag)
 
 
 def _err(path, msg):

@@ -59,11 +59,13 @@ def load_friction_torque(model, dq, tau_m):
 
 
 def presliding_friction(model) -> PreslidingFriction | None:
-    """The pre-sliding friction term of the model's chain (its own, or an L-GP's prior chain;
-    :class:`~lagrangian_gp.robots.presliding.PreslidingFriction`), or None: a friction with a
-    history state, which the observers carry (:class:`PreslidingObserverState`)."""
+    """The pre-sliding friction term of a model (a chain's own, an L-GP's prior chain's, or an
+    identified model's; :class:`~lagrangian_gp.robots.presliding.PreslidingFriction`), or None: a
+    friction with a history state, which the observers carry (:class:`PreslidingObserverState`)."""
     robot = model.prior if isinstance(model, AbstractPosterior) else model
-    return robot.presliding if isinstance(robot, AbstractSerialChain) else None
+    if isinstance(robot, (AbstractSerialChain, AbstractTorqueModel)):
+        return getattr(robot, "presliding", None)
+    return None
 
 
 def acceleration_estimate(M, tau_m, r, n_hat):
@@ -626,7 +628,7 @@ def _with_history(model, q, terms):
     pre = presliding_friction(model)
     if pre is None:
         return tuple(terms)
-    tau_h = jnp.asarray(pre.torque(pre.state(np.asarray(q))))
+    tau_h = jnp.asarray(pre.log_torque(q))
     M, p, eta, n_hat = terms
     return M, p, eta + tau_h, n_hat + tau_h
 

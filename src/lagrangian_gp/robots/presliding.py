@@ -100,6 +100,11 @@ class PreslidingFriction(eqx.Module):
         """The state after the step from ``q_prev`` to ``q`` (traceable: an observer's update)."""
         return presliding_step(h, q - q_prev, self.limit)
 
+    def log_torque(self, q) -> np.ndarray:
+        """τ_h (T, n) along a log's positions ``q`` (T, n): the torque at the log's own states
+        (:meth:`state`, h = 0 at the first row)."""
+        return np.asarray(self.torque(self.state(q)))
+
     def torque(self, h):
         """τ_h = F h [Nm] at states h (..., n)."""
         h = jnp.asarray(h)
